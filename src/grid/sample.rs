@@ -1,0 +1,138 @@
+//! Trilinear sampling at arbitrary positions, served from a home tile's neighbourhood.
+
+use super::coord::{tile_origin, Coord};
+use super::field::Field;
+use super::neighborhood::Neighborhood;
+use super::topology::Topology;
+
+/// Samples a field around one home tile. Positions within the home tile's 3×3×3 tile block (the usual
+/// case for back-traces at moderate CFL numbers) read through the neighbour table; anything farther
+/// falls back to a hashed lookup, so the result is right for any position.
+#[derive(Clone, Copy)]
+pub struct Sampler<'a> {
+    field: &'a Field<f32>,
+    topology: &'a Topology,
+    nb: Neighborhood<'a, f32>,
+    origin: Coord,
+}
+
+impl<'a> Sampler<'a> {
+    /// A sampler whose fast path covers the tiles around `slot`.
+    pub fn new(field: &'a Field<f32>, topology: &'a Topology, slot: usize) -> Self {
+        Sampler {
+            field,
+            topology,
+            nb: field.neighborhood(topology, slot),
+            origin: tile_origin(topology.coord(slot)),
+        }
+    }
+
+    /// The value at voxel `v` (global index coordinates).
+    #[inline(always)]
+    pub fn voxel(&self, v: Coord) -> f32 {
+        let l = [
+            v[0] - self.origin[0],
+            v[1] - self.origin[1],
+            v[2] - self.origin[2],
+        ];
+        if ((l[0] + 8) as u32) < 24 && ((l[1] + 8) as u32) < 24 && ((l[2] + 8) as u32) < 24 {
+            self.nb.at(l[0], l[1], l[2])
+        } else {
+            self.field.get(self.topology, v)
+        }
+    }
+
+    /// Trilinear interpolation at continuous index coordinates `p` (voxel centres at integers).
+    #[inline]
+    pub fn trilinear(&self, p: [f32; 3]) -> f32 {
+        let f = [p[0].floor(), p[1].floor(), p[2].floor()];
+        let t = [p[0] - f[0], p[1] - f[1], p[2] - f[2]];
+        let i = [f[0] as i32, f[1] as i32, f[2] as i32];
+        let l = [
+            i[0] - self.origin[0],
+            i[1] - self.origin[1],
+            i[2] - self.origin[2],
+        ];
+        let c = if ((l[0] + 8) as u32) < 23 && ((l[1] + 8) as u32) < 23 && ((l[2] + 8) as u32) < 23
+        {
+            let nb = &self.nb;
+            [
+                nb.at(l[0], l[1], l[2]),
+                nb.at(l[0], l[1], l[2] + 1),
+                nb.at(l[0], l[1] + 1, l[2]),
+                nb.at(l[0], l[1] + 1, l[2] + 1),
+                nb.at(l[0] + 1, l[1], l[2]),
+                nb.at(l[0] + 1, l[1], l[2] + 1),
+                nb.at(l[0] + 1, l[1] + 1, l[2]),
+                nb.at(l[0] + 1, l[1] + 1, l[2] + 1),
+            ]
+        } else {
+            let mut c = [0.0; 8];
+            for (n, v) in c.iter_mut().enumerate() {
+                let d = [(n >> 2) as i32 & 1, (n >> 1) as i32 & 1, n as i32 & 1];
+                *v = self.voxel([i[0] + d[0], i[1] + d[1], i[2] + d[2]]);
+            }
+            c
+        };
+        trilinear_weights(c, t)
+    }
+
+    /// The eight voxel values around `p` and the interpolated value, for limiters that clamp to
+    /// the range of the stencil (MacCormack).
+    #[inline]
+    pub fn trilinear_with_range(&self, p: [f32; 3]) -> (f32, f32, f32) {
+        let f = [p[0].floor(), p[1].floor(), p[2].floor()];
+        let t = [p[0] - f[0], p[1] - f[1], p[2] - f[2]];
+        let i = [f[0] as i32, f[1] as i32, f[2] as i32];
+        let mut c = [0.0; 8];
+        for (n, v) in c.iter_mut().enumerate() {
+            let d = [(n >> 2) as i32 & 1, (n >> 1) as i32 & 1, n as i32 & 1];
+            *v = self.voxel([i[0] + d[0], i[1] + d[1], i[2] + d[2]]);
+        }
+        let lo = c.iter().copied().fold(f32::INFINITY, f32::min);
+        let hi = c.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        (trilinear_weights(c, t), lo, hi)
+    }
+}
+
+/// Blends eight corner values (ordered x-major, z fastest) with fractional offsets `t`.
+#[inline(always)]
+fn trilinear_weights(c: [f32; 8], t: [f32; 3]) -> f32 {
+    let z00 = c[0] + (c[1] - c[0]) * t[2];
+    let z01 = c[2] + (c[3] - c[2]) * t[2];
+    let z10 = c[4] + (c[5] - c[4]) * t[2];
+    let z11 = c[6] + (c[7] - c[6]) * t[2];
+    let y0 = z00 + (z01 - z00) * t[1];
+    let y1 = z10 + (z11 - z10) * t[1];
+    y0 + (y1 - y0) * t[0]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn trilinear_reproduces_linear_functions_across_tiles() {
+        let tiles: Vec<Coord> = (-1..3)
+            .flat_map(|x| (-1..2).flat_map(move |y| (-1..2).map(move |z| [x, y, z])))
+            .collect();
+        let topo = Topology::from_tiles(tiles);
+        let mut f = Field::new(&topo, 0.0f32);
+        let lin = |p: [f32; 3]| 0.5 * p[0] - 0.25 * p[1] + 2.0 * p[2] + 1.0;
+        for s in 0..topo.len() {
+            let o = tile_origin(topo.coord(s));
+            for (n, v) in f.tile_mut(s).iter_mut().enumerate() {
+                let l = crate::grid::local_coord(n);
+                *v = lin([(o[0] + l[0]) as f32, (o[1] + l[1]) as f32, (o[2] + l[2]) as f32]);
+            }
+        }
+        let home = topo.slot([0, 0, 0]).unwrap();
+        let s = Sampler::new(&f, &topo, home);
+        // Inside the fast path, on tile faces, and beyond it (the hashed fallback).
+        for p in [[3.3, 4.7, 1.1], [7.5, -0.5, 7.9], [-7.2, 14.1, 0.5], [17.25, 2.5, 3.75]] {
+            assert!((s.trilinear(p) - lin(p)).abs() < 1e-4, "{p:?}");
+        }
+        let (v, lo, hi) = s.trilinear_with_range([7.5, 7.5, 7.5]);
+        assert!(lo <= v && v <= hi && (v - lin([7.5, 7.5, 7.5])).abs() < 1e-4);
+    }
+}

@@ -1,4 +1,23 @@
 //! exnb: Extended Narrow Band FLIP (Sato, Wojtan, Thuerey, Igarashi, Ando 2018) on a sparse grid.
+//!
+//! The crate is layered like OpenVDB (`tree/` apart from `tools/`) and rapier (the step as a list of
+//! stages over explicit data):
+//!
+//! - [`grid`]: the sparse tiled block grid; data only, knows nothing of fluids;
+//! - [`shapes`], [`solids`]: signed-distance primitives and static obstacles;
+//! - [`advect`], [`levelset`], [`pressure`], [`velocity`]: solver stages as functions over the grid;
+//! - [`sim`]: parameters, state, the time step, statistics;
+//! - [`scene`]: the TOML scene description and its validation.
 #![warn(missing_docs)]
 
+pub mod advect;
+pub mod driver;
 pub mod grid;
+pub mod io;
+pub mod levelset;
+pub mod pressure;
+pub mod scene;
+pub mod shapes;
+pub mod sim;
+pub mod solids;
+pub mod velocity;

@@ -1,1 +1,122 @@
-fn main() {}
+//! The `exnb` command line. Everything it does is a library call; it only parses arguments and maps
+//! errors to exit codes (2 for bad input, 1 for failures while running).
+
+use clap::{Parser, Subcommand};
+use exnb::driver::{self, Progress, RunOptions};
+use exnb::scene::load_scene;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "exnb", version, about = "Extended Narrow Band FLIP liquid simulation on a sparse grid")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a scene (the embedded dam break when no scene is given).
+    Run {
+        /// Scene file (TOML). Without it, the paper's dam break with cylinders runs.
+        scene: Option<PathBuf>,
+        /// Output directory (default: out/<scene name>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Frames to simulate (overrides time.frames).
+        #[arg(long)]
+        frames: Option<u32>,
+        /// levelset, nbflip, exnb or flip (overrides solver.method).
+        #[arg(long)]
+        method: Option<String>,
+        /// Cells along the longest axis of the domain (overrides domain.resolution).
+        #[arg(long)]
+        resolution: Option<i64>,
+        /// Override any scene field by its dotted path, e.g. --set solver.cfl=5.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// No progress output.
+        #[arg(long)]
+        quiet: bool,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Run {
+            scene,
+            out,
+            frames,
+            method,
+            resolution,
+            mut set,
+            threads,
+            quiet,
+        } => {
+            if let Some(n) = threads {
+                if n == 0 {
+                    eprintln!("error: --threads: expected at least 1");
+                    return ExitCode::from(2);
+                }
+                if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(n).build_global() {
+                    eprintln!("error: --threads: {e}");
+                    return ExitCode::from(2);
+                }
+            }
+            if let Some(m) = method {
+                set.push(format!("solver.method=\"{m}\""));
+            }
+            if let Some(r) = resolution {
+                set.push(format!("domain.resolution={r}"));
+            }
+            if let Some(f) = frames {
+                set.push(format!("time.frames={f}"));
+            }
+            let scene = match load_scene(scene.as_deref(), &set) {
+                Ok(s) => s,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            let out = out.unwrap_or_else(|| PathBuf::from("out").join(&scene.name));
+            let opts = RunOptions {
+                out,
+                progress: Progress::detect(quiet),
+            };
+            match driver::run(scene, &opts) {
+                Ok(s) => {
+                    if !quiet {
+                        eprintln!(
+                            "done: {} {} {}x{}x{}, {} frames, {} steps in {:.1} s ({:.0} ms/step); volume {:.4}% of start; results in {}",
+                            s.scene,
+                            s.method,
+                            s.cells[0],
+                            s.cells[1],
+                            s.cells[2],
+                            s.frames,
+                            s.steps,
+                            s.wall_seconds,
+                            s.mean_step_ms,
+                            100.0 * s.volume_end / s.volume_start.max(f64::MIN_POSITIVE),
+                            opts.out.display()
+                        );
+                    }
+                    ExitCode::SUCCESS
+                }
+                Err(driver::RunError::Scene(m)) => {
+                    eprintln!("error: {m}");
+                    ExitCode::from(2)
+                }
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    ExitCode::from(1)
+                }
+            }
+        }
+    }
+}

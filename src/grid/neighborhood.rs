@@ -32,3 +32,14 @@ impl<'a, T: Copy> Neighborhood<'a, T> {
         self.tiles[13]
     }
 }
+
+impl<'a, T: Copy> Neighborhood<'a, T> {
+    /// The 8 values along z of the row at local `(x, y)`, each in -8..16 (the row may lie in a
+    /// neighbouring tile). Stencils that walk rows pay one table lookup per row, not per voxel.
+    #[inline(always)]
+    pub fn row(&self, x: i32, y: i32) -> &'a [T; 8] {
+        let t = (((x >> 3) + 1) * 9 + ((y >> 3) + 1) * 3 + 1) as usize;
+        let o = (((x & 7) << 6) | ((y & 7) << 3)) as usize;
+        self.tiles[t][o..o + 8].try_into().unwrap()
+    }
+}

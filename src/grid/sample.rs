@@ -45,16 +45,32 @@ impl<'a> Sampler<'a> {
     /// Trilinear interpolation at continuous index coordinates `p` (voxel centres at integers).
     #[inline]
     pub fn trilinear(&self, p: [f32; 3]) -> f32 {
-        let f = [p[0].floor(), p[1].floor(), p[2].floor()];
-        let t = [p[0] - f[0], p[1] - f[1], p[2] - f[2]];
-        let i = [f[0] as i32, f[1] as i32, f[2] as i32];
+        let (c, t) = self.corners(p);
+        trilinear_weights(c, t)
+    }
+
+    /// The interpolated value at `p` and the range of the eight values it blends, for limiters
+    /// that clamp to the stencil's range (MacCormack).
+    #[inline]
+    pub fn trilinear_with_range(&self, p: [f32; 3]) -> (f32, f32, f32) {
+        let (c, t) = self.corners(p);
+        let lo = c.iter().copied().fold(f32::INFINITY, f32::min);
+        let hi = c.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        (trilinear_weights(c, t), lo, hi)
+    }
+
+    /// The eight voxels around `p` (x-major, z fastest) and the fractional offsets.
+    #[inline(always)]
+    fn corners(&self, p: [f32; 3]) -> ([f32; 8], [f32; 3]) {
+        let i = [floor_i32(p[0]), floor_i32(p[1]), floor_i32(p[2])];
+        let t = [p[0] - i[0] as f32, p[1] - i[1] as f32, p[2] - i[2] as f32];
         let l = [
             i[0] - self.origin[0],
             i[1] - self.origin[1],
             i[2] - self.origin[2],
         ];
-        let c = if ((l[0] + 8) as u32) < 23 && ((l[1] + 8) as u32) < 23 && ((l[2] + 8) as u32) < 23
-        {
+        let fast = ((l[0] + 8) as u32) < 23 && ((l[1] + 8) as u32) < 23 && ((l[2] + 8) as u32) < 23;
+        let c = if fast {
             let nb = &self.nb;
             [
                 nb.at(l[0], l[1], l[2]),
@@ -74,24 +90,18 @@ impl<'a> Sampler<'a> {
             }
             c
         };
-        trilinear_weights(c, t)
+        (c, t)
     }
+}
 
-    /// The eight voxel values around `p` and the interpolated value, for limiters that clamp to
-    /// the range of the stencil (MacCormack).
-    #[inline]
-    pub fn trilinear_with_range(&self, p: [f32; 3]) -> (f32, f32, f32) {
-        let f = [p[0].floor(), p[1].floor(), p[2].floor()];
-        let t = [p[0] - f[0], p[1] - f[1], p[2] - f[2]];
-        let i = [f[0] as i32, f[1] as i32, f[2] as i32];
-        let mut c = [0.0; 8];
-        for (n, v) in c.iter_mut().enumerate() {
-            let d = [(n >> 2) as i32 & 1, (n >> 1) as i32 & 1, n as i32 & 1];
-            *v = self.voxel([i[0] + d[0], i[1] + d[1], i[2] + d[2]]);
-        }
-        let lo = c.iter().copied().fold(f32::INFINITY, f32::min);
-        let hi = c.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-        (trilinear_weights(c, t), lo, hi)
+/// ⌊x⌋ without a libm call (baseline x86-64 has no rounding instruction).
+#[inline(always)]
+pub fn floor_i32(x: f32) -> i32 {
+    let i = x as i32;
+    if (i as f32) > x {
+        i - 1
+    } else {
+        i
     }
 }
 

@@ -1,0 +1,216 @@
+//! Running a scene from start to finish: frames, statistics, progress and outputs. The command line
+//! is a thin layer over this.
+
+use crate::io::{write_atomic, StatsLog};
+use crate::scene::Scene;
+use crate::sim::stats::StepStats;
+use crate::sim::Simulation;
+use std::io::{IsTerminal, Write};
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// How a run reports progress.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Progress {
+    /// A bar redrawn in place (for terminals).
+    Bar,
+    /// One line per frame (for logs and pipes).
+    Lines,
+    /// Nothing.
+    Quiet,
+}
+
+impl Progress {
+    /// A bar on a terminal, lines otherwise, or nothing when `quiet`.
+    pub fn detect(quiet: bool) -> Progress {
+        if quiet {
+            Progress::Quiet
+        } else if std::io::stderr().is_terminal() {
+            Progress::Bar
+        } else {
+            Progress::Lines
+        }
+    }
+}
+
+/// Options of one run.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    /// Output directory.
+    pub out: PathBuf,
+    /// Progress reporting.
+    pub progress: Progress,
+}
+
+/// What a finished run reports (also written to `OUT/summary.json`).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct RunSummary {
+    /// Scene name.
+    pub scene: String,
+    /// Method.
+    pub method: &'static str,
+    /// Cells per axis.
+    pub cells: [i32; 3],
+    /// Frames simulated.
+    pub frames: u32,
+    /// Steps taken.
+    pub steps: u64,
+    /// Simulated seconds.
+    pub simulated_seconds: f64,
+    /// Wall-clock seconds.
+    pub wall_seconds: f64,
+    /// Liquid volume at the start and the end (m³).
+    pub volume_start: f64,
+    /// Liquid volume at the end (m³).
+    pub volume_end: f64,
+    /// Largest `memory_bytes` over the steps.
+    pub peak_memory_bytes: u64,
+    /// Mean milliseconds per step, per phase.
+    pub mean_step_ms: f64,
+}
+
+/// Errors that stop a run.
+#[derive(Debug)]
+pub enum RunError {
+    /// The scene asks for something that cannot be run.
+    Scene(String),
+    /// Writing output failed.
+    Io(String),
+}
+
+impl std::fmt::Display for RunError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            RunError::Scene(m) | RunError::Io(m) => f.write_str(m),
+        }
+    }
+}
+
+/// Runs `scene` for its `time.frames` frames.
+pub fn run(scene: Scene, opts: &RunOptions) -> Result<RunSummary, RunError> {
+    let io = |what: &str, e: std::io::Error| RunError::Io(format!("{what}: {e}"));
+    std::fs::create_dir_all(&opts.out)
+        .map_err(|e| io(&format!("cannot create {}", opts.out.display()), e))?;
+    let source = scene.source.clone();
+    let frames = scene.time.frames;
+    let mut sim =
+        Simulation::new(scene).map_err(|e| RunError::Scene(format!("{source}: {e}")))?;
+    let stats_path = opts.out.join("stats.jsonl");
+    let mut log = StatsLog::open(&stats_path, false)
+        .map_err(|e| io(&format!("cannot write {}", stats_path.display()), e))?;
+    let started = Instant::now();
+    let mut peak = 0u64;
+    let mut total_ms = 0.0;
+    let mut bar = ProgressBar::new(opts.progress, frames);
+    let mut failure = None;
+    for _ in 0..frames {
+        sim.run_frame(|s: &StepStats| {
+            peak = peak.max(s.memory_bytes);
+            total_ms += s.timings_ms.get("total").unwrap_or(0.0);
+            if failure.is_none() {
+                if let Err(e) = log.write(s) {
+                    failure = Some(e);
+                }
+            }
+            bar.step(s);
+        });
+        if let Some(e) = failure.take() {
+            return Err(io(&format!("cannot write {}", stats_path.display()), e));
+        }
+        bar.frame_done(sim.frame);
+    }
+    bar.finish();
+    let summary = RunSummary {
+        scene: sim.scene.name.clone(),
+        method: sim.method().name(),
+        cells: sim.domain.cells,
+        frames,
+        steps: sim.steps,
+        simulated_seconds: sim.time,
+        wall_seconds: started.elapsed().as_secs_f64(),
+        volume_start: sim.initial_volume,
+        volume_end: sim.liquid_volume(),
+        peak_memory_bytes: peak,
+        mean_step_ms: if sim.steps > 0 {
+            total_ms / sim.steps as f64
+        } else {
+            0.0
+        },
+    };
+    let json = serde_json::to_vec_pretty(&summary).map_err(|e| RunError::Io(e.to_string()))?;
+    let path = opts.out.join("summary.json");
+    write_atomic(&path, &json).map_err(|e| io(&format!("cannot write {}", path.display()), e))?;
+    Ok(summary)
+}
+
+/// Frame / step / Δt / ETA, on one redrawn line or as plain lines.
+struct ProgressBar {
+    mode: Progress,
+    frames: u32,
+    started: Instant,
+    last: Option<StepStats>,
+}
+
+impl ProgressBar {
+    fn new(mode: Progress, frames: u32) -> Self {
+        ProgressBar {
+            mode,
+            frames,
+            started: Instant::now(),
+            last: None,
+        }
+    }
+
+    fn eta(&self, done: f64) -> String {
+        if done <= 0.0 {
+            return "?".into();
+        }
+        let el = self.started.elapsed().as_secs_f64();
+        let left = (el / done * (self.frames as f64 - done)).max(0.0) as u64;
+        format!("{}m{:02}s", left / 60, left % 60)
+    }
+
+    fn step(&mut self, s: &StepStats) {
+        if self.mode == Progress::Bar {
+            let done = s.frame as f64 - 1.0;
+            let width = 24usize;
+            let filled = ((done / self.frames.max(1) as f64) * width as f64) as usize;
+            eprint!(
+                "\r[{}{}] frame {}/{} step {} dt {:.2} ms  {:.0} ms/step  ETA {}   ",
+                "#".repeat(filled.min(width)),
+                " ".repeat(width - filled.min(width)),
+                s.frame,
+                self.frames,
+                s.step,
+                s.dt * 1e3,
+                s.timings_ms.get("total").unwrap_or(0.0),
+                self.eta(done)
+            );
+            let _ = std::io::stderr().flush();
+        }
+        self.last = Some(s.clone());
+    }
+
+    fn frame_done(&mut self, frame: u32) {
+        if self.mode == Progress::Lines {
+            if let Some(s) = &self.last {
+                eprintln!(
+                    "frame {frame}/{} step {} t {:.4} s dt {:.3} ms volume {:.6} m3 cg {} ETA {}",
+                    self.frames,
+                    s.step,
+                    s.time,
+                    s.dt * 1e3,
+                    s.liquid_volume,
+                    s.cg_iterations,
+                    self.eta(frame as f64)
+                );
+            }
+        }
+    }
+
+    fn finish(&self) {
+        if self.mode == Progress::Bar {
+            eprintln!();
+        }
+    }
+}

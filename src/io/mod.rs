@@ -1,0 +1,7 @@
+//! Input and output at the edge of the program: atomic file writes and the statistics log.
+
+mod atomic;
+mod stats_log;
+
+pub use atomic::write_atomic;
+pub use stats_log::StatsLog;

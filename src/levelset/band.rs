@@ -1,0 +1,69 @@
+//! Which tiles the band needs: every tile holding a value inside the band, plus missing neighbours
+//! that the band is about to reach.
+
+use crate::grid::{local_coord, Coord, Field, Topology, NO_SLOT};
+use crate::sim::domain::Domain;
+use rayon::prelude::*;
+
+/// The tiles to keep and to add so the band (|φ| < `band`) is covered. A tile is released once all
+/// its cells sit at the clamp value +band. A missing neighbour is added when a cell of this tile
+/// next to it lies more than √3 cells inside the band (so the neighbour's own cells do too).
+pub fn band_tiles(topology: &Topology, domain: &Domain, phi: &Field<f32>, band: f32) -> Vec<Coord> {
+    let h = domain.h() as f32;
+    let keep_below = band * (1.0 - 1e-6);
+    let grow_below = band - 1.75 * h;
+    let per_tile: Vec<Vec<Coord>> = (0..topology.len())
+        .into_par_iter()
+        .map(|s| {
+            let t = phi.tile(s);
+            let c = topology.coord(s);
+            let min = t.iter().copied().fold(f32::INFINITY, f32::min);
+            let mut out = Vec::new();
+            if min >= keep_below {
+                return out;
+            }
+            out.push(c);
+            // Minimum over the cells bordering each of the 26 neighbours.
+            let mut border = [f32::INFINITY; 27];
+            for (n, &v) in t.iter().enumerate() {
+                if v >= grow_below {
+                    continue;
+                }
+                let l = local_coord(n);
+                let sides = |x: i32| -> [i32; 2] {
+                    match x {
+                        0 => [-1, 0],
+                        7 => [1, 0],
+                        _ => [0, 0],
+                    }
+                };
+                let (sx, sy, sz) = (sides(l[0]), sides(l[1]), sides(l[2]));
+                for dx in sx {
+                    for dy in sy {
+                        for dz in sz {
+                            let k = crate::grid::neighbor_index([dx, dy, dz]);
+                            border[k] = border[k].min(v);
+                        }
+                    }
+                }
+            }
+            let row = topology.neighbors(s);
+            for (k, &b) in border.iter().enumerate() {
+                if k == 13 || b >= grow_below || row[k] != NO_SLOT {
+                    continue;
+                }
+                let kk = k as i32;
+                let d = [kk / 9 - 1, (kk / 3) % 3 - 1, kk % 3 - 1];
+                let nc = [c[0] + d[0], c[1] + d[1], c[2] + d[2]];
+                if domain.allows_tile(nc) {
+                    out.push(nc);
+                }
+            }
+            out
+        })
+        .collect();
+    let mut tiles: Vec<Coord> = per_tile.into_iter().flatten().collect();
+    tiles.par_sort_unstable();
+    tiles.dedup();
+    tiles
+}

@@ -1,0 +1,293 @@
+//! Reinitialisation: φ becomes the signed distance to its own zero set without moving it.
+//!
+//! Cells next to a sign change get their distance from the crossings on their axes (the distance
+//! to the plane through those crossings, exact for planar surfaces, so a flat pool never drifts);
+//! they are held fixed while the eikonal equation |∇φ| = 1 is solved outwards by fast sweeping
+//! (Zhao 2005): Gauss–Seidel inside each tile in one of the eight sweep orders, Jacobi between tiles,
+//! so each pass is parallel over tiles and independent of the thread count.
+
+use crate::grid::{local_coord, tile_origin, Field, Topology, NO_SLOT, TILE_VOXELS};
+use crate::sim::domain::Domain;
+use rayon::prelude::*;
+
+/// What a reinitialisation did.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct ReinitStats {
+    /// Sweeps run.
+    pub sweeps: u32,
+    /// Tiles reinitialised.
+    pub tiles: usize,
+    /// Largest change in the last sweep (m).
+    pub last_change: f32,
+}
+
+/// The tiles whose values can change: any tile holding a value inside the band, and its neighbours.
+fn tiles_in_band(topology: &Topology, phi: &Field<f32>, band: f32) -> Vec<usize> {
+    let inside: Vec<bool> = phi
+        .tiles()
+        .par_iter()
+        .map(|t| t.iter().any(|v| v.abs() < band))
+        .collect();
+    (0..topology.len())
+        .into_par_iter()
+        .filter(|&s| {
+            topology
+                .neighbors(s)
+                .iter()
+                .any(|&n| n != NO_SLOT && inside[n as usize])
+        })
+        .collect()
+}
+
+/// Reinitialises φ on the band tiles (or only on `work`, reading the other tiles as fixed: used for
+/// tiles just added to the band). `band` is the clamp in metres; at most `max_sweeps` sweeps.
+pub fn reinitialize(
+    topology: &Topology,
+    domain: &Domain,
+    phi: &mut Field<f32>,
+    band: f32,
+    work: Option<&[usize]>,
+    max_sweeps: u32,
+) -> ReinitStats {
+    let h = domain.h() as f32;
+    let work: Vec<usize> = match work {
+        Some(w) => w.to_vec(),
+        None => tiles_in_band(topology, phi, band),
+    };
+    if work.is_empty() {
+        return ReinitStats::default();
+    }
+    // Initial values: distances at the interface (fixed), ±band elsewhere.
+    let init: Vec<([f32; TILE_VOXELS], [bool; TILE_VOXELS])> = work
+        .par_iter()
+        .map(|&s| interface_distances(topology, domain, phi, s, band, h))
+        .collect();
+    let mut fixed = Vec::with_capacity(work.len());
+    for (&s, (vals, fix)) in work.iter().zip(init) {
+        *phi.tile_mut(s) = vals;
+        fixed.push(fix);
+    }
+    let mut stats = ReinitStats {
+        tiles: work.len(),
+        ..Default::default()
+    };
+    let tol = 1e-5 * h;
+    // Sweep only tiles that may still change: those that changed last time and their neighbours.
+    let mut in_work = vec![false; topology.len()];
+    for &s in &work {
+        in_work[s] = true;
+    }
+    let index_of: Vec<u32> = {
+        let mut v = vec![u32::MAX; topology.len()];
+        for (i, &s) in work.iter().enumerate() {
+            v[s] = i as u32;
+        }
+        v
+    };
+    let mut live: Vec<usize> = (0..work.len()).collect();
+    for sweep in 0..max_sweeps {
+        let dir = [
+            if sweep & 1 == 0 { 1 } else { -1 },
+            if sweep & 2 == 0 { 1 } else { -1 },
+            if sweep & 4 == 0 { 1 } else { -1 },
+        ];
+        let updated: Vec<([f32; TILE_VOXELS], f32)> = live
+            .par_iter()
+            .map(|&i| sweep_tile(topology, domain, phi, work[i], &fixed[i], dir, band, h))
+            .collect();
+        let mut change = 0.0f32;
+        let mut next = vec![false; work.len()];
+        for (&i, (vals, c)) in live.iter().zip(updated) {
+            let s = work[i];
+            *phi.tile_mut(s) = vals;
+            change = change.max(c);
+            if c > tol || sweep < 7 {
+                // Keep it and its neighbours for the next sweep (all of them until every sweep
+                // order has run once).
+                for &n in topology.neighbors(s) {
+                    if n != NO_SLOT && in_work[n as usize] {
+                        next[index_of[n as usize] as usize] = true;
+                    }
+                }
+            }
+        }
+        stats.sweeps = sweep + 1;
+        stats.last_change = change;
+        live = (0..work.len()).filter(|&i| next[i]).collect();
+        if live.is_empty() {
+            break;
+        }
+    }
+    stats
+}
+
+/// Distances of the cells next to a sign change (fixed) and ±band for the others of tile `s`.
+fn interface_distances(
+    topology: &Topology,
+    domain: &Domain,
+    phi: &Field<f32>,
+    s: usize,
+    band: f32,
+    h: f32,
+) -> ([f32; TILE_VOXELS], [bool; TILE_VOXELS]) {
+    let nb = phi.neighborhood(topology, s);
+    let o = tile_origin(topology.coord(s));
+    let mask = topology.active_mask(s);
+    let interior = domain.tile_is_interior(topology.coord(s));
+    let mut vals = [band; TILE_VOXELS];
+    let mut fix = [true; TILE_VOXELS];
+    for n in 0..TILE_VOXELS {
+        if !mask.get(n) {
+            continue; // outside the domain: air, held fixed
+        }
+        let l = local_coord(n);
+        let p = nb.home()[n];
+        let inside = p < 0.0;
+        let read = |d: [i32; 3]| -> f32 {
+            let q = [l[0] + d[0], l[1] + d[1], l[2] + d[2]];
+            if interior {
+                nb.at(q[0], q[1], q[2])
+            } else {
+                let g = domain.clamp_walls([o[0] + q[0], o[1] + q[1], o[2] + q[2]]);
+                nb.at(g[0] - o[0], g[1] - o[1], g[2] - o[2])
+            }
+        };
+        let mut inv_sq = 0.0f32;
+        let mut crossing = false;
+        let mut zero = false;
+        for a in 0..3 {
+            let mut best = f32::INFINITY;
+            for side in [-1, 1] {
+                let mut d = [0; 3];
+                d[a] = side;
+                let q = read(d);
+                if (q < 0.0) != inside {
+                    let t = p / (p - q);
+                    best = best.min(t * h);
+                }
+            }
+            if best.is_finite() {
+                crossing = true;
+                if best <= 0.0 {
+                    zero = true;
+                } else {
+                    inv_sq += 1.0 / (best * best);
+                }
+            }
+        }
+        let sign = if inside { -1.0 } else { 1.0 };
+        if crossing {
+            let dist = if zero { 0.0 } else { 1.0 / inv_sq.sqrt() };
+            vals[n] = sign * dist.min(band);
+        } else {
+            vals[n] = sign * band;
+            fix[n] = false;
+        }
+    }
+    (vals, fix)
+}
+
+/// One Gauss–Seidel sweep over tile `s` in direction `dir`; returns the new block and its largest
+/// change.
+#[allow(clippy::too_many_arguments)]
+fn sweep_tile(
+    topology: &Topology,
+    domain: &Domain,
+    phi: &Field<f32>,
+    s: usize,
+    fix: &[bool; TILE_VOXELS],
+    dir: [i32; 3],
+    band: f32,
+    h: f32,
+) -> ([f32; TILE_VOXELS], f32) {
+    let nb = phi.neighborhood(topology, s);
+    let o = tile_origin(topology.coord(s));
+    let interior = domain.tile_is_interior(topology.coord(s));
+    let mut cur = *nb.home();
+    let mut change = 0.0f32;
+    let range = |d: i32| -> [i32; 8] {
+        if d > 0 {
+            [0, 1, 2, 3, 4, 5, 6, 7]
+        } else {
+            [7, 6, 5, 4, 3, 2, 1, 0]
+        }
+    };
+    for x in range(dir[0]) {
+        for y in range(dir[1]) {
+            for z in range(dir[2]) {
+                let n = ((x << 6) | (y << 3) | z) as usize;
+                if fix[n] {
+                    continue;
+                }
+                let old = cur[n];
+                // |φ| of a neighbour: from this tile's working copy, else from the last sweep.
+                let read = |q: [i32; 3]| -> f32 {
+                    let q = if interior {
+                        q
+                    } else {
+                        let g = domain.clamp_walls([o[0] + q[0], o[1] + q[1], o[2] + q[2]]);
+                        if g == [o[0] + x, o[1] + y, o[2] + z] {
+                            return f32::INFINITY; // mirrored onto itself: no information
+                        }
+                        [g[0] - o[0], g[1] - o[1], g[2] - o[2]]
+                    };
+                    let v = if (0..8).contains(&q[0]) && (0..8).contains(&q[1]) && (0..8).contains(&q[2])
+                    {
+                        cur[((q[0] << 6) | (q[1] << 3) | q[2]) as usize]
+                    } else {
+                        nb.at(q[0], q[1], q[2])
+                    };
+                    v.abs()
+                };
+                let mut a = [0.0f32; 3];
+                for (axis, av) in a.iter_mut().enumerate() {
+                    let mut lo = [x, y, z];
+                    let mut hi = [x, y, z];
+                    lo[axis] -= 1;
+                    hi[axis] += 1;
+                    *av = read(lo).min(read(hi));
+                }
+                let d = eikonal_update(a, h).min(band);
+                let mag = old.abs();
+                if d < mag {
+                    let v = if old < 0.0 { -d } else { d };
+                    change = change.max(mag - d);
+                    cur[n] = v;
+                }
+            }
+        }
+    }
+    (cur, change)
+}
+
+/// The Godunov upwind solution of |∇φ| = 1 at a cell whose smallest neighbour distance along each
+/// axis is `a` (Zhao 2005).
+#[inline]
+fn eikonal_update(mut a: [f32; 3], h: f32) -> f32 {
+    a.sort_by(|x, y| x.partial_cmp(y).unwrap_or(std::cmp::Ordering::Equal));
+    let mut d = a[0] + h;
+    if d > a[1] {
+        let diff = a[0] - a[1];
+        d = 0.5 * (a[0] + a[1] + (2.0 * h * h - diff * diff).max(0.0).sqrt());
+        if d > a[2] {
+            let s = a[0] + a[1] + a[2];
+            let q = a[0] * a[0] + a[1] * a[1] + a[2] * a[2] - h * h;
+            d = (s + (s * s - 3.0 * q).max(0.0).sqrt()) / 3.0;
+        }
+    }
+    d
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn eikonal_on_axis_and_diagonals() {
+        let h = 1.0;
+        assert!((eikonal_update([0.0, 9.0, 9.0], h) - 1.0).abs() < 1e-6);
+        // Equidistant in two axes: (2a + sqrt(2 - 0))/2 = a + 1/sqrt(2).
+        assert!((eikonal_update([1.0, 1.0, 9.0], h) - (1.0 + 0.5f32.sqrt())).abs() < 1e-6);
+        assert!((eikonal_update([1.0, 1.0, 1.0], h) - (1.0 + 1.0 / 3f32.sqrt())).abs() < 1e-5);
+    }
+}

@@ -1,0 +1,169 @@
+//! Pressure projection: the variational, ghost-fluid Poisson problem on the liquid cells, its
+//! solvers, and the velocity update that makes the flow divergence-free.
+
+mod jacobi;
+mod mic;
+mod operator;
+mod pcg;
+
+pub use jacobi::Jacobi;
+pub use mic::Mic0;
+pub use operator::{ghost_theta, Poisson, THETA_MIN};
+pub use pcg::{dot, max_abs, pcg, Preconditioner, SolveInfo};
+
+use crate::grid::{local_coord, Field, Topology};
+use crate::sim::params::{PressureParams, PressureSolver};
+use rayon::prelude::*;
+
+/// What a projection did.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct ProjectionStats {
+    /// Unknowns (liquid cells with an open face).
+    pub unknowns: usize,
+    /// The linear solve.
+    pub solve: SolveInfo,
+}
+
+/// The result of a projection besides the new velocity: the operator (whose weights later stages
+/// reuse) and which faces the projection set (the sources of extrapolation).
+pub struct Projection {
+    /// Statistics.
+    pub stats: ProjectionStats,
+    /// The assembled operator, holding the face weights.
+    pub op: Poisson,
+    /// Per axis, 1 where the face was updated from pressure.
+    pub valid: [Field<u8>; 3],
+}
+
+/// Makes `vel` divergence-free on the liquid. `pressure` (Pa) is the warm start and receives the
+/// new pressure. `weights` are the faces' open fractions.
+#[allow(clippy::too_many_arguments)]
+pub fn project(
+    topology: &Topology,
+    phi: &Field<f32>,
+    vel: &mut [Field<f32>; 3],
+    pressure: &mut Field<f32>,
+    weights: [Field<f32>; 3],
+    dt: f64,
+    density: f64,
+    h: f64,
+    params: &PressureParams,
+) -> Projection {
+    let op = Poisson::assemble(topology, phi, weights);
+    let b = op.divergence_rhs(topology, vel);
+    // Warm start from the last pressure, in solver units P = Δt p / (ρ h).
+    let to_solver = (dt / (density * h)) as f32;
+    let mut x = Field::new(topology, 0.0f32);
+    x.tiles_mut()
+        .par_iter_mut()
+        .enumerate()
+        .for_each(|(s, xt)| {
+            let (p, d) = (pressure.tile(s), op.diag.tile(s));
+            for n in 0..512 {
+                xt[n] = if d[n] > 0.0 { p[n] * to_solver } else { 0.0 };
+            }
+        });
+    let solve = solve(topology, &op, &b, &mut x, params);
+    let valid = apply_pressure(topology, &op, phi, vel, &x);
+    let to_pa = (density * h / dt) as f32;
+    pressure
+        .tiles_mut()
+        .par_iter_mut()
+        .zip(x.tiles().par_iter())
+        .for_each(|(p, xt)| {
+            for n in 0..512 {
+                p[n] = xt[n] * to_pa;
+            }
+        });
+    Projection {
+        stats: ProjectionStats {
+            unknowns: op.unknowns,
+            solve,
+        },
+        op,
+        valid,
+    }
+}
+
+/// Runs the configured solver on A x = b.
+pub fn solve(
+    topology: &Topology,
+    op: &Poisson,
+    b: &Field<f32>,
+    x: &mut Field<f32>,
+    params: &PressureParams,
+) -> SolveInfo {
+    let (tol, iters) = (params.tolerance, params.max_iterations);
+    match params.solver {
+        PressureSolver::Jacobi => pcg(topology, op, b, x, &Jacobi { op }, tol, iters),
+        PressureSolver::Mic0 => {
+            let pre = Mic0::new(topology, op);
+            pcg(topology, op, b, x, &pre, tol, iters)
+        }
+        // Multigrid and the direct solve arrive with the fast-pressure work; until then the
+        // strongest available preconditioner stands in.
+        PressureSolver::Mgpcg | PressureSolver::Direct => {
+            let pre = Mic0::new(topology, op);
+            pcg(topology, op, b, x, &pre, tol, iters)
+        }
+    }
+}
+
+/// u ← u − ∇P on every face next to an unknown, with the ghost-fluid pressure across the surface.
+/// Returns the faces it set.
+fn apply_pressure(
+    topology: &Topology,
+    op: &Poisson,
+    phi: &Field<f32>,
+    vel: &mut [Field<f32>; 3],
+    x: &Field<f32>,
+) -> [Field<u8>; 3] {
+    let mut valid = [
+        Field::new(topology, 0u8),
+        Field::new(topology, 0u8),
+        Field::new(topology, 0u8),
+    ];
+    for a in 0..3 {
+        let (va, ua) = (&mut valid[a], &mut vel[a]);
+        va.tiles_mut()
+            .par_iter_mut()
+            .zip(ua.tiles_mut().par_iter_mut())
+            .enumerate()
+            .for_each(|(s, (vt, ut))| {
+                let w = op.weights[a].tile(s);
+                let d = op.diag.neighborhood(topology, s);
+                let p = phi.neighborhood(topology, s);
+                let xn = x.neighborhood(topology, s);
+                for n in 0..512 {
+                    if w[n] <= 0.0 {
+                        continue;
+                    }
+                    let l = local_coord(n);
+                    let mut lo = l;
+                    lo[a] -= 1;
+                    let di = d.at(lo[0], lo[1], lo[2]);
+                    let dj = d.home()[n];
+                    let (ui, uj) = (di > 0.0, dj > 0.0);
+                    if ui && uj {
+                        ut[n] -= xn.home()[n] - xn.at(lo[0], lo[1], lo[2]);
+                    } else if ui {
+                        let (pi, pj) = (p.at(lo[0], lo[1], lo[2]), p.home()[n]);
+                        if pj < 0.0 {
+                            continue;
+                        }
+                        ut[n] += xn.at(lo[0], lo[1], lo[2]) / ghost_theta(pi, pj);
+                    } else if uj {
+                        let (pi, pj) = (p.at(lo[0], lo[1], lo[2]), p.home()[n]);
+                        if pi < 0.0 {
+                            continue;
+                        }
+                        ut[n] -= xn.home()[n] / ghost_theta(pj, pi);
+                    } else {
+                        continue;
+                    }
+                    vt[n] = 1;
+                }
+            });
+    }
+    valid
+}

@@ -1,0 +1,153 @@
+//! Preconditioned conjugate gradients over the tiles of the system, with f64 reductions summed in
+//! slot order (bit-identical whatever the thread count).
+
+use super::operator::Poisson;
+use crate::grid::{Field, Topology};
+use rayon::prelude::*;
+
+/// What a solve did.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct SolveInfo {
+    /// Iterations run.
+    pub iterations: u32,
+    /// Final residual: max |r| / max |b| (the paper's relative L∞ norm).
+    pub residual: f64,
+    /// Whether the tolerance was reached.
+    pub converged: bool,
+}
+
+/// A symmetric preconditioner z ≈ A⁻¹ r.
+pub trait Preconditioner: Sync {
+    /// Writes z for the residual r (both zero outside the unknowns).
+    fn apply(&self, topology: &Topology, r: &Field<f32>, z: &mut Field<f32>);
+}
+
+/// Σ a·b over the system tiles, in f64.
+pub fn dot(op: &Poisson, a: &Field<f32>, b: &Field<f32>) -> f64 {
+    let parts: Vec<f64> = (0..a.len())
+        .into_par_iter()
+        .map(|s| {
+            if !op.in_system[s] {
+                return 0.0;
+            }
+            let (x, y) = (a.tile(s), b.tile(s));
+            let mut acc = [0.0f64; 4];
+            for n in (0..512).step_by(4) {
+                for k in 0..4 {
+                    acc[k] += x[n + k] as f64 * y[n + k] as f64;
+                }
+            }
+            acc.iter().sum()
+        })
+        .collect();
+    parts.into_iter().sum()
+}
+
+/// max |a| over the system tiles.
+pub fn max_abs(op: &Poisson, a: &Field<f32>) -> f64 {
+    (0..a.len())
+        .into_par_iter()
+        .map(|s| {
+            if !op.in_system[s] {
+                return 0.0;
+            }
+            a.tile(s).iter().fold(0.0f32, |m, v| m.max(v.abs())) as f64
+        })
+        .reduce(|| 0.0, f64::max)
+}
+
+/// Solves A x = b from the initial guess in x.
+pub fn pcg(
+    topology: &Topology,
+    op: &Poisson,
+    b: &Field<f32>,
+    x: &mut Field<f32>,
+    pre: &dyn Preconditioner,
+    tolerance: f64,
+    max_iterations: u32,
+) -> SolveInfo {
+    let bnorm = max_abs(op, b);
+    if bnorm == 0.0 {
+        x.fill(0.0);
+        return SolveInfo {
+            iterations: 0,
+            residual: 0.0,
+            converged: true,
+        };
+    }
+    let mut r = Field::new(topology, 0.0f32);
+    op.apply(topology, x, &mut r);
+    // r = b − A x
+    r.tiles_mut()
+        .par_iter_mut()
+        .zip(b.tiles().par_iter())
+        .for_each(|(rt, bt)| {
+            for n in 0..512 {
+                rt[n] = bt[n] - rt[n];
+            }
+        });
+    let mut residual = max_abs(op, &r) / bnorm;
+    if residual <= tolerance {
+        return SolveInfo {
+            iterations: 0,
+            residual,
+            converged: true,
+        };
+    }
+    let mut z = Field::new(topology, 0.0f32);
+    pre.apply(topology, &r, &mut z);
+    let mut p = z.clone();
+    let mut q = Field::new(topology, 0.0f32);
+    let mut rz = dot(op, &r, &z);
+    let mut it = 0;
+    while it < max_iterations {
+        it += 1;
+        op.apply(topology, &p, &mut q);
+        let pq = dot(op, &p, &q);
+        if pq <= 0.0 || !pq.is_finite() {
+            break;
+        }
+        let alpha = (rz / pq) as f32;
+        x.tiles_mut()
+            .par_iter_mut()
+            .zip(r.tiles_mut().par_iter_mut())
+            .zip(p.tiles().par_iter().zip(q.tiles().par_iter()))
+            .enumerate()
+            .for_each(|(s, ((xt, rt), (pt, qt)))| {
+                if op.in_system[s] {
+                    for n in 0..512 {
+                        xt[n] += alpha * pt[n];
+                        rt[n] -= alpha * qt[n];
+                    }
+                }
+            });
+        residual = max_abs(op, &r) / bnorm;
+        if residual <= tolerance {
+            return SolveInfo {
+                iterations: it,
+                residual,
+                converged: true,
+            };
+        }
+        pre.apply(topology, &r, &mut z);
+        let rz_new = dot(op, &r, &z);
+        let beta = (rz_new / rz) as f32;
+        rz = rz_new;
+        p.tiles_mut()
+            .par_iter_mut()
+            .zip(z.tiles().par_iter())
+            .enumerate()
+            .for_each(|(s, (pt, zt))| {
+                if op.in_system[s] {
+                    for n in 0..512 {
+                        pt[n] = zt[n] + beta * pt[n];
+                    }
+                }
+            });
+    }
+    SolveInfo {
+        iterations: it,
+        residual,
+        converged: residual <= tolerance,
+    }
+}

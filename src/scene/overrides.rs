@@ -1,0 +1,86 @@
+//! `--set dotted.key=value`: edits the scene's TOML before it is validated, so overrides get
+//! exactly the checks the file gets.
+
+/// Applies one `KEY=VALUE` override to the scene document `root` (a table). `KEY` is a dotted path
+/// (`solver.cfl`, `liquid.0.radius`, where a number indexes an array of tables); `VALUE` is a TOML
+/// value, or a bare string.
+pub fn apply(root: &mut toml::Value, assignment: &str) -> Result<(), String> {
+    let (key, raw) = assignment.split_once('=').ok_or_else(|| {
+        format!("--set {assignment}: expected KEY=VALUE, e.g. --set solver.cfl=5")
+    })?;
+    let key = key.trim();
+    let parts: Vec<&str> = key.split('.').collect();
+    if parts.iter().any(|p| p.is_empty()) {
+        return Err(format!(
+            "--set {assignment}: the key has an empty part; expected e.g. solver.cfl"
+        ));
+    }
+    let value = parse_value(raw.trim());
+    let mut node = root;
+    for (n, part) in parts.iter().enumerate() {
+        let last = n + 1 == parts.len();
+        let here = if n == 0 {
+            "the scene".to_string()
+        } else {
+            format!("`{}`", parts[..n].join("."))
+        };
+        node = match node {
+            toml::Value::Table(t) => {
+                if last {
+                    t.insert(part.to_string(), value);
+                    return Ok(());
+                }
+                t.entry(part.to_string())
+                    .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+            }
+            toml::Value::Array(a) => {
+                let i: usize = part.parse().map_err(|_| {
+                    format!("--set {key}: {here} is a list; index it with a number (e.g. `.0`)")
+                })?;
+                let len = a.len();
+                let slot = a.get_mut(i).ok_or_else(|| {
+                    format!("--set {key}: {here} has {len} entries, so index {i} does not exist")
+                })?;
+                if last {
+                    *slot = value;
+                    return Ok(());
+                }
+                slot
+            }
+            _ => return Err(format!("--set {key}: {here} is a value, not a table")),
+        };
+    }
+    Ok(())
+}
+
+fn parse_value(raw: &str) -> toml::Value {
+    match format!("v = {raw}").parse::<toml::Table>() {
+        Ok(mut t) => t
+            .remove("v")
+            .unwrap_or_else(|| toml::Value::String(raw.to_string())),
+        Err(_) => toml::Value::String(raw.to_string()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sets_nested_and_indexed_keys() {
+        let mut v: toml::Value = toml::Value::Table(
+            "[solver]\ncfl = 2.0\n[[liquid]]\nradius = 1.0\n"
+                .parse()
+                .unwrap(),
+        );
+        apply(&mut v, "solver.cfl=5").unwrap();
+        apply(&mut v, "liquid.0.radius=0.5").unwrap();
+        apply(&mut v, "name=drop").unwrap();
+        assert_eq!(v["solver"]["cfl"].as_integer(), Some(5));
+        assert_eq!(v["liquid"][0]["radius"].as_float(), Some(0.5));
+        assert_eq!(v["name"].as_str(), Some("drop"));
+        assert!(apply(&mut v, "liquid.3.radius=1").unwrap_err().contains("1 entries"));
+        assert!(apply(&mut v, "solver.cfl.x=1").unwrap_err().contains("not a table"));
+        assert!(apply(&mut v, "nonsense").unwrap_err().contains("KEY=VALUE"));
+    }
+}

@@ -1,0 +1,185 @@
+//! `[[liquid]]` and `[[obstacle]]` entries: a `shape` name and the keys that shape takes.
+
+use crate::shapes::Shape;
+use serde::{Deserialize, Serialize};
+
+/// One entry of `[[liquid]]` or `[[obstacle]]`.
+///
+/// `shape` is `box` (`min`, `max`), `sphere` (`center`, `radius`), `cylinder` or `capsule` (`from`,
+/// `to`, `radius`) or `plane` (`point`, `normal`: solid on the side opposite the normal). Liquid
+/// takes an initial `velocity`; obstacles may be `invert`ed (solid outside the shape).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ShapeSpec {
+    /// `box`, `sphere`, `cylinder`, `capsule` or `plane`.
+    pub shape: String,
+    /// Box: lowest corner.
+    pub min: Option<[f64; 3]>,
+    /// Box: highest corner.
+    pub max: Option<[f64; 3]>,
+    /// Sphere: centre.
+    pub center: Option<[f64; 3]>,
+    /// Sphere, cylinder, capsule: radius.
+    pub radius: Option<f64>,
+    /// Cylinder, capsule: one end of the axis.
+    pub from: Option<[f64; 3]>,
+    /// Cylinder, capsule: the other end of the axis.
+    pub to: Option<[f64; 3]>,
+    /// Plane: a point on it.
+    pub point: Option<[f64; 3]>,
+    /// Plane: the normal, pointing away from the solid.
+    pub normal: Option<[f64; 3]>,
+    /// Liquid only: initial velocity in m/s.
+    pub velocity: Option<[f64; 3]>,
+    /// Obstacle only: solid outside the shape instead of inside.
+    pub invert: Option<bool>,
+}
+
+impl ShapeSpec {
+    fn keys_present(&self) -> Vec<&'static str> {
+        let mut k = Vec::new();
+        let opts: [(&'static str, bool); 9] = [
+            ("min", self.min.is_some()),
+            ("max", self.max.is_some()),
+            ("center", self.center.is_some()),
+            ("radius", self.radius.is_some()),
+            ("from", self.from.is_some()),
+            ("to", self.to.is_some()),
+            ("point", self.point.is_some()),
+            ("normal", self.normal.is_some()),
+            ("velocity", self.velocity.is_some()),
+        ];
+        for (name, on) in opts {
+            if on {
+                k.push(name);
+            }
+        }
+        if self.invert.is_some() {
+            k.push("invert");
+        }
+        k
+    }
+
+    /// The geometric shape, checking that exactly the keys it needs are given.
+    fn to_shape(&self, key: &str, extra: &[&str]) -> Result<Shape, String> {
+        let (needs, shape): (&[&str], Option<Shape>) = match self.shape.as_str() {
+            "box" => (
+                &["min", "max"],
+                self.min
+                    .zip(self.max)
+                    .map(|(min, max)| Shape::Box { min, max }),
+            ),
+            "sphere" => (
+                &["center", "radius"],
+                self.center
+                    .zip(self.radius)
+                    .map(|(center, radius)| Shape::Sphere { center, radius }),
+            ),
+            "cylinder" => (
+                &["from", "to", "radius"],
+                self.from
+                    .zip(self.to)
+                    .zip(self.radius)
+                    .map(|((from, to), radius)| Shape::Cylinder { from, to, radius }),
+            ),
+            "capsule" => (
+                &["from", "to", "radius"],
+                self.from
+                    .zip(self.to)
+                    .zip(self.radius)
+                    .map(|((from, to), radius)| Shape::Capsule { from, to, radius }),
+            ),
+            "plane" => (
+                &["point", "normal"],
+                self.point
+                    .zip(self.normal)
+                    .map(|(point, normal)| Shape::Plane { point, normal }),
+            ),
+            other => {
+                return Err(format!(
+                    "`{key}.shape`: unknown shape \"{other}\": expected box, sphere, cylinder, capsule or plane"
+                ))
+            }
+        };
+        for k in self.keys_present() {
+            if !needs.contains(&k) && !extra.contains(&k) {
+                return Err(format!(
+                    "`{key}.{k}` does not apply to shape \"{}\" (it takes {})",
+                    self.shape,
+                    needs
+                        .iter()
+                        .chain(extra)
+                        .map(|s| format!("`{s}`"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ));
+            }
+        }
+        let shape = shape.ok_or_else(|| {
+            format!(
+                "`{key}`: shape \"{}\" needs {}",
+                self.shape,
+                needs
+                    .iter()
+                    .map(|s| format!("`{s}`"))
+                    .collect::<Vec<_>>()
+                    .join(" and ")
+            )
+        })?;
+        check_shape(&shape, key)?;
+        Ok(shape.normalized())
+    }
+
+    /// A liquid body: its shape and initial velocity.
+    pub fn to_liquid(&self, key: &str) -> Result<(Shape, [f64; 3]), String> {
+        let shape = self.to_shape(key, &["velocity"])?;
+        let v = self.velocity.unwrap_or([0.0; 3]);
+        if !v.iter().all(|x| x.is_finite()) {
+            return Err(format!("`{key}.velocity`: expected a finite vector in m/s"));
+        }
+        Ok((shape, v))
+    }
+
+    /// An obstacle: its shape and whether it is inverted.
+    pub fn to_obstacle(&self, key: &str) -> Result<(Shape, bool), String> {
+        let shape = self.to_shape(key, &["invert"])?;
+        Ok((shape, self.invert.unwrap_or(false)))
+    }
+}
+
+fn check_shape(shape: &Shape, key: &str) -> Result<(), String> {
+    let fin = |v: &[f64; 3]| v.iter().all(|x| x.is_finite());
+    match shape {
+        Shape::Box { min, max } => {
+            if !fin(min) || !fin(max) || (0..3).any(|a| max[a] <= min[a]) {
+                return Err(format!(
+                    "`{key}.max`: a box needs finite corners with max > min on every axis, got min {min:?}, max {max:?}"
+                ));
+            }
+        }
+        Shape::Sphere { center, radius } => {
+            if !fin(center) || !(*radius > 0.0 && radius.is_finite()) {
+                return Err(format!(
+                    "`{key}.radius`: a sphere needs a finite centre and a radius > 0, got {radius}"
+                ));
+            }
+        }
+        Shape::Cylinder { from, to, radius } | Shape::Capsule { from, to, radius } => {
+            let len: f64 = (0..3).map(|a| (to[a] - from[a]).powi(2)).sum::<f64>().sqrt();
+            if !fin(from) || !fin(to) || !(*radius > 0.0 && radius.is_finite()) || len <= 0.0 {
+                return Err(format!(
+                    "`{key}`: needs finite, distinct `from` and `to` and a `radius` > 0"
+                ));
+            }
+        }
+        Shape::Plane { point, normal } => {
+            let n: f64 = normal.iter().map(|x| x * x).sum::<f64>().sqrt();
+            if !fin(point) || !fin(normal) || n <= 0.0 {
+                return Err(format!(
+                    "`{key}.normal`: a plane needs a finite point and a non-zero normal"
+                ));
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,9 @@
+//! The simulation: parameters, state, the step as a list of stages, and statistics.
+
+pub mod domain;
+pub mod params;
+mod simulation;
+pub mod state;
+pub mod stats;
+
+pub use simulation::{Simulation, UnsupportedMethod};

@@ -1,0 +1,95 @@
+//! Per-step statistics, one JSON object per step in `stats.jsonl`, and the phase timers behind
+//! their `timings_ms`.
+
+use serde::ser::{SerializeMap, Serializer};
+use serde::Serialize;
+use std::time::Instant;
+
+/// Milliseconds per phase, in the order the phases ran.
+#[derive(Clone, Debug, Default)]
+pub struct Timings {
+    phases: Vec<(&'static str, f64)>,
+}
+
+impl Timings {
+    /// Adds `ms` to a phase (phases that run twice in a step accumulate).
+    pub fn add(&mut self, phase: &'static str, ms: f64) {
+        match self.phases.iter_mut().find(|(p, _)| *p == phase) {
+            Some((_, t)) => *t += ms,
+            None => self.phases.push((phase, ms)),
+        }
+    }
+
+    /// Runs `f`, charging its wall time to `phase`.
+    pub fn time<R>(&mut self, phase: &'static str, f: impl FnOnce() -> R) -> R {
+        let t = Instant::now();
+        let r = f();
+        self.add(phase, t.elapsed().as_secs_f64() * 1e3);
+        r
+    }
+
+    /// Milliseconds charged to a phase, if it ran.
+    pub fn get(&self, phase: &str) -> Option<f64> {
+        self.phases.iter().find(|(p, _)| *p == phase).map(|(_, t)| *t)
+    }
+
+    /// The phases and their times in the order they ran.
+    pub fn phases(&self) -> &[(&'static str, f64)] {
+        &self.phases
+    }
+}
+
+impl Serialize for Timings {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        let mut m = s.serialize_map(Some(self.phases.len()))?;
+        for (k, v) in &self.phases {
+            m.serialize_entry(k, v)?;
+        }
+        m.end()
+    }
+}
+
+/// One line of `stats.jsonl`.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct StepStats {
+    /// The output frame this step belongs to (1 for the steps leading to the first output frame).
+    pub frame: u32,
+    /// Step number from the start of the run, from 1.
+    pub step: u64,
+    /// Simulated time at the end of the step (s).
+    pub time: f64,
+    /// Time step (s).
+    pub dt: f64,
+    /// CFL number the step actually ran at (max speed · Δt / h).
+    pub cfl: f64,
+    /// The method.
+    pub method: &'static str,
+    /// Active tiles.
+    pub active_tiles: usize,
+    /// Active voxels (cells of active tiles inside the domain).
+    pub active_voxels: u64,
+    /// Liquid volume (m³).
+    pub liquid_volume: f64,
+    /// Kinetic energy of the liquid (J, at the scene's density).
+    pub kinetic_energy: f64,
+    /// Largest liquid speed at cell centres (m/s).
+    pub max_speed: f64,
+    /// Particles (all kinds).
+    pub particles: u64,
+    /// Ballistic particles among them.
+    pub ballistic_particles: u64,
+    /// Bytes held by the grid, its fields and the particles at the end of the step.
+    pub memory_bytes: u64,
+    /// Pressure unknowns.
+    pub pressure_unknowns: usize,
+    /// Iterations of the pressure solve.
+    pub cg_iterations: u32,
+    /// Relative L∞ residual the pressure solve reached.
+    pub cg_residual: f64,
+    /// Whether the pressure solve reached its tolerance.
+    pub cg_converged: bool,
+    /// Reinitialisation sweeps.
+    pub reinit_sweeps: u32,
+    /// Milliseconds per phase, and `total`.
+    pub timings_ms: Timings,
+}

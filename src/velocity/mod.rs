@@ -1,0 +1,125 @@
+//! Velocity-field stages: body forces, extrapolation into the air band, solid boundary conditions,
+//! and the measures the time step and statistics need.
+
+mod extrapolate;
+
+pub use extrapolate::extrapolate;
+
+use crate::grid::{local_coord, Field, Topology};
+use crate::sim::domain::Domain;
+use rayon::prelude::*;
+
+/// u += g Δt on every face.
+pub fn add_gravity(vel: &mut [Field<f32>; 3], gravity: [f64; 3], dt: f64) {
+    for (a, f) in vel.iter_mut().enumerate() {
+        let dv = (gravity[a] * dt) as f32;
+        if dv == 0.0 {
+            continue;
+        }
+        f.tiles_mut().par_iter_mut().for_each(|t| {
+            for v in t.iter_mut() {
+                *v += dv;
+            }
+        });
+    }
+}
+
+/// Zero velocity on closed faces (weight 0): walls and faces buried in static obstacles.
+pub fn enforce_solid(vel: &mut [Field<f32>; 3], weights: &[Field<f32>; 3]) {
+    for (f, w) in vel.iter_mut().zip(weights.iter()) {
+        f.tiles_mut()
+            .par_iter_mut()
+            .zip(w.tiles().par_iter())
+            .for_each(|(t, wt)| {
+                for n in 0..512 {
+                    if wt[n] <= 0.0 {
+                        t[n] = 0.0;
+                    }
+                }
+            });
+    }
+}
+
+/// An upper bound on the speed anywhere: the norm of the per-component maxima (m/s).
+pub fn max_speed(vel: &[Field<f32>; 3]) -> f64 {
+    let m: Vec<f64> = vel
+        .iter()
+        .map(|f| {
+            f.tiles()
+                .par_iter()
+                .map(|t| t.iter().fold(0.0f32, |m, v| m.max(v.abs())))
+                .reduce(|| 0.0, f32::max) as f64
+        })
+        .collect();
+    (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt()
+}
+
+/// Kinetic energy of the liquid in J: ½ρ|u|² over liquid cells, with cell-centred velocity.
+pub fn kinetic_energy(
+    topology: &Topology,
+    domain: &Domain,
+    phi: &Field<f32>,
+    vel: &[Field<f32>; 3],
+    density: f64,
+) -> f64 {
+    let cell = domain.h().powi(3);
+    let parts: Vec<f64> = (0..topology.len())
+        .into_par_iter()
+        .map(|s| {
+            let p = phi.tile(s);
+            let u = [
+                vel[0].neighborhood(topology, s),
+                vel[1].neighborhood(topology, s),
+                vel[2].neighborhood(topology, s),
+            ];
+            let mut sum = 0.0f64;
+            for n in topology.active_mask(s).iter_ones() {
+                if p[n] >= 0.0 {
+                    continue;
+                }
+                let l = local_coord(n);
+                let mut sq = 0.0f64;
+                for (a, ua) in u.iter().enumerate() {
+                    let mut hi = l;
+                    hi[a] += 1;
+                    let c = 0.5 * (ua.home()[n] as f64 + ua.at(hi[0], hi[1], hi[2]) as f64);
+                    sq += c * c;
+                }
+                sum += sq;
+            }
+            0.5 * density * cell * sum
+        })
+        .collect();
+    parts.into_iter().sum()
+}
+
+/// Largest speed (m/s) at the centres of liquid cells, for stability tests and statistics.
+pub fn max_liquid_speed(topology: &Topology, phi: &Field<f32>, vel: &[Field<f32>; 3]) -> f64 {
+    (0..topology.len())
+        .into_par_iter()
+        .map(|s| {
+            let p = phi.tile(s);
+            let u = [
+                vel[0].neighborhood(topology, s),
+                vel[1].neighborhood(topology, s),
+                vel[2].neighborhood(topology, s),
+            ];
+            let mut m = 0.0f64;
+            for n in topology.active_mask(s).iter_ones() {
+                if p[n] >= 0.0 {
+                    continue;
+                }
+                let l = local_coord(n);
+                let mut sq = 0.0f64;
+                for (a, ua) in u.iter().enumerate() {
+                    let mut hi = l;
+                    hi[a] += 1;
+                    let c = 0.5 * (ua.home()[n] as f64 + ua.at(hi[0], hi[1], hi[2]) as f64);
+                    sq += c * c;
+                }
+                m = m.max(sq.sqrt());
+            }
+            m
+        })
+        .reduce(|| 0.0, f64::max)
+}

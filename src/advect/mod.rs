@@ -91,43 +91,157 @@ pub fn trace_rk2(u: &VelocitySampler, clamp: &PositionClamp, p: [f32; 3], scale:
     ])
 }
 
-/// Semi-Lagrangian advection of a cell-centred scalar (the level set) by `vel` over `dt`.
-/// Cells outside the domain take the field's background.
-pub fn advect_scalar(
+/// How a field is carried along the flow.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Scheme {
+    /// One back-traced trilinear lookup: stable, first-order diffusive.
+    #[serde(rename = "semi-lagrangian")]
+    SemiLagrangian,
+    /// MacCormack (a forward and a backward semi-Lagrangian step, half the error corrected) with
+    /// the Selle et al. 2008 clamp: second order where smooth, never outside the local range.
+    MacCormack,
+}
+
+/// Where the samples of a field sit: cell centres, or the faces of one axis.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Staggering {
+    /// At cell centres (the level set).
+    Centre,
+    /// On the faces normal to this axis (a MAC velocity component).
+    Face(usize),
+}
+
+impl Staggering {
+    /// Cell-centred index position of the sample at offset `n` of a tile with origin `o`.
+    #[inline]
+    fn position(self, o: [i32; 3], n: usize) -> [f32; 3] {
+        let l = local_coord(n);
+        let mut p = [(o[0] + l[0]) as f32, (o[1] + l[1]) as f32, (o[2] + l[2]) as f32];
+        if let Staggering::Face(a) = self {
+            p[a] -= 0.5;
+        }
+        p
+    }
+
+    /// A cell-centred position in the index space of the field's own samples.
+    #[inline]
+    fn own(self, p: [f32; 3]) -> [f32; 3] {
+        let mut q = p;
+        if let Staggering::Face(a) = self {
+            q[a] += 0.5;
+        }
+        q
+    }
+}
+
+/// Per tile, which samples to advect (`None`: none; the tile keeps its values).
+pub type Selection<'a> = &'a (dyn Fn(usize) -> Option<[bool; TILE_VOXELS]> + Sync);
+
+/// Advects `src` by `vel` over `dt` with `scheme`; samples not selected keep their values.
+#[allow(clippy::too_many_arguments)]
+pub fn advect_field(
     topology: &Topology,
     domain: &Domain,
-    field: &Field<f32>,
+    src: &Field<f32>,
+    stagger: Staggering,
     vel: &[Field<f32>; 3],
     dt: f64,
+    scheme: Scheme,
+    select: Selection,
 ) -> Field<f32> {
     let clamp = PositionClamp::new(domain);
     let scale = (dt / domain.h()) as f32;
-    let bg = field.background();
-    let mut out = Field::new(topology, bg);
+    let maccormack = scheme == Scheme::MacCormack;
+    // Forward semi-Lagrangian step, keeping the range of the values interpolated from.
+    let mut hat = src.clone();
+    let mut range = maccormack.then(|| (Field::new(topology, 0.0f32), Field::new(topology, 0.0f32)));
+    let forward = |s: usize, dst: &mut [f32; TILE_VOXELS], lo: Option<(&mut [f32; TILE_VOXELS], &mut [f32; TILE_VOXELS])>| {
+        let Some(sel) = select(s) else { return };
+        let u = VelocitySampler::new(vel, topology, s);
+        let from = Sampler::new(src, topology, s);
+        let o = tile_origin(topology.coord(s));
+        let mut lo = lo;
+        for (n, d) in dst.iter_mut().enumerate() {
+            if !sel[n] {
+                continue;
+            }
+            let b = trace_rk2(&u, &clamp, stagger.position(o, n), scale);
+            let (v, l, h) = from.trilinear_with_range(stagger.own(b));
+            *d = v;
+            if let Some((lt, ht)) = lo.as_mut() {
+                lt[n] = l;
+                ht[n] = h;
+            }
+        }
+    };
+    match &mut range {
+        Some((lo, hi)) => hat
+            .tiles_mut()
+            .par_iter_mut()
+            .zip(lo.tiles_mut().par_iter_mut().zip(hi.tiles_mut().par_iter_mut()))
+            .enumerate()
+            .for_each(|(s, (d, (l, h)))| forward(s, d, Some((l, h)))),
+        None => hat
+            .tiles_mut()
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(s, d)| forward(s, d, None)),
+    }
+    let Some((lo, hi)) = range else {
+        return hat;
+    };
+    // Backward step from the forward result, half the error back, clamped to the range.
+    let mut out = src.clone();
     out.tiles_mut()
         .par_iter_mut()
         .enumerate()
         .for_each(|(s, dst)| {
-            let src = Sampler::new(field, topology, s);
-            // Tiles deep inside (or far outside) the band: nothing to move.
-            if is_uniform(field.tile(s)) && neighbours_uniform(field, topology, s) {
-                *dst = *field.tile(s);
-                return;
-            }
+            let Some(sel) = select(s) else { return };
             let u = VelocitySampler::new(vel, topology, s);
+            let back = Sampler::new(&hat, topology, s);
             let o = tile_origin(topology.coord(s));
-            let mask = topology.active_mask(s);
+            let (old, fwd) = (src.tile(s), hat.tile(s));
+            let (lo_t, hi_t) = (lo.tile(s), hi.tile(s));
             for (n, d) in dst.iter_mut().enumerate() {
-                if !mask.get(n) {
+                if !sel[n] {
                     continue;
                 }
-                let l = local_coord(n);
-                let p = [(o[0] + l[0]) as f32, (o[1] + l[1]) as f32, (o[2] + l[2]) as f32];
-                let b = trace_rk2(&u, &clamp, p, scale);
-                *d = src.trilinear(b);
+                let ahead = trace_rk2(&u, &clamp, stagger.position(o, n), -scale);
+                let again = back.trilinear(stagger.own(ahead));
+                let corrected = fwd[n] + 0.5 * (old[n] - again);
+                *d = if corrected >= lo_t[n] && corrected <= hi_t[n] {
+                    corrected
+                } else {
+                    fwd[n]
+                };
             }
         });
     out
+}
+
+/// Advects the level set over the domain's cells. Tiles deep inside (or far outside) the band,
+/// uniform together with their neighbours, have nothing to move and are skipped.
+pub fn advect_level_set(
+    topology: &Topology,
+    domain: &Domain,
+    phi: &Field<f32>,
+    vel: &[Field<f32>; 3],
+    dt: f64,
+    scheme: Scheme,
+) -> Field<f32> {
+    let select = |s: usize| -> Option<[bool; TILE_VOXELS]> {
+        if is_uniform(phi.tile(s)) && neighbours_uniform(phi, topology, s) {
+            return None;
+        }
+        let m = topology.active_mask(s);
+        let mut sel = [false; TILE_VOXELS];
+        for n in m.iter_ones() {
+            sel[n] = true;
+        }
+        Some(sel)
+    };
+    advect_field(topology, domain, phi, Staggering::Centre, vel, dt, scheme, &select)
 }
 
 fn is_uniform(t: &[f32; TILE_VOXELS]) -> bool {
@@ -147,126 +261,33 @@ fn neighbours_uniform(field: &Field<f32>, topology: &Topology, s: usize) -> bool
     })
 }
 
-/// Which faces to advect: those next to a cell whose level set is below `below` (m). The others keep
-/// their old value; the projection's extrapolation overwrites them.
-#[derive(Clone, Copy)]
-pub struct NearLiquid<'a> {
-    /// The level set after advection.
-    pub phi: &'a Field<f32>,
-    /// Threshold in metres.
-    pub below: f32,
-}
-
-impl NearLiquid<'_> {
-    /// Per face of tile `s` on `axis`, whether it is needed.
-    fn mask(&self, topology: &Topology, s: usize, axis: usize) -> [bool; TILE_VOXELS] {
-        let nb = self.phi.neighborhood(topology, s);
-        let mut m = [false; TILE_VOXELS];
-        for (n, v) in m.iter_mut().enumerate() {
-            let mut l = local_coord(n);
-            let here = nb.home()[n];
-            l[axis] -= 1;
-            *v = here < self.below || nb.at(l[0], l[1], l[2]) < self.below;
-        }
-        m
-    }
-}
-
-/// Advects the MAC velocity by itself over `dt`: MacCormack with the Selle et al. 2008 clamp (falls
-/// back to the semi-Lagrangian value wherever the corrected one leaves the range of the values it
-/// was interpolated from), or plain semi-Lagrangian. Only the faces `near` selects are advected.
-///
-/// Components are done one at a time so the forward result and its clamp range exist for one
-/// component only: the peak is three new components plus three scratch fields.
+/// Advects the MAC velocity by itself: each component with `scheme`, on the faces next to a cell
+/// whose level set (after advection) is below `near_below`; the rest keep their old values (the
+/// projection's extrapolation overwrites them).
 pub fn advect_velocity(
     topology: &Topology,
     domain: &Domain,
     vel: &[Field<f32>; 3],
     dt: f64,
-    maccormack: bool,
-    near: NearLiquid,
+    scheme: Scheme,
+    phi: &Field<f32>,
+    near_below: f32,
 ) -> [Field<f32>; 3] {
-    let clamp = PositionClamp::new(domain);
-    let scale = (dt / domain.h()) as f32;
-    let advect_one = |a: usize| -> Field<f32> {
-        // Forward semi-Lagrangian step, keeping the range of the values interpolated from.
-        let mut hat = vel[a].clone();
-        let mut lo = Field::new(topology, 0.0f32);
-        let mut hi = Field::new(topology, 0.0f32);
-        hat.tiles_mut()
-            .par_iter_mut()
-            .zip(lo.tiles_mut().par_iter_mut().zip(hi.tiles_mut().par_iter_mut()))
-            .enumerate()
-            .for_each(|(s, (dst, (lo_t, hi_t)))| {
-                let needed = near.mask(topology, s, a);
-                if !needed.iter().any(|&x| x) {
-                    return;
-                }
-                let u = VelocitySampler::new(vel, topology, s);
-                let o = tile_origin(topology.coord(s));
-                for (n, d) in dst.iter_mut().enumerate() {
-                    if !needed[n] {
-                        continue;
-                    }
-                    let p = face_position(o, n, a);
-                    let b = trace_rk2(&u, &clamp, p, scale);
-                    let (v, l, h) = u.component(a).trilinear_with_range(own_index(b, a));
-                    *d = v;
-                    lo_t[n] = l;
-                    hi_t[n] = h;
-                }
-            });
-        if !maccormack {
-            return hat;
-        }
-        // Backward step from the forward result, half the error back, clamped.
-        let mut out = vel[a].clone();
-        out.tiles_mut()
-            .par_iter_mut()
-            .enumerate()
-            .for_each(|(s, dst)| {
-                let needed = near.mask(topology, s, a);
-                if !needed.iter().any(|&x| x) {
-                    return;
-                }
-                let u = VelocitySampler::new(vel, topology, s);
-                let back = Sampler::new(&hat, topology, s);
-                let o = tile_origin(topology.coord(s));
-                let (old, fwd) = (vel[a].tile(s), hat.tile(s));
-                let (lo_t, hi_t) = (lo.tile(s), hi.tile(s));
-                for (n, d) in dst.iter_mut().enumerate() {
-                    if !needed[n] {
-                        continue;
-                    }
-                    let p = face_position(o, n, a);
-                    let ahead = trace_rk2(&u, &clamp, p, -scale);
-                    let again = back.trilinear(own_index(ahead, a));
-                    let corrected = fwd[n] + 0.5 * (old[n] - again);
-                    *d = if corrected >= lo_t[n] && corrected <= hi_t[n] {
-                        corrected
-                    } else {
-                        fwd[n]
-                    };
-                }
-            });
-        out
+    let one = |a: usize| {
+        let select = |s: usize| -> Option<[bool; TILE_VOXELS]> {
+            let nb = phi.neighborhood(topology, s);
+            let mut m = [false; TILE_VOXELS];
+            let mut any = false;
+            for (n, v) in m.iter_mut().enumerate() {
+                let mut l = local_coord(n);
+                let here = nb.home()[n];
+                l[a] -= 1;
+                *v = here < near_below || nb.at(l[0], l[1], l[2]) < near_below;
+                any |= *v;
+            }
+            any.then_some(m)
+        };
+        advect_field(topology, domain, &vel[a], Staggering::Face(a), vel, dt, scheme, &select)
     };
-    [advect_one(0), advect_one(1), advect_one(2)]
-}
-
-/// Cell-centred index position of the face of component `a` stored at offset `n` of a tile.
-#[inline]
-fn face_position(o: [i32; 3], n: usize, a: usize) -> [f32; 3] {
-    let l = local_coord(n);
-    let mut p = [(o[0] + l[0]) as f32, (o[1] + l[1]) as f32, (o[2] + l[2]) as f32];
-    p[a] -= 0.5;
-    p
-}
-
-/// A cell-centred position in the index space of component `a`'s own samples.
-#[inline]
-fn own_index(p: [f32; 3], a: usize) -> [f32; 3] {
-    let mut q = p;
-    q[a] += 0.5;
-    q
+    [one(0), one(1), one(2)]
 }

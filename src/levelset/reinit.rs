@@ -1,14 +1,18 @@
 //! Reinitialisation: φ becomes the signed distance to its own zero set without moving it.
 //!
-//! Cells next to a sign change get their distance from the crossings on their axes (the distance
-//! to the plane through those crossings, exact for planar surfaces, so a flat pool never drifts);
-//! they are held fixed while the eikonal equation |∇φ| = 1 is solved outwards by fast sweeping
+//! Cells next to a sign change keep their value where |∇φ| is within 20 % of one and no axis crosses
+//! the surface on both sides (so a distance function is left exactly as it is and a resting surface
+//! never drifts); elsewhere (sheets a cell or two thick, distorted profiles) they get the distance to the plane through their axis
+//! crossings, which leaves each linear zero crossing where it was. They are held fixed while the eikonal equation |∇φ| = 1 is solved outwards by fast sweeping
 //! (Zhao 2005): Gauss–Seidel inside each tile in one of the eight sweep orders, Jacobi between tiles,
 //! so each pass is parallel over tiles and independent of the thread count.
 
 use crate::grid::{local_coord, tile_origin, Field, Topology, NO_SLOT, TILE_VOXELS};
 use crate::sim::domain::Domain;
 use rayon::prelude::*;
+
+/// Interface cells whose |∇φ| is within this of 1 keep their value.
+const GRADIENT_TOLERANCE: f32 = 0.2;
 
 /// What a reinitialisation did.
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
@@ -152,37 +156,53 @@ fn interface_distances(
                 nb.at(g[0] - o[0], g[1] - o[1], g[2] - o[2])
             }
         };
-        let mut inv_sq = 0.0f32;
         let mut crossing = false;
-        let mut zero = false;
+        let mut two_sided = false;
+        let mut grad_sq = 0.0f32;
+        let mut inv_sq = 0.0f32;
+        let mut on_surface = false;
         for a in 0..3 {
+            let mut d = [0; 3];
+            d[a] = -1;
+            let qm = read(d);
+            d[a] = 1;
+            let qp = read(d);
+            let (fwd, bwd) = (qp - p, p - qm);
+            two_sided |= ((qm < 0.0) != inside) && ((qp < 0.0) != inside);
+            grad_sq += 0.25 * (fwd + bwd) * (fwd + bwd);
+            // Distance along this axis to the nearer linear zero crossing.
             let mut best = f32::INFINITY;
-            for side in [-1, 1] {
-                let mut d = [0; 3];
-                d[a] = side;
-                let q = read(d);
+            for q in [qm, qp] {
                 if (q < 0.0) != inside {
-                    let t = p / (p - q);
-                    best = best.min(t * h);
+                    best = best.min(p / (p - q) * h);
                 }
             }
             if best.is_finite() {
                 crossing = true;
                 if best <= 0.0 {
-                    zero = true;
+                    on_surface = true;
                 } else {
                     inv_sq += 1.0 / (best * best);
                 }
             }
         }
         let sign = if inside { -1.0 } else { 1.0 };
-        if crossing {
-            let dist = if zero { 0.0 } else { 1.0 / inv_sq.sqrt() };
-            vals[n] = sign * dist.min(band);
-        } else {
+        if !crossing {
             vals[n] = sign * band;
             fix[n] = false;
+            continue;
         }
+        let grad = grad_sq.sqrt() / h;
+        vals[n] = if !two_sided && (grad - 1.0).abs() <= GRADIENT_TOLERANCE {
+            // Already distance-like: kept exactly, so reinitialisation never moves it.
+            p
+        } else if on_surface {
+            0.0
+        } else {
+            // The distance to the plane through the axis crossings: every crossing stays where
+            // linear interpolation put it (sheets keep their thickness).
+            sign * (1.0 / inv_sq.sqrt()).min(band)
+        };
     }
     (vals, fix)
 }

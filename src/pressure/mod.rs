@@ -35,8 +35,9 @@ pub struct Projection {
     pub valid: [Field<u8>; 3],
 }
 
-/// Makes `vel` divergence-free on the liquid. `pressure` (Pa) is the warm start and receives the
-/// new pressure. `weights` are the faces' open fractions.
+/// Makes `vel` divergence-free on the liquid (or of divergence `divergence` per second everywhere
+/// in it, for volume control). `pressure` (Pa) is the warm start and receives the new pressure.
+/// `weights` are the faces' open fractions.
 #[allow(clippy::too_many_arguments)]
 pub fn project(
     topology: &Topology,
@@ -47,10 +48,24 @@ pub fn project(
     dt: f64,
     density: f64,
     h: f64,
+    divergence: f64,
     params: &PressureParams,
 ) -> Projection {
     let op = Poisson::assemble(topology, phi, weights);
-    let b = op.divergence_rhs(topology, vel);
+    let mut b = op.divergence_rhs(topology, vel);
+    if divergence != 0.0 {
+        let source = (divergence * h) as f32;
+        b.tiles_mut()
+            .par_iter_mut()
+            .zip(op.diag.tiles().par_iter())
+            .for_each(|(bt, d)| {
+                for n in 0..512 {
+                    if d[n] > 0.0 {
+                        bt[n] += source;
+                    }
+                }
+            });
+    }
     // Warm start from the last pressure, in solver units P = Δt p / (ρ h).
     let to_solver = (dt / (density * h)) as f32;
     let mut x = Field::new(topology, 0.0f32);
@@ -110,7 +125,7 @@ pub fn solve(
 }
 
 /// u ← u − ∇P on every face next to an unknown, with the ghost-fluid pressure across the surface.
-/// Returns the faces it set.
+/// Returns the faces it set (the sources of extrapolation).
 fn apply_pressure(
     topology: &Topology,
     op: &Poisson,
@@ -124,12 +139,19 @@ fn apply_pressure(
         Field::new(topology, 0u8),
     ];
     for a in 0..3 {
+        let mut below = [0; 3];
+        below[a] = -1;
         let (va, ua) = (&mut valid[a], &mut vel[a]);
         va.tiles_mut()
             .par_iter_mut()
             .zip(ua.tiles_mut().par_iter_mut())
             .enumerate()
             .for_each(|(s, (vt, ut))| {
+                let touches = op.in_system[s]
+                    || topology.neighbor(s, below).is_some_and(|m| op.in_system[m]);
+                if !touches {
+                    return;
+                }
                 let w = op.weights[a].tile(s);
                 let d = op.diag.neighborhood(topology, s);
                 let p = phi.neighborhood(topology, s);
@@ -141,23 +163,15 @@ fn apply_pressure(
                     let l = local_coord(n);
                     let mut lo = l;
                     lo[a] -= 1;
-                    let di = d.at(lo[0], lo[1], lo[2]);
-                    let dj = d.home()[n];
-                    let (ui, uj) = (di > 0.0, dj > 0.0);
+                    let (ui, uj) = (d.at(lo[0], lo[1], lo[2]) > 0.0, d.home()[n] > 0.0);
+                    let (pi, pj) = (p.at(lo[0], lo[1], lo[2]), p.home()[n]);
+                    let (xi, xj) = (xn.at(lo[0], lo[1], lo[2]), xn.home()[n]);
                     if ui && uj {
-                        ut[n] -= xn.home()[n] - xn.at(lo[0], lo[1], lo[2]);
-                    } else if ui {
-                        let (pi, pj) = (p.at(lo[0], lo[1], lo[2]), p.home()[n]);
-                        if pj < 0.0 {
-                            continue;
-                        }
-                        ut[n] += xn.at(lo[0], lo[1], lo[2]) / ghost_theta(pi, pj);
-                    } else if uj {
-                        let (pi, pj) = (p.at(lo[0], lo[1], lo[2]), p.home()[n]);
-                        if pi < 0.0 {
-                            continue;
-                        }
-                        ut[n] -= xn.home()[n] / ghost_theta(pj, pi);
+                        ut[n] -= xj - xi;
+                    } else if ui && pj >= 0.0 {
+                        ut[n] += xi / ghost_theta(pi, pj);
+                    } else if uj && pi >= 0.0 {
+                        ut[n] -= xj / ghost_theta(pj, pi);
                     } else {
                         continue;
                     }

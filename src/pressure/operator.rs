@@ -37,12 +37,9 @@ pub fn ghost_theta(phi_i: f32, phi_j: f32) -> f32 {
 
 impl Poisson {
     /// Builds the operator from the level set and the face weights (consumed; they stay available
-    /// as `weights`).
-    pub fn assemble(
-        topology: &Topology,
-        phi: &Field<f32>,
-        weights: [Field<f32>; 3],
-    ) -> Poisson {
+    /// as `weights`). Liquid cells (φ < 0) with an open face are the unknowns; air cells are
+    /// Dirichlet through the ghost-fluid condition.
+    pub fn assemble(topology: &Topology, phi: &Field<f32>, weights: [Field<f32>; 3]) -> Poisson {
         let mut diag = Field::new(topology, 0.0f32);
         let counts: Vec<usize> = diag
             .tiles_mut()

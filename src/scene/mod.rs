@@ -113,6 +113,9 @@ pub struct SceneFile {
     /// `[output]`.
     #[serde(default)]
     pub output: OutputParams,
+    /// `[kinematic]`.
+    #[serde(default)]
+    pub kinematic: KinematicParams,
     /// `[[liquid]]`: bodies of liquid at the start, united.
     #[serde(default)]
     pub liquid: Vec<ShapeSpec>,
@@ -174,6 +177,8 @@ pub struct Scene {
     pub exnb: ExnbParams,
     /// `[output]`.
     pub output: OutputParams,
+    /// `[kinematic]`.
+    pub kinematic: KinematicParams,
     /// Initial liquid.
     pub liquids: Vec<LiquidBody>,
     /// Static solids.
@@ -338,6 +343,12 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
         "expected at least 1",
     )?;
     check(
+        s.volume_correction_time > 0.0 && s.volume_correction_time.is_finite(),
+        src,
+        "solver.volume_correction_time",
+        "expected a time constant > 0 seconds",
+    )?;
+    check(
         s.band_margin <= 32,
         src,
         "solver.band_margin",
@@ -418,6 +429,20 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
         "expected 1 or 2",
     )?;
 
+    let k = &f.kinematic;
+    check(
+        k.period > 0.0 && k.period.is_finite(),
+        src,
+        "kinematic.period",
+        "expected a period > 0 seconds",
+    )?;
+    check(
+        finite3(k.axis) && k.axis.iter().any(|&v| v != 0.0),
+        src,
+        "kinematic.axis",
+        "expected a finite, non-zero axis",
+    )?;
+
     let mut liquids = Vec::new();
     for (i, spec) in f.liquid.iter().enumerate() {
         let key = format!("liquid[{i}]");
@@ -451,6 +476,7 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
         particles: f.particles,
         exnb: f.exnb,
         output: f.output,
+        kinematic: f.kinematic,
         liquids,
         obstacles,
         resolved_toml,

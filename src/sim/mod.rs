@@ -1,6 +1,7 @@
 //! The simulation: parameters, state, the step as a list of stages, and statistics.
 
 pub mod domain;
+pub mod kinematic;
 pub mod params;
 mod simulation;
 pub mod state;

@@ -2,6 +2,7 @@
 //! They are also the scene file's tables (`[time]`, `[solver]`, …): a field's doc line is its
 //! documentation in `scenes/README.md`.
 
+pub use crate::advect::Scheme;
 use serde::{Deserialize, Serialize};
 
 /// How the liquid surface and its advection are represented.
@@ -88,11 +89,22 @@ pub struct SolverParams {
     /// Extra cells of level-set band beyond what the CFL number needs (reinitialisation and
     /// extrapolation margin).
     pub band_margin: u32,
-    /// Advect velocity with MacCormack and the Selle et al. 2008 clamp (`false`: plain
-    /// semi-Lagrangian).
-    pub maccormack: bool,
+    /// Velocity advection: `maccormack` (with the Selle et al. 2008 clamp, the paper's choice) or
+    /// `semi-lagrangian`.
+    pub velocity_advection: Scheme,
+    /// Level-set advection: `semi-lagrangian` (the paper's choice) or `maccormack` (far less
+    /// volume loss on small features, at about twice the cost).
+    pub levelset_advection: Scheme,
     /// Upper bound on reinitialisation sweeps per step (the sweep stops earlier once converged).
     pub reinit_sweeps: u32,
+    /// Reinitialise the level set every this many steps (0: never; the band is still maintained).
+    pub reinit_every: u32,
+    /// Hold the liquid volume at its initial value with a proportional-integral controller that
+    /// adds a uniform divergence to the liquid (Kim et al. 2007; the authors' framework does this
+    /// by default). Off by default, so reported volumes are the method's own.
+    pub volume_correction: bool,
+    /// Time constant of the volume controller in seconds (its proportional gain is 1/τ).
+    pub volume_correction_time: f64,
 }
 
 impl Default for SolverParams {
@@ -101,8 +113,12 @@ impl Default for SolverParams {
             method: Method::Levelset,
             cfl: 2.0,
             band_margin: 3,
-            maccormack: true,
+            velocity_advection: Scheme::MacCormack,
+            levelset_advection: Scheme::SemiLagrangian,
             reinit_sweeps: 24,
+            reinit_every: 1,
+            volume_correction: false,
+            volume_correction_time: 0.1,
         }
     }
 }
@@ -259,6 +275,49 @@ impl Default for OutputParams {
             mesh_resolution: 1,
             particles: false,
             checkpoint_every: 1,
+        }
+    }
+}
+
+/// A prescribed velocity field for transport tests: the surface is carried, nothing is solved.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Flow {
+    /// The liquid moves under its own dynamics (the normal case).
+    #[default]
+    Dynamic,
+    /// Rigid rotation about `kinematic.axis` through `kinematic.center`, one turn per `period`.
+    Rotation,
+    /// Enright et al. 2002's deformation field on the unit cube, reversed at half `period`.
+    Enright,
+    /// Uniform translation at `kinematic.velocity`.
+    Translation,
+}
+
+/// `[kinematic]`: prescribed flows for level-set transport tests (Zalesak, Enright).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct KinematicParams {
+    /// `dynamic` (simulate), `rotation` or `enright`.
+    pub flow: Flow,
+    /// Rotation: seconds per turn. Enright: the period T (the flow reverses at T/2).
+    pub period: f64,
+    /// Rotation axis (normalised).
+    pub axis: [f64; 3],
+    /// Rotation centre in metres (default: the domain's centre).
+    pub center: Option<[f64; 3]>,
+    /// Translation: the velocity in m/s.
+    pub velocity: [f64; 3],
+}
+
+impl Default for KinematicParams {
+    fn default() -> Self {
+        KinematicParams {
+            flow: Flow::Dynamic,
+            period: 1.0,
+            axis: [0.0, 0.0, 1.0],
+            center: None,
+            velocity: [0.0; 3],
         }
     }
 }

@@ -2,7 +2,8 @@
 //! the particle methods; its grid-only subset for the level-set method).
 
 use super::domain::Domain;
-use super::params::Method;
+use super::kinematic;
+use super::params::{Flow, Method};
 use super::state::FluidGrid;
 use super::stats::{StepStats, Timings};
 use crate::advect;
@@ -47,6 +48,8 @@ pub struct Simulation {
     pub initial_volume: f64,
     /// The last projection's statistics.
     pub last_projection: ProjectionStats,
+    /// The volume controller's integral of the relative volume error (s).
+    pub volume_error_integral: f64,
 }
 
 impl Simulation {
@@ -78,6 +81,9 @@ impl Simulation {
             *grid.phi.tile_mut(s) = t;
         }
         levelset::initial_velocity(bodies, &domain, &grid.topology, &mut grid.vel);
+        if scene.kinematic.flow != Flow::Dynamic {
+            kinematic::fill_faces(&scene.kinematic, &domain, &grid.topology, &mut grid.vel, 0.0);
+        }
         let mut sim = Simulation {
             initial_volume: 0.0,
             scene,
@@ -88,6 +94,7 @@ impl Simulation {
             steps: 0,
             frame: 0,
             last_projection: ProjectionStats::default(),
+            volume_error_integral: 0.0,
         };
         let mut t = Timings::default();
         sim.reinitialize(&mut t);
@@ -127,7 +134,12 @@ impl Simulation {
         let h = self.domain.h();
         let g = self.scene.physics.gravity;
         let g = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
-        let speed = velocity::max_speed(&self.grid.vel) + (5.0 * h * g).sqrt();
+        let look_ahead = if self.is_kinematic() {
+            0.0
+        } else {
+            (5.0 * h * g).sqrt()
+        };
+        let speed = velocity::max_speed(&self.grid.vel) + look_ahead;
         let mut dt = self.scene.time.max_dt;
         if speed > 0.0 {
             dt = dt.min(self.scene.solver.cfl * h / speed);
@@ -142,15 +154,26 @@ impl Simulation {
         }
     }
 
+    /// Whether the flow is prescribed (a transport test) rather than simulated.
+    pub fn is_kinematic(&self) -> bool {
+        self.scene.kinematic.flow != Flow::Dynamic
+    }
+
     /// Advances by one step of length `dt` and returns its statistics.
     pub fn step(&mut self, dt: f64) -> StepStats {
         let start = Instant::now();
         let mut t = Timings::default();
+        if self.is_kinematic() {
+            // The midpoint velocity makes the surface's path second order in time.
+            self.prescribe_flow(self.time + 0.5 * dt);
+        }
         let speed_before = velocity::max_speed(&self.grid.vel);
         self.advect(dt, &mut t);
         let sweeps = self.reinitialize(&mut t);
         self.update_topology(&mut t);
-        self.project(dt, &mut t);
+        if !self.is_kinematic() {
+            self.project(dt, &mut t);
+        }
         self.time += dt;
         self.steps += 1;
         t.add("total", start.elapsed().as_secs_f64() * 1e3);
@@ -159,13 +182,20 @@ impl Simulation {
         stats
     }
 
+    /// Sets the velocity to the prescribed flow at time `t`.
+    fn prescribe_flow(&mut self, t: f64) {
+        let g = &mut self.grid;
+        kinematic::fill_faces(&self.scene.kinematic, &self.domain, &g.topology, &mut g.vel, t);
+    }
+
     /// Grid advection: φ semi-Lagrangian, velocity MacCormack (only near the liquid; the rest is
     /// extrapolated after the projection).
     fn advect(&mut self, dt: f64, t: &mut Timings) {
         let g = &mut self.grid;
         let (topo, domain) = (&g.topology, &self.domain);
+        let solver = &self.scene.solver;
         let phi = t.time("levelset", || {
-            advect::advect_scalar(topo, domain, &g.phi, &g.vel, dt)
+            advect::advect_level_set(topo, domain, &g.phi, &g.vel, dt, solver.levelset_advection)
         });
         let near = 2.0 * domain.h() as f32;
         let vel = t.time("advect", || {
@@ -174,11 +204,9 @@ impl Simulation {
                 domain,
                 &g.vel,
                 dt,
-                self.scene.solver.maccormack,
-                advect::NearLiquid {
-                    phi: &phi,
-                    below: near,
-                },
+                solver.velocity_advection,
+                &phi,
+                near,
             )
         });
         g.phi = phi;
@@ -186,6 +214,10 @@ impl Simulation {
     }
 
     fn reinitialize(&mut self, t: &mut Timings) -> u32 {
+        let every = self.scene.solver.reinit_every as u64;
+        if self.steps > 0 && (every == 0 || self.steps % every != 0) {
+            return 0;
+        }
         let g = &mut self.grid;
         let stats = t.time("reinit", || {
             levelset::reinitialize(
@@ -229,12 +261,15 @@ impl Simulation {
 
     /// Gravity, pressure projection, extrapolation and solid conditions.
     fn project(&mut self, dt: f64, t: &mut Timings) {
+        let divergence = self.volume_controller(dt);
         let g = &mut self.grid;
         let topo = &g.topology;
         let weights = t.time("projection", || {
             velocity::add_gravity(&mut g.vel, self.scene.physics.gravity, dt);
             face_weights(&self.domain, topo, g.solid.as_ref())
         });
+        let g = &mut self.grid;
+        let topo = &g.topology;
         let mut proj = t.time("projection", || {
             pressure::project(
                 topo,
@@ -245,6 +280,7 @@ impl Simulation {
                 dt,
                 self.scene.physics.density,
                 self.domain.h(),
+                divergence,
                 &self.scene.pressure,
             )
         });
@@ -254,6 +290,19 @@ impl Simulation {
             velocity::enforce_solid(&mut g.vel, &proj.op.weights);
         });
         self.last_projection = proj.stats;
+    }
+
+    /// The divergence (1/s) the volume controller asks of the liquid this step: proportional and
+    /// integral in the relative volume error, as Kim et al. 2007 (zero when the controller is off).
+    fn volume_controller(&mut self, dt: f64) -> f64 {
+        if !self.scene.solver.volume_correction || self.initial_volume <= 0.0 {
+            return 0.0;
+        }
+        let error = self.liquid_volume() / self.initial_volume - 1.0;
+        self.volume_error_integral += error * dt;
+        let kp = 1.0 / self.scene.solver.volume_correction_time;
+        let ki = kp * kp / 16.0;
+        -(kp * error + ki * self.volume_error_integral)
     }
 
     fn stats(&self, dt: f64, cfl: f64, timings: Timings) -> StepStats {

@@ -1,0 +1,63 @@
+//! Helpers shared by the behaviour tests.
+#![allow(dead_code)]
+
+use exnb::scene::Scene;
+use exnb::sim::stats::StepStats;
+use exnb::sim::Simulation;
+use std::path::PathBuf;
+
+/// A scene from TOML text, with overrides.
+pub fn scene(toml: &str, overrides: &[&str]) -> Scene {
+    let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    Scene::parse(toml, "<test scene>", &o).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// A scene file of the repository, with overrides.
+pub fn repo_scene(name: &str, overrides: &[&str]) -> Scene {
+    let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    Scene::load(&repo_path(&format!("scenes/{name}")), &o).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// A path inside the repository.
+pub fn repo_path(rel: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(rel)
+}
+
+/// Runs `frames` frames and returns every step's statistics.
+pub fn run_frames(sim: &mut Simulation, frames: u32) -> Vec<StepStats> {
+    let mut out = Vec::new();
+    for _ in 0..frames {
+        sim.run_frame(|s| out.push(s.clone()));
+    }
+    out
+}
+
+/// Runs until simulated time `t` (whole frames).
+pub fn run_until(sim: &mut Simulation, t: f64) -> Vec<StepStats> {
+    let frames = (t * sim.scene.time.fps).round() as u32;
+    run_frames(sim, frames)
+}
+
+/// A scratch directory unique to this test process and `name`.
+pub fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("exnb-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Runs `f` on a rayon pool of `threads` threads.
+pub fn with_threads<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap()
+        .install(f)
+}
+
+/// Whether every value of every field is finite.
+pub fn all_finite(sim: &Simulation) -> bool {
+    let g = &sim.grid;
+    let ok = |f: &exnb::grid::Field<f32>| f.tiles().iter().flatten().all(|v| v.is_finite());
+    ok(&g.phi) && g.vel.iter().all(ok) && ok(&g.pressure)
+}

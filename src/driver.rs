@@ -89,12 +89,13 @@ impl std::fmt::Display for RunError {
 /// Runs `scene` for its `time.frames` frames.
 pub fn run(scene: Scene, opts: &RunOptions) -> Result<RunSummary, RunError> {
     let io = |what: &str, e: std::io::Error| RunError::Io(format!("{what}: {e}"));
-    std::fs::create_dir_all(&opts.out)
-        .map_err(|e| io(&format!("cannot create {}", opts.out.display()), e))?;
     let source = scene.source.clone();
     let frames = scene.time.frames;
+    // Everything that can refuse the scene runs before anything is written.
     let mut sim =
         Simulation::new(scene).map_err(|e| RunError::Scene(format!("{source}: {e}")))?;
+    std::fs::create_dir_all(&opts.out)
+        .map_err(|e| io(&format!("cannot create {}", opts.out.display()), e))?;
     let stats_path = opts.out.join("stats.jsonl");
     let mut log = StatsLog::open(&stats_path, false)
         .map_err(|e| io(&format!("cannot write {}", stats_path.display()), e))?;

@@ -11,6 +11,7 @@
 #![warn(missing_docs)]
 
 pub mod advect;
+pub mod bench;
 pub mod driver;
 pub mod grid;
 pub mod io;

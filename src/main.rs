@@ -30,7 +30,7 @@ enum Command {
         #[arg(long)]
         method: Option<String>,
         /// Cells along the longest axis of the domain (overrides domain.resolution).
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true)]
         resolution: Option<i64>,
         /// Override any scene field by its dotted path, e.g. --set solver.cfl=5.
         #[arg(long = "set", value_name = "KEY=VALUE")]
@@ -42,11 +42,76 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// Measure speed or memory and write JSON (to stdout, or --out FILE).
+    Bench {
+        /// What to measure: grid.
+        what: String,
+        /// Write the JSON here as well as to stdout.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Edge of the voxel cube for `grid` (a multiple of 8).
+        #[arg(long, default_value_t = 128)]
+        edge: i32,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+    },
+}
+
+/// Sets the global thread pool; an error message on failure.
+fn set_threads(threads: Option<usize>) -> Result<(), String> {
+    if let Some(n) = threads {
+        if n == 0 {
+            return Err("--threads: expected at least 1".into());
+        }
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global()
+            .map_err(|e| format!("--threads: {e}"))?;
+    }
+    Ok(())
+}
+
+fn bench(what: &str, out: Option<PathBuf>, edge: i32) -> ExitCode {
+    let json = match what {
+        "grid" => {
+            if edge <= 0 || edge % 8 != 0 {
+                eprintln!("error: --edge: expected a positive multiple of 8, got {edge}");
+                return ExitCode::from(2);
+            }
+            serde_json::to_string_pretty(&exnb::bench::grid::run(edge))
+        }
+        other => {
+            eprintln!("error: bench `{other}`: expected grid");
+            return ExitCode::from(2);
+        }
+    };
+    let json = json.expect("benchmark results serialise");
+    println!("{json}");
+    if let Some(p) = out {
+        if let Err(e) = exnb::io::write_atomic(&p, json.as_bytes()) {
+            eprintln!("error: cannot write {}: {e}", p.display());
+            return ExitCode::from(1);
+        }
+    }
+    ExitCode::SUCCESS
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
+        Command::Bench {
+            what,
+            out,
+            edge,
+            threads,
+        } => {
+            if let Err(e) = set_threads(threads) {
+                eprintln!("error: {e}");
+                return ExitCode::from(2);
+            }
+            bench(&what, out, edge)
+        }
         Command::Run {
             scene,
             out,
@@ -57,15 +122,9 @@ fn main() -> ExitCode {
             threads,
             quiet,
         } => {
-            if let Some(n) = threads {
-                if n == 0 {
-                    eprintln!("error: --threads: expected at least 1");
-                    return ExitCode::from(2);
-                }
-                if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(n).build_global() {
-                    eprintln!("error: --threads: {e}");
-                    return ExitCode::from(2);
-                }
+            if let Err(e) = set_threads(threads) {
+                eprintln!("error: {e}");
+                return ExitCode::from(2);
             }
             if let Some(m) = method {
                 set.push(format!("solver.method=\"{m}\""));

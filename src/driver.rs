@@ -92,8 +92,7 @@ pub fn run(scene: Scene, opts: &RunOptions) -> Result<RunSummary, RunError> {
     let source = scene.source.clone();
     let frames = scene.time.frames;
     // Everything that can refuse the scene runs before anything is written.
-    let mut sim =
-        Simulation::new(scene).map_err(|e| RunError::Scene(format!("{source}: {e}")))?;
+    let mut sim = Simulation::new(scene).map_err(|e| RunError::Scene(format!("{source}: {e}")))?;
     std::fs::create_dir_all(&opts.out)
         .map_err(|e| io(&format!("cannot create {}", opts.out.display()), e))?;
     let stats_path = opts.out.join("stats.jsonl");

@@ -8,7 +8,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "exnb", version, about = "Extended Narrow Band FLIP liquid simulation on a sparse grid")]
+#[command(
+    name = "exnb",
+    version,
+    about = "Extended Narrow Band FLIP liquid simulation on a sparse grid"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

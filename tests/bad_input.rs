@@ -22,7 +22,10 @@ fn run_bad(args: &[&str], dir: &std::path::Path) -> (i32, String) {
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&output.stderr).into_owned();
-    assert!(!out.exists(), "an output directory was created for {args:?}");
+    assert!(
+        !out.exists(),
+        "an output directory was created for {args:?}"
+    );
     assert!(!err.contains("panicked"), "panic for {args:?}: {err}");
     (output.status.code().unwrap_or(-1), err)
 }
@@ -37,7 +40,11 @@ fn scene_file(dir: &std::path::Path, name: &str, text: &str) -> String {
 fn assert_refused(args: &[&str], dir: &std::path::Path, needles: &[&str]) {
     let (code, err) = run_bad(args, dir);
     assert_eq!(code, 2, "status for {args:?}: {err}");
-    assert_eq!(err.matches("error:").count(), 1, "one message for {args:?}: {err}");
+    assert_eq!(
+        err.matches("error:").count(),
+        1,
+        "one message for {args:?}: {err}"
+    );
     for n in needles {
         assert!(err.contains(n), "{args:?}: expected `{n}` in: {err}");
     }
@@ -61,7 +68,11 @@ fn toml_syntax_error_names_the_line() {
 fn unknown_key_is_named() {
     let d = scratch("unknown");
     let p = scene_file(&d, "s.toml", "name = \"x\"\n[solver]\ncfll = 2.0\n");
-    assert_refused(&[&p], &d, &["s.toml", "line 3", "unknown field `cfll`", "`cfl`"]);
+    assert_refused(
+        &[&p],
+        &d,
+        &["s.toml", "line 3", "unknown field `cfll`", "`cfl`"],
+    );
     let p = scene_file(&d, "t.toml", "name = \"x\"\nspeed = 2.0\n");
     assert_refused(&[&p], &d, &["t.toml", "unknown field `speed`"]);
 }
@@ -77,8 +88,14 @@ fn wrong_type_says_what_is_expected() {
 fn impossible_values_name_their_key() {
     let d = scratch("values");
     let cases: [(&str, &[&str]); 5] = [
-        ("name = \"x\"\n[domain]\nresolution = 0\n", &["`domain.resolution`", "got 0"]),
-        ("name = \"x\"\n[domain]\nresolution = -4\n", &["`domain.resolution`", "got -4"]),
+        (
+            "name = \"x\"\n[domain]\nresolution = 0\n",
+            &["`domain.resolution`", "got 0"],
+        ),
+        (
+            "name = \"x\"\n[domain]\nresolution = -4\n",
+            &["`domain.resolution`", "got -4"],
+        ),
         ("name = \"x\"\n[solver]\ncfl = 0.0\n", &["`solver.cfl`"]),
         ("name = \"x\"\n[solver]\ncfl = -1.0\n", &["`solver.cfl`"]),
         (
@@ -97,7 +114,8 @@ fn impossible_values_name_their_key() {
 #[test]
 fn liquid_outside_the_domain() {
     let d = scratch("outside");
-    let text = "name = \"x\"\n[[liquid]]\nshape = \"box\"\nmin = [0.1, 0.1, 0.1]\nmax = [0.2, 0.2, 0.2]\n\
+    let text =
+        "name = \"x\"\n[[liquid]]\nshape = \"box\"\nmin = [0.1, 0.1, 0.1]\nmax = [0.2, 0.2, 0.2]\n\
                 [[liquid]]\nshape = \"sphere\"\ncenter = [5.0, 5.0, 5.0]\nradius = 0.1\n";
     let p = scene_file(&d, "s.toml", text);
     assert_refused(&[&p], &d, &["s.toml", "`liquid[1]`", "outside the domain"]);
@@ -106,7 +124,11 @@ fn liquid_outside_the_domain() {
 #[test]
 fn shapes_need_their_keys() {
     let d = scratch("shapes");
-    let p = scene_file(&d, "s.toml", "name = \"x\"\n[[obstacle]]\nshape = \"sphere\"\ncenter = [0.5, 0.5, 0.5]\n");
+    let p = scene_file(
+        &d,
+        "s.toml",
+        "name = \"x\"\n[[obstacle]]\nshape = \"sphere\"\ncenter = [0.5, 0.5, 0.5]\n",
+    );
     assert_refused(&[&p], &d, &["`obstacle[0]`", "`radius`"]);
     let p = scene_file(&d, "t.toml", "name = \"x\"\n[[liquid]]\nshape = \"cube\"\n");
     assert_refused(&[&p], &d, &["`liquid[0].shape`", "cube"]);
@@ -118,10 +140,18 @@ fn shapes_need_their_keys() {
 fn bad_overrides_and_options() {
     let d = scratch("overrides");
     assert_refused(&["--set", "solver.cfl"], &d, &["KEY=VALUE"]);
-    assert_refused(&["--set", "solver.cfll=3"], &d, &["--set solver.cfll=3", "unknown field `cfll`"]);
+    assert_refused(
+        &["--set", "solver.cfll=3"],
+        &d,
+        &["--set solver.cfll=3", "unknown field `cfll`"],
+    );
     assert_refused(&["--set", "solver.cfl=-2"], &d, &["`solver.cfl`"]);
     assert_refused(&["--resolution", "0"], &d, &["`domain.resolution`"]);
-    assert_refused(&["--method", "magic"], &d, &["unknown variant `magic`", "levelset"]);
+    assert_refused(
+        &["--method", "magic"],
+        &d,
+        &["unknown variant `magic`", "levelset"],
+    );
     assert_refused(&["--threads", "0"], &d, &["--threads"]);
 }
 
@@ -133,7 +163,10 @@ fn a_method_not_built_is_refused_not_replaced() {
         let (code, err) = run_bad(&["--method", m], &d);
         if code != 0 {
             assert_eq!(code, 2, "{m}: {err}");
-            assert!(err.contains(&format!("`{m}`")) && err.contains("not built"), "{m}: {err}");
+            assert!(
+                err.contains(&format!("`{m}`")) && err.contains("not built"),
+                "{m}: {err}"
+            );
         }
     }
 }

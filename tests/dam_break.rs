@@ -14,12 +14,20 @@ fn dam_break_runs_two_seconds_without_nan_or_inf() {
     // Column 0.202 × 0.302 × 0.25 plus the pool over the rest of the floor (0.798 × 0.095 × 0.25),
     // less the cylinders' feet.
     let expect = 0.202 * 0.302 * 0.25 + 0.798 * 0.095 * 0.25;
-    assert!((v0 / expect - 1.0).abs() < 0.01, "initial volume {v0} vs {expect}");
+    assert!(
+        (v0 / expect - 1.0).abs() < 0.01,
+        "initial volume {v0} vs {expect}"
+    );
     let stats = run_until(&mut sim, 2.0);
     assert!(all_finite(&sim), "a field went non-finite");
     for s in &stats {
         assert!(s.kinetic_energy.is_finite() && s.liquid_volume.is_finite());
-        assert!(s.max_speed < 10.0, "speed {} at t = {}", s.max_speed, s.time);
+        assert!(
+            s.max_speed < 10.0,
+            "speed {} at t = {}",
+            s.max_speed,
+            s.time
+        );
         assert!((s.liquid_volume / v0 - 1.0).abs() < 0.05);
     }
     // The surge reached the far wall region: something moved fast at some point.

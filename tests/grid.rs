@@ -41,7 +41,11 @@ fn neighbourhood_reads_equal_hashed_reads_everywhere() {
             for y in -8..16 {
                 for z in -8..16 {
                     let g = [o[0] + x, o[1] + y, o[2] + z];
-                    assert_eq!(nb.at(x, y, z), f.get(&topo, g), "slot {s} local {x},{y},{z}");
+                    assert_eq!(
+                        nb.at(x, y, z),
+                        f.get(&topo, g),
+                        "slot {s} local {x},{y},{z}"
+                    );
                     checked += 1;
                 }
             }
@@ -61,13 +65,16 @@ fn activation_keeps_values_and_release_frees_memory() {
     }
     let before = f.memory().bytes;
     // Keep tiles 0..5, release 5..10, activate three new tiles.
-    let keep: Vec<Coord> = (0..5).map(|x| [x, 0, 0]).chain((0..3).map(|z| [0, 0, z + 7])).collect();
+    let keep: Vec<Coord> = (0..5)
+        .map(|x| [x, 0, 0])
+        .chain((0..3).map(|z| [0, 0, z + 7]))
+        .collect();
     let (next, remap) = topo.rebuild(keep, |_| Mask::FULL);
     f.remap(&remap);
     assert_eq!(next.len(), 8);
     assert_eq!(remap.new_slots().count(), 3);
     for x in 0..5 {
-        assert_eq!(f.get(&next, [x * 8 + 0, 0, 5]), x as f32 + 1.0);
+        assert_eq!(f.get(&next, [x * 8, 0, 5]), x as f32 + 1.0);
     }
     for x in 5..10 {
         assert!(!next.contains([x, 0, 0]));
@@ -103,14 +110,27 @@ fn active_tiles_follow_a_falling_drop() {
     let bottom_start = tiles_at_start.iter().map(|t| t[1]).min().unwrap();
     // Tiles were released above and activated below.
     assert!(top_now < top_start, "top tile {top_now} vs {top_start}");
-    assert!(bottom_now < bottom_start, "bottom tile {bottom_now} vs {bottom_start}");
+    assert!(
+        bottom_now < bottom_start,
+        "bottom tile {bottom_now} vs {bottom_start}"
+    );
     // And the count stays that of a drop, not of a column.
-    assert!(coords.len() <= tiles_at_start.len() * 2, "{} tiles", coords.len());
+    assert!(
+        coords.len() <= tiles_at_start.len() * 2,
+        "{} tiles",
+        coords.len()
+    );
 }
 
 fn fields_bits(sim: &Simulation) -> Vec<u32> {
     let g = &sim.grid;
-    let mut v: Vec<u32> = g.phi.tiles().iter().flatten().map(|x| x.to_bits()).collect();
+    let mut v: Vec<u32> = g
+        .phi
+        .tiles()
+        .iter()
+        .flatten()
+        .map(|x| x.to_bits())
+        .collect();
     for f in &g.vel {
         v.extend(f.tiles().iter().flatten().map(|x| x.to_bits()));
     }
@@ -126,7 +146,11 @@ fn results_are_bit_identical_whatever_the_thread_count() {
             let mut sim = Simulation::new(sc).unwrap();
             let stats = run_frames(&mut sim, 4);
             let energy: Vec<u64> = stats.iter().map(|s| s.kinetic_energy.to_bits()).collect();
-            (sim.grid.topology.coords().to_vec(), fields_bits(&sim), energy)
+            (
+                sim.grid.topology.coords().to_vec(),
+                fields_bits(&sim),
+                energy,
+            )
         })
     };
     let one = run(1);
@@ -134,8 +158,14 @@ fn results_are_bit_identical_whatever_the_thread_count() {
     let three = run(3);
     assert!(!one.2.is_empty());
     assert_eq!(one.0, two.0, "topology differs between 1 and 2 threads");
-    assert!(one.1 == two.1, "field values differ between 1 and 2 threads");
-    assert_eq!(one.2, two.2, "kinetic energy differs between 1 and 2 threads");
+    assert!(
+        one.1 == two.1,
+        "field values differ between 1 and 2 threads"
+    );
+    assert_eq!(
+        one.2, two.2,
+        "kinetic energy differs between 1 and 2 threads"
+    );
     assert!(one.1 == three.1 && one.2 == three.2, "3 threads differ");
 }
 

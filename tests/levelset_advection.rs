@@ -32,7 +32,10 @@ fn one_turn(resolution: u32, scheme: &str) -> f64 {
     let mut sim = Simulation::new(scene(ROTATION, &[&res, &sch])).unwrap();
     let v0 = sim.initial_volume;
     let exact = 4.0 / 3.0 * std::f64::consts::PI * 0.15f64.powi(3);
-    assert!((v0 / exact - 1.0).abs() < 0.03, "initial volume {v0} vs {exact}");
+    assert!(
+        (v0 / exact - 1.0).abs() < 0.03,
+        "initial volume {v0} vs {exact}"
+    );
     run_until(&mut sim, 1.0);
     assert!((sim.time - 1.0).abs() < 1e-9);
     1.0 - sim.liquid_volume() / v0
@@ -44,7 +47,10 @@ fn semi_lagrangian_loss_bounded_and_shrinking_with_resolution() {
     let fine = one_turn(128, "semi-lagrangian");
     assert!(coarse > 0.0 && coarse < 0.60, "64³: lost {coarse:.3}");
     assert!(fine < 0.30, "128³: lost {fine:.3}");
-    assert!(fine < 0.6 * coarse, "no convergence: {coarse:.3} then {fine:.3}");
+    assert!(
+        fine < 0.6 * coarse,
+        "no convergence: {coarse:.3} then {fine:.3}"
+    );
 }
 
 #[test]
@@ -53,5 +59,8 @@ fn maccormack_loss_bounded_and_shrinking_with_resolution() {
     let fine = one_turn(64, "maccormack");
     assert!(coarse < 0.20, "32³: lost {coarse:.3}");
     assert!(fine < 0.10, "64³: lost {fine:.3}");
-    assert!(fine < 0.6 * coarse, "no convergence: {coarse:.3} then {fine:.3}");
+    assert!(
+        fine < 0.6 * coarse,
+        "no convergence: {coarse:.3} then {fine:.3}"
+    );
 }

@@ -117,7 +117,11 @@ impl Staggering {
     #[inline]
     fn position(self, o: [i32; 3], n: usize) -> [f32; 3] {
         let l = local_coord(n);
-        let mut p = [(o[0] + l[0]) as f32, (o[1] + l[1]) as f32, (o[2] + l[2]) as f32];
+        let mut p = [
+            (o[0] + l[0]) as f32,
+            (o[1] + l[1]) as f32,
+            (o[2] + l[2]) as f32,
+        ];
         if let Staggering::Face(a) = self {
             p[a] -= 0.5;
         }
@@ -155,31 +159,39 @@ pub fn advect_field(
     let maccormack = scheme == Scheme::MacCormack;
     // Forward semi-Lagrangian step, keeping the range of the values interpolated from.
     let mut hat = src.clone();
-    let mut range = maccormack.then(|| (Field::new(topology, 0.0f32), Field::new(topology, 0.0f32)));
-    let forward = |s: usize, dst: &mut [f32; TILE_VOXELS], lo: Option<(&mut [f32; TILE_VOXELS], &mut [f32; TILE_VOXELS])>| {
-        let Some(sel) = select(s) else { return };
-        let u = VelocitySampler::new(vel, topology, s);
-        let from = Sampler::new(src, topology, s);
-        let o = tile_origin(topology.coord(s));
-        let mut lo = lo;
-        for (n, d) in dst.iter_mut().enumerate() {
-            if !sel[n] {
-                continue;
+    let mut range =
+        maccormack.then(|| (Field::new(topology, 0.0f32), Field::new(topology, 0.0f32)));
+    let forward =
+        |s: usize,
+         dst: &mut [f32; TILE_VOXELS],
+         lo: Option<(&mut [f32; TILE_VOXELS], &mut [f32; TILE_VOXELS])>| {
+            let Some(sel) = select(s) else { return };
+            let u = VelocitySampler::new(vel, topology, s);
+            let from = Sampler::new(src, topology, s);
+            let o = tile_origin(topology.coord(s));
+            let mut lo = lo;
+            for (n, d) in dst.iter_mut().enumerate() {
+                if !sel[n] {
+                    continue;
+                }
+                let b = trace_rk2(&u, &clamp, stagger.position(o, n), scale);
+                let (v, l, h) = from.trilinear_with_range(stagger.own(b));
+                *d = v;
+                if let Some((lt, ht)) = lo.as_mut() {
+                    lt[n] = l;
+                    ht[n] = h;
+                }
             }
-            let b = trace_rk2(&u, &clamp, stagger.position(o, n), scale);
-            let (v, l, h) = from.trilinear_with_range(stagger.own(b));
-            *d = v;
-            if let Some((lt, ht)) = lo.as_mut() {
-                lt[n] = l;
-                ht[n] = h;
-            }
-        }
-    };
+        };
     match &mut range {
         Some((lo, hi)) => hat
             .tiles_mut()
             .par_iter_mut()
-            .zip(lo.tiles_mut().par_iter_mut().zip(hi.tiles_mut().par_iter_mut()))
+            .zip(
+                lo.tiles_mut()
+                    .par_iter_mut()
+                    .zip(hi.tiles_mut().par_iter_mut()),
+            )
             .enumerate()
             .for_each(|(s, (d, (l, h)))| forward(s, d, Some((l, h)))),
         None => hat
@@ -241,7 +253,16 @@ pub fn advect_level_set(
         }
         Some(sel)
     };
-    advect_field(topology, domain, phi, Staggering::Centre, vel, dt, scheme, &select)
+    advect_field(
+        topology,
+        domain,
+        phi,
+        Staggering::Centre,
+        vel,
+        dt,
+        scheme,
+        &select,
+    )
 }
 
 fn is_uniform(t: &[f32; TILE_VOXELS]) -> bool {
@@ -287,7 +308,16 @@ pub fn advect_velocity(
             }
             any.then_some(m)
         };
-        advect_field(topology, domain, &vel[a], Staggering::Face(a), vel, dt, scheme, &select)
+        advect_field(
+            topology,
+            domain,
+            &vel[a],
+            Staggering::Face(a),
+            vel,
+            dt,
+            scheme,
+            &select,
+        )
     };
     [one(0), one(1), one(2)]
 }

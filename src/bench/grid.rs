@@ -45,17 +45,22 @@ fn value(g: Coord) -> f32 {
 pub fn run(edge: i32) -> GridBench {
     let tiles_per_edge = edge / 8;
     let coords: Vec<Coord> = (0..tiles_per_edge)
-        .flat_map(|x| (0..tiles_per_edge).flat_map(move |y| (0..tiles_per_edge).map(move |z| [x, y, z])))
+        .flat_map(|x| {
+            (0..tiles_per_edge).flat_map(move |y| (0..tiles_per_edge).map(move |z| [x, y, z]))
+        })
         .collect();
     let topo = Topology::from_tiles(coords.clone());
     let mut src = Field::new(&topo, 0.0f32);
-    src.tiles_mut().par_iter_mut().enumerate().for_each(|(s, t)| {
-        let o = tile_origin(topo.coord(s));
-        for (n, v) in t.iter_mut().enumerate() {
-            let l = local_coord(n);
-            *v = value([o[0] + l[0], o[1] + l[1], o[2] + l[2]]);
-        }
-    });
+    src.tiles_mut()
+        .par_iter_mut()
+        .enumerate()
+        .for_each(|(s, t)| {
+            let o = tile_origin(topo.coord(s));
+            for (n, v) in t.iter_mut().enumerate() {
+                let l = local_coord(n);
+                *v = value([o[0] + l[0], o[1] + l[1], o[2] + l[2]]);
+            }
+        });
     let e = edge as usize;
     let dense: Vec<f32> = (0..e * e * e)
         .into_par_iter()
@@ -65,9 +70,13 @@ pub fn run(edge: i32) -> GridBench {
     // 7-point stencil: out = 6c − Σ neighbours, zero outside.
     let mut out_sparse = Field::new(&topo, 0.0f32);
     let stencil_sparse_s = median_seconds(5, || {
-        out_sparse.tiles_mut().par_iter_mut().enumerate().for_each(|(s, out)| {
-            sweep_tile(&src, &topo, s, out);
-        });
+        out_sparse
+            .tiles_mut()
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(s, out)| {
+                sweep_tile(&src, &topo, s, out);
+            });
     });
     // The dense baseline gets a zero-padded copy so its inner loop has no branches at all.
     let pe = e + 2;
@@ -81,25 +90,31 @@ pub fn run(edge: i32) -> GridBench {
     }
     let mut out_dense = vec![0.0f32; e * e * e];
     let stencil_dense_s = median_seconds(5, || {
-        out_dense.par_chunks_mut(e * e).enumerate().for_each(|(x, slab)| {
-            let px = x + 1;
-            for y in 0..e {
-                let py = y + 1;
-                let row = |xx: usize, yy: usize| &padded[(xx * pe + yy) * pe..(xx * pe + yy) * pe + pe];
-                let (c, xm, xp, ym, yp) = (
-                    row(px, py),
-                    row(px - 1, py),
-                    row(px + 1, py),
-                    row(px, py - 1),
-                    row(px, py + 1),
-                );
-                let o = &mut slab[y * e..y * e + e];
-                for z in 0..e {
-                    let pz = z + 1;
-                    o[z] = 6.0 * c[pz] - (xm[pz] + xp[pz] + ym[pz] + yp[pz] + c[pz - 1] + c[pz + 1]);
+        out_dense
+            .par_chunks_mut(e * e)
+            .enumerate()
+            .for_each(|(x, slab)| {
+                let px = x + 1;
+                for y in 0..e {
+                    let py = y + 1;
+                    let row = |xx: usize, yy: usize| {
+                        &padded[(xx * pe + yy) * pe..(xx * pe + yy) * pe + pe]
+                    };
+                    let (c, xm, xp, ym, yp) = (
+                        row(px, py),
+                        row(px - 1, py),
+                        row(px + 1, py),
+                        row(px, py - 1),
+                        row(px, py + 1),
+                    );
+                    let o = &mut slab[y * e..y * e + e];
+                    for (z, v) in o.iter_mut().enumerate() {
+                        let pz = z + 1;
+                        *v = 6.0 * c[pz]
+                            - (xm[pz] + xp[pz] + ym[pz] + yp[pz] + c[pz - 1] + c[pz + 1]);
+                    }
                 }
-            }
-        });
+            });
     });
     // The two must agree (the benchmark would be meaningless otherwise).
     for (s, &c) in topo.coords().iter().enumerate().step_by(97) {
@@ -108,7 +123,10 @@ pub fn run(edge: i32) -> GridBench {
             let l = local_coord(n);
             let g = [o[0] + l[0], o[1] + l[1], o[2] + l[2]];
             let d = out_dense[((g[0] as usize) * e + g[1] as usize) * e + g[2] as usize];
-            assert!((out_sparse.tile(s)[n] - d).abs() < 1e-4, "stencils disagree at {g:?}");
+            assert!(
+                (out_sparse.tile(s)[n] - d).abs() < 1e-4,
+                "stencils disagree at {g:?}"
+            );
         }
     }
 

@@ -135,7 +135,9 @@ impl<T: Copy + Send + Sync> Field<T> {
 
     /// Sets every voxel of every tile to `value`.
     pub fn fill(&mut self, value: T) {
-        self.tiles.par_iter_mut().for_each(|t| *t = [value; TILE_VOXELS]);
+        self.tiles
+            .par_iter_mut()
+            .for_each(|t| *t = [value; TILE_VOXELS]);
     }
 
     /// Copies another field's values (same topology) into this one without reallocating.

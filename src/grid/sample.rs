@@ -133,13 +133,22 @@ mod tests {
             let o = tile_origin(topo.coord(s));
             for (n, v) in f.tile_mut(s).iter_mut().enumerate() {
                 let l = crate::grid::local_coord(n);
-                *v = lin([(o[0] + l[0]) as f32, (o[1] + l[1]) as f32, (o[2] + l[2]) as f32]);
+                *v = lin([
+                    (o[0] + l[0]) as f32,
+                    (o[1] + l[1]) as f32,
+                    (o[2] + l[2]) as f32,
+                ]);
             }
         }
         let home = topo.slot([0, 0, 0]).unwrap();
         let s = Sampler::new(&f, &topo, home);
         // Inside the fast path, on tile faces, and beyond it (the hashed fallback).
-        for p in [[3.3, 4.7, 1.1], [7.5, -0.5, 7.9], [-7.2, 14.1, 0.5], [17.25, 2.5, 3.75]] {
+        for p in [
+            [3.3, 4.7, 1.1],
+            [7.5, -0.5, 7.9],
+            [-7.2, 14.1, 0.5],
+            [17.25, 2.5, 3.75],
+        ] {
             assert!((s.trilinear(p) - lin(p)).abs() < 1e-4, "{p:?}");
         }
         let (v, lo, hi) = s.trilinear_with_range([7.5, 7.5, 7.5]);

@@ -48,7 +48,9 @@ pub fn initial_tiles(bodies: &[LiquidBody], domain: &Domain, band: f32) -> Vec<C
         let (lo, hi) = match b.shape.bounds() {
             Some((lo, hi)) => {
                 let to_tile = |p: [f64; 3], pad: f64| -> Coord {
-                    let ijk = domain.transform.world_to_index([p[0] + pad, p[1] + pad, p[2] + pad]);
+                    let ijk = domain
+                        .transform
+                        .world_to_index([p[0] + pad, p[1] + pad, p[2] + pad]);
                     tile_of([
                         ijk[0].floor().clamp(-1e9, 1e9) as i32,
                         ijk[1].floor().clamp(-1e9, 1e9) as i32,
@@ -102,7 +104,10 @@ pub fn initial_velocity(
                 let o = tile_origin(topology.coord(s));
                 for (n, v) in t.iter_mut().enumerate() {
                     let l = local_coord(n);
-                    let mut p = domain.transform.voxel_center([o[0] + l[0], o[1] + l[1], o[2] + l[2]]);
+                    let mut p =
+                        domain
+                            .transform
+                            .voxel_center([o[0] + l[0], o[1] + l[1], o[2] + l[2]]);
                     p[a] -= 0.5 * h;
                     let (_, i) = union_sdf(bodies, p);
                     *v = bodies[i].velocity[a] as f32;

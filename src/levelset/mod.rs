@@ -56,11 +56,7 @@ pub fn cell_in_solid(nodes: &crate::grid::Neighborhood<f32>, n: usize) -> bool {
     let l = local_coord(n);
     let mut sum = 0.0f32;
     for c in 0..8 {
-        sum += nodes.at(
-            l[0] + (c >> 2 & 1) as i32,
-            l[1] + (c >> 1 & 1) as i32,
-            l[2] + (c & 1) as i32,
-        );
+        sum += nodes.at(l[0] + ((c >> 2) & 1), l[1] + ((c >> 1) & 1), l[2] + (c & 1));
     }
     sum < 0.0
 }

@@ -251,7 +251,9 @@ fn sweep_tile(
                         }
                         [g[0] - o[0], g[1] - o[1], g[2] - o[2]]
                     };
-                    let v = if (0..8).contains(&q[0]) && (0..8).contains(&q[1]) && (0..8).contains(&q[2])
+                    let v = if (0..8).contains(&q[0])
+                        && (0..8).contains(&q[1])
+                        && (0..8).contains(&q[2])
                     {
                         cur[((q[0] << 6) | (q[1] << 3) | q[2]) as usize]
                     } else {

@@ -147,8 +147,8 @@ fn apply_pressure(
             .zip(ua.tiles_mut().par_iter_mut())
             .enumerate()
             .for_each(|(s, (vt, ut))| {
-                let touches = op.in_system[s]
-                    || topology.neighbor(s, below).is_some_and(|m| op.in_system[m]);
+                let touches =
+                    op.in_system[s] || topology.neighbor(s, below).is_some_and(|m| op.in_system[m]);
                 if !touches {
                     return;
                 }

@@ -76,7 +76,11 @@ impl Poisson {
                                 continue;
                             }
                             let pj = p.at(q[0], q[1], q[2]);
-                            sum += if pj < 0.0 { wf } else { wf / ghost_theta(pi, pj) };
+                            sum += if pj < 0.0 {
+                                wf
+                            } else {
+                                wf / ghost_theta(pi, pj)
+                            };
                         }
                     }
                     if sum > 0.0 {

@@ -191,9 +191,8 @@ impl Scene {
     /// Reads and validates a scene file, applying `--set` overrides (`dotted.key=value`).
     pub fn load(path: &Path, overrides: &[String]) -> Result<Scene, SceneError> {
         let source = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| {
-            SceneError::new(&source, format!("cannot read the scene file: {e}"))
-        })?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| SceneError::new(&source, format!("cannot read the scene file: {e}")))?;
         Scene::parse(&text, &source, overrides)
     }
 
@@ -264,7 +263,11 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
         "domain.min/domain.max",
         "expected finite coordinates in metres",
     )?;
-    let size = [d.max[0] - d.min[0], d.max[1] - d.min[1], d.max[2] - d.min[2]];
+    let size = [
+        d.max[0] - d.min[0],
+        d.max[1] - d.min[1],
+        d.max[2] - d.min[2],
+    ];
     check(
         size.iter().all(|&s| s > 0.0),
         src,
@@ -462,7 +465,9 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
     let mut obstacles = Vec::new();
     for (i, spec) in f.obstacle.iter().enumerate() {
         let key = format!("obstacle[{i}]");
-        let (shape, invert) = spec.to_obstacle(&key).map_err(|m| SceneError::new(src, m))?;
+        let (shape, invert) = spec
+            .to_obstacle(&key)
+            .map_err(|m| SceneError::new(src, m))?;
         obstacles.push(Obstacle { shape, invert });
     }
     Ok(Scene {

@@ -79,8 +79,12 @@ mod tests {
         assert_eq!(v["solver"]["cfl"].as_integer(), Some(5));
         assert_eq!(v["liquid"][0]["radius"].as_float(), Some(0.5));
         assert_eq!(v["name"].as_str(), Some("drop"));
-        assert!(apply(&mut v, "liquid.3.radius=1").unwrap_err().contains("1 entries"));
-        assert!(apply(&mut v, "solver.cfl.x=1").unwrap_err().contains("not a table"));
+        assert!(apply(&mut v, "liquid.3.radius=1")
+            .unwrap_err()
+            .contains("1 entries"));
+        assert!(apply(&mut v, "solver.cfl.x=1")
+            .unwrap_err()
+            .contains("not a table"));
         assert!(apply(&mut v, "nonsense").unwrap_err().contains("KEY=VALUE"));
     }
 }

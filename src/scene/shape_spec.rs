@@ -158,15 +158,18 @@ fn check_shape(shape: &Shape, key: &str) -> Result<(), String> {
             }
         }
         Shape::Sphere { center, radius } => {
-            if !fin(center) || !(*radius > 0.0 && radius.is_finite()) {
+            if !(fin(center) && *radius > 0.0 && radius.is_finite()) {
                 return Err(format!(
                     "`{key}.radius`: a sphere needs a finite centre and a radius > 0, got {radius}"
                 ));
             }
         }
         Shape::Cylinder { from, to, radius } | Shape::Capsule { from, to, radius } => {
-            let len: f64 = (0..3).map(|a| (to[a] - from[a]).powi(2)).sum::<f64>().sqrt();
-            if !fin(from) || !fin(to) || !(*radius > 0.0 && radius.is_finite()) || len <= 0.0 {
+            let len: f64 = (0..3)
+                .map(|a| (to[a] - from[a]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            if !(fin(from) && fin(to) && *radius > 0.0 && radius.is_finite() && len > 0.0) {
                 return Err(format!(
                     "`{key}`: needs finite, distinct `from` and `to` and a `radius` > 0"
                 ));

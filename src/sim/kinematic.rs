@@ -61,7 +61,10 @@ pub fn fill_faces(
                 let o = tile_origin(topology.coord(s));
                 for (n, v) in tile.iter_mut().enumerate() {
                     let l = local_coord(n);
-                    let mut p = domain.transform.voxel_center([o[0] + l[0], o[1] + l[1], o[2] + l[2]]);
+                    let mut p =
+                        domain
+                            .transform
+                            .voxel_center([o[0] + l[0], o[1] + l[1], o[2] + l[2]]);
                     p[a] -= 0.5 * h;
                     *v = velocity(k, domain, p, t)[a] as f32;
                 }

@@ -82,7 +82,13 @@ impl Simulation {
         }
         levelset::initial_velocity(bodies, &domain, &grid.topology, &mut grid.vel);
         if scene.kinematic.flow != Flow::Dynamic {
-            kinematic::fill_faces(&scene.kinematic, &domain, &grid.topology, &mut grid.vel, 0.0);
+            kinematic::fill_faces(
+                &scene.kinematic,
+                &domain,
+                &grid.topology,
+                &mut grid.vel,
+                0.0,
+            );
         }
         let mut sim = Simulation {
             initial_volume: 0.0,
@@ -185,7 +191,13 @@ impl Simulation {
     /// Sets the velocity to the prescribed flow at time `t`.
     fn prescribe_flow(&mut self, t: f64) {
         let g = &mut self.grid;
-        kinematic::fill_faces(&self.scene.kinematic, &self.domain, &g.topology, &mut g.vel, t);
+        kinematic::fill_faces(
+            &self.scene.kinematic,
+            &self.domain,
+            &g.topology,
+            &mut g.vel,
+            t,
+        );
     }
 
     /// Grid advection: φ semi-Lagrangian, velocity MacCormack (only near the liquid; the rest is
@@ -215,7 +227,7 @@ impl Simulation {
 
     fn reinitialize(&mut self, t: &mut Timings) -> u32 {
         let every = self.scene.solver.reinit_every as u64;
-        if self.steps > 0 && (every == 0 || self.steps % every != 0) {
+        if self.steps > 0 && (every == 0 || !self.steps.is_multiple_of(every)) {
             return 0;
         }
         let g = &mut self.grid;

@@ -53,7 +53,9 @@ impl FluidGrid {
         }
         self.pressure.remap(&remap);
         if let Some(s) = &mut self.solid {
-            s.remap_with(&remap, |slot| Some(solids.node_tile(domain, next.coord(slot))));
+            s.remap_with(&remap, |slot| {
+                Some(solids.node_tile(domain, next.coord(slot)))
+            });
         }
         self.topology = next;
         remap

@@ -30,7 +30,10 @@ impl Timings {
 
     /// Milliseconds charged to a phase, if it ran.
     pub fn get(&self, phase: &str) -> Option<f64> {
-        self.phases.iter().find(|(p, _)| *p == phase).map(|(_, t)| *t)
+        self.phases
+            .iter()
+            .find(|(p, _)| *p == phase)
+            .map(|(_, t)| *t)
     }
 
     /// The phases and their times in the order they ran.

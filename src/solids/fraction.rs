@@ -33,7 +33,7 @@ pub fn fraction_inside_quad(c0: f32, c1: f32, c2: f32, c3: f32) -> f32 {
             1.0 - 0.5 * (1.0 - seg(c[0], c[1])) * (1.0 - seg(c[0], c[3]))
         }
         _ => {
-            while !(c[0] < 0.0) || c[3] < 0.0 {
+            while c[0] >= 0.0 || c[3] < 0.0 {
                 c.rotate_left(1);
             }
             if c[1] < 0.0 {

@@ -112,7 +112,7 @@ pub fn face_weights(
 /// 1 for a face between two cells the liquid may occupy, 0 for a face on or beyond a wall.
 #[inline]
 fn face_open_in_domain(domain: &Domain, g: [i32; 3], axis: usize) -> f32 {
-    for a in 0..3 {
+    for (a, &ga) in g.iter().enumerate() {
         let lo = if domain.is_open(a, 0) { -8 } else { 0 };
         let hi = if domain.is_open(a, 1) {
             domain.cells[a] + 8
@@ -121,12 +121,12 @@ fn face_open_in_domain(domain: &Domain, g: [i32; 3], axis: usize) -> f32 {
         };
         if a == axis {
             // Faces 0..=cells; the wall faces themselves are closed.
-            let closed_lo = !domain.is_open(a, 0) && g[a] <= 0;
-            let closed_hi = !domain.is_open(a, 1) && g[a] >= domain.cells[a];
-            if closed_lo || closed_hi || g[a] < lo || g[a] > hi {
+            let closed_lo = !domain.is_open(a, 0) && ga <= 0;
+            let closed_hi = !domain.is_open(a, 1) && ga >= domain.cells[a];
+            if closed_lo || closed_hi || ga < lo || ga > hi {
                 return 0.0;
             }
-        } else if g[a] < lo || g[a] >= hi {
+        } else if ga < lo || ga >= hi {
             return 0.0;
         }
     }

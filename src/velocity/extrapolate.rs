@@ -17,7 +17,7 @@ pub fn extrapolate(
         for _ in 0..layers {
             let todo: Vec<usize> = (0..topology.len())
                 .into_par_iter()
-                .filter(|&s| ok.tile(s).iter().any(|&v| v == 0))
+                .filter(|&s| ok.tile(s).contains(&0))
                 .collect();
             if todo.is_empty() {
                 break;

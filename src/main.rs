@@ -48,7 +48,7 @@ enum Command {
     },
     /// Measure speed or memory and write JSON (to stdout, or --out FILE).
     Bench {
-        /// What to measure: grid.
+        /// What to measure: grid or pressure.
         what: String,
         /// Write the JSON here as well as to stdout.
         #[arg(long)]
@@ -59,6 +59,15 @@ enum Command {
         /// Worker threads (default: all cores).
         #[arg(long)]
         threads: Option<usize>,
+        /// Resolutions for `pressure` (cells along the longest axis), comma separated.
+        #[arg(long, default_value = "64,128")]
+        sizes: String,
+        /// Relative L∞ tolerance for `pressure`.
+        #[arg(long, default_value_t = 1e-6)]
+        tolerance: f64,
+        /// Also run the slow baselines (Jacobi) at every size.
+        #[arg(long)]
+        all: bool,
     },
 }
 
@@ -76,7 +85,14 @@ fn set_threads(threads: Option<usize>) -> Result<(), String> {
     Ok(())
 }
 
-fn bench(what: &str, out: Option<PathBuf>, edge: i32) -> ExitCode {
+fn bench(
+    what: &str,
+    out: Option<PathBuf>,
+    edge: i32,
+    sizes: &str,
+    tol: f64,
+    all: bool,
+) -> ExitCode {
     let json = match what {
         "grid" => {
             if edge <= 0 || edge % 8 != 0 {
@@ -85,8 +101,20 @@ fn bench(what: &str, out: Option<PathBuf>, edge: i32) -> ExitCode {
             }
             serde_json::to_string_pretty(&exnb::bench::grid::run(edge))
         }
+        "pressure" => {
+            let sizes: Result<Vec<i64>, _> = sizes.split(',').map(|s| s.trim().parse()).collect();
+            match sizes {
+                Ok(s) if s.iter().all(|&n| n >= 8) && tol > 0.0 && tol < 1.0 => {
+                    serde_json::to_string_pretty(&exnb::bench::pressure::run(&s, tol, all))
+                }
+                _ => {
+                    eprintln!("error: --sizes: expected resolutions ≥ 8 like 64,128, and 0 < --tolerance < 1");
+                    return ExitCode::from(2);
+                }
+            }
+        }
         other => {
-            eprintln!("error: bench `{other}`: expected grid");
+            eprintln!("error: bench `{other}`: expected grid or pressure");
             return ExitCode::from(2);
         }
     };
@@ -109,12 +137,15 @@ fn main() -> ExitCode {
             out,
             edge,
             threads,
+            sizes,
+            tolerance,
+            all,
         } => {
             if let Err(e) = set_threads(threads) {
                 eprintln!("error: {e}");
                 return ExitCode::from(2);
             }
-            bench(&what, out, edge)
+            bench(&what, out, edge, &sizes, tolerance, all)
         }
         Command::Run {
             scene,

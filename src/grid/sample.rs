@@ -69,8 +69,23 @@ impl<'a> Sampler<'a> {
             i[1] - self.origin[1],
             i[2] - self.origin[2],
         ];
+        let home = (l[0] as u32) < 7 && (l[1] as u32) < 7 && (l[2] as u32) < 7;
         let fast = ((l[0] + 8) as u32) < 23 && ((l[1] + 8) as u32) < 23 && ((l[2] + 8) as u32) < 23;
-        let c = if fast {
+        let c = if home {
+            // All eight corners inside the home tile: fixed offsets from one base index.
+            let t = self.nb.home();
+            let b = ((l[0] << 6) | (l[1] << 3) | l[2]) as usize;
+            [
+                t[b],
+                t[b + 1],
+                t[b + 8],
+                t[b + 9],
+                t[b + 64],
+                t[b + 65],
+                t[b + 72],
+                t[b + 73],
+            ]
+        } else if fast {
             let nb = &self.nb;
             [
                 nb.at(l[0], l[1], l[2]),

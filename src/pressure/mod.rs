@@ -1,15 +1,19 @@
 //! Pressure projection: the variational, ghost-fluid Poisson problem on the liquid cells, its
 //! solvers, and the velocity update that makes the flow divergence-free.
 
+mod direct;
 mod jacobi;
 mod mic;
+mod multigrid;
 mod operator;
 mod pcg;
 
+pub use direct::{Direct, DirectError};
 pub use jacobi::Jacobi;
 pub use mic::Mic0;
+pub use multigrid::{Multigrid, MultigridParams};
 pub use operator::{ghost_theta, Poisson, THETA_MIN};
-pub use pcg::{dot, max_abs, pcg, Preconditioner, SolveInfo};
+pub use pcg::{dot, max_abs, pcg, pcg_refined, residual_f64, Preconditioner, SolveInfo};
 
 use crate::grid::{local_coord, Field, Topology};
 use crate::sim::params::{PressureParams, PressureSolver};
@@ -110,17 +114,36 @@ pub fn solve(
 ) -> SolveInfo {
     let (tol, iters) = (params.tolerance, params.max_iterations);
     match params.solver {
-        PressureSolver::Jacobi => pcg(topology, op, b, x, &Jacobi { op }, tol, iters),
+        PressureSolver::Jacobi => pcg_refined(topology, op, b, x, &Jacobi { op }, tol, iters),
         PressureSolver::Mic0 => {
             let pre = Mic0::new(topology, op);
-            pcg(topology, op, b, x, &pre, tol, iters)
+            pcg_refined(topology, op, b, x, &pre, tol, iters)
         }
-        // Multigrid and the direct solve arrive with the fast-pressure work; until then the
-        // strongest available preconditioner stands in.
-        PressureSolver::Mgpcg | PressureSolver::Direct => {
-            let pre = Mic0::new(topology, op);
-            pcg(topology, op, b, x, &pre, tol, iters)
+        PressureSolver::Mgpcg => {
+            let pre = Multigrid::new(topology, op, MultigridParams::default());
+            pcg_refined(topology, op, b, x, &pre, tol, iters)
         }
+        PressureSolver::Direct => match Direct::new(topology, op, 0.0) {
+            Ok(d) => {
+                d.solve(b, x);
+                let mut r = Field::new(topology, 0.0f32);
+                op.apply(topology, x, &mut r);
+                let bn = max_abs(op, b).max(f64::MIN_POSITIVE);
+                let mut worst = 0.0f64;
+                for s in 0..topology.len() {
+                    for n in 0..512 {
+                        worst = worst.max((b.tile(s)[n] - r.tile(s)[n]).abs() as f64);
+                    }
+                }
+                SolveInfo {
+                    iterations: 1,
+                    residual: worst / bn,
+                    converged: worst / bn <= tol,
+                }
+            }
+            // A singular (closed, all-Neumann) system has no Cholesky factor: fall back to CG.
+            Err(_) => pcg(topology, op, b, x, &Mic0::new(topology, op), tol, iters),
+        },
     }
 }
 

@@ -151,3 +151,135 @@ pub fn pcg(
         converged: residual <= tolerance,
     }
 }
+
+/// The true residual r = b − A x of an f64 solution, accumulated in f64: returns max |r| and
+/// writes r (rounded to f32) for the next correction.
+pub fn residual_f64(
+    topology: &Topology,
+    op: &Poisson,
+    b: &Field<f32>,
+    x: &Field<f64>,
+    r: &mut Field<f32>,
+) -> f64 {
+    r.tiles_mut()
+        .par_iter_mut()
+        .enumerate()
+        .map(|(s, rt)| {
+            *rt = [0.0; 512];
+            if !op.in_system[s] {
+                return 0.0;
+            }
+            let xn = x.neighborhood(topology, s);
+            let w = [
+                op.weights[0].neighborhood(topology, s),
+                op.weights[1].neighborhood(topology, s),
+                op.weights[2].neighborhood(topology, s),
+            ];
+            let (d, bt) = (op.diag.tile(s), b.tile(s));
+            let mut worst = 0.0f64;
+            for n in 0..512 {
+                if d[n] <= 0.0 {
+                    continue;
+                }
+                let l = crate::grid::local_coord(n);
+                let mut ax = d[n] as f64 * xn.home()[n];
+                for a in 0..3 {
+                    let mut lo = l;
+                    lo[a] -= 1;
+                    let mut hi = l;
+                    hi[a] += 1;
+                    ax -= w[a].home()[n] as f64 * xn.at(lo[0], lo[1], lo[2])
+                        + w[a].at(hi[0], hi[1], hi[2]) as f64 * xn.at(hi[0], hi[1], hi[2]);
+                }
+                let v = bt[n] as f64 - ax;
+                rt[n] = v as f32;
+                worst = worst.max(v.abs());
+            }
+            worst
+        })
+        .reduce(|| 0.0, f64::max)
+}
+
+/// Solves A x = b to `tolerance` even below what f32 vectors can hold: PCG in f32 when the
+/// tolerance allows (checked against the true residual at the end), otherwise iterative
+/// refinement around an f64 solution, each correction an f32 PCG solve. The reported residual is
+/// always the true one of the returned solution, computed in f64.
+pub fn pcg_refined(
+    topology: &Topology,
+    op: &Poisson,
+    b: &Field<f32>,
+    x: &mut Field<f32>,
+    pre: &dyn Preconditioner,
+    tolerance: f64,
+    max_iterations: u32,
+) -> SolveInfo {
+    let bnorm = max_abs(op, b);
+    if bnorm == 0.0 {
+        x.fill(0.0);
+        return SolveInfo {
+            iterations: 0,
+            residual: 0.0,
+            converged: true,
+        };
+    }
+    // What one f32 solve can reach, relative to its right-hand side.
+    const F32_FLOOR: f64 = 2e-6;
+    let mut x64 = Field::new(topology, 0.0f64);
+    x64.tiles_mut()
+        .par_iter_mut()
+        .zip(x.tiles().par_iter())
+        .for_each(|(a, b)| {
+            for n in 0..512 {
+                a[n] = b[n] as f64;
+            }
+        });
+    let mut r = Field::new(topology, 0.0f32);
+    let mut d = Field::new(topology, 0.0f32);
+    let mut iterations = 0;
+    let mut residual = residual_f64(topology, op, b, &x64, &mut r) / bnorm;
+    for _round in 0..8 {
+        if residual <= tolerance || iterations >= max_iterations {
+            break;
+        }
+        // Solve A d = r far enough that this round gains what f32 allows.
+        let inner = (tolerance / residual).max(F32_FLOOR).min(0.5);
+        d.fill(0.0);
+        let info = pcg(
+            topology,
+            op,
+            &r,
+            &mut d,
+            pre,
+            inner,
+            max_iterations - iterations,
+        );
+        iterations += info.iterations.max(1);
+        x64.tiles_mut()
+            .par_iter_mut()
+            .zip(d.tiles().par_iter())
+            .for_each(|(a, b)| {
+                for n in 0..512 {
+                    a[n] += b[n] as f64;
+                }
+            });
+        let next = residual_f64(topology, op, b, &x64, &mut r) / bnorm;
+        let stalled = next > 0.9 * residual;
+        residual = next;
+        if stalled {
+            break;
+        }
+    }
+    x.tiles_mut()
+        .par_iter_mut()
+        .zip(x64.tiles().par_iter())
+        .for_each(|(a, b)| {
+            for n in 0..512 {
+                a[n] = b[n] as f32;
+            }
+        });
+    SolveInfo {
+        iterations,
+        residual,
+        converged: residual <= tolerance,
+    }
+}

@@ -304,6 +304,40 @@ impl Simulation {
         self.last_projection = proj.stats;
     }
 
+    /// The pressure problem the next step of length `dt` would solve (after advection and
+    /// gravity), for benchmarks and solver tests: the operator and its right-hand side.
+    pub fn projection_problem(
+        &self,
+        dt: f64,
+    ) -> (
+        crate::grid::Topology,
+        crate::pressure::Poisson,
+        crate::grid::Field<f32>,
+    ) {
+        let mut copy = Simulation {
+            scene: self.scene.clone(),
+            domain: self.domain.clone(),
+            solids: self.solids.clone(),
+            grid: self.grid.clone(),
+            time: self.time,
+            steps: self.steps,
+            frame: self.frame,
+            initial_volume: self.initial_volume,
+            last_projection: self.last_projection,
+            volume_error_integral: self.volume_error_integral,
+        };
+        let mut t = Timings::default();
+        copy.advect(dt, &mut t);
+        copy.reinitialize(&mut t);
+        copy.update_topology(&mut t);
+        let g = &mut copy.grid;
+        velocity::add_gravity(&mut g.vel, self.scene.physics.gravity, dt);
+        let w = face_weights(&copy.domain, &g.topology, g.solid.as_ref());
+        let op = crate::pressure::Poisson::assemble(&g.topology, &g.phi, w);
+        let b = op.divergence_rhs(&g.topology, &g.vel);
+        (copy.grid.topology, op, b)
+    }
+
     /// The divergence (1/s) the volume controller asks of the liquid this step: proportional and
     /// integral in the relative volume error, as Kim et al. 2007 (zero when the controller is off).
     fn volume_controller(&mut self, dt: f64) -> f64 {

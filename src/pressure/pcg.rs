@@ -242,7 +242,7 @@ pub fn pcg_refined(
             break;
         }
         // Solve A d = r far enough that this round gains what f32 allows.
-        let inner = (tolerance / residual).max(F32_FLOOR).min(0.5);
+        let inner = (tolerance / residual).clamp(F32_FLOOR, 0.5);
         d.fill(0.0);
         let info = pcg(
             topology,

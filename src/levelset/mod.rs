@@ -3,11 +3,13 @@
 
 mod band;
 mod init;
+mod particle_surface;
 mod reinit;
 
 pub use band::band_tiles;
 pub use init::{initial_tiles, initial_velocity, liquid_sdf_tile};
-pub use reinit::{reinitialize, ReinitStats};
+pub use particle_surface::particle_level_set;
+pub use reinit::{reinitialize, Interface, ReinitStats};
 
 use crate::grid::{local_coord, Field, Topology};
 use crate::sim::domain::Domain;
@@ -59,4 +61,17 @@ pub fn cell_in_solid(nodes: &crate::grid::Neighborhood<f32>, n: usize) -> bool {
         sum += nodes.at(l[0] + ((c >> 2) & 1), l[1] + ((c >> 1) & 1), l[2] + (c & 1));
     }
     sum < 0.0
+}
+
+/// φ ← min(φ + h, φ_p): the grid surface eroded by one cell and united with the particles'
+/// (NB-FLIP's surface), clamped to the band.
+pub fn unite_eroded(phi: &mut Field<f32>, phi_p: &Field<f32>, h: f32, band: f32) {
+    phi.tiles_mut()
+        .par_iter_mut()
+        .zip(phi_p.tiles().par_iter())
+        .for_each(|(g, p)| {
+            for n in 0..crate::grid::TILE_VOXELS {
+                g[n] = (g[n] + h).min(p[n]).clamp(-band, band);
+            }
+        });
 }

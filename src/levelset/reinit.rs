@@ -14,6 +14,18 @@ use rayon::prelude::*;
 /// Interface cells whose |∇φ| is within this of 1 keep their value.
 const GRADIENT_TOLERANCE: f32 = 0.2;
 
+/// What reinitialisation may do to the cells next to the surface.
+#[derive(Clone, Copy)]
+pub enum Interface<'a> {
+    /// Re-estimate their distances where φ is not distance-like (the level-set method).
+    Redistance,
+    /// Keep them exactly: the surface is defined elsewhere (by particles), and only the rest of
+    /// the band becomes a distance to it.
+    Keep,
+    /// Keep them where the field is positive (EXNB-FLIP's θ), re-estimate elsewhere.
+    KeepWhere(&'a Field<f32>),
+}
+
 /// What a reinitialisation did.
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
 pub struct ReinitStats {
@@ -52,6 +64,7 @@ pub fn reinitialize(
     band: f32,
     work: Option<&[usize]>,
     max_sweeps: u32,
+    interface: Interface,
 ) -> ReinitStats {
     let h = domain.h() as f32;
     let work: Vec<usize> = match work {
@@ -61,10 +74,24 @@ pub fn reinitialize(
     if work.is_empty() {
         return ReinitStats::default();
     }
+    // Which interface cells are already distance-like (a first pass, so that both cells of a
+    // crossing can be asked).
+    let mut like = Field::new(topology, 0u8);
+    let flags: Vec<[u8; TILE_VOXELS]> = work
+        .par_iter()
+        .map(|&s| interface_pass(topology, domain, phi, None, interface, s, band, h).2)
+        .collect();
+    for (&s, f) in work.iter().zip(flags) {
+        *like.tile_mut(s) = f;
+    }
     // Initial values: distances at the interface (fixed), ±band elsewhere.
     let init: Vec<([f32; TILE_VOXELS], [bool; TILE_VOXELS])> = work
         .par_iter()
-        .map(|&s| interface_distances(topology, domain, phi, s, band, h))
+        .map(|&s| {
+            let (v, f, _) =
+                interface_pass(topology, domain, phi, Some(&like), interface, s, band, h);
+            (v, f)
+        })
         .collect();
     let mut fixed = Vec::with_capacity(work.len());
     for (&s, (vals, fix)) in work.iter().zip(init) {
@@ -125,16 +152,29 @@ pub fn reinitialize(
     stats
 }
 
-/// Distances of the cells next to a sign change (fixed) and ±band for the others of tile `s`.
-fn interface_distances(
+/// Distances of the cells next to a sign change (fixed) and ±band for the others of tile `s`,
+/// and per cell whether it is an interface cell whose value is distance-like. With `like` (the
+/// flags of a first pass), a value is kept only if every cell it shares a crossing with is
+/// distance-like too, so the two cells of a crossing are kept or re-estimated together and the
+/// crossing never moves.
+#[allow(clippy::too_many_arguments)]
+fn interface_pass(
     topology: &Topology,
     domain: &Domain,
     phi: &Field<f32>,
+    like: Option<&Field<u8>>,
+    interface: Interface,
     s: usize,
     band: f32,
     h: f32,
-) -> ([f32; TILE_VOXELS], [bool; TILE_VOXELS]) {
+) -> ([f32; TILE_VOXELS], [bool; TILE_VOXELS], [u8; TILE_VOXELS]) {
     let nb = phi.neighborhood(topology, s);
+    let keep_tile = match interface {
+        Interface::KeepWhere(f) => Some(f.tile(s)),
+        _ => None,
+    };
+    let ln = like.map(|f| f.neighborhood(topology, s));
+    let mut flags = [0u8; TILE_VOXELS];
     let o = tile_origin(topology.coord(s));
     let mask = topology.active_mask(s);
     let interior = domain.tile_is_interior(topology.coord(s));
@@ -147,15 +187,20 @@ fn interface_distances(
         let l = local_coord(n);
         let p = nb.home()[n];
         let inside = p < 0.0;
-        let read = |d: [i32; 3]| -> f32 {
+        let at = |d: [i32; 3]| -> [i32; 3] {
             let q = [l[0] + d[0], l[1] + d[1], l[2] + d[2]];
             if interior {
-                nb.at(q[0], q[1], q[2])
+                q
             } else {
                 let g = domain.clamp_walls([o[0] + q[0], o[1] + q[1], o[2] + q[2]]);
-                nb.at(g[0] - o[0], g[1] - o[1], g[2] - o[2])
+                [g[0] - o[0], g[1] - o[1], g[2] - o[2]]
             }
         };
+        let read = |d: [i32; 3]| -> f32 {
+            let q = at(d);
+            nb.at(q[0], q[1], q[2])
+        };
+        let mut partners_like = true;
         let mut crossing = false;
         let mut two_sided = false;
         let mut grad_sq = 0.0f32;
@@ -172,9 +217,15 @@ fn interface_distances(
             grad_sq += 0.25 * (fwd + bwd) * (fwd + bwd);
             // Distance along this axis to the nearer linear zero crossing.
             let mut best = f32::INFINITY;
-            for q in [qm, qp] {
+            for (q, side) in [(qm, -1), (qp, 1)] {
                 if (q < 0.0) != inside {
                     best = best.min(p / (p - q) * h);
+                    if let Some(ln) = &ln {
+                        let mut dd = [0; 3];
+                        dd[a] = side;
+                        let c = at(dd);
+                        partners_like &= ln.at(c[0], c[1], c[2]) != 0;
+                    }
                 }
             }
             if best.is_finite() {
@@ -193,7 +244,14 @@ fn interface_distances(
             continue;
         }
         let grad = grad_sq.sqrt() / h;
-        vals[n] = if !two_sided && (grad - 1.0).abs() <= GRADIENT_TOLERANCE {
+        let keep = match interface {
+            Interface::Redistance => false,
+            Interface::Keep => true,
+            Interface::KeepWhere(_) => keep_tile.is_some_and(|t| t[n] > 0.0),
+        };
+        let distance_like = keep || (!two_sided && (grad - 1.0).abs() <= GRADIENT_TOLERANCE);
+        flags[n] = distance_like as u8;
+        vals[n] = if keep || (distance_like && partners_like) {
             // Already distance-like: kept exactly, so reinitialisation never moves it.
             p
         } else if on_surface {
@@ -204,7 +262,7 @@ fn interface_distances(
             sign * (1.0 / inv_sq.sqrt()).min(band)
         };
     }
-    (vals, fix)
+    (vals, fix, flags)
 }
 
 /// One Gauss–Seidel sweep over tile `s` in direction `dir`; returns the new block and its largest

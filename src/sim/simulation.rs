@@ -1,5 +1,5 @@
-//! A simulation: the state, and the step as a readable list of stages (Algorithm 1 of the paper for
-//! the particle methods; its grid-only subset for the level-set method).
+//! A simulation: the state, and the step as a readable list of stages. For the particle methods
+//! the step is the paper's Algorithm 1; the level-set method runs its grid-only subset.
 
 use super::domain::Domain;
 use super::kinematic;
@@ -7,10 +7,13 @@ use super::params::{Flow, Method};
 use super::state::FluidGrid;
 use super::stats::{StepStats, Timings};
 use crate::advect;
+use crate::grid::{Field, Topology};
 use crate::levelset;
-use crate::pressure::{self, ProjectionStats};
+use crate::particles::{self, Particles, ResampleStats, SeedBand};
+use crate::pressure::{self, Poisson, ProjectionStats};
 use crate::scene::Scene;
 use crate::solids::{face_weights, Solids};
+use crate::transfer;
 use crate::velocity;
 use std::time::Instant;
 
@@ -22,7 +25,7 @@ impl std::fmt::Display for UnsupportedMethod {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "method `{}` is not built yet; available: levelset",
+            "method `{}` is not built yet; available: levelset, nbflip, flip",
             self.0.name()
         )
     }
@@ -38,6 +41,8 @@ pub struct Simulation {
     pub solids: Solids,
     /// Grid state.
     pub grid: FluidGrid,
+    /// Particles (particle methods only).
+    pub particles: Option<Particles>,
     /// Simulated time (s).
     pub time: f64,
     /// Steps taken.
@@ -48,15 +53,18 @@ pub struct Simulation {
     pub initial_volume: f64,
     /// The last projection's statistics.
     pub last_projection: ProjectionStats,
+    /// The last band update of the particles.
+    pub last_resample: ResampleStats,
     /// The volume controller's integral of the relative volume error (s).
     pub volume_error_integral: f64,
 }
 
 impl Simulation {
-    /// Builds the initial state of a scene: the liquid's tiles, its level set and velocity.
+    /// Builds the initial state of a scene: the liquid's tiles, its level set and velocity, and
+    /// the particles of a particle method.
     pub fn new(scene: Scene) -> Result<Simulation, UnsupportedMethod> {
         let method = scene.solver.method;
-        if method != Method::Levelset {
+        if method == Method::Exnb {
             return Err(UnsupportedMethod(method));
         }
         let domain = scene.domain.clone();
@@ -72,10 +80,9 @@ impl Simulation {
         let mut grid = FluidGrid::new(band, !solids.is_empty());
         let tiles = levelset::initial_tiles(&scene.liquids, &domain, band);
         grid.set_tiles(tiles, &domain, &solids);
-        let topo = &grid.topology;
         let bodies = &scene.liquids;
-        let phi_tiles: Vec<_> = (0..topo.len())
-            .map(|s| levelset::liquid_sdf_tile(bodies, &domain, topo.coord(s), band))
+        let phi_tiles: Vec<_> = (0..grid.topology.len())
+            .map(|s| levelset::liquid_sdf_tile(bodies, &domain, grid.topology.coord(s), band))
             .collect();
         for (s, t) in phi_tiles.into_iter().enumerate() {
             *grid.phi.tile_mut(s) = t;
@@ -90,21 +97,33 @@ impl Simulation {
                 0.0,
             );
         }
+        let particles = method
+            .has_particles()
+            .then(|| Particles::new(&grid.topology, false, scene.particles.per_cell));
         let mut sim = Simulation {
             initial_volume: 0.0,
             scene,
             domain,
             solids,
             grid,
+            particles,
             time: 0.0,
             steps: 0,
             frame: 0,
             last_projection: ProjectionStats::default(),
+            last_resample: ResampleStats::default(),
             volume_error_integral: 0.0,
         };
         let mut t = Timings::default();
-        sim.reinitialize(&mut t);
+        sim.reinitialize(&mut t, levelset::Interface::Redistance);
         sim.update_topology(&mut t);
+        if sim.particles.is_some() {
+            sim.reseed(&mut t);
+            let g = &sim.grid;
+            if let Some(p) = &mut sim.particles {
+                transfer::grid_to_particles(&g.topology, p, &g.vel);
+            }
+        }
         sim.initial_volume = sim.liquid_volume();
         Ok(sim)
     }
@@ -134,6 +153,11 @@ impl Simulation {
         (self.frame + 1) as f64 / self.scene.time.fps
     }
 
+    /// Whether the flow is prescribed (a transport test) rather than simulated.
+    pub fn is_kinematic(&self) -> bool {
+        self.scene.kinematic.flow != Flow::Dynamic
+    }
+
     /// The next time step: the CFL limit (with a look-ahead for gravity, as in Bridson's book),
     /// capped by `time.max_dt`, and shaped so the frame ends exactly on its time.
     pub fn choose_dt(&self) -> f64 {
@@ -160,26 +184,39 @@ impl Simulation {
         }
     }
 
-    /// Whether the flow is prescribed (a transport test) rather than simulated.
-    pub fn is_kinematic(&self) -> bool {
-        self.scene.kinematic.flow != Flow::Dynamic
-    }
-
     /// Advances by one step of length `dt` and returns its statistics.
+    ///
+    /// A step of zero length (or a non-finite one) changes nothing: the projection would divide by
+    /// it, and a caller at a frame boundary may ask for one.
     pub fn step(&mut self, dt: f64) -> StepStats {
         let start = Instant::now();
         let mut t = Timings::default();
+        if !(dt > 0.0 && dt.is_finite()) {
+            t.add("total", start.elapsed().as_secs_f64() * 1e3);
+            return self.stats(0.0, 0.0, t);
+        }
         if self.is_kinematic() {
             // The midpoint velocity makes the surface's path second order in time.
             self.prescribe_flow(self.time + 0.5 * dt);
         }
         let speed_before = velocity::max_speed(&self.grid.vel);
-        self.advect(dt, &mut t);
-        let sweeps = self.reinitialize(&mut t);
+        // Algorithm 1, steps 1–2: move the particles, then spread them evenly.
+        self.advect_particles(dt, &mut t);
+        self.correct_positions(&mut t);
+        // Step 4: the grid's own advection.
+        self.advect_grid(dt, &mut t);
+        // Steps 5–6: particles to grid, the surface update, reinitialisation, the overwrite.
+        let splats = self.particles_to_grid(&mut t);
+        self.update_surface(&mut t);
+        let sweeps = self.reinitialize(&mut t, self.interface_rule());
+        self.overwrite_velocity(splats, &mut t);
+        self.reseed(&mut t);
         self.update_topology(&mut t);
+        // Steps 7–9: forces and projection, extrapolation, grid to particles.
         if !self.is_kinematic() {
             self.project(dt, &mut t);
         }
+        self.grid_to_particles(&mut t);
         self.time += dt;
         self.steps += 1;
         t.add("total", start.elapsed().as_secs_f64() * 1e3);
@@ -200,18 +237,65 @@ impl Simulation {
         );
     }
 
-    /// Grid advection: φ semi-Lagrangian, velocity MacCormack (only near the liquid; the rest is
-    /// extrapolated after the projection).
-    fn advect(&mut self, dt: f64, t: &mut Timings) {
+    /// Particles along the grid velocity (RK2), spray along parabolas, then into their buckets.
+    fn advect_particles(&mut self, dt: f64, t: &mut Timings) {
+        let Some(p) = &mut self.particles else {
+            return;
+        };
+        let g = &self.grid;
+        let life = self.scene.particles.ballistic_lifetime as f32;
+        t.time("advect", || {
+            particles::advect_liquid(&g.topology, &self.domain, p, &g.vel, g.solid.as_ref(), dt);
+            particles::advect_spray(&mut p.spray, &self.domain, self.scene.physics.gravity, dt);
+            p.migrate(&g.topology, life);
+        });
+    }
+
+    /// Position correction (section 3.2.2).
+    fn correct_positions(&mut self, t: &mut Timings) {
+        if !self.scene.particles.position_correction {
+            return;
+        }
+        let Some(p) = &mut self.particles else {
+            return;
+        };
+        let g = &self.grid;
+        let life = self.scene.particles.ballistic_lifetime as f32;
+        t.time("position_correct", || {
+            particles::correct_positions(
+                &g.topology,
+                &self.domain,
+                p,
+                &g.vel,
+                &g.phi,
+                g.solid.as_ref(),
+            );
+            p.migrate(&g.topology, life);
+        });
+    }
+
+    /// Grid advection: φ semi-Lagrangian (or MacCormack), velocity MacCormack, the latter only near
+    /// the liquid (the rest is extrapolated after the projection).
+    fn advect_grid(&mut self, dt: f64, t: &mut Timings) {
+        let phase = if self.particles.is_some() {
+            "grid_advect"
+        } else {
+            "advect"
+        };
         let g = &mut self.grid;
         let (topo, domain) = (&g.topology, &self.domain);
         let solver = &self.scene.solver;
-        let phi = t.time("levelset", || {
-            advect::advect_level_set(topo, domain, &g.phi, &g.vel, dt, solver.levelset_advection)
-        });
         let near = 2.0 * domain.h() as f32;
-        let vel = t.time("advect", || {
-            advect::advect_velocity(
+        let (phi, vel) = t.time(phase, || {
+            let phi = advect::advect_level_set(
+                topo,
+                domain,
+                &g.phi,
+                &g.vel,
+                dt,
+                solver.levelset_advection,
+            );
+            let vel = advect::advect_velocity(
                 topo,
                 domain,
                 &g.vel,
@@ -219,13 +303,120 @@ impl Simulation {
                 solver.velocity_advection,
                 &phi,
                 near,
-            )
+            );
+            (phi, vel)
         });
         g.phi = phi;
         g.vel = vel;
     }
 
-    fn reinitialize(&mut self, t: &mut Timings) -> u32 {
+    /// APIC particle-to-grid splats of the three velocity components.
+    fn particles_to_grid(&mut self, t: &mut Timings) -> Option<[transfer::Splat; 3]> {
+        let p = self.particles.as_ref()?;
+        let topo = &self.grid.topology;
+        let mass = 1.0 / self.scene.particles.per_cell as f32;
+        Some(t.time("grid_transfer", || {
+            [
+                transfer::particles_to_grid(topo, p, 0, mass),
+                transfer::particles_to_grid(topo, p, 1, mass),
+                transfer::particles_to_grid(topo, p, 2, mass),
+            ]
+        }))
+    }
+
+    /// Step 6's surface: φ_nb = min(φ_g + h, φ_p), the erosion and union of NB-FLIP.
+    fn update_surface(&mut self, t: &mut Timings) {
+        let Some(p) = &self.particles else {
+            return;
+        };
+        let g = &mut self.grid;
+        let h = self.domain.h() as f32;
+        let domain = &self.domain;
+        t.time("surface_reconstruct", || {
+            let phi_p = levelset::particle_level_set(
+                &g.topology,
+                domain,
+                p,
+                &g.phi,
+                g.solid.as_ref(),
+                g.band,
+            );
+            levelset::unite_eroded(&mut g.phi, &phi_p, h, g.band);
+        });
+    }
+
+    /// Step 6's velocity: the mass-weighted overwrite with the particles' momentum.
+    fn overwrite_velocity(&mut self, splats: Option<[transfer::Splat; 3]>, t: &mut Timings) {
+        let Some(splats) = splats else {
+            return;
+        };
+        let g = &mut self.grid;
+        t.time("grid_transfer", || {
+            for (a, s) in splats.iter().enumerate() {
+                transfer::overwrite(&g.topology, &g.phi, &mut g.vel[a], a, s);
+            }
+        });
+    }
+
+    /// Keeps the band populated: escapes, landings, removals, seeding.
+    fn reseed(&mut self, t: &mut Timings) {
+        let method = self.method();
+        let Some(p) = &mut self.particles else {
+            return;
+        };
+        let g = &self.grid;
+        let h = self.domain.h() as f32;
+        let params = &self.scene.particles;
+        let depth = match method {
+            Method::Flip => f32::INFINITY,
+            _ => params.band as f32 * h,
+        };
+        let band = SeedBand {
+            depth,
+            per_cell: params.per_cell,
+            seed: params.seed,
+            step: self.steps,
+            // After the start the surface layer (√3 cells, mantaflow's choice) is left to
+            // advected particles.
+            seed_below: if self.steps == 0 { 0.0 } else { 1.732 * h },
+        };
+        let stats = t.time("reseed", || {
+            particles::resample(
+                &g.topology,
+                p,
+                &g.phi,
+                &g.vel,
+                g.solid.as_ref(),
+                band,
+                h,
+                params.ballistic_lifetime as f32,
+                &|_, _| Some(0.0),
+            )
+        });
+        self.last_resample = stats;
+    }
+
+    /// Step 9: the particles take the projected velocity and its gradient (APIC).
+    fn grid_to_particles(&mut self, t: &mut Timings) {
+        let Some(p) = &mut self.particles else {
+            return;
+        };
+        let g = &self.grid;
+        t.time("grid_transfer", || {
+            transfer::grid_to_particles(&g.topology, p, &g.vel)
+        });
+    }
+
+    /// Where the particles define the surface, reinitialisation during a step must not move it.
+    fn interface_rule(&self) -> levelset::Interface<'static> {
+        if self.particles.is_some() {
+            levelset::Interface::Keep
+        } else {
+            levelset::Interface::Redistance
+        }
+    }
+
+    fn reinitialize(&mut self, t: &mut Timings, interface: levelset::Interface) -> u32 {
         let every = self.scene.solver.reinit_every as u64;
         if self.steps > 0 && (every == 0 || !self.steps.is_multiple_of(every)) {
             return 0;
@@ -239,22 +430,27 @@ impl Simulation {
                 g.band,
                 None,
                 self.scene.solver.reinit_sweeps,
+                interface,
             )
         });
         stats.sweeps
     }
 
     /// Grows and shrinks the active tiles to cover the band; new tiles get their distances from
-    /// their neighbours.
+    /// their neighbours, and particle buckets follow their tiles.
     fn update_topology(&mut self, t: &mut Timings) {
         let start = Instant::now();
         let g = &mut self.grid;
+        let life = self.scene.particles.ballistic_lifetime as f32;
         for _round in 0..4 {
             let tiles = levelset::band_tiles(&g.topology, &self.domain, &g.phi, g.band);
             if tiles.as_slice() == g.topology.coords() {
                 break;
             }
             let remap = g.set_tiles(tiles, &self.domain, &self.solids);
+            if let Some(p) = &mut self.particles {
+                p.remap(&remap, life);
+            }
             let fresh: Vec<usize> = remap.new_slots().collect();
             if fresh.is_empty() {
                 break;
@@ -266,6 +462,7 @@ impl Simulation {
                 g.band,
                 Some(&fresh),
                 self.scene.solver.reinit_sweeps,
+                levelset::Interface::Redistance,
             );
         }
         t.add("topology", start.elapsed().as_secs_f64() * 1e3);
@@ -280,8 +477,6 @@ impl Simulation {
             velocity::add_gravity(&mut g.vel, self.scene.physics.gravity, dt);
             face_weights(&self.domain, topo, g.solid.as_ref())
         });
-        let g = &mut self.grid;
-        let topo = &g.topology;
         let mut proj = t.time("projection", || {
             pressure::project(
                 topo,
@@ -305,35 +500,31 @@ impl Simulation {
     }
 
     /// The pressure problem the next step of length `dt` would solve (after advection and
-    /// gravity), for benchmarks and solver tests: the operator and its right-hand side.
-    pub fn projection_problem(
-        &self,
-        dt: f64,
-    ) -> (
-        crate::grid::Topology,
-        crate::pressure::Poisson,
-        crate::grid::Field<f32>,
-    ) {
+    /// gravity; level-set state only), for benchmarks and solver tests: its topology, operator
+    /// and right-hand side.
+    pub fn projection_problem(&self, dt: f64) -> (Topology, Poisson, Field<f32>) {
         let mut copy = Simulation {
             scene: self.scene.clone(),
             domain: self.domain.clone(),
             solids: self.solids.clone(),
             grid: self.grid.clone(),
+            particles: None,
             time: self.time,
             steps: self.steps,
             frame: self.frame,
             initial_volume: self.initial_volume,
             last_projection: self.last_projection,
+            last_resample: self.last_resample,
             volume_error_integral: self.volume_error_integral,
         };
         let mut t = Timings::default();
-        copy.advect(dt, &mut t);
-        copy.reinitialize(&mut t);
+        copy.advect_grid(dt, &mut t);
+        copy.reinitialize(&mut t, levelset::Interface::Redistance);
         copy.update_topology(&mut t);
         let g = &mut copy.grid;
         velocity::add_gravity(&mut g.vel, self.scene.physics.gravity, dt);
         let w = face_weights(&copy.domain, &g.topology, g.solid.as_ref());
-        let op = crate::pressure::Poisson::assemble(&g.topology, &g.phi, w);
+        let op = Poisson::assemble(&g.topology, &g.phi, w);
         let b = op.divergence_rhs(&g.topology, &g.vel);
         (copy.grid.topology, op, b)
     }
@@ -353,6 +544,10 @@ impl Simulation {
 
     fn stats(&self, dt: f64, cfl: f64, timings: Timings) -> StepStats {
         let g = &self.grid;
+        let (liquid, ballistic, pmem) = match &self.particles {
+            Some(p) => (p.liquid_count(), p.ballistic_count(), p.memory_bytes()),
+            None => (0, 0, 0),
+        };
         StepStats {
             frame: self.frame + 1,
             step: self.steps,
@@ -371,9 +566,9 @@ impl Simulation {
                 self.scene.physics.density,
             ),
             max_speed: velocity::max_liquid_speed(&g.topology, &g.phi, &g.vel),
-            particles: 0,
-            ballistic_particles: 0,
-            memory_bytes: g.memory_bytes() as u64,
+            particles: (liquid + ballistic) as u64,
+            ballistic_particles: ballistic as u64,
+            memory_bytes: (g.memory_bytes() + pmem) as u64,
             pressure_unknowns: self.last_projection.unknowns,
             cg_iterations: self.last_projection.solve.iterations,
             cg_residual: self.last_projection.solve.residual,

@@ -1,0 +1,192 @@
+//! The level set of the particles (Zhu and Bridson 2005): at each cell, the distance to a ball of
+//! radius r̄ around the kernel-weighted mean of the particles within R.
+//!
+//! A kernel cut off by a wall or an obstacle would pull the mean away from it and open a false
+//! gap of air along every solid boundary (which the eroded grid surface of NB-FLIP then deepens
+//! step after step). So the neighbourhood is mirrored at domain walls, and particles close to an
+//! obstacle bring their mirror image across its surface: solids then look like more liquid, as a
+//! Neumann condition should.
+
+use crate::grid::{local_coord, tile_origin, Field, Sampler, Topology, NO_SLOT};
+use crate::particles::Particles;
+use crate::sim::domain::Domain;
+use rayon::prelude::*;
+
+/// Kernel radius R in cells (Zhu and Bridson's 2Δx).
+const KERNEL_RADIUS: f32 = 2.0;
+/// The radius r̄ in cells: half a cell diagonal (plus 1 %), so that even a lone particle's ball
+/// holds a cell centre and is never overlooked by the grid (as mantaflow's NB-FLIP does). For a
+/// uniform half-space of particles this puts the surface about half a cell beyond the outermost
+/// particles (r̄ = 0.246 R would put it on them); the seeding leaves that layer to advected
+/// particles, so the offset is fixed and never ratchets.
+pub const SURFACE_RADIUS: f32 = 0.5 * 1.732_050_8 * 1.01;
+
+/// Per tile, the mirror images across obstacles of its particles that lie within R of one.
+fn obstacle_images(
+    topology: &Topology,
+    particles: &Particles,
+    solid: &Field<f32>,
+    h: f32,
+) -> Vec<Vec<[f32; 3]>> {
+    particles
+        .buckets
+        .par_iter()
+        .enumerate()
+        .map(|(s, b)| {
+            let mut out = Vec::new();
+            if b.is_empty() {
+                return out;
+            }
+            let sd = Sampler::new(solid, topology, s);
+            for &p in &b.pos {
+                // Node distances sit at cell corners: cell-centred position + ½.
+                let q = [p[0] + 0.5, p[1] + 0.5, p[2] + 0.5];
+                let d = sd.trilinear(q) / h;
+                if !(0.0..KERNEL_RADIUS).contains(&d) {
+                    continue;
+                }
+                let mut g = [0.0f32; 3];
+                for a in 0..3 {
+                    let (mut hi, mut lo) = (q, q);
+                    hi[a] += 0.25;
+                    lo[a] -= 0.25;
+                    g[a] = (sd.trilinear(hi) - sd.trilinear(lo)) / (0.5 * h);
+                }
+                let n = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+                if n < 1e-3 {
+                    continue;
+                }
+                let k = 2.0 * d / n;
+                out.push([p[0] - k * g[0], p[1] - k * g[1], p[2] - k * g[2]]);
+            }
+            out
+        })
+        .collect()
+}
+
+/// φ_p (metres, clamped to ±band), evaluated only where it can matter to the union
+/// min(φ_g + h, φ_p): φ_p ≥ −r̄ everywhere, so cells with φ_g + h < −r̄ keep the grid's value and
+/// are left at +band here. Elsewhere +band where no particle is within reach.
+pub fn particle_level_set(
+    topology: &Topology,
+    domain: &Domain,
+    particles: &Particles,
+    phi_grid: &Field<f32>,
+    solid: Option<&Field<f32>>,
+    band: f32,
+) -> Field<f32> {
+    let h = domain.h() as f32;
+    let mut out = Field::new(topology, band);
+    let r = SURFACE_RADIUS;
+    let reach = KERNEL_RADIUS.ceil() as i32;
+    let skip_below = -(r + 1.0) * h;
+    let inv_r2 = 1.0 / (KERNEL_RADIUS * KERNEL_RADIUS);
+    let buckets = &particles.buckets;
+    let images = solid.map(|f| obstacle_images(topology, particles, f, h));
+    // Mirror planes of the walls, in cell-centred coordinates (−½ and n − ½).
+    let walls: [[Option<f32>; 2]; 3] = std::array::from_fn(|a| {
+        [
+            (!domain.is_open(a, 0)).then_some(-0.5),
+            (!domain.is_open(a, 1)).then_some(domain.cells[a] as f32 - 0.5),
+        ]
+    });
+    out.tiles_mut()
+        .par_iter_mut()
+        .enumerate()
+        .for_each(|(s, t)| {
+            let row = topology.neighbors(s);
+            if row
+                .iter()
+                .all(|&n| n == NO_SLOT || buckets[n as usize].is_empty())
+            {
+                return;
+            }
+            let o = tile_origin(topology.coord(s));
+            let g = phi_grid.tile(s);
+            for (n, v) in t.iter_mut().enumerate() {
+                if g[n] < skip_below {
+                    continue;
+                }
+                let l = local_coord(n);
+                let x = [
+                    (o[0] + l[0]) as f32,
+                    (o[1] + l[1]) as f32,
+                    (o[2] + l[2]) as f32,
+                ];
+                let mut wsum = 0.0f32;
+                let mut mean = [0.0f32; 3];
+                let mut add = |p: [f32; 3]| {
+                    let e = [p[0] - x[0], p[1] - x[1], p[2] - x[2]];
+                    let s2 = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]) * inv_r2;
+                    if s2 < 1.0 {
+                        let k = (1.0 - s2) * (1.0 - s2) * (1.0 - s2);
+                        wsum += k;
+                        mean[0] += k * p[0];
+                        mean[1] += k * p[1];
+                        mean[2] += k * p[2];
+                    }
+                };
+                for dx in -reach..=reach {
+                    for dy in -reach..=reach {
+                        for dz in -reach..=reach {
+                            // The cell to read, mirrored back inside at walls, and which axes
+                            // were mirrored (their particles are reflected).
+                            let mut q = [l[0] + dx, l[1] + dy, l[2] + dz];
+                            let mut flip: [Option<f32>; 3] = [None; 3];
+                            for a in 0..3 {
+                                let gq = o[a] + q[a];
+                                if gq < 0 {
+                                    if let Some(m) = walls[a][0] {
+                                        q[a] = -1 - gq - o[a];
+                                        flip[a] = Some(m);
+                                    }
+                                } else if gq >= domain.cells[a] {
+                                    if let Some(m) = walls[a][1] {
+                                        q[a] = 2 * domain.cells[a] - 1 - gq - o[a];
+                                        flip[a] = Some(m);
+                                    }
+                                }
+                            }
+                            let tt = row[(((q[0] >> 3) + 1) * 9
+                                + ((q[1] >> 3) + 1) * 3
+                                + ((q[2] >> 3) + 1))
+                                as usize];
+                            if tt == NO_SLOT {
+                                continue;
+                            }
+                            let b = &buckets[tt as usize];
+                            let m = (((q[0] & 7) << 6) | ((q[1] & 7) << 3) | (q[2] & 7)) as usize;
+                            for i in b.cell_range(m) {
+                                let mut p = b.pos[i];
+                                for a in 0..3 {
+                                    if let Some(w) = flip[a] {
+                                        p[a] = 2.0 * w - p[a];
+                                    }
+                                }
+                                add(p);
+                            }
+                        }
+                    }
+                }
+                if let Some(im) = &images {
+                    for &tt in row.iter() {
+                        if tt != NO_SLOT {
+                            for &p in &im[tt as usize] {
+                                add(p);
+                            }
+                        }
+                    }
+                }
+                if wsum > 0.0 {
+                    let c = [
+                        mean[0] / wsum - x[0],
+                        mean[1] / wsum - x[1],
+                        mean[2] / wsum - x[2],
+                    ];
+                    let d = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt() - r;
+                    *v = (d * h).clamp(-band, band);
+                }
+            }
+        });
+    out
+}

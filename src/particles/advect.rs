@@ -1,0 +1,121 @@
+//! Moving particles: liquid ones along the grid velocity (second-order Runge–Kutta, as Zhu and
+//! Bridson 2005), ballistic ones along a parabola.
+
+use super::{Particles, Spray};
+use crate::advect::{trace_rk2, PositionClamp, VelocitySampler};
+use crate::grid::{Field, Sampler, Topology};
+use crate::sim::domain::Domain;
+use rayon::prelude::*;
+
+/// Pushes a position out of the obstacles (node distances `solid`) along their gradient.
+#[inline]
+pub(crate) fn push_out_of_solid(solid: &Sampler, p: [f32; 3]) -> [f32; 3] {
+    // Node (i,j,k) sits at cell-centred position (i − ½, j − ½, k − ½).
+    let q = [p[0] + 0.5, p[1] + 0.5, p[2] + 0.5];
+    let d = solid.trilinear(q);
+    if d >= 0.0 {
+        return p;
+    }
+    let e = 0.25;
+    let mut g = [0.0f32; 3];
+    for a in 0..3 {
+        let mut hi = q;
+        let mut lo = q;
+        hi[a] += e;
+        lo[a] -= e;
+        g[a] = (solid.trilinear(hi) - solid.trilinear(lo)) / (2.0 * e);
+    }
+    // g is in metres per cell, so −d·g/|g|² is the way out in cells, whatever the cell size.
+    let n2 = g[0] * g[0] + g[1] * g[1] + g[2] * g[2];
+    if n2 < 1e-20 {
+        return p;
+    }
+    let step = -d / n2;
+    [p[0] + g[0] * step, p[1] + g[1] * step, p[2] + g[2] * step]
+}
+
+/// Advects every liquid particle through `vel` over `dt` and keeps it inside the domain and out
+/// of the obstacles (`solid`: their node distances). Buckets are not re-sorted here.
+pub fn advect_liquid(
+    topology: &Topology,
+    domain: &Domain,
+    particles: &mut Particles,
+    vel: &[Field<f32>; 3],
+    solid: Option<&Field<f32>>,
+    dt: f64,
+) {
+    let clamp = PositionClamp::new(domain);
+    let scale = (dt / domain.h()) as f32;
+    particles
+        .buckets
+        .par_iter_mut()
+        .enumerate()
+        .for_each(|(s, b)| {
+            if b.is_empty() {
+                return;
+            }
+            let u = VelocitySampler::new(vel, topology, s);
+            let solid = solid.map(|f| Sampler::new(f, topology, s));
+            for p in b.pos.iter_mut() {
+                let mut q = trace_rk2(&u, &clamp, *p, -scale);
+                if let Some(sd) = &solid {
+                    q = clamp.apply(push_out_of_solid(sd, q));
+                }
+                *p = q;
+            }
+        });
+}
+
+/// Moves ballistic particles under gravity, ages them, and removes those whose lifetime is over or
+/// that left the domain. Ballistic particles do not cool.
+pub fn advect_spray(spray: &mut Spray, domain: &Domain, gravity: [f64; 3], dt: f64) {
+    let h = domain.h() as f32;
+    let (dtf, g) = (
+        dt as f32,
+        [gravity[0] as f32, gravity[1] as f32, gravity[2] as f32],
+    );
+    let clamp = PositionClamp::new(domain);
+    for i in 0..spray.len() {
+        let v = &mut spray.vel[i];
+        let p = &mut spray.pos[i];
+        for a in 0..3 {
+            p[a] += (v[a] * dtf + 0.5 * g[a] * dtf * dtf) / h;
+            v[a] += g[a] * dtf;
+        }
+        // Walls stop the normal motion.
+        let q = clamp.apply(*p);
+        for a in 0..3 {
+            if q[a] != p[a] {
+                v[a] = 0.0;
+            }
+        }
+        *p = q;
+        spray.life[i] -= dtf;
+    }
+    let keep: Vec<bool> = (0..spray.len()).map(|i| spray.life[i] > 0.0).collect();
+    retain_spray(spray, &keep);
+}
+
+/// Keeps the spray particles where `keep` is true, in order.
+#[allow(clippy::needless_range_loop)] // parallel arrays, compacted in place
+pub(crate) fn retain_spray(spray: &mut Spray, keep: &[bool]) {
+    let with_heat = !spray.heat.is_empty();
+    let mut w = 0;
+    for i in 0..spray.len() {
+        if keep[i] {
+            spray.pos[w] = spray.pos[i];
+            spray.vel[w] = spray.vel[i];
+            spray.life[w] = spray.life[i];
+            if with_heat {
+                spray.heat[w] = spray.heat[i];
+            }
+            w += 1;
+        }
+    }
+    spray.pos.truncate(w);
+    spray.vel.truncate(w);
+    spray.life.truncate(w);
+    if with_heat {
+        spray.heat.truncate(w);
+    }
+}

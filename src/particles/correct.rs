@@ -1,0 +1,158 @@
+//! Position correction (the paper's section 3.2.2): overlapping particles are pushed apart, and each
+//! moved particle's velocity is corrected by the grid velocity's Jacobian, u ← u + J_u Δp, so that
+//! moving a sample of the velocity field does not change the field it represents.
+//!
+//! At a free surface nothing pushes back, so repulsion alone would push the top layer outwards
+//! step after step and the liquid would swell (a still pool gained 10 % in 90 steps). Within a cell
+//! of the surface the outward normal part of each push is therefore removed: particles there move
+//! along the surface or inwards, never out.
+
+use super::Particles;
+use crate::advect::PositionClamp;
+use crate::grid::{tile_origin, Field, Sampler, Topology, NO_SLOT};
+use crate::sim::domain::Domain;
+use rayon::prelude::*;
+
+/// Pushes apart every pair of liquid particles closer than twice the particle radius (equal
+/// masses: each moves half the overlap), then corrects their velocities. Displacements are all
+/// computed from the old positions and applied together (deterministic). Buckets must be sorted
+/// by cell. Returns the number of particles moved.
+pub fn correct_positions(
+    topology: &Topology,
+    domain: &Domain,
+    particles: &mut Particles,
+    vel: &[Field<f32>; 3],
+    phi: &Field<f32>,
+    solid: Option<&Field<f32>>,
+) -> usize {
+    let h = domain.h() as f32;
+    let r2 = 2.0 * particles.radius;
+    let clamp = PositionClamp::new(domain);
+    let buckets = &particles.buckets;
+    let moves: Vec<Vec<[f32; 3]>> = (0..buckets.len())
+        .into_par_iter()
+        .map(|s| {
+            let b = &buckets[s];
+            if b.is_empty() {
+                return Vec::new();
+            }
+            let origin = tile_origin(topology.coord(s));
+            let row = topology.neighbors(s);
+            let mut out = vec![[0.0f32; 3]; b.len()];
+            for (i, d) in out.iter_mut().enumerate() {
+                let p = b.pos[i];
+                let c = super::cell_of(p);
+                for dx in -1..=1 {
+                    for dy in -1..=1 {
+                        for dz in -1..=1 {
+                            let q = [c[0] + dx, c[1] + dy, c[2] + dz];
+                            let l = [q[0] - origin[0], q[1] - origin[1], q[2] - origin[2]];
+                            let t = row[(((l[0] >> 3) + 1) * 9
+                                + ((l[1] >> 3) + 1) * 3
+                                + ((l[2] >> 3) + 1))
+                                as usize];
+                            if t == NO_SLOT {
+                                continue;
+                            }
+                            let nb = &buckets[t as usize];
+                            let n = (((l[0] & 7) << 6) | ((l[1] & 7) << 3) | (l[2] & 7)) as usize;
+                            for j in nb.cell_range(n) {
+                                if t as usize == s && j == i {
+                                    continue;
+                                }
+                                let o = nb.pos[j];
+                                let e = [p[0] - o[0], p[1] - o[1], p[2] - o[2]];
+                                let dist2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2];
+                                if dist2 >= r2 * r2 {
+                                    continue;
+                                }
+                                let dist = dist2.sqrt();
+                                if dist < 1e-6 {
+                                    // Coincident: separate along a direction fixed by the pair's order.
+                                    let dir = if (t as usize, j) < (s, i) { 1.0 } else { -1.0 };
+                                    d[0] += dir * 0.5 * r2;
+                                    continue;
+                                }
+                                let push = 0.5 * (r2 - dist) / dist;
+                                d[0] += push * e[0];
+                                d[1] += push * e[1];
+                                d[2] += push * e[2];
+                            }
+                        }
+                    }
+                }
+            }
+            out
+        })
+        .collect();
+    let moved = moves
+        .iter()
+        .map(|m| {
+            m.iter()
+                .filter(|d| d[0] != 0.0 || d[1] != 0.0 || d[2] != 0.0)
+                .count()
+        })
+        .sum();
+    particles
+        .buckets
+        .par_iter_mut()
+        .zip(moves.into_par_iter())
+        .enumerate()
+        .for_each(|(s, (b, m))| {
+            if m.is_empty() {
+                return;
+            }
+            let u = [
+                Sampler::new(&vel[0], topology, s),
+                Sampler::new(&vel[1], topology, s),
+                Sampler::new(&vel[2], topology, s),
+            ];
+            let sd = solid.map(|f| Sampler::new(f, topology, s));
+            let ph = Sampler::new(phi, topology, s);
+            for (i, d) in m.iter().enumerate() {
+                if d[0] == 0.0 && d[1] == 0.0 && d[2] == 0.0 {
+                    continue;
+                }
+                let p = b.pos[i];
+                let mut d = *d;
+                if ph.trilinear(p) > -h {
+                    let mut g = [0.0f32; 3];
+                    for (a, ga) in g.iter_mut().enumerate() {
+                        let (mut hi, mut lo) = (p, p);
+                        hi[a] += 0.5;
+                        lo[a] -= 0.5;
+                        *ga = ph.trilinear(hi) - ph.trilinear(lo);
+                    }
+                    let n2 = g[0] * g[0] + g[1] * g[1] + g[2] * g[2];
+                    let out = d[0] * g[0] + d[1] * g[1] + d[2] * g[2];
+                    if n2 > 0.0 && out > 0.0 {
+                        for a in 0..3 {
+                            d[a] -= out / n2 * g[a];
+                        }
+                    }
+                }
+                let mut q = clamp.apply([p[0] + d[0], p[1] + d[1], p[2] + d[2]]);
+                if let Some(sd) = &sd {
+                    q = clamp.apply(super::advect::push_out_of_solid(sd, q));
+                }
+                let dp = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
+                // u ← u + J_u Δp, the Jacobian from central differences of the grid velocity
+                // (index-space displacement, so J is per cell).
+                for (a, ua) in u.iter().enumerate() {
+                    let mut own = p;
+                    own[a] += 0.5;
+                    let mut du = 0.0;
+                    for (k, &dk) in dp.iter().enumerate() {
+                        let mut hi = own;
+                        let mut lo = own;
+                        hi[k] += 0.5;
+                        lo[k] -= 0.5;
+                        du += (ua.trilinear(hi) - ua.trilinear(lo)) * dk;
+                    }
+                    b.vel[i][a] += du;
+                }
+                b.pos[i] = q;
+            }
+        });
+    moved
+}

@@ -1,0 +1,348 @@
+//! APIC particles in per-tile buckets (structure of arrays), so transfers run in parallel over
+//! tiles with no atomics and no global sort. A tile without particles costs an empty bucket.
+//! Ballistic (escaped) particles live in a separate spray list: they follow gravity only, away from
+//! the grid.
+//!
+//! Positions are in cell-centred index space (cell (i,j,k)'s centre at (i,j,k); the cell covers
+//! [i − ½, i + ½)), velocities in m/s, the affine matrix C (APIC) in m/s per cell.
+
+mod advect;
+mod correct;
+pub mod rng;
+mod seed;
+
+pub use advect::{advect_liquid, advect_spray};
+pub use correct::correct_positions;
+pub use seed::{resample, ResampleStats, SeedBand, SeedFilter};
+
+use crate::grid::{tile_of, Coord, Remap, Topology, NO_SLOT, TILE_VOXELS};
+use nalgebra::Matrix3;
+use rayon::prelude::*;
+
+/// The particles of one tile, sorted by cell so neighbour queries can find a cell's particles.
+#[derive(Clone, Debug, Default)]
+pub struct Bucket {
+    /// Positions (cell-centred index space).
+    pub pos: Vec<[f32; 3]>,
+    /// Velocities (m/s).
+    pub vel: Vec<[f32; 3]>,
+    /// APIC affine matrices: row a is the gradient of velocity component a, in m/s per cell.
+    pub affine: Vec<Matrix3<f32>>,
+    /// Heat γ_p (EXNB-FLIP only; empty otherwise).
+    pub heat: Vec<f32>,
+    /// Start of each cell's run of particles after `sort_by_cell` (513 entries, or empty).
+    pub cell_start: Vec<u32>,
+}
+
+impl Bucket {
+    /// Number of particles.
+    pub fn len(&self) -> usize {
+        self.pos.len()
+    }
+
+    /// Whether the bucket is empty.
+    pub fn is_empty(&self) -> bool {
+        self.pos.is_empty()
+    }
+
+    /// Appends a particle.
+    pub fn push(&mut self, pos: [f32; 3], vel: [f32; 3], affine: Matrix3<f32>, heat: Option<f32>) {
+        self.pos.push(pos);
+        self.vel.push(vel);
+        self.affine.push(affine);
+        if let Some(h) = heat {
+            self.heat.push(h);
+        }
+    }
+
+    /// Keeps the particles for which `keep(i)` holds, in order.
+    pub fn retain_indices(&mut self, keep: impl Fn(usize) -> bool) {
+        let with_heat = !self.heat.is_empty();
+        let mut w = 0;
+        for i in 0..self.pos.len() {
+            if keep(i) {
+                self.pos[w] = self.pos[i];
+                self.vel[w] = self.vel[i];
+                self.affine[w] = self.affine[i];
+                if with_heat {
+                    self.heat[w] = self.heat[i];
+                }
+                w += 1;
+            }
+        }
+        self.truncate(w);
+    }
+
+    fn truncate(&mut self, n: usize) {
+        self.pos.truncate(n);
+        self.vel.truncate(n);
+        self.affine.truncate(n);
+        if !self.heat.is_empty() {
+            self.heat.truncate(n);
+        }
+        self.cell_start.clear();
+    }
+
+    /// Orders the particles by the cell they are in (a counting sort, stable) and records each
+    /// cell's run. `origin` is the tile's first cell.
+    pub fn sort_by_cell(&mut self, origin: Coord) {
+        let n = self.pos.len();
+        let mut count = [0u32; TILE_VOXELS + 1];
+        let cells: Vec<u16> = self
+            .pos
+            .iter()
+            .map(|p| local_cell(*p, origin) as u16)
+            .collect();
+        for &c in &cells {
+            count[c as usize + 1] += 1;
+        }
+        for i in 0..TILE_VOXELS {
+            count[i + 1] += count[i];
+        }
+        self.cell_start.clear();
+        self.cell_start.extend_from_slice(&count);
+        let sorted = cells.windows(2).all(|w| w[0] <= w[1]);
+        if sorted {
+            return;
+        }
+        let mut next = count;
+        let mut order = vec![0u32; n];
+        for (i, &c) in cells.iter().enumerate() {
+            order[next[c as usize] as usize] = i as u32;
+            next[c as usize] += 1;
+        }
+        let permute = |v: &mut Vec<[f32; 3]>| {
+            let old = std::mem::take(v);
+            v.extend(order.iter().map(|&i| old[i as usize]));
+        };
+        permute(&mut self.pos);
+        permute(&mut self.vel);
+        let old = std::mem::take(&mut self.affine);
+        self.affine.extend(order.iter().map(|&i| old[i as usize]));
+        if !self.heat.is_empty() {
+            let old = std::mem::take(&mut self.heat);
+            self.heat.extend(order.iter().map(|&i| old[i as usize]));
+        }
+    }
+
+    /// The particles of local cell `n` (after `sort_by_cell`).
+    #[inline]
+    pub fn cell_range(&self, n: usize) -> std::ops::Range<usize> {
+        if self.cell_start.is_empty() {
+            return 0..0;
+        }
+        self.cell_start[n] as usize..self.cell_start[n + 1] as usize
+    }
+
+    /// Allocated bytes.
+    pub fn memory_bytes(&self) -> usize {
+        self.pos.capacity() * 12
+            + self.vel.capacity() * 12
+            + self.affine.capacity() * 36
+            + self.heat.capacity() * 4
+            + self.cell_start.capacity() * 4
+    }
+}
+
+/// The cell containing a position.
+#[inline]
+pub fn cell_of(p: [f32; 3]) -> Coord {
+    [
+        crate::grid::floor_i32(p[0] + 0.5),
+        crate::grid::floor_i32(p[1] + 0.5),
+        crate::grid::floor_i32(p[2] + 0.5),
+    ]
+}
+
+/// Offset of a position's cell inside the tile whose first cell is `origin`, clamped into it.
+#[inline]
+pub fn local_cell(p: [f32; 3], origin: Coord) -> usize {
+    let c = cell_of(p);
+    let l = [
+        (c[0] - origin[0]).clamp(0, 7),
+        (c[1] - origin[1]).clamp(0, 7),
+        (c[2] - origin[2]).clamp(0, 7),
+    ];
+    ((l[0] << 6) | (l[1] << 3) | l[2]) as usize
+}
+
+/// Escaped particles: positions, velocities, remaining lifetime and heat.
+#[derive(Clone, Debug, Default)]
+pub struct Spray {
+    /// Positions (cell-centred index space).
+    pub pos: Vec<[f32; 3]>,
+    /// Velocities (m/s).
+    pub vel: Vec<[f32; 3]>,
+    /// Seconds left before removal.
+    pub life: Vec<f32>,
+    /// Heat (EXNB-FLIP only; ballistic particles do not cool).
+    pub heat: Vec<f32>,
+}
+
+impl Spray {
+    /// Number of ballistic particles.
+    pub fn len(&self) -> usize {
+        self.pos.len()
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.pos.is_empty()
+    }
+
+    /// Allocated bytes.
+    pub fn memory_bytes(&self) -> usize {
+        self.pos.capacity() * 12
+            + self.vel.capacity() * 12
+            + (self.life.capacity() + self.heat.capacity()) * 4
+    }
+}
+
+/// All particles of a simulation.
+#[derive(Clone, Debug, Default)]
+pub struct Particles {
+    /// One bucket per slot of the grid's topology.
+    pub buckets: Vec<Bucket>,
+    /// Ballistic particles.
+    pub spray: Spray,
+    /// Whether particles carry heat (EXNB-FLIP).
+    pub with_heat: bool,
+    /// Particle radius in cells (for position correction and the particle surface).
+    pub radius: f32,
+}
+
+impl Particles {
+    /// No particles, with buckets for every tile of `topology`.
+    pub fn new(topology: &Topology, with_heat: bool, per_cell: u32) -> Self {
+        Particles {
+            buckets: vec![Bucket::default(); topology.len()],
+            spray: Spray::default(),
+            with_heat,
+            radius: 0.5 / (per_cell as f32).cbrt(),
+        }
+    }
+
+    /// Liquid (non-ballistic) particles.
+    pub fn liquid_count(&self) -> usize {
+        self.buckets.iter().map(|b| b.len()).sum()
+    }
+
+    /// Ballistic particles.
+    pub fn ballistic_count(&self) -> usize {
+        self.spray.len()
+    }
+
+    /// Allocated bytes.
+    pub fn memory_bytes(&self) -> usize {
+        self.buckets.iter().map(|b| b.memory_bytes()).sum::<usize>()
+            + self.buckets.capacity() * std::mem::size_of::<Bucket>()
+            + self.spray.memory_bytes()
+    }
+
+    /// Follows a topology change: kept tiles keep their bucket; particles of released tiles join
+    /// the spray (they are no longer inside the band, so they are escaping).
+    pub fn remap(&mut self, remap: &Remap, lifetime: f32) {
+        let mut old = std::mem::take(&mut self.buckets);
+        let mut kept = vec![false; old.len()];
+        self.buckets = remap
+            .old_slot
+            .iter()
+            .map(|&o| {
+                if o == NO_SLOT {
+                    Bucket::default()
+                } else {
+                    kept[o as usize] = true;
+                    std::mem::take(&mut old[o as usize])
+                }
+            })
+            .collect();
+        for (s, b) in old.into_iter().enumerate() {
+            if !kept[s] {
+                self.spill_to_spray(b, lifetime);
+            }
+        }
+    }
+
+    fn spill_to_spray(&mut self, b: Bucket, lifetime: f32) {
+        for i in 0..b.len() {
+            self.spray.pos.push(b.pos[i]);
+            self.spray.vel.push(b.vel[i]);
+            self.spray.life.push(lifetime);
+            if self.with_heat {
+                self.spray.heat.push(b.heat.get(i).copied().unwrap_or(0.0));
+            }
+        }
+    }
+
+    /// Moves every particle to the bucket of the tile it is now in. Particles whose tile is not
+    /// active become ballistic. Order is deterministic: destination buckets receive arrivals in
+    /// slot order of their origin.
+    pub fn migrate(&mut self, topology: &Topology, lifetime: f32) {
+        let with_heat = self.with_heat;
+        // Split each bucket into stayers and leavers, in parallel.
+        let leavers: Vec<Bucket> = self
+            .buckets
+            .par_iter_mut()
+            .enumerate()
+            .map(|(s, b)| {
+                let home = topology.coord(s);
+                let mut out = Bucket::default();
+                let mut w = 0;
+                for i in 0..b.pos.len() {
+                    if tile_of(cell_of(b.pos[i])) == home {
+                        b.pos[w] = b.pos[i];
+                        b.vel[w] = b.vel[i];
+                        b.affine[w] = b.affine[i];
+                        if with_heat {
+                            b.heat[w] = b.heat[i];
+                        }
+                        w += 1;
+                    } else {
+                        out.push(
+                            b.pos[i],
+                            b.vel[i],
+                            b.affine[i],
+                            with_heat.then(|| b.heat[i]),
+                        );
+                    }
+                }
+                b.truncate(w);
+                out
+            })
+            .collect();
+        for (from, b) in leavers.into_iter().enumerate() {
+            let home = topology.coord(from);
+            for i in 0..b.len() {
+                let t = tile_of(cell_of(b.pos[i]));
+                let heat = with_heat.then(|| b.heat[i]);
+                // Most arrivals come from a neighbour tile: the table answers without hashing.
+                let d = [t[0] - home[0], t[1] - home[1], t[2] - home[2]];
+                let dest = if d.iter().all(|v| (-1..=1).contains(v)) {
+                    topology.neighbor(from, d)
+                } else {
+                    topology.slot(t)
+                };
+                match dest {
+                    Some(d) => self.buckets[d].push(b.pos[i], b.vel[i], b.affine[i], heat),
+                    None => {
+                        self.spray.pos.push(b.pos[i]);
+                        self.spray.vel.push(b.vel[i]);
+                        self.spray.life.push(lifetime);
+                        if with_heat {
+                            self.spray.heat.push(heat.unwrap_or(0.0));
+                        }
+                    }
+                }
+            }
+        }
+        self.sort_buckets(topology);
+    }
+
+    /// Sorts every bucket by cell (after any change of membership).
+    pub fn sort_buckets(&mut self, topology: &Topology) {
+        self.buckets
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(s, b)| b.sort_by_cell(crate::grid::tile_origin(topology.coord(s))));
+    }
+}

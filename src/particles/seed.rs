@@ -1,0 +1,215 @@
+//! Keeping the particle band populated: escaped particles become ballistic and rejoin when they
+//! land, particles too deep are dropped, and cells of the band are refilled to between n and 2n
+//! particles with jittered seeds from the counter-based random stream.
+
+use super::advect::retain_spray;
+use super::{cell_of, rng, Particles};
+use crate::advect::VelocitySampler;
+use crate::grid::{local_coord, tile_of, tile_origin, Field, Sampler, Topology, TILE_VOXELS};
+use nalgebra::Matrix3;
+use rayon::prelude::*;
+
+/// Where the particles of a method live and how densely.
+#[derive(Clone, Copy, Debug)]
+pub struct SeedBand {
+    /// Depth below the surface in metres (infinity: the whole liquid).
+    pub depth: f32,
+    /// Particles seeded per cell; cells keep between this and twice as many.
+    pub per_cell: u32,
+    /// Seed of the random stream.
+    pub seed: u64,
+    /// The step number (part of every draw's key).
+    pub step: u64,
+    /// Depth below the surface (m) above which no new particle is seeded: the surface layer is
+    /// populated by advected particles only, so the surface the particles define cannot ratchet
+    /// outwards through seeding (0 at the very start, when the whole band is filled).
+    pub seed_below: f32,
+}
+
+/// What a resampling did.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct ResampleStats {
+    /// Particles added.
+    pub added: usize,
+    /// Particles removed for being too deep or too crowded.
+    pub removed: usize,
+    /// Liquid particles that escaped and became ballistic.
+    pub escaped: usize,
+    /// Ballistic particles that landed and rejoined.
+    pub rejoined: usize,
+}
+
+/// Which cells may receive new particles, and the heat they start with: `None` for none (the
+/// level-set region of EXNB-FLIP), `Some(heat)` otherwise (heat is ignored without it).
+pub type SeedFilter<'a> = &'a (dyn Fn(usize, usize) -> Option<f32> + Sync);
+
+/// An escaping particle: position, velocity, heat.
+type Escape = ([f32; 3], [f32; 3], f32);
+
+/// Updates the band: escapes, landings, removals and seeding. `phi` is the surface after this
+/// step's update, `vel` the velocity new particles start with, `solid` the obstacles' node
+/// distances, `h` the cell size in metres.
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
+pub fn resample(
+    topology: &Topology,
+    particles: &mut Particles,
+    phi: &Field<f32>,
+    vel: &[Field<f32>; 3],
+    solid: Option<&Field<f32>>,
+    band: SeedBand,
+    h: f32,
+    lifetime: f32,
+    filter: SeedFilter,
+) -> ResampleStats {
+    let mut stats = ResampleStats {
+        rejoined: rejoin(topology, particles, phi),
+        ..Default::default()
+    };
+    let with_heat = particles.with_heat;
+    // A particle escapes once it is a cell outside the surface (spray is farther within a step or
+    // two, while a particle at a convex corner sits up to a fraction of a cell outside the smoothed
+    // particle surface and must keep supporting it). Seeds stay half a cell inside the surface,
+    // where the particle surface's offset (see `levelset::particle_level_set`) puts it back.
+    let escape = h;
+    let margin = 0.5 * h;
+    let n_min = band.per_cell as usize;
+    let n_max = 2 * n_min;
+    // Per tile: drop, mark escapes, refill. Escapes are collected and appended afterwards.
+    let results: Vec<(usize, usize, Vec<Escape>)> = particles
+        .buckets
+        .par_iter_mut()
+        .enumerate()
+        .map(|(s, b)| {
+            let origin = tile_origin(topology.coord(s));
+            let ph = Sampler::new(phi, topology, s);
+            let sd = solid.map(|f| Sampler::new(f, topology, s));
+            let mut escaped = Vec::new();
+            let mut removed = 0;
+            // Classify existing particles.
+            let mut keep = vec![true; b.len()];
+            let mut count = [0u16; TILE_VOXELS];
+            for i in 0..b.len() {
+                let d = ph.trilinear(b.pos[i]);
+                if d > escape {
+                    keep[i] = false;
+                    let heat = if with_heat { b.heat[i] } else { 0.0 };
+                    escaped.push((b.pos[i], b.vel[i], heat));
+                } else if d < -band.depth {
+                    keep[i] = false;
+                    removed += 1;
+                } else {
+                    let c = super::local_cell(b.pos[i], origin);
+                    if count[c] as usize >= n_max {
+                        keep[i] = false;
+                        removed += 1;
+                    } else {
+                        count[c] += 1;
+                    }
+                }
+            }
+            if keep.iter().any(|k| !k) {
+                b.retain_indices(|i| keep[i]);
+            }
+            // Refill band cells.
+            let mut added = 0;
+            let u = VelocitySampler::new(vel, topology, s);
+            let mask = topology.active_mask(s);
+            let pt = phi.tile(s);
+            for n in mask.iter_ones() {
+                let have = count[n] as usize;
+                let centre = pt[n];
+                // Only cells the band reaches (a cell's centre may sit just above the surface
+                // while part of it is liquid).
+                if have >= n_min || centre >= 0.5 * h - band.seed_below || centre < -band.depth - h
+                {
+                    continue;
+                }
+                let Some(heat) = filter(s, n) else {
+                    continue;
+                };
+                let l = local_coord(n);
+                let c = [origin[0] + l[0], origin[1] + l[1], origin[2] + l[2]];
+                let key = rng::cell_key(band.seed, band.step, c);
+                let mut k = 0u64;
+                let mut made = have;
+                // A few tries per missing particle: seeds outside the band are rejected.
+                while made < n_min && k < 4 * n_min as u64 {
+                    let p = [
+                        c[0] as f32 + rng::uniform(key, 3 * k) - 0.5,
+                        c[1] as f32 + rng::uniform(key, 3 * k + 1) - 0.5,
+                        c[2] as f32 + rng::uniform(key, 3 * k + 2) - 0.5,
+                    ];
+                    k += 1;
+                    let d = ph.trilinear(p);
+                    if d >= -margin.max(band.seed_below) || d < -band.depth {
+                        continue;
+                    }
+                    if let Some(sd) = &sd {
+                        if sd.trilinear([p[0] + 0.5, p[1] + 0.5, p[2] + 0.5]) < 0.0 {
+                            continue;
+                        }
+                    }
+                    b.push(p, u.at(p), Matrix3::zeros(), with_heat.then_some(heat));
+                    made += 1;
+                    added += 1;
+                }
+            }
+            if added > 0 || removed > 0 || !escaped.is_empty() {
+                b.sort_by_cell(origin);
+            }
+            (added, removed, escaped)
+        })
+        .collect();
+    for (added, removed, escaped) in results {
+        stats.added += added;
+        stats.removed += removed;
+        stats.escaped += escaped.len();
+        for (p, v, heat) in escaped {
+            particles.spray.pos.push(p);
+            particles.spray.vel.push(v);
+            particles.spray.life.push(lifetime);
+            if with_heat {
+                particles.spray.heat.push(heat);
+            }
+        }
+    }
+    stats
+}
+
+/// Ballistic particles that are inside the liquid again rejoin the buckets. The spray is grouped by
+/// tile first, so each tile is looked up once.
+fn rejoin(topology: &Topology, particles: &mut Particles, phi: &Field<f32>) -> usize {
+    let spray = &mut particles.spray;
+    if spray.is_empty() {
+        return 0;
+    }
+    let tiles: Vec<[i32; 3]> = spray.pos.iter().map(|&p| tile_of(cell_of(p))).collect();
+    let mut order: Vec<usize> = (0..spray.len()).collect();
+    order.sort_by_key(|&i| (tiles[i], i));
+    let mut back = vec![false; spray.len()];
+    let mut i = 0;
+    while i < order.len() {
+        let t = tiles[order[i]];
+        let mut j = i;
+        while j < order.len() && tiles[order[j]] == t {
+            j += 1;
+        }
+        if let Some(s) = topology.slot(t) {
+            let ph = Sampler::new(phi, topology, s);
+            for &k in &order[i..j] {
+                if ph.trilinear(spray.pos[k]) < 0.0 {
+                    back[k] = true;
+                    let heat = particles.with_heat.then(|| spray.heat[k]);
+                    particles.buckets[s].push(spray.pos[k], spray.vel[k], Matrix3::zeros(), heat);
+                }
+            }
+        }
+        i = j;
+    }
+    let n = back.iter().filter(|&&b| b).count();
+    if n > 0 {
+        let keep: Vec<bool> = back.iter().map(|b| !b).collect();
+        retain_spray(spray, &keep);
+    }
+    n
+}

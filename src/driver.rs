@@ -65,8 +65,12 @@ pub struct RunSummary {
     pub volume_end: f64,
     /// Largest `memory_bytes` over the steps.
     pub peak_memory_bytes: u64,
-    /// Mean milliseconds per step, per phase.
+    /// Mean milliseconds per step.
     pub mean_step_ms: f64,
+    /// Milliseconds spent encoding and writing frame files.
+    pub output_ms: f64,
+    /// Bytes of frame files written.
+    pub output_bytes: u64,
 }
 
 /// Errors that stop a run.
@@ -102,20 +106,32 @@ pub fn run(scene: Scene, opts: &RunOptions) -> Result<RunSummary, RunError> {
     let mut peak = 0u64;
     let mut total_ms = 0.0;
     let mut bar = ProgressBar::new(opts.progress, frames);
-    let mut failure = None;
+    let mut output_ms = 0.0;
+    let mut output_bytes = 0u64;
     for _ in 0..frames {
+        let mut steps: Vec<StepStats> = Vec::new();
         sim.run_frame(|s: &StepStats| {
             peak = peak.max(s.memory_bytes);
             total_ms += s.timings_ms.get("total").unwrap_or(0.0);
-            if failure.is_none() {
-                if let Err(e) = log.write(s) {
-                    failure = Some(e);
-                }
-            }
+            steps.push(s.clone());
             bar.step(s);
         });
-        if let Some(e) = failure.take() {
-            return Err(io(&format!("cannot write {}", stats_path.display()), e));
+        // The frame's files, timed into its last step's `output` phase.
+        if sim.scene.output.vdb {
+            let t0 = Instant::now();
+            let path = crate::output::frame_path(&opts.out, &sim.scene.name, sim.frame);
+            let n = crate::output::write_frame(&sim, &opts.out)
+                .map_err(|e| io(&format!("cannot write {}", path.display()), e))?;
+            let ms = t0.elapsed().as_secs_f64() * 1e3;
+            output_ms += ms;
+            output_bytes += n as u64;
+            if let Some(last) = steps.last_mut() {
+                last.timings_ms.add("output", ms);
+            }
+        }
+        for s in &steps {
+            log.write(s)
+                .map_err(|e| io(&format!("cannot write {}", stats_path.display()), e))?;
         }
         bar.frame_done(sim.frame);
     }
@@ -136,6 +152,8 @@ pub fn run(scene: Scene, opts: &RunOptions) -> Result<RunSummary, RunError> {
         } else {
             0.0
         },
+        output_ms,
+        output_bytes,
     };
     let json = serde_json::to_vec_pretty(&summary).map_err(|e| RunError::Io(e.to_string()))?;
     let path = opts.out.join("summary.json");

@@ -7,7 +7,8 @@
 //! - [`shapes`], [`solids`]: signed-distance primitives and static obstacles;
 //! - [`advect`], [`levelset`], [`pressure`], [`velocity`]: solver stages as functions over the grid;
 //! - [`sim`]: parameters, state, the time step, statistics;
-//! - [`scene`]: the TOML scene description and its validation.
+//! - [`scene`]: the TOML scene description and its validation;
+//! - [`io`], [`output`], [`driver`]: files at the edge (OpenVDB, statistics) and the run loop.
 #![warn(missing_docs)]
 
 pub mod advect;
@@ -16,6 +17,7 @@ pub mod driver;
 pub mod grid;
 pub mod io;
 pub mod levelset;
+pub mod output;
 pub mod particles;
 pub mod pressure;
 pub mod scene;

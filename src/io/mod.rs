@@ -2,6 +2,7 @@
 
 mod atomic;
 mod stats_log;
+pub mod vdb;
 
 pub use atomic::write_atomic;
 pub use stats_log::StatsLog;

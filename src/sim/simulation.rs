@@ -133,6 +133,11 @@ impl Simulation {
         self.scene.solver.method
     }
 
+    /// The transition function θ of EXNB-FLIP, where the method has one.
+    pub fn theta(&self) -> Option<&Field<f32>> {
+        None
+    }
+
     /// Band half-width (m).
     pub fn band(&self) -> f32 {
         self.grid.band

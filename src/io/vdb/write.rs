@@ -1,0 +1,472 @@
+//! Serialising grids to OpenVDB bytes: header, descriptors, metadata, transform, the 5-4-3
+//! topology and the leaf buffers, with OpenVDB's inactive-value compression and zlib.
+
+use super::{AnyGrid, GridClass, Meta, VdbGrid, VdbValue};
+use crate::grid::Coord;
+use flate2::write::ZlibEncoder;
+use rayon::prelude::*;
+use std::collections::BTreeMap;
+use std::io::Write;
+
+/// How leaf and node values are stored. Both keep OpenVDB's active-value masks (only active
+/// values and the one or two distinct inactive ones are written).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Compression {
+    /// zlib over the values (flate2), readable by every OpenVDB build.
+    Zip,
+    /// Raw values.
+    None,
+}
+
+impl Compression {
+    fn flags(self) -> u32 {
+        match self {
+            Compression::Zip => 0x1 | 0x2,
+            Compression::None => 0x2,
+        }
+    }
+
+    fn label(self) -> &'static str {
+        match self {
+            Compression::Zip => "zip + active values",
+            Compression::None => "active values",
+        }
+    }
+}
+
+const FILE_VERSION: u32 = 224;
+const N5_SLOTS: usize = 32768;
+const N4_SLOTS: usize = 4096;
+
+/// One file holding `grids`. `uuid_seed` makes the file's UUID (and so its bytes) reproducible.
+pub fn encode_file(
+    grids: &[AnyGrid],
+    compression: Compression,
+    half: bool,
+    uuid_seed: u64,
+) -> Vec<u8> {
+    let mut out = Vec::new();
+    out.extend_from_slice(&0x5644_4220i64.to_le_bytes());
+    out.extend_from_slice(&FILE_VERSION.to_le_bytes());
+    out.extend_from_slice(&10u32.to_le_bytes());
+    out.extend_from_slice(&0u32.to_le_bytes());
+    out.push(1); // has grid offsets
+    out.extend_from_slice(uuid(uuid_seed).as_bytes());
+    out.extend_from_slice(&0u32.to_le_bytes()); // no file metadata
+    out.extend_from_slice(&(grids.len() as i32).to_le_bytes());
+    for g in grids {
+        match g {
+            AnyGrid::Float(g) => append_grid(&mut out, g, compression, half),
+            AnyGrid::Vec3(g) => append_grid(&mut out, g, compression, half),
+        }
+    }
+    out
+}
+
+/// A well-formed version-4-style UUID string from a seed (splitmix64).
+fn uuid(seed: u64) -> String {
+    let mut s = seed ^ 0x9E37_79B9_7F4A_7C15;
+    let mut next = || {
+        s = s.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = s;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    };
+    let (a, b) = (next(), next());
+    let a = (a & !0xF000) | 0x4000; // version 4
+    let b = (b & !(0xC << 60)) | (0x8 << 60); // variant 10xx
+    format!(
+        "{:08x}-{:04x}-{:04x}-{:04x}-{:012x}",
+        a >> 32,
+        (a >> 16) & 0xFFFF,
+        a & 0xFFFF,
+        b >> 48,
+        b & 0xFFFF_FFFF_FFFF
+    )
+}
+
+fn put_str(out: &mut Vec<u8>, s: &str) {
+    out.extend_from_slice(&(s.len() as u32).to_le_bytes());
+    out.extend_from_slice(s.as_bytes());
+}
+
+fn put_meta(out: &mut Vec<u8>, entries: &BTreeMap<String, Meta>) {
+    out.extend_from_slice(&(entries.len() as u32).to_le_bytes());
+    for (name, value) in entries {
+        put_str(out, name);
+        let (ty, bytes): (&str, Vec<u8>) = match value {
+            Meta::Str(s) => ("string", s.as_bytes().to_vec()),
+            Meta::Int(v) => ("int32", v.to_le_bytes().to_vec()),
+            Meta::Long(v) => ("int64", v.to_le_bytes().to_vec()),
+            Meta::Double(v) => ("double", v.to_le_bytes().to_vec()),
+            Meta::Bool(v) => ("bool", vec![*v as u8]),
+            Meta::Vec3i(v) => ("vec3i", v.iter().flat_map(|c| c.to_le_bytes()).collect()),
+        };
+        put_str(out, ty);
+        out.extend_from_slice(&(bytes.len() as u32).to_le_bytes());
+        out.extend_from_slice(&bytes);
+    }
+}
+
+/// What sits in one N4 slot.
+#[derive(Clone, Copy)]
+enum Slot {
+    Leaf(usize),
+    Tile(usize),
+}
+
+type N4 = BTreeMap<usize, Slot>;
+type N5 = BTreeMap<usize, N4>;
+
+fn n5_index(c: Coord) -> usize {
+    ((((c[0] & 4095) >> 7) << 10) | (((c[1] & 4095) >> 7) << 5) | ((c[2] & 4095) >> 7)) as usize
+}
+
+fn n4_index(c: Coord) -> usize {
+    ((((c[0] & 127) >> 3) << 8) | (((c[1] & 127) >> 3) << 4) | ((c[2] & 127) >> 3)) as usize
+}
+
+fn root_key(c: Coord) -> Coord {
+    [c[0] & !4095, c[1] & !4095, c[2] & !4095]
+}
+
+fn append_grid<T: VdbValue>(
+    out: &mut Vec<u8>,
+    g: &VdbGrid<T>,
+    compression: Compression,
+    half: bool,
+) {
+    // The tree: root children in ascending (x, y, z) order (OpenVDB hands buffers out in that
+    // order), N4 children and leaves by increasing index.
+    let mut tree: BTreeMap<Coord, N5> = BTreeMap::new();
+    for (i, l) in g.leaves.iter().enumerate() {
+        let o = l.origin;
+        tree.entry(root_key(o))
+            .or_default()
+            .entry(n5_index(o))
+            .or_default()
+            .insert(n4_index(o), Slot::Leaf(i));
+    }
+    for (i, &(o, _)) in g.tiles.iter().enumerate() {
+        tree.entry(root_key(o))
+            .or_default()
+            .entry(n5_index(o))
+            .or_default()
+            .entry(n4_index(o))
+            .or_insert(Slot::Tile(i));
+    }
+    let bg = if half {
+        g.background.rounded_to_half()
+    } else {
+        g.background
+    };
+    let enc = Encoder {
+        zip: compression == Compression::Zip,
+        half,
+        bg,
+    };
+
+    // Grid data up to the topology.
+    let mut data = Vec::new();
+    data.extend_from_slice(&compression.flags().to_le_bytes());
+    put_meta(&mut data, &grid_metadata(g, compression, half));
+    put_str(&mut data, "UniformScaleTranslateMap");
+    let h = g.voxel_size;
+    for v in g
+        .translation
+        .iter()
+        .chain(&[h; 3])
+        .chain(&[h.abs(); 3])
+        .chain(&[1.0 / h; 3])
+        .chain(&[1.0 / (h * h); 3])
+        .chain(&[0.5 / h; 3])
+    {
+        data.extend_from_slice(&v.to_le_bytes());
+    }
+    data.extend_from_slice(&1i32.to_le_bytes()); // buffer count
+    put_value(&mut data, &bg);
+    data.extend_from_slice(&0u32.to_le_bytes()); // root tiles
+    data.extend_from_slice(&(tree.len() as u32).to_le_bytes());
+    let mut order = Vec::with_capacity(g.leaves.len());
+    for (origin, n5) in &tree {
+        for c in origin {
+            data.extend_from_slice(&c.to_le_bytes());
+        }
+        let mut child = vec![0u64; N5_SLOTS / 64];
+        for &i in n5.keys() {
+            child[i >> 6] |= 1 << (i & 63);
+        }
+        put_mask(&mut data, &child);
+        put_mask(&mut data, &vec![0u64; N5_SLOTS / 64]);
+        let values: Vec<T> = (0..N5_SLOTS)
+            .map(|i| if n5.contains_key(&i) { T::zero() } else { bg })
+            .collect();
+        enc.values(&mut data, &values, &vec![0u64; N5_SLOTS / 64], Some(&child));
+        for n4 in n5.values() {
+            let mut child = vec![0u64; N4_SLOTS / 64];
+            let mut values = vec![bg; N4_SLOTS];
+            for (&i, slot) in n4 {
+                match *slot {
+                    Slot::Leaf(l) => {
+                        child[i >> 6] |= 1 << (i & 63);
+                        values[i] = T::zero();
+                        order.push(l);
+                    }
+                    Slot::Tile(t) => {
+                        values[i] = if half {
+                            g.tiles[t].1.rounded_to_half()
+                        } else {
+                            g.tiles[t].1
+                        };
+                    }
+                }
+            }
+            put_mask(&mut data, &child);
+            put_mask(&mut data, &vec![0u64; N4_SLOTS / 64]);
+            enc.values(&mut data, &values, &vec![0u64; N4_SLOTS / 64], Some(&child));
+            for (_, slot) in n4.iter().filter(|(_, s)| matches!(s, Slot::Leaf(_))) {
+                if let Slot::Leaf(l) = *slot {
+                    put_mask(&mut data, &g.leaves[l].active);
+                }
+            }
+        }
+    }
+    let topology_len = data.len();
+    // Leaf buffers are independent: encode (and deflate) them in parallel, append in order.
+    let buffers: Vec<Vec<u8>> = order
+        .par_iter()
+        .map(|&l| {
+            let leaf = &g.leaves[l];
+            let mut buf = Vec::with_capacity(64 + 512 * 4 * T::COMPONENTS);
+            put_mask(&mut buf, &leaf.active);
+            let values: Vec<T> = if half {
+                leaf.values.iter().map(|v| v.rounded_to_half()).collect()
+            } else {
+                leaf.values.to_vec()
+            };
+            enc.values(&mut buf, &values, &leaf.active, None);
+            buf
+        })
+        .collect();
+    for b in &buffers {
+        data.extend_from_slice(b);
+    }
+
+    // Descriptor with absolute offsets, then the data.
+    let tree_name = if half {
+        format!("{}_HalfFloat", T::TREE)
+    } else {
+        T::TREE.to_string()
+    };
+    put_str(out, &g.name);
+    put_str(out, &tree_name);
+    put_str(out, "");
+    let grid_pos = out.len() as i64 + 24;
+    let block_pos = grid_pos + topology_len as i64;
+    let end_pos = grid_pos + data.len() as i64;
+    for p in [grid_pos, block_pos, end_pos] {
+        out.extend_from_slice(&p.to_le_bytes());
+    }
+    out.extend_from_slice(&data);
+}
+
+fn grid_metadata<T: VdbValue>(
+    g: &VdbGrid<T>,
+    compression: Compression,
+    half: bool,
+) -> BTreeMap<String, Meta> {
+    let mut m: BTreeMap<String, Meta> = g.metadata.iter().cloned().collect();
+    m.insert("name".into(), Meta::Str(g.name.clone()));
+    let class = match g.class {
+        GridClass::LevelSet => "level set",
+        GridClass::FogVolume => "fog volume",
+        GridClass::Unknown => "unknown",
+    };
+    m.insert("class".into(), Meta::Str(class.into()));
+    if let Some(v) = g.vector_type {
+        m.insert("vector_type".into(), Meta::Str(v.into()));
+    }
+    if half {
+        m.insert("is_saved_as_half_float".into(), Meta::Bool(true));
+    }
+    m.insert(
+        "file_compression".into(),
+        Meta::Str(compression.label().into()),
+    );
+    // Statistics (vdb-rs's descriptor accessors expect them).
+    let mut lo = [i32::MAX; 3];
+    let mut hi = [i32::MIN; 3];
+    let mut count = 0i64;
+    for l in &g.leaves {
+        for (w, &word) in l.active.iter().enumerate() {
+            let mut bits = word;
+            while bits != 0 {
+                let n = w * 64 + bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                let c = [
+                    l.origin[0] + (n >> 6) as i32,
+                    l.origin[1] + ((n >> 3) & 7) as i32,
+                    l.origin[2] + (n & 7) as i32,
+                ];
+                for a in 0..3 {
+                    lo[a] = lo[a].min(c[a]);
+                    hi[a] = hi[a].max(c[a]);
+                }
+                count += 1;
+            }
+        }
+    }
+    if count == 0 {
+        lo = [0; 3];
+        hi = [0; 3];
+    }
+    m.insert("file_bbox_min".into(), Meta::Vec3i(lo));
+    m.insert("file_bbox_max".into(), Meta::Vec3i(hi));
+    m.insert("file_voxel_count".into(), Meta::Long(count));
+    let bytes = g.leaves.len() * (512 * 4 * T::COMPONENTS + 64 + 16);
+    m.insert("file_mem_bytes".into(), Meta::Long(bytes as i64));
+    m
+}
+
+fn put_mask(out: &mut Vec<u8>, words: &[u64]) {
+    for w in words {
+        out.extend_from_slice(&w.to_le_bytes());
+    }
+}
+
+/// A value at full size (f32 components), as root backgrounds and inactive values are stored.
+fn put_value<T: VdbValue>(out: &mut Vec<u8>, v: &T) {
+    let c = v.components();
+    for x in &c[..T::COMPONENTS] {
+        out.extend_from_slice(&x.to_le_bytes());
+    }
+}
+
+fn bit(mask: &[u64], i: usize) -> bool {
+    mask[i >> 6] >> (i & 63) & 1 == 1
+}
+
+/// Writes "compressed values" (metadata byte, inactive values, selection mask, data chunk).
+struct Encoder<T> {
+    zip: bool,
+    half: bool,
+    /// The background, already rounded to half for half grids.
+    bg: T,
+}
+
+impl<T: VdbValue> Encoder<T> {
+    fn values(&self, out: &mut Vec<u8>, values: &[T], active: &[u64], child: Option<&[u64]>) {
+        let n = values.len();
+        let neg_bg = self.bg.negated();
+        let is_child = |i: usize| child.is_some_and(|c| bit(c, i));
+        // Distinct inactive values, bit-exact, up to three.
+        let mut distinct: Vec<T> = Vec::with_capacity(3);
+        for (i, v) in values.iter().enumerate() {
+            if bit(active, i) || is_child(i) {
+                continue;
+            }
+            if !distinct.iter().any(|d| d.bits() == v.bits()) {
+                distinct.push(*v);
+                if distinct.len() == 3 {
+                    break;
+                }
+            }
+        }
+        let eq = |a: &T, b: &T| a.bits() == b.bits();
+        let (meta, val0, val1): (u8, Option<T>, Option<T>) = match distinct.as_slice() {
+            [] => (0, None, None),
+            [a] if eq(a, &self.bg) => (0, None, None),
+            [a] if eq(a, &neg_bg) => (1, None, None),
+            [a] => (2, Some(*a), None),
+            [a, b] => {
+                let (ab, bb) = (eq(a, &self.bg), eq(b, &self.bg));
+                if !ab && !bb {
+                    (5, Some(*a), Some(*b))
+                } else {
+                    let other = if ab { *b } else { *a };
+                    if eq(&other, &neg_bg) {
+                        (3, None, Some(self.bg))
+                    } else {
+                        (4, Some(other), Some(self.bg))
+                    }
+                }
+            }
+            _ => (6, None, None),
+        };
+        out.push(meta);
+        if let Some(v) = val0.filter(|_| matches!(meta, 2 | 4 | 5)) {
+            put_value(out, &v);
+        }
+        if meta == 5 {
+            put_value(out, &val1.unwrap());
+        }
+        if matches!(meta, 3..=5) {
+            let sel_val = val1.unwrap();
+            let mut sel = vec![0u64; n / 64];
+            for (i, v) in values.iter().enumerate() {
+                if !bit(active, i) && !is_child(i) && eq(v, &sel_val) {
+                    sel[i >> 6] |= 1 << (i & 63);
+                }
+            }
+            put_mask(out, &sel);
+        }
+        // The chunk: active values in index order, or all of them in mode 6.
+        let mut raw = Vec::new();
+        let mut count = 0usize;
+        for (i, v) in values.iter().enumerate() {
+            let take = if meta == 6 { true } else { bit(active, i) };
+            if !take {
+                continue;
+            }
+            let v = if meta == 6 && is_child(i) {
+                T::zero()
+            } else {
+                *v
+            };
+            count += 1;
+            for x in &v.components()[..T::COMPONENTS] {
+                if self.half {
+                    raw.extend_from_slice(&half::f16::from_f32(*x).to_le_bytes());
+                } else {
+                    raw.extend_from_slice(&x.to_le_bytes());
+                }
+            }
+        }
+        if count == 0 {
+            if self.zip && !self.half {
+                out.extend_from_slice(&0i64.to_le_bytes());
+            }
+            return;
+        }
+        if self.zip {
+            let mut z = ZlibEncoder::new(Vec::new(), flate2::Compression::default());
+            z.write_all(&raw).expect("writing to memory");
+            let packed = z.finish().expect("writing to memory");
+            if packed.len() < raw.len() {
+                out.extend_from_slice(&(packed.len() as i64).to_le_bytes());
+                out.extend_from_slice(&packed);
+            } else {
+                out.extend_from_slice(&(-(raw.len() as i64)).to_le_bytes());
+                out.extend_from_slice(&raw);
+            }
+        } else {
+            out.extend_from_slice(&raw);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn uuids_are_well_formed_and_reproducible() {
+        let u = uuid(7);
+        assert_eq!(u.len(), 36);
+        assert_eq!(u, uuid(7));
+        assert_ne!(u, uuid(8));
+        assert_eq!(&u[14..15], "4");
+        assert!(u.chars().all(|c| c == '-' || c.is_ascii_hexdigit()));
+    }
+}

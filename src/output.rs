@@ -1,0 +1,259 @@
+//! What a frame writes: OpenVDB grids built from the simulation's tiles (each active tile becomes
+//! a leaf), encoded by `io::vdb` and written atomically as `OUT/<scene>.<frame>.vdb`.
+
+use crate::grid::{local_coord, tile_origin, Coord, Field, Topology};
+use crate::io::vdb::{self, AnyGrid, GridClass, Leaf, Meta, VdbGrid};
+use crate::io::write_atomic;
+use crate::sim::params::Compression;
+use crate::sim::Simulation;
+use rayon::prelude::*;
+use std::path::{Path, PathBuf};
+
+/// The grids `output.grids` may name.
+pub const GRID_NAMES: [&str; 6] = ["surface", "vel", "theta", "pressure", "heat", "collision"];
+
+/// Path of frame `frame`'s volume file.
+pub fn frame_path(out: &Path, scene: &str, frame: u32) -> PathBuf {
+    out.join(format!("{scene}.{frame:04}.vdb"))
+}
+
+/// The grids of the current state that the scene asks for and the method produces.
+pub fn frame_grids(sim: &Simulation) -> Vec<AnyGrid> {
+    let want = |n: &str| sim.scene.output.grids.iter().any(|g| g == n);
+    let mut grids = Vec::new();
+    if want("surface") {
+        grids.push(AnyGrid::Float(surface_grid(sim)));
+    }
+    if want("vel") {
+        grids.push(AnyGrid::Vec3(velocity_grid(sim)));
+    }
+    if want("pressure") {
+        grids.push(AnyGrid::Float(pressure_grid(sim)));
+    }
+    if want("theta") {
+        if let Some(theta) = sim.theta() {
+            grids.push(AnyGrid::Float(scalar_grid(
+                sim,
+                "theta",
+                theta,
+                GridClass::FogVolume,
+            )));
+        }
+    }
+    grids
+}
+
+/// Encodes the current state's grids as one OpenVDB file.
+pub fn encode_frame(sim: &Simulation) -> Vec<u8> {
+    let o = &sim.scene.output;
+    let compression = match o.compression {
+        Compression::Zip => vdb::Compression::Zip,
+        Compression::None => vdb::Compression::None,
+    };
+    let seed = (sim.frame as u64) ^ hash(&sim.scene.name);
+    vdb::encode_file(&frame_grids(sim), compression, o.half, seed)
+}
+
+/// Writes the current state as frame `sim.frame` (the frame just completed) and returns its size.
+pub fn write_frame(sim: &Simulation, out: &Path) -> std::io::Result<usize> {
+    let bytes = encode_frame(sim);
+    write_atomic(&frame_path(out, &sim.scene.name, sim.frame), &bytes)?;
+    Ok(bytes.len())
+}
+
+fn hash(s: &str) -> u64 {
+    s.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
+    })
+}
+
+fn metadata(sim: &Simulation) -> Vec<(String, Meta)> {
+    vec![
+        (
+            "creator".into(),
+            Meta::Str(format!("exnb {}", env!("CARGO_PKG_VERSION"))),
+        ),
+        ("frame".into(), Meta::Int(sim.frame as i32)),
+        ("time".into(), Meta::Double(sim.time)),
+        ("method".into(), Meta::Str(sim.method().name().into())),
+        ("scene".into(), Meta::Str(sim.scene.name.clone())),
+    ]
+}
+
+fn grid_frame<T: vdb::VdbValue>(
+    sim: &Simulation,
+    name: &str,
+    class: GridClass,
+    bg: T,
+) -> VdbGrid<T> {
+    let t = &sim.domain.transform;
+    VdbGrid {
+        name: name.into(),
+        class,
+        background: bg,
+        leaves: Vec::new(),
+        tiles: Vec::new(),
+        voxel_size: t.voxel_size,
+        // Voxel (i,j,k)'s centre, exactly where the simulation has cell (i,j,k).
+        translation: t.voxel_center([0, 0, 0]),
+        metadata: metadata(sim),
+        vector_type: None,
+    }
+}
+
+/// The level set: signed distance in metres, active in the band |φ| < background (the band the
+/// simulation keeps), inactive values exactly ±background, interior tiles as −background tiles.
+pub fn surface_grid(sim: &Simulation) -> VdbGrid<f32> {
+    let g = &sim.grid;
+    let bg = g.band;
+    let topo = &g.topology;
+    // Per tile: a leaf, an interior tile (its origin), or nothing (all outside).
+    let parts: Vec<(Option<Leaf<f32>>, Option<Coord>)> = (0..topo.len())
+        .into_par_iter()
+        .map(|s| {
+            let phi = g.phi.tile(s);
+            let inside = topo.active_mask(s);
+            let mut values = Box::new([bg; 512]);
+            let mut active = [0u64; 8];
+            let mut all_in = true;
+            for n in 0..512 {
+                let v = phi[n];
+                let live = inside.get(n) && v.abs() < bg;
+                if live {
+                    values[n] = v;
+                    active[n >> 6] |= 1 << (n & 63);
+                } else {
+                    values[n] = if v < 0.0 { -bg } else { bg };
+                }
+                all_in &= !live && v < 0.0;
+            }
+            let origin = tile_origin(topo.coord(s));
+            if all_in {
+                (None, Some(origin))
+            } else if active.iter().all(|&w| w == 0) && values.iter().all(|&v| v == bg) {
+                (None, None)
+            } else {
+                (
+                    Some(Leaf {
+                        origin,
+                        values,
+                        active,
+                    }),
+                    None,
+                )
+            }
+        })
+        .collect();
+    let mut grid = grid_frame(sim, "surface", GridClass::LevelSet, bg);
+    for (leaf, tile) in parts {
+        grid.leaves.extend(leaf);
+        grid.tiles.extend(tile.map(|o| (o, -bg)));
+    }
+    grid
+}
+
+/// Whether a voxel is in the liquid or its band (where velocities mean something).
+fn in_band(topo: &Topology, phi: &Field<f32>, band: f32, s: usize, n: usize) -> bool {
+    topo.active_mask(s).get(n) && phi.tile(s)[n] < band
+}
+
+/// Cell-centred velocity (m/s), the mean of each cell's two faces per axis, on the liquid and
+/// its band.
+pub fn velocity_grid(sim: &Simulation) -> VdbGrid<[f32; 3]> {
+    let g = &sim.grid;
+    let topo = &g.topology;
+    let leaves: Vec<Option<Leaf<[f32; 3]>>> = (0..topo.len())
+        .into_par_iter()
+        .map(|s| {
+            let u = [
+                g.vel[0].neighborhood(topo, s),
+                g.vel[1].neighborhood(topo, s),
+                g.vel[2].neighborhood(topo, s),
+            ];
+            let mut values = Box::new([[0.0f32; 3]; 512]);
+            let mut active = [0u64; 8];
+            for n in 0..512 {
+                if !in_band(topo, &g.phi, g.band, s, n) {
+                    continue;
+                }
+                let l = local_coord(n);
+                for (a, ua) in u.iter().enumerate() {
+                    let mut hi = l;
+                    hi[a] += 1;
+                    values[n][a] = 0.5 * (ua.home()[n] + ua.at(hi[0], hi[1], hi[2]));
+                }
+                active[n >> 6] |= 1 << (n & 63);
+            }
+            active.iter().any(|&w| w != 0).then(|| Leaf {
+                origin: tile_origin(topo.coord(s)),
+                values,
+                active,
+            })
+        })
+        .collect();
+    let mut grid = grid_frame(sim, "vel", GridClass::Unknown, [0.0; 3]);
+    grid.vector_type = Some("contravariant relative");
+    grid.leaves = leaves.into_iter().flatten().collect();
+    grid
+}
+
+/// Pressure (Pa) in the liquid.
+pub fn pressure_grid(sim: &Simulation) -> VdbGrid<f32> {
+    let g = &sim.grid;
+    let topo = &g.topology;
+    let leaves: Vec<Option<Leaf<f32>>> = (0..topo.len())
+        .into_par_iter()
+        .map(|s| {
+            let (phi, p) = (g.phi.tile(s), g.pressure.tile(s));
+            let mut values = Box::new([0.0f32; 512]);
+            let mut active = [0u64; 8];
+            for n in topo.active_mask(s).iter_ones() {
+                if phi[n] < 0.0 {
+                    values[n] = p[n];
+                    active[n >> 6] |= 1 << (n & 63);
+                }
+            }
+            active.iter().any(|&w| w != 0).then(|| Leaf {
+                origin: tile_origin(topo.coord(s)),
+                values,
+                active,
+            })
+        })
+        .collect();
+    let mut grid = grid_frame(sim, "pressure", GridClass::Unknown, 0.0);
+    grid.leaves = leaves.into_iter().flatten().collect();
+    grid
+}
+
+/// A cell-centred scalar on the liquid and its band.
+pub fn scalar_grid(
+    sim: &Simulation,
+    name: &str,
+    field: &Field<f32>,
+    class: GridClass,
+) -> VdbGrid<f32> {
+    let g = &sim.grid;
+    let topo = &g.topology;
+    let leaves: Vec<Option<Leaf<f32>>> = (0..topo.len())
+        .into_par_iter()
+        .map(|s| {
+            let f = field.tile(s);
+            let mut values = Box::new([0.0f32; 512]);
+            let mut active = [0u64; 8];
+            for n in 0..512 {
+                if in_band(topo, &g.phi, g.band, s, n) {
+                    values[n] = f[n];
+                    active[n >> 6] |= 1 << (n & 63);
+                }
+            }
+            active.iter().any(|&w| w != 0).then(|| Leaf {
+                origin: tile_origin(topo.coord(s)),
+                values,
+                active,
+            })
+        })
+        .collect();
+    let mut grid = grid_frame(sim, name, class, 0.0);
+    grid.leaves = leaves.into_iter().flatten().collect();
+    grid
+}

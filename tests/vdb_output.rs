@@ -1,0 +1,352 @@
+//! OpenVDB output, checked with the real OpenVDB library (pyopenvdb through
+//! `../shared/tools/vdb_check.py`), its command-line tools, and vdb-rs.
+//!
+//! These tests need Debian's python3-openvdb and libopenvdb-tools (`tools/test.sh` installs them);
+//! without them they fail and say so, never skip.
+
+mod common;
+
+use common::*;
+use exnb::io::vdb::{AnyGrid, VdbGrid, VdbValue};
+use exnb::output;
+use exnb::sim::Simulation;
+use serde_json::{json, Value};
+use std::collections::HashMap;
+use std::path::Path;
+use std::process::Command;
+
+const PYTHON: &str = "/usr/bin/python3";
+
+fn checker() -> std::path::PathBuf {
+    repo_path("../shared/tools/vdb_check.py")
+}
+
+/// Runs vdb_check.py on `file` with extra arguments; returns its JSON report and exit status.
+fn vdb_check(file: &Path, args: &[&str]) -> (Value, bool) {
+    let out = Command::new(PYTHON)
+        .arg(checker())
+        .arg(file)
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| {
+            panic!("cannot run {PYTHON}: {e}; install python3-openvdb (tools/test.sh does)")
+        });
+    let text = String::from_utf8_lossy(&out.stdout);
+    let report: Value = serde_json::from_str(&text).unwrap_or_else(|e| {
+        panic!(
+            "vdb_check.py printed no JSON ({e}): {text}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        )
+    });
+    if let Some(errs) = report["errors"].as_array() {
+        for e in errs {
+            assert!(
+                !e.as_str().unwrap_or("").contains("pyopenvdb is not importable"),
+                "OpenVDB's Python binding is missing: apt-get install -y python3-openvdb (tools/test.sh does)"
+            );
+        }
+    }
+    (report, out.status.success())
+}
+
+/// Every active voxel of a grid (and a few inactive ones) as vdb_check `--values` entries.
+fn expected_values<T: VdbValue>(g: &VdbGrid<T>, half: bool, out: &mut Vec<Value>) {
+    let value = |v: &T| {
+        let v = if half { v.rounded_to_half() } else { *v };
+        let c = v.components();
+        if T::COMPONENTS == 1 {
+            json!(c[0])
+        } else {
+            json!([c[0], c[1], c[2]])
+        }
+    };
+    for l in &g.leaves {
+        for n in 0..512 {
+            let active = l.active[n >> 6] >> (n & 63) & 1 == 1;
+            // All active voxels; every 37th inactive one (their stored value must survive too).
+            if active || n % 37 == 0 {
+                let ijk = [
+                    l.origin[0] + (n >> 6) as i32,
+                    l.origin[1] + ((n >> 3) & 7) as i32,
+                    l.origin[2] + (n & 7) as i32,
+                ];
+                out.push(json!({"grid": g.name, "ijk": ijk, "value": value(&l.values[n])}));
+            }
+        }
+    }
+    for (o, v) in &g.tiles {
+        out.push(json!({"grid": g.name, "ijk": [o[0] + 3, o[1] + 4, o[2] + 5], "value": value(v)}));
+    }
+}
+
+fn grid_named<'a>(report: &'a Value, name: &str) -> &'a Value {
+    report["grids"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|g| g["name"] == name)
+        .unwrap_or_else(|| panic!("no grid {name} in {report}"))
+}
+
+/// A dam-break frame with every grid kind, after some motion.
+fn moving_sim(method: &str) -> Simulation {
+    let mut sim = Simulation::new(repo_scene(
+        "dam_break.toml",
+        &[
+            &format!("solver.method={method}"),
+            "domain.resolution=48",
+            "output.grids=[\"surface\", \"vel\", \"pressure\", \"theta\"]",
+        ],
+    ))
+    .unwrap();
+    run_frames(&mut sim, 4);
+    sim
+}
+
+#[test]
+fn every_grid_precision_and_compression_reads_back_in_openvdb() {
+    let mut sim = moving_sim("levelset");
+    let dir = scratch("vdb-all");
+    let h = sim.domain.h();
+    for compression in ["zip", "none"] {
+        for half in [false, true] {
+            sim.scene.output.compression = serde_json::from_value(json!(compression)).unwrap();
+            sim.scene.output.half = half;
+            let path = dir.join(format!("f_{compression}_{half}.vdb"));
+            std::fs::write(&path, output::encode_frame(&sim)).unwrap();
+            let grids = output::frame_grids(&sim);
+            let mut want = Vec::new();
+            for g in &grids {
+                match g {
+                    AnyGrid::Float(g) => expected_values(g, half, &mut want),
+                    AnyGrid::Vec3(g) => expected_values(g, half, &mut want),
+                }
+            }
+            let values = dir.join(format!("v_{compression}_{half}.json"));
+            std::fs::write(&values, serde_json::to_vec(&want).unwrap()).unwrap();
+            let (report, ok) = vdb_check(
+                &path,
+                &[
+                    "--expect",
+                    "surface:float:level_set",
+                    "--expect",
+                    "vel:vec3",
+                    "--expect",
+                    "pressure:float",
+                    "--values",
+                    values.to_str().unwrap(),
+                ],
+            );
+            assert!(ok, "{compression} half={half}: {}", report["errors"]);
+            assert_eq!(report["values_mismatched"], 0);
+            assert!(report["values_checked"].as_u64().unwrap() > 10_000);
+            for g in &grids {
+                let r = grid_named(&report, g.name());
+                assert_eq!(
+                    r["active_voxels"].as_u64().unwrap(),
+                    g.active_voxels(),
+                    "{}",
+                    g.name()
+                );
+                assert_eq!(r["half_float"], half);
+                // Voxel (0,0,0) sits where the simulation has the centre of cell (0,0,0).
+                let o = sim.domain.transform.voxel_center([0, 0, 0]);
+                for a in 0..3 {
+                    let w = r["index_origin_world"][a].as_f64().unwrap();
+                    assert!((w - o[a]).abs() < 1e-12, "origin {w} vs {}", o[a]);
+                    assert!((r["voxel_size"][a].as_f64().unwrap() - h).abs() < 1e-15);
+                }
+            }
+            let s = grid_named(&report, "surface");
+            let bg = if half {
+                sim.grid.band.rounded_to_half()
+            } else {
+                sim.grid.band
+            };
+            assert_eq!(s["background"].as_f64().unwrap() as f32, bg);
+            assert_eq!(
+                grid_named(&report, "vel")["metadata"]["vector_type"],
+                "contravariant relative"
+            );
+            assert_eq!(s["metadata"]["frame"], 4);
+        }
+    }
+}
+
+#[test]
+fn the_level_set_is_a_proper_openvdb_level_set() {
+    let deep = r#"
+        name = "deep_pool"
+        [domain]
+        max = [1.0, 1.0, 1.0]
+        resolution = 48
+        [[liquid]]
+        shape = "box"
+        min = [0.0, 0.0, 0.0]
+        max = [1.0, 0.6, 1.0]
+    "#;
+    let mut sim = Simulation::new(scene(deep, &[])).unwrap();
+    run_frames(&mut sim, 1);
+    let g = output::surface_grid(&sim);
+    let bg = g.background;
+    // Active values lie strictly inside the band; inactive ones are exactly ±background.
+    for l in &g.leaves {
+        for n in 0..512 {
+            let v = l.values[n];
+            if l.active[n >> 6] >> (n & 63) & 1 == 1 {
+                assert!(v.abs() < bg);
+            } else {
+                assert!(v == bg || v == -bg, "inactive {v}");
+            }
+        }
+    }
+    assert!(
+        !g.tiles.is_empty(),
+        "the pool's interior must be −background tiles"
+    );
+    assert!(g.tiles.iter().all(|&(_, v)| v == -bg));
+}
+
+#[test]
+fn float_grids_read_back_through_vdb_rs() {
+    let mut sim2 = moving_sim("nbflip");
+    let dir = scratch("vdb-rs");
+    let path = dir.join("f.vdb");
+    for compression in ["zip", "none"] {
+        sim2.scene.output.compression = serde_json::from_value(json!(compression)).unwrap();
+        std::fs::write(&path, output::encode_frame(&sim2)).unwrap();
+        let mut r =
+            vdb_rs::VdbReader::new(std::io::BufReader::new(std::fs::File::open(&path).unwrap()))
+                .unwrap();
+        for name in ["surface", "pressure"] {
+            let ours = match output::frame_grids(&sim2)
+                .into_iter()
+                .find(|g| g.name() == name)
+                .unwrap()
+            {
+                AnyGrid::Float(g) => g,
+                _ => unreachable!(),
+            };
+            let mut want: HashMap<[i32; 3], f32> = HashMap::new();
+            for l in &ours.leaves {
+                for n in 0..512 {
+                    if l.active[n >> 6] >> (n & 63) & 1 == 1 {
+                        let c = [
+                            l.origin[0] + (n >> 6) as i32,
+                            l.origin[1] + ((n >> 3) & 7) as i32,
+                            l.origin[2] + (n & 7) as i32,
+                        ];
+                        want.insert(c, l.values[n]);
+                    }
+                }
+            }
+            let grid = r.read_grid::<f32>(name).unwrap();
+            let mut seen = 0usize;
+            for (p, v, level) in grid.iter() {
+                assert!(
+                    matches!(level, vdb_rs::VdbLevel::Voxel),
+                    "{name}: unexpected active tile"
+                );
+                let c = [p.x as i32, p.y as i32, p.z as i32];
+                assert_eq!(
+                    want.get(&c).copied(),
+                    Some(v),
+                    "{name} {compression} at {c:?}"
+                );
+                seen += 1;
+            }
+            assert_eq!(seen, want.len(), "{name} {compression}: active voxel count");
+        }
+    }
+}
+
+#[test]
+fn openvdb_tools_open_and_render_a_frame() {
+    let sim = moving_sim("levelset");
+    let dir = scratch("vdb-tools");
+    output::write_frame(&sim, &dir).unwrap();
+    let path = output::frame_path(&dir, &sim.scene.name, sim.frame);
+    assert!(path.ends_with("dam_break.0004.vdb"), "{}", path.display());
+    let print = Command::new("vdb_print")
+        .arg("-l")
+        .arg(&path)
+        .output()
+        .expect("vdb_print is missing: apt-get install -y libopenvdb-tools (tools/test.sh does)");
+    let text = String::from_utf8_lossy(&print.stdout).to_string()
+        + &String::from_utf8_lossy(&print.stderr);
+    assert!(print.status.success() && !text.contains("ERROR"), "{text}");
+    for name in ["surface", "vel"] {
+        assert!(text.contains(&format!("Name: {name}")), "{text}");
+    }
+    // Render the surface from in front of the tank and check the image is not blank.
+    let ppm = dir.join("surface.ppm");
+    let r = Command::new("vdb_render")
+        .arg(&path)
+        .arg(&ppm)
+        .args([
+            "-res",
+            "160x120",
+            "-name",
+            "surface",
+            "-translate",
+            "0.5,0.2,1.5",
+        ])
+        .output()
+        .expect("vdb_render is missing: apt-get install -y libopenvdb-tools");
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let img = std::fs::read(&ppm).unwrap();
+    // P6 header, then RGB bytes: some pixels lit, some not.
+    let body = &img[img.len() - 160 * 120 * 3..];
+    let lit = body.chunks(3).filter(|p| p.iter().any(|&c| c > 20)).count();
+    assert!(
+        lit > 200 && lit < 160 * 120,
+        "{lit} lit pixels of {}",
+        160 * 120
+    );
+}
+
+#[test]
+fn frames_are_written_atomically_by_the_run() {
+    let dir = scratch("vdb-run");
+    let out = Command::new(env!("CARGO_BIN_EXE_exnb"))
+        .args([
+            "run",
+            "--frames",
+            "2",
+            "--resolution",
+            "32",
+            "--quiet",
+            "--out",
+        ])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mut names: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert_eq!(
+        names,
+        [
+            "dam_break.0001.vdb",
+            "dam_break.0002.vdb",
+            "stats.jsonl",
+            "summary.json"
+        ],
+        "no temporary files may remain"
+    );
+    let (report, ok) = vdb_check(
+        &dir.join("dam_break.0002.vdb"),
+        &["--expect", "surface:float:level_set"],
+    );
+    assert!(ok, "{report}");
+    // The output phase is timed in the frame's last step.
+    let log = std::fs::read_to_string(dir.join("stats.jsonl")).unwrap();
+    assert!(log.lines().filter(|l| l.contains("\"output\"")).count() == 2);
+}

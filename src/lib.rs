@@ -25,4 +25,5 @@ pub mod shapes;
 pub mod sim;
 pub mod solids;
 pub mod transfer;
+pub mod transition;
 pub mod velocity;

@@ -154,18 +154,3 @@ fn bad_overrides_and_options() {
     );
     assert_refused(&["--threads", "0"], &d, &["--threads"]);
 }
-
-#[test]
-fn a_method_not_built_is_refused_not_replaced() {
-    let d = scratch("method");
-    // A method the build does not have must be refused by name, never silently run as another.
-    let m = "exnb";
-    let (code, err) = run_bad(&["--method", m], &d);
-    if code != 0 {
-        assert_eq!(code, 2, "{m}: {err}");
-        assert!(
-            err.contains(&format!("`{m}`")) && err.contains("not built"),
-            "{m}: {err}"
-        );
-    }
-}

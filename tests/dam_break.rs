@@ -8,7 +8,8 @@ use exnb::sim::Simulation;
 
 #[test]
 fn dam_break_runs_two_seconds_without_nan_or_inf() {
-    let mut sim = Simulation::new(repo_scene("dam_break.toml", &[])).unwrap();
+    let mut sim =
+        Simulation::new(repo_scene("dam_break.toml", &["solver.method=levelset"])).unwrap();
     assert_eq!(sim.domain.cells, [128, 64, 32]);
     let v0 = sim.initial_volume;
     // Column 0.202 × 0.302 × 0.25 plus the pool over the rest of the floor (0.798 × 0.095 × 0.25),

@@ -100,7 +100,7 @@ fn active_tiles_follow_a_falling_drop() {
         radius = 0.08
         velocity = [0.0, -2.0, 0.0]
     "#;
-    let mut sim = Simulation::new(scene(toml, &[])).unwrap();
+    let mut sim = Simulation::new(scene(toml, &["solver.method=levelset"])).unwrap();
     let tiles_at_start: Vec<Coord> = sim.grid.topology.coords().to_vec();
     let top_start = tiles_at_start.iter().map(|t| t[1]).max().unwrap();
     run_frames(&mut sim, 10); // 0.2 s: the drop falls about 0.6 m
@@ -142,7 +142,10 @@ fn fields_bits(sim: &Simulation) -> Vec<u32> {
 fn results_are_bit_identical_whatever_the_thread_count() {
     let run = |threads: usize| {
         with_threads(threads, || {
-            let sc = repo_scene("dam_break.toml", &["domain.resolution=48"]);
+            let sc = repo_scene(
+                "dam_break.toml",
+                &["domain.resolution=48", "solver.method=levelset"],
+            );
             let mut sim = Simulation::new(sc).unwrap();
             let stats = run_frames(&mut sim, 4);
             let energy: Vec<u64> = stats.iter().map(|s| s.kinetic_energy.to_bits()).collect();

@@ -29,7 +29,8 @@ const ROTATION: &str = r#"
 fn one_turn(resolution: u32, scheme: &str) -> f64 {
     let res = format!("domain.resolution={resolution}");
     let sch = format!("solver.levelset_advection=\"{scheme}\"");
-    let mut sim = Simulation::new(scene(ROTATION, &[&res, &sch])).unwrap();
+    let mut sim =
+        Simulation::new(scene(ROTATION, &[&res, &sch, "solver.method=levelset"])).unwrap();
     let v0 = sim.initial_volume;
     let exact = 4.0 / 3.0 * std::f64::consts::PI * 0.15f64.powi(3);
     assert!(

@@ -17,6 +17,8 @@ const BALL: &str = r#"
     resolution = 32
     [physics]
     gravity = [0.0, 0.0, 0.0]
+    [solver]
+    volume_correction = false
     [[liquid]]
     shape = "sphere"
     center = [0.5, 0.5, 0.5]
@@ -175,6 +177,7 @@ fn the_overwrite_and_position_correction_never_add_energy() {
         gravity = [0.0, 0.0, 0.0]
         [solver]
         method = "flip"
+        volume_correction = false
         [[liquid]]
         shape = "box"
         min = [0.0, 0.0, 0.0]

@@ -156,7 +156,8 @@ const STILL_WITH_OBSTACLES: &str = r#"
 
 #[test]
 fn still_water_around_obstacles_is_hydrostatic() {
-    let mut sim = Simulation::new(scene(STILL_WITH_OBSTACLES, &[])).unwrap();
+    let mut sim =
+        Simulation::new(scene(STILL_WITH_OBSTACLES, &["solver.method=levelset"])).unwrap();
     assert!(sim.grid.solid.is_some());
     let stats = run_until(&mut sim, 1.0);
     let worst = stats.iter().map(|s| s.max_speed).fold(0.0, f64::max);

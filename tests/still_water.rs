@@ -8,7 +8,8 @@ use exnb::sim::Simulation;
 
 #[test]
 fn a_pool_at_rest_stays_at_rest_for_two_seconds() {
-    let mut sim = Simulation::new(repo_scene("still_pool.toml", &[])).unwrap();
+    let mut sim =
+        Simulation::new(repo_scene("still_pool.toml", &["solver.method=levelset"])).unwrap();
     let v0 = sim.initial_volume;
     // 0.5 × 0.1 × 0.5 m of water; the surface sits 0.4 cells above a cell centre.
     assert!((v0 - 0.025).abs() < 1e-6, "initial volume {v0}");

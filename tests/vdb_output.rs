@@ -185,7 +185,7 @@ fn the_level_set_is_a_proper_openvdb_level_set() {
         min = [0.0, 0.0, 0.0]
         max = [1.0, 0.6, 1.0]
     "#;
-    let mut sim = Simulation::new(scene(deep, &[])).unwrap();
+    let mut sim = Simulation::new(scene(deep, &["solver.method=levelset"])).unwrap();
     run_frames(&mut sim, 1);
     let g = output::surface_grid(&sim);
     let bg = g.background;
@@ -349,4 +349,43 @@ fn frames_are_written_atomically_by_the_run() {
     // The output phase is timed in the frame's last step.
     let log = std::fs::read_to_string(dir.join("stats.jsonl")).unwrap();
     assert!(log.lines().filter(|l| l.contains("\"output\"")).count() == 2);
+}
+
+#[test]
+fn exnb_frames_carry_theta() {
+    let sim = moving_sim("exnb");
+    let dir = scratch("vdb-theta");
+    let path = dir.join("theta.vdb");
+    std::fs::write(&path, output::encode_frame(&sim)).unwrap();
+    let grids = output::frame_grids(&sim);
+    let theta = grids
+        .iter()
+        .find(|g| g.name() == "theta")
+        .expect("exnb writes theta");
+    let mut want = Vec::new();
+    if let AnyGrid::Float(g) = theta {
+        expected_values(g, false, &mut want);
+    }
+    let values = dir.join("theta.json");
+    std::fs::write(&values, serde_json::to_vec(&want).unwrap()).unwrap();
+    let (report, ok) = vdb_check(
+        &path,
+        &[
+            "--expect",
+            "theta:float:fog_volume",
+            "--values",
+            values.to_str().unwrap(),
+        ],
+    );
+    assert!(ok, "{}", report["errors"]);
+    let r = grid_named(&report, "theta");
+    assert_eq!(r["active_voxels"].as_u64().unwrap(), theta.active_voxels());
+    let (lo, hi) = (
+        r["active_min"].as_f64().unwrap(),
+        r["active_max"].as_f64().unwrap(),
+    );
+    assert!(lo >= 0.0 && hi <= 1.0 && hi > 0.0, "θ in [{lo}, {hi}]");
+    // The level-set method has no θ to write.
+    let ls = moving_sim("levelset");
+    assert!(output::frame_grids(&ls).iter().all(|g| g.name() != "theta"));
 }

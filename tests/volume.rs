@@ -26,7 +26,9 @@ const FALLING_BLOCK: &str = r#"
 
 /// The worst relative volume error over 2 s, and whether the block really hit the floor.
 fn worst_volume_error(overrides: &[&str]) -> f64 {
-    let mut sim = Simulation::new(scene(FALLING_BLOCK, overrides)).unwrap();
+    let mut o = vec!["solver.method=levelset"];
+    o.extend_from_slice(overrides);
+    let mut sim = Simulation::new(scene(FALLING_BLOCK, &o)).unwrap();
     let v0 = sim.initial_volume;
     assert!((v0 - 0.108).abs() < 1e-3, "initial volume {v0}");
     let stats = run_until(&mut sim, 2.0);
@@ -47,7 +49,7 @@ fn a_falling_block_keeps_its_volume_within_5_percent_with_the_controller() {
 
 #[test]
 fn without_the_controller_the_level_set_loses_a_bounded_amount() {
-    let e = worst_volume_error(&[]);
+    let e = worst_volume_error(&["solver.volume_correction=false"]);
     // Measured 7.9 %; the bound leaves room for platform differences only.
     assert!(e < 0.10, "worst volume error {e:.4}");
 }

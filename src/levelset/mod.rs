@@ -75,3 +75,23 @@ pub fn unite_eroded(phi: &mut Field<f32>, phi_p: &Field<f32>, h: f32, band: f32)
             }
         });
 }
+
+/// EXNB-FLIP's step 6 surface: φ ← θ·min(φ_g + h, φ_p) + (1 − θ)·φ_g, per cell.
+pub fn blend_eroded(
+    phi: &mut Field<f32>,
+    phi_p: &Field<f32>,
+    theta: &Field<f32>,
+    h: f32,
+    band: f32,
+) {
+    phi.tiles_mut()
+        .par_iter_mut()
+        .zip(phi_p.tiles().par_iter())
+        .zip(theta.tiles().par_iter())
+        .for_each(|((g, p), th)| {
+            for n in 0..crate::grid::TILE_VOXELS {
+                let nb = (g[n] + h).min(p[n]);
+                g[n] = (th[n] * nb + (1.0 - th[n]) * g[n]).clamp(-band, band);
+            }
+        });
+}

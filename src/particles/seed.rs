@@ -39,9 +39,11 @@ pub struct ResampleStats {
     pub rejoined: usize,
 }
 
-/// Which cells may receive new particles, and the heat they start with: `None` for none (the
-/// level-set region of EXNB-FLIP), `Some(heat)` otherwise (heat is ignored without it).
-pub type SeedFilter<'a> = &'a (dyn Fn(usize, usize) -> Option<f32> + Sync);
+/// Which cells may receive new particles: `None` for none (the level-set region of EXNB-FLIP),
+/// `Some((heat, fresh))` otherwise: the heat seeds start with (ignored without heat), and whether
+/// the cell is joining the particle region (then it is filled up to the surface, as at the start,
+/// instead of leaving the surface layer to advected particles).
+pub type SeedFilter<'a> = &'a (dyn Fn(usize, usize) -> Option<(f32, bool)> + Sync);
 
 /// An escaping particle: position, velocity, heat.
 type Escape = ([f32; 3], [f32; 3], f32);
@@ -120,13 +122,17 @@ pub fn resample(
                 let centre = pt[n];
                 // Only cells the band reaches (a cell's centre may sit just above the surface
                 // while part of it is liquid).
-                if have >= n_min || centre >= 0.5 * h - band.seed_below || centre < -band.depth - h
-                {
+                if have >= n_min || centre >= 0.5 * h || centre < -band.depth - h {
                     continue;
                 }
-                let Some(heat) = filter(s, n) else {
+                let Some((heat, fresh)) = filter(s, n) else {
                     continue;
                 };
+                // A cell joining the particle region is filled up to the surface, as at the start.
+                let below = if fresh { 0.0 } else { band.seed_below };
+                if centre >= 0.5 * h - below {
+                    continue;
+                }
                 let l = local_coord(n);
                 let c = [origin[0] + l[0], origin[1] + l[1], origin[2] + l[2]];
                 let key = rng::cell_key(band.seed, band.step, c);
@@ -141,7 +147,7 @@ pub fn resample(
                     ];
                     k += 1;
                     let d = ph.trilinear(p);
-                    if d >= -margin.max(band.seed_below) || d < -band.depth {
+                    if d >= -margin.max(below) || d < -band.depth {
                         continue;
                     }
                     if let Some(sd) = &sd {

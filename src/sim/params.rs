@@ -10,11 +10,11 @@ use serde::{Deserialize, Serialize};
 #[serde(rename_all = "lowercase")]
 pub enum Method {
     /// Pure Eulerian level set (the paper's "Levelset" rows).
-    #[default]
     Levelset,
     /// Narrow-band FLIP (Ferstl et al. 2016): APIC particles in a band below the surface.
     Nbflip,
     /// Extended narrow-band FLIP (Sato et al. 2018): particles only where θ says the flow is dynamic.
+    #[default]
     Exnb,
     /// APIC particles everywhere in the liquid: the full-domain reference row.
     Flip,
@@ -101,7 +101,8 @@ pub struct SolverParams {
     pub reinit_every: u32,
     /// Hold the liquid volume at its initial value with a proportional-integral controller that
     /// adds a uniform divergence to the liquid (Kim et al. 2007; the authors' framework does this
-    /// by default). Off by default, so reported volumes are the method's own.
+    /// by default). On by default, as there: particle surfaces gain volume where the flow stretches
+    /// them, the level set loses it in thin sheets. Turn it off to measure a method's own drift.
     pub volume_correction: bool,
     /// Time constant of the volume controller in seconds (its proportional gain is 1/τ).
     pub volume_correction_time: f64,
@@ -117,7 +118,7 @@ impl Default for SolverParams {
             levelset_advection: Scheme::SemiLagrangian,
             reinit_sweeps: 24,
             reinit_every: 1,
-            volume_correction: false,
+            volume_correction: true,
             volume_correction_time: 0.1,
         }
     }

@@ -14,10 +14,12 @@ use crate::pressure::{self, Poisson, ProjectionStats};
 use crate::scene::Scene;
 use crate::solids::{face_weights, Solids};
 use crate::transfer;
+use crate::transition::{self, HeatParams};
 use crate::velocity;
 use std::time::Instant;
 
-/// Why a scene cannot be simulated as asked.
+/// Why a scene cannot be simulated as asked (every method is built now; kept so that callers
+/// handle a refusal should a build leave one out).
 #[derive(Debug, Clone, PartialEq)]
 pub struct UnsupportedMethod(pub Method);
 
@@ -25,7 +27,7 @@ impl std::fmt::Display for UnsupportedMethod {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "method `{}` is not built yet; available: levelset, nbflip, flip",
+            "method `{}` is not built yet; available: levelset, nbflip, exnb, flip",
             self.0.name()
         )
     }
@@ -57,6 +59,11 @@ pub struct Simulation {
     pub last_resample: ResampleStats,
     /// The volume controller's integral of the relative volume error (s).
     pub volume_error_integral: f64,
+    /// EXNB-FLIP's transition function θ per cell (rasterised particle heat), on the current
+    /// topology.
+    pub theta: Option<Field<f32>>,
+    /// This step's propagated grid heat γ* (EXNB-FLIP), between the transition and reseeding.
+    heat_star: Option<Field<f32>>,
 }
 
 impl Simulation {
@@ -64,9 +71,6 @@ impl Simulation {
     /// the particles of a particle method.
     pub fn new(scene: Scene) -> Result<Simulation, UnsupportedMethod> {
         let method = scene.solver.method;
-        if method == Method::Exnb {
-            return Err(UnsupportedMethod(method));
-        }
         let domain = scene.domain.clone();
         let solids = Solids {
             obstacles: scene.obstacles.clone(),
@@ -97,9 +101,13 @@ impl Simulation {
                 0.0,
             );
         }
-        let particles = method
-            .has_particles()
-            .then(|| Particles::new(&grid.topology, false, scene.particles.per_cell));
+        let particles = method.has_particles().then(|| {
+            Particles::new(
+                &grid.topology,
+                method == Method::Exnb,
+                scene.particles.per_cell,
+            )
+        });
         let mut sim = Simulation {
             initial_volume: 0.0,
             scene,
@@ -113,12 +121,16 @@ impl Simulation {
             last_projection: ProjectionStats::default(),
             last_resample: ResampleStats::default(),
             volume_error_integral: 0.0,
+            theta: None,
+            heat_star: None,
         };
         let mut t = Timings::default();
         sim.reinitialize(&mut t, levelset::Interface::Redistance);
         sim.update_topology(&mut t);
         if sim.particles.is_some() {
-            sim.reseed(&mut t);
+            sim.compute_heat(&mut t);
+            sim.reseed(&mut t, 0.0);
+            sim.rasterize_theta(&mut t);
             let g = &sim.grid;
             if let Some(p) = &mut sim.particles {
                 transfer::grid_to_particles(&g.topology, p, &g.vel);
@@ -135,7 +147,7 @@ impl Simulation {
 
     /// The transition function θ of EXNB-FLIP, where the method has one.
     pub fn theta(&self) -> Option<&Field<f32>> {
-        None
+        self.theta.as_ref()
     }
 
     /// Band half-width (m).
@@ -208,15 +220,23 @@ impl Simulation {
         // Algorithm 1, steps 1–2: move the particles, then spread them evenly.
         self.advect_particles(dt, &mut t);
         self.correct_positions(&mut t);
+        // Step 3: the transition function's grid heat (Algorithm 2, steps 1–2).
+        self.compute_heat(&mut t);
         // Step 4: the grid's own advection.
         self.advect_grid(dt, &mut t);
         // Steps 5–6: particles to grid, the surface update, reinitialisation, the overwrite.
         let splats = self.particles_to_grid(&mut t);
         self.update_surface(&mut t);
-        let sweeps = self.reinitialize(&mut t, self.interface_rule());
+        let theta = self.theta.take();
+        let rule = interface_rule(self.particles.is_some(), theta.as_ref());
+        let sweeps = self.reinitialize(&mut t, rule);
+        self.theta = theta;
         self.overwrite_velocity(splats, &mut t);
-        self.reseed(&mut t);
+        // Algorithm 2, steps 3–5: seeding where γ* > 0, cooling, heat update.
+        self.reseed(&mut t, dt);
         self.update_topology(&mut t);
+        // Algorithm 2, step 6: θ for the next step's blend.
+        self.rasterize_theta(&mut t);
         // Steps 7–9: forces and projection, extrapolation, grid to particles.
         if !self.is_kinematic() {
             self.project(dt, &mut t);
@@ -337,6 +357,7 @@ impl Simulation {
         let g = &mut self.grid;
         let h = self.domain.h() as f32;
         let domain = &self.domain;
+        let theta = self.theta.as_ref();
         t.time("surface_reconstruct", || {
             let phi_p = levelset::particle_level_set(
                 &g.topology,
@@ -346,7 +367,10 @@ impl Simulation {
                 g.solid.as_ref(),
                 g.band,
             );
-            levelset::unite_eroded(&mut g.phi, &phi_p, h, g.band);
+            match theta {
+                None => levelset::unite_eroded(&mut g.phi, &phi_p, h, g.band),
+                Some(theta) => levelset::blend_eroded(&mut g.phi, &phi_p, theta, h, g.band),
+            }
         });
     }
 
@@ -364,7 +388,7 @@ impl Simulation {
     }
 
     /// Keeps the band populated: escapes, landings, removals, seeding.
-    fn reseed(&mut self, t: &mut Timings) {
+    fn reseed(&mut self, t: &mut Timings, dt: f64) {
         let method = self.method();
         let Some(p) = &mut self.particles else {
             return;
@@ -385,7 +409,18 @@ impl Simulation {
             // advected particles.
             seed_below: if self.steps == 0 { 0.0 } else { 1.732 * h },
         };
-        let stats = t.time("reseed", || {
+        let (star, theta) = (self.heat_star.as_ref(), self.theta.as_ref());
+        // EXNB-FLIP seeds only where γ* > 0; a cell with no hot particle yet (θ = 0) is joining.
+        let filter = |s: usize, n: usize| -> Option<(f32, bool)> {
+            match star {
+                None => Some((0.0, false)),
+                Some(star) => {
+                    let g = star.tile(s)[n];
+                    (g > 0.0).then(|| (g, theta.is_none_or(|th| th.tile(s)[n] <= 0.0)))
+                }
+            }
+        };
+        let mut stats = t.time("reseed", || {
             particles::resample(
                 &g.topology,
                 p,
@@ -395,9 +430,15 @@ impl Simulation {
                 band,
                 h,
                 params.ballistic_lifetime as f32,
-                &|_, _| Some(0.0),
+                &filter,
             )
         });
+        if let Some(star) = star {
+            let cool = (self.scene.exnb.cooling * dt) as f32;
+            stats.removed += t.time("transition", || {
+                transition::cool_and_heat(&g.topology, p, star, cool)
+            });
+        }
         self.last_resample = stats;
     }
 
@@ -413,12 +454,56 @@ impl Simulation {
     }
 
     /// Where the particles define the surface, reinitialisation during a step must not move it.
-    fn interface_rule(&self) -> levelset::Interface<'static> {
-        if self.particles.is_some() {
-            levelset::Interface::Keep
-        } else {
-            levelset::Interface::Redistance
+    /// Algorithm 2, steps 1–2: γ from the high-passed velocity and level set one cell below the
+    /// surface, propagated into the particle band (γ*). EXNB-FLIP only.
+    fn compute_heat(&mut self, t: &mut Timings) {
+        if self.method() != Method::Exnb {
+            return;
         }
+        let e = &self.scene.exnb;
+        let p = HeatParams {
+            sigma: e.sigma as f32,
+            amp_velocity: e.amp_velocity as f32,
+            amp_geometry: e.amp_geometry as f32,
+            threshold_velocity: e.threshold_velocity as f32,
+            threshold_geometry: e.threshold_geometry as f32,
+        };
+        let h = self.domain.h() as f32;
+        let band = self.scene.particles.band;
+        let iterations = if e.propagation_iterations == 0 {
+            band + 1
+        } else {
+            e.propagation_iterations
+        };
+        let dtau = e.propagation_dtau as f32;
+        let g = &self.grid;
+        let domain = &self.domain;
+        let star = t.time("transition", || {
+            let gamma = transition::heat(&g.topology, domain, &g.phi, &g.vel, &p);
+            transition::propagate(
+                &g.topology,
+                domain,
+                &g.phi,
+                gamma,
+                // One cell past the band's depth: the deepest cells it reaches are partly inside.
+                (band + 1) as f32 * h,
+                dtau,
+                iterations,
+            )
+        });
+        self.heat_star = Some(star);
+    }
+
+    /// Algorithm 2, step 6: θ = min(1, hottest particle per cell). EXNB-FLIP only.
+    fn rasterize_theta(&mut self, t: &mut Timings) {
+        if self.method() != Method::Exnb {
+            return;
+        }
+        let Some(p) = &self.particles else {
+            return;
+        };
+        let topo = &self.grid.topology;
+        self.theta = Some(t.time("transition", || transition::rasterize(topo, p)));
     }
 
     fn reinitialize(&mut self, t: &mut Timings, interface: levelset::Interface) -> u32 {
@@ -521,6 +606,8 @@ impl Simulation {
             last_projection: self.last_projection,
             last_resample: self.last_resample,
             volume_error_integral: self.volume_error_integral,
+            theta: None,
+            heat_star: None,
         };
         let mut t = Timings::default();
         copy.advect_grid(dt, &mut t);
@@ -596,5 +683,15 @@ impl Simulation {
         }
         self.time = end;
         self.frame += 1;
+    }
+}
+
+/// Where the particles define the surface, reinitialisation during a step must not move it: all
+/// of it for NB-FLIP and FLIP, where θ > 0 for EXNB-FLIP.
+fn interface_rule(particles: bool, theta: Option<&Field<f32>>) -> levelset::Interface<'_> {
+    match (particles, theta) {
+        (true, Some(theta)) => levelset::Interface::KeepWhere(theta),
+        (true, None) => levelset::Interface::Keep,
+        _ => levelset::Interface::Redistance,
     }
 }

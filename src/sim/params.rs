@@ -111,7 +111,7 @@ pub struct SolverParams {
 impl Default for SolverParams {
     fn default() -> Self {
         SolverParams {
-            method: Method::Levelset,
+            method: Method::default(),
             cfl: 2.0,
             band_margin: 3,
             velocity_advection: Scheme::MacCormack,

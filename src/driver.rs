@@ -117,6 +117,25 @@ pub fn run(scene: Scene, opts: &RunOptions) -> Result<RunSummary, RunError> {
             bar.step(s);
         });
         // The frame's files, timed into its last step's `output` phase.
+        if sim.scene.output.mesh || sim.scene.output.particles {
+            let t0 = Instant::now();
+            let n = crate::output::write_extras(&sim, &opts.out).map_err(|e| {
+                io(
+                    &format!(
+                        "cannot write frame {} meshes or particles in {}",
+                        sim.frame,
+                        opts.out.display()
+                    ),
+                    e,
+                )
+            })?;
+            let ms = t0.elapsed().as_secs_f64() * 1e3;
+            output_ms += ms;
+            output_bytes += n as u64;
+            if let Some(last) = steps.last_mut() {
+                last.timings_ms.add("output", ms);
+            }
+        }
         if sim.scene.output.vdb {
             let t0 = Instant::now();
             let path = crate::output::frame_path(&opts.out, &sim.scene.name, sim.frame);

@@ -17,6 +17,7 @@ pub mod driver;
 pub mod grid;
 pub mod io;
 pub mod levelset;
+pub mod mesh;
 pub mod output;
 pub mod particles;
 pub mod pressure;

@@ -61,6 +61,67 @@ pub fn write_frame(sim: &Simulation, out: &Path) -> std::io::Result<usize> {
     Ok(bytes.len())
 }
 
+/// Path of frame `frame`'s surface mesh.
+pub fn mesh_path(out: &Path, scene: &str, frame: u32) -> PathBuf {
+    out.join(format!("{scene}.{frame:04}.ply"))
+}
+
+/// Path of frame `frame`'s particle cloud.
+pub fn particles_path(out: &Path, scene: &str, frame: u32) -> PathBuf {
+    out.join(format!("{scene}.{frame:04}.particles.ply"))
+}
+
+/// The surface mesh of the current state, in world coordinates.
+pub fn surface_mesh(sim: &Simulation) -> crate::mesh::Mesh {
+    let g = &sim.grid;
+    let mut m = crate::mesh::extract(
+        &g.topology,
+        &sim.domain,
+        &g.phi,
+        sim.scene.output.mesh_resolution,
+    );
+    let t = &sim.domain.transform;
+    let h = t.voxel_size;
+    for v in &mut m.vertices {
+        *v = std::array::from_fn(|a| (t.origin[a] + (v[a] as f64 + 0.5) * h) as f32);
+    }
+    m
+}
+
+/// Writes the frame's mesh and particles where the scene asks for them; returns bytes written.
+pub fn write_extras(sim: &Simulation, out: &Path) -> std::io::Result<usize> {
+    let o = &sim.scene.output;
+    let mut bytes = 0;
+    if o.mesh {
+        let m = surface_mesh(sim);
+        let data = crate::io::ply::mesh(&m.vertices, &m.normals, &m.triangles);
+        write_atomic(&mesh_path(out, &sim.scene.name, sim.frame), &data)?;
+        bytes += data.len();
+    }
+    if let (true, Some(p)) = (o.particles, &sim.particles) {
+        let t = &sim.domain.transform;
+        let h = t.voxel_size;
+        let world = |q: &[f32; 3]| -> [f32; 3] {
+            std::array::from_fn(|a| (t.origin[a] + (q[a] as f64 + 0.5) * h) as f32)
+        };
+        let mut pos = Vec::with_capacity(p.liquid_count() + p.spray.len());
+        let mut vel = Vec::with_capacity(pos.capacity());
+        let mut ballistic = Vec::with_capacity(pos.capacity());
+        for b in &p.buckets {
+            pos.extend(b.pos.iter().map(world));
+            vel.extend_from_slice(&b.vel);
+            ballistic.extend(std::iter::repeat_n(false, b.len()));
+        }
+        pos.extend(p.spray.pos.iter().map(world));
+        vel.extend_from_slice(&p.spray.vel);
+        ballistic.extend(std::iter::repeat_n(true, p.spray.len()));
+        let data = crate::io::ply::particles(&pos, &vel, p.radius * h as f32, &ballistic);
+        write_atomic(&particles_path(out, &sim.scene.name, sim.frame), &data)?;
+        bytes += data.len();
+    }
+    Ok(bytes)
+}
+
 fn hash(s: &str) -> u64 {
     s.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
         (h ^ b as u64).wrapping_mul(0x100_0000_01b3)

@@ -431,19 +431,6 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
         "output.mesh_resolution",
         "expected 1 or 2",
     )?;
-    // Asked-for outputs this build cannot write are refused, not silently dropped.
-    check(
-        !o.mesh,
-        src,
-        "output.mesh",
-        "surface meshes are not built yet: remove the key or set it to false",
-    )?;
-    check(
-        !o.particles,
-        src,
-        "output.particles",
-        "particle PLY output is not built yet: remove the key or set it to false",
-    )?;
 
     let k = &f.kinematic;
     check(

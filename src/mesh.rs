@@ -1,0 +1,263 @@
+//! Triangle meshes of a level set's zero crossing, by marching tetrahedra over the active tiles.
+//!
+//! Every cube of the sampling lattice is split into the six tetrahedra around its main diagonal
+//! (the same split in every cube), so neighbouring cubes share their faces' triangulation and the
+//! mesh has no cracks. Vertices on the same lattice edge are welded by a sort of their edge keys, so
+//! a closed liquid gives a closed (watertight) mesh. Outside a closed wall the lattice takes the
+//! mirrored magnitude |φ| of the cell inside, which closes the mesh on the wall plane.
+
+use crate::grid::{tile_of, tile_origin, Field, Sampler, Topology};
+use crate::sim::domain::Domain;
+use rayon::prelude::*;
+
+/// A mesh in index space (cell centres at integers).
+pub struct Mesh {
+    /// Vertex positions.
+    pub vertices: Vec<[f32; 3]>,
+    /// Unit normals (the level set's gradient).
+    pub normals: Vec<[f32; 3]>,
+    /// Triangles, counter-clockwise seen from outside the liquid.
+    pub triangles: Vec<[u32; 3]>,
+}
+
+/// Lattice node identity: coordinates in units of 1/`sub` cell, packed.
+fn node_key(n: [i32; 3]) -> u64 {
+    let f = |v: i32| (v as i64 + (1 << 20)) as u64 & 0x1F_FFFF;
+    (f(n[0]) << 42) | (f(n[1]) << 21) | f(n[2])
+}
+
+/// The six tetrahedra of a cube (corner c = x + 2y + 4z) around the diagonal 0–7.
+const TETS: [[usize; 4]; 6] = [
+    [0, 1, 3, 7],
+    [0, 1, 5, 7],
+    [0, 2, 3, 7],
+    [0, 2, 6, 7],
+    [0, 4, 5, 7],
+    [0, 4, 6, 7],
+];
+
+/// The zero crossing of `phi` sampled `sub` times per cell (1 or 2).
+pub fn extract(topo: &Topology, domain: &Domain, phi: &Field<f32>, sub: u32) -> Mesh {
+    let s = sub.max(1) as i32;
+    let inv = 1.0 / s as f32;
+    let hi = [
+        (domain.cells[0] - 1) as f32,
+        (domain.cells[1] - 1) as f32,
+        (domain.cells[2] - 1) as f32,
+    ];
+    // Per tile: triangle corners as (edge key, position).
+    let parts: Vec<Vec<[Corner; 3]>> = (0..topo.len())
+        .into_par_iter()
+        .map(|slot| {
+            let sm = Sampler::new(phi, topo, slot);
+            let o = tile_origin(topo.coord(slot));
+            let value = |p: [f32; 3]| -> f32 {
+                let mut q = p;
+                let mut outside = false;
+                for a in 0..3 {
+                    if q[a] < 0.0 {
+                        q[a] = -1.0 - q[a];
+                        outside = true;
+                    } else if q[a] > hi[a] {
+                        q[a] = 2.0 * hi[a] + 1.0 - q[a];
+                        outside = true;
+                    }
+                    q[a] = q[a].clamp(0.0, hi[a]);
+                }
+                let v = sm.trilinear(q);
+                if outside {
+                    v.abs()
+                } else {
+                    v
+                }
+            };
+            // Nodes origin + k/s for k in −s..=8s (index k + s); the cubes just below the tile
+            // are its own when no tile lies there (the wall-closing layer).
+            let pos = |k: [i32; 3]| {
+                [
+                    o[0] as f32 + k[0] as f32 * inv,
+                    o[1] as f32 + k[1] as f32 * inv,
+                    o[2] as f32 + k[2] as f32 * inv,
+                ]
+            };
+            let m = (9 * s + 1) as usize;
+            let at = |k: [i32; 3]| {
+                (((k[0] + s) as usize * m + (k[1] + s) as usize) * m) + (k[2] + s) as usize
+            };
+            let c = topo.coord(slot);
+            let start: [i32; 3] = std::array::from_fn(|a| {
+                let mut t = c;
+                t[a] -= 1;
+                if topo.slot(t).is_some() {
+                    0
+                } else {
+                    -s
+                }
+            });
+            let mut vals = vec![0.0f32; m * m * m];
+            let mut any_in = false;
+            let mut any_out = false;
+            for x in start[0]..=8 * s {
+                for y in start[1]..=8 * s {
+                    for z in start[2]..=8 * s {
+                        let v = value(pos([x, y, z]));
+                        any_in |= v < 0.0;
+                        any_out |= v >= 0.0;
+                        vals[at([x, y, z])] = v;
+                    }
+                }
+            }
+            let mut tris = Vec::new();
+            if !(any_in && any_out) {
+                return tris;
+            }
+            for x in start[0]..8 * s {
+                for y in start[1]..8 * s {
+                    for z in start[2]..8 * s {
+                        let corner = |c: usize| {
+                            [
+                                x + (c & 1) as i32,
+                                y + ((c >> 1) & 1) as i32,
+                                z + ((c >> 2) & 1) as i32,
+                            ]
+                        };
+                        let cv: [f32; 8] = std::array::from_fn(|c| vals[at(corner(c))]);
+                        if cv.iter().all(|&v| v < 0.0) || cv.iter().all(|&v| v >= 0.0) {
+                            continue;
+                        }
+                        let node = |c: usize| {
+                            let k = corner(c);
+                            [o[0] * s + k[0], o[1] * s + k[1], o[2] * s + k[2]]
+                        };
+                        for tet in &TETS {
+                            march_tet(
+                                tet,
+                                &cv,
+                                &|c| pos(corner(c)),
+                                &|c| node_key(node(c)),
+                                &mut tris,
+                            );
+                        }
+                    }
+                }
+            }
+            tris
+        })
+        .collect();
+    // Weld: one vertex per lattice edge, in key order (deterministic).
+    let mut keyed: Vec<((u64, u64), [f32; 3])> =
+        parts.iter().flatten().flatten().copied().collect();
+    keyed.par_sort_by(|a, b| a.0.cmp(&b.0));
+    keyed.dedup_by(|a, b| a.0 == b.0);
+    let vertices: Vec<[f32; 3]> = keyed.iter().map(|k| k.1).collect();
+    let index = |k: (u64, u64)| keyed.binary_search_by(|e| e.0.cmp(&k)).expect("welded") as u32;
+    let triangles: Vec<[u32; 3]> = parts
+        .par_iter()
+        .flat_map_iter(|p| {
+            p.iter()
+                .map(|t| [index(t[0].0), index(t[1].0), index(t[2].0)])
+        })
+        .filter(|t| t[0] != t[1] && t[1] != t[2] && t[0] != t[2])
+        .collect();
+    let normals = vertices
+        .par_iter()
+        .map(|&p| {
+            let slot = topo
+                .slot(tile_of(crate::particles::cell_of(p)))
+                .unwrap_or(0);
+            let sm = Sampler::new(phi, topo, slot);
+            let d = 0.5f32;
+            let g: [f32; 3] = std::array::from_fn(|a| {
+                let (mut lo, mut up) = (p, p);
+                lo[a] -= d;
+                up[a] += d;
+                sm.trilinear(up) - sm.trilinear(lo)
+            });
+            let len = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt().max(1e-20);
+            [g[0] / len, g[1] / len, g[2] / len]
+        })
+        .collect();
+    Mesh {
+        vertices,
+        normals,
+        triangles,
+    }
+}
+
+/// A triangle corner: the lattice edge it lies on (its two node keys) and its position.
+type Corner = ((u64, u64), [f32; 3]);
+
+/// The triangles of one tetrahedron's crossing, oriented with φ increasing along their normal.
+fn march_tet(
+    tet: &[usize; 4],
+    cv: &[f32; 8],
+    pos: &dyn Fn(usize) -> [f32; 3],
+    key: &dyn Fn(usize) -> u64,
+    out: &mut Vec<[Corner; 3]>,
+) {
+    let inside: Vec<usize> = tet.iter().copied().filter(|&c| cv[c] < 0.0).collect();
+    let outside: Vec<usize> = tet.iter().copied().filter(|&c| cv[c] >= 0.0).collect();
+    if inside.is_empty() || outside.is_empty() {
+        return;
+    }
+    let cross = |a: usize, b: usize| -> Corner {
+        let (ka, kb) = (key(a), key(b));
+        // The same edge gives the same vertex whichever tile or tetrahedron computes it.
+        let (a, b, ka, kb) = if ka < kb {
+            (a, b, ka, kb)
+        } else {
+            (b, a, kb, ka)
+        };
+        let t = cv[a] / (cv[a] - cv[b]);
+        let (pa, pb) = (pos(a), pos(b));
+        (
+            (ka, kb),
+            std::array::from_fn(|i| pa[i] + t * (pb[i] - pa[i])),
+        )
+    };
+    let centroid = |cs: &[usize]| -> [f32; 3] {
+        let mut c = [0.0f32; 3];
+        for &k in cs {
+            let p = pos(k);
+            for i in 0..3 {
+                c[i] += p[i] / cs.len() as f32;
+            }
+        }
+        c
+    };
+    let (ci, co) = (centroid(&inside), centroid(&outside));
+    let outward = [co[0] - ci[0], co[1] - ci[1], co[2] - ci[2]];
+    let mut emit = |a: Corner, b: Corner, c: Corner| {
+        let u = [b.1[0] - a.1[0], b.1[1] - a.1[1], b.1[2] - a.1[2]];
+        let v = [c.1[0] - a.1[0], c.1[1] - a.1[1], c.1[2] - a.1[2]];
+        let n = [
+            u[1] * v[2] - u[2] * v[1],
+            u[2] * v[0] - u[0] * v[2],
+            u[0] * v[1] - u[1] * v[0],
+        ];
+        if n[0] * outward[0] + n[1] * outward[1] + n[2] * outward[2] >= 0.0 {
+            out.push([a, b, c]);
+        } else {
+            out.push([a, c, b]);
+        }
+    };
+    match (inside.len(), outside.len()) {
+        (1, 3) => emit(
+            cross(inside[0], outside[0]),
+            cross(inside[0], outside[1]),
+            cross(inside[0], outside[2]),
+        ),
+        (3, 1) => emit(
+            cross(inside[0], outside[0]),
+            cross(inside[1], outside[0]),
+            cross(inside[2], outside[0]),
+        ),
+        _ => {
+            // Two and two: a quad, split along a fixed diagonal.
+            let (i0, i1, o0, o1) = (inside[0], inside[1], outside[0], outside[1]);
+            let (a, b, c, d) = (cross(i0, o0), cross(i0, o1), cross(i1, o1), cross(i1, o0));
+            emit(a, b, c);
+            emit(a, c, d);
+        }
+    }
+}

@@ -1,0 +1,223 @@
+//! Surface meshes and particle clouds as binary PLY: closed, outward-facing meshes that enclose
+//! the liquid's volume, and particle files that hold every particle.
+
+mod common;
+
+use common::*;
+use exnb::output;
+use exnb::sim::Simulation;
+use std::collections::HashMap;
+use std::process::Command;
+
+/// The header lines and the body of a PLY file.
+fn split_ply(data: &[u8]) -> (Vec<String>, &[u8]) {
+    let end = data
+        .windows(11)
+        .position(|w| w == b"end_header\n")
+        .expect("a PLY header")
+        + 11;
+    let header = String::from_utf8(data[..end].to_vec()).unwrap();
+    (header.lines().map(String::from).collect(), &data[end..])
+}
+
+fn count(header: &[String], element: &str) -> usize {
+    header
+        .iter()
+        .find_map(|l| l.strip_prefix(&format!("element {element} ")))
+        .unwrap()
+        .parse()
+        .unwrap()
+}
+
+/// Vertices and triangles of a mesh PLY written by exnb.
+fn read_mesh(data: &[u8]) -> (Vec<[f32; 6]>, Vec<[u32; 3]>) {
+    let (h, body) = split_ply(data);
+    assert_eq!(h[1], "format binary_little_endian 1.0");
+    let (nv, nf) = (count(&h, "vertex"), count(&h, "face"));
+    let f = |b: &[u8]| f32::from_le_bytes(b.try_into().unwrap());
+    let verts: Vec<[f32; 6]> = (0..nv)
+        .map(|i| std::array::from_fn(|k| f(&body[i * 24 + 4 * k..i * 24 + 4 * k + 4])))
+        .collect();
+    let faces = &body[nv * 24..];
+    assert_eq!(faces.len(), nf * 13, "face records");
+    let tris = (0..nf)
+        .map(|i| {
+            assert_eq!(faces[i * 13], 3);
+            std::array::from_fn(|k| {
+                u32::from_le_bytes(
+                    faces[i * 13 + 1 + 4 * k..i * 13 + 5 + 4 * k]
+                        .try_into()
+                        .unwrap(),
+                )
+            })
+        })
+        .collect();
+    (verts, tris)
+}
+
+/// Every edge is shared by exactly two triangles, in opposite directions (closed and oriented).
+fn assert_closed(tris: &[[u32; 3]]) {
+    let mut edges: HashMap<(u32, u32), i32> = HashMap::new();
+    for t in tris {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            *edges.entry((a.min(b), a.max(b))).or_default() += if a < b { 1 } else { -1 };
+        }
+    }
+    let mut uses: HashMap<(u32, u32), u32> = HashMap::new();
+    for t in tris {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            *uses.entry((a.min(b), a.max(b))).or_default() += 1;
+        }
+    }
+    let open = uses.values().filter(|&&n| n != 2).count();
+    assert_eq!(open, 0, "{open} edges not shared by exactly two triangles");
+    assert!(edges.values().all(|&d| d == 0), "inconsistent orientation");
+}
+
+/// Volume enclosed by an oriented closed mesh (divergence theorem).
+fn enclosed_volume(verts: &[[f32; 6]], tris: &[[u32; 3]]) -> f64 {
+    tris.iter()
+        .map(|t| {
+            let p = |i: u32| {
+                let v = verts[i as usize];
+                [v[0] as f64, v[1] as f64, v[2] as f64]
+            };
+            let (a, b, c) = (p(t[0]), p(t[1]), p(t[2]));
+            (a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0])
+                + a[2] * (b[0] * c[1] - b[1] * c[0]))
+                / 6.0
+        })
+        .sum()
+}
+
+const BALL: &str = r#"
+    name = "ball"
+    [domain]
+    max = [1.0, 1.0, 1.0]
+    resolution = 32
+    [solver]
+    method = "levelset"
+    [output]
+    mesh = true
+    [[liquid]]
+    shape = "sphere"
+    center = [0.5, 0.5, 0.5]
+    radius = 0.25
+"#;
+
+#[test]
+fn a_ball_meshes_closed_outward_and_with_its_volume() {
+    for sub in [1, 2] {
+        let mut sim =
+            Simulation::new(scene(BALL, &[&format!("output.mesh_resolution={sub}")])).unwrap();
+        sim.frame = 1;
+        let dir = scratch(&format!("mesh-ball-{sub}"));
+        output::write_extras(&sim, &dir).unwrap();
+        let (verts, tris) = read_mesh(&std::fs::read(output::mesh_path(&dir, "ball", 1)).unwrap());
+        assert!(tris.len() > 1000);
+        assert_closed(&tris);
+        let v = enclosed_volume(&verts, &tris);
+        let exact = 4.0 / 3.0 * std::f64::consts::PI * 0.25f64.powi(3);
+        assert!(
+            (v / exact - 1.0).abs() < 0.02,
+            "sub {sub}: mesh volume {v} vs {exact}"
+        );
+        // Vertices on the sphere, normals pointing away from its centre.
+        for p in &verts {
+            let r = [p[0] as f64 - 0.5, p[1] as f64 - 0.5, p[2] as f64 - 0.5];
+            let len = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
+            assert!((len - 0.25).abs() < 0.01, "vertex at radius {len}");
+            let dot = (r[0] * p[3] as f64 + r[1] * p[4] as f64 + r[2] * p[5] as f64) / len;
+            assert!(dot > 0.9, "normal · radial = {dot}");
+        }
+    }
+}
+
+#[test]
+fn a_pool_against_the_walls_is_closed_on_the_walls() {
+    let mut sim = Simulation::new(repo_scene(
+        "still_pool.toml",
+        &["solver.method=levelset", "output.mesh=true"],
+    ))
+    .unwrap();
+    sim.frame = 1;
+    let dir = scratch("mesh-pool");
+    output::write_extras(&sim, &dir).unwrap();
+    let (verts, tris) =
+        read_mesh(&std::fs::read(output::mesh_path(&dir, &sim.scene.name, 1)).unwrap());
+    assert_closed(&tris);
+    let v = enclosed_volume(&verts, &tris);
+    let want = sim.liquid_volume();
+    assert!(
+        (v / want - 1.0).abs() < 0.02,
+        "mesh volume {v} vs liquid {want}"
+    );
+}
+
+#[test]
+fn particle_files_hold_every_particle_with_its_flag() {
+    let mut sim = Simulation::new(repo_scene(
+        "dam_break.toml",
+        &[
+            "solver.method=nbflip",
+            "domain.resolution=48",
+            "output.particles=true",
+            "output.vdb=false",
+        ],
+    ))
+    .unwrap();
+    run_frames(&mut sim, 8);
+    let dir = scratch("particles-ply");
+    output::write_extras(&sim, &dir).unwrap();
+    let data = std::fs::read(output::particles_path(&dir, "dam_break", sim.frame)).unwrap();
+    let (h, body) = split_ply(&data);
+    let p = sim.particles.as_ref().unwrap();
+    let n = count(&h, "vertex");
+    assert_eq!(n, p.liquid_count() + p.spray.len());
+    assert_eq!(body.len(), n * 29);
+    let flags = (0..n).filter(|i| body[i * 29 + 28] == 1).count();
+    assert_eq!(flags, p.spray.len());
+    // Positions inside the tank, the radius in metres.
+    let f = |o: usize| f32::from_le_bytes(body[o..o + 4].try_into().unwrap());
+    for i in 0..n {
+        let (x, y, z) = (f(i * 29), f(i * 29 + 4), f(i * 29 + 8));
+        assert!(
+            (-0.01..=1.01).contains(&x)
+                && (-0.01..=0.51).contains(&y)
+                && (-0.01..=0.26).contains(&z)
+        );
+    }
+    let radius = f(24);
+    assert!((radius - p.radius * sim.domain.h() as f32).abs() < 1e-7);
+}
+
+#[test]
+fn the_run_writes_meshes_and_particles_per_frame() {
+    let dir = scratch("extras-run");
+    let out = Command::new(env!("CARGO_BIN_EXE_exnb"))
+        .args(["run", "--frames", "2", "--resolution", "32", "--quiet"])
+        .args([
+            "--set",
+            "output.mesh=true",
+            "--set",
+            "output.particles=true",
+            "--out",
+        ])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for f in [
+        "dam_break.0002.ply",
+        "dam_break.0002.particles.ply",
+        "dam_break.0002.vdb",
+    ] {
+        assert!(dir.join(f).exists(), "{f} missing");
+    }
+}

@@ -45,6 +45,123 @@ pub enum Shape {
         /// Unit normal (normalised on construction).
         normal: Vec3,
     },
+    /// A level set read from a file (an OpenVDB grid), sampled trilinearly.
+    Sampled(std::sync::Arc<SampledSdf>),
+}
+
+/// A narrow-band level set on a voxel lattice (as read from an OpenVDB file): the band's values,
+/// and for voxels off the band the sign found along their x row (the first band voxel beyond a
+/// point is on the same side of the surface as the point, for a closed surface).
+pub struct SampledSdf {
+    /// Where it came from (file and grid), for messages.
+    pub source: String,
+    voxel_size: f64,
+    /// World position of voxel (0,0,0)'s centre.
+    translation: Vec3,
+    /// Magnitude given to voxels off the band.
+    background: f32,
+    leaves: hashbrown::HashMap<[i32; 3], Box<[f32; 512]>>,
+    rows: hashbrown::HashMap<[i32; 2], Vec<(i32, f32)>>,
+    bounds: (Vec3, Vec3),
+}
+
+impl std::fmt::Debug for SampledSdf {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "SampledSdf({}, {} leaves, voxel {})",
+            self.source,
+            self.leaves.len(),
+            self.voxel_size
+        )
+    }
+}
+
+impl PartialEq for SampledSdf {
+    fn eq(&self, other: &Self) -> bool {
+        self.source == other.source && self.leaves.len() == other.leaves.len()
+    }
+}
+
+impl SampledSdf {
+    /// From the band's voxels (index coordinates and signed distance in world units).
+    pub fn from_voxels(
+        source: String,
+        voxel_size: f64,
+        translation: Vec3,
+        voxels: &[([i32; 3], f32)],
+    ) -> SampledSdf {
+        let mut leaves: hashbrown::HashMap<[i32; 3], Box<[f32; 512]>> = hashbrown::HashMap::new();
+        let mut rows: hashbrown::HashMap<[i32; 2], Vec<(i32, f32)>> = hashbrown::HashMap::new();
+        let mut background = 0.0f32;
+        let (mut lo, mut hi) = ([i32::MAX; 3], [i32::MIN; 3]);
+        for &(c, v) in voxels {
+            let t = [c[0] >> 3, c[1] >> 3, c[2] >> 3];
+            let leaf = leaves.entry(t).or_insert_with(|| Box::new([f32::NAN; 512]));
+            leaf[(((c[0] & 7) << 6) | ((c[1] & 7) << 3) | (c[2] & 7)) as usize] = v;
+            rows.entry([c[1], c[2]]).or_default().push((c[0], v));
+            background = background.max(v.abs());
+            for a in 0..3 {
+                lo[a] = lo[a].min(c[a]);
+                hi[a] = hi[a].max(c[a]);
+            }
+        }
+        for r in rows.values_mut() {
+            r.sort_by_key(|e| e.0);
+        }
+        let world = |c: [i32; 3]| -> Vec3 {
+            std::array::from_fn(|a| translation[a] + c[a] as f64 * voxel_size)
+        };
+        SampledSdf {
+            source,
+            voxel_size,
+            translation,
+            background: background.max(voxel_size as f32),
+            leaves,
+            rows,
+            bounds: (world(lo), world(hi)),
+        }
+    }
+
+    /// Number of band voxels' leaves (8³ blocks).
+    pub fn leaf_count(&self) -> usize {
+        self.leaves.len()
+    }
+
+    fn voxel(&self, c: [i32; 3]) -> f32 {
+        if let Some(l) = self.leaves.get(&[c[0] >> 3, c[1] >> 3, c[2] >> 3]) {
+            let v = l[(((c[0] & 7) << 6) | ((c[1] & 7) << 3) | (c[2] & 7)) as usize];
+            if !v.is_nan() {
+                return v;
+            }
+        }
+        let next = self.rows.get(&[c[1], c[2]]).and_then(|r| {
+            let i = r.partition_point(|e| e.0 <= c[0]);
+            r.get(i).map(|e| e.1)
+        });
+        match next {
+            Some(v) if v < 0.0 => -self.background,
+            _ => self.background,
+        }
+    }
+
+    /// Signed distance at world point `p` (clamped to the band's magnitude off the band).
+    pub fn sdf(&self, p: Vec3) -> f64 {
+        let q: [f64; 3] = std::array::from_fn(|a| (p[a] - self.translation[a]) / self.voxel_size);
+        let i: [i32; 3] = std::array::from_fn(|a| q[a].floor() as i32);
+        let t: [f64; 3] = std::array::from_fn(|a| q[a] - i[a] as f64);
+        let mut sum = 0.0;
+        for k in 0..8 {
+            let o = [(k >> 2) & 1, (k >> 1) & 1, k & 1];
+            let w: f64 = (0..3)
+                .map(|a| if o[a] == 1 { t[a] } else { 1.0 - t[a] })
+                .product();
+            if w > 0.0 {
+                sum += w * self.voxel([i[0] + o[0], i[1] + o[1], i[2] + o[2]]) as f64;
+            }
+        }
+        sum
+    }
 }
 
 #[inline]
@@ -94,6 +211,7 @@ impl Shape {
                 norm(sub(pa, [ba[0] * t, ba[1] * t, ba[2] * t])) - radius
             }
             Shape::Plane { point, normal } => dot(sub(p, point), normal),
+            Shape::Sampled(ref g) => g.sdf(p),
         }
     }
 
@@ -115,6 +233,7 @@ impl Shape {
                 Some((lo, hi))
             }
             Shape::Plane { .. } => None,
+            Shape::Sampled(ref g) => Some(g.bounds),
         }
     }
 

@@ -246,6 +246,8 @@ fn finite3(v: [f64; 3]) -> bool {
 }
 
 fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, SceneError> {
+    // Files a scene names (OpenVDB inputs) are relative to the scene file.
+    let base = Path::new(src).parent().unwrap_or(Path::new("."));
     let name_ok = !f.name.is_empty()
         && f.name
             .chars()
@@ -449,7 +451,9 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
     let mut liquids = Vec::new();
     for (i, spec) in f.liquid.iter().enumerate() {
         let key = format!("liquid[{i}]");
-        let (shape, velocity) = spec.to_liquid(&key).map_err(|m| SceneError::new(src, m))?;
+        let (shape, velocity) = spec
+            .to_liquid(&key, base)
+            .map_err(|m| SceneError::new(src, m))?;
         let inside = match shape.bounds() {
             Some((lo, hi)) => (0..3).all(|a| hi[a] > d.min[a] && lo[a] < d.max[a]),
             None => true,
@@ -466,7 +470,7 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
     for (i, spec) in f.obstacle.iter().enumerate() {
         let key = format!("obstacle[{i}]");
         let (shape, invert) = spec
-            .to_obstacle(&key)
+            .to_obstacle(&key, base)
             .map_err(|m| SceneError::new(src, m))?;
         obstacles.push(Obstacle { shape, invert });
     }

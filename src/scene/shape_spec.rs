@@ -7,12 +7,19 @@ use serde::{Deserialize, Serialize};
 ///
 /// `shape` is `box` (`min`, `max`), `sphere` (`center`, `radius`), `cylinder` or `capsule` (`from`,
 /// `to`, `radius`) or `plane` (`point`, `normal`: solid on the side opposite the normal). Liquid
-/// takes an initial `velocity`; obstacles may be `invert`ed (solid outside the shape).
+/// takes an initial `velocity`; obstacles may be `invert`ed (solid outside the shape). Instead of a
+/// shape, `vdb = "file.vdb"` (relative to the scene file) takes a level set from an OpenVDB file,
+/// with `grid` naming the grid when the file has several.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ShapeSpec {
-    /// `box`, `sphere`, `cylinder`, `capsule` or `plane`.
+    /// `box`, `sphere`, `cylinder`, `capsule` or `plane` (empty with `vdb`).
+    #[serde(default)]
     pub shape: String,
+    /// An OpenVDB file holding a float level set.
+    pub vdb: Option<String>,
+    /// The grid of `vdb` to use.
+    pub grid: Option<String>,
     /// Box: lowest corner.
     pub min: Option<[f64; 3]>,
     /// Box: highest corner.
@@ -60,8 +67,33 @@ impl ShapeSpec {
         k
     }
 
-    /// The geometric shape, checking that exactly the keys it needs are given.
-    fn to_shape(&self, key: &str, extra: &[&str]) -> Result<Shape, String> {
+    /// The geometric shape, checking that exactly the keys it needs are given. `base` is the
+    /// directory relative paths start from.
+    fn to_shape(&self, key: &str, extra: &[&str], base: &std::path::Path) -> Result<Shape, String> {
+        if let Some(file) = &self.vdb {
+            let mut others = self.keys_present();
+            others.retain(|k| !extra.contains(k));
+            if !self.shape.is_empty() || !others.is_empty() {
+                return Err(format!(
+                    "`{key}`: `vdb` replaces the shape; remove `shape`{}",
+                    others
+                        .iter()
+                        .map(|k| format!(", `{k}`"))
+                        .collect::<String>()
+                ));
+            }
+            let g = crate::io::vdb::read_level_set(&base.join(file), self.grid.as_deref())
+                .map_err(|e| format!("`{key}.vdb`: {e}"))?;
+            return Ok(Shape::Sampled(std::sync::Arc::new(g)));
+        }
+        if self.grid.is_some() {
+            return Err(format!("`{key}.grid` only applies with `vdb`"));
+        }
+        if self.shape.is_empty() {
+            return Err(format!(
+                "`{key}`: give a `shape` (box, sphere, cylinder, capsule, plane) or a `vdb` file"
+            ));
+        }
         let (needs, shape): (&[&str], Option<Shape>) = match self.shape.as_str() {
             "box" => (
                 &["min", "max"],
@@ -131,8 +163,12 @@ impl ShapeSpec {
     }
 
     /// A liquid body: its shape and initial velocity.
-    pub fn to_liquid(&self, key: &str) -> Result<(Shape, [f64; 3]), String> {
-        let shape = self.to_shape(key, &["velocity"])?;
+    pub fn to_liquid(
+        &self,
+        key: &str,
+        base: &std::path::Path,
+    ) -> Result<(Shape, [f64; 3]), String> {
+        let shape = self.to_shape(key, &["velocity"], base)?;
         let v = self.velocity.unwrap_or([0.0; 3]);
         if !v.iter().all(|x| x.is_finite()) {
             return Err(format!("`{key}.velocity`: expected a finite vector in m/s"));
@@ -141,8 +177,8 @@ impl ShapeSpec {
     }
 
     /// An obstacle: its shape and whether it is inverted.
-    pub fn to_obstacle(&self, key: &str) -> Result<(Shape, bool), String> {
-        let shape = self.to_shape(key, &["invert"])?;
+    pub fn to_obstacle(&self, key: &str, base: &std::path::Path) -> Result<(Shape, bool), String> {
+        let shape = self.to_shape(key, &["invert"], base)?;
         Ok((shape, self.invert.unwrap_or(false)))
     }
 }
@@ -183,6 +219,7 @@ fn check_shape(shape: &Shape, key: &str) -> Result<(), String> {
                 ));
             }
         }
+        Shape::Sampled(_) => {}
     }
     Ok(())
 }

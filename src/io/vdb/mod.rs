@@ -4,8 +4,10 @@
 //! knows nothing of the simulation: `output` builds grids from the fields, this module turns them
 //! into bytes. The byte layout follows `../shared/reference/openvdb-file-format.md`.
 
+mod read;
 mod write;
 
+pub use read::read_level_set;
 pub use write::{encode_file, Compression};
 
 use crate::grid::Coord;

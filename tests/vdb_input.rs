@@ -1,0 +1,206 @@
+//! Level sets read from OpenVDB files (written by the real OpenVDB, and by exnb) as initial liquid
+//! and as obstacles; unreadable files are refused with a message naming the file.
+
+mod common;
+
+use common::*;
+use exnb::grid::{local_coord, tile_origin};
+use exnb::output;
+use exnb::sim::Simulation;
+use std::process::Command;
+
+fn reference(name: &str) -> String {
+    repo_path(&format!("../shared/data/openvdb-reference/{name}"))
+        .display()
+        .to_string()
+}
+
+#[test]
+fn an_openvdb_sphere_becomes_liquid_with_its_volume() {
+    // sphere_ls.vdb: radius 1 at the origin, voxel 0.1, written by OpenVDB (blosc).
+    let toml = format!(
+        r#"
+        name = "vdb_liquid"
+        [domain]
+        min = [-1.5, -1.5, -1.5]
+        max = [1.5, 1.5, 1.5]
+        resolution = 30
+        [solver]
+        method = "levelset"
+        [[liquid]]
+        vdb = "{}"
+        "#,
+        reference("sphere_ls.vdb")
+    );
+    let sim = Simulation::new(scene(&toml, &[])).unwrap();
+    let exact = 4.0 / 3.0 * std::f64::consts::PI;
+    assert!(
+        (sim.initial_volume / exact - 1.0).abs() < 0.03,
+        "volume {}",
+        sim.initial_volume
+    );
+}
+
+#[test]
+fn a_block_dropped_on_an_openvdb_sphere_flows_around_it() {
+    let toml = format!(
+        r#"
+        name = "vdb_collider"
+        [domain]
+        min = [-2.0, -2.0, -2.0]
+        max = [2.0, 2.0, 2.0]
+        resolution = 32
+        [solver]
+        method = "levelset"
+        [[liquid]]
+        shape = "box"
+        min = [-0.7, 1.15, -0.7]
+        max = [0.7, 1.8, 0.7]
+        [[obstacle]]
+        vdb = "{}"
+        grid = "surface"
+        "#,
+        reference("sphere_ls_zip.vdb")
+    );
+    let mut sim = Simulation::new(scene(&toml, &[])).unwrap();
+    assert!(sim.grid.solid.is_some(), "the collider made no solid field");
+    let h = sim.domain.h();
+    let v0 = sim.initial_volume;
+    let mut lowest = f64::INFINITY;
+    for _ in 0..50 {
+        sim.run_frame(|_| {});
+        // No liquid inside the sphere (one cell in from its surface), wherever the liquid is.
+        let g = &sim.grid;
+        for s in 0..g.topology.len() {
+            let o = tile_origin(g.topology.coord(s));
+            for n in g.topology.active_mask(s).iter_ones() {
+                if g.phi.tile(s)[n] >= 0.0 {
+                    continue;
+                }
+                let l = local_coord(n);
+                let x = sim
+                    .domain
+                    .transform
+                    .voxel_center([o[0] + l[0], o[1] + l[1], o[2] + l[2]]);
+                let r = (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt();
+                assert!(
+                    r > 1.0 - 1.5 * h,
+                    "liquid at radius {r} inside the collider at t = {}",
+                    sim.time
+                );
+                lowest = lowest.min(x[1]);
+            }
+        }
+    }
+    // It went around: liquid below the sphere's equator.
+    assert!(lowest < -0.3, "lowest liquid at y = {lowest}");
+    // At 32 cells the film over the sphere is one or two cells thick and the level set thins it:
+    // measured 15 % lost by 1.7 s even with the volume controller (see volume.rs for films).
+    let v = sim.liquid_volume() / v0;
+    assert!((v - 1.0).abs() < 0.2, "volume ratio {v}");
+}
+
+#[test]
+fn exnb_surfaces_read_back_as_liquid() {
+    let ball = r#"
+        name = "ball"
+        [domain]
+        max = [1.0, 1.0, 1.0]
+        resolution = 32
+        [solver]
+        method = "levelset"
+        [[liquid]]
+        shape = "sphere"
+        center = [0.4, 0.5, 0.55]
+        radius = 0.2
+    "#;
+    let mut sim = Simulation::new(scene(ball, &[])).unwrap();
+    sim.frame = 1;
+    let dir = scratch("vdb-roundtrip");
+    output::write_frame(&sim, &dir).unwrap();
+    let file = output::frame_path(&dir, "ball", 1);
+    let again = format!(
+        "name = \"again\"\n[domain]\nmax = [1.0, 1.0, 1.0]\nresolution = 32\n[solver]\nmethod = \"levelset\"\n[[liquid]]\nvdb = \"{}\"\n",
+        file.display()
+    );
+    let sim2 = Simulation::new(scene(&again, &[])).unwrap();
+    assert!((sim2.initial_volume / sim.initial_volume - 1.0).abs() < 0.005);
+}
+
+/// `exnb run` on a scene whose liquid is `file`: (status, stderr).
+fn run_with_vdb(dir: &std::path::Path, file: &str, grid: Option<&str>) -> (i32, String) {
+    let scene = dir.join("s.toml");
+    let grid = grid
+        .map(|g| format!("grid = \"{g}\"\n"))
+        .unwrap_or_default();
+    std::fs::write(
+        &scene,
+        format!("name = \"s\"\n[domain]\nresolution = 16\n[[liquid]]\nvdb = \"{file}\"\n{grid}"),
+    )
+    .unwrap();
+    let out = dir.join("out");
+    let o = Command::new(env!("CARGO_BIN_EXE_exnb"))
+        .arg("run")
+        .arg(&scene)
+        .args(["--frames", "1", "--quiet", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(!err.contains("panicked"), "{err}");
+    (o.status.code().unwrap_or(-1), err)
+}
+
+#[test]
+fn unreadable_vdb_files_are_refused_by_name() {
+    let dir = scratch("vdb-bad");
+    let good = std::fs::read(reference("sphere_ls.vdb")).unwrap();
+    let cases: Vec<(&str, Vec<u8>, Option<&str>, &str)> = vec![
+        (
+            "truncated.vdb",
+            good[..good.len() / 3].to_vec(),
+            None,
+            "truncated",
+        ),
+        (
+            "garbage.vdb",
+            (0..5000u32).map(|i| (i * 7919 % 251) as u8).collect(),
+            None,
+            "not an OpenVDB file",
+        ),
+        ("empty.vdb", Vec::new(), None, "truncated"),
+        (
+            "sphere.vdb",
+            good.clone(),
+            Some("nope"),
+            "no float grid named `nope`",
+        ),
+    ];
+    for (name, bytes, grid, needle) in cases {
+        let path = dir.join(name);
+        std::fs::write(&path, &bytes).unwrap();
+        let (code, err) = run_with_vdb(&dir, &path.display().to_string(), grid);
+        assert_eq!(code, 2, "{name}: {err}");
+        assert!(err.contains(name) && err.contains(needle), "{name}: {err}");
+        assert!(
+            err.contains("liquid[0].vdb"),
+            "{name}: the key is named: {err}"
+        );
+    }
+    let (code, err) = run_with_vdb(&dir, "/nonexistent/x.vdb", None);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("/nonexistent/x.vdb"), "{err}");
+    // Damaged inside the leaf data: refused or read, never a crash.
+    let mut bent = good.clone();
+    let mid = bent.len() / 2;
+    for b in &mut bent[mid..mid + 300] {
+        *b = 0xA5;
+    }
+    let path = dir.join("bent.vdb");
+    std::fs::write(&path, &bent).unwrap();
+    let (code, err) = run_with_vdb(&dir, &path.display().to_string(), None);
+    assert!(
+        code == 0 || (code == 2 && err.contains("bent.vdb")),
+        "code {code}: {err}"
+    );
+}

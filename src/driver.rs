@@ -40,6 +40,13 @@ pub struct RunOptions {
     pub out: PathBuf,
     /// Progress reporting.
     pub progress: Progress,
+    /// Continue from `out/checkpoint.bin`.
+    pub resume: bool,
+}
+
+/// Path of a run's checkpoint.
+pub fn checkpoint_path(out: &std::path::Path) -> PathBuf {
+    out.join("checkpoint.bin")
 }
 
 /// What a finished run reports (also written to `OUT/summary.json`).
@@ -97,10 +104,39 @@ pub fn run(scene: Scene, opts: &RunOptions) -> Result<RunSummary, RunError> {
     let frames = scene.time.frames;
     // Everything that can refuse the scene runs before anything is written.
     let mut sim = Simulation::new(scene).map_err(|e| RunError::Scene(format!("{source}: {e}")))?;
+    let stats_path = opts.out.join("stats.jsonl");
+    let ckpt = checkpoint_path(&opts.out);
+    if opts.resume {
+        let data = std::fs::read(&ckpt).map_err(|e| {
+            RunError::Scene(format!(
+                "{}: nothing to resume ({e}); run without --resume to start afresh",
+                ckpt.display()
+            ))
+        })?;
+        crate::sim::checkpoint::restore(&mut sim, &data).map_err(|e| {
+            RunError::Scene(format!(
+                "{}: {e}; run without --resume to start afresh",
+                ckpt.display()
+            ))
+        })?;
+        // The log keeps the steps of the frames the checkpoint holds (steps of frame k say k).
+        let old = std::fs::read_to_string(&stats_path).unwrap_or_default();
+        let kept: String = old
+            .lines()
+            .filter(|l| {
+                serde_json::from_str::<serde_json::Value>(l)
+                    .ok()
+                    .and_then(|v| v["frame"].as_u64())
+                    .is_some_and(|f| f <= sim.frame as u64)
+            })
+            .map(|l| format!("{l}\n"))
+            .collect();
+        write_atomic(&stats_path, kept.as_bytes())
+            .map_err(|e| io(&format!("cannot write {}", stats_path.display()), e))?;
+    }
     std::fs::create_dir_all(&opts.out)
         .map_err(|e| io(&format!("cannot create {}", opts.out.display()), e))?;
-    let stats_path = opts.out.join("stats.jsonl");
-    let mut log = StatsLog::open(&stats_path, false)
+    let mut log = StatsLog::open(&stats_path, opts.resume)
         .map_err(|e| io(&format!("cannot write {}", stats_path.display()), e))?;
     let started = Instant::now();
     let mut peak = 0u64;
@@ -108,7 +144,7 @@ pub fn run(scene: Scene, opts: &RunOptions) -> Result<RunSummary, RunError> {
     let mut bar = ProgressBar::new(opts.progress, frames);
     let mut output_ms = 0.0;
     let mut output_bytes = 0u64;
-    for _ in 0..frames {
+    for _ in sim.frame..frames {
         let mut steps: Vec<StepStats> = Vec::new();
         sim.run_frame(|s: &StepStats| {
             peak = peak.max(s.memory_bytes);
@@ -151,6 +187,12 @@ pub fn run(scene: Scene, opts: &RunOptions) -> Result<RunSummary, RunError> {
         for s in &steps {
             log.write(s)
                 .map_err(|e| io(&format!("cannot write {}", stats_path.display()), e))?;
+        }
+        // Last: a checkpoint never runs ahead of the frames and statistics on disk.
+        let every = sim.scene.output.checkpoint_every;
+        if every > 0 && sim.frame.is_multiple_of(every) {
+            write_atomic(&ckpt, &crate::sim::checkpoint::encode(&sim))
+                .map_err(|e| io(&format!("cannot write {}", ckpt.display()), e))?;
         }
         bar.frame_done(sim.frame);
     }

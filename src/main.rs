@@ -45,6 +45,9 @@ enum Command {
         /// No progress output.
         #[arg(long)]
         quiet: bool,
+        /// Continue a killed run in --out from its last checkpoint (same scene and settings).
+        #[arg(long)]
+        resume: bool,
     },
     /// Measure speed or memory and write JSON (to stdout, or --out FILE).
     Bench {
@@ -156,6 +159,7 @@ fn main() -> ExitCode {
             mut set,
             threads,
             quiet,
+            resume,
         } => {
             if let Err(e) = set_threads(threads) {
                 eprintln!("error: {e}");
@@ -181,6 +185,7 @@ fn main() -> ExitCode {
             let opts = RunOptions {
                 out,
                 progress: Progress::detect(quiet),
+                resume,
             };
             match driver::run(scene, &opts) {
                 Ok(s) => {

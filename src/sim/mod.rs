@@ -1,5 +1,6 @@
 //! The simulation: parameters, state, the step as a list of stages, and statistics.
 
+pub mod checkpoint;
 pub mod domain;
 pub mod kinematic;
 pub mod params;

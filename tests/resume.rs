@@ -1,0 +1,155 @@
+//! `--resume`: a run killed after a frame continues from its checkpoint and writes the same bytes
+//! as an uninterrupted run; damaged or foreign checkpoints are refused.
+
+mod common;
+
+use common::*;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+const ARGS: [&str; 8] = [
+    "--resolution",
+    "48",
+    "--quiet",
+    "--set",
+    "output.particles=true",
+    "--set",
+    "solver.method=exnb",
+    "--threads=2",
+];
+
+fn exnb(out: &Path, frames: u32, resume: bool) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_exnb"));
+    c.arg("run")
+        .args(ARGS)
+        .arg("--frames")
+        .arg(frames.to_string())
+        .arg("--out")
+        .arg(out);
+    if resume {
+        c.arg("--resume");
+    }
+    c
+}
+
+fn frame_files(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".vdb") || n.ends_with(".ply"))
+        .collect();
+    v.sort();
+    v
+}
+
+/// The per-step records without wall-clock timings.
+fn steps(dir: &Path) -> Vec<String> {
+    std::fs::read_to_string(dir.join("stats.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v.as_object_mut().unwrap().remove("timings_ms");
+            v.to_string()
+        })
+        .collect()
+}
+
+fn assert_same_run(a: &Path, b: &Path) {
+    let files = frame_files(a);
+    assert_eq!(files.len(), 12, "{files:?}");
+    assert_eq!(files, frame_files(b));
+    for f in &files {
+        assert!(
+            std::fs::read(a.join(f)).unwrap() == std::fs::read(b.join(f)).unwrap(),
+            "{f} differs"
+        );
+    }
+    let (sa, sb) = (steps(a), steps(b));
+    assert_eq!(
+        sa.len(),
+        sb.len(),
+        "stats.jsonl: {} vs {} steps",
+        sa.len(),
+        sb.len()
+    );
+    if let Some(i) = (0..sa.len()).find(|&i| sa[i] != sb[i]) {
+        panic!(
+            "stats.jsonl differs at step {}:\n{}\n{}",
+            i + 1,
+            sa[i],
+            sb[i]
+        );
+    }
+}
+
+#[test]
+fn a_resumed_run_matches_an_uninterrupted_one() {
+    let whole = scratch("resume-whole");
+    assert!(exnb(&whole, 6, false).status().unwrap().success());
+
+    // Stopped cleanly after frame 3, then continued.
+    let parts = scratch("resume-parts");
+    assert!(exnb(&parts, 3, false).status().unwrap().success());
+    assert!(exnb(&parts, 6, true).status().unwrap().success());
+    assert_same_run(&whole, &parts);
+
+    // Killed during frame 4 (after frame 3's files), then continued.
+    let killed = scratch("resume-killed");
+    let mut child = exnb(&killed, 6, false)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let third = killed.join("dam_break.0003.vdb");
+    let start = Instant::now();
+    while !third.exists() {
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "frame 3 never appeared"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(
+        !killed.join("dam_break.0006.vdb").exists(),
+        "the run finished before it was killed"
+    );
+    assert!(exnb(&killed, 6, true).status().unwrap().success());
+    assert_same_run(&whole, &killed);
+}
+
+#[test]
+fn damaged_or_foreign_checkpoints_are_refused() {
+    let dir = scratch("resume-bad");
+    assert!(exnb(&dir, 2, false).status().unwrap().success());
+    let ckpt = dir.join("checkpoint.bin");
+    let good = std::fs::read(&ckpt).unwrap();
+    let refuse = |cmd: &mut Command, needle: &str| {
+        let o = cmd.output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(
+            err.contains("checkpoint.bin") && err.contains(needle),
+            "{err}"
+        );
+        assert!(!err.contains("panicked"), "{err}");
+    };
+    std::fs::write(&ckpt, &good[..good.len() / 2]).unwrap();
+    refuse(&mut exnb(&dir, 4, true), "truncated");
+    let mut bent = good.clone();
+    let n = bent.len();
+    bent[n - 10] ^= 0x40;
+    std::fs::write(&ckpt, &bent).unwrap();
+    refuse(&mut exnb(&dir, 4, true), "checksum");
+    std::fs::write(&ckpt, b"not a checkpoint at all").unwrap();
+    refuse(&mut exnb(&dir, 4, true), "not an exnb checkpoint");
+    std::fs::write(&ckpt, &good).unwrap();
+    let mut other = exnb(&dir, 4, true);
+    other.args(["--set", "solver.cfl=3"]);
+    refuse(&mut other, "another scene");
+    std::fs::remove_file(&ckpt).unwrap();
+    refuse(&mut exnb(&dir, 4, true), "nothing to resume");
+}

@@ -390,3 +390,46 @@ fn particle_output_is_bit_identical_with_one_and_two_threads() {
     assert!(a.len() > 1000);
     assert!(a == b, "1 and 2 threads differ");
 }
+
+#[test]
+fn liquid_on_a_thin_ledge_does_not_leak_through_it() {
+    // A 2-cell-thick shelf under a block of water: the particle surface's mirror images across the
+    // shelf must not reach its underside (they once did, and seeding then made that liquid real).
+    let ledge = r#"
+        name = "ledge"
+        [domain]
+        max = [1.0, 0.5, 0.5]
+        resolution = 48
+        [solver]
+        method = "nbflip"
+        [[liquid]]
+        shape = "box"
+        min = [0.2, 0.24, 0.1]
+        max = [0.5, 0.34, 0.4]
+        [[obstacle]]
+        shape = "box"
+        min = [0.1, 0.2, 0.0]
+        max = [0.6, 0.24, 0.5]
+    "#;
+    let mut sim = Simulation::new(scene(ledge, &[])).unwrap();
+    for _ in 0..3 {
+        sim.run_frame(|_| {});
+        let g = &sim.grid;
+        let mut under = 0;
+        for s in 0..g.topology.len() {
+            let o = tile_origin(g.topology.coord(s));
+            for n in g.topology.active_mask(s).iter_ones() {
+                let l = local_coord(n);
+                let x = sim
+                    .domain
+                    .transform
+                    .voxel_center([o[0] + l[0], o[1] + l[1], o[2] + l[2]]);
+                // Under the shelf, away from its ends (where liquid may pour off later).
+                if g.phi.tile(s)[n] < 0.0 && x[1] < 0.2 && (0.2..0.5).contains(&x[0]) {
+                    under += 1;
+                }
+            }
+        }
+        assert_eq!(under, 0, "liquid under the shelf at t = {}", sim.time);
+    }
+}

@@ -21,13 +21,26 @@ const KERNEL_RADIUS: f32 = 2.0;
 /// particles, so the offset is fixed and never ratchets.
 pub const SURFACE_RADIUS: f32 = 0.5 * 1.732_050_8 * 1.01;
 
+/// The kernel weight Σk at which the ball keeps its full radius. Where fewer particles are in
+/// reach (spray, stretched sheets), the radius shrinks as (Σk / this)^⅓, so a sparse particle
+/// stands for about its own volume instead of a ball twenty times larger; that inflation, summed
+/// over every splash, was the particle methods' volume gain. At 8 particles per cell a flat
+/// surface sees Σk ≈ 7.5 where φ_p = 0 (20 on the outermost particles), so flat and dense
+/// surfaces are unchanged.
+const DENSE_WEIGHT: f32 = 6.0;
+
+/// A particle's mirror image across an obstacle, and the mirror plane (a point on it and its
+/// outward unit normal): only cells on the liquid's side of that plane see the image, so an image
+/// never reaches through a thin obstacle to the far side.
+type Image = ([f32; 3], [f32; 3], [f32; 3]);
+
 /// Per tile, the mirror images across obstacles of its particles that lie within R of one.
 fn obstacle_images(
     topology: &Topology,
     particles: &Particles,
     solid: &Field<f32>,
     h: f32,
-) -> Vec<Vec<[f32; 3]>> {
+) -> Vec<Vec<Image>> {
     particles
         .buckets
         .par_iter()
@@ -57,7 +70,13 @@ fn obstacle_images(
                     continue;
                 }
                 let k = 2.0 * d / n;
-                out.push([p[0] - k * g[0], p[1] - k * g[1], p[2] - k * g[2]]);
+                let u = [g[0] / n, g[1] / n, g[2] / n];
+                let c = [
+                    p[0] - 0.5 * k * g[0],
+                    p[1] - 0.5 * k * g[1],
+                    p[2] - 0.5 * k * g[2],
+                ];
+                out.push(([p[0] - k * g[0], p[1] - k * g[1], p[2] - k * g[2]], c, u));
             }
             out
         })
@@ -78,6 +97,8 @@ pub fn particle_level_set(
     let h = domain.h() as f32;
     let mut out = Field::new(topology, band);
     let r = SURFACE_RADIUS;
+    // Σk scales with the particle density; the reference is for 8 per cell.
+    let dense = DENSE_WEIGHT * particles.per_cell_density() / 8.0;
     let reach = KERNEL_RADIUS.ceil() as i32;
     let skip_below = -(r + 1.0) * h;
     let inv_r2 = 1.0 / (KERNEL_RADIUS * KERNEL_RADIUS);
@@ -171,8 +192,13 @@ pub fn particle_level_set(
                 if let Some(im) = &images {
                     for &tt in row.iter() {
                         if tt != NO_SLOT {
-                            for &p in &im[tt as usize] {
-                                add(p);
+                            for &(p, c, u) in &im[tt as usize] {
+                                let side = (x[0] - c[0]) * u[0]
+                                    + (x[1] - c[1]) * u[1]
+                                    + (x[2] - c[2]) * u[2];
+                                if side >= -0.5 {
+                                    add(p);
+                                }
                             }
                         }
                     }
@@ -183,7 +209,8 @@ pub fn particle_level_set(
                         mean[1] / wsum - x[1],
                         mean[2] / wsum - x[2],
                     ];
-                    let d = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt() - r;
+                    let radius = r * (wsum / dense).min(1.0).cbrt();
+                    let d = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt() - radius;
                     *v = (d * h).clamp(-band, band);
                 }
             }

@@ -222,6 +222,11 @@ impl Particles {
         }
     }
 
+    /// Particles per cell the seeding aims at (from the radius, r = ½ n^(−⅓)).
+    pub fn per_cell_density(&self) -> f32 {
+        (0.5 / self.radius).powi(3)
+    }
+
     /// Liquid (non-ballistic) particles.
     pub fn liquid_count(&self) -> usize {
         self.buckets.iter().map(|b| b.len()).sum()

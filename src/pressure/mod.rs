@@ -57,7 +57,11 @@ pub fn project(
 ) -> Projection {
     let op = Poisson::assemble(topology, phi, weights);
     let mut b = op.divergence_rhs(topology, vel);
-    if divergence != 0.0 {
+    if !op.has_dirichlet {
+        // A closed body of liquid: its volume cannot change (no controller source), and the
+        // right-hand side loses its mean so the singular system has a solution.
+        remove_mean(topology, &op, &mut b);
+    } else if divergence != 0.0 {
         let source = (divergence * h) as f32;
         b.tiles_mut()
             .par_iter_mut()
@@ -102,6 +106,40 @@ pub fn project(
         op,
         valid,
     }
+}
+
+/// Subtracts the mean of `b` over the unknowns (summed in slot order, in f64).
+fn remove_mean(topology: &Topology, op: &Poisson, b: &mut Field<f32>) {
+    let parts: Vec<(f64, usize)> = (0..topology.len())
+        .into_par_iter()
+        .map(|s| {
+            let (bt, d) = (b.tile(s), op.diag.tile(s));
+            let mut sum = 0.0f64;
+            let mut n = 0;
+            for i in 0..512 {
+                if d[i] > 0.0 {
+                    sum += bt[i] as f64;
+                    n += 1;
+                }
+            }
+            (sum, n)
+        })
+        .collect();
+    let (sum, n) = parts.iter().fold((0.0, 0), |a, p| (a.0 + p.0, a.1 + p.1));
+    if n == 0 {
+        return;
+    }
+    let mean = (sum / n as f64) as f32;
+    b.tiles_mut()
+        .par_iter_mut()
+        .zip(op.diag.tiles().par_iter())
+        .for_each(|(bt, d)| {
+            for i in 0..512 {
+                if d[i] > 0.0 {
+                    bt[i] -= mean;
+                }
+            }
+        });
 }
 
 /// Runs the configured solver on A x = b.

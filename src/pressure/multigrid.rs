@@ -540,6 +540,7 @@ fn coarsen(topo: &Topology, op: &Poisson) -> Coarse {
         unknowns: counts.iter().sum(),
         diag,
         weights,
+        has_dirichlet: op.has_dirichlet,
     };
     Coarse {
         topology: ctopo,

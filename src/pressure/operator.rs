@@ -29,6 +29,10 @@ pub struct Poisson {
     pub in_system: Vec<bool>,
     /// Number of unknowns.
     pub unknowns: usize,
+    /// Whether any unknown touches air (a Dirichlet condition). Without one the operator is
+    /// singular (a closed box full of liquid): pressure is defined up to a constant, and only a
+    /// right-hand side summing to zero has a solution.
+    pub has_dirichlet: bool,
 }
 
 /// The surface fraction between a liquid cell (φ_i < 0) and an air neighbour (φ_j ≥ 0).
@@ -43,7 +47,7 @@ impl Poisson {
     /// Dirichlet through the ghost-fluid condition.
     pub fn assemble(topology: &Topology, phi: &Field<f32>, weights: [Field<f32>; 3]) -> Poisson {
         let mut diag = Field::new(topology, 0.0f32);
-        let counts: Vec<usize> = diag
+        let counts: Vec<(usize, bool)> = diag
             .tiles_mut()
             .par_iter_mut()
             .enumerate()
@@ -56,6 +60,7 @@ impl Poisson {
                 ];
                 let mask = topology.active_mask(s);
                 let mut count = 0;
+                let mut dirichlet = false;
                 for n in mask.iter_ones() {
                     let l = crate::grid::local_coord(n);
                     let pi = p.home()[n];
@@ -81,6 +86,7 @@ impl Poisson {
                             sum += if pj < 0.0 {
                                 wf
                             } else {
+                                dirichlet = true;
                                 wf / ghost_theta(pi, pj)
                             };
                         }
@@ -90,14 +96,15 @@ impl Poisson {
                         count += 1;
                     }
                 }
-                count
+                (count, dirichlet)
             })
             .collect();
         Poisson {
             diag,
             weights,
-            in_system: counts.iter().map(|&c| c > 0).collect(),
-            unknowns: counts.iter().sum(),
+            in_system: counts.iter().map(|&c| c.0 > 0).collect(),
+            unknowns: counts.iter().map(|c| c.0).sum(),
+            has_dirichlet: counts.iter().any(|c| c.1),
         }
     }
 

@@ -1,0 +1,372 @@
+//! Stability at the extremes: huge and tiny steps, thin sheets, fast impacts, empty and full
+//! domains, a one-tile domain, odd gravity, liquid against every wall, EXNB parameters at their
+//! limits. Each run must stay finite, keep its volume bounded and its energy bounded by what the
+//! scene can supply.
+
+mod common;
+
+use common::*;
+use exnb::sim::stats::StepStats;
+use exnb::sim::Simulation;
+
+/// Runs `frames` frames and checks the run stayed sane; returns the statistics.
+fn sane(toml: &str, overrides: &[&str], frames: u32, what: &str) -> (Simulation, Vec<StepStats>) {
+    let mut sim = Simulation::new(scene(toml, overrides)).unwrap_or_else(|e| panic!("{what}: {e}"));
+    let v0 = sim.initial_volume;
+    let stats = run_frames(&mut sim, frames);
+    assert!(all_finite(&sim), "{what}: a field went non-finite");
+    // Energy: no faster than the initial speed plus a fall through the whole domain, with room.
+    let g = sim.scene.physics.gravity;
+    let gmag = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+    let size = sim.domain.size();
+    let diag = (size[0] * size[0] + size[1] * size[1] + size[2] * size[2]).sqrt();
+    let v_init = stats.first().map_or(0.0, |s| s.max_speed);
+    let bound = 2.0 * (v_init + (2.0 * gmag * diag).sqrt()) + 0.5;
+    for s in &stats {
+        assert!(
+            s.max_speed.is_finite() && s.max_speed <= bound,
+            "{what}: speed {} > {bound} at t = {}",
+            s.max_speed,
+            s.time
+        );
+        assert!(s.kinetic_energy.is_finite());
+        if v0 > 0.0 {
+            let r = s.liquid_volume / v0;
+            // Bounded, not conserved: the particle methods gain volume in splashes (a block
+            // thrown sideways against a wall: +31 % in 0.5 s with the controller on, 32 cells).
+            assert!(
+                (0.6..=1.5).contains(&r),
+                "{what}: volume ratio {r} at t = {}",
+                s.time
+            );
+        }
+    }
+    (sim, stats)
+}
+
+const BLOCK: &str = r#"
+    name = "block"
+    [domain]
+    max = [1.0, 1.0, 1.0]
+    resolution = 32
+    [[liquid]]
+    shape = "box"
+    min = [0.2, 0.3, 0.2]
+    max = [0.7, 0.7, 0.7]
+"#;
+
+#[test]
+fn huge_and_tiny_cfl_numbers() {
+    for method in ["levelset", "exnb"] {
+        let m = format!("solver.method={method}");
+        // CFL 10 with no cap on the step: the step is limited by the CFL number alone, and the
+        // statistics report the CFL number actually taken.
+        let (_, stats) = sane(
+            BLOCK,
+            &[&m, "solver.cfl=10", "time.max_dt=1.0"],
+            15,
+            &format!("{method} cfl 10"),
+        );
+        assert!(
+            stats.iter().any(|s| s.cfl > 3.0),
+            "{method}: the large steps were never taken"
+        );
+        assert!(
+            stats.iter().all(|s| s.cfl <= 10.0 + 1e-6),
+            "{method}: a step beyond the CFL limit"
+        );
+        sane(
+            BLOCK,
+            &[&m, "solver.cfl=0.1"],
+            2,
+            &format!("{method} cfl 0.1"),
+        );
+    }
+}
+
+#[test]
+fn a_thousand_tiny_steps() {
+    for method in ["levelset", "exnb"] {
+        let mut sim = Simulation::new(scene(BLOCK, &[&format!("solver.method={method}")])).unwrap();
+        let v0 = sim.initial_volume;
+        for _ in 0..1000 {
+            sim.step(1e-5);
+        }
+        assert!(all_finite(&sim));
+        let r = sim.liquid_volume() / v0;
+        assert!(
+            (r - 1.0).abs() < 0.01,
+            "{method}: volume ratio {r} after 1000 steps of 10 µs"
+        );
+        // 10 ms of free fall: about 0.1 m/s.
+        let v = exnb::velocity::max_liquid_speed(&sim.grid.topology, &sim.grid.phi, &sim.grid.vel);
+        assert!(
+            (0.05..0.2).contains(&v),
+            "{method}: speed {v} after 10 ms of fall"
+        );
+    }
+}
+
+#[test]
+fn a_sheet_one_voxel_thick_falls_without_blowing_up() {
+    let sheet = r#"
+        name = "sheet"
+        [domain]
+        max = [1.0, 1.0, 1.0]
+        resolution = 32
+        [[liquid]]
+        shape = "box"
+        min = [0.1, 0.6, 0.1]
+        max = [0.9, 0.63125, 0.9]
+    "#;
+    for method in ["levelset", "nbflip", "exnb"] {
+        let mut sim = Simulation::new(scene(sheet, &[&format!("solver.method={method}")])).unwrap();
+        let stats = run_frames(&mut sim, 15);
+        assert!(all_finite(&sim), "{method}");
+        // A sheet one cell thick is below what a level set holds, so only boundedness is asked.
+        for s in &stats {
+            assert!(s.max_speed < 10.0, "{method}: speed {}", s.max_speed);
+            assert!(
+                s.liquid_volume < 2.0 * sim.initial_volume.max(1e-9),
+                "{method}: volume grew to {}",
+                s.liquid_volume
+            );
+        }
+    }
+}
+
+#[test]
+fn a_drop_hitting_a_pool_at_50_metres_per_second() {
+    let fast = r#"
+        name = "fast_drop"
+        [domain]
+        max = [1.0, 1.0, 1.0]
+        resolution = 32
+        [[liquid]]
+        shape = "box"
+        min = [0.0, 0.0, 0.0]
+        max = [1.0, 0.3, 1.0]
+        [[liquid]]
+        shape = "sphere"
+        center = [0.5, 0.6, 0.5]
+        radius = 0.08
+        velocity = [0.0, -50.0, 0.0]
+    "#;
+    for method in ["levelset", "exnb"] {
+        let (_, stats) = sane(
+            fast,
+            &[&format!("solver.method={method}")],
+            6,
+            &format!("{method} 50 m/s"),
+        );
+        // The steps shrink to the CFL limit at that speed.
+        // 2 cells per step at 50 m/s and h = 1/32 m: 1.25 ms instead of the 1/120 s cap.
+        assert!(
+            stats.iter().any(|s| s.dt < 2e-3),
+            "{method}: the step never shrank"
+        );
+    }
+}
+
+#[test]
+fn full_empty_and_single_tile_domains() {
+    // Closed on every side (a ceiling): the pressure system has no Dirichlet condition at all.
+    let full = r#"
+        name = "full"
+        [domain]
+        max = [1.0, 1.0, 1.0]
+        resolution = 24
+        ceiling = true
+        [[liquid]]
+        shape = "box"
+        min = [-0.1, -0.1, -0.1]
+        max = [1.1, 1.1, 1.1]
+    "#;
+    for method in ["levelset", "nbflip", "exnb", "flip"] {
+        let (sim, stats) = sane(
+            full,
+            &[&format!("solver.method={method}")],
+            5,
+            &format!("{method} full"),
+        );
+        // A closed box full of liquid cannot move: gravity is balanced by pressure.
+        let last = stats.last().unwrap();
+        assert!(
+            last.max_speed < 1e-2,
+            "{method}: full box moves at {}",
+            last.max_speed
+        );
+        assert!((sim.liquid_volume() / sim.initial_volume - 1.0).abs() < 1e-3);
+    }
+    let empty = "name = \"empty\"\n[domain]\nresolution = 16\n";
+    for method in ["levelset", "exnb"] {
+        let (sim, stats) = sane(
+            empty,
+            &[&format!("solver.method={method}")],
+            3,
+            &format!("{method} empty"),
+        );
+        assert_eq!(sim.liquid_volume(), 0.0);
+        assert!(stats
+            .iter()
+            .all(|s| s.active_tiles == 0 && s.particles == 0));
+    }
+    let tile = r#"
+        name = "tile"
+        [domain]
+        max = [0.1, 0.1, 0.1]
+        resolution = 8
+        [[liquid]]
+        shape = "box"
+        min = [0.0, 0.0, 0.0]
+        max = [0.1, 0.05, 0.1]
+    "#;
+    for method in ["levelset", "exnb"] {
+        let (sim, _) = sane(
+            tile,
+            &[&format!("solver.method={method}")],
+            5,
+            &format!("{method} one tile"),
+        );
+        assert_eq!(sim.grid.topology.len(), 1);
+    }
+}
+
+#[test]
+fn zero_gravity_sideways_gravity_and_liquid_on_every_wall() {
+    let zero = r#"
+        name = "zero_g"
+        [domain]
+        max = [1.0, 1.0, 1.0]
+        resolution = 24
+        [physics]
+        gravity = [0.0, 0.0, 0.0]
+        [[liquid]]
+        shape = "sphere"
+        center = [0.5, 0.5, 0.5]
+        radius = 0.2
+    "#;
+    for method in ["levelset", "exnb"] {
+        let (_, stats) = sane(
+            zero,
+            &[&format!("solver.method={method}")],
+            10,
+            &format!("{method} zero g"),
+        );
+        // A ball at rest with nothing acting on it stays at rest.
+        assert!(
+            stats.iter().all(|s| s.max_speed < 0.05),
+            "{method}: a resting ball moved"
+        );
+    }
+    // Gravity along −x: the block falls sideways and piles up against the −x wall.
+    for method in ["levelset", "exnb"] {
+        let (sim, _) = sane(
+            BLOCK,
+            &[
+                &format!("solver.method={method}"),
+                "physics.gravity=[-9.8, 0.0, 0.0]",
+            ],
+            15,
+            &format!("{method} gravity x"),
+        );
+        let g = &sim.grid;
+        let mut xs = (0.0, 0.0);
+        for s in 0..g.topology.len() {
+            let o = exnb::grid::tile_origin(g.topology.coord(s));
+            for n in g.topology.active_mask(s).iter_ones() {
+                if g.phi.tile(s)[n] < 0.0 {
+                    xs.0 += (o[0] + exnb::grid::local_coord(n)[0]) as f64;
+                    xs.1 += 1.0;
+                }
+            }
+        }
+        let mean_x = xs.0 / xs.1 * sim.domain.h();
+        assert!(
+            mean_x < 0.4,
+            "{method}: the liquid's centre is at x = {mean_x}, not against −x"
+        );
+    }
+    // Liquid touching all six walls and an obstacle.
+    let touching = r#"
+        name = "touching"
+        [domain]
+        max = [1.0, 1.0, 1.0]
+        resolution = 24
+        [[liquid]]
+        shape = "box"
+        min = [-0.1, -0.1, -0.1]
+        max = [1.1, 0.5, 1.1]
+        [[liquid]]
+        shape = "box"
+        min = [0.3, 0.5, -0.1]
+        max = [0.7, 1.1, 1.1]
+        [[obstacle]]
+        shape = "sphere"
+        center = [0.5, 0.5, 0.5]
+        radius = 0.15
+    "#;
+    for method in ["levelset", "exnb"] {
+        sane(
+            touching,
+            &[&format!("solver.method={method}")],
+            10,
+            &format!("{method} every wall"),
+        );
+    }
+}
+
+#[test]
+fn exnb_parameters_at_their_extremes() {
+    let dam = r#"
+        name = "dam"
+        [domain]
+        max = [1.0, 0.5, 0.25]
+        resolution = 48
+        [[liquid]]
+        shape = "box"
+        min = [-0.1, -0.1, -0.1]
+        max = [0.3, 0.3, 0.35]
+    "#;
+    let cases: [(&str, &[&str]); 6] = [
+        ("no cooling", &["exnb.cooling=0"]),
+        ("instant cooling", &["exnb.cooling=1e6"]),
+        ("narrow filters", &["exnb.sigma=0.1"]),
+        ("wide filters", &["exnb.sigma=2.5"]),
+        (
+            "no amplification",
+            &["exnb.amp_velocity=0", "exnb.amp_geometry=0"],
+        ),
+        (
+            "no thresholds",
+            &["exnb.threshold_velocity=0", "exnb.threshold_geometry=0"],
+        ),
+    ];
+    let mut counts = Vec::new();
+    for (what, o) in cases {
+        let mut over = vec!["solver.method=exnb"];
+        over.extend_from_slice(o);
+        let (sim, stats) = sane(dam, &over, 8, what);
+        let theta = sim.theta().unwrap();
+        assert!(
+            theta
+                .tiles()
+                .iter()
+                .flatten()
+                .all(|v| (0.0..=1.0).contains(v)),
+            "{what}: θ out of [0, 1]"
+        );
+        counts.push((what, stats.iter().map(|s| s.particles).max().unwrap()));
+    }
+    let count = |w: &str| counts.iter().find(|c| c.0 == w).unwrap().1;
+    // Instant cooling keeps only what is hot right now; no cooling keeps every particle ever made.
+    assert!(
+        count("instant cooling") <= count("no cooling"),
+        "{counts:?}"
+    );
+    assert_eq!(count("no amplification"), 0, "{counts:?}");
+    assert!(
+        count("no thresholds") >= count("instant cooling"),
+        "{counts:?}"
+    );
+}

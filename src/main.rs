@@ -51,7 +51,7 @@ enum Command {
     },
     /// Measure speed or memory and write JSON (to stdout, or --out FILE).
     Bench {
-        /// What to measure: grid or pressure.
+        /// What to measure: grid, pressure or memory.
         what: String,
         /// Write the JSON here as well as to stdout.
         #[arg(long)]
@@ -71,6 +71,9 @@ enum Command {
         /// Also run the slow baselines (Jacobi) at every size.
         #[arg(long)]
         all: bool,
+        /// For `memory`: run one case in this process (default: every case, one process each).
+        #[arg(long)]
+        case: Option<String>,
     },
 }
 
@@ -95,8 +98,29 @@ fn bench(
     sizes: &str,
     tol: f64,
     all: bool,
+    case: Option<String>,
 ) -> ExitCode {
     let json = match what {
+        "memory" => match case {
+            Some(c) => match exnb::bench::memory::run_case(&c) {
+                Ok(r) => serde_json::to_string_pretty(&r),
+                Err(e) => {
+                    eprintln!("error: bench memory --case {c}: {e} (cases: {})", exnb::bench::memory::CASES.join(", "));
+                    return ExitCode::from(2);
+                }
+            },
+            None => {
+                let exe = std::env::current_exe().unwrap_or_else(|_| PathBuf::from("exnb"));
+                let rows: Vec<serde_json::Value> = exnb::bench::memory::run_all(&exe)
+                    .into_iter()
+                    .map(|r| match r {
+                        Ok(c) => serde_json::to_value(c).unwrap_or_default(),
+                        Err(e) => serde_json::json!({ "error": e }),
+                    })
+                    .collect();
+                serde_json::to_string_pretty(&rows)
+            }
+        },
         "grid" => {
             if edge <= 0 || edge % 8 != 0 {
                 eprintln!("error: --edge: expected a positive multiple of 8, got {edge}");
@@ -117,7 +141,7 @@ fn bench(
             }
         }
         other => {
-            eprintln!("error: bench `{other}`: expected grid or pressure");
+            eprintln!("error: bench `{other}`: expected grid, pressure or memory");
             return ExitCode::from(2);
         }
     };
@@ -143,12 +167,13 @@ fn main() -> ExitCode {
             sizes,
             tolerance,
             all,
+            case,
         } => {
             if let Err(e) = set_threads(threads) {
                 eprintln!("error: {e}");
                 return ExitCode::from(2);
             }
-            bench(&what, out, edge, &sizes, tolerance, all)
+            bench(&what, out, edge, &sizes, tolerance, all, case)
         }
         Command::Run {
             scene,

@@ -2,6 +2,7 @@
 //! Each compares ratios within one run, so a noisy shared machine still gives meaningful figures.
 
 pub mod grid;
+pub mod memory;
 pub mod pressure;
 
 use std::time::Instant;

@@ -17,7 +17,7 @@ use rayon::prelude::*;
 /// Smallest surface fraction θ the ghost-fluid condition uses: it keeps the diagonal finite when a
 /// cell centre sits on the surface, and is small enough that the O(θ_min·h) shift of the boundary
 /// it causes stays below the scheme's O(h²) error at any practical resolution.
-pub const THETA_MIN: f32 = 1e-5;
+pub const THETA_MIN: f32 = 1e-3;
 
 /// The assembled operator: diagonal and face weights on the grid's topology.
 pub struct Poisson {

@@ -14,9 +14,12 @@
 use crate::grid::{Field, Neighborhood, Topology, TILE_VOXELS};
 use rayon::prelude::*;
 
-/// Smallest surface fraction θ the ghost-fluid condition uses: it keeps the diagonal finite when a
-/// cell centre sits on the surface, and is small enough that the O(θ_min·h) shift of the boundary
-/// it causes stays below the scheme's O(h²) error at any practical resolution.
+/// Smallest surface fraction θ the ghost-fluid condition uses. The face velocity next to the
+/// surface is corrected by p/(θh), so the solver's residual is amplified by 1/θ there: at 1e-5 a
+/// cell whose centre sat on the surface next to an obstacle fed that error back step after step
+/// until the velocity blew up (the obstacle course, t ≈ 0.67 s). 1e-3 keeps the amplification
+/// at the solver's tolerance, and the O(θ_min·h) shift of the boundary stays below the scheme's
+/// O(h²) error at practical resolutions (the manufactured-solution test keeps its order).
 pub const THETA_MIN: f32 = 1e-3;
 
 /// The assembled operator: diagonal and face weights on the grid's topology.

@@ -105,7 +105,10 @@ fn bench(
             Some(c) => match exnb::bench::memory::run_case(&c) {
                 Ok(r) => serde_json::to_string_pretty(&r),
                 Err(e) => {
-                    eprintln!("error: bench memory --case {c}: {e} (cases: {})", exnb::bench::memory::CASES.join(", "));
+                    eprintln!(
+                        "error: bench memory --case {c}: {e} (cases: {})",
+                        exnb::bench::memory::CASES.join(", ")
+                    );
                     return ExitCode::from(2);
                 }
             },

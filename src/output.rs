@@ -40,6 +40,24 @@ pub fn frame_grids(sim: &Simulation) -> Vec<AnyGrid> {
             )));
         }
     }
+    if want("heat") {
+        if let Some(heat) = sim.grid_heat() {
+            grids.push(AnyGrid::Float(scalar_grid(
+                sim,
+                "heat",
+                &heat,
+                GridClass::Unknown,
+            )));
+        }
+    }
+    // Static obstacles: written once, in the first frame.
+    if want("collision") && sim.frame <= 1 {
+        if let Some(solid) = &sim.grid.solid {
+            // Node (i,j,k) sits at the cell corner origin + (i,j,k)·h.
+            let t = sim.domain.transform.origin;
+            grids.push(AnyGrid::Float(level_set_grid(sim, "collision", solid, t)));
+        }
+    }
     grids
 }
 
@@ -165,6 +183,18 @@ fn grid_frame<T: vdb::VdbValue>(
 /// The level set: signed distance in metres, active in the band |φ| < background (the band the
 /// simulation keeps), inactive values exactly ±background, interior tiles as −background tiles.
 pub fn surface_grid(sim: &Simulation) -> VdbGrid<f32> {
+    let t = sim.domain.transform.voxel_center([0, 0, 0]);
+    level_set_grid(sim, "surface", &sim.grid.phi, t)
+}
+
+/// A level set on the tiles (signed distance in metres), active within the band, translated so
+/// that voxel (0,0,0) sits at `translation`.
+fn level_set_grid(
+    sim: &Simulation,
+    name: &str,
+    field: &Field<f32>,
+    translation: [f64; 3],
+) -> VdbGrid<f32> {
     let g = &sim.grid;
     let bg = g.band;
     let topo = &g.topology;
@@ -172,7 +202,7 @@ pub fn surface_grid(sim: &Simulation) -> VdbGrid<f32> {
     let parts: Vec<(Option<Leaf<f32>>, Option<Coord>)> = (0..topo.len())
         .into_par_iter()
         .map(|s| {
-            let phi = g.phi.tile(s);
+            let phi = field.tile(s);
             let inside = topo.active_mask(s);
             let mut values = Box::new([bg; 512]);
             let mut active = [0u64; 8];
@@ -205,7 +235,8 @@ pub fn surface_grid(sim: &Simulation) -> VdbGrid<f32> {
             }
         })
         .collect();
-    let mut grid = grid_frame(sim, "surface", GridClass::LevelSet, bg);
+    let mut grid = grid_frame(sim, name, GridClass::LevelSet, bg);
+    grid.translation = translation;
     for (leaf, tile) in parts {
         grid.leaves.extend(leaf);
         grid.tiles.extend(tile.map(|o| (o, -bg)));

@@ -370,3 +370,23 @@ fn exnb_parameters_at_their_extremes() {
         "{counts:?}"
     );
 }
+
+#[test]
+fn the_obstacle_course_stays_bounded() {
+    // Liquid pouring over ledges, a sphere and posts: a cell centre on the surface next to an
+    // obstacle once amplified the solver's residual into a runaway velocity (θ floor too low).
+    let mut sim = Simulation::new(repo_scene(
+        "obstacle_course.toml",
+        &[
+            "solver.method=nbflip",
+            "domain.resolution=48",
+            "output.vdb=false",
+        ],
+    ))
+    .unwrap();
+    let stats = run_until(&mut sim, 0.8);
+    assert!(all_finite(&sim));
+    let fastest = stats.iter().map(|s| s.max_speed).fold(0.0, f64::max);
+    // A 0.45 m fall gives 3 m/s; splashes locally double that.
+    assert!(fastest < 15.0, "max speed {fastest} m/s");
+}

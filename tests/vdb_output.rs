@@ -334,6 +334,7 @@ fn frames_are_written_atomically_by_the_run() {
     assert_eq!(
         names,
         [
+            "checkpoint.bin",
             "dam_break.0001.vdb",
             "dam_break.0002.vdb",
             "stats.jsonl",
@@ -388,4 +389,58 @@ fn exnb_frames_carry_theta() {
     // The level-set method has no θ to write.
     let ls = moving_sim("levelset");
     assert!(output::frame_grids(&ls).iter().all(|g| g.name() != "theta"));
+}
+
+#[test]
+fn collision_and_heat_grids() {
+    let mut sim = Simulation::new(repo_scene(
+        "dam_break.toml",
+        &[
+            "solver.method=exnb",
+            "domain.resolution=48",
+            "output.grids=[\"surface\", \"heat\", \"collision\"]",
+        ],
+    ))
+    .unwrap();
+    run_frames(&mut sim, 1);
+    let dir = scratch("vdb-collision");
+    let path = dir.join("f1.vdb");
+    std::fs::write(&path, output::encode_frame(&sim)).unwrap();
+    let grids = output::frame_grids(&sim);
+    let mut want = Vec::new();
+    for g in &grids {
+        if let AnyGrid::Float(g) = g {
+            expected_values(g, false, &mut want);
+        }
+    }
+    let values = dir.join("v.json");
+    std::fs::write(&values, serde_json::to_vec(&want).unwrap()).unwrap();
+    let (report, ok) = vdb_check(
+        &path,
+        &[
+            "--expect",
+            "collision:float:level_set",
+            "--expect",
+            "heat:float",
+            "--values",
+            values.to_str().unwrap(),
+        ],
+    );
+    assert!(ok, "{}", report["errors"]);
+    // The obstacles' distances sit at cell corners: voxel (0,0,0) is the domain's origin.
+    let c = grid_named(&report, "collision");
+    let o = sim.domain.transform.origin;
+    for a in 0..3 {
+        assert!((c["index_origin_world"][a].as_f64().unwrap() - o[a]).abs() < 1e-12);
+    }
+    assert!(
+        c["active_voxels"].as_u64().unwrap() > 100,
+        "the cylinders are in it"
+    );
+    assert!(grid_named(&report, "heat")["active_min"].as_f64().unwrap() >= 0.0);
+    // Obstacles do not move: later frames leave them out.
+    run_frames(&mut sim, 1);
+    assert!(output::frame_grids(&sim)
+        .iter()
+        .all(|g| g.name() != "collision"));
 }

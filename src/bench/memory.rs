@@ -60,8 +60,14 @@ fn drop_scene(edge: u32) -> String {
 fn scene_for(case: &str) -> Result<(Scene, u32), String> {
     let (name, method) = case.split_once('-').ok_or("a case is SCENE-METHOD")?;
     let over = vec![format!("solver.method={method}")];
-    let (scene, frames) = if let Some(edge) = name.strip_prefix("drop").and_then(|e| e.parse::<u32>().ok()) {
-        (Scene::parse(&drop_scene(edge), case, &over).map_err(|e| e.to_string())?, 3)
+    let (scene, frames) = if let Some(edge) = name
+        .strip_prefix("drop")
+        .and_then(|e| e.parse::<u32>().ok())
+    {
+        (
+            Scene::parse(&drop_scene(edge), case, &over).map_err(|e| e.to_string())?,
+            3,
+        )
     } else {
         let path = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
             .join("scenes")

@@ -234,6 +234,8 @@ impl Simulation {
         self.overwrite_velocity(splats, &mut t);
         // Algorithm 2, steps 3–5: seeding where γ* > 0, cooling, heat update.
         self.reseed(&mut t, dt);
+        // γ* lives on this step's topology, which is about to change.
+        self.heat_star = None;
         self.update_topology(&mut t);
         // Algorithm 2, step 6: θ for the next step's blend.
         self.rasterize_theta(&mut t);
@@ -460,6 +462,15 @@ impl Simulation {
         if self.method() != Method::Exnb {
             return;
         }
+        let star = t.time("transition", || self.grid_heat());
+        self.heat_star = star;
+    }
+
+    /// The propagated grid heat γ* of the current state (EXNB-FLIP), on the current topology.
+    pub fn grid_heat(&self) -> Option<Field<f32>> {
+        if self.method() != Method::Exnb {
+            return None;
+        }
         let e = &self.scene.exnb;
         let p = HeatParams {
             sigma: e.sigma as f32,
@@ -477,21 +488,17 @@ impl Simulation {
         };
         let dtau = e.propagation_dtau as f32;
         let g = &self.grid;
-        let domain = &self.domain;
-        let star = t.time("transition", || {
-            let gamma = transition::heat(&g.topology, domain, &g.phi, &g.vel, &p);
-            transition::propagate(
-                &g.topology,
-                domain,
-                &g.phi,
-                gamma,
-                // One cell past the band's depth: the deepest cells it reaches are partly inside.
-                (band + 1) as f32 * h,
-                dtau,
-                iterations,
-            )
-        });
-        self.heat_star = Some(star);
+        let gamma = transition::heat(&g.topology, &self.domain, &g.phi, &g.vel, &p);
+        Some(transition::propagate(
+            &g.topology,
+            &self.domain,
+            &g.phi,
+            gamma,
+            // One cell past the band's depth: the deepest cells it reaches are partly inside.
+            (band + 1) as f32 * h,
+            dtau,
+            iterations,
+        ))
     }
 
     /// Algorithm 2, step 6: θ = min(1, hottest particle per cell). EXNB-FLIP only.

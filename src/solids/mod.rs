@@ -63,6 +63,9 @@ impl Solids {
     }
 }
 
+/// Open fractions below this count as closed.
+pub const MIN_OPEN_FRACTION: f32 = 0.01;
+
 /// Open fractions of the three faces stored at each voxel (face `a` of voxel v lies between cells
 /// `v - e_a` and `v`), from the domain walls and, when present, the obstacles' node distances.
 pub fn face_weights(
@@ -100,6 +103,12 @@ pub fn face_weights(
                             let inside =
                                 fraction_inside_quad(at(0, 0), at(1, 0), at(1, 1), at(0, 1));
                             open = 1.0 - inside;
+                            // A sliver of a face barely constrains the divergence, so the
+                            // projection leaves its velocity free to run away (60 m/s seen at
+                            // w = 5e-4 beside the obstacle course's posts): treat it as closed.
+                            if open < MIN_OPEN_FRACTION {
+                                open = 0.0;
+                            }
                         }
                     }
                     *wv = open;

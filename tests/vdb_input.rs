@@ -49,7 +49,7 @@ fn a_block_dropped_on_an_openvdb_sphere_flows_around_it() {
         [domain]
         min = [-2.0, -2.0, -2.0]
         max = [2.0, 2.0, 2.0]
-        resolution = 32
+        resolution = 48
         [solver]
         method = "levelset"
         [[liquid]]
@@ -94,10 +94,10 @@ fn a_block_dropped_on_an_openvdb_sphere_flows_around_it() {
     }
     // It went around: liquid below the sphere's equator.
     assert!(lowest < -0.3, "lowest liquid at y = {lowest}");
-    // At 32 cells the film over the sphere is one or two cells thick and the level set thins it:
-    // measured 15 % lost by 1.7 s even with the volume controller (see volume.rs for films).
+    // The film over the sphere is thin and the level set thins it further: measured 2.7 % lost by
+    // 1.7 s at 48 cells (at 32 cells it lost half: a film one cell thick; see volume.rs).
     let v = sim.liquid_volume() / v0;
-    assert!((v - 1.0).abs() < 0.2, "volume ratio {v}");
+    assert!((v - 1.0).abs() < 0.1, "volume ratio {v}");
 }
 
 #[test]

@@ -262,7 +262,9 @@ fn float_grids_read_back_through_vdb_rs() {
 
 #[test]
 fn openvdb_tools_open_and_render_a_frame() {
-    let sim = moving_sim("levelset");
+    // Every grid kind exnb writes, in one file.
+    let mut sim = moving_sim("exnb");
+    sim.scene.output.grids = output::GRID_NAMES.iter().map(|s| s.to_string()).collect();
     let dir = scratch("vdb-tools");
     output::write_frame(&sim, &dir).unwrap();
     let path = output::frame_path(&dir, &sim.scene.name, sim.frame);
@@ -275,7 +277,8 @@ fn openvdb_tools_open_and_render_a_frame() {
     let text = String::from_utf8_lossy(&print.stdout).to_string()
         + &String::from_utf8_lossy(&print.stderr);
     assert!(print.status.success() && !text.contains("ERROR"), "{text}");
-    for name in ["surface", "vel"] {
+    // All but `collision`, which only frame 1 holds (the scene's cylinders are static).
+    for name in ["surface", "vel", "theta", "pressure", "heat"] {
         assert!(text.contains(&format!("Name: {name}")), "{text}");
     }
     // Render the surface from in front of the tank and check the image is not blank.
@@ -438,6 +441,16 @@ fn collision_and_heat_grids() {
         "the cylinders are in it"
     );
     assert!(grid_named(&report, "heat")["active_min"].as_f64().unwrap() >= 0.0);
+    let print = Command::new("vdb_print")
+        .arg("-l")
+        .arg(&path)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&print.stdout);
+    assert!(
+        text.contains("Name: collision") && !text.contains("ERROR"),
+        "{text}"
+    );
     // Obstacles do not move: later frames leave them out.
     run_frames(&mut sim, 1);
     assert!(output::frame_grids(&sim)

@@ -86,6 +86,29 @@ fn validate(data: &[u8]) -> Result<Vec<(String, String)>, String> {
     Ok(grids)
 }
 
+thread_local! {
+    static QUIET: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Runs `f`, catching a panic without printing it. The process-wide panic hook is wrapped once
+/// so that only panics on a thread inside `quietly` are silenced (tests and other threads keep
+/// their messages).
+fn quietly<R>(f: impl FnOnce() -> R + std::panic::UnwindSafe) -> std::thread::Result<R> {
+    static WRAP: std::sync::Once = std::sync::Once::new();
+    WRAP.call_once(|| {
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if !QUIET.with(|q| q.get()) {
+                previous(info);
+            }
+        }));
+    });
+    QUIET.with(|q| q.set(true));
+    let r = std::panic::catch_unwind(f);
+    QUIET.with(|q| q.set(false));
+    r
+}
+
 /// The float level set `grid` of the file at `path` (or its only float grid, or `surface`).
 pub fn read_level_set(path: &Path, grid: Option<&str>) -> Result<SampledSdf, String> {
     let file = path.display();
@@ -123,9 +146,7 @@ pub fn read_level_set(path: &Path, grid: Option<&str>) -> Result<SampledSdf, Str
         }
     };
     // A reader panic is caught and reported as corruption; its default message is not printed.
-    let hook = std::panic::take_hook();
-    std::panic::set_hook(Box::new(|_| {}));
-    let parsed = std::panic::catch_unwind(|| -> Result<_, String> {
+    let parsed = quietly(|| -> Result<_, String> {
         let mut r =
             vdb_rs::VdbReader::new(std::io::Cursor::new(&data)).map_err(|e| format!("{e:?}"))?;
         let g = r.read_grid::<f32>(&name).map_err(|e| format!("{e:?}"))?;
@@ -154,7 +175,6 @@ pub fn read_level_set(path: &Path, grid: Option<&str>) -> Result<SampledSdf, Str
         }
         Ok((scale, translation, voxels))
     });
-    std::panic::set_hook(hook);
     let (scale, translation, voxels) = match parsed {
         Ok(Ok(x)) => x,
         Ok(Err(e)) => return Err(format!("{file}: grid `{name}` cannot be read: {e}")),

@@ -291,30 +291,14 @@ pub fn velocity_grid(sim: &Simulation) -> VdbGrid<[f32; 3]> {
 
 /// Pressure (Pa) in the liquid.
 pub fn pressure_grid(sim: &Simulation) -> VdbGrid<f32> {
-    let g = &sim.grid;
-    let topo = &g.topology;
-    let leaves: Vec<Option<Leaf<f32>>> = (0..topo.len())
-        .into_par_iter()
-        .map(|s| {
-            let (phi, p) = (g.phi.tile(s), g.pressure.tile(s));
-            let mut values = Box::new([0.0f32; 512]);
-            let mut active = [0u64; 8];
-            for n in topo.active_mask(s).iter_ones() {
-                if phi[n] < 0.0 {
-                    values[n] = p[n];
-                    active[n >> 6] |= 1 << (n & 63);
-                }
-            }
-            active.iter().any(|&w| w != 0).then(|| Leaf {
-                origin: tile_origin(topo.coord(s)),
-                values,
-                active,
-            })
-        })
-        .collect();
-    let mut grid = grid_frame(sim, "pressure", GridClass::Unknown, 0.0);
-    grid.leaves = leaves.into_iter().flatten().collect();
-    grid
+    let phi = &sim.grid.phi;
+    masked_grid(
+        sim,
+        "pressure",
+        &sim.grid.pressure,
+        GridClass::Unknown,
+        |s, n| phi.tile(s)[n] < 0.0,
+    )
 }
 
 /// A cell-centred scalar on the liquid and its band.
@@ -325,15 +309,28 @@ pub fn scalar_grid(
     class: GridClass,
 ) -> VdbGrid<f32> {
     let g = &sim.grid;
-    let topo = &g.topology;
+    masked_grid(sim, name, field, class, |s, n| {
+        in_band(&g.topology, &g.phi, g.band, s, n)
+    })
+}
+
+/// `field` on the active voxels where `keep(slot, voxel)`, background 0.
+fn masked_grid(
+    sim: &Simulation,
+    name: &str,
+    field: &Field<f32>,
+    class: GridClass,
+    keep: impl Fn(usize, usize) -> bool + Sync,
+) -> VdbGrid<f32> {
+    let topo = &sim.grid.topology;
     let leaves: Vec<Option<Leaf<f32>>> = (0..topo.len())
         .into_par_iter()
         .map(|s| {
             let f = field.tile(s);
             let mut values = Box::new([0.0f32; 512]);
             let mut active = [0u64; 8];
-            for n in 0..512 {
-                if in_band(topo, &g.phi, g.band, s, n) {
+            for n in topo.active_mask(s).iter_ones() {
+                if keep(s, n) {
                     values[n] = f[n];
                     active[n >> 6] |= 1 << (n & 63);
                 }

@@ -151,11 +151,10 @@ fn theta_is_a_fraction_and_the_blended_surface_stays_a_distance() {
         assert!(hi > 0.0, "no particle region in a dam break");
         // |∇φ| by central differences at cells near the surface, away from walls.
         let (mut good, mut all) = (0usize, 0usize);
-        for (s, _n, c) in surface_cells(&sim) {
+        for (_, _, c) in surface_cells(&sim) {
             if (0..3).any(|a| c[a] < 2 || c[a] >= sim.domain.cells[a] - 2) {
                 continue;
             }
-            let _ = s;
             let mut sq = 0.0f32;
             for a in 0..3 {
                 let (mut lo_c, mut hi_c) = (c, c);
@@ -217,8 +216,7 @@ fn zero_amplification_is_the_level_set_method() {
     }
     let h = a.domain.h() as f32;
     let mut worst = 0.0f32;
-    for (s, n, c) in surface_cells(&b) {
-        let _ = (s, n);
+    for (_, _, c) in surface_cells(&b) {
         let d = (a.grid.phi.get(&a.grid.topology, c) - b.grid.phi.get(&b.grid.topology, c)).abs();
         worst = worst.max(d / h);
     }

@@ -206,7 +206,9 @@ pub fn restore(sim: &mut Simulation, data: &[u8]) -> Result<(), String> {
         tiles.push([p.u32()? as i32, p.u32()? as i32, p.u32()? as i32]);
     }
     let g = &mut sim.grid;
-    let remap = g.set_tiles(tiles, &sim.domain, &sim.solids);
+    // Onto the checkpoint's tiles (the fields are overwritten below; solid distances are a
+    // function of the tile, evaluated from the obstacles).
+    g.set_tiles(tiles, &sim.domain, &sim.solids);
     p.field(&mut g.phi)?;
     for v in &mut g.vel {
         p.field(v)?;
@@ -223,7 +225,6 @@ pub fn restore(sim: &mut Simulation, data: &[u8]) -> Result<(), String> {
         let Some(parts) = &mut sim.particles else {
             return Err("the checkpoint has particles, the scene's method none".into());
         };
-        let _ = remap;
         let mut buckets = Vec::with_capacity(g.topology.len());
         for _ in 0..g.topology.len() {
             let pos = unflat3(p.f32s()?)?;

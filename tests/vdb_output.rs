@@ -1,7 +1,7 @@
 //! OpenVDB output, checked with the real OpenVDB library (pyopenvdb through
 //! `../shared/tools/vdb_check.py`), its command-line tools, and vdb-rs.
 //!
-//! These tests need Debian's python3-openvdb and libopenvdb-tools (`tools/test.sh` installs them);
+//! These tests need Debian's python3-openvdb and libopenvdb-tools (`tools/install-test-deps.sh` installs them);
 //! without them they fail and say so, never skip.
 
 mod common;
@@ -29,7 +29,7 @@ fn vdb_check(file: &Path, args: &[&str]) -> (Value, bool) {
         .args(args)
         .output()
         .unwrap_or_else(|e| {
-            panic!("cannot run {PYTHON}: {e}; install python3-openvdb (tools/test.sh does)")
+            panic!("cannot run {PYTHON}: {e}; install python3-openvdb (tools/install-test-deps.sh does)")
         });
     let text = String::from_utf8_lossy(&out.stdout);
     let report: Value = serde_json::from_str(&text).unwrap_or_else(|e| {
@@ -42,7 +42,7 @@ fn vdb_check(file: &Path, args: &[&str]) -> (Value, bool) {
         for e in errs {
             assert!(
                 !e.as_str().unwrap_or("").contains("pyopenvdb is not importable"),
-                "OpenVDB's Python binding is missing: apt-get install -y python3-openvdb (tools/test.sh does)"
+                "OpenVDB's Python binding is missing: apt-get install -y python3-openvdb (tools/install-test-deps.sh does)"
             );
         }
     }
@@ -273,7 +273,7 @@ fn openvdb_tools_open_and_render_a_frame() {
         .arg("-l")
         .arg(&path)
         .output()
-        .expect("vdb_print is missing: apt-get install -y libopenvdb-tools (tools/test.sh does)");
+        .expect("vdb_print is missing: apt-get install -y libopenvdb-tools (tools/install-test-deps.sh does)");
     let text = String::from_utf8_lossy(&print.stdout).to_string()
         + &String::from_utf8_lossy(&print.stderr);
     assert!(print.status.success() && !text.contains("ERROR"), "{text}");

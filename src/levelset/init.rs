@@ -94,24 +94,8 @@ pub fn initial_velocity(
     if bodies.iter().all(|b| b.velocity == [0.0; 3]) {
         return;
     }
-    let h = domain.h();
-    for (a, field) in vel.iter_mut().enumerate() {
-        field
-            .tiles_mut()
-            .par_iter_mut()
-            .enumerate()
-            .for_each(|(s, t)| {
-                let o = tile_origin(topology.coord(s));
-                for (n, v) in t.iter_mut().enumerate() {
-                    let l = local_coord(n);
-                    let mut p =
-                        domain
-                            .transform
-                            .voxel_center([o[0] + l[0], o[1] + l[1], o[2] + l[2]]);
-                    p[a] -= 0.5 * h;
-                    let (_, i) = union_sdf(bodies, p);
-                    *v = bodies[i].velocity[a] as f32;
-                }
-            });
-    }
+    crate::velocity::fill_faces(domain, topology, vel, |p, a| {
+        let (_, i) = union_sdf(bodies, p);
+        bodies[i].velocity[a] as f32
+    });
 }

@@ -56,6 +56,16 @@ pub fn max_abs(op: &Poisson, a: &Field<f32>) -> f64 {
         .reduce(|| 0.0, f64::max)
 }
 
+/// A x = 0 has x = 0: no iteration needed.
+fn zero_solution(x: &mut Field<f32>) -> SolveInfo {
+    x.fill(0.0);
+    SolveInfo {
+        iterations: 0,
+        residual: 0.0,
+        converged: true,
+    }
+}
+
 /// Solves A x = b from the initial guess in x.
 pub fn pcg(
     topology: &Topology,
@@ -68,12 +78,7 @@ pub fn pcg(
 ) -> SolveInfo {
     let bnorm = max_abs(op, b);
     if bnorm == 0.0 {
-        x.fill(0.0);
-        return SolveInfo {
-            iterations: 0,
-            residual: 0.0,
-            converged: true,
-        };
+        return zero_solution(x);
     }
     let mut r = Field::new(topology, 0.0f32);
     op.apply(topology, x, &mut r);
@@ -215,12 +220,7 @@ pub fn pcg_refined(
 ) -> SolveInfo {
     let bnorm = max_abs(op, b);
     if bnorm == 0.0 {
-        x.fill(0.0);
-        return SolveInfo {
-            iterations: 0,
-            residual: 0.0,
-            converged: true,
-        };
+        return zero_solution(x);
     }
     // What one f32 solve can reach, relative to its right-hand side.
     const F32_FLOOR: f64 = 2e-6;

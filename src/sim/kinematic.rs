@@ -3,8 +3,7 @@
 
 use super::domain::Domain;
 use super::params::{Flow, KinematicParams};
-use crate::grid::{local_coord, tile_origin, Field, Topology};
-use rayon::prelude::*;
+use crate::grid::{Field, Topology};
 use std::f64::consts::PI;
 
 /// Velocity (m/s) of the prescribed flow at world point `p` and time `t`.
@@ -52,22 +51,7 @@ pub fn fill_faces(
     vel: &mut [Field<f32>; 3],
     t: f64,
 ) {
-    let h = domain.h();
-    for (a, f) in vel.iter_mut().enumerate() {
-        f.tiles_mut()
-            .par_iter_mut()
-            .enumerate()
-            .for_each(|(s, tile)| {
-                let o = tile_origin(topology.coord(s));
-                for (n, v) in tile.iter_mut().enumerate() {
-                    let l = local_coord(n);
-                    let mut p =
-                        domain
-                            .transform
-                            .voxel_center([o[0] + l[0], o[1] + l[1], o[2] + l[2]]);
-                    p[a] -= 0.5 * h;
-                    *v = velocity(k, domain, p, t)[a] as f32;
-                }
-            });
-    }
+    crate::velocity::fill_faces(domain, topology, vel, |p, a| {
+        velocity(k, domain, p, t)[a] as f32
+    });
 }

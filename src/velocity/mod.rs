@@ -5,7 +5,7 @@ mod extrapolate;
 
 pub use extrapolate::extrapolate;
 
-use crate::grid::{local_coord, Field, Topology};
+use crate::grid::{local_coord, tile_origin, Field, Topology};
 use crate::sim::domain::Domain;
 use rayon::prelude::*;
 
@@ -35,6 +35,35 @@ pub fn enforce_solid(vel: &mut [Field<f32>; 3], weights: &[Field<f32>; 3]) {
                     if wt[n] <= 0.0 {
                         t[n] = 0.0;
                     }
+                }
+            });
+    }
+}
+
+/// Sets component `a` of every face of the active tiles to `u(p, a)`, `p` the face centre in
+/// world coordinates (face `a` of voxel v lies half a cell below v's centre along `a`).
+pub fn fill_faces(
+    domain: &Domain,
+    topology: &Topology,
+    vel: &mut [Field<f32>; 3],
+    u: impl Fn([f64; 3], usize) -> f32 + Sync,
+) {
+    let h = domain.h();
+    for (a, field) in vel.iter_mut().enumerate() {
+        field
+            .tiles_mut()
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(s, t)| {
+                let o = tile_origin(topology.coord(s));
+                for (n, v) in t.iter_mut().enumerate() {
+                    let l = local_coord(n);
+                    let mut p =
+                        domain
+                            .transform
+                            .voxel_center([o[0] + l[0], o[1] + l[1], o[2] + l[2]]);
+                    p[a] -= 0.5 * h;
+                    *v = u(p, a);
                 }
             });
     }

@@ -8,7 +8,8 @@
 //! - [`advect`], [`levelset`], [`pressure`], [`velocity`]: solver stages as functions over the grid;
 //! - [`sim`]: parameters, state, the time step, statistics;
 //! - [`scene`]: the TOML scene description and its validation;
-//! - [`io`], [`output`], [`driver`]: files at the edge (OpenVDB, statistics) and the run loop.
+//! - [`io`], [`output`], [`driver`]: files at the edge (OpenVDB, statistics) and the run loop;
+//! - [`bench`], [`validation`]: what the solver costs and how far it is from outside references.
 #![warn(missing_docs)]
 
 pub mod advect;
@@ -27,4 +28,5 @@ pub mod sim;
 pub mod solids;
 pub mod transfer;
 pub mod transition;
+pub mod validation;
 pub mod velocity;

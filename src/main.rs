@@ -49,6 +49,30 @@ enum Command {
         #[arg(long)]
         resume: bool,
     },
+    /// Run a validation case (sloshing, dam_collapse, zalesak, enright, still_obstacles) and write
+    /// its error measures and cost as JSON (to stdout, or --out FILE).
+    Validate {
+        /// The case.
+        case: String,
+        /// levelset, nbflip, exnb or flip (overrides solver.method).
+        #[arg(long)]
+        method: Option<String>,
+        /// Cells along the longest axis of the domain (overrides domain.resolution).
+        #[arg(long, allow_negative_numbers = true)]
+        resolution: Option<i64>,
+        /// Override any scene field by its dotted path, e.g. --set solver.cfl=5.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// Write the JSON here as well as to stdout (atomically).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// No progress output.
+        #[arg(long)]
+        quiet: bool,
+    },
     /// Measure speed or memory and write JSON (to stdout, or --out FILE).
     Bench {
         /// What to measure: grid, pressure or memory.
@@ -159,9 +183,61 @@ fn bench(
     ExitCode::SUCCESS
 }
 
+fn validate(case: &str, set: &[String], out: Option<PathBuf>, quiet: bool) -> ExitCode {
+    if let Err(e) = exnb::validation::scene(case, set) {
+        eprintln!("error: validate {case}: {e}");
+        return ExitCode::from(2);
+    }
+    let mut last = -1i32;
+    let mut progress = |f: f64| {
+        let pct = (f * 100.0).floor() as i32;
+        if !quiet && pct / 10 != last / 10 {
+            eprintln!("validate {case}: {pct}%");
+            last = pct;
+        }
+    };
+    let result = match exnb::validation::run(case, set, &mut progress) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: validate {case}: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    let json = serde_json::to_string_pretty(&result).expect("validation results serialise");
+    println!("{json}");
+    if let Some(p) = out {
+        if let Err(e) = exnb::io::write_atomic(&p, json.as_bytes()) {
+            eprintln!("error: cannot write {}: {e}", p.display());
+            return ExitCode::from(1);
+        }
+    }
+    ExitCode::SUCCESS
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
+        Command::Validate {
+            case,
+            method,
+            resolution,
+            mut set,
+            out,
+            threads,
+            quiet,
+        } => {
+            if let Err(e) = set_threads(threads) {
+                eprintln!("error: {e}");
+                return ExitCode::from(2);
+            }
+            if let Some(m) = method {
+                set.push(format!("solver.method=\"{m}\""));
+            }
+            if let Some(r) = resolution {
+                set.push(format!("domain.resolution={r}"));
+            }
+            validate(&case, &set, out, quiet)
+        }
         Command::Bench {
             what,
             out,

@@ -45,6 +45,16 @@ pub enum Shape {
         /// Unit normal (normalised on construction).
         normal: Vec3,
     },
+    /// Liquid below a standing cosine wave along x, `y < point.y + amplitude·cos(2π(x − point.x)/wavelength)`:
+    /// the initial state of a sloshing test.
+    Wave {
+        /// A crest: its x and the mean level's y (z unused).
+        point: Vec3,
+        /// Crest height above the mean level (m).
+        amplitude: f64,
+        /// Wavelength along x (m).
+        wavelength: f64,
+    },
     /// A level set read from a file (an OpenVDB grid), sampled trilinearly.
     Sampled(std::sync::Arc<SampledSdf>),
 }
@@ -211,6 +221,19 @@ impl Shape {
                 norm(sub(pa, [ba[0] * t, ba[1] * t, ba[2] * t])) - radius
             }
             Shape::Plane { point, normal } => dot(sub(p, point), normal),
+            Shape::Wave {
+                point,
+                amplitude,
+                wavelength,
+            } => {
+                // Vertical distance scaled by the slope: exact to first order in the slope, and the
+                // reinitialisation that follows makes it a distance function.
+                let k = 2.0 * std::f64::consts::PI / wavelength;
+                let phase = k * (p[0] - point[0]);
+                let eta = point[1] + amplitude * phase.cos();
+                let slope = amplitude * k * phase.sin();
+                (p[1] - eta) / (1.0 + slope * slope).sqrt()
+            }
             Shape::Sampled(ref g) => g.sdf(p),
         }
     }
@@ -232,7 +255,7 @@ impl Shape {
                 }
                 Some((lo, hi))
             }
-            Shape::Plane { .. } => None,
+            Shape::Plane { .. } | Shape::Wave { .. } => None,
             Shape::Sampled(ref g) => Some(g.bounds),
         }
     }

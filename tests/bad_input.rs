@@ -134,6 +134,13 @@ fn shapes_need_their_keys() {
     assert_refused(&[&p], &d, &["`liquid[0].shape`", "cube"]);
     let p = scene_file(&d, "u.toml", "name = \"x\"\n[[liquid]]\nshape = \"box\"\nmin = [0.0,0.0,0.0]\nmax = [0.5,0.5,0.5]\nradius = 1.0\n");
     assert_refused(&[&p], &d, &["`liquid[0].radius` does not apply"]);
+    // Waves need a wavelength; carving is for liquid only, and needs something to carve from.
+    let p = scene_file(&d, "w.toml", "name = \"x\"\n[[liquid]]\nshape = \"wave\"\npoint = [0.0,0.3,0.0]\namplitude = 0.01\nwavelength = 0.0\n");
+    assert_refused(&[&p], &d, &["`liquid[0].wavelength`", "> 0"]);
+    let p = scene_file(&d, "c.toml", "name = \"x\"\n[[obstacle]]\nshape = \"sphere\"\ncenter = [0.5,0.5,0.5]\nradius = 0.1\nsubtract = true\n");
+    assert_refused(&[&p], &d, &["`obstacle[0].subtract`", "liquid only"]);
+    let p = scene_file(&d, "e.toml", "name = \"x\"\n[[liquid]]\nshape = \"sphere\"\ncenter = [0.5,0.5,0.5]\nradius = 0.1\nsubtract = true\n");
+    assert_refused(&[&p], &d, &["`liquid`", "subtract = true"]);
 }
 
 #[test]

@@ -78,7 +78,7 @@ fn scene_for(case: &str) -> Result<(Scene, u32), String> {
 }
 
 /// Peak resident set of this process, in bytes.
-fn peak_rss() -> u64 {
+pub fn peak_rss() -> u64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
         .and_then(|s| {

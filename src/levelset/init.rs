@@ -6,14 +6,18 @@ use crate::scene::LiquidBody;
 use crate::sim::domain::Domain;
 use rayon::prelude::*;
 
-/// Signed distance to the union of the bodies at a world point, and the index of the nearest body.
+/// Signed distance to the union of the added bodies less the subtracted ones at a world point, and
+/// the index of the nearest added body.
 fn union_sdf(bodies: &[LiquidBody], p: [f64; 3]) -> (f64, usize) {
     let mut best = (f64::INFINITY, 0);
-    for (i, b) in bodies.iter().enumerate() {
+    for (i, b) in bodies.iter().enumerate().filter(|(_, b)| !b.subtract) {
         let d = b.shape.sdf(p);
         if d < best.0 {
             best = (d, i);
         }
+    }
+    for b in bodies.iter().filter(|b| b.subtract) {
+        best.0 = best.0.max(-b.shape.sdf(p));
     }
     best
 }
@@ -44,7 +48,7 @@ pub fn initial_tiles(bodies: &[LiquidBody], domain: &Domain, band: f32) -> Vec<C
     let (dlo, dhi) = domain.tile_bounds();
     let h = domain.h();
     let mut candidates = Vec::new();
-    for b in bodies {
+    for b in bodies.iter().filter(|b| !b.subtract) {
         let (lo, hi) = match b.shape.bounds() {
             Some((lo, hi)) => {
                 let to_tile = |p: [f64; 3], pad: f64| -> Coord {

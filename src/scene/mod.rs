@@ -131,6 +131,8 @@ pub struct LiquidBody {
     pub shape: Shape,
     /// Its initial velocity in m/s.
     pub velocity: [f64; 3],
+    /// Carved out of the other bodies rather than added.
+    pub subtract: bool,
 }
 
 /// A static solid.
@@ -451,21 +453,32 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
     let mut liquids = Vec::new();
     for (i, spec) in f.liquid.iter().enumerate() {
         let key = format!("liquid[{i}]");
-        let (shape, velocity) = spec
+        let (shape, velocity, subtract) = spec
             .to_liquid(&key, base)
             .map_err(|m| SceneError::new(src, m))?;
         let inside = match shape.bounds() {
             Some((lo, hi)) => (0..3).all(|a| hi[a] > d.min[a] && lo[a] < d.max[a]),
             None => true,
-        } && shape_reaches_domain(&shape, &domain);
+        } && shape_reaches_domain(&shape, &domain)
+            || subtract;
         check(
             inside,
             src,
             &key,
             "this liquid lies entirely outside the domain: move it inside `domain.min`..`domain.max`",
         )?;
-        liquids.push(LiquidBody { shape, velocity });
+        liquids.push(LiquidBody {
+            shape,
+            velocity,
+            subtract,
+        });
     }
+    check(
+        liquids.is_empty() || liquids.iter().any(|b| !b.subtract),
+        src,
+        "liquid",
+        "every liquid entry has `subtract = true`: add at least one body to carve from",
+    )?;
     let mut obstacles = Vec::new();
     for (i, spec) in f.obstacle.iter().enumerate() {
         let key = format!("obstacle[{i}]");
@@ -496,7 +509,7 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
 /// centre for unbounded shapes such as planes).
 fn shape_reaches_domain(shape: &Shape, domain: &Domain) -> bool {
     match shape {
-        Shape::Plane { .. } => {
+        Shape::Plane { .. } | Shape::Wave { .. } => {
             let o = domain.transform.origin;
             let s = domain.size();
             (0..9).any(|n| {

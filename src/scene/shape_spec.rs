@@ -6,14 +6,16 @@ use serde::{Deserialize, Serialize};
 /// One entry of `[[liquid]]` or `[[obstacle]]`.
 ///
 /// `shape` is `box` (`min`, `max`), `sphere` (`center`, `radius`), `cylinder` or `capsule` (`from`,
-/// `to`, `radius`) or `plane` (`point`, `normal`: solid on the side opposite the normal). Liquid
-/// takes an initial `velocity`; obstacles may be `invert`ed (solid outside the shape). Instead of a
+/// `to`, `radius`), `plane` (`point`, `normal`: solid on the side opposite the normal) or `wave`
+/// (`point`, `amplitude`, `wavelength`: below a cosine along x with a crest at `point`). Liquid
+/// takes an initial `velocity`, or `subtract = true` to carve the shape out of the liquid (a
+/// slotted sphere); obstacles may be `invert`ed (solid outside the shape). Instead of a
 /// shape, `vdb = "file.vdb"` (relative to the scene file) takes a level set from an OpenVDB file,
 /// with `grid` naming the grid when the file has several.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ShapeSpec {
-    /// `box`, `sphere`, `cylinder`, `capsule` or `plane` (empty with `vdb`).
+    /// `box`, `sphere`, `cylinder`, `capsule`, `plane` or `wave` (empty with `vdb`).
     #[serde(default)]
     pub shape: String,
     /// An OpenVDB file holding a float level set.
@@ -36,6 +38,12 @@ pub struct ShapeSpec {
     pub point: Option<[f64; 3]>,
     /// Plane: the normal, pointing away from the solid.
     pub normal: Option<[f64; 3]>,
+    /// Wave: crest height above the mean level (m).
+    pub amplitude: Option<f64>,
+    /// Wave: wavelength along x (m).
+    pub wavelength: Option<f64>,
+    /// Liquid only: carve this shape out of the other liquid bodies instead of adding it.
+    pub subtract: Option<bool>,
     /// Liquid only: initial velocity in m/s.
     pub velocity: Option<[f64; 3]>,
     /// Obstacle only: solid outside the shape instead of inside.
@@ -45,7 +53,7 @@ pub struct ShapeSpec {
 impl ShapeSpec {
     fn keys_present(&self) -> Vec<&'static str> {
         let mut k = Vec::new();
-        let opts: [(&'static str, bool); 9] = [
+        let opts: [(&'static str, bool); 12] = [
             ("min", self.min.is_some()),
             ("max", self.max.is_some()),
             ("center", self.center.is_some()),
@@ -55,6 +63,9 @@ impl ShapeSpec {
             ("point", self.point.is_some()),
             ("normal", self.normal.is_some()),
             ("velocity", self.velocity.is_some()),
+            ("amplitude", self.amplitude.is_some()),
+            ("wavelength", self.wavelength.is_some()),
+            ("subtract", self.subtract.is_some()),
         ];
         for (name, on) in opts {
             if on {
@@ -91,7 +102,7 @@ impl ShapeSpec {
         }
         if self.shape.is_empty() {
             return Err(format!(
-                "`{key}`: give a `shape` (box, sphere, cylinder, capsule, plane) or a `vdb` file"
+                "`{key}`: give a `shape` (box, sphere, cylinder, capsule, plane, wave) or a `vdb` file"
             ));
         }
         let (needs, shape): (&[&str], Option<Shape>) = match self.shape.as_str() {
@@ -127,9 +138,20 @@ impl ShapeSpec {
                     .zip(self.normal)
                     .map(|(point, normal)| Shape::Plane { point, normal }),
             ),
+            "wave" => (
+                &["point", "amplitude", "wavelength"],
+                self.point
+                    .zip(self.amplitude)
+                    .zip(self.wavelength)
+                    .map(|((point, amplitude), wavelength)| Shape::Wave {
+                        point,
+                        amplitude,
+                        wavelength,
+                    }),
+            ),
             other => {
                 return Err(format!(
-                    "`{key}.shape`: unknown shape \"{other}\": expected box, sphere, cylinder, capsule or plane"
+                    "`{key}.shape`: unknown shape \"{other}\": expected box, sphere, cylinder, capsule, plane or wave"
                 ))
             }
         };
@@ -162,22 +184,33 @@ impl ShapeSpec {
         Ok(shape.normalized())
     }
 
-    /// A liquid body: its shape and initial velocity.
+    /// A liquid body: its shape, initial velocity and whether it is carved out.
     pub fn to_liquid(
         &self,
         key: &str,
         base: &std::path::Path,
-    ) -> Result<(Shape, [f64; 3]), String> {
-        let shape = self.to_shape(key, &["velocity"], base)?;
+    ) -> Result<(Shape, [f64; 3], bool), String> {
+        let shape = self.to_shape(key, &["velocity", "subtract"], base)?;
         let v = self.velocity.unwrap_or([0.0; 3]);
         if !v.iter().all(|x| x.is_finite()) {
             return Err(format!("`{key}.velocity`: expected a finite vector in m/s"));
         }
-        Ok((shape, v))
+        let subtract = self.subtract.unwrap_or(false);
+        if subtract && self.velocity.is_some() {
+            return Err(format!(
+                "`{key}`: a subtracted shape carries no liquid; remove `velocity` or `subtract`"
+            ));
+        }
+        Ok((shape, v, subtract))
     }
 
     /// An obstacle: its shape and whether it is inverted.
     pub fn to_obstacle(&self, key: &str, base: &std::path::Path) -> Result<(Shape, bool), String> {
+        if self.subtract.is_some() {
+            return Err(format!(
+                "`{key}.subtract` applies to liquid only; carve obstacles with `invert`"
+            ));
+        }
         let shape = self.to_shape(key, &["invert"], base)?;
         Ok((shape, self.invert.unwrap_or(false)))
     }
@@ -216,6 +249,18 @@ fn check_shape(shape: &Shape, key: &str) -> Result<(), String> {
             if !fin(point) || !fin(normal) || n <= 0.0 {
                 return Err(format!(
                     "`{key}.normal`: a plane needs a finite point and a non-zero normal"
+                ));
+            }
+        }
+        Shape::Wave {
+            point,
+            amplitude,
+            wavelength,
+        } => {
+            let ok = fin(point) && amplitude.is_finite() && *wavelength > 0.0;
+            if !(ok && wavelength.is_finite()) {
+                return Err(format!(
+                    "`{key}.wavelength`: a wave needs a finite point and amplitude and a wavelength > 0"
                 ));
             }
         }

@@ -679,6 +679,11 @@ impl Simulation {
 
     /// Simulates up to the end of the current frame, calling `on_step` after every step.
     pub fn run_frame(&mut self, mut on_step: impl FnMut(&StepStats)) {
+        self.run_frame_observed(|_, s| on_step(s));
+    }
+
+    /// As [`Simulation::run_frame`], with the state after each step for observers that probe it.
+    pub fn run_frame_observed(&mut self, mut on_step: impl FnMut(&Simulation, &StepStats)) {
         let end = self.frame_end_time();
         while self.time < end - 1e-12 {
             let dt = self.choose_dt();
@@ -686,7 +691,7 @@ impl Simulation {
                 break;
             }
             let s = self.step(dt);
-            on_step(&s);
+            on_step(self, &s);
         }
         self.time = end;
         self.frame += 1;

@@ -1,0 +1,114 @@
+//! The collapse of a liquid column (width a, height 2a) on a dry floor against Martin & Moyce's
+//! measurements: J. C. Martin and W. J. Moyce, "An experimental study of the collapse of liquid
+//! columns on a rigid horizontal plane", Phil. Trans. R. Soc. Lond. A 244 (1952) 312–324, their
+//! n² = 2 case. Both curves are in their dimensionless form against T = t·sqrt(2g/a).
+
+use super::{interpolate, probe, Run};
+use crate::shapes::Shape;
+use std::collections::BTreeMap;
+
+/// Surge front Z = x/a against T, for a = 2.25 in (Martin & Moyce 1952, Fig. 3, as digitised for
+/// PySPH's dam-break example data), up to the front's reaching Z ≈ 4.
+const FRONT: [(f64, f64); 5] = [
+    (0.832, 1.217),
+    (1.219, 1.474),
+    (1.997, 2.292),
+    (2.547, 2.995),
+    (3.345, 4.134),
+];
+
+/// Residual column height at the wall, H = h/(2a), against T: the table of Martin & Moyce's
+/// heights that SPH validation codes reproduce (steps of 0.11 in H). Its provenance is weaker than
+/// the front's: the copies found give no n² and sit beside n² = 1 front data, so it is reported and
+/// bounded loosely, not held to the front's standard.
+const HEIGHT: [(f64, f64); 6] = [
+    (0.80, 0.89),
+    (1.29, 0.78),
+    (1.74, 0.67),
+    (2.15, 0.56),
+    (2.57, 0.44),
+    (3.08, 0.33),
+];
+
+/// Where the comparison stops: the last measured point.
+const T_END: f64 = 3.4;
+
+pub(super) fn measure(
+    run: &mut Run,
+) -> Result<(&'static str, &'static str, BTreeMap<String, f64>), String> {
+    let sim = &run.sim;
+    let origin = sim.domain.transform.origin;
+    let column = sim
+        .scene
+        .liquids
+        .iter()
+        .find_map(|b| match b.shape {
+            Shape::Box { max, .. } => Some(max),
+            _ => None,
+        })
+        .ok_or("the dam_collapse case needs a `box` liquid column")?;
+    let a = column[0] - origin[0];
+    let height = column[1] - origin[1];
+    if !(a > 0.0 && (height / a - 2.0).abs() < 0.05) {
+        return Err(format!(
+            "the column must be twice as high as it is wide (n² = 2), got width {a} m, height {height} m"
+        ));
+    }
+    let g = sim.scene.physics.gravity;
+    let g = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+    let to_t = (2.0 * g / a).sqrt();
+
+    let mut front: Vec<(f64, f64)> = Vec::new();
+    let mut residual: Vec<(f64, f64)> = Vec::new();
+    let mut observe = |s: &crate::sim::Simulation| {
+        let t = s.time * to_t;
+        if let Some(x) = probe::mean_over_z(s, |k| probe::front_position(s, 0, k)) {
+            front.push((t, (x - origin[0]) / a));
+        }
+        if let Some(y) = probe::mean_over_z(s, |k| probe::surface_height(s, 0, k)) {
+            residual.push((t, (y - origin[1]) / (2.0 * a)));
+        }
+    };
+    observe(sim);
+    run.until(T_END / to_t, &mut observe);
+
+    let rel = |series: &[(f64, f64)], data: &[(f64, f64)]| -> Option<(f64, f64)> {
+        let mut sq = 0.0;
+        let mut worst: f64 = 0.0;
+        for &(t, v) in data {
+            let e = interpolate(series, t)? / v - 1.0;
+            sq += e * e;
+            worst = worst.max(e.abs());
+        }
+        Some(((sq / data.len() as f64).sqrt(), worst))
+    };
+    let (front_rms, front_max) = rel(&front, &FRONT).ok_or("the front was never found")?;
+    let (height_rms, height_max) =
+        rel(&residual, &HEIGHT).ok_or("the residual column was never found")?;
+    let mut m = BTreeMap::new();
+    for &(t, _) in &FRONT {
+        m.insert(
+            format!("front_Z_at_T{t}"),
+            interpolate(&front, t).unwrap_or(f64::NAN),
+        );
+    }
+    for &(t, _) in &HEIGHT {
+        m.insert(
+            format!("height_H_at_T{t}"),
+            interpolate(&residual, t).unwrap_or(f64::NAN),
+        );
+    }
+    m.insert("front_rms_rel".into(), front_rms);
+    m.insert("front_max_rel".into(), front_max);
+    m.insert("height_rms_rel".into(), height_rms);
+    m.insert("height_max_rel".into(), height_max);
+    m.insert(
+        "volume_drift".into(),
+        run.sim.liquid_volume() / run.sim.initial_volume - 1.0,
+    );
+    Ok((
+        "front_rms_rel",
+        "Martin & Moyce 1952, Phil. Trans. R. Soc. A 244:312, n^2 = 2",
+        m,
+    ))
+}

@@ -1,0 +1,213 @@
+//! Validation against outside references, through the same `exnb::validation` cases that
+//! `exnb validate` and `tools/study.py` run. Each bound is what the method reaches on this code
+//! (measured values in the comments), so a regression in accuracy fails here.
+
+mod common;
+
+use common::*;
+use exnb::sim::Simulation;
+use exnb::validation::{self, CaseResult};
+
+fn case(name: &str, method: &str, resolution: u32, extra: &[&str]) -> CaseResult {
+    let mut o = vec![
+        format!("solver.method=\"{method}\""),
+        format!("domain.resolution={resolution}"),
+    ];
+    o.extend(extra.iter().map(|s| s.to_string()));
+    let r = validation::run(name, &o, &mut |_| {}).unwrap_or_else(|e| panic!("{name}: {e}"));
+    eprintln!(
+        "{name} {method} {resolution} {extra:?}: {} = {:.4} ({:?}), {:.1} s",
+        r.error_name, r.error, r.measures, r.wall_s
+    );
+    r
+}
+
+fn m(r: &CaseResult, key: &str) -> f64 {
+    *r.measures
+        .get(key)
+        .unwrap_or_else(|| panic!("{} has no measure {key}", r.case))
+}
+
+/// Linear theory, ω² = g k tanh(k d): the level set's period error 1.5 % at 32, 0.64 % at 64
+/// (0.22 % at 128), so within 3 % at the default resolution and shrinking.
+#[test]
+fn sloshing_period_matches_linear_theory_and_converges() {
+    let coarse = case("sloshing", "levelset", 32, &[]);
+    let fine = case("sloshing", "levelset", 64, &[]);
+    assert!(m(&fine, "zero_crossings") >= 4.0);
+    assert!(fine.error < 0.03, "64: period error {:.4}", fine.error);
+    assert!(
+        fine.error < coarse.error,
+        "no convergence: {:.4} at 32, {:.4} at 64",
+        coarse.error,
+        fine.error
+    );
+    // Inviscid and linear: the wave neither dies nor grows beyond its second-order crest (ka/2).
+    let crest = m(&fine, "late_crest_ratio");
+    assert!((0.9..1.15).contains(&crest), "crest ratio {crest:.3}");
+}
+
+/// The particle methods on the same wave: exnb never heats this gentle flow and is the level set
+/// (0.64 %); nbflip 0.05 %, but its particle surface swells the pool by 7.7 % in 3.2 s.
+#[test]
+fn sloshing_period_of_the_particle_methods() {
+    let exnb = case("sloshing", "exnb", 64, &[]);
+    assert!(exnb.error < 0.03, "exnb period error {:.4}", exnb.error);
+    assert_eq!(exnb.max_particles, 0, "a gentle wave should not heat");
+    let nb = case("sloshing", "nbflip", 64, &[]);
+    assert!(nb.error < 0.03, "nbflip period error {:.4}", nb.error);
+    assert!(nb.mean_particles > 0.0);
+    let drift = m(&nb, "volume_drift");
+    assert!(drift.abs() < 0.10, "nbflip volume drift {drift:.3}");
+}
+
+/// Martin & Moyce (1952), n² = 2: the simulated surge front runs 11 % (RMS) ahead of the
+/// measurements for levelset and exnb at 64 cells, 13 % at 128 (converged to 2 %, so the gap is
+/// the experiment's: the gate's opening time and floor friction, the known offset of inviscid
+/// simulations), 15 % for nbflip. The residual height stays within 20–25 % RMS of the reproduced
+/// table.
+#[test]
+fn dam_collapse_front_against_martin_and_moyce() {
+    let coarse = case("dam_collapse", "levelset", 64, &[]);
+    let fine = case("dam_collapse", "levelset", 128, &[]);
+    assert!(
+        coarse.error < 0.13,
+        "levelset front RMS {:.3}",
+        coarse.error
+    );
+    assert!(
+        fine.error < 0.15,
+        "levelset front RMS {:.3} at 128",
+        fine.error
+    );
+    assert!(
+        (fine.error - coarse.error).abs() < 0.04,
+        "front not converged: {:.3} at 32, {:.3} at 64",
+        coarse.error,
+        fine.error
+    );
+    // Ahead of the experiment at every measured time, never behind.
+    for (t, z) in [(0.832, 1.217), (1.997, 2.292), (3.345, 4.134)] {
+        let sim = m(&fine, &format!("front_Z_at_T{t}"));
+        assert!(sim > z && sim < 1.25 * z, "T = {t}: Z {sim:.3} vs {z}");
+    }
+    assert!(m(&fine, "height_rms_rel") < 0.25);
+    let exnb = case("dam_collapse", "exnb", 64, &[]);
+    assert!(exnb.error < 0.13, "exnb front RMS {:.3}", exnb.error);
+    assert!(m(&exnb, "height_rms_rel") < 0.25);
+    let nb = case("dam_collapse", "nbflip", 64, &[]);
+    assert!(nb.error < 0.18, "nbflip front RMS {:.3}", nb.error);
+    assert!(m(&nb, "height_rms_rel") < 0.30);
+}
+
+/// Zalesak's slotted sphere, one turn: shape error (symmetric difference / volume) for the level
+/// set with MacCormack 0.66 at 32, 0.41 at 64; semi-Lagrangian 0.82 at 64; nbflip 0.26 and exnb
+/// 0.43 at 64 (semi-Lagrangian grid advection underneath, as in the paper).
+#[test]
+fn zalesak_slotted_sphere_per_method() {
+    let mc = "solver.levelset_advection=\"maccormack\"";
+    let mc32 = case("zalesak", "levelset", 32, &[mc]);
+    let mc64 = case("zalesak", "levelset", 64, &[mc]);
+    assert!(
+        mc64.error < 0.8 * mc32.error,
+        "MacCormack: {:.3} at 32, {:.3} at 64",
+        mc32.error,
+        mc64.error
+    );
+    assert!(mc64.error < 0.5);
+    let sl = case("zalesak", "levelset", 64, &[]);
+    let nb = case("zalesak", "nbflip", 64, &[]);
+    let ex = case("zalesak", "exnb", 64, &[]);
+    assert!(
+        nb.error < 0.35 && nb.error < mc64.error,
+        "nbflip {:.3}",
+        nb.error
+    );
+    assert!(
+        ex.error < 0.55 && ex.error < sl.error,
+        "exnb {:.3}",
+        ex.error
+    );
+    assert!(m(&ex, "volume_loss").abs() < 0.05, "exnb volume");
+}
+
+/// Enright's deformation at 32³: the level set loses the sheet and nearly all its volume (shape
+/// error 0.97 with MacCormack); nbflip brings the sphere back with a shape error of 0.17, exnb
+/// 0.43 (it tracks with particles only where it is heated).
+#[test]
+fn enright_deformation_per_method() {
+    let mc = "solver.levelset_advection=\"maccormack\"";
+    let ls = case("enright", "levelset", 32, &[mc]);
+    let nb = case("enright", "nbflip", 32, &[]);
+    let ex = case("enright", "exnb", 32, &[]);
+    assert!(nb.error < 0.25, "nbflip {:.3}", nb.error);
+    assert!(ex.error < 0.6, "exnb {:.3}", ex.error);
+    assert!(nb.error < 0.5 * ls.error && ex.error < ls.error);
+}
+
+/// A pool at rest around a post, a submerged block and a half-submerged ball, 5 s: the level set
+/// and exnb (which never heats still water) keep every speed below 1e-4 m/s.
+#[test]
+fn still_water_with_obstacles_stays_still() {
+    for method in ["levelset", "exnb"] {
+        let r = case("still_obstacles", method, 32, &[]);
+        assert!(
+            r.error < 1e-3,
+            "{method}: spurious speed {:.2e} m/s",
+            r.error
+        );
+        assert!(m(&r, "volume_drift").abs() < 1e-3);
+        assert_eq!(m(&r, "all_converged"), 1.0);
+        assert_eq!(m(&r, "particles_at_end"), 0.0);
+        assert!((r.simulated_s - 5.0).abs() < 1e-9);
+    }
+}
+
+/// Volume on the paper scenes at 64 cells, one simulated second, every method: within 3 % with
+/// the volume controller (the default). Without it, the level set's own drift on the dam break
+/// is 0.6 %, the particle methods' 9–10 % (their surfaces gain volume where sheets stretch).
+#[test]
+fn volume_of_every_method_on_the_paper_scenes() {
+    for scene_name in ["dam_break.toml", "drop_pool.toml"] {
+        for method in ["levelset", "nbflip", "exnb"] {
+            let mut sim = Simulation::new(repo_scene(
+                scene_name,
+                &[&format!("solver.method={method}"), "domain.resolution=64"],
+            ))
+            .unwrap();
+            let v0 = sim.initial_volume;
+            let stats = run_until(&mut sim, 1.0);
+            let worst = stats
+                .iter()
+                .map(|s| (s.liquid_volume / v0 - 1.0).abs())
+                .fold(0.0, f64::max);
+            eprintln!("{scene_name} {method}: worst volume error {worst:.4}");
+            assert!(worst < 0.03, "{scene_name} {method}: {worst:.4}");
+        }
+    }
+    for (method, bound) in [("levelset", 0.03), ("nbflip", 0.15), ("exnb", 0.15)] {
+        let mut sim = Simulation::new(repo_scene(
+            "dam_break.toml",
+            &[
+                &format!("solver.method={method}"),
+                "domain.resolution=64",
+                "solver.volume_correction=false",
+            ],
+        ))
+        .unwrap();
+        let v0 = sim.initial_volume;
+        run_until(&mut sim, 1.0);
+        let drift = sim.liquid_volume() / v0 - 1.0;
+        eprintln!("dam_break {method} uncorrected: drift {drift:.4}");
+        assert!(drift.abs() < bound, "{method} uncorrected drift {drift:.4}");
+    }
+}
+
+/// Bad requests are refused with the case and the key named.
+#[test]
+fn validation_refuses_unknown_cases_and_bad_overrides() {
+    let e = validation::run("no_such_case", &[], &mut |_| {}).unwrap_err();
+    assert!(e.contains("no_such_case") && e.contains("sloshing"), "{e}");
+    let e = validation::run("sloshing", &["solver.cfl=-1".into()], &mut |_| {}).unwrap_err();
+    assert!(e.contains("solver.cfl"), "{e}");
+}

@@ -164,8 +164,9 @@ fn still_water_with_obstacles_stays_still() {
 }
 
 /// Volume on the paper scenes at 64 cells, one simulated second, every method: within 3 % with
-/// the volume controller (the default). Without it, the level set's own drift on the dam break
-/// is 0.6 %, the particle methods' 9–10 % (their surfaces gain volume where sheets stretch).
+/// the volume controller (the default; worst dam break 0.6 / 2.3 / 1.4 % for levelset / nbflip /
+/// exnb, drop 0.1 / 0.8 / 0.2 %). Without it, the dam break drifts +1.4 % (level set), +9.9 %
+/// (nbflip) and +8.8 % (exnb): the particle surfaces gain volume where sheets stretch.
 #[test]
 fn volume_of_every_method_on_the_paper_scenes() {
     for scene_name in ["dam_break.toml", "drop_pool.toml"] {

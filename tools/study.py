@@ -13,12 +13,13 @@ method x resolution x pressure tolerance x particles per cell x CFL number, and 
     DIR/pareto.txt   the Pareto-front runs, cheapest first
 
 By default the sweep is one knob at a time around a baseline (the case's scene file values, method
-exnb), plus every method at every resolution: about twenty runs. --grid runs the full product.
+--base, default exnb), plus every method at every resolution: about twenty runs. --grid runs the
+full product.
 
 Usage:
     tools/study.py [--case sloshing] [--out DIR] [--methods levelset,nbflip,exnb]
                    [--resolutions 32,64] [--tolerances 1e-3,1e-6] [--ppc 4,8,16] [--cfl 1,2,4]
-                   [--grid] [--reuse] [--exnb PATH]
+                   [--base exnb] [--grid] [--reuse] [--exnb PATH]
 
 Cases: sloshing (error: |period / linear theory - 1|), dam_collapse (error: RMS relative error of
 the surge front against Martin & Moyce 1952), zalesak and enright (error: symmetric difference
@@ -88,7 +89,7 @@ def sweep(a):
                         for c in cfls:
                             runs.append(dict(method=m, resolution=r, tolerance=t, ppc=p, cfl=c))
     else:
-        base = "exnb" if "exnb" in methods else methods[0]
+        base = a.base
         for m in methods:
             for r in res:
                 runs.append(dict(method=m, resolution=r))
@@ -178,6 +179,7 @@ def main():
     ap.add_argument("--tolerances", default="1e-3,1e-6")
     ap.add_argument("--ppc", default="4,8,16")
     ap.add_argument("--cfl", default="1,2,4")
+    ap.add_argument("--base", default="exnb", help="the method the one-knob sweeps use")
     ap.add_argument("--grid", action="store_true")
     ap.add_argument("--reuse", action="store_true")
     ap.add_argument("--exnb", default=None, help="the exnb binary (default: build target/release/exnb)")

@@ -183,6 +183,16 @@ fn bench(
     ExitCode::SUCCESS
 }
 
+/// `--method` and `--resolution` as the scene overrides they stand for.
+fn push_shortcuts(set: &mut Vec<String>, method: Option<String>, resolution: Option<i64>) {
+    if let Some(m) = method {
+        set.push(format!("solver.method=\"{m}\""));
+    }
+    if let Some(r) = resolution {
+        set.push(format!("domain.resolution={r}"));
+    }
+}
+
 fn validate(case: &str, set: &[String], out: Option<PathBuf>, quiet: bool) -> ExitCode {
     if let Err(e) = exnb::validation::scene(case, set) {
         eprintln!("error: validate {case}: {e}");
@@ -230,12 +240,7 @@ fn main() -> ExitCode {
                 eprintln!("error: {e}");
                 return ExitCode::from(2);
             }
-            if let Some(m) = method {
-                set.push(format!("solver.method=\"{m}\""));
-            }
-            if let Some(r) = resolution {
-                set.push(format!("domain.resolution={r}"));
-            }
+            push_shortcuts(&mut set, method, resolution);
             validate(&case, &set, out, quiet)
         }
         Command::Bench {
@@ -269,12 +274,7 @@ fn main() -> ExitCode {
                 eprintln!("error: {e}");
                 return ExitCode::from(2);
             }
-            if let Some(m) = method {
-                set.push(format!("solver.method=\"{m}\""));
-            }
-            if let Some(r) = resolution {
-                set.push(format!("domain.resolution={r}"));
-            }
+            push_shortcuts(&mut set, method, resolution);
             if let Some(f) = frames {
                 set.push(format!("time.frames={f}"));
             }

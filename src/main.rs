@@ -18,6 +18,34 @@ struct Cli {
     command: Command,
 }
 
+/// The scene overrides `run` and `validate` share.
+#[derive(clap::Args)]
+struct SceneOptions {
+    /// levelset, nbflip, exnb or flip (overrides solver.method).
+    #[arg(long)]
+    method: Option<String>,
+    /// Cells along the longest axis of the domain (overrides domain.resolution).
+    #[arg(long, allow_negative_numbers = true)]
+    resolution: Option<i64>,
+    /// Override any scene field by its dotted path, e.g. --set solver.cfl=5.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+}
+
+impl SceneOptions {
+    /// Every option as the `dotted.key=value` override it stands for, `--set`s first.
+    fn overrides(self) -> Vec<String> {
+        let mut set = self.set;
+        if let Some(m) = self.method {
+            set.push(format!("solver.method=\"{m}\""));
+        }
+        if let Some(r) = self.resolution {
+            set.push(format!("domain.resolution={r}"));
+        }
+        set
+    }
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Run a scene (the embedded dam break when no scene is given).
@@ -30,15 +58,8 @@ enum Command {
         /// Frames to simulate (overrides time.frames).
         #[arg(long)]
         frames: Option<u32>,
-        /// levelset, nbflip, exnb or flip (overrides solver.method).
-        #[arg(long)]
-        method: Option<String>,
-        /// Cells along the longest axis of the domain (overrides domain.resolution).
-        #[arg(long, allow_negative_numbers = true)]
-        resolution: Option<i64>,
-        /// Override any scene field by its dotted path, e.g. --set solver.cfl=5.
-        #[arg(long = "set", value_name = "KEY=VALUE")]
-        set: Vec<String>,
+        #[command(flatten)]
+        scene_options: SceneOptions,
         /// Worker threads (default: all cores).
         #[arg(long)]
         threads: Option<usize>,
@@ -54,15 +75,8 @@ enum Command {
     Validate {
         /// The case.
         case: String,
-        /// levelset, nbflip, exnb or flip (overrides solver.method).
-        #[arg(long)]
-        method: Option<String>,
-        /// Cells along the longest axis of the domain (overrides domain.resolution).
-        #[arg(long, allow_negative_numbers = true)]
-        resolution: Option<i64>,
-        /// Override any scene field by its dotted path, e.g. --set solver.cfl=5.
-        #[arg(long = "set", value_name = "KEY=VALUE")]
-        set: Vec<String>,
+        #[command(flatten)]
+        scene_options: SceneOptions,
         /// Write the JSON here as well as to stdout (atomically).
         #[arg(long)]
         out: Option<PathBuf>,
@@ -183,16 +197,6 @@ fn bench(
     ExitCode::SUCCESS
 }
 
-/// `--method` and `--resolution` as the scene overrides they stand for.
-fn push_shortcuts(set: &mut Vec<String>, method: Option<String>, resolution: Option<i64>) {
-    if let Some(m) = method {
-        set.push(format!("solver.method=\"{m}\""));
-    }
-    if let Some(r) = resolution {
-        set.push(format!("domain.resolution={r}"));
-    }
-}
-
 fn validate(case: &str, set: &[String], out: Option<PathBuf>, quiet: bool) -> ExitCode {
     if let Err(e) = exnb::validation::scene(case, set) {
         eprintln!("error: validate {case}: {e}");
@@ -229,9 +233,7 @@ fn main() -> ExitCode {
     match cli.command {
         Command::Validate {
             case,
-            method,
-            resolution,
-            mut set,
+            scene_options,
             out,
             threads,
             quiet,
@@ -240,8 +242,7 @@ fn main() -> ExitCode {
                 eprintln!("error: {e}");
                 return ExitCode::from(2);
             }
-            push_shortcuts(&mut set, method, resolution);
-            validate(&case, &set, out, quiet)
+            validate(&case, &scene_options.overrides(), out, quiet)
         }
         Command::Bench {
             what,
@@ -263,9 +264,7 @@ fn main() -> ExitCode {
             scene,
             out,
             frames,
-            method,
-            resolution,
-            mut set,
+            scene_options,
             threads,
             quiet,
             resume,
@@ -274,7 +273,7 @@ fn main() -> ExitCode {
                 eprintln!("error: {e}");
                 return ExitCode::from(2);
             }
-            push_shortcuts(&mut set, method, resolution);
+            let mut set = scene_options.overrides();
             if let Some(f) = frames {
                 set.push(format!("time.frames={f}"));
             }

@@ -204,34 +204,23 @@ fn level_set_grid(
         .map(|s| {
             let phi = field.tile(s);
             let inside = topo.active_mask(s);
-            let mut values = Box::new([bg; 512]);
-            let mut active = [0u64; 8];
+            let mut leaf = Leaf::new(tile_origin(topo.coord(s)), bg);
             let mut all_in = true;
-            for n in 0..512 {
-                let v = phi[n];
+            for (n, &v) in phi.iter().enumerate() {
                 let live = inside.get(n) && v.abs() < bg;
                 if live {
-                    values[n] = v;
-                    active[n >> 6] |= 1 << (n & 63);
-                } else {
-                    values[n] = if v < 0.0 { -bg } else { bg };
+                    leaf.set_active(n, v);
+                } else if v < 0.0 {
+                    leaf.values[n] = -bg;
                 }
                 all_in &= !live && v < 0.0;
             }
-            let origin = tile_origin(topo.coord(s));
             if all_in {
-                (None, Some(origin))
-            } else if active.iter().all(|&w| w == 0) && values.iter().all(|&v| v == bg) {
+                (None, Some(leaf.origin))
+            } else if !leaf.any_active() && leaf.values.iter().all(|&v| v == bg) {
                 (None, None)
             } else {
-                (
-                    Some(Leaf {
-                        origin,
-                        values,
-                        active,
-                    }),
-                    None,
-                )
+                (Some(leaf), None)
             }
         })
         .collect();
@@ -254,38 +243,27 @@ fn in_band(topo: &Topology, phi: &Field<f32>, band: f32, s: usize, n: usize) -> 
 pub fn velocity_grid(sim: &Simulation) -> VdbGrid<[f32; 3]> {
     let g = &sim.grid;
     let topo = &g.topology;
-    let leaves: Vec<Option<Leaf<[f32; 3]>>> = (0..topo.len())
-        .into_par_iter()
-        .map(|s| {
-            let u = [
-                g.vel[0].neighborhood(topo, s),
-                g.vel[1].neighborhood(topo, s),
-                g.vel[2].neighborhood(topo, s),
-            ];
-            let mut values = Box::new([[0.0f32; 3]; 512]);
-            let mut active = [0u64; 8];
-            for n in 0..512 {
-                if !in_band(topo, &g.phi, g.band, s, n) {
-                    continue;
-                }
-                let l = local_coord(n);
-                for (a, ua) in u.iter().enumerate() {
-                    let mut hi = l;
-                    hi[a] += 1;
-                    values[n][a] = 0.5 * (ua.home()[n] + ua.at(hi[0], hi[1], hi[2]));
-                }
-                active[n >> 6] |= 1 << (n & 63);
-            }
-            active.iter().any(|&w| w != 0).then(|| Leaf {
-                origin: tile_origin(topo.coord(s)),
-                values,
-                active,
-            })
-        })
-        .collect();
     let mut grid = grid_frame(sim, "vel", GridClass::Unknown, [0.0; 3]);
     grid.vector_type = Some("contravariant relative");
-    grid.leaves = leaves.into_iter().flatten().collect();
+    grid.leaves = leaves(topo, [0.0; 3], |s, leaf| {
+        let u = [
+            g.vel[0].neighborhood(topo, s),
+            g.vel[1].neighborhood(topo, s),
+            g.vel[2].neighborhood(topo, s),
+        ];
+        for n in topo.active_mask(s).iter_ones() {
+            if g.phi.tile(s)[n] >= g.band {
+                continue;
+            }
+            let l = local_coord(n);
+            let v = std::array::from_fn(|a| {
+                let mut hi = l;
+                hi[a] += 1;
+                0.5 * (u[a].home()[n] + u[a].at(hi[0], hi[1], hi[2]))
+            });
+            leaf.set_active(n, v);
+        }
+    });
     grid
 }
 
@@ -323,26 +301,32 @@ fn masked_grid(
     keep: impl Fn(usize, usize) -> bool + Sync,
 ) -> VdbGrid<f32> {
     let topo = &sim.grid.topology;
-    let leaves: Vec<Option<Leaf<f32>>> = (0..topo.len())
+    let mut grid = grid_frame(sim, name, class, 0.0);
+    grid.leaves = leaves(topo, 0.0, |s, leaf| {
+        let f = field.tile(s);
+        for n in topo.active_mask(s).iter_ones() {
+            if keep(s, n) {
+                leaf.set_active(n, f[n]);
+            }
+        }
+    });
+    grid
+}
+
+/// One leaf per tile, `fill`ed in parallel from `background`; tiles left with no active voxel
+/// are dropped. Leaves come in tile order, so files do not depend on the thread count.
+fn leaves<T: Copy + Send + Sync>(
+    topo: &Topology,
+    background: T,
+    fill: impl Fn(usize, &mut Leaf<T>) + Sync,
+) -> Vec<Leaf<T>> {
+    let per_tile: Vec<Option<Leaf<T>>> = (0..topo.len())
         .into_par_iter()
         .map(|s| {
-            let f = field.tile(s);
-            let mut values = Box::new([0.0f32; 512]);
-            let mut active = [0u64; 8];
-            for n in topo.active_mask(s).iter_ones() {
-                if keep(s, n) {
-                    values[n] = f[n];
-                    active[n >> 6] |= 1 << (n & 63);
-                }
-            }
-            active.iter().any(|&w| w != 0).then(|| Leaf {
-                origin: tile_origin(topo.coord(s)),
-                values,
-                active,
-            })
+            let mut leaf = Leaf::new(tile_origin(topo.coord(s)), background);
+            fill(s, &mut leaf);
+            leaf.any_active().then_some(leaf)
         })
         .collect();
-    let mut grid = grid_frame(sim, name, class, 0.0);
-    grid.leaves = leaves.into_iter().flatten().collect();
-    grid
+    per_tile.into_iter().flatten().collect()
 }

@@ -108,7 +108,7 @@ impl SampledSdf {
         for &(c, v) in voxels {
             let t = [c[0] >> 3, c[1] >> 3, c[2] >> 3];
             let leaf = leaves.entry(t).or_insert_with(|| Box::new([f32::NAN; 512]));
-            leaf[(((c[0] & 7) << 6) | ((c[1] & 7) << 3) | (c[2] & 7)) as usize] = v;
+            leaf[crate::grid::voxel_offset(c)] = v;
             rows.entry([c[1], c[2]]).or_default().push((c[0], v));
             background = background.max(v.abs());
             for a in 0..3 {
@@ -140,7 +140,7 @@ impl SampledSdf {
 
     fn voxel(&self, c: [i32; 3]) -> f32 {
         if let Some(l) = self.leaves.get(&[c[0] >> 3, c[1] >> 3, c[2] >> 3]) {
-            let v = l[(((c[0] & 7) << 6) | ((c[1] & 7) << 3) | (c[2] & 7)) as usize];
+            let v = l[crate::grid::voxel_offset(c)];
             if !v.is_nan() {
                 return v;
             }

@@ -36,7 +36,7 @@ import subprocess
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from table1 import png  # noqa: E402  (the hand-written PNG encoder)
+from table1 import Canvas  # noqa: E402  (the hand-written PNG canvas)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 COLOURS = {"exnb": (220, 40, 40), "nbflip": (40, 80, 220), "levelset": (30, 160, 60), "flip": (120, 120, 120)}
@@ -121,21 +121,11 @@ def pareto(rows):
 
 def plot(path, rows, front):
     w, h, pad = 640, 420, 40
-    px = bytearray([255] * (w * h * 3))
-
-    def put(x, y, c):
-        if 0 <= x < w and 0 <= y < h:
-            i = (y * w + x) * 3
-            px[i:i + 3] = bytes(c)
-
-    def line(x0, y0, x1, y1, c):
-        n = max(abs(x1 - x0), abs(y1 - y0), 1)
-        for k in range(n + 1):
-            put(round(x0 + (x1 - x0) * k / n), round(y0 + (y1 - y0) * k / n), c)
-
+    canvas = Canvas(w, h)
+    put, line = canvas.put, canvas.line
     pos = [r for r in rows if r["error"] > 0 and r["cost"] > 0]
     if not pos:
-        png(path, w, h, px)
+        canvas.save(path)
         return {}
     lx = [math.log10(r["cost"]) for r in pos]
     ly = [math.log10(r["error"]) for r in pos]
@@ -166,7 +156,7 @@ def plot(path, rows, front):
         for k in range(64):
             t = 2 * math.pi * k / 64
             put(round(cx + 6 * math.cos(t)), round(cy + 6 * math.sin(t)), (0, 0, 0))
-    png(path, w, h, px)
+    canvas.save(path)
     return {"cost_decades": [x0, x1], "error_decades": [y0, y1]}
 
 

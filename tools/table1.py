@@ -85,21 +85,32 @@ def png(path, w, h, pixels):
     os.replace(tmp, path)
 
 
+class Canvas:
+    """A white RGB image to draw pixels and lines on, saved as PNG."""
+
+    def __init__(self, w, h):
+        self.w, self.h = w, h
+        self.px = bytearray([255] * (w * h * 3))
+
+    def put(self, x, y, c):
+        if 0 <= x < self.w and 0 <= y < self.h:
+            i = (y * self.w + x) * 3
+            self.px[i:i + 3] = bytes(c)
+
+    def line(self, x0, y0, x1, y1, c):
+        n = max(abs(x1 - x0), abs(y1 - y0), 1)
+        for k in range(n + 1):
+            self.put(round(x0 + (x1 - x0) * k / n), round(y0 + (y1 - y0) * k / n), c)
+
+    def save(self, path):
+        png(path, self.w, self.h, self.px)
+
+
 def plot(path, runs):
     """Three panels side by side; each line is one method. Returns the axis ranges."""
     pw, ph, pad = 320, 220, 20
-    w, h = 3 * pw, ph
-    px = bytearray([255] * (w * h * 3))
-
-    def put(x, y, c):
-        if 0 <= x < w and 0 <= y < h:
-            i = (y * w + x) * 3
-            px[i:i + 3] = bytes(c)
-
-    def line(x0, y0, x1, y1, c):
-        n = max(abs(x1 - x0), abs(y1 - y0), 1)
-        for k in range(n + 1):
-            put(round(x0 + (x1 - x0) * k / n), round(y0 + (y1 - y0) * k / n), c)
+    canvas = Canvas(3 * pw, ph)
+    line = canvas.line
 
     ranges = {}
     for p, key in enumerate(["kinetic_energy", "particles", "step_ms"]):
@@ -114,7 +125,7 @@ def plot(path, runs):
             pts = [(ox + pad + (pw - 2 * pad) * t / tmax, ph - pad - (ph - 2 * pad) * v / vmax) for t, v in zip(ts, vs)]
             for a, b in zip(pts, pts[1:]):
                 line(round(a[0]), round(a[1]), round(b[0]), round(b[1]), COLOURS[m])
-    png(path, w, h, px)
+    canvas.save(path)
     return ranges
 
 

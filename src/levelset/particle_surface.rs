@@ -7,7 +7,9 @@
 //! obstacle bring their mirror image across its surface: solids then look like more liquid, as a
 //! Neumann condition should.
 
-use crate::grid::{local_coord, tile_origin, Field, Sampler, Topology, NO_SLOT};
+use crate::grid::{
+    local_coord, neighbor_index, tile_origin, voxel_offset, Field, Sampler, Topology, NO_SLOT,
+};
 use crate::particles::Particles;
 use crate::sim::domain::Domain;
 use rayon::prelude::*;
@@ -168,15 +170,12 @@ pub fn particle_level_set(
                                     }
                                 }
                             }
-                            let tt = row[(((q[0] >> 3) + 1) * 9
-                                + ((q[1] >> 3) + 1) * 3
-                                + ((q[2] >> 3) + 1))
-                                as usize];
+                            let tt = row[neighbor_index([q[0] >> 3, q[1] >> 3, q[2] >> 3])];
                             if tt == NO_SLOT {
                                 continue;
                             }
                             let b = &buckets[tt as usize];
-                            let m = (((q[0] & 7) << 6) | ((q[1] & 7) << 3) | (q[2] & 7)) as usize;
+                            let m = voxel_offset(q);
                             for i in b.cell_range(m) {
                                 let mut p = b.pos[i];
                                 for a in 0..3 {

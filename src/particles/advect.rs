@@ -92,30 +92,6 @@ pub fn advect_spray(spray: &mut Spray, domain: &Domain, gravity: [f64; 3], dt: f
         *p = q;
         spray.life[i] -= dtf;
     }
-    let keep: Vec<bool> = (0..spray.len()).map(|i| spray.life[i] > 0.0).collect();
-    retain_spray(spray, &keep);
-}
-
-/// Keeps the spray particles where `keep` is true, in order.
-#[allow(clippy::needless_range_loop)] // parallel arrays, compacted in place
-pub(crate) fn retain_spray(spray: &mut Spray, keep: &[bool]) {
-    let with_heat = !spray.heat.is_empty();
-    let mut w = 0;
-    for i in 0..spray.len() {
-        if keep[i] {
-            spray.pos[w] = spray.pos[i];
-            spray.vel[w] = spray.vel[i];
-            spray.life[w] = spray.life[i];
-            if with_heat {
-                spray.heat[w] = spray.heat[i];
-            }
-            w += 1;
-        }
-    }
-    spray.pos.truncate(w);
-    spray.vel.truncate(w);
-    spray.life.truncate(w);
-    if with_heat {
-        spray.heat.truncate(w);
-    }
+    let alive: Vec<bool> = spray.life.iter().map(|&l| l > 0.0).collect();
+    spray.retain_indices(|i| alive[i]);
 }

@@ -9,7 +9,7 @@
 
 use super::Particles;
 use crate::advect::PositionClamp;
-use crate::grid::{tile_origin, Field, Sampler, Topology, NO_SLOT};
+use crate::grid::{neighbor_index, tile_origin, voxel_offset, Field, Sampler, Topology, NO_SLOT};
 use crate::sim::domain::Domain;
 use rayon::prelude::*;
 
@@ -47,15 +47,12 @@ pub fn correct_positions(
                         for dz in -1..=1 {
                             let q = [c[0] + dx, c[1] + dy, c[2] + dz];
                             let l = [q[0] - origin[0], q[1] - origin[1], q[2] - origin[2]];
-                            let t = row[(((l[0] >> 3) + 1) * 9
-                                + ((l[1] >> 3) + 1) * 3
-                                + ((l[2] >> 3) + 1))
-                                as usize];
+                            let t = row[neighbor_index([l[0] >> 3, l[1] >> 3, l[2] >> 3])];
                             if t == NO_SLOT {
                                 continue;
                             }
                             let nb = &buckets[t as usize];
-                            let n = (((l[0] & 7) << 6) | ((l[1] & 7) << 3) | (l[2] & 7)) as usize;
+                            let n = voxel_offset(l);
                             for j in nb.cell_range(n) {
                                 if t as usize == s && j == i {
                                     continue;

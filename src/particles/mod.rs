@@ -190,6 +190,29 @@ impl Spray {
         self.pos.is_empty()
     }
 
+    /// Keeps the particles for which `keep(i)` holds, in order (as [`Bucket::retain_indices`]).
+    pub fn retain_indices(&mut self, keep: impl Fn(usize) -> bool) {
+        let with_heat = !self.heat.is_empty();
+        let mut w = 0;
+        for i in 0..self.pos.len() {
+            if keep(i) {
+                self.pos[w] = self.pos[i];
+                self.vel[w] = self.vel[i];
+                self.life[w] = self.life[i];
+                if with_heat {
+                    self.heat[w] = self.heat[i];
+                }
+                w += 1;
+            }
+        }
+        self.pos.truncate(w);
+        self.vel.truncate(w);
+        self.life.truncate(w);
+        if with_heat {
+            self.heat.truncate(w);
+        }
+    }
+
     /// Allocated bytes.
     pub fn memory_bytes(&self) -> usize {
         self.pos.capacity() * 12

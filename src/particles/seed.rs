@@ -2,7 +2,6 @@
 //! land, particles too deep are dropped, and cells of the band are refilled to between n and 2n
 //! particles with jittered seeds from the counter-based random stream.
 
-use super::advect::retain_spray;
 use super::{cell_of, rng, Particles};
 use crate::advect::VelocitySampler;
 use crate::grid::{local_coord, tile_of, tile_origin, Field, Sampler, Topology, TILE_VOXELS};
@@ -214,8 +213,7 @@ fn rejoin(topology: &Topology, particles: &mut Particles, phi: &Field<f32>) -> u
     }
     let n = back.iter().filter(|&&b| b).count();
     if n > 0 {
-        let keep: Vec<bool> = back.iter().map(|b| !b).collect();
-        retain_spray(spray, &keep);
+        spray.retain_indices(|i| !back[i]);
     }
     n
 }

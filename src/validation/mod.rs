@@ -96,14 +96,8 @@ pub fn run(
     progress: &mut dyn FnMut(f64),
 ) -> Result<CaseResult, String> {
     let scene = scene(case, overrides)?;
-    let resolution = overrides
-        .iter()
-        .rev()
-        .find_map(|o| o.strip_prefix("domain.resolution=")?.trim().parse().ok());
     let start = Instant::now();
     let mut run = Run::new(scene, progress)?;
-    let resolution = resolution
-        .unwrap_or_else(|| run.sim.domain.cells.iter().copied().max().unwrap_or(0) as i64);
     let (error_name, reference, measures) = match case {
         "sloshing" => sloshing::measure(&mut run)?,
         "dam_collapse" => collapse::measure(&mut run)?,
@@ -119,7 +113,8 @@ pub fn run(
     Ok(CaseResult {
         case: case.to_string(),
         method: sim.method().name().to_string(),
-        resolution,
+        // The longest axis has exactly `domain.resolution` cells.
+        resolution: sim.domain.cells.iter().copied().max().unwrap_or(0) as i64,
         cells: sim.domain.cells,
         error_name: error_name.to_string(),
         error,
@@ -129,28 +124,42 @@ pub fn run(
         simulated_s: sim.time,
         wall_s,
         wall_per_simulated_s: wall_s / sim.time.max(1e-12),
-        mean_particles: run.particle_sum as f64 / run.sampled_steps.max(1) as f64,
-        max_particles: run.max_particles,
-        peak_state_bytes: run.peak_bytes,
+        mean_particles: run.tally.particle_sum as f64 / run.tally.steps.max(1) as f64,
+        max_particles: run.tally.max_particles,
+        peak_state_bytes: run.tally.peak_bytes,
         peak_rss_bytes: crate::bench::memory::peak_rss(),
         overrides: overrides.to_vec(),
     })
+}
+
+/// What every case reports of the steps it ran.
+pub(crate) struct Tally {
+    steps: u64,
+    particle_sum: u64,
+    max_particles: u64,
+    peak_bytes: u64,
+    /// Largest speed any step reported (m/s).
+    pub max_speed: f64,
+    /// Whether every pressure solve converged.
+    pub all_converged: bool,
+}
+
+impl Tally {
+    fn add(&mut self, s: &StepStats) {
+        self.steps += 1;
+        self.particle_sum += s.particles;
+        self.max_particles = self.max_particles.max(s.particles);
+        self.peak_bytes = self.peak_bytes.max(s.memory_bytes);
+        self.max_speed = self.max_speed.max(s.max_speed);
+        self.all_converged &= s.cg_converged;
+    }
 }
 
 /// A simulation being run for a case, with the cost figures every case reports.
 pub(crate) struct Run<'p> {
     pub sim: Simulation,
     progress: &'p mut dyn FnMut(f64),
-    particle_sum: u64,
-    sampled_steps: u64,
-    max_particles: u64,
-    peak_bytes: u64,
-    /// Largest speed seen after any step (m/s).
-    pub max_speed: f64,
-    /// Whether every pressure solve converged.
-    pub all_converged: bool,
-    /// Whether any step produced a non-finite value.
-    pub non_finite: bool,
+    pub tally: Tally,
 }
 
 impl<'p> Run<'p> {
@@ -159,13 +168,14 @@ impl<'p> Run<'p> {
         Ok(Run {
             sim,
             progress,
-            particle_sum: 0,
-            sampled_steps: 0,
-            max_particles: 0,
-            peak_bytes: 0,
-            max_speed: 0.0,
-            all_converged: true,
-            non_finite: false,
+            tally: Tally {
+                steps: 0,
+                particle_sum: 0,
+                max_particles: 0,
+                peak_bytes: 0,
+                max_speed: 0.0,
+                all_converged: true,
+            },
         })
     }
 
@@ -173,21 +183,12 @@ impl<'p> Run<'p> {
     pub fn until(&mut self, t_end: f64, mut observe: impl FnMut(&Simulation)) {
         let frames = (t_end * self.sim.scene.time.fps - 1e-9).ceil().max(0.0) as u32;
         let first = self.sim.frame;
+        let tally = &mut self.tally;
         while self.sim.frame < frames {
-            let mut seen: Vec<StepStats> = Vec::new();
             self.sim.run_frame_observed(|sim, s| {
                 observe(sim);
-                seen.push(s.clone());
+                tally.add(s);
             });
-            for s in &seen {
-                self.particle_sum += s.particles;
-                self.sampled_steps += 1;
-                self.max_particles = self.max_particles.max(s.particles);
-                self.peak_bytes = self.peak_bytes.max(s.memory_bytes);
-                self.max_speed = self.max_speed.max(s.max_speed);
-                self.all_converged &= s.cg_converged;
-                self.non_finite |= !(s.liquid_volume.is_finite() && s.kinetic_energy.is_finite());
-            }
             let done = (self.sim.frame - first) as f64 / (frames - first).max(1) as f64;
             (self.progress)(done);
         }

@@ -8,41 +8,37 @@ fn phi(sim: &Simulation, c: [i32; 3]) -> f64 {
     sim.grid.phi.get(&sim.grid.topology, c) as f64
 }
 
-/// World y of the highest liquid-to-air crossing in the column of cells (i, ·, k), or `None` when
-/// the column holds no surface.
-pub fn surface_height(sim: &Simulation, i: i32, k: i32) -> Option<f64> {
+/// World coordinate along `axis` of the last liquid-to-air crossing on the line of cells through
+/// `cell` (its `axis` component ignored), scanning from the domain's far end: the end itself when
+/// the line's last cell is liquid, `None` when the line holds no surface.
+fn last_crossing(sim: &Simulation, mut cell: [i32; 3], axis: usize) -> Option<f64> {
     let h = sim.domain.h();
-    let ny = sim.domain.cells[1];
-    let mut above = phi(sim, [i, ny - 1, k]);
-    for j in (0..ny - 1).rev() {
-        let here = phi(sim, [i, j, k]);
-        if here < 0.0 && above >= 0.0 {
-            let y = sim.domain.transform.voxel_center([i, j, k])[1];
-            return Some(y + h * here / (here - above));
-        }
-        above = here;
-    }
-    None
-}
-
-/// World x of the farthest liquid-to-air crossing along the row of cells (·, j, k), or `None`
-/// when the row holds no liquid.
-pub fn front_position(sim: &Simulation, j: i32, k: i32) -> Option<f64> {
-    let h = sim.domain.h();
-    let nx = sim.domain.cells[0];
-    let mut ahead = phi(sim, [nx - 1, j, k]);
+    let n = sim.domain.cells[axis];
+    cell[axis] = n - 1;
+    let mut ahead = phi(sim, cell);
     if ahead < 0.0 {
-        return Some(sim.domain.transform.origin[0] + nx as f64 * h);
+        return Some(sim.domain.transform.origin[axis] + n as f64 * h);
     }
-    for i in (0..nx - 1).rev() {
-        let here = phi(sim, [i, j, k]);
+    for i in (0..n - 1).rev() {
+        cell[axis] = i;
+        let here = phi(sim, cell);
         if here < 0.0 && ahead >= 0.0 {
-            let x = sim.domain.transform.voxel_center([i, j, k])[0];
+            let x = sim.domain.transform.voxel_center(cell)[axis];
             return Some(x + h * here / (here - ahead));
         }
         ahead = here;
     }
     None
+}
+
+/// World y of the highest liquid-to-air crossing in the column of cells (i, ·, k).
+pub fn surface_height(sim: &Simulation, i: i32, k: i32) -> Option<f64> {
+    last_crossing(sim, [i, 0, k], 1)
+}
+
+/// World x of the farthest liquid-to-air crossing along the row of cells (·, j, k).
+pub fn front_position(sim: &Simulation, j: i32, k: i32) -> Option<f64> {
+    last_crossing(sim, [0, j, k], 0)
 }
 
 /// The mean over the domain's z cells of `f(k)`, skipping `None`s; `None` if all are.

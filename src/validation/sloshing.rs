@@ -89,7 +89,7 @@ pub(super) fn measure(
         run.sim.liquid_volume() / run.sim.initial_volume - 1.0,
     );
     m.insert("mean_level_rise_m".into(), level_rise);
-    m.insert("max_speed".into(), run.max_speed);
+    m.insert("max_speed".into(), run.tally.max_speed);
     Ok((
         "period_error",
         "linear theory: omega^2 = g k tanh(k d) (Lamb 1932, Hydrodynamics, art. 227)",

@@ -16,7 +16,7 @@ pub(super) fn measure(
     });
     let sim = &run.sim;
     let mut m = BTreeMap::new();
-    m.insert("max_spurious_speed".into(), worst.max(run.max_speed));
+    m.insert("max_spurious_speed".into(), worst.max(run.tally.max_speed));
     m.insert("final_speed".into(), final_speed);
     m.insert(
         "volume_drift".into(),
@@ -26,7 +26,7 @@ pub(super) fn measure(
         "particles_at_end".into(),
         sim.particles.as_ref().map_or(0, |p| p.liquid_count()) as f64,
     );
-    m.insert("all_converged".into(), run.all_converged as u8 as f64);
+    m.insert("all_converged".into(), run.tally.all_converged as u8 as f64);
     m.insert("duration_s".into(), duration);
     Ok((
         "max_spurious_speed",

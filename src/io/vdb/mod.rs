@@ -78,6 +78,28 @@ pub struct Leaf<T> {
     pub active: [u64; 8],
 }
 
+impl<T: Copy> Leaf<T> {
+    /// A leaf of inactive `fill` values.
+    pub fn new(origin: Coord, fill: T) -> Self {
+        Leaf {
+            origin,
+            values: Box::new([fill; 512]),
+            active: [0; 8],
+        }
+    }
+
+    /// Sets voxel `n` to `v` and marks it active.
+    pub fn set_active(&mut self, n: usize, v: T) {
+        self.values[n] = v;
+        self.active[n >> 6] |= 1 << (n & 63);
+    }
+
+    /// Whether any voxel is active.
+    pub fn any_active(&self) -> bool {
+        self.active.iter().any(|&w| w != 0)
+    }
+}
+
 /// What a grid is, for readers (OpenVDB's `class` metadata).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum GridClass {

@@ -101,8 +101,10 @@ fn dam_collapse_front_against_martin_and_moyce() {
 }
 
 /// Zalesak's slotted sphere, one turn: shape error (symmetric difference / volume) for the level
-/// set with MacCormack 0.66 at 32, 0.41 at 64; semi-Lagrangian 0.82 at 64; nbflip 0.26 and exnb
-/// 0.43 at 64 (semi-Lagrangian grid advection underneath, as in the paper).
+/// set with MacCormack 0.66 at 32, 0.41 at 64; semi-Lagrangian 0.82 at 64 (volume −72 %); nbflip
+/// 0.14 (volume +1.9 %) and exnb 0.35 (−10 %: its cold parts are the semi-Lagrangian level set,
+/// as in the paper) at 64. Before cut cells were seeded to their share, nbflip gained 15 % and
+/// exnb's grid loss was hidden by that gain (+0.7 %).
 #[test]
 fn zalesak_slotted_sphere_per_method() {
     let mc = "solver.levelset_advection=\"maccormack\"";
@@ -128,7 +130,12 @@ fn zalesak_slotted_sphere_per_method() {
         "exnb {:.3}",
         ex.error
     );
-    assert!(m(&ex, "volume_loss").abs() < 0.05, "exnb volume");
+    assert!(m(&nb, "volume_loss").abs() < 0.05, "nbflip volume");
+    let ex_loss = m(&ex, "volume_loss");
+    assert!(
+        ex_loss.abs() < 0.15 && ex_loss.abs() < 0.25 * m(&sl, "volume_loss").abs(),
+        "exnb volume loss {ex_loss:.3}"
+    );
 }
 
 /// Enright's deformation at 32³: the level set loses the sheet and nearly all its volume (shape
@@ -161,6 +168,23 @@ fn still_water_with_obstacles_stays_still() {
         assert_eq!(m(&r, "particles_at_end"), 0.0);
         assert!((r.simulated_s - 5.0).abs() < 1e-9);
     }
+}
+
+/// NB-FLIP around the same obstacles, 5 s, the controller off: its particles stir the pool a
+/// little (their surface is rougher than the grid's: 7 cm/s at most, 0.9 cm/s at the end, volume
+/// +0.6 %; at 64 cells 0.16 m/s and −0.2 % over 2 s) but nothing runs away. Before the contact
+/// line was handed to the grid's surface near obstacles, cut cells were seeded to their share and
+/// wall cells read with the walls' clamp, a steady 0.5 m/s jet ran down the ball's equator
+/// (1.4 m/s peak at 32, 4 m/s at 64) and the pool swelled 3.7 % in 2 s.
+#[test]
+fn narrow_band_flip_at_rest_around_obstacles() {
+    let r = case("still_obstacles", "nbflip", 32, &[]);
+    let drift = m(&r, "volume_drift");
+    let last = m(&r, "final_speed");
+    assert!(r.error < 0.15, "nbflip: spurious speed {:.3} m/s", r.error);
+    assert!(last < 0.03, "nbflip: still {last:.3} m/s after 5 s");
+    assert!(drift.abs() < 0.015, "nbflip: volume drift {drift:+.4}");
+    assert_eq!(m(&r, "all_converged"), 1.0);
 }
 
 /// Volume on the paper scenes at 64 cells, one simulated second, every method: within 3 % with

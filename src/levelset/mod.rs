@@ -55,43 +55,51 @@ pub fn liquid_volume(
 /// Whether a cell's centre lies inside an obstacle, from the mean of its eight corner distances.
 #[inline]
 pub fn cell_in_solid(nodes: &crate::grid::Neighborhood<f32>, n: usize) -> bool {
+    cell_solid_distance(nodes, n) < 0.0
+}
+
+/// An obstacle's signed distance at a cell's centre, as the mean of its eight corner distances.
+#[inline]
+pub fn cell_solid_distance(nodes: &crate::grid::Neighborhood<f32>, n: usize) -> f32 {
     let l = local_coord(n);
     let mut sum = 0.0f32;
     for c in 0..8 {
         sum += nodes.at(l[0] + ((c >> 2) & 1), l[1] + ((c >> 1) & 1), l[2] + (c & 1));
     }
-    sum < 0.0
+    0.125 * sum
 }
 
-/// φ ← min(φ + h, φ_p): the grid surface eroded by one cell and united with the particles'
-/// (NB-FLIP's surface), clamped to the band.
-pub fn unite_eroded(phi: &mut Field<f32>, phi_p: &Field<f32>, h: f32, band: f32) {
-    phi.tiles_mut()
-        .par_iter_mut()
-        .zip(phi_p.tiles().par_iter())
-        .for_each(|(g, p)| {
-            for n in 0..crate::grid::TILE_VOXELS {
-                g[n] = (g[n] + h).min(p[n]).clamp(-band, band);
-            }
-        });
-}
-
-/// EXNB-FLIP's step 6 surface: φ ← θ·min(φ_g + h, φ_p) + (1 − θ)·φ_g, per cell.
-pub fn blend_eroded(
+/// Step 6's surface: φ_nb = min(φ_g + h, φ_p), the grid surface eroded by a cell and united with
+/// the particles' (NB-FLIP's surface), blended as φ ← w·φ_nb + (1 − w)·φ_g and clamped to the
+/// band. The weight w is θ for EXNB-FLIP and 1 for NB-FLIP, and near obstacles at most a ramp
+/// from 0 within a cell of the solid to 1 at two cells: there the particles' kernel is cut by the
+/// solid and particles cannot be seeded inside it, so φ_p sits a fraction of a cell low along the
+/// contact line, and the hydrostatic imbalance that makes drives a jet down the obstacle that
+/// never settles (a half-submerged ball at rest: 0.5 m/s). The grid's surface holds the contact
+/// line instead; the particles still carry the velocity there.
+pub fn unite_eroded(
+    topology: &Topology,
     phi: &mut Field<f32>,
     phi_p: &Field<f32>,
-    theta: &Field<f32>,
+    theta: Option<&Field<f32>>,
+    solid: Option<&Field<f32>>,
     h: f32,
     band: f32,
 ) {
     phi.tiles_mut()
         .par_iter_mut()
-        .zip(phi_p.tiles().par_iter())
-        .zip(theta.tiles().par_iter())
-        .for_each(|((g, p), th)| {
+        .enumerate()
+        .for_each(|(s, g)| {
+            let p = phi_p.tile(s);
+            let th = theta.map(|f| f.tile(s));
+            let nodes = solid.map(|f| f.neighborhood(topology, s));
             for n in 0..crate::grid::TILE_VOXELS {
+                let mut w = th.map_or(1.0, |t| t[n]);
+                if let Some(nodes) = &nodes {
+                    w = w.min((cell_solid_distance(nodes, n) / h - 1.0).clamp(0.0, 1.0));
+                }
                 let nb = (g[n] + h).min(p[n]);
-                g[n] = (th[n] * nb + (1.0 - th[n]) * g[n]).clamp(-band, band);
+                g[n] = (w * nb + (1.0 - w) * g[n]).clamp(-band, band);
             }
         });
 }

@@ -27,9 +27,12 @@ pub const SURFACE_RADIUS: f32 = 0.5 * 1.732_050_8 * 1.01;
 /// reach (spray, stretched sheets), the radius shrinks as (Σk / this)^⅓, so a sparse particle
 /// stands for about its own volume instead of a ball twenty times larger; that inflation, summed
 /// over every splash, was the particle methods' volume gain. At 8 particles per cell a flat
-/// surface sees Σk ≈ 7.5 where φ_p = 0 (20 on the outermost particles), so flat and dense
-/// surfaces are unchanged.
-const DENSE_WEIGHT: f32 = 6.0;
+/// surface sees Σk ≈ 7.5 where φ_p = 0 and still about 2 a cell outside it, so the air side of a
+/// dense surface stays a distance: at 6 (an earlier choice) the radius already shrank within a
+/// cell of a flat surface, φ_p rose faster than the distance there (|∇φ| ≈ 1.4), and the zero
+/// crossing interpolated between cell centres sat up to 0.15 cells low or high depending on where
+/// the surface fell between them: a pool at rest settled 2.4 % low or crept up 1 %/s.
+const DENSE_WEIGHT: f32 = 1.5;
 
 /// A particle's mirror image across an obstacle, and the mirror plane (a point on it and its
 /// outward unit normal): only cells on the liquid's side of that plane see the image, so an image

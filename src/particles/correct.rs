@@ -112,13 +112,15 @@ pub fn correct_positions(
                 }
                 let p = b.pos[i];
                 let mut d = *d;
-                if ph.trilinear(p) > -h {
+                // φ read with the walls' Neumann clamp (beyond a wall is only background air).
+                let phi_at = |q: [f32; 3]| ph.trilinear(clamp.apply(q));
+                if phi_at(p) > -h {
                     let mut g = [0.0f32; 3];
                     for (a, ga) in g.iter_mut().enumerate() {
                         let (mut hi, mut lo) = (p, p);
                         hi[a] += 0.5;
                         lo[a] -= 0.5;
-                        *ga = ph.trilinear(hi) - ph.trilinear(lo);
+                        *ga = phi_at(hi) - phi_at(lo);
                     }
                     let n2 = g[0] * g[0] + g[1] * g[1] + g[2] * g[2];
                     let out = d[0] * g[0] + d[1] * g[1] + d[2] * g[2];

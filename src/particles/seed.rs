@@ -3,7 +3,7 @@
 //! particles with jittered seeds from the counter-based random stream.
 
 use super::{cell_of, rng, Particles};
-use crate::advect::VelocitySampler;
+use crate::advect::{PositionClamp, VelocitySampler};
 use crate::grid::{local_coord, tile_of, tile_origin, Field, Sampler, Topology, TILE_VOXELS};
 use nalgebra::Matrix3;
 use rayon::prelude::*;
@@ -23,6 +23,10 @@ pub struct SeedBand {
     /// populated by advected particles only, so the surface the particles define cannot ratchet
     /// outwards through seeding (0 at the very start, when the whole band is filled).
     pub seed_below: f32,
+    /// The domain's walls: φ is read at positions clamped to the wall cells' centres (Neumann),
+    /// as beyond a wall lies no liquid cell, only the air background, and a read blending it in
+    /// would call the outer half of every wall cell air (unseeded, or its particles escaped).
+    pub walls: PositionClamp,
 }
 
 /// What a resampling did.
@@ -63,7 +67,7 @@ pub fn resample(
     filter: SeedFilter,
 ) -> ResampleStats {
     let mut stats = ResampleStats {
-        rejoined: rejoin(topology, particles, phi),
+        rejoined: rejoin(topology, particles, phi, &band.walls),
         ..Default::default()
     };
     let with_heat = particles.with_heat;
@@ -75,6 +79,8 @@ pub fn resample(
     let margin = 0.5 * h;
     let n_min = band.per_cell as usize;
     let n_max = 2 * n_min;
+    // Candidates are stratified over m³ sub-cells, m = ⌊n^⅓⌋ (2 × 2 × 2 for the default 8).
+    let strata = ((n_min as f32).cbrt() + 1e-3).floor().max(1.0) as usize;
     // Per tile: drop, mark escapes, refill. Escapes are collected and appended afterwards.
     let results: Vec<(usize, usize, Vec<Escape>)> = particles
         .buckets
@@ -90,7 +96,7 @@ pub fn resample(
             let mut keep = vec![true; b.len()];
             let mut count = [0u16; TILE_VOXELS];
             for i in 0..b.len() {
-                let d = ph.trilinear(b.pos[i]);
+                let d = ph.trilinear(band.walls.apply(b.pos[i]));
                 if d > escape {
                     keep[i] = false;
                     let heat = if with_heat { b.heat[i] } else { 0.0 };
@@ -134,29 +140,37 @@ pub fn resample(
                 }
                 let l = local_coord(n);
                 let c = [origin[0] + l[0], origin[1] + l[1], origin[2] + l[2]];
-                let key = rng::cell_key(band.seed, band.step, c);
-                let mut k = 0u64;
-                let mut made = have;
-                // A few tries per missing particle: seeds outside the band are rejected.
-                while made < n_min && k < 4 * n_min as u64 {
-                    let p = [
-                        c[0] as f32 + rng::uniform(key, 3 * k) - 0.5,
-                        c[1] as f32 + rng::uniform(key, 3 * k + 1) - 0.5,
-                        c[2] as f32 + rng::uniform(key, 3 * k + 2) - 0.5,
-                    ];
-                    k += 1;
-                    let d = ph.trilinear(p);
+                // The cell's share of n: how many of n stratified candidates lie inside the band
+                // and outside obstacles. Filling only up to that share keeps the density uniform
+                // in cells the surface, the band's floor or a solid cuts (a cell a quarter inside
+                // gets a quarter of n), where filling to n would crowd the cut cell, and a crowded
+                // top layer lifts the particle surface. The share is drawn from a stream keyed by
+                // the cell alone, so it does not fluctuate from step to step (filling up to a
+                // fluctuating share would ratchet up to its largest draw).
+                let valid = |p: [f32; 3]| -> bool {
+                    let d = ph.trilinear(band.walls.apply(p));
                     if d >= -margin.max(below) || d < -band.depth {
-                        continue;
+                        return false;
                     }
-                    if let Some(sd) = &sd {
-                        if sd.trilinear([p[0] + 0.5, p[1] + 0.5, p[2] + 0.5]) < 0.0 {
-                            continue;
-                        }
+                    sd.as_ref()
+                        .is_none_or(|sd| sd.trilinear([p[0] + 0.5, p[1] + 0.5, p[2] + 0.5]) >= 0.0)
+                };
+                let share_key = rng::cell_key(band.seed, u64::MAX, c);
+                let share = (0..n_min)
+                    .filter(|&k| valid(stratified(share_key, k, c, strata)))
+                    .count();
+                // New particles from this step's stream, a few tries per missing one.
+                let key = rng::cell_key(band.seed, band.step, c);
+                let mut made = have;
+                let mut k = 0;
+                while made < share && k < 4 * n_min {
+                    let p = stratified(key, k, c, strata);
+                    k += 1;
+                    if valid(p) {
+                        b.push(p, u.at(p), Matrix3::zeros(), with_heat.then_some(heat));
+                        made += 1;
+                        added += 1;
                     }
-                    b.push(p, u.at(p), Matrix3::zeros(), with_heat.then_some(heat));
-                    made += 1;
-                    added += 1;
                 }
             }
             if added > 0 || removed > 0 || !escaped.is_empty() {
@@ -181,9 +195,25 @@ pub fn resample(
     stats
 }
 
+/// The `k`-th candidate position of a stream in cell `c`: uniform within sub-cell k mod m³ of the
+/// cell's m × m × m strata (cell-centred index space).
+fn stratified(key: u64, k: usize, c: [i32; 3], m: usize) -> [f32; 3] {
+    let st = k % (m * m * m);
+    let sub = [st / (m * m), (st / m) % m, st % m];
+    std::array::from_fn(|a| {
+        let u = rng::uniform(key, 3 * k as u64 + a as u64);
+        c[a] as f32 + (sub[a] as f32 + u) / m as f32 - 0.5
+    })
+}
+
 /// Ballistic particles that are inside the liquid again rejoin the buckets. The spray is grouped by
 /// tile first, so each tile is looked up once.
-fn rejoin(topology: &Topology, particles: &mut Particles, phi: &Field<f32>) -> usize {
+fn rejoin(
+    topology: &Topology,
+    particles: &mut Particles,
+    phi: &Field<f32>,
+    walls: &PositionClamp,
+) -> usize {
     let spray = &mut particles.spray;
     if spray.is_empty() {
         return 0;
@@ -202,7 +232,7 @@ fn rejoin(topology: &Topology, particles: &mut Particles, phi: &Field<f32>) -> u
         if let Some(s) = topology.slot(t) {
             let ph = Sampler::new(phi, topology, s);
             for &k in &order[i..j] {
-                if ph.trilinear(spray.pos[k]) < 0.0 {
+                if ph.trilinear(walls.apply(spray.pos[k])) < 0.0 {
                     back[k] = true;
                     let heat = particles.with_heat.then(|| spray.heat[k]);
                     particles.buckets[s].push(spray.pos[k], spray.vel[k], Matrix3::zeros(), heat);

@@ -6,7 +6,7 @@ use super::kinematic;
 use super::params::{Flow, Method};
 use super::state::FluidGrid;
 use super::stats::{StepStats, Timings};
-use crate::advect;
+use crate::advect::{self, PositionClamp};
 use crate::grid::{Field, Topology};
 use crate::levelset;
 use crate::particles::{self, Particles, ResampleStats, SeedBand};
@@ -351,7 +351,7 @@ impl Simulation {
         }))
     }
 
-    /// Step 6's surface: φ_nb = min(φ_g + h, φ_p), the erosion and union of NB-FLIP.
+    /// Step 6's surface: the erosion and union of NB-FLIP (blended with θ for EXNB-FLIP).
     fn update_surface(&mut self, t: &mut Timings) {
         let Some(p) = &self.particles else {
             return;
@@ -369,10 +369,15 @@ impl Simulation {
                 g.solid.as_ref(),
                 g.band,
             );
-            match theta {
-                None => levelset::unite_eroded(&mut g.phi, &phi_p, h, g.band),
-                Some(theta) => levelset::blend_eroded(&mut g.phi, &phi_p, theta, h, g.band),
-            }
+            levelset::unite_eroded(
+                &g.topology,
+                &mut g.phi,
+                &phi_p,
+                theta,
+                g.solid.as_ref(),
+                h,
+                g.band,
+            );
         });
     }
 
@@ -410,6 +415,7 @@ impl Simulation {
             // After the start the surface layer (√3 cells, mantaflow's choice) is left to
             // advected particles.
             seed_below: if self.steps == 0 { 0.0 } else { 1.732 * h },
+            walls: PositionClamp::new(&self.domain),
         };
         let (star, theta) = (self.heat_star.as_ref(), self.theta.as_ref());
         // EXNB-FLIP seeds only where γ* > 0; a cell with no hot particle yet (θ = 0) is joining.

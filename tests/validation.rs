@@ -48,7 +48,8 @@ fn sloshing_period_matches_linear_theory_and_converges() {
 }
 
 /// The particle methods on the same wave: exnb never heats this gentle flow and is the level set
-/// (0.64 %); nbflip 0.05 %, but its particle surface swells the pool by 7.7 % in 3.2 s.
+/// (0.64 %); nbflip 0.84 % with its volume within 0.2 % over 3.2 s (before cut cells were seeded
+/// to their share it read 0.05 % while its particle surface swelled the pool by 7.7 %).
 #[test]
 fn sloshing_period_of_the_particle_methods() {
     let exnb = case("sloshing", "exnb", 64, &[]);
@@ -58,7 +59,7 @@ fn sloshing_period_of_the_particle_methods() {
     assert!(nb.error < 0.03, "nbflip period error {:.4}", nb.error);
     assert!(nb.mean_particles > 0.0);
     let drift = m(&nb, "volume_drift");
-    assert!(drift.abs() < 0.10, "nbflip volume drift {drift:.3}");
+    assert!(drift.abs() < 0.01, "nbflip volume drift {drift:.3}");
 }
 
 /// Martin & Moyce (1952), n² = 2: the simulated surge front runs 11 % (RMS) ahead of the
@@ -139,8 +140,8 @@ fn zalesak_slotted_sphere_per_method() {
 }
 
 /// Enright's deformation at 32³: the level set loses the sheet and nearly all its volume (shape
-/// error 0.97 with MacCormack); nbflip brings the sphere back with a shape error of 0.17, exnb
-/// 0.43 (it tracks with particles only where it is heated).
+/// error 0.97 with MacCormack); nbflip brings the sphere back with a shape error of 0.08, exnb
+/// 0.36 (it tracks with particles only where it is heated).
 #[test]
 fn enright_deformation_per_method() {
     let mc = "solver.levelset_advection=\"maccormack\"";
@@ -188,9 +189,9 @@ fn narrow_band_flip_at_rest_around_obstacles() {
 }
 
 /// Volume on the paper scenes at 64 cells, one simulated second, every method: within 3 % with
-/// the volume controller (the default; worst dam break 0.6 / 2.3 / 1.4 % for levelset / nbflip /
-/// exnb, drop 0.1 / 0.8 / 0.2 %). Without it, the dam break drifts +1.4 % (level set), +9.9 %
-/// (nbflip) and +8.8 % (exnb): the particle surfaces gain volume where sheets stretch.
+/// the volume controller (the default; worst dam break 0.6 / 1.9 / 1.2 % for levelset / nbflip /
+/// exnb, drop 0.1 / 0.2 / 0.4 %). Without it, the dam break drifts +1.4 % (level set), +7.1 %
+/// (nbflip) and +10.1 % (exnb): the particle surfaces gain volume where sheets stretch.
 #[test]
 fn volume_of_every_method_on_the_paper_scenes() {
     for scene_name in ["dam_break.toml", "drop_pool.toml"] {

@@ -1,6 +1,7 @@
 //! Keeping the particle band populated: escaped particles become ballistic and rejoin when they
 //! land, particles too deep are dropped, and cells of the band are refilled to between n and 2n
-//! particles with jittered seeds from the counter-based random stream.
+//! particles (a cell the surface, the band's floor or a solid cuts: to its share of n) with
+//! stratified, jittered seeds from the counter-based random stream.
 
 use super::{cell_of, rng, Particles};
 use crate::advect::{PositionClamp, VelocitySampler};

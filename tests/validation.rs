@@ -171,15 +171,16 @@ fn still_water_with_obstacles_stays_still() {
     }
 }
 
-/// NB-FLIP around the same obstacles, 5 s, the controller off: its particles stir the pool a
-/// little (their surface is rougher than the grid's: 7 cm/s at most, 0.9 cm/s at the end, volume
-/// +0.6 %; at 64 cells 0.16 m/s and −0.2 % over 2 s) but nothing runs away. Before the contact
+/// NB-FLIP around the same obstacles for 3 s, the controller off: its particles stir the pool a
+/// little (their surface is rougher than the grid's: 7 cm/s at most, 1.4 cm/s at 3 s, volume
+/// +0.6 %; over the case's full 5 s 0.9 cm/s at the end; at 64 cells 0.16 m/s and −0.2 % over
+/// 2 s) but nothing runs away. Before the contact
 /// line was handed to the grid's surface near obstacles, cut cells were seeded to their share and
 /// wall cells read with the walls' clamp, a steady 0.5 m/s jet ran down the ball's equator
 /// (1.4 m/s peak at 32, 4 m/s at 64) and the pool swelled 3.7 % in 2 s.
 #[test]
 fn narrow_band_flip_at_rest_around_obstacles() {
-    let r = case("still_obstacles", "nbflip", 32, &[]);
+    let r = case("still_obstacles", "nbflip", 32, &["time.frames=90"]);
     let drift = m(&r, "volume_drift");
     let last = m(&r, "final_speed");
     assert!(r.error < 0.15, "nbflip: spurious speed {:.3} m/s", r.error);

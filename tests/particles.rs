@@ -442,8 +442,8 @@ fn liquid_on_a_thin_ledge_does_not_leak_through_it() {
 /// between cell centres and crept up 1 %/s with it near one, at 5–10 cm/s.
 #[test]
 fn narrow_band_flip_keeps_a_pool_at_rest_level_wherever_its_surface_falls() {
-    // 6.4, 6.7 and 7.0 cells of water: the surface 0.4, 0.7 and 0.5 cells from the nearest
-    // cell-centre plane below.
+    // 6.4, 6.7 and 7.0 cells of water: the surface 0.1 cells below, 0.2 above and 0.5 above a
+    // plane of cell centres (midway between two).
     for top in [0.1, 0.1047, 0.1094] {
         let level = format!("liquid.0.max=[0.6,{top},0.6]");
         let mut sim = Simulation::new(repo_scene(

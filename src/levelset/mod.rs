@@ -95,7 +95,8 @@ pub fn unite_eroded(
             let nodes = solid.map(|f| f.neighborhood(topology, s));
             for n in 0..crate::grid::TILE_VOXELS {
                 let mut w = th.map_or(1.0, |t| t[n]);
-                if let Some(nodes) = &nodes {
+                // (Most of an EXNB-FLIP band is cold, w = 0: no obstacle distance needed there.)
+                if let Some(nodes) = nodes.as_ref().filter(|_| w > 0.0) {
                     w = w.min((cell_solid_distance(nodes, n) / h - 1.0).clamp(0.0, 1.0));
                 }
                 let nb = (g[n] + h).min(p[n]);

@@ -29,7 +29,10 @@ fn dam_break_runs_two_seconds_without_nan_or_inf() {
             s.max_speed,
             s.time
         );
-        assert!((s.liquid_volume / v0 - 1.0).abs() < 0.05);
+        // The level set's volume on the paper's dam break at its default resolution, with the
+        // controller on (the default): within 3 % like every method (tests/validation.rs).
+        let err = s.liquid_volume / v0 - 1.0;
+        assert!(err.abs() < 0.03, "volume error {err:+.4} at t = {}", s.time);
     }
     // The surge reached the far wall region: something moved fast at some point.
     assert!(stats.iter().any(|s| s.max_speed > 1.5));

@@ -252,35 +252,8 @@ fn zero_thresholds_give_the_narrow_band_particles() {
     );
 }
 
-/// Mean particle count and worst relative volume error of a run.
-fn economy(scene_file: &str, method: &str, seconds: f64) -> (f64, f64) {
-    let mut sim = Simulation::new(repo_scene(
-        scene_file,
-        &[&format!("solver.method={method}")],
-    ))
-    .unwrap();
-    let v0 = sim.initial_volume;
-    let stats = run_until(&mut sim, seconds);
-    let mean = stats.iter().map(|s| s.particles as f64).sum::<f64>() / stats.len() as f64;
-    let worst = stats
-        .iter()
-        .map(|s| (s.liquid_volume / v0 - 1.0).abs())
-        .fold(0.0, f64::max);
-    (mean, worst)
-}
-
-#[test]
-fn fewer_particles_than_narrow_band_flip_on_the_paper_scenes() {
-    // At the default resolutions, with the volume controller on (the default, as in the
-    // authors' framework).
-    for (file, seconds) in [("drop_pool.toml", 1.0), ("dam_break.toml", 0.5)] {
-        let (ex, ex_vol) = economy(file, "exnb", seconds);
-        let (nb, nb_vol) = economy(file, "nbflip", seconds);
-        eprintln!("{file}: exnb {ex:.0} vs nbflip {nb:.0} particles ({:.2}×), volume {ex_vol:.4} / {nb_vol:.4}", nb / ex);
-        assert!(ex < nb, "{file}: exnb {ex:.0} vs nbflip {nb:.0}");
-        assert!(ex_vol < 0.03, "{file}: exnb volume error {ex_vol:.4}");
-    }
-}
+// Fewer particles than NB-FLIP on the paper scenes: tests/validation.rs
+// `paper_scenes_volume_and_particle_economy` (its runs also measure every method's volume).
 
 #[test]
 fn exnb_output_is_bit_identical_with_one_and_two_threads() {

@@ -86,12 +86,24 @@ fn huge_and_tiny_cfl_numbers() {
 
 /// A thousand steps of 10 µs must not accumulate error. The first step of a particle method
 /// replaces the block's sharp edges by the particle surface, which rounds them with its 2-cell
-/// kernel (exnb heats the corners and edges: −0.9 % on this 16-cell cube), so the drift is
-/// measured from there: about −0.5 % over the next 999 steps for exnb, 1e-4 for the level set.
+/// kernel (exnb heats the corners and edges: −0.95 % on this 16-cell cube), so the drift is
+/// measured from there: −0.26 % over the next 999 steps for exnb, −0.49 % for the level set
+/// (reinitialisation rounding the edges, nearly all of it in the first ten steps).
 #[test]
 fn a_thousand_tiny_steps() {
     for method in ["levelset", "exnb"] {
-        let mut sim = Simulation::new(scene(BLOCK, &[&format!("solver.method={method}")])).unwrap();
+        let m = format!("solver.method={method}");
+        // The same block on the same grid (h = 1/32, edges 0.4 cells past a centre), in a
+        // domain cut down to the 3³ tiles around it so that a thousand steps stay cheap.
+        let cut = [
+            "domain.min=[0.125, 0.125, 0.125]",
+            "domain.max=[0.875, 0.875, 0.875]",
+            "domain.resolution=24",
+        ];
+        let mut o = vec![m.as_str()];
+        o.extend(cut);
+        let mut sim = Simulation::new(scene(BLOCK, &o)).unwrap();
+        assert_eq!(sim.domain.h(), 1.0 / 32.0);
         let v0 = sim.initial_volume;
         sim.step(1e-5);
         let v1 = sim.liquid_volume();
@@ -105,6 +117,11 @@ fn a_thousand_tiny_steps() {
         }
         assert!(all_finite(&sim));
         let r = sim.liquid_volume() / v1;
+        eprintln!(
+            "{method}: first step {:+.4}, then {:+.5}",
+            v1 / v0 - 1.0,
+            r - 1.0
+        );
         assert!(
             (r - 1.0).abs() < 0.01,
             "{method}: volume ratio {r} over 999 steps of 10 µs"

@@ -48,11 +48,12 @@ fn sloshing_period_matches_linear_theory_and_converges() {
 }
 
 /// The particle methods on the same wave: exnb never heats this gentle flow and is the level set
-/// (0.64 %); nbflip 0.84 % with its volume within 0.2 % over 3.2 s (before cut cells were seeded
-/// to their share it read 0.05 % while its particle surface swelled the pool by 7.7 %).
+/// (1.5 % at 32, where this checks it, as at 64: 0.64 %); nbflip, which needs 64 cells here,
+/// 0.84 % with its volume within 0.2 % over 3.2 s (before cut cells were seeded to their share it
+/// read 0.05 % while its particle surface swelled the pool by 7.7 %).
 #[test]
 fn sloshing_period_of_the_particle_methods() {
-    let exnb = case("sloshing", "exnb", 64, &[]);
+    let exnb = case("sloshing", "exnb", 32, &[]);
     assert!(exnb.error < 0.03, "exnb period error {:.4}", exnb.error);
     assert_eq!(exnb.max_particles, 0, "a gentle wave should not heat");
     let nb = case("sloshing", "nbflip", 64, &[]);
@@ -189,29 +190,51 @@ fn narrow_band_flip_at_rest_around_obstacles() {
     assert_eq!(m(&r, "all_converged"), 1.0);
 }
 
-/// Volume on the paper scenes at 64 cells, one simulated second, every method: within 3 % with
-/// the volume controller (the default; worst dam break 0.6 / 1.9 / 1.2 % for levelset / nbflip /
-/// exnb, drop 0.1 / 0.2 / 0.4 %). Without it, the dam break drifts +1.4 % (level set), +7.1 %
-/// (nbflip) and +10.1 % (exnb): the particle surfaces gain volume where sheets stretch.
+/// Mean particle count and worst relative volume error over a run of a repository scene.
+fn economy(scene_file: &str, overrides: &[&str], seconds: f64) -> (f64, f64) {
+    let mut sim = Simulation::new(repo_scene(scene_file, overrides)).unwrap();
+    let v0 = sim.initial_volume;
+    let stats = run_until(&mut sim, seconds);
+    let mean = stats.iter().map(|s| s.particles as f64).sum::<f64>() / stats.len() as f64;
+    let worst = stats
+        .iter()
+        .map(|s| (s.liquid_volume / v0 - 1.0).abs())
+        .fold(0.0, f64::max);
+    (mean, worst)
+}
+
+/// The paper scenes at their default resolutions (drop 64×32×64 for 0.6 s, past the splash's
+/// particle peak; dam break 128×64×32 for 0.5 s, past the surge's impact on the far wall), with
+/// the volume controller on (the default, as in the authors' framework): every method within 3 %
+/// (drop 0.1 / 0.4 / 0.4 % for levelset / nbflip / exnb; the level set's dam break at this
+/// resolution is bounded over 2 s in tests/dam_break.rs), and exnb uses fewer particles than
+/// nbflip (mean over the run: drop 3.4×, dam break 2.6× fewer; the paper reports 6.5× and
+/// 1.7×). One set of runs serves both the volume (issue #7) and the particle economy (#6).
 #[test]
-fn volume_of_every_method_on_the_paper_scenes() {
-    for scene_name in ["dam_break.toml", "drop_pool.toml"] {
-        for method in ["levelset", "nbflip", "exnb"] {
-            let mut sim = Simulation::new(repo_scene(
-                scene_name,
-                &[&format!("solver.method={method}"), "domain.resolution=64"],
-            ))
-            .unwrap();
-            let v0 = sim.initial_volume;
-            let stats = run_until(&mut sim, 1.0);
-            let worst = stats
-                .iter()
-                .map(|s| (s.liquid_volume / v0 - 1.0).abs())
-                .fold(0.0, f64::max);
-            eprintln!("{scene_name} {method}: worst volume error {worst:.4}");
-            assert!(worst < 0.03, "{scene_name} {method}: {worst:.4}");
+fn paper_scenes_volume_and_particle_economy() {
+    for (file, seconds, methods) in [
+        ("drop_pool.toml", 0.6, &["levelset", "nbflip", "exnb"][..]),
+        ("dam_break.toml", 0.5, &["nbflip", "exnb"][..]),
+    ] {
+        let mut mean = Vec::new();
+        for method in methods {
+            let (n, worst) = economy(file, &[&format!("solver.method={method}")], seconds);
+            eprintln!("{file} {method}: mean {n:.0} particles, worst volume error {worst:.4}");
+            assert!(
+                worst < 0.03,
+                "{file} {method}: worst volume error {worst:.4}"
+            );
+            mean.push(n);
         }
+        let (nb, ex) = (mean[mean.len() - 2], mean[mean.len() - 1]);
+        assert!(ex < nb, "{file}: exnb {ex:.0} vs nbflip {nb:.0} particles");
     }
+}
+
+/// Without the volume controller the dam break (64×32×16, 1 s) drifts +1.4 % (level set),
+/// +7.1 % (nbflip) and +10.1 % (exnb): the particle surfaces gain volume where sheets stretch.
+#[test]
+fn uncorrected_volume_drift_on_the_dam_break() {
     for (method, bound) in [("levelset", 0.03), ("nbflip", 0.15), ("exnb", 0.15)] {
         let mut sim = Simulation::new(repo_scene(
             "dam_break.toml",

@@ -34,6 +34,82 @@ pub const SURFACE_RADIUS: f32 = 0.5 * 1.732_050_8 * 1.01;
 /// the surface fell between them: a pool at rest settled 2.4 % low or crept up 1 %/s.
 const DENSE_WEIGHT: f32 = 1.5;
 
+/// Cells the kernel reaches on each side (R = 2 cells).
+const REACH: i32 = 2;
+/// Side of a tile with its halo of `REACH` cells.
+const HALO: i32 = 8 + 2 * REACH;
+
+/// The particles of one tile and a halo of `REACH` cells around it, copied once per tile so that
+/// every voxel reads its neighbourhood as contiguous runs along z (cells in x, y, z order), with
+/// the particles across closed walls already mirrored back inside. Reused across tiles.
+#[derive(Default)]
+struct Halo {
+    /// Start of each halo cell's particles in `pos`, and the end.
+    start: Vec<u32>,
+    pos: Vec<[f32; 3]>,
+}
+
+impl Halo {
+    fn gather(
+        &mut self,
+        o: [i32; 3],
+        row: &[u32; 27],
+        buckets: &[crate::particles::Bucket],
+        domain: &Domain,
+        walls: &[[Option<f32>; 2]; 3],
+    ) {
+        self.start.clear();
+        self.pos.clear();
+        for x in -REACH..8 + REACH {
+            for y in -REACH..8 + REACH {
+                for z in -REACH..8 + REACH {
+                    self.start.push(self.pos.len() as u32);
+                    // The cell to read, mirrored back inside at walls, and which axes were
+                    // mirrored (their particles are reflected).
+                    let mut q = [x, y, z];
+                    let mut flip: [Option<f32>; 3] = [None; 3];
+                    for a in 0..3 {
+                        let gq = o[a] + q[a];
+                        if gq < 0 {
+                            if let Some(m) = walls[a][0] {
+                                q[a] = -1 - gq - o[a];
+                                flip[a] = Some(m);
+                            }
+                        } else if gq >= domain.cells[a] {
+                            if let Some(m) = walls[a][1] {
+                                q[a] = 2 * domain.cells[a] - 1 - gq - o[a];
+                                flip[a] = Some(m);
+                            }
+                        }
+                    }
+                    let tt = row[neighbor_index([q[0] >> 3, q[1] >> 3, q[2] >> 3])];
+                    if tt == NO_SLOT {
+                        continue;
+                    }
+                    let b = &buckets[tt as usize];
+                    for i in b.cell_range(voxel_offset(q)) {
+                        let mut p = b.pos[i];
+                        for a in 0..3 {
+                            if let Some(w) = flip[a] {
+                                p[a] = 2.0 * w - p[a];
+                            }
+                        }
+                        self.pos.push(p);
+                    }
+                }
+            }
+        }
+        self.start.push(self.pos.len() as u32);
+    }
+
+    /// The particles of the halo cells (x, y, z0..=z1), in tile-local cell coordinates.
+    #[inline]
+    fn column(&self, x: i32, y: i32, z0: i32, z1: i32) -> &[[f32; 3]] {
+        let cell = |z: i32| (((x + REACH) * HALO + y + REACH) * HALO + z + REACH) as usize;
+        &self.pos[self.start[cell(z0)] as usize..self.start[cell(z1) + 1] as usize]
+    }
+}
+
 /// A particle's mirror image across an obstacle, and the mirror plane (a point on it and its
 /// outward unit normal): only cells on the liquid's side of that plane see the image, so an image
 /// never reaches through a thin obstacle to the far side.
@@ -104,7 +180,6 @@ pub fn particle_level_set(
     let r = SURFACE_RADIUS;
     // Σk scales with the particle density; the reference is for 8 per cell.
     let dense = DENSE_WEIGHT * particles.per_cell_density() / 8.0;
-    let reach = KERNEL_RADIUS.ceil() as i32;
     let skip_below = -(r + 1.0) * h;
     let inv_r2 = 1.0 / (KERNEL_RADIUS * KERNEL_RADIUS);
     let buckets = &particles.buckets;
@@ -119,7 +194,7 @@ pub fn particle_level_set(
     out.tiles_mut()
         .par_iter_mut()
         .enumerate()
-        .for_each(|(s, t)| {
+        .for_each_init(Halo::default, |halo, (s, t)| {
             let row = topology.neighbors(s);
             if row
                 .iter()
@@ -128,6 +203,7 @@ pub fn particle_level_set(
                 return;
             }
             let o = tile_origin(topology.coord(s));
+            halo.gather(o, row, buckets, domain, &walls);
             let g = phi_grid.tile(s);
             for (n, v) in t.iter_mut().enumerate() {
                 if g[n] < skip_below {
@@ -152,42 +228,17 @@ pub fn particle_level_set(
                         mean[2] += k * p[2];
                     }
                 };
-                for dx in -reach..=reach {
-                    for dy in -reach..=reach {
-                        for dz in -reach..=reach {
-                            // The cell to read, mirrored back inside at walls, and which axes
-                            // were mirrored (their particles are reflected).
-                            let mut q = [l[0] + dx, l[1] + dy, l[2] + dz];
-                            let mut flip: [Option<f32>; 3] = [None; 3];
-                            for a in 0..3 {
-                                let gq = o[a] + q[a];
-                                if gq < 0 {
-                                    if let Some(m) = walls[a][0] {
-                                        q[a] = -1 - gq - o[a];
-                                        flip[a] = Some(m);
-                                    }
-                                } else if gq >= domain.cells[a] {
-                                    if let Some(m) = walls[a][1] {
-                                        q[a] = 2 * domain.cells[a] - 1 - gq - o[a];
-                                        flip[a] = Some(m);
-                                    }
-                                }
-                            }
-                            let tt = row[neighbor_index([q[0] >> 3, q[1] >> 3, q[2] >> 3])];
-                            if tt == NO_SLOT {
-                                continue;
-                            }
-                            let b = &buckets[tt as usize];
-                            let m = voxel_offset(q);
-                            for i in b.cell_range(m) {
-                                let mut p = b.pos[i];
-                                for a in 0..3 {
-                                    if let Some(w) = flip[a] {
-                                        p[a] = 2.0 * w - p[a];
-                                    }
-                                }
-                                add(p);
-                            }
+                for dx in -REACH..=REACH {
+                    for dy in -REACH..=REACH {
+                        // Cells whose nearest point is R or more away hold no particle in reach:
+                        // with two offsets of 2 (or one and dz = ±2) they are skipped.
+                        let edge = (dx.abs() == REACH) as i32 + (dy.abs() == REACH) as i32;
+                        if edge == 2 {
+                            continue;
+                        }
+                        let dz = REACH - edge;
+                        for &p in halo.column(l[0] + dx, l[1] + dy, l[2] - dz, l[2] + dz) {
+                            add(p);
                         }
                     }
                 }

@@ -47,6 +47,8 @@ struct Halo {
     /// Start of each halo cell's particles in `pos`, and the end.
     start: Vec<u32>,
     pos: Vec<[f32; 3]>,
+    /// Obstacle images that can reach the tile.
+    images: Vec<Image>,
 }
 
 impl Halo {
@@ -100,6 +102,25 @@ impl Halo {
             }
         }
         self.start.push(self.pos.len() as u32);
+    }
+
+    /// The obstacle images of the 27 tiles around that fall within the kernel's reach of this
+    /// tile (the others add nothing to any of its voxels), in the same order.
+    fn gather_images(&mut self, o: [i32; 3], row: &[u32; 27], images: &[Vec<Image>]) {
+        self.images.clear();
+        let r = KERNEL_RADIUS;
+        let (lo, hi) = (o.map(|v| v as f32 - r), o.map(|v| (v + 7) as f32 + r));
+        for &tt in row.iter() {
+            if tt == NO_SLOT {
+                continue;
+            }
+            for im in &images[tt as usize] {
+                let p = im.0;
+                if (0..3).all(|a| p[a] > lo[a] && p[a] < hi[a]) {
+                    self.images.push(*im);
+                }
+            }
+        }
     }
 
     /// The particles of the halo cells (x, y, z0..=z1), in tile-local cell coordinates.
@@ -204,6 +225,9 @@ pub fn particle_level_set(
             }
             let o = tile_origin(topology.coord(s));
             halo.gather(o, row, buckets, domain, &walls);
+            if let Some(im) = &images {
+                halo.gather_images(o, row, im);
+            }
             let g = phi_grid.tile(s);
             for (n, v) in t.iter_mut().enumerate() {
                 if g[n] < skip_below {
@@ -242,18 +266,10 @@ pub fn particle_level_set(
                         }
                     }
                 }
-                if let Some(im) = &images {
-                    for &tt in row.iter() {
-                        if tt != NO_SLOT {
-                            for &(p, c, u) in &im[tt as usize] {
-                                let side = (x[0] - c[0]) * u[0]
-                                    + (x[1] - c[1]) * u[1]
-                                    + (x[2] - c[2]) * u[2];
-                                if side >= -0.5 {
-                                    add(p);
-                                }
-                            }
-                        }
+                for &(p, c, u) in &halo.images {
+                    let side = (x[0] - c[0]) * u[0] + (x[1] - c[1]) * u[1] + (x[2] - c[2]) * u[2];
+                    if side >= -0.5 {
+                        add(p);
                     }
                 }
                 if wsum > 0.0 {

@@ -34,8 +34,10 @@ pub const SURFACE_RADIUS: f32 = 0.5 * 1.732_050_8 * 1.01;
 /// the surface fell between them: a pool at rest settled 2.4 % low or crept up 1 %/s.
 const DENSE_WEIGHT: f32 = 1.5;
 
-/// Cells the kernel reaches on each side (R = 2 cells).
-const REACH: i32 = 2;
+/// Cells the kernel reaches on each side. The cells skipped per voxel (see the gather loop) are
+/// those R or more away for R = 2; a different radius needs that rule rederived.
+const REACH: i32 = KERNEL_RADIUS as i32;
+const _: () = assert!(REACH == 2);
 /// Side of a tile with its halo of `REACH` cells.
 const HALO: i32 = 8 + 2 * REACH;
 

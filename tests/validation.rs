@@ -191,8 +191,12 @@ fn narrow_band_flip_at_rest_around_obstacles() {
 }
 
 /// Mean particle count and worst relative volume error over a run of a repository scene.
-fn economy(scene_file: &str, overrides: &[&str], seconds: f64) -> (f64, f64) {
-    let mut sim = Simulation::new(repo_scene(scene_file, overrides)).unwrap();
+fn economy(scene_file: &str, method: &str, seconds: f64) -> (f64, f64) {
+    let mut sim = Simulation::new(repo_scene(
+        scene_file,
+        &[&format!("solver.method={method}")],
+    ))
+    .unwrap();
     let v0 = sim.initial_volume;
     let stats = run_until(&mut sim, seconds);
     let mean = stats.iter().map(|s| s.particles as f64).sum::<f64>() / stats.len() as f64;
@@ -206,27 +210,28 @@ fn economy(scene_file: &str, overrides: &[&str], seconds: f64) -> (f64, f64) {
 /// The paper scenes at their default resolutions (drop 64×32×64 for 0.6 s, past the splash's
 /// particle peak; dam break 128×64×32 for 0.5 s, past the surge's impact on the far wall), with
 /// the volume controller on (the default, as in the authors' framework): every method within 3 %
-/// (drop 0.1 / 0.4 / 0.4 % for levelset / nbflip / exnb; the level set's dam break at this
-/// resolution is bounded over 2 s in tests/dam_break.rs), and exnb uses fewer particles than
-/// nbflip (mean over the run: drop 3.4×, dam break 2.6× fewer; the paper reports 6.5× and
-/// 1.7×). One set of runs serves both the volume (issue #7) and the particle economy (#6).
+/// (drop 0.12 / 0.23 / 0.23 % for levelset / nbflip / exnb, dam break nbflip 1.8 %, exnb 2.1 %;
+/// the level set's dam break at this resolution is bounded over 2 s in tests/dam_break.rs), and
+/// exnb uses fewer particles than nbflip (mean over the run: drop 34K vs 96K, dam break 42K vs
+/// 108K; the paper reports 6.5× and 1.7× fewer). One set of runs serves both the volume (issue #7)
+/// and the particle economy (#6).
 #[test]
 fn paper_scenes_volume_and_particle_economy() {
     for (file, seconds, methods) in [
         ("drop_pool.toml", 0.6, &["levelset", "nbflip", "exnb"][..]),
         ("dam_break.toml", 0.5, &["nbflip", "exnb"][..]),
     ] {
-        let mut mean = Vec::new();
-        for method in methods {
-            let (n, worst) = economy(file, &[&format!("solver.method={method}")], seconds);
+        let mut mean = std::collections::HashMap::new();
+        for &method in methods {
+            let (n, worst) = economy(file, method, seconds);
             eprintln!("{file} {method}: mean {n:.0} particles, worst volume error {worst:.4}");
             assert!(
                 worst < 0.03,
                 "{file} {method}: worst volume error {worst:.4}"
             );
-            mean.push(n);
+            mean.insert(method, n);
         }
-        let (nb, ex) = (mean[mean.len() - 2], mean[mean.len() - 1]);
+        let (nb, ex) = (mean["nbflip"], mean["exnb"]);
         assert!(ex < nb, "{file}: exnb {ex:.0} vs nbflip {nb:.0} particles");
     }
 }

@@ -225,12 +225,16 @@ pub fn particle_level_set(
             {
                 return;
             }
+            let g = phi_grid.tile(s);
+            // A tile wholly below the union's reach keeps the grid's value: nothing to gather.
+            if g.iter().all(|&v| v < skip_below) {
+                return;
+            }
             let o = tile_origin(topology.coord(s));
             halo.gather(o, row, buckets, domain, &walls);
             if let Some(im) = &images {
                 halo.gather_images(o, row, im);
             }
-            let g = phi_grid.tile(s);
             for (n, v) in t.iter_mut().enumerate() {
                 if g[n] < skip_below {
                     continue;

@@ -4,7 +4,7 @@
 mod common;
 
 use common::*;
-use exnb::grid::{local_coord, tile_origin, Field};
+use exnb::grid::{local_coord, tile_origin, Field, Sampler};
 use exnb::sim::Simulation;
 use exnb::transition;
 
@@ -115,6 +115,51 @@ fn a_still_pool_cools_to_a_pure_level_set() {
     run_until(&mut sim, 0.5);
     assert_eq!(sim.particles.as_ref().unwrap().liquid_count(), 0);
     assert_eq!(field_max(&sim, sim.theta().unwrap()), 0.0);
+}
+
+/// Fractions of the liquid particles whose φ lies within 0.02 cells of the particles' surface
+/// layer (φ = −½h), and strictly between it and 0.75 cells below the surface.
+fn seed_layers(sim: &Simulation) -> (f64, f64) {
+    let (g, h) = (&sim.grid, sim.domain.h() as f32);
+    let (mut on, mut between, mut all) = (0usize, 0usize, 0usize);
+    for (s, b) in sim.particles.as_ref().unwrap().buckets.iter().enumerate() {
+        let ph = Sampler::new(&g.phi, &g.topology, s);
+        for &p in &b.pos {
+            let d = ph.trilinear(p) / h;
+            all += 1;
+            if (d + 0.5).abs() < 0.02 {
+                on += 1;
+            } else if d > -0.73 && d < -0.52 {
+                between += 1;
+            }
+        }
+    }
+    assert!(all > 0, "no particles were seeded");
+    (on as f64 / all as f64, between as f64 / all as f64)
+}
+
+#[test]
+fn seeds_near_the_surface_snap_onto_the_particle_layer() {
+    // The block's edges and corners are hot from the start (pseudo-curvature), so the first
+    // seeding fills them, from the surface layer down. Algorithm 2 snaps seeds within 0.75Δx of
+    // the surface onto it; here onto φ = −½h, where the particle surface puts it back at 0.
+    let snapped = Simulation::new(scene(FALLING_BOX, &[])).unwrap();
+    let plain = Simulation::new(scene(FALLING_BOX, &["exnb.snap_distance=0"])).unwrap();
+    let (on, between) = seed_layers(&snapped);
+    let (on0, between0) = seed_layers(&plain);
+    // Unsnapped, an eighth of the particles lie in that shell and 1 % on the layer; snapped, the
+    // shell is emptied onto the layer. Measured: unsnapped 1.3 % on, 13.2 % between; snapped
+    // 15.7 % on, 0.02 % between (a seed stays where it is only if the layer lies in another tile
+    // or an obstacle).
+    assert!(
+        between0 > 0.05 && on0 < 0.03,
+        "unsnapped: {on0:.3} on, {between0:.3} between"
+    );
+    assert!(
+        between < 0.05 * between0,
+        "snapped: {between:.4} still between"
+    );
+    assert!(on > 0.8 * between0, "snapped: only {on:.3} on the layer");
 }
 
 /// The dam break at 64×32×16 with EXNB-FLIP after `frames` frames, with overrides.

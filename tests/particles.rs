@@ -96,14 +96,20 @@ fn particle_momenta(sim: &Simulation) -> (f64, [f64; 3]) {
     (l, m)
 }
 
-/// Grid angular momentum about the same axis: Σ over liquid cells of r × u (cell-centred u).
+/// Grid angular momentum about the same axis: Σ over cells of w r × u (cell-centred u), each
+/// cell weighted by its liquid fraction w = clamp(½ − φ/h, 0, 1). The weight grows smoothly as a
+/// cell joins the liquid: a plain sum over cells with φ < 0 jumps by a whole rim cell (~0.1 % of
+/// this ball's momentum) whenever a centre crosses the surface, and swings by ±1 % over these
+/// 100 steps on the level set alone, too coarse to resolve a 99 % bound.
 fn grid_angular_momentum(sim: &Simulation) -> f64 {
     let g = &sim.grid;
+    let h = sim.domain.h() as f32;
     let mut l = 0.0f64;
     for s in 0..g.topology.len() {
         let o = tile_origin(g.topology.coord(s));
         for n in g.topology.active_mask(s).iter_ones() {
-            if g.phi.tile(s)[n] >= 0.0 {
+            let w = (0.5 - g.phi.tile(s)[n] / h).clamp(0.0, 1.0) as f64;
+            if w == 0.0 {
                 continue;
             }
             let lc = local_coord(n);
@@ -115,7 +121,7 @@ fn grid_angular_momentum(sim: &Simulation) -> f64 {
                 hi[a] += 1;
                 *ua = 0.5 * (g.vel[a].get(&g.topology, c) + g.vel[a].get(&g.topology, hi)) as f64;
             }
-            l += (x[0] - 0.5) * u[1] - (x[1] - 0.5) * u[0];
+            l += w * ((x[0] - 0.5) * u[1] - (x[1] - 0.5) * u[0]);
         }
     }
     l
@@ -133,20 +139,30 @@ fn rotating_ball(method: &str) {
     let (l0, _) = particle_momenta(&sim);
     let n0 = sim.particles.as_ref().unwrap().liquid_count() as f64;
     let g0 = grid_angular_momentum(&sim);
+    let v0 = sim.liquid_volume();
     assert!(l0 > 0.0 && g0 > 0.0);
     for _ in 0..100 {
         sim.step(dt);
     }
     let (l1, _) = particle_momenta(&sim);
     let g1 = grid_angular_momentum(&sim);
+    let v1 = sim.liquid_volume();
     let n1 = sim.particles.as_ref().unwrap().liquid_count() as f64;
-    // Measured 0.976 (flip) and 0.967 (nbflip): short of the 99 % asked for. The transfers are
-    // exact for this field (see the translation test); the loss is at the surface, where cells
-    // that join the liquid take the extrapolated (slower) velocity of their inner neighbours.
+    // Measured 0.992 (flip) and 0.991 (nbflip). It was 0.977 / 0.976 before two fixes at the
+    // surface: particles read a velocity whose first air layer continues the field linearly
+    // (held constant, it is slower by ωΔx per cell there), and position correction pushes only
+    // pairs closer than 0.9 mean spacings (at the full spacing it never came to rest and packed
+    // the rim inwards: the ball lost 0.6 % of its volume, all of it where the momentum is).
     assert!(
-        g1 / g0 >= 0.96,
+        g1 / g0 >= 0.99,
         "{method}: grid angular momentum kept {:.4}",
         g1 / g0
+    );
+    // Measured −0.22 % (flip), −0.25 % (nbflip); −0.6 % before the position-correction fix.
+    assert!(
+        (v1 / v0 - 1.0).abs() < 0.003,
+        "{method}: volume changed by {:+.3} %",
+        100.0 * (v1 / v0 - 1.0)
     );
     // The particles' own sum is no measure here: resampling adds particles at the band's inner
     // edge as the spinning ball flattens; they must still carry the same rotation sense and rate.

@@ -13,7 +13,18 @@ use crate::grid::{neighbor_index, tile_origin, voxel_offset, Field, Sampler, Top
 use crate::sim::domain::Domain;
 use rayon::prelude::*;
 
-/// Pushes apart every pair of liquid particles closer than twice the particle radius (equal
+/// Pairs closer than this fraction of the mean spacing (twice the particle radius) are pushed
+/// apart. At the full spacing no jittered arrangement is ever at rest: every particle overlaps
+/// some neighbour, the pushes never stop, and at the surface, where nothing pushes back, the
+/// particle layer creeps inwards step after step (a ball at rest, 32³, lost 0.42 % of its volume
+/// in 100 steps and kept gaining particles; spinning at ω = 2 it lost 1.3 % of its angular
+/// momentum to the shrinking rim). At 0.9, the authors' own ratio (r = ¼Δx at 6 per cell is
+/// 0.91), the pushes undo clumps and then stop: the same ball settles within 20 steps at −0.22 %
+/// and, spinning, keeps 99.2 %. Less is not better: at 0.8 the pool at rest around obstacles
+/// stirred itself up to 0.39 m/s (0.08 at 0.9).
+const CONTACT: f32 = 0.9;
+
+/// Pushes apart every pair of liquid particles closer than `CONTACT` mean spacings (equal
 /// masses: each moves half the overlap), then corrects their velocities. Displacements are all
 /// computed from the old positions and applied together (deterministic). Buckets must be sorted
 /// by cell. Returns the number of particles moved.
@@ -26,7 +37,7 @@ pub fn correct_positions(
     solid: Option<&Field<f32>>,
 ) -> usize {
     let h = domain.h() as f32;
-    let r2 = 2.0 * particles.radius;
+    let r2 = 2.0 * particles.radius * CONTACT;
     let clamp = PositionClamp::new(domain);
     let buckets = &particles.buckets;
     let moves: Vec<Vec<[f32; 3]>> = (0..buckets.len())

@@ -28,6 +28,9 @@ pub struct SeedBand {
     /// as beyond a wall lies no liquid cell, only the air background, and a read blending it in
     /// would call the outer half of every wall cell air (unseeded, or its particles escaped).
     pub walls: PositionClamp,
+    /// Seeds less than this far below the surface (m) are snapped along the normal onto the
+    /// particles' surface layer (EXNB-FLIP's Algorithm 2, step 3); 0 for none.
+    pub snap: f32,
 }
 
 /// What a resampling did.
@@ -168,6 +171,7 @@ pub fn resample(
                     let p = stratified(key, k, c, strata);
                     k += 1;
                     if valid(p) {
+                        let p = snap_to_layer(&ph, sd.as_ref(), &band, p, origin, margin);
                         b.push(p, u.at(p), Matrix3::zeros(), with_heat.then_some(heat));
                         made += 1;
                         added += 1;
@@ -194,6 +198,54 @@ pub fn resample(
         }
     }
     stats
+}
+
+/// The paper snaps seeds within `band.snap` of the surface onto it along the normal, so that a
+/// region turning to particles starts with its surface where the level set had it. Our particle
+/// surface sits `margin` (half a cell) outside its outermost particles, so the layer to snap onto
+/// is φ = −margin: seeds between it and `band.snap` below the surface move up onto it (two
+/// Newton steps along ∇φ), within their tile and outside obstacles, or stay where they were.
+/// Snapping onto φ = 0 instead put the surface half a cell too high every time a cell joined,
+/// and the liquid ratcheted outwards (+260 % in a simulated second).
+fn snap_to_layer(
+    ph: &Sampler,
+    solid: Option<&Sampler>,
+    band: &SeedBand,
+    p: [f32; 3],
+    origin: [i32; 3],
+    margin: f32,
+) -> [f32; 3] {
+    let phi_at = |q: [f32; 3]| ph.trilinear(band.walls.apply(q));
+    if phi_at(p) < -band.snap {
+        return p;
+    }
+    let mut q = p;
+    for _ in 0..2 {
+        let d = phi_at(q);
+        let g: [f32; 3] = std::array::from_fn(|a| {
+            let (mut hi, mut lo) = (q, q);
+            hi[a] += 0.5;
+            lo[a] -= 0.5;
+            phi_at(hi) - phi_at(lo)
+        });
+        let len = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+        if len <= 0.0 {
+            return p;
+        }
+        // Cells to move along the unit normal (φ changes by `len` metres per cell along it).
+        let step = (-margin - d) / len;
+        for a in 0..3 {
+            let lo = origin[a] as f32 - 0.5;
+            q[a] = (q[a] + step * g[a] / len).clamp(lo, lo + 7.999);
+        }
+    }
+    let inside = phi_at(q) < 0.0 && phi_at(q) >= -band.depth;
+    let clear = solid.is_none_or(|sd| sd.trilinear([q[0] + 0.5, q[1] + 0.5, q[2] + 0.5]) >= 0.0);
+    if inside && clear {
+        q
+    } else {
+        p
+    }
 }
 
 /// The `k`-th candidate position of a stream in cell `c`: uniform within sub-cell k mod m³ of the

@@ -409,6 +409,7 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
         ("exnb.threshold_velocity", e.threshold_velocity),
         ("exnb.threshold_geometry", e.threshold_geometry),
         ("exnb.cooling", e.cooling),
+        ("exnb.snap_distance", e.snap_distance),
     ] {
         check(v >= 0.0 && v.is_finite(), src, key, "expected a value ≥ 0")?;
     }

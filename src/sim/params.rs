@@ -216,6 +216,9 @@ pub struct ExnbParams {
     pub propagation_dtau: f64,
     /// Propagation iterations; 0 ties the count to the particle band width.
     pub propagation_iterations: u32,
+    /// Seeds this close to the surface (in cells) are snapped along the normal onto the
+    /// particles' own surface layer (0: no snapping).
+    pub snap_distance: f64,
 }
 
 impl Default for ExnbParams {
@@ -229,6 +232,7 @@ impl Default for ExnbParams {
             cooling: 10.0,
             propagation_dtau: 0.75,
             propagation_iterations: 4,
+            snap_distance: 0.75,
         }
     }
 }

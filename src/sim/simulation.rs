@@ -240,10 +240,12 @@ impl Simulation {
         // Algorithm 2, step 6: θ for the next step's blend.
         self.rasterize_theta(&mut t);
         // Steps 7–9: forces and projection, extrapolation, grid to particles.
-        if !self.is_kinematic() {
-            self.project(dt, &mut t);
-        }
-        self.grid_to_particles(&mut t);
+        let particle_vel = if self.is_kinematic() {
+            None
+        } else {
+            self.project(dt, &mut t)
+        };
+        self.grid_to_particles(particle_vel.as_ref(), &mut t);
         self.time += dt;
         self.steps += 1;
         t.add("total", start.elapsed().as_secs_f64() * 1e3);
@@ -416,6 +418,10 @@ impl Simulation {
             // advected particles.
             seed_below: if self.steps == 0 { 0.0 } else { 1.732 * h },
             walls: PositionClamp::new(&self.domain),
+            snap: match method {
+                Method::Exnb => (self.scene.exnb.snap_distance * self.domain.h()) as f32,
+                _ => 0.0,
+            },
         };
         let (star, theta) = (self.heat_star.as_ref(), self.theta.as_ref());
         // EXNB-FLIP seeds only where γ* > 0; a cell with no hot particle yet (θ = 0) is joining.
@@ -450,14 +456,16 @@ impl Simulation {
         self.last_resample = stats;
     }
 
-    /// Step 9: the particles take the projected velocity and its gradient (APIC).
-    fn grid_to_particles(&mut self, t: &mut Timings) {
+    /// Step 9: the particles take the projected velocity and its gradient (APIC), from `vel` if
+    /// given (the projection's linearly continued copy), else from the grid's.
+    fn grid_to_particles(&mut self, vel: Option<&[Field<f32>; 3]>, t: &mut Timings) {
         let Some(p) = &mut self.particles else {
             return;
         };
         let g = &self.grid;
+        let vel = vel.unwrap_or(&g.vel);
         t.time("grid_transfer", || {
-            transfer::grid_to_particles(&g.topology, p, &g.vel)
+            transfer::grid_to_particles(&g.topology, p, vel)
         });
     }
 
@@ -571,8 +579,10 @@ impl Simulation {
         t.add("topology", start.elapsed().as_secs_f64() * 1e3);
     }
 
-    /// Gravity, pressure projection, extrapolation and solid conditions.
-    fn project(&mut self, dt: f64, t: &mut Timings) {
+    /// Gravity, pressure projection, extrapolation and solid conditions. With particles, also
+    /// returns the velocity they are to read: the grid's with its first air layer continued
+    /// linearly (see `velocity::continue_linearly`).
+    fn project(&mut self, dt: f64, t: &mut Timings) -> Option<[Field<f32>; 3]> {
         let divergence = self.volume_controller(dt);
         let g = &mut self.grid;
         let topo = &g.topology;
@@ -595,11 +605,15 @@ impl Simulation {
             )
         });
         let layers = (g.band / self.domain.h() as f32).ceil() as u32 + 1;
-        t.time("extrapolate", || {
+        let particles = self.particles.is_some();
+        let particle_vel = t.time("extrapolate", || {
             velocity::extrapolate(topo, &mut g.vel, &mut proj.valid, layers);
             velocity::enforce_solid(&mut g.vel, &proj.op.weights);
+            particles
+                .then(|| velocity::continue_linearly(topo, &g.vel, &proj.valid, &proj.op.weights))
         });
         self.last_projection = proj.stats;
+        particle_vel
     }
 
     /// The pressure problem the next step of length `dt` would solve (after advection and

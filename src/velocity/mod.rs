@@ -3,7 +3,7 @@
 
 mod extrapolate;
 
-pub use extrapolate::extrapolate;
+pub use extrapolate::{continue_linearly, extrapolate};
 
 use crate::grid::{local_coord, tile_origin, Field, Topology};
 use crate::sim::domain::Domain;

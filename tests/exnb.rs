@@ -149,8 +149,8 @@ fn seeds_near_the_surface_snap_onto_the_particle_layer() {
     let (on0, between0) = seed_layers(&plain);
     // Unsnapped, an eighth of the particles lie in that shell and 1 % on the layer; snapped, the
     // shell is emptied onto the layer. Measured: unsnapped 1.3 % on, 13.2 % between; snapped
-    // 15.7 % on, 0.02 % between (a seed stays where it is only if the layer lies in another tile
-    // or an obstacle).
+    // 15.7 % on, 0.02 % between (seeds whose layer lies in the next tile stop at the tile's
+    // face).
     assert!(
         between0 > 0.05 && on0 < 0.03,
         "unsnapped: {on0:.3} on, {between0:.3} between"

@@ -17,12 +17,13 @@ use rayon::prelude::*;
 /// apart. At the full spacing no jittered arrangement is ever at rest: every particle overlaps
 /// some neighbour, the pushes never stop, and at the surface, where nothing pushes back, the
 /// particle layer creeps inwards step after step (a ball at rest, 32³, lost 0.42 % of its volume
-/// in 100 steps and kept gaining particles; spinning at ω = 2 it lost 1.3 % of its angular
-/// momentum to the shrinking rim). At 0.9, the authors' own ratio (r = ¼Δx at 6 per cell is
-/// 0.91), the pushes undo clumps and then stop: the same ball settles within 20 steps at −0.22 %
-/// and, spinning, keeps 99.2 %. Less is not better: at 0.8 the pool at rest around obstacles
-/// stirred itself up to 0.39 m/s (0.08 at 0.9).
-const CONTACT: f32 = 0.9;
+/// in 100 steps and kept gaining particles; spinning at ω = 2, the shrinking rim cost it ~1 % of
+/// its angular momentum). Closer contact relaxes less: the spinning ball keeps 98.6 / 99.0 /
+/// 99.2 / 99.4 % of its momentum at 1.0 / 0.95 / 0.9 / 0.8. But the nbflip pool at rest around
+/// obstacles (5 s at 32) stirs itself up below 0.95: largest speed 0.071 / 0.074 / 0.20 / 0.39 m/s
+/// (the last at 3 s). 0.95 is the closest contact that keeps it still; the authors' code
+/// contacts at ~0.91 (r = ¼Δx at 6 per cell).
+const CONTACT: f32 = 0.95;
 
 /// Pushes apart every pair of liquid particles closer than `CONTACT` mean spacings (equal
 /// masses: each moves half the overlap), then corrects their velocities. Displacements are all

@@ -171,7 +171,7 @@ pub fn resample(
                     let p = stratified(key, k, c, strata);
                     k += 1;
                     if valid(p) {
-                        let p = snap_to_layer(&ph, sd.as_ref(), &band, p, origin, margin);
+                        let p = snap_to_layer(&ph, sd.as_ref(), &band, p, origin, margin, h);
                         b.push(p, u.at(p), Matrix3::zeros(), with_heat.then_some(heat));
                         made += 1;
                         added += 1;
@@ -204,7 +204,10 @@ pub fn resample(
 /// region turning to particles starts with its surface where the level set had it. Our particle
 /// surface sits `margin` (half a cell) outside its outermost particles, so the layer to snap onto
 /// is φ = −margin: seeds between it and `band.snap` below the surface move up onto it (two
-/// Newton steps along ∇φ), within their tile and outside obstacles, or stay where they were.
+/// Newton steps along ∇φ, each at most `band.snap` long). A move is clamped to the seed's tile
+/// (a seed whose layer lies in the next tile stops at the tile's face) and kept only if it ends
+/// inside the band and outside obstacles; otherwise the seed stays where it was. Only seeds
+/// below −margin exist, so a `snap` of half a cell or less snaps nothing.
 /// Snapping onto φ = 0 instead put the surface half a cell too high every time a cell joined,
 /// and the liquid ratcheted outwards (+260 % in a simulated second).
 fn snap_to_layer(
@@ -214,6 +217,7 @@ fn snap_to_layer(
     p: [f32; 3],
     origin: [i32; 3],
     margin: f32,
+    h: f32,
 ) -> [f32; 3] {
     let phi_at = |q: [f32; 3]| ph.trilinear(band.walls.apply(q));
     if phi_at(p) < -band.snap {
@@ -233,7 +237,8 @@ fn snap_to_layer(
             return p;
         }
         // Cells to move along the unit normal (φ changes by `len` metres per cell along it).
-        let step = (-margin - d) / len;
+        let cap = band.snap / h;
+        let step = ((-margin - d) / len).clamp(-cap, cap);
         for a in 0..3 {
             let lo = origin[a] as f32 - 0.5;
             q[a] = (q[a] + step * g[a] / len).clamp(lo, lo + 7.999);

@@ -35,7 +35,8 @@ pub struct Projection {
     pub stats: ProjectionStats,
     /// The assembled operator, holding the face weights.
     pub op: Poisson,
-    /// Per axis, 1 where the face was updated from pressure.
+    /// Per axis, 1 where the face was updated from pressure (`velocity::extrapolate` then marks
+    /// the faces it fills with their layer number, 2 and up).
     pub valid: [Field<u8>; 3],
 }
 

@@ -102,7 +102,8 @@ fn layer(
 /// A copy of the extrapolated `vel` whose first layer of air faces (marked 2 by [`extrapolate`])
 /// continues the liquid's field linearly where three projected faces line up along an axis:
 /// u₁ plus the minmod of the two slopes, averaged over such lines. Closed faces (`weights` 0)
-/// stay zero. For particles to read; the grid keeps the constant continuation.
+/// are copied as they are (zero once `enforce_solid` has run). For particles to read; the grid
+/// keeps the constant continuation.
 pub fn continue_linearly(
     topology: &Topology,
     vel: &[Field<f32>; 3],

@@ -210,11 +210,12 @@ fn economy(scene_file: &str, method: &str, seconds: f64) -> (f64, f64) {
 /// The paper scenes at their default resolutions (drop 64×32×64 for 0.6 s, past the splash's
 /// particle peak; dam break 128×64×32 for 0.5 s, past the surge's impact on the far wall), with
 /// the volume controller on (the default, as in the authors' framework): every method within 3 %
-/// (drop 0.12 / 0.36 / 0.51 % for levelset / nbflip / exnb, dam break nbflip 1.6 %, exnb 2.6 %;
-/// exnb's seed snapping adds 0.3–0.5 % of that: 0.19 % and 2.1 % with `exnb.snap_distance=0`;
-/// the level set's dam break at this resolution is bounded over 2 s in tests/dam_break.rs), and
-/// exnb uses fewer particles than nbflip (mean over the run: drop 37K vs 97K, dam break 45K vs
-/// 112K; the paper reports 6.5× and 1.7× fewer). One set of runs serves both the volume (issue #7)
+/// (drop 0.12 / 0.36 / 0.84 % for levelset / nbflip / exnb, dam break nbflip 1.6 %, exnb 2.8 %,
+/// measured from the first step on; exnb's seed snapping adds about 0.3–0.5 %: with
+/// `exnb.snap_distance=0` and contact 0.9, 0.19 % and 2.1 %; the level set's dam break at this
+/// resolution is bounded over 2 s in tests/dam_break.rs), and exnb uses fewer particles than
+/// nbflip (mean over the run: drop 40K vs 97K, dam break 44K vs 110K; the paper reports 6.5× and
+/// 1.7× fewer). One set of runs serves both the volume (issue #7)
 /// and the particle economy (#6).
 #[test]
 fn paper_scenes_volume_and_particle_economy() {

@@ -23,6 +23,6 @@ pub use coord::{
 pub use field::{Field, FieldMemory};
 pub use mask::Mask;
 pub use neighborhood::{neighbor_index, Neighborhood};
-pub use sample::{floor_i32, Sampler};
+pub use sample::{central_gradient, floor_i32, Sampler};
 pub use topology::{Remap, Topology, TopologyMemory, NO_SLOT};
 pub use transform::Transform;

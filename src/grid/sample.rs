@@ -109,6 +109,18 @@ impl<'a> Sampler<'a> {
     }
 }
 
+/// The gradient of `f` at `p` by central differences half a cell either side along each axis
+/// (per cell of index space).
+#[inline]
+pub fn central_gradient(p: [f32; 3], f: impl Fn([f32; 3]) -> f32) -> [f32; 3] {
+    std::array::from_fn(|a| {
+        let (mut hi, mut lo) = (p, p);
+        hi[a] += 0.5;
+        lo[a] -= 0.5;
+        f(hi) - f(lo)
+    })
+}
+
 /// ⌊x⌋ without a libm call (baseline x86-64 has no rounding instruction).
 #[inline(always)]
 pub fn floor_i32(x: f32) -> i32 {

@@ -9,7 +9,9 @@
 
 use super::Particles;
 use crate::advect::PositionClamp;
-use crate::grid::{neighbor_index, tile_origin, voxel_offset, Field, Sampler, Topology, NO_SLOT};
+use crate::grid::{
+    central_gradient, neighbor_index, tile_origin, voxel_offset, Field, Sampler, Topology, NO_SLOT,
+};
 use crate::sim::domain::Domain;
 use rayon::prelude::*;
 
@@ -127,13 +129,7 @@ pub fn correct_positions(
                 // φ read with the walls' Neumann clamp (beyond a wall is only background air).
                 let phi_at = |q: [f32; 3]| ph.trilinear(clamp.apply(q));
                 if phi_at(p) > -h {
-                    let mut g = [0.0f32; 3];
-                    for (a, ga) in g.iter_mut().enumerate() {
-                        let (mut hi, mut lo) = (p, p);
-                        hi[a] += 0.5;
-                        lo[a] -= 0.5;
-                        *ga = phi_at(hi) - phi_at(lo);
-                    }
+                    let g = central_gradient(p, phi_at);
                     let n2 = g[0] * g[0] + g[1] * g[1] + g[2] * g[2];
                     let out = d[0] * g[0] + d[1] * g[1] + d[2] * g[2];
                     if n2 > 0.0 && out > 0.0 {
@@ -152,13 +148,10 @@ pub fn correct_positions(
                 for (a, ua) in u.iter().enumerate() {
                     let mut own = p;
                     own[a] += 0.5;
+                    let j = central_gradient(own, |q| ua.trilinear(q));
                     let mut du = 0.0;
-                    for (k, &dk) in dp.iter().enumerate() {
-                        let mut hi = own;
-                        let mut lo = own;
-                        hi[k] += 0.5;
-                        lo[k] -= 0.5;
-                        du += (ua.trilinear(hi) - ua.trilinear(lo)) * dk;
+                    for (jk, dk) in j.iter().zip(dp) {
+                        du += jk * dk;
                     }
                     b.vel[i][a] += du;
                 }

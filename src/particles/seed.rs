@@ -5,7 +5,9 @@
 
 use super::{cell_of, rng, Particles};
 use crate::advect::{PositionClamp, VelocitySampler};
-use crate::grid::{local_coord, tile_of, tile_origin, Field, Sampler, Topology, TILE_VOXELS};
+use crate::grid::{
+    central_gradient, local_coord, tile_of, tile_origin, Field, Sampler, Topology, TILE_VOXELS,
+};
 use nalgebra::Matrix3;
 use rayon::prelude::*;
 
@@ -226,12 +228,7 @@ fn snap_to_layer(
     let mut q = p;
     for _ in 0..2 {
         let d = phi_at(q);
-        let g: [f32; 3] = std::array::from_fn(|a| {
-            let (mut hi, mut lo) = (q, q);
-            hi[a] += 0.5;
-            lo[a] -= 0.5;
-            phi_at(hi) - phi_at(lo)
-        });
+        let g = central_gradient(q, phi_at);
         let len = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
         if len <= 0.0 {
             return p;

@@ -148,21 +148,20 @@ fn rotating_ball(method: &str) {
     let g1 = grid_angular_momentum(&sim);
     let v1 = sim.liquid_volume();
     let n1 = sim.particles.as_ref().unwrap().liquid_count() as f64;
-    // Measured 0.990 (flip) and 0.988 (nbflip), short of the 99 % asked for. It was 0.977 /
-    // 0.976 before two fixes at the surface: particles read a velocity whose first air layer
-    // continues the field linearly (held constant, it is slower by ωΔx per cell there), and
-    // position correction pushes only pairs closer than 0.95 mean spacings (at the full spacing
-    // it never came to rest and packed the rim inwards: the ball lost 0.6 % of its volume, all of
-    // it where the momentum is; closer contact keeps more, see `particles::correct::CONTACT`,
-    // but stirs a pool at rest around obstacles).
+    // The bound: measured 0.9946 (flip) and 0.9952 (nbflip). It was 0.977 / 0.976 before
+    // three fixes at the surface: particles read a velocity whose first air layer continues the
+    // field linearly (held constant, it is slower by ωΔx per cell there); seeds are placed only
+    // where there is room (refilling cells that particles had merely drifted out of raised the
+    // density step after step: 13947 → 15222 particles here); and with that, position correction
+    // contacts at the full spacing again (the crowding had made it pack the rim inwards).
     assert!(
-        g1 / g0 >= 0.985,
+        g1 / g0 >= 0.99,
         "{method}: grid angular momentum kept {:.4}",
         g1 / g0
     );
-    // Measured −0.35 % (flip), −0.44 % (nbflip); −0.6 % before the position-correction fix.
+    // Measured −0.04 % (flip), +0.01 % (nbflip); −0.6 % before those fixes.
     assert!(
-        (v1 / v0 - 1.0).abs() < 0.0055,
+        (v1 / v0 - 1.0).abs() < 0.002,
         "{method}: volume changed by {:+.3} %",
         100.0 * (v1 / v0 - 1.0)
     );
@@ -511,4 +510,35 @@ fn narrow_band_flip_keeps_a_pool_at_rest_level_wherever_its_surface_falls() {
             "top {top}: {speed:.3} m/s after 0.4 s at rest"
         );
     }
+}
+
+#[test]
+fn a_full_flip_pool_at_rest_keeps_its_particle_count() {
+    // Resampling refills cells short of n; a cell short only because particles drifted to a
+    // neighbour (which keeps its surplus, up to 2n) has no hole for a seed. Seeded anyway, the
+    // count crept up by 9.8 % in 0.6 s here and kept rising, and position correction spread the
+    // surplus out. Measured now: 48351 -> 48354 -> 48354 particles.
+    let mut sim = Simulation::new(repo_scene(
+        "still_pool.toml",
+        &["solver.method=flip", "solver.volume_correction=false"],
+    ))
+    .unwrap();
+    let count = |sim: &Simulation| sim.particles.as_ref().unwrap().liquid_count() as f64;
+    run_frames(&mut sim, 1);
+    let n0 = count(&sim);
+    run_until(&mut sim, 0.3);
+    let n1 = count(&sim);
+    run_until(&mut sim, 0.3);
+    let n2 = count(&sim);
+    eprintln!("particles {n0} -> {n1} -> {n2}");
+    assert!(
+        n2 / n0 - 1.0 < 0.01,
+        "count grew {:+.2} %",
+        100.0 * (n2 / n0 - 1.0)
+    );
+    assert!(
+        (n2 - n1) / n0 < 0.003,
+        "count still growing: {:+.2} % in the last 0.3 s",
+        100.0 * (n2 - n1) / n0
+    );
 }

@@ -49,7 +49,7 @@ fn sloshing_period_matches_linear_theory_and_converges() {
 
 /// The particle methods on the same wave: exnb never heats this gentle flow and is the level set
 /// (1.5 % at 32, where this checks it, as at 64: 0.64 %); nbflip, which needs 64 cells here,
-/// 0.84 % with its volume within 0.2 % over 3.2 s (before cut cells were seeded to their share it
+/// 0.81 % with its volume within 0.01 % over 3.2 s (before cut cells were seeded to their share it
 /// read 0.05 % while its particle surface swelled the pool by 7.7 %).
 #[test]
 fn sloshing_period_of_the_particle_methods() {
@@ -210,11 +210,11 @@ fn economy(scene_file: &str, method: &str, seconds: f64) -> (f64, f64) {
 /// The paper scenes at their default resolutions (drop 64×32×64 for 0.6 s, past the splash's
 /// particle peak; dam break 128×64×32 for 0.5 s, past the surge's impact on the far wall), with
 /// the volume controller on (the default, as in the authors' framework): every method within 3 %
-/// (drop 0.12 / 0.36 / 0.84 % for levelset / nbflip / exnb, dam break nbflip 1.6 %, exnb 2.8 %,
+/// (drop 0.12 / 0.24 / 0.67 % for levelset / nbflip / exnb, dam break nbflip 2.1 %, exnb 2.9 %,
 /// measured from the first step on; exnb's seed snapping adds about 0.3–0.5 %: with
 /// `exnb.snap_distance=0` and contact 0.9, 0.19 % and 2.1 %; the level set's dam break at this
 /// resolution is bounded over 2 s in tests/dam_break.rs), and exnb uses fewer particles than
-/// nbflip (mean over the run: drop 40K vs 97K, dam break 44K vs 110K; the paper reports 6.5× and
+/// nbflip (mean over the run: drop 32K vs 82K, dam break 33K vs 84K; the paper reports 6.5× and
 /// 1.7× fewer). One set of runs serves both the volume (issue #7)
 /// and the particle economy (#6).
 #[test]
@@ -239,7 +239,9 @@ fn paper_scenes_volume_and_particle_economy() {
 }
 
 /// Without the volume controller the dam break (64×32×16, 1 s) drifts +1.4 % (level set),
-/// +7.1 % (nbflip) and +10.1 % (exnb): the particle surfaces gain volume where sheets stretch.
+/// +8.5 % (nbflip) and +9.0 % (exnb): the particle surfaces gain volume where sheets stretch
+/// (they sit half a cell beyond their outermost particles, so a sheet gains about a cell's
+/// thickness of volume over every new unit of area).
 #[test]
 fn uncorrected_volume_drift_on_the_dam_break() {
     for (method, bound) in [("levelset", 0.03), ("nbflip", 0.15), ("exnb", 0.15)] {

@@ -16,16 +16,14 @@ use crate::sim::domain::Domain;
 use rayon::prelude::*;
 
 /// Pairs closer than this fraction of the mean spacing (twice the particle radius) are pushed
-/// apart. At the full spacing no jittered arrangement is ever at rest: every particle overlaps
-/// some neighbour, the pushes never stop, and at the surface, where nothing pushes back, the
-/// particle layer creeps inwards step after step (a ball at rest, 32³, lost 0.42 % of its volume
-/// in 100 steps and kept gaining particles; spinning at ω = 2, the shrinking rim cost it ~1 % of
-/// its angular momentum). Closer contact relaxes less: the spinning ball keeps 98.6 / 99.0 /
-/// 99.2 / 99.4 % of its momentum at 1.0 / 0.95 / 0.9 / 0.8. But the nbflip pool at rest around
-/// obstacles (5 s at 32) stirs itself up below 0.95: largest speed 0.071 / 0.074 / 0.20 / 0.39 m/s
-/// (the last at 3 s). 0.95 is the closest contact that keeps it still; the authors' code
-/// contacts at ~0.91 (r = ¼Δx at 6 per cell).
-const CONTACT: f32 = 0.95;
+/// apart: the full spacing. Closer contacts (0.95, then 0.9) were tried while seeding still
+/// refilled cells that particles had merely drifted out of: the density crept up, every push
+/// then had a surplus to spread, and at the surface, where the outward part is removed, the layer
+/// crept inwards (a spinning ball kept 98.6 % of its angular momentum at 1.0, 99.0 % at 0.95).
+/// With seeds placed only where there is room (`seed::resample`) the ball keeps 99.5 % at 1.0,
+/// and a pool at rest around obstacles stirs itself up at 0.9 (0.19 m/s in 5 s) but not at 1.0
+/// (0.071). The authors' code contacts at ~0.91 (r = ¼Δx at 6 per cell).
+pub(crate) const CONTACT: f32 = 1.0;
 
 /// Pushes apart every pair of liquid particles closer than `CONTACT` mean spacings (equal
 /// masses: each moves half the overlap), then corrects their velocities. Displacements are all

@@ -1,12 +1,15 @@
 //! Keeping the particle band populated: escaped particles become ballistic and rejoin when they
 //! land, particles too deep are dropped, and cells of the band are refilled to between n and 2n
 //! particles (a cell the surface, the band's floor or a solid cuts: to its share of n) with
-//! stratified, jittered seeds from the counter-based random stream.
+//! stratified, jittered seeds from the counter-based random stream, each placed only where no
+//! particle is within position correction's contact distance (except in cells joining the
+//! particle region, which are filled whole).
 
 use super::{cell_of, rng, Particles};
 use crate::advect::{PositionClamp, VelocitySampler};
 use crate::grid::{
-    central_gradient, local_coord, tile_of, tile_origin, Field, Sampler, Topology, TILE_VOXELS,
+    central_gradient, local_coord, neighbor_index, tile_of, tile_origin, voxel_offset, Field,
+    Sampler, Topology, NO_SLOT, TILE_VOXELS,
 };
 use nalgebra::Matrix3;
 use rayon::prelude::*;
@@ -57,6 +60,52 @@ pub type SeedFilter<'a> = &'a (dyn Fn(usize, usize) -> Option<(f32, bool)> + Syn
 /// An escaping particle: position, velocity, heat.
 type Escape = ([f32; 3], [f32; 3], f32);
 
+/// What resampling does to one tile: which particles stay, the escapes, the removals and the
+/// seeds to add (position, velocity, heat).
+#[derive(Default)]
+struct TilePlan {
+    keep: Vec<bool>,
+    escaped: Vec<Escape>,
+    removed: usize,
+    seeds: Vec<([f32; 3], [f32; 3], f32)>,
+}
+
+/// Whether no particle of the 27 cells around `p` (buckets as sorted by cell) is closer than
+/// `room` cells. `row` is the tile's neighbour row, `origin` its first cell.
+fn has_room(
+    buckets: &[super::Bucket],
+    row: &[u32; 27],
+    origin: [i32; 3],
+    p: [f32; 3],
+    room: f32,
+) -> bool {
+    let c = cell_of(p);
+    for dx in -1..=1 {
+        for dy in -1..=1 {
+            for dz in -1..=1 {
+                let l = [
+                    c[0] + dx - origin[0],
+                    c[1] + dy - origin[1],
+                    c[2] + dz - origin[2],
+                ];
+                let t = row[neighbor_index([l[0] >> 3, l[1] >> 3, l[2] >> 3])];
+                if t == NO_SLOT {
+                    continue;
+                }
+                let nb = &buckets[t as usize];
+                for j in nb.cell_range(voxel_offset(l)) {
+                    let o = nb.pos[j];
+                    let e = [p[0] - o[0], p[1] - o[1], p[2] - o[2]];
+                    if e[0] * e[0] + e[1] * e[1] + e[2] * e[2] < room * room {
+                        return false;
+                    }
+                }
+            }
+        }
+    }
+    true
+}
+
 /// Updates the band: escapes, landings, removals and seeding. `phi` is the surface after this
 /// step's update, `vel` the velocity new particles start with, `solid` the obstacles' node
 /// distances, `h` the cell size in metres.
@@ -87,47 +136,48 @@ pub fn resample(
     let n_max = 2 * n_min;
     // Candidates are stratified over m³ sub-cells, m = ⌊n^⅓⌋ (2 × 2 × 2 for the default 8).
     let strata = ((n_min as f32).cbrt() + 1e-3).floor().max(1.0) as usize;
-    // Per tile: drop, mark escapes, refill. Escapes are collected and appended afterwards.
-    let results: Vec<(usize, usize, Vec<Escape>)> = particles
-        .buckets
-        .par_iter_mut()
+    // A seed needs room: no particle closer than position correction's contact distance.
+    let room = 2.0 * particles.radius * super::correct::CONTACT;
+    // Per tile, from the buckets as they are (neighbours read, nothing written): which particles
+    // stay, which escape, and the seeds to add.
+    let buckets = &particles.buckets;
+    let plans: Vec<TilePlan> = buckets
+        .par_iter()
         .enumerate()
         .map(|(s, b)| {
             let origin = tile_origin(topology.coord(s));
             let ph = Sampler::new(phi, topology, s);
             let sd = solid.map(|f| Sampler::new(f, topology, s));
-            let mut escaped = Vec::new();
-            let mut removed = 0;
+            let mut plan = TilePlan {
+                keep: vec![true; b.len()],
+                ..Default::default()
+            };
             // Classify existing particles.
-            let mut keep = vec![true; b.len()];
             let mut count = [0u16; TILE_VOXELS];
             for i in 0..b.len() {
                 let d = ph.trilinear(band.walls.apply(b.pos[i]));
                 if d > escape {
-                    keep[i] = false;
+                    plan.keep[i] = false;
                     let heat = if with_heat { b.heat[i] } else { 0.0 };
-                    escaped.push((b.pos[i], b.vel[i], heat));
+                    plan.escaped.push((b.pos[i], b.vel[i], heat));
                 } else if d < -band.depth {
-                    keep[i] = false;
-                    removed += 1;
+                    plan.keep[i] = false;
+                    plan.removed += 1;
                 } else {
                     let c = super::local_cell(b.pos[i], origin);
                     if count[c] as usize >= n_max {
-                        keep[i] = false;
-                        removed += 1;
+                        plan.keep[i] = false;
+                        plan.removed += 1;
                     } else {
                         count[c] += 1;
                     }
                 }
             }
-            if keep.iter().any(|k| !k) {
-                b.retain_indices(|i| keep[i]);
-            }
             // Refill band cells.
-            let mut added = 0;
             let u = VelocitySampler::new(vel, topology, s);
             let mask = topology.active_mask(s);
             let pt = phi.tile(s);
+            let row = topology.neighbors(s);
             for n in mask.iter_ones() {
                 let have = count[n] as usize;
                 let centre = pt[n];
@@ -165,7 +215,10 @@ pub fn resample(
                 let share = (0..n_min)
                     .filter(|&k| valid(stratified(share_key, k, c, strata)))
                     .count();
-                // New particles from this step's stream, a few tries per missing one.
+                // New particles from this step's stream, a few tries per missing one. A cell short
+                // of its share only because particles drifted to a neighbour has no hole for a
+                // seed; filling it anyway while the neighbour keeps its surplus (up to 2n) raised
+                // the density step after step (a `flip` pool at rest: +10 % particles in 0.6 s).
                 let key = rng::cell_key(band.seed, band.step, c);
                 let mut made = have;
                 let mut k = 0;
@@ -174,16 +227,44 @@ pub fn resample(
                     k += 1;
                     if valid(p) {
                         let p = snap_to_layer(&ph, sd.as_ref(), &band, p, origin, margin, h);
-                        b.push(p, u.at(p), Matrix3::zeros(), with_heat.then_some(heat));
+                        // Particles never enter the outer half of a wall cell (the position
+                        // clamp), so a seed drawn there is placed where advection would put it,
+                        // and must find room there: unclamped, the wall cells kept losing their
+                        // seeds to the clamp plane, which position correction spread out again,
+                        // and were refilled every step.
+                        let p = band.walls.apply(p);
+                        // A joining cell is filled whole, as at the start: checked for room
+                        // against the particles next to it, its seeds left gaps along the seam
+                        // and the exnb dam break, uncorrected, swelled by 16 % in a second
+                        // instead of 9 %.
+                        if !fresh && !has_room(buckets, row, origin, p, room) {
+                            continue;
+                        }
+                        plan.seeds.push((p, u.at(p), heat));
                         made += 1;
-                        added += 1;
                     }
                 }
             }
-            if added > 0 || removed > 0 || !escaped.is_empty() {
-                b.sort_by_cell(origin);
+            plan
+        })
+        .collect();
+    let results: Vec<(usize, usize, Vec<Escape>)> = particles
+        .buckets
+        .par_iter_mut()
+        .zip(plans)
+        .enumerate()
+        .map(|(s, (b, plan))| {
+            let added = plan.seeds.len();
+            if plan.keep.iter().any(|k| !k) {
+                b.retain_indices(|i| plan.keep[i]);
             }
-            (added, removed, escaped)
+            for (p, v, heat) in plan.seeds {
+                b.push(p, v, Matrix3::zeros(), with_heat.then_some(heat));
+            }
+            if added > 0 || plan.removed > 0 || !plan.escaped.is_empty() {
+                b.sort_by_cell(tile_origin(topology.coord(s)));
+            }
+            (added, plan.removed, plan.escaped)
         })
         .collect();
     for (added, removed, escaped) in results {
@@ -286,12 +367,18 @@ fn rejoin(
         }
         if let Some(s) = topology.slot(t) {
             let ph = Sampler::new(phi, topology, s);
+            let mut landed = false;
             for &k in &order[i..j] {
                 if ph.trilinear(walls.apply(spray.pos[k])) < 0.0 {
                     back[k] = true;
+                    landed = true;
                     let heat = particles.with_heat.then(|| spray.heat[k]);
                     particles.buckets[s].push(spray.pos[k], spray.vel[k], Matrix3::zeros(), heat);
                 }
+            }
+            // Keep the cell runs whole: seeding looks for room among them.
+            if landed {
+                particles.buckets[s].sort_by_cell(tile_origin(t));
             }
         }
         i = j;

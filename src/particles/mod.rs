@@ -103,6 +103,15 @@ impl Bucket {
         self.cell_start.extend_from_slice(&count);
         let sorted = cells.windows(2).all(|w| w[0] <= w[1]);
         if sorted {
+            // Capacity follows the particles, not the bucket's history, so that the memory
+            // statistics of a resumed run (whose buckets are restored to their lengths) match
+            // an uninterrupted one's.
+            if self.pos.capacity() != n {
+                self.pos.shrink_to_fit();
+                self.vel.shrink_to_fit();
+                self.affine.shrink_to_fit();
+                self.heat.shrink_to_fit();
+            }
             return;
         }
         let mut next = count;

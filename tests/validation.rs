@@ -141,8 +141,9 @@ fn zalesak_slotted_sphere_per_method() {
 }
 
 /// Enright's deformation at 32³: the level set loses the sheet and nearly all its volume (shape
-/// error 0.97 with MacCormack); nbflip brings the sphere back with a shape error of 0.08, exnb
-/// 0.36 (it tracks with particles only where it is heated).
+/// error 0.97 with MacCormack); nbflip brings the sphere back with a shape error of 0.08 (volume
+/// +4.5 %), exnb 0.48 (+40 %: it tracks with particles only where it is heated, and its particle
+/// surface thickens the stretched sheet, see README's known limits).
 #[test]
 fn enright_deformation_per_method() {
     let mc = "solver.levelset_advection=\"maccormack\"";

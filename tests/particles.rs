@@ -287,7 +287,8 @@ fn narrow_band_uses_far_fewer_particles_than_full_flip_for_the_same_surface() {
     let (nb, nb_vol, nb_x) = run("nbflip");
     let (fl, fl_vol, fl_x) = run("flip");
     // The band is 3 cells of a pool 6 cells deep at this resolution, so nearly half the liquid is
-    // inside it: the ratio falls as the resolution rises (0.17 at the default 128, tested below).
+    // inside it: measured 0.36 (24K vs 68K peak); the ratio falls as the resolution rises (0.18 at
+    // the default 128, tested below).
     assert!(nb / fl <= 0.5, "particles nbflip {nb} vs flip {fl}");
     assert!(
         (nb_vol / fl_vol - 1.0).abs() < 0.05,
@@ -298,8 +299,8 @@ fn narrow_band_uses_far_fewer_particles_than_full_flip_for_the_same_surface() {
 }
 
 /// At the scene's default 128×64×32 the band is about a fifth of the liquid, so the issue's
-/// "at most a quarter of flip's particles" is reachable there (measured 0.17: 109K vs 627K peak
-/// over the first two frames; at 64×32×16 the band alone is ~0.42 of the liquid). Two frames
+/// "at most a quarter of flip's particles" is reachable there (measured 0.18: 98K vs 551K peak
+/// over the first two frames; at 64×32×16, 0.36 over the first 0.5 s: 24K vs 68K). Two frames
 /// only: a full-domain flip run at this size carries 600K particles, about 1 s per step.
 #[test]
 fn narrow_band_uses_under_a_quarter_of_full_flips_particles_at_the_default_resolution() {

@@ -9,9 +9,7 @@
 
 use super::Particles;
 use crate::advect::PositionClamp;
-use crate::grid::{
-    central_gradient, neighbor_index, tile_origin, voxel_offset, Field, Sampler, Topology, NO_SLOT,
-};
+use crate::grid::{central_gradient, tile_origin, Field, Sampler, Topology};
 use crate::sim::domain::Domain;
 use rayon::prelude::*;
 
@@ -54,42 +52,28 @@ pub fn correct_positions(
             for (i, d) in out.iter_mut().enumerate() {
                 let p = b.pos[i];
                 let c = super::cell_of(p);
-                for dx in -1..=1 {
-                    for dy in -1..=1 {
-                        for dz in -1..=1 {
-                            let q = [c[0] + dx, c[1] + dy, c[2] + dz];
-                            let l = [q[0] - origin[0], q[1] - origin[1], q[2] - origin[2]];
-                            let t = row[neighbor_index([l[0] >> 3, l[1] >> 3, l[2] >> 3])];
-                            if t == NO_SLOT {
-                                continue;
-                            }
-                            let nb = &buckets[t as usize];
-                            let n = voxel_offset(l);
-                            for j in nb.cell_range(n) {
-                                if t as usize == s && j == i {
-                                    continue;
-                                }
-                                let o = nb.pos[j];
-                                let e = [p[0] - o[0], p[1] - o[1], p[2] - o[2]];
-                                let dist2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2];
-                                if dist2 >= r2 * r2 {
-                                    continue;
-                                }
-                                let dist = dist2.sqrt();
-                                if dist < 1e-6 {
-                                    // Coincident: separate along a direction fixed by the pair's order.
-                                    let dir = if (t as usize, j) < (s, i) { 1.0 } else { -1.0 };
-                                    d[0] += dir * 0.5 * r2;
-                                    continue;
-                                }
-                                let push = 0.5 * (r2 - dist) / dist;
-                                d[0] += push * e[0];
-                                d[1] += push * e[1];
-                                d[2] += push * e[2];
-                            }
-                        }
+                super::visit_near(buckets, row, origin, c, |t, j, o| {
+                    if t == s && j == i {
+                        return true;
                     }
-                }
+                    let e = [p[0] - o[0], p[1] - o[1], p[2] - o[2]];
+                    let dist2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2];
+                    if dist2 >= r2 * r2 {
+                        return true;
+                    }
+                    let dist = dist2.sqrt();
+                    if dist < 1e-6 {
+                        // Coincident: separate along a direction fixed by the pair's order.
+                        let dir = if (t, j) < (s, i) { 1.0 } else { -1.0 };
+                        d[0] += dir * 0.5 * r2;
+                        return true;
+                    }
+                    let push = 0.5 * (r2 - dist) / dist;
+                    d[0] += push * e[0];
+                    d[1] += push * e[1];
+                    d[2] += push * e[2];
+                    true
+                });
             }
             out
         })

@@ -163,6 +163,42 @@ pub fn cell_of(p: [f32; 3]) -> Coord {
     ]
 }
 
+/// Visits the particles of the 27 cells around cell `c`, seen from the tile whose first cell is
+/// `origin` and whose neighbour row is `row` (buckets sorted by cell): `f(slot, index, position)`
+/// in a fixed order (cells in x, y, z order, then bucket order), stopping as soon as `f` returns
+/// false. Returns whether every particle was visited.
+#[inline]
+pub(crate) fn visit_near(
+    buckets: &[Bucket],
+    row: &[u32; 27],
+    origin: Coord,
+    c: Coord,
+    mut f: impl FnMut(usize, usize, [f32; 3]) -> bool,
+) -> bool {
+    for dx in -1..=1 {
+        for dy in -1..=1 {
+            for dz in -1..=1 {
+                let l = [
+                    c[0] + dx - origin[0],
+                    c[1] + dy - origin[1],
+                    c[2] + dz - origin[2],
+                ];
+                let t = row[crate::grid::neighbor_index([l[0] >> 3, l[1] >> 3, l[2] >> 3])];
+                if t == NO_SLOT {
+                    continue;
+                }
+                let nb = &buckets[t as usize];
+                for j in nb.cell_range(crate::grid::voxel_offset(l)) {
+                    if !f(t as usize, j, nb.pos[j]) {
+                        return false;
+                    }
+                }
+            }
+        }
+    }
+    true
+}
+
 /// Offset of a position's cell inside the tile whose first cell is `origin`, clamped into it.
 #[inline]
 pub fn local_cell(p: [f32; 3], origin: Coord) -> usize {

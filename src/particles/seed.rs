@@ -8,8 +8,7 @@
 use super::{cell_of, rng, Particles};
 use crate::advect::{PositionClamp, VelocitySampler};
 use crate::grid::{
-    central_gradient, local_coord, neighbor_index, tile_of, tile_origin, voxel_offset, Field,
-    Sampler, Topology, NO_SLOT, TILE_VOXELS,
+    central_gradient, local_coord, tile_of, tile_origin, Field, Sampler, Topology, TILE_VOXELS,
 };
 use nalgebra::Matrix3;
 use rayon::prelude::*;
@@ -79,31 +78,10 @@ fn has_room(
     p: [f32; 3],
     room: f32,
 ) -> bool {
-    let c = cell_of(p);
-    for dx in -1..=1 {
-        for dy in -1..=1 {
-            for dz in -1..=1 {
-                let l = [
-                    c[0] + dx - origin[0],
-                    c[1] + dy - origin[1],
-                    c[2] + dz - origin[2],
-                ];
-                let t = row[neighbor_index([l[0] >> 3, l[1] >> 3, l[2] >> 3])];
-                if t == NO_SLOT {
-                    continue;
-                }
-                let nb = &buckets[t as usize];
-                for j in nb.cell_range(voxel_offset(l)) {
-                    let o = nb.pos[j];
-                    let e = [p[0] - o[0], p[1] - o[1], p[2] - o[2]];
-                    if e[0] * e[0] + e[1] * e[1] + e[2] * e[2] < room * room {
-                        return false;
-                    }
-                }
-            }
-        }
-    }
-    true
+    super::visit_near(buckets, row, origin, cell_of(p), |_, _, o| {
+        let e = [p[0] - o[0], p[1] - o[1], p[2] - o[2]];
+        e[0] * e[0] + e[1] * e[1] + e[2] * e[2] >= room * room
+    })
 }
 
 /// Updates the band: escapes, landings, removals and seeding. `phi` is the surface after this

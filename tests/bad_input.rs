@@ -160,4 +160,10 @@ fn bad_overrides_and_options() {
         &["unknown variant `magic`", "levelset"],
     );
     assert_refused(&["--threads", "0"], &d, &["--threads"]);
+    // The particle surface on its particles rounds EXNB-FLIP's particle region away.
+    assert_refused(
+        &["--method", "exnb", "--set", "particles.surface=\"none\""],
+        &d,
+        &["`particles.surface`", "nbflip and flip only", "half_cell"],
+    );
 }

@@ -481,15 +481,20 @@ fn liquid_on_a_thin_ledge_does_not_leak_through_it() {
 #[test]
 fn narrow_band_flip_keeps_a_pool_at_rest_level_wherever_its_surface_falls() {
     // 6.4, 6.7 and 7.0 cells of water: the surface 0.1 cells below, 0.2 above and 0.5 above a
-    // plane of cell centres (midway between two).
-    for top in [0.1, 0.1047, 0.1094] {
+    // plane of cell centres (midway between two); with both calibrations of the particle surface.
+    for (surface, top) in ["half_cell", "none"]
+        .into_iter()
+        .flat_map(|s| [0.1, 0.1047, 0.1094].map(|t| (s, t)))
+    {
         let level = format!("liquid.0.max=[0.6,{top},0.6]");
+        let surf = format!("particles.surface=\"{surface}\"");
         let mut sim = Simulation::new(repo_scene(
             "still_pool.toml",
             &[
                 "solver.method=nbflip",
                 "solver.volume_correction=false",
                 &level,
+                &surf,
             ],
         ))
         .unwrap();
@@ -500,17 +505,58 @@ fn narrow_band_flip_keeps_a_pool_at_rest_level_wherever_its_surface_falls() {
         let creep = sim.liquid_volume() / v0 - 1.0 - settled;
         let speed = late.iter().map(|s| s.max_speed).fold(0.0, f64::max);
         eprintln!(
-            "top {top}: settled {settled:+.4}, creep {creep:+.4} in 0.6 s, late speed {speed:.3} m/s, \
-             early speed {:.3}",
+            "{surface} top {top}: settled {settled:+.4}, creep {creep:+.4} in 0.6 s, late speed \
+             {speed:.3} m/s, early speed {:.3}",
             early.iter().map(|s| s.max_speed).fold(0.0, f64::max)
         );
-        assert!(settled.abs() < 0.015, "top {top}: settled {settled:+.4}");
-        assert!(creep.abs() < 0.003, "top {top}: creep {creep:+.4} in 0.6 s");
+        assert!(
+            settled.abs() < 0.015,
+            "{surface} top {top}: settled {settled:+.4}"
+        );
+        assert!(
+            creep.abs() < 0.003,
+            "{surface} top {top}: creep {creep:+.4} in 0.6 s"
+        );
         assert!(
             speed < 0.08,
-            "top {top}: {speed:.3} m/s after 0.4 s at rest"
+            "{surface} top {top}: {speed:.3} m/s after 0.4 s at rest"
         );
     }
+}
+
+/// The price of the surface on its particles (`particles.surface = "none"`): the tighter ball
+/// rounds convex features more. A 16-cell cube's first step (10 µs, so only the surface
+/// reconstruction acts) measured −0.6 % with the default and −1.8 % with "none".
+#[test]
+fn the_surface_on_its_particles_rounds_a_cube_more() {
+    let cube = r#"
+        name = "cube"
+        [domain]
+        max = [1.0, 1.0, 1.0]
+        resolution = 32
+        [solver]
+        method = "nbflip"
+        volume_correction = false
+        [[liquid]]
+        shape = "box"
+        min = [0.2, 0.3, 0.2]
+        max = [0.7, 0.7, 0.7]
+    "#;
+    let first_step = |surface: &str| {
+        let mut sim =
+            Simulation::new(scene(cube, &[&format!("particles.surface=\"{surface}\"")])).unwrap();
+        let v0 = sim.initial_volume;
+        sim.step(1e-5);
+        let d = sim.liquid_volume() / v0 - 1.0;
+        eprintln!("cube, {surface}: first step {d:+.4}");
+        d
+    };
+    let (wide, tight) = (first_step("half_cell"), first_step("none"));
+    assert!(wide.abs() < 0.01, "half_cell: {wide:+.4}");
+    assert!(
+        tight < wide && tight > -0.03,
+        "none: {tight:+.4} vs {wide:+.4}"
+    );
 }
 
 #[test]

@@ -239,28 +239,75 @@ fn paper_scenes_volume_and_particle_economy() {
     }
 }
 
+/// A repository scene at 64 cells along its longest axis, with the volume controller off.
+fn uncorrected_at_64(file: &str, method: &str, surface: &str) -> Simulation {
+    Simulation::new(repo_scene(
+        file,
+        &[
+            &format!("solver.method={method}"),
+            &format!("particles.surface=\"{surface}\""),
+            "domain.resolution=64",
+            "solver.volume_correction=false",
+        ],
+    ))
+    .unwrap()
+}
+
 /// Without the volume controller the dam break (64×32×16, 1 s) drifts +1.4 % (level set),
 /// +8.5 % (nbflip) and +9.0 % (exnb): the particle surfaces gain volume where sheets stretch
 /// (they sit half a cell beyond their outermost particles, so a sheet gains about a cell's
-/// thickness of volume over every new unit of area).
+/// thickness of volume over every new unit of area). With `particles.surface = "none"` (the
+/// surface on the particles, seeds up to it) nbflip drifts +4.1 %.
 #[test]
 fn uncorrected_volume_drift_on_the_dam_break() {
-    for (method, bound) in [("levelset", 0.03), ("nbflip", 0.15), ("exnb", 0.15)] {
-        let mut sim = Simulation::new(repo_scene(
-            "dam_break.toml",
-            &[
-                &format!("solver.method={method}"),
-                "domain.resolution=64",
-                "solver.volume_correction=false",
-            ],
-        ))
-        .unwrap();
+    let mut drift = std::collections::HashMap::new();
+    for (method, surface, bound) in [
+        ("levelset", "half_cell", 0.03),
+        ("nbflip", "half_cell", 0.15),
+        ("exnb", "half_cell", 0.15),
+        ("nbflip", "none", 0.07),
+    ] {
+        let mut sim = uncorrected_at_64("dam_break.toml", method, surface);
         let v0 = sim.initial_volume;
         run_until(&mut sim, 1.0);
-        let drift = sim.liquid_volume() / v0 - 1.0;
-        eprintln!("dam_break {method} uncorrected: drift {drift:.4}");
-        assert!(drift.abs() < bound, "{method} uncorrected drift {drift:.4}");
+        let d = sim.liquid_volume() / v0 - 1.0;
+        eprintln!("dam_break {method} {surface} uncorrected: drift {d:.4}");
+        assert!(
+            d.abs() < bound,
+            "{method} {surface} uncorrected drift {d:.4}"
+        );
+        drift.insert((method, surface), d);
     }
+    let (wide, tight) = (drift[&("nbflip", "half_cell")], drift[&("nbflip", "none")]);
+    assert!(
+        tight.abs() < 0.6 * wide.abs(),
+        "the surface on its particles: {tight:+.4} vs {wide:+.4}"
+    );
+}
+
+/// The obstacle course splashes into sheets and spray; without the controller NB-FLIP gains
+/// +49 % of its volume in 0.4 s at 64×32×32 with the default surface half a cell beyond its
+/// particles, and +22 % with the surface on them (`particles.surface = "none"`; the level set
+/// loses 7 % there). With the controller on at the default 96×48×48 over 0.5 s: +38 % and +10 %.
+#[test]
+fn the_surface_on_its_particles_halves_the_splash_gain() {
+    let gain = |surface: &str| {
+        let mut sim = uncorrected_at_64("obstacle_course.toml", "nbflip", surface);
+        let v0 = sim.initial_volume;
+        run_frames(&mut sim, 12);
+        let g = sim.liquid_volume() / v0 - 1.0;
+        eprintln!("obstacle course nbflip {surface}: {g:+.4}");
+        g
+    };
+    let (wide, tight) = (gain("half_cell"), gain("none"));
+    assert!(
+        wide > 0.2,
+        "the splash gain this test measures is gone: {wide:+.4}"
+    );
+    assert!(
+        tight.abs() < 0.6 * wide,
+        "the surface on its particles: {tight:+.4} vs {wide:+.4}"
+    );
 }
 
 /// Bad requests are refused with the case and the key named.

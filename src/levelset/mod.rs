@@ -8,7 +8,7 @@ mod reinit;
 
 pub use band::band_tiles;
 pub use init::{initial_tiles, initial_velocity, liquid_sdf_tile};
-pub use particle_surface::particle_level_set;
+pub use particle_surface::{particle_level_set, SurfaceOffset};
 pub use reinit::{reinitialize, Interface, ReinitStats};
 
 use crate::grid::{local_coord, Field, Topology};

@@ -16,18 +16,54 @@ use rayon::prelude::*;
 
 /// Kernel radius R in cells (Zhu and Bridson's 2Δx).
 const KERNEL_RADIUS: f32 = 2.0;
-/// The radius r̄ in cells: half a cell diagonal (plus 1 %), so that even a lone particle's ball
-/// holds a cell centre and is never overlooked by the grid (as mantaflow's NB-FLIP does). For a
-/// uniform half-space of particles this puts the surface about half a cell beyond the outermost
-/// particles (r̄ = 0.246 R would put it on them); the seeding leaves that layer to advected
-/// particles, so the offset is fixed and never ratchets.
-pub const SURFACE_RADIUS: f32 = 0.5 * 1.732_050_8 * 1.01;
+/// Where the particle surface sits relative to its outermost particles, which fixes the ball
+/// radius r̄ and how close to the surface seeds are placed. A scene choice, `particles.surface`:
+/// each calibration trades one bias of the kernel-mean surface against another (measured in
+/// `tests/particles.rs` and README "Known limits").
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SurfaceOffset {
+    /// r̄ = half a cell diagonal (plus 1 %), so that even a lone particle's ball holds a cell
+    /// centre and is never overlooked by the grid (as mantaflow's NB-FLIP does). A uniform
+    /// half-space of particles then has its surface about half a cell beyond the outermost
+    /// particles, and seeds stay half a cell under the surface to match. Sharp convex features
+    /// keep their volume best (a cube's edges −0.6 % on the first step), but every sheet is
+    /// about a cell thicker than its particles hold, so splashes gain volume.
+    #[default]
+    HalfCell,
+    /// r̄ = 0.53 cells, which puts the surface of a uniformly seeded half-space on its boundary
+    /// (0.49 for a continuum; 0.53 measured with the stratified seeds: a pool at rest moves
+    /// < 0.1 % in its first step), and seeds fill up to the surface. Splashes gain about half as
+    /// much; convex features are rounded more (−1.8 % on a cube's first step), and the band
+    /// carries ~25 % more particles. NB-FLIP and full FLIP only: EXNB-FLIP's particle region
+    /// ends inside the liquid, where the tighter ball rounds it away.
+    None,
+}
+
+impl SurfaceOffset {
+    /// The ball radius r̄ in cells.
+    pub fn radius(self) -> f32 {
+        match self {
+            SurfaceOffset::HalfCell => 0.5 * 1.732_050_8 * 1.01,
+            SurfaceOffset::None => 0.53,
+        }
+    }
+
+    /// How far under the surface (cells) the first seeding and cells joining the particle region
+    /// stop: where this calibration puts the surface back.
+    pub fn seed_margin(self) -> f32 {
+        match self {
+            SurfaceOffset::HalfCell => 0.5,
+            SurfaceOffset::None => 0.0,
+        }
+    }
+}
 
 /// The kernel weight Σk at which the ball keeps its full radius. Where fewer particles are in
 /// reach (spray, stretched sheets), the radius shrinks as (Σk / this)^⅓, so a sparse particle
 /// stands for about its own volume instead of a ball twenty times larger; that inflation, summed
-/// over every splash, was the particle methods' volume gain. At 8 particles per cell a flat
-/// surface sees Σk ≈ 7.5 where φ_p = 0 and still about 2 a cell outside it, so the air side of a
+/// over every splash, was the particle methods' volume gain. At 8 particles per cell (and the
+/// default `SurfaceOffset::HalfCell`) a flat surface sees Σk ≈ 7.5 where φ_p = 0 and still about 2 a cell outside it, so the air side of a
 /// dense surface stays a distance: at 6 (an earlier choice) the radius already shrank within a
 /// cell of a flat surface, φ_p rose faster than the distance there (|∇φ| ≈ 1.4), and the zero
 /// crossing interpolated between cell centres sat up to 0.15 cells low or high depending on where
@@ -197,10 +233,11 @@ pub fn particle_level_set(
     phi_grid: &Field<f32>,
     solid: Option<&Field<f32>>,
     band: f32,
+    offset: SurfaceOffset,
 ) -> Field<f32> {
     let h = domain.h() as f32;
     let mut out = Field::new(topology, band);
-    let r = SURFACE_RADIUS;
+    let r = offset.radius();
     // Σk scales with the particle density; the reference is for 8 per cell.
     let dense = DENSE_WEIGHT * particles.per_cell_density() / 8.0;
     let skip_below = -(r + 1.0) * h;

@@ -35,6 +35,9 @@ pub struct SeedBand {
     /// Seeds less than this far below the surface (m) are snapped along the normal onto the
     /// particles' surface layer (EXNB-FLIP's Algorithm 2, step 3); 0 for none.
     pub snap: f32,
+    /// Depth below the surface (m) above which no particle is seeded at the start or in cells
+    /// joining the particle region: where the particle surface puts the surface back.
+    pub margin: f32,
 }
 
 /// What a resampling did.
@@ -106,10 +109,11 @@ pub fn resample(
     let with_heat = particles.with_heat;
     // A particle escapes once it is a cell outside the surface (spray is farther within a step or
     // two, while a particle at a convex corner sits up to a fraction of a cell outside the smoothed
-    // particle surface and must keep supporting it). Seeds stay half a cell inside the surface,
-    // where the particle surface's offset (see `levelset::particle_level_set`) puts it back.
+    // particle surface and must keep supporting it). First seeds and joining cells stop
+    // `band.margin` inside the surface, where the particle surface's calibration (see
+    // `levelset::SurfaceOffset`) puts it back.
     let escape = h;
-    let margin = 0.5 * h;
+    let margin = band.margin;
     let n_min = band.per_cell as usize;
     let n_max = 2 * n_min;
     // Candidates are stratified over m³ sub-cells, m = ⌊n^⅓⌋ (2 × 2 × 2 for the default 8).
@@ -262,8 +266,9 @@ pub fn resample(
 }
 
 /// The paper snaps seeds within `band.snap` of the surface onto it along the normal, so that a
-/// region turning to particles starts with its surface where the level set had it. Our particle
-/// surface sits `margin` (half a cell) outside its outermost particles, so the layer to snap onto
+/// region turning to particles starts with its surface where the level set had it. EXNB-FLIP's
+/// particle surface sits `margin` (half a cell: it always uses `SurfaceOffset::HalfCell`)
+/// outside its outermost particles, so the layer to snap onto
 /// is φ = −margin: seeds between it and `band.snap` below the surface move up onto it (two
 /// Newton steps along ∇φ, each at most `band.snap` long). A move is clamped to the seed's tile
 /// (a seed whose layer lies in the next tile stops at the tile's face) and kept only if it ends

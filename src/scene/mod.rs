@@ -396,6 +396,14 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
         "particles.ballistic_lifetime",
         "expected a lifetime ≥ 0 seconds",
     )?;
+    check(
+        !(f.solver.method == Method::Exnb && pa.surface == SurfaceOffset::None),
+        src,
+        "particles.surface",
+        "\"none\" is for nbflip and flip only: exnb's particle region ends inside the liquid, \
+         where the tighter ball rounds it away (a cube loses 8.7 % in its first step); \
+         use \"half_cell\" or another method",
+    )?;
     let e = &f.exnb;
     check(
         e.sigma > 0.0 && e.sigma <= 8.0,

@@ -3,6 +3,7 @@
 //! documentation in `scenes/README.md`.
 
 pub use crate::advect::Scheme;
+pub use crate::levelset::SurfaceOffset;
 use serde::{Deserialize, Serialize};
 
 /// How the liquid surface and its advection are represented.
@@ -182,6 +183,10 @@ pub struct ParticleParams {
     pub position_correction: bool,
     /// Seed of the deterministic random stream used for jittered seeding.
     pub seed: u64,
+    /// Where the particle surface sits: `half_cell` beyond the outermost particles, or `none`,
+    /// on them (splashes gain about half as much volume, convex edges are rounded more; not for
+    /// `exnb`).
+    pub surface: SurfaceOffset,
 }
 
 impl Default for ParticleParams {
@@ -192,6 +197,7 @@ impl Default for ParticleParams {
             ballistic_lifetime: 0.5,
             position_correction: true,
             seed: 1,
+            surface: SurfaceOffset::HalfCell,
         }
     }
 }

@@ -362,6 +362,7 @@ impl Simulation {
         let h = self.domain.h() as f32;
         let domain = &self.domain;
         let theta = self.theta.as_ref();
+        let offset = self.scene.particles.surface;
         t.time("surface_reconstruct", || {
             let phi_p = levelset::particle_level_set(
                 &g.topology,
@@ -370,6 +371,7 @@ impl Simulation {
                 &g.phi,
                 g.solid.as_ref(),
                 g.band,
+                offset,
             );
             levelset::unite_eroded(
                 &g.topology,
@@ -422,6 +424,7 @@ impl Simulation {
                 Method::Exnb => (self.scene.exnb.snap_distance * self.domain.h()) as f32,
                 _ => 0.0,
             },
+            margin: params.surface.seed_margin() * h,
         };
         let (star, theta) = (self.heat_star.as_ref(), self.theta.as_ref());
         // EXNB-FLIP seeds only where γ* > 0; a cell with no hot particle yet (θ = 0) is joining.

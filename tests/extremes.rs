@@ -44,17 +44,6 @@ fn sane(toml: &str, overrides: &[&str], frames: u32, what: &str) -> (Simulation,
     (sim, stats)
 }
 
-const BLOCK: &str = r#"
-    name = "block"
-    [domain]
-    max = [1.0, 1.0, 1.0]
-    resolution = 32
-    [[liquid]]
-    shape = "box"
-    min = [0.2, 0.3, 0.2]
-    max = [0.7, 0.7, 0.7]
-"#;
-
 #[test]
 fn huge_and_tiny_cfl_numbers() {
     for method in ["levelset", "exnb"] {

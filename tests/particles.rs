@@ -529,22 +529,14 @@ fn narrow_band_flip_keeps_a_pool_at_rest_level_wherever_its_surface_falls() {
 /// reconstruction acts) measured −0.6 % with the default and −1.8 % with "none".
 #[test]
 fn the_surface_on_its_particles_rounds_a_cube_more() {
-    let cube = r#"
-        name = "cube"
-        [domain]
-        max = [1.0, 1.0, 1.0]
-        resolution = 32
-        [solver]
-        method = "nbflip"
-        volume_correction = false
-        [[liquid]]
-        shape = "box"
-        min = [0.2, 0.3, 0.2]
-        max = [0.7, 0.7, 0.7]
-    "#;
     let first_step = |surface: &str| {
-        let mut sim =
-            Simulation::new(scene(cube, &[&format!("particles.surface=\"{surface}\"")])).unwrap();
+        let surf = format!("particles.surface=\"{surface}\"");
+        let o = [
+            "solver.method=nbflip",
+            "solver.volume_correction=false",
+            &surf,
+        ];
+        let mut sim = Simulation::new(scene(BLOCK, &o)).unwrap();
         let v0 = sim.initial_volume;
         sim.step(1e-5);
         let d = sim.liquid_volume() / v0 - 1.0;

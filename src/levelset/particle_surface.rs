@@ -63,9 +63,9 @@ impl SurfaceOffset {
 /// reach (spray, stretched sheets), the radius shrinks as (Σk / this)^⅓, so a sparse particle
 /// stands for about its own volume instead of a ball twenty times larger; that inflation, summed
 /// over every splash, was the particle methods' volume gain. At 8 particles per cell (and the
-/// default `SurfaceOffset::HalfCell`) a flat surface sees Σk ≈ 7.5 where φ_p = 0 and still about 2 a cell outside it, so the air side of a
-/// dense surface stays a distance: at 6 (an earlier choice) the radius already shrank within a
-/// cell of a flat surface, φ_p rose faster than the distance there (|∇φ| ≈ 1.4), and the zero
+/// default `SurfaceOffset::HalfCell`) a flat surface sees Σk ≈ 7.5 where φ_p = 0 and still about
+/// 2 a cell outside it, so the air side of a dense surface stays a distance: at 6 (an earlier
+/// choice) the radius already shrank within a cell of a flat surface, φ_p rose faster than the distance there (|∇φ| ≈ 1.4), and the zero
 /// crossing interpolated between cell centres sat up to 0.15 cells low or high depending on where
 /// the surface fell between them: a pool at rest settled 2.4 % low or crept up 1 %/s.
 const DENSE_WEIGHT: f32 = 1.5;

@@ -267,13 +267,13 @@ pub fn resample(
 
 /// The paper snaps seeds within `band.snap` of the surface onto it along the normal, so that a
 /// region turning to particles starts with its surface where the level set had it. EXNB-FLIP's
-/// particle surface sits `margin` (half a cell: it always uses `SurfaceOffset::HalfCell`)
-/// outside its outermost particles, so the layer to snap onto
-/// is φ = −margin: seeds between it and `band.snap` below the surface move up onto it (two
-/// Newton steps along ∇φ, each at most `band.snap` long). A move is clamped to the seed's tile
-/// (a seed whose layer lies in the next tile stops at the tile's face) and kept only if it ends
-/// inside the band and outside obstacles; otherwise the seed stays where it was. Only seeds
-/// below −margin exist, so a `snap` of half a cell or less snaps nothing.
+/// particle surface sits `margin` (half a cell: it always uses `SurfaceOffset::HalfCell`) outside
+/// its outermost particles, so the layer to snap onto is φ = −margin: seeds between it and
+/// `band.snap` below the surface move up onto it (two Newton steps along ∇φ, each at most
+/// `band.snap` long). A move is clamped to the seed's tile (a seed whose layer lies in the next
+/// tile stops at the tile's face) and kept only if it ends inside the band and outside obstacles;
+/// otherwise the seed stays where it was. Only seeds below −margin exist, so a `snap` of half a
+/// cell or less snaps nothing.
 /// Snapping onto φ = 0 instead put the surface half a cell too high every time a cell joined,
 /// and the liquid ratcheted outwards (+260 % in a simulated second).
 fn snap_to_layer(

@@ -6,6 +6,18 @@ use exnb::sim::stats::StepStats;
 use exnb::sim::Simulation;
 use std::path::PathBuf;
 
+/// A 16-cell liquid cube in a 32³ box (edges 0.4 cells past a cell centre), falling from rest.
+pub const BLOCK: &str = r#"
+    name = "block"
+    [domain]
+    max = [1.0, 1.0, 1.0]
+    resolution = 32
+    [[liquid]]
+    shape = "box"
+    min = [0.2, 0.3, 0.2]
+    max = [0.7, 0.7, 0.7]
+"#;
+
 /// A scene from TOML text, with overrides.
 pub fn scene(toml: &str, overrides: &[&str]) -> Scene {
     let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();

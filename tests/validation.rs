@@ -142,8 +142,9 @@ fn zalesak_slotted_sphere_per_method() {
 
 /// Enright's deformation at 32³: the level set loses the sheet and nearly all its volume (shape
 /// error 0.97 with MacCormack); nbflip brings the sphere back with a shape error of 0.08 (volume
-/// +4.5 %), exnb 0.48 (+40 %: it tracks with particles only where it is heated, and its particle
-/// surface thickens the stretched sheet, see README's known limits).
+/// +4.7 %), exnb 0.14 (−13 %: it tracks with particles only where it is heated). Before the
+/// particle surface read the thickness of sheets, exnb's stretched sheet was 2r̄ thick whatever
+/// its particles held: 0.48, +40 %.
 #[test]
 fn enright_deformation_per_method() {
     let mc = "solver.levelset_advection=\"maccormack\"";
@@ -151,7 +152,7 @@ fn enright_deformation_per_method() {
     let nb = case("enright", "nbflip", 32, &[]);
     let ex = case("enright", "exnb", 32, &[]);
     assert!(nb.error < 0.25, "nbflip {:.3}", nb.error);
-    assert!(ex.error < 0.6, "exnb {:.3}", ex.error);
+    assert!(ex.error < 0.25, "exnb {:.3}", ex.error);
     assert!(nb.error < 0.5 * ls.error && ex.error < ls.error);
 }
 
@@ -254,18 +255,19 @@ fn uncorrected_at_64(file: &str, method: &str, surface: &str) -> Simulation {
 }
 
 /// Without the volume controller the dam break (64×32×16, 1 s) drifts +1.4 % (level set),
-/// +8.5 % (nbflip) and +9.0 % (exnb): the particle surfaces gain volume where sheets stretch
-/// (they sit half a cell beyond their outermost particles, so a sheet gains about a cell's
-/// thickness of volume over every new unit of area). With `particles.surface = "none"` (the
-/// surface on the particles, seeds up to it) nbflip drifts +4.1 %.
+/// +4.5 % (nbflip) and +3.9 % (exnb), +1.3 % for nbflip with `particles.surface = "none"`.
+/// The particle methods drifted +8.5 % and +9.0 % (+4.1 % with "none") before the particle
+/// surface read the thickness of sheets: every stretched sheet was 2r̄ thick whatever its
+/// particles held. Each figure is one sample of a chaotic flow (a percent either way from a
+/// small change of anything), so the bounds are loose; the obstacle course below is the
+/// sharper measure.
 #[test]
 fn uncorrected_volume_drift_on_the_dam_break() {
-    let mut drift = std::collections::HashMap::new();
     for (method, surface, bound) in [
         ("levelset", "half_cell", 0.03),
-        ("nbflip", "half_cell", 0.15),
-        ("exnb", "half_cell", 0.15),
-        ("nbflip", "none", 0.07),
+        ("nbflip", "half_cell", 0.065),
+        ("exnb", "half_cell", 0.065),
+        ("nbflip", "none", 0.04),
     ] {
         let mut sim = uncorrected_at_64("dam_break.toml", method, surface);
         let v0 = sim.initial_volume;
@@ -276,38 +278,31 @@ fn uncorrected_volume_drift_on_the_dam_break() {
             d.abs() < bound,
             "{method} {surface} uncorrected drift {d:.4}"
         );
-        drift.insert((method, surface), d);
     }
-    let (wide, tight) = (drift[&("nbflip", "half_cell")], drift[&("nbflip", "none")]);
-    assert!(
-        tight.abs() < 0.6 * wide.abs(),
-        "the surface on its particles: {tight:+.4} vs {wide:+.4}"
-    );
 }
 
-/// The obstacle course splashes into sheets and spray; without the controller NB-FLIP gains
-/// +49 % of its volume in 0.4 s at 64×32×32 with the default surface half a cell beyond its
-/// particles, and +22 % with the surface on them (`particles.surface = "none"`; the level set
-/// loses 7 % there). With the controller on at the default 96×48×48 over 0.5 s: +38 % and +10 %.
+/// The obstacle course splashes into sheets and spray. Without the controller, in 0.4 s at
+/// 64×32×32, the level set loses 7 % (its thin sheets) and the particle methods now gain +9.4 %
+/// (nbflip), +5.0 % (exnb) and +3.7 % (nbflip with the surface on its particles, "none"). Before
+/// the particle surface read sheet thickness they gained +49 %, +45 % and +22 %: each new unit
+/// of splash area added about a cell of thickness.
 #[test]
-fn the_surface_on_its_particles_halves_the_splash_gain() {
-    let gain = |surface: &str| {
-        let mut sim = uncorrected_at_64("obstacle_course.toml", "nbflip", surface);
+fn splashes_keep_their_volume() {
+    for (method, surface, bound) in [
+        ("nbflip", "half_cell", 0.15),
+        ("exnb", "half_cell", 0.1),
+        ("nbflip", "none", 0.08),
+    ] {
+        let mut sim = uncorrected_at_64("obstacle_course.toml", method, surface);
         let v0 = sim.initial_volume;
         run_frames(&mut sim, 12);
         let g = sim.liquid_volume() / v0 - 1.0;
-        eprintln!("obstacle course nbflip {surface}: {g:+.4}");
-        g
-    };
-    let (wide, tight) = (gain("half_cell"), gain("none"));
-    assert!(
-        wide > 0.2,
-        "the splash gain this test measures is gone: {wide:+.4}"
-    );
-    assert!(
-        tight.abs() < 0.6 * wide,
-        "the surface on its particles: {tight:+.4} vs {wide:+.4}"
-    );
+        eprintln!("obstacle course {method} {surface}: {g:+.4}");
+        assert!(
+            g.abs() < bound,
+            "obstacle course {method} {surface}: volume {g:+.4} in 0.4 s"
+        );
+    }
 }
 
 /// Bad requests are refused with the case and the key named.

@@ -1,5 +1,6 @@
 //! The level set of the particles (Zhu and Bridson 2005): at each cell, the distance to a ball of
-//! radius r̄ around the kernel-weighted mean of the particles within R.
+//! radius r̄ around the kernel-weighted mean of the particles within R, shrunk where the
+//! particles are a sheet thinner than the ball or spray (`BallRule`).
 //!
 //! A kernel cut off by a wall or an obstacle would pull the mean away from it and open a false
 //! gap of air along every solid boundary (which the eroded grid surface of NB-FLIP then deepens
@@ -27,16 +28,19 @@ pub enum SurfaceOffset {
     /// centre and is never overlooked by the grid (as mantaflow's NB-FLIP does). A uniform
     /// half-space of particles then has its surface about half a cell beyond the outermost
     /// particles, and seeds stay half a cell under the surface to match. Sharp convex features
-    /// keep their volume best (a cube's edges −0.6 % on the first step), but every sheet is
-    /// about a cell thicker than its particles hold, so splashes gain volume.
+    /// keep their volume best (a cube's edges −0.6 % on the first step). Sheets are given
+    /// their particles' thickness plus a quarter cell a side (`sheet_skin`): the half cell
+    /// that a flat surface keeps would be created anew with every unit of splash area.
     #[default]
     HalfCell,
     /// r̄ = 0.53 cells, which puts the surface of a uniformly seeded half-space on its boundary
     /// (0.49 for a continuum; 0.53 measured with the stratified seeds: a pool at rest moves
-    /// < 0.1 % in its first step), and seeds fill up to the surface. Splashes gain about half as
-    /// much; convex features are rounded more (−1.8 % on a cube's first step), and the band
-    /// carries ~25 % more particles. NB-FLIP and full FLIP only: EXNB-FLIP's particle region
-    /// ends inside the liquid, where the tighter ball rounds it away.
+    /// < 0.1 % in its first step), and seeds fill up to the surface, so sheets hold exactly
+    /// their particles. Splashes gain less still (the obstacle course +3.7 % instead of +9.4 %
+    /// in 0.4 s without the controller); convex features are rounded more (−1.8 % on a cube's
+    /// first step), and the band carries ~25 % more particles. NB-FLIP and full FLIP only:
+    /// EXNB-FLIP's particle region ends inside the liquid, where the tighter ball rounds it
+    /// away.
     None,
 }
 
@@ -46,6 +50,19 @@ impl SurfaceOffset {
         match self {
             SurfaceOffset::HalfCell => 0.5 * 1.732_050_8 * 1.01,
             SurfaceOffset::None => 0.53,
+        }
+    }
+
+    /// What a sheet's ball adds to its particles' half-thickness (cells; see `BallRule`).
+    /// `None`: 0, a sheet is exactly as thick as its particles. `HalfCell`: a quarter cell,
+    /// halfway between the 0 that suits a stretched sheet (its particles are all the liquid
+    /// there is) and the half cell of particle-free liquid that a slab seeded at rest has on
+    /// each side. Measured on the obstacle course (64, 0.4 s, no controller), nbflip / exnb:
+    /// a quarter cell +9.4 / +5.0 %, a half cell (nothing read) +49 / +45 %.
+    pub fn sheet_skin(self) -> f32 {
+        match self {
+            SurfaceOffset::HalfCell => 0.25,
+            SurfaceOffset::None => 0.0,
         }
     }
 
@@ -226,6 +243,10 @@ fn obstacle_images(
 /// φ_p (metres, clamped to ±band), evaluated only where it can matter to the union
 /// min(φ_g + h, φ_p): φ_p ≥ −r̄ everywhere, so cells with φ_g + h < −r̄ keep the grid's value and
 /// are left at +band here. Elsewhere +band where no particle is within reach.
+///
+/// Two passes over the tiles: the first finds each cell's kernel-weighted mean x̄ and weight Σk,
+/// the second reads Σk back at x̄ (trilinearly, from the first pass's cells) to size the ball
+/// there (`ball_radius`).
 pub fn particle_level_set(
     topology: &Topology,
     domain: &Domain,
@@ -236,10 +257,7 @@ pub fn particle_level_set(
     offset: SurfaceOffset,
 ) -> Field<f32> {
     let h = domain.h() as f32;
-    let mut out = Field::new(topology, band);
     let r = offset.radius();
-    // Σk scales with the particle density; the reference is for 8 per cell.
-    let dense = DENSE_WEIGHT * particles.per_cell_density() / 8.0;
     let skip_below = -(r + 1.0) * h;
     let inv_r2 = 1.0 / (KERNEL_RADIUS * KERNEL_RADIUS);
     let buckets = &particles.buckets;
@@ -251,10 +269,16 @@ pub fn particle_level_set(
             (!domain.is_open(a, 1)).then_some(domain.cells[a] as f32 - 0.5),
         ]
     });
-    out.tiles_mut()
+    // Σk of each cell (0: no particle in reach; `DEEP`: below the union's reach, where the liquid
+    // is bulk) and the mean x̄ (cell-centred index coordinates).
+    let mut weight: Field<f32> = Field::new(topology, 0.0);
+    let mut mean: Field<[f32; 3]> = Field::new(topology, [0.0; 3]);
+    weight
+        .tiles_mut()
         .par_iter_mut()
+        .zip(mean.tiles_mut().par_iter_mut())
         .enumerate()
-        .for_each_init(Halo::default, |halo, (s, t)| {
+        .for_each_init(Halo::default, |halo, (s, (wt, mt))| {
             let row = topology.neighbors(s);
             if row
                 .iter()
@@ -265,6 +289,7 @@ pub fn particle_level_set(
             let g = phi_grid.tile(s);
             // A tile wholly below the union's reach keeps the grid's value: nothing to gather.
             if g.iter().all(|&v| v < skip_below) {
+                wt.fill(DEEP);
                 return;
             }
             let o = tile_origin(topology.coord(s));
@@ -272,8 +297,9 @@ pub fn particle_level_set(
             if let Some(im) = &images {
                 halo.gather_images(o, row, im);
             }
-            for (n, v) in t.iter_mut().enumerate() {
+            for n in 0..crate::grid::TILE_VOXELS {
                 if g[n] < skip_below {
+                    wt[n] = DEEP;
                     continue;
                 }
                 let l = local_coord(n);
@@ -283,16 +309,16 @@ pub fn particle_level_set(
                     (o[2] + l[2]) as f32,
                 ];
                 let mut wsum = 0.0f32;
-                let mut mean = [0.0f32; 3];
+                let mut sum = [0.0f32; 3];
                 let mut add = |p: [f32; 3]| {
                     let e = [p[0] - x[0], p[1] - x[1], p[2] - x[2]];
                     let s2 = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]) * inv_r2;
                     if s2 < 1.0 {
                         let k = (1.0 - s2) * (1.0 - s2) * (1.0 - s2);
                         wsum += k;
-                        mean[0] += k * p[0];
-                        mean[1] += k * p[1];
-                        mean[2] += k * p[2];
+                        sum[0] += k * p[0];
+                        sum[1] += k * p[1];
+                        sum[2] += k * p[2];
                     }
                 };
                 for dx in -REACH..=REACH {
@@ -316,16 +342,246 @@ pub fn particle_level_set(
                     }
                 }
                 if wsum > 0.0 {
-                    let c = [
-                        mean[0] / wsum - x[0],
-                        mean[1] / wsum - x[1],
-                        mean[2] / wsum - x[2],
-                    ];
-                    let radius = r * (wsum / dense).min(1.0).cbrt();
-                    let d = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt() - radius;
-                    *v = (d * h).clamp(-band, band);
+                    wt[n] = wsum;
+                    mt[n] = [sum[0] / wsum, sum[1] / wsum, sum[2] / wsum];
                 }
             }
         });
+    let ball = BallRule::new(offset, particles.per_cell_density());
+    let mut out = Field::new(topology, band);
+    out.tiles_mut()
+        .par_iter_mut()
+        .enumerate()
+        .for_each(|(s, t)| {
+            let (w, m) = (weight.tile(s), mean.tile(s));
+            if w.iter().all(|&v| v == 0.0 || v == DEEP) {
+                return;
+            }
+            let at_mean = Sampler::new(&weight, topology, s);
+            let o = tile_origin(topology.coord(s));
+            for n in 0..crate::grid::TILE_VOXELS {
+                if w[n] == 0.0 || w[n] == DEEP {
+                    continue;
+                }
+                let l = local_coord(n);
+                let e = std::array::from_fn::<f32, 3, _>(|a| m[n][a] - (o[a] + l[a]) as f32);
+                let dist = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
+                let radius = ball.radius(w[n], at_mean.trilinear(m[n]), || {
+                    // Σk further along the line from the cell through x̄: a sheet's mid-plane
+                    // (its x̄) is its largest; past the x̄ of a flat or convex surface it grows.
+                    let mut most = 0.0f32;
+                    if dist > 1e-3 {
+                        for step in [0.5, 1.0] {
+                            let q = std::array::from_fn(|a| m[n][a] + step * e[a] / dist);
+                            most = most.max(at_mean.trilinear(q));
+                        }
+                    }
+                    most
+                });
+                let d = dist - radius;
+                t[n] = (d * h).clamp(-band, band);
+            }
+        });
     out
+}
+
+/// The weight standing for "bulk liquid below the union's reach": never a reason to shrink.
+const DEEP: f32 = f32::MAX;
+
+/// How big the ball around x̄ is. Its full radius r̄ suits a dense surface; two readings of Σk
+/// shrink it where the particles hold less liquid than a ball of r̄ would claim:
+/// - Σk at the cell, below `DENSE_WEIGHT`: spray, whose particles are few in reach;
+/// - Σk at a sheet's mid-plane, below that of a slab 2(r̄ − skin) thick: a sheet. Seen from a
+///   cell beside a thin sheet, x̄ lies on the mid-plane, where Σk is the kernel integrated
+///   across the sheet: it gives the sheet's thickness t whichever cell reads it, and the ball
+///   becomes t/2 + skin. Σk is read at x̄ and half a cell and a cell further along the line
+///   from the cell through x̄, and the largest counts: a sheet's mid-plane is its maximum,
+///   while past the x̄ of a flat or convex surface Σk only grows, so those keep r̄ (read at x̄
+///   alone, a cube lost 2.4 % instead of 0.6 % in its first step, and a spinning ball 1.5 % of
+///   its angular momentum). Read at the cell, a dense surface would look thin from outside.
+///   Without this reading every sheet was 2r̄ thick whatever its particles held, and
+///   splashes gained volume with their area (+49 % on the obstacle course at 64 in 0.4 s).
+///
+/// A sheet's ball is never smaller than one particle's own volume ((3/4πn)^⅓ cells): a thin
+/// filament or a lone drop is not a slab, and the slab reading would make it vanish.
+struct BallRule {
+    full: f32,
+    dense: f32,
+    density: f32,
+    skin: f32,
+    least: f32,
+    /// Σk at x̄ from which the full radius holds.
+    slab: f32,
+}
+
+impl BallRule {
+    fn new(offset: SurfaceOffset, density: f32) -> Self {
+        let full = offset.radius();
+        let skin = offset.sheet_skin();
+        BallRule {
+            full,
+            // Σk scales with the particle density; the reference is for 8 per cell.
+            dense: DENSE_WEIGHT * density / 8.0,
+            density,
+            skin,
+            least: (3.0 / (4.0 * std::f32::consts::PI * density)).cbrt(),
+            slab: slab_weight(2.0 * (full - skin)) * density,
+        }
+    }
+
+    /// The radius in cells, from Σk at the cell, at its mean x̄, and (asked for only where that
+    /// leaves the full radius in doubt) the most Σk deeper along the line through x̄.
+    #[inline]
+    fn radius(&self, at_cell: f32, at_mean: f32, deeper: impl FnOnce() -> f32) -> f32 {
+        let spray = self.full * (at_cell / self.dense).min(1.0).cbrt();
+        if at_mean >= self.slab {
+            return spray;
+        }
+        let at_mean = at_mean.max(deeper());
+        if at_mean >= self.slab {
+            return spray;
+        }
+        let sheet = 0.5 * slab_thickness(at_mean / self.density) + self.skin;
+        spray.min(sheet.max(self.least))
+    }
+}
+
+/// Σk per unit particle density at the mid-plane of a uniform slab `t` cells thick: 2π∫₀^{t/2}
+/// (1 − z²/R²)⁴ dz for R = 2 (the kernel integrated over the plane).
+fn slab_weight(t: f32) -> f32 {
+    let u = (0.5 * t).min(KERNEL_RADIUS);
+    let u2 = u * u;
+    std::f32::consts::TAU
+        * u
+        * (1.0 - u2 / 3.0 + u2 * u2 * (3.0 / 40.0) - u2 * u2 * u2 / 112.0
+            + u2 * u2 * u2 * u2 / 2304.0)
+}
+
+/// The slab thickness whose mid-plane weight is `s` (Newton from below; `slab_weight` is concave).
+fn slab_thickness(s: f32) -> f32 {
+    let mut t = s / std::f32::consts::PI;
+    for _ in 0..5 {
+        let q = 1.0 - t * t / 16.0;
+        let d = std::f32::consts::PI * q * q * q * q;
+        t += (s - slab_weight(t)) / d.max(1e-6);
+    }
+    t.min(2.0 * KERNEL_RADIUS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grid::{tile_of, Transform, TILE_DIM};
+    use crate::sim::domain::Boundary;
+    use nalgebra::Matrix3;
+
+    /// A closed 32³ box of unit cells, every tile active, a flat grid level set (nothing skipped),
+    /// and particles at 8 per cell on a regular lattice filling `y` in [lo, hi) across the box.
+    fn slab(lo: f32, hi: f32, offset: SurfaceOffset) -> (Topology, Field<f32>) {
+        let domain = Domain {
+            transform: Transform {
+                origin: [0.0; 3],
+                voxel_size: 1.0,
+            },
+            cells: [32; 3],
+            boundary: [[Boundary::Wall; 2]; 3],
+        };
+        let n = 32 / TILE_DIM;
+        let topology = Topology::from_tiles(
+            (0..n).flat_map(|x| (0..n).flat_map(move |y| (0..n).map(move |z| [x, y, z]))),
+        );
+        let mut particles = Particles::new(&topology, false, 8);
+        let layers = ((hi - lo) / 0.5).round() as i32;
+        for i in 0..64 {
+            for k in 0..64 {
+                for j in 0..layers {
+                    // Cell-centred coordinates: cell c spans [c − ½, c + ½).
+                    let p = [
+                        0.25 + 0.5 * i as f32 - 0.5,
+                        lo + 0.25 + 0.5 * j as f32 - 0.5,
+                        0.25 + 0.5 * k as f32 - 0.5,
+                    ];
+                    let c = crate::particles::cell_of(p);
+                    let s = topology.slot(tile_of(c)).unwrap();
+                    particles.buckets[s].push(p, [0.0; 3], Matrix3::zeros(), None);
+                }
+            }
+        }
+        particles.sort_buckets(&topology);
+        let flat = Field::new(&topology, 0.0);
+        let phi = particle_level_set(&topology, &domain, &particles, &flat, None, 8.0, offset);
+        (topology, phi)
+    }
+
+    /// The liquid the solver counts in the column x = z = 16 (cells), and where φ crosses zero
+    /// going up and down it (cell-corner coordinates, as a slab's `lo` and `hi` are).
+    fn column(topology: &Topology, phi: &Field<f32>) -> (f32, f32, f32) {
+        let at = |y: i32| phi.get(topology, [16, y, 16]);
+        let volume = (0..32)
+            .map(|y| super::super::cell_fraction(at(y), 1.0))
+            .sum();
+        let (mut bottom, mut top) = (f32::NAN, f32::NAN);
+        for y in 0..31 {
+            let (a, b) = (at(y), at(y + 1));
+            let z = y as f32 + a / (a - b) + 0.5;
+            if a > 0.0 && b <= 0.0 {
+                bottom = z;
+            }
+            if a <= 0.0 && b > 0.0 {
+                top = z;
+            }
+        }
+        (volume, bottom, top)
+    }
+
+    #[test]
+    fn a_sheet_holds_what_its_particles_hold() {
+        // Sheets of one and two particle layers (half a cell and a cell of liquid), measured as
+        // the solver measures volume (cell fractions; a sheet under a cell thick cannot be
+        // resolved by the cells, so the sheets are placed where they count it exactly). The
+        // surface on the particles should hold their own volume, down to the floor of one
+        // particle's own ball (0.31 cells at 8 per cell: a single layer holds 0.62); the
+        // half-cell calibration adds its quarter-cell skin on each side. Cells off the sheet see
+        // its mean lean towards them (the nearer layer weighs more), which adds up to 0.1 cells
+        // a side. Before the sheet reading, both calibrations made every thin sheet 2r̄ thick
+        // whatever it held, so an added layer hardly added volume (0.2 cells for 0.5).
+        for (offset, want) in [
+            (SurfaceOffset::None, [0.62, 1.0]),
+            (SurfaceOffset::HalfCell, [1.0, 1.5]),
+        ] {
+            let held = [0.5, 1.0].map(|t| {
+                let (topology, phi) = slab(16.0, 16.0 + t, offset);
+                column(&topology, &phi).0
+            });
+            for (got, want) in held.into_iter().zip(want) {
+                assert!(
+                    got > want - 0.1 && got < want + 0.22,
+                    "{offset:?}: a sheet that should hold {want} holds {got:.3}"
+                );
+            }
+            let layer = held[1] - held[0];
+            assert!(
+                (0.4..0.85).contains(&layer),
+                "{offset:?}: a second layer of particles (0.5 cells) added {layer:.3}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_thick_layer_keeps_its_calibrated_surface() {
+        // Ten cells of liquid: far thicker than the slab reading's reach, so the sheet rule must
+        // leave the calibration alone: the surface on the particles' boundary (0.49 cells above
+        // it in the continuum for the 0.53 radius calibrated on jittered seeds) or about 0.57
+        // above it for the half-cell ball.
+        for (offset, lift) in [(SurfaceOffset::None, 0.0), (SurfaceOffset::HalfCell, 0.57)] {
+            let (topology, phi) = slab(11.0, 21.0, offset);
+            let (_, bottom, top) = column(&topology, &phi);
+            for (side, got) in [("top", top - 21.0), ("bottom", 11.0 - bottom)] {
+                assert!(
+                    (got - lift).abs() < 0.1,
+                    "{offset:?}: the {side} surface sits {got:.3} cells out"
+                );
+            }
+        }
+    }
 }

@@ -7,8 +7,10 @@ use super::{interpolate, probe, Run};
 use crate::shapes::Shape;
 use std::collections::BTreeMap;
 
-/// Surge front Z = x/a against T, for a = 2.25 in (Martin & Moyce 1952, Fig. 3, as digitised for
-/// PySPH's dam-break example data), up to the front's reaching Z ≈ 4.
+/// Surge front Z = x/a against T, for a = 2.25 in (Martin & Moyce 1952, Fig. 3,
+/// doi:10.1098/rsta.1952.0007), up to the front's reaching Z ≈ 4: the first five points of the
+/// digitised curve that PySPH ships as `mm_data_2` ("n^2=2 and a=2.25 from Figure 3") in
+/// `pysph/examples/db_exp_data.py` (github.com/pypr/pysph, BSD), checked digit for digit.
 const FRONT: [(f64, f64); 5] = [
     (0.832, 1.217),
     (1.219, 1.474),

@@ -254,6 +254,26 @@ fn uncorrected_at_64(file: &str, method: &str, surface: &str) -> Simulation {
     .unwrap()
 }
 
+/// Runs `file` at 64 without the volume controller for each (method, surface, bound) and
+/// asserts that its volume ends within the bound.
+fn assert_uncorrected_volume(
+    file: &str,
+    run: impl Fn(&mut Simulation),
+    cases: &[(&str, &str, f64)],
+) {
+    for &(method, surface, bound) in cases {
+        let mut sim = uncorrected_at_64(file, method, surface);
+        let v0 = sim.initial_volume;
+        run(&mut sim);
+        let d = sim.liquid_volume() / v0 - 1.0;
+        eprintln!("{file} {method} {surface} uncorrected: {d:+.4}");
+        assert!(
+            d.abs() < bound,
+            "{file} {method} {surface} uncorrected: volume {d:+.4}"
+        );
+    }
+}
+
 /// Without the volume controller the dam break (64×32×16, 1 s) drifts +1.4 % (level set),
 /// +4.5 % (nbflip) and +3.9 % (exnb), +1.3 % for nbflip with `particles.surface = "none"`.
 /// The particle methods drifted +8.5 % and +9.0 % (+4.1 % with "none") before the particle
@@ -263,22 +283,18 @@ fn uncorrected_at_64(file: &str, method: &str, surface: &str) -> Simulation {
 /// sharper measure.
 #[test]
 fn uncorrected_volume_drift_on_the_dam_break() {
-    for (method, surface, bound) in [
-        ("levelset", "half_cell", 0.03),
-        ("nbflip", "half_cell", 0.065),
-        ("exnb", "half_cell", 0.065),
-        ("nbflip", "none", 0.04),
-    ] {
-        let mut sim = uncorrected_at_64("dam_break.toml", method, surface);
-        let v0 = sim.initial_volume;
-        run_until(&mut sim, 1.0);
-        let d = sim.liquid_volume() / v0 - 1.0;
-        eprintln!("dam_break {method} {surface} uncorrected: drift {d:.4}");
-        assert!(
-            d.abs() < bound,
-            "{method} {surface} uncorrected drift {d:.4}"
-        );
-    }
+    assert_uncorrected_volume(
+        "dam_break.toml",
+        |sim| {
+            run_until(sim, 1.0);
+        },
+        &[
+            ("levelset", "half_cell", 0.03),
+            ("nbflip", "half_cell", 0.065),
+            ("exnb", "half_cell", 0.065),
+            ("nbflip", "none", 0.04),
+        ],
+    );
 }
 
 /// The obstacle course splashes into sheets and spray. Without the controller, in 0.4 s at
@@ -288,21 +304,17 @@ fn uncorrected_volume_drift_on_the_dam_break() {
 /// of splash area added about a cell of thickness.
 #[test]
 fn splashes_keep_their_volume() {
-    for (method, surface, bound) in [
-        ("nbflip", "half_cell", 0.15),
-        ("exnb", "half_cell", 0.1),
-        ("nbflip", "none", 0.08),
-    ] {
-        let mut sim = uncorrected_at_64("obstacle_course.toml", method, surface);
-        let v0 = sim.initial_volume;
-        run_frames(&mut sim, 12);
-        let g = sim.liquid_volume() / v0 - 1.0;
-        eprintln!("obstacle course {method} {surface}: {g:+.4}");
-        assert!(
-            g.abs() < bound,
-            "obstacle course {method} {surface}: volume {g:+.4} in 0.4 s"
-        );
-    }
+    assert_uncorrected_volume(
+        "obstacle_course.toml",
+        |sim| {
+            run_frames(sim, 12);
+        },
+        &[
+            ("nbflip", "half_cell", 0.15),
+            ("exnb", "half_cell", 0.1),
+            ("nbflip", "none", 0.08),
+        ],
+    );
 }
 
 /// Bad requests are refused with the case and the key named.

@@ -76,15 +76,15 @@ impl SurfaceOffset {
     }
 }
 
-/// The kernel weight Σk at which the ball keeps its full radius. Where fewer particles are in
-/// reach (spray, stretched sheets), the radius shrinks as (Σk / this)^⅓, so a sparse particle
-/// stands for about its own volume instead of a ball twenty times larger; that inflation, summed
-/// over every splash, was the particle methods' volume gain. At 8 particles per cell (and the
-/// default `SurfaceOffset::HalfCell`) a flat surface sees Σk ≈ 7.5 where φ_p = 0 and still about
-/// 2 a cell outside it, so the air side of a dense surface stays a distance: at 6 (an earlier
-/// choice) the radius already shrank within a cell of a flat surface, φ_p rose faster than the distance there (|∇φ| ≈ 1.4), and the zero
-/// crossing interpolated between cell centres sat up to 0.15 cells low or high depending on where
-/// the surface fell between them: a pool at rest settled 2.4 % low or crept up 1 %/s.
+/// The kernel weight Σk (read at the cell) below which the ball shrinks as (Σk / this)^⅓: where
+/// few particles are in reach (spray), a sparse particle then stands for about its own volume
+/// instead of a ball twenty times larger. At 8 particles per cell (and the default
+/// `SurfaceOffset::HalfCell`) a flat surface sees Σk ≈ 7.5 where φ_p = 0 and still about 2 a cell
+/// outside it, so the air side of a dense surface stays a distance: at 6 (an earlier choice) the
+/// radius already shrank within a cell of a flat surface, φ_p rose faster than the distance there
+/// (|∇φ| ≈ 1.4), and the zero crossing interpolated between cell centres sat up to 0.15 cells low
+/// or high depending on where the surface fell between them: a pool at rest settled 2.4 % low or
+/// crept up 1 %/s.
 const DENSE_WEIGHT: f32 = 1.5;
 
 /// Cells the kernel reaches on each side. The cells skipped per voxel (see the gather loop) are
@@ -246,7 +246,7 @@ fn obstacle_images(
 ///
 /// Two passes over the tiles: the first finds each cell's kernel-weighted mean x̄ and weight Σk,
 /// the second reads Σk back at x̄ (trilinearly, from the first pass's cells) to size the ball
-/// there (`ball_radius`).
+/// there (`BallRule`).
 pub fn particle_level_set(
     topology: &Topology,
     domain: &Domain,
@@ -570,9 +570,9 @@ mod tests {
     #[test]
     fn a_thick_layer_keeps_its_calibrated_surface() {
         // Ten cells of liquid: far thicker than the slab reading's reach, so the sheet rule must
-        // leave the calibration alone: the surface on the particles' boundary (0.49 cells above
-        // it in the continuum for the 0.53 radius calibrated on jittered seeds) or about 0.57
-        // above it for the half-cell ball.
+        // leave each calibration's offset alone: the surface on the particles' boundary for the
+        // 0.53 radius, about 0.57 cells beyond it for the half-cell ball (the continuum offsets
+        // of a half-space).
         for (offset, lift) in [(SurfaceOffset::None, 0.0), (SurfaceOffset::HalfCell, 0.57)] {
             let (topology, phi) = slab(11.0, 21.0, offset);
             let (_, bottom, top) = column(&topology, &phi);

@@ -401,7 +401,7 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
         src,
         "particles.surface",
         "\"none\" is for nbflip and flip only: exnb's particle region ends inside the liquid, \
-         where the tighter ball rounds it away (a cube loses 8.7 % in its first step); \
+         where the tighter ball rounds it away (Zalesak's sphere loses 37 % in one turn); \
          use \"half_cell\" or another method",
     )?;
     let e = &f.exnb;

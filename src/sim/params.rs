@@ -184,7 +184,7 @@ pub struct ParticleParams {
     /// Seed of the deterministic random stream used for jittered seeding.
     pub seed: u64,
     /// Where the particle surface sits: `half_cell` beyond the outermost particles, or `none`,
-    /// on them (splashes gain about half as much volume, convex edges are rounded more; not for
+    /// on them (sheets hold exactly their particles, convex edges are rounded more; not for
     /// `exnb`).
     pub surface: SurfaceOffset,
 }

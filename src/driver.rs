@@ -42,6 +42,9 @@ pub struct RunOptions {
     pub progress: Progress,
     /// Continue from `out/checkpoint.bin`.
     pub resume: bool,
+    /// Refuse a scene whose initial state is estimated to need more bytes than this (default:
+    /// the machine's memory).
+    pub max_memory: Option<f64>,
 }
 
 /// Path of a run's checkpoint.
@@ -83,16 +86,30 @@ pub struct RunSummary {
 /// Errors that stop a run.
 #[derive(Debug)]
 pub enum RunError {
-    /// The scene asks for something that cannot be run.
+    /// The scene (or its checkpoint) asks for something that cannot be run: exit status 2.
     Scene(String),
-    /// Writing output failed.
+    /// Reading or writing the output directory failed: exit status 1.
     Io(String),
+    /// The simulation reached a state it cannot advance (a zero or non-finite time step, too
+    /// many steps for a frame, non-finite values): exit status 3. What was written before stays.
+    Numerical(String),
+}
+
+impl RunError {
+    /// The process exit status for this error.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            RunError::Io(_) => 1,
+            RunError::Scene(_) => 2,
+            RunError::Numerical(_) => 3,
+        }
+    }
 }
 
 impl std::fmt::Display for RunError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            RunError::Scene(m) | RunError::Io(m) => f.write_str(m),
+            RunError::Scene(m) | RunError::Io(m) | RunError::Numerical(m) => f.write_str(m),
         }
     }
 }
@@ -103,9 +120,17 @@ pub fn run(scene: Scene, opts: &RunOptions) -> Result<RunSummary, RunError> {
     let source = scene.source.clone();
     let frames = scene.time.frames;
     // Everything that can refuse the scene runs before anything is written.
+    crate::sim::footprint::check_fits(&scene, opts.max_memory)
+        .map_err(|e| RunError::Scene(format!("{source}: {e}")))?;
     let mut sim = Simulation::new(scene).map_err(|e| RunError::Scene(format!("{source}: {e}")))?;
     let stats_path = opts.out.join("stats.jsonl");
     let ckpt = checkpoint_path(&opts.out);
+    if opts.out.exists() && !opts.out.is_dir() {
+        return Err(RunError::Io(format!(
+            "--out {}: is a file, not a directory",
+            opts.out.display()
+        )));
+    }
     if opts.resume {
         let data = std::fs::read(&ckpt).map_err(|e| {
             RunError::Scene(format!(
@@ -133,9 +158,33 @@ pub fn run(scene: Scene, opts: &RunOptions) -> Result<RunSummary, RunError> {
             .collect();
         write_atomic(&stats_path, kept.as_bytes())
             .map_err(|e| io(&format!("cannot write {}", stats_path.display()), e))?;
+        if opts.progress != Progress::Quiet {
+            let finished = opts.out.join("summary.json").exists();
+            eprintln!(
+                "resuming {} at frame {} of {frames}{}",
+                opts.out.display(),
+                sim.frame,
+                if finished && frames > sim.frame {
+                    " (the run had finished: this extends it)"
+                } else {
+                    ""
+                }
+            );
+        }
     }
-    std::fs::create_dir_all(&opts.out)
-        .map_err(|e| io(&format!("cannot create {}", opts.out.display()), e))?;
+    std::fs::create_dir_all(&opts.out).map_err(|e| {
+        io(
+            &format!("--out {}: cannot create the directory", opts.out.display()),
+            e,
+        )
+    })?;
+    let stale = crate::io::remove_stale_temporaries(&opts.out);
+    if stale > 0 && opts.progress != Progress::Quiet {
+        eprintln!(
+            "removed {stale} temporary file(s) a killed run left in {}",
+            opts.out.display()
+        );
+    }
     let mut log = StatsLog::open(&stats_path, opts.resume)
         .map_err(|e| io(&format!("cannot write {}", stats_path.display()), e))?;
     let started = Instant::now();
@@ -146,12 +195,21 @@ pub fn run(scene: Scene, opts: &RunOptions) -> Result<RunSummary, RunError> {
     let mut output_bytes = 0u64;
     for _ in sim.frame..frames {
         let mut steps: Vec<StepStats> = Vec::new();
-        sim.run_frame(|s: &StepStats| {
+        let ran = sim.run_frame(|s: &StepStats| {
             peak = peak.max(s.memory_bytes);
             total_ms += s.timings_ms.get("total").unwrap_or(0.0);
             steps.push(s.clone());
             bar.step(s);
         });
+        if let Err(why) = ran {
+            bar.finish();
+            // The good steps of the frame are kept, so the statistics show the run up to it.
+            for s in &steps {
+                log.write(s)
+                    .map_err(|e| io(&format!("cannot write {}", stats_path.display()), e))?;
+            }
+            return Err(RunError::Numerical(format!("{source}: {why}")));
+        }
         // The frame's files, timed into its last step's `output` phase.
         if sim.scene.output.mesh || sim.scene.output.particles {
             let t0 = Instant::now();

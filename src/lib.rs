@@ -9,12 +9,14 @@
 //! - [`sim`]: parameters, state, the time step, statistics;
 //! - [`scene`]: the TOML scene description and its validation;
 //! - [`io`], [`output`], [`driver`]: files at the edge (OpenVDB, statistics) and the run loop;
-//! - [`bench`], [`validation`]: what the solver costs and how far it is from outside references.
+//! - [`bench`], [`validation`]: what the solver costs and how far it is from outside references;
+//! - [`fuzz`]: the readers of untrusted input, as the fuzz targets and their replay test call them.
 #![warn(missing_docs)]
 
 pub mod advect;
 pub mod bench;
 pub mod driver;
+pub mod fuzz;
 pub mod grid;
 pub mod io;
 pub mod levelset;

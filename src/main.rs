@@ -1,5 +1,6 @@
 //! The `exnb` command line. Everything it does is a library call; it only parses arguments and maps
-//! errors to exit codes (2 for bad input, 1 for failures while running).
+//! errors to exit codes: 1 for output that cannot be written, 2 for bad input, 3 for a run that
+//! reached a state it cannot advance (the frames written before it stay).
 
 use clap::{Parser, Subcommand};
 use exnb::driver::{self, Progress, RunOptions};
@@ -69,6 +70,10 @@ enum Command {
         /// Continue a killed run in --out from its last checkpoint (same scene and settings).
         #[arg(long)]
         resume: bool,
+        /// Refuse scenes whose initial state is estimated to need more than this many GB
+        /// (default: the machine's memory).
+        #[arg(long, value_name = "GB", allow_negative_numbers = true)]
+        max_memory: Option<f64>,
     },
     /// Run a validation case (sloshing, dam_collapse, zalesak, enright, still_obstacles) and write
     /// its error measures and cost as JSON (to stdout, or --out FILE).
@@ -118,8 +123,12 @@ enum Command {
 /// Sets the global thread pool; an error message on failure.
 fn set_threads(threads: Option<usize>) -> Result<(), String> {
     if let Some(n) = threads {
-        if n == 0 {
-            return Err("--threads: expected at least 1".into());
+        let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+        let most = (4 * cores).max(64);
+        if n == 0 || n > most {
+            return Err(format!(
+                "--threads {n}: expected 1 to {most} (this machine has {cores} cores)"
+            ));
         }
         rayon::ThreadPoolBuilder::new()
             .num_threads(n)
@@ -268,9 +277,14 @@ fn main() -> ExitCode {
             threads,
             quiet,
             resume,
+            max_memory,
         } => {
             if let Err(e) = set_threads(threads) {
                 eprintln!("error: {e}");
+                return ExitCode::from(2);
+            }
+            if let Some(m) = max_memory.filter(|m| !(m.is_finite() && *m > 0.0)) {
+                eprintln!("error: --max-memory {m}: expected a number of GB > 0");
                 return ExitCode::from(2);
             }
             let mut set = scene_options.overrides();
@@ -284,11 +298,17 @@ fn main() -> ExitCode {
                     return ExitCode::from(2);
                 }
             };
+            if !quiet {
+                for w in &scene.warnings {
+                    eprintln!("warning: {w}");
+                }
+            }
             let out = out.unwrap_or_else(|| PathBuf::from("out").join(&scene.name));
             let opts = RunOptions {
                 out,
                 progress: Progress::detect(quiet),
                 resume,
+                max_memory: max_memory.map(|gb| gb * 1e9),
             };
             match driver::run(scene, &opts) {
                 Ok(s) => {
@@ -310,13 +330,9 @@ fn main() -> ExitCode {
                     }
                     ExitCode::SUCCESS
                 }
-                Err(driver::RunError::Scene(m)) => {
-                    eprintln!("error: {m}");
-                    ExitCode::from(2)
-                }
                 Err(e) => {
                     eprintln!("error: {e}");
-                    ExitCode::from(1)
+                    ExitCode::from(e.exit_code())
                 }
             }
         }

@@ -260,6 +260,25 @@ impl Shape {
         }
     }
 
+    /// The smallest extent of a bounded primitive (a box's thinnest side, a sphere's or tube's
+    /// diameter), to tell a user that liquid thinner than a cell will not be resolved.
+    pub fn thickness(&self) -> Option<f64> {
+        match *self {
+            Shape::Box { min, max } => {
+                Some((0..3).map(|a| max[a] - min[a]).fold(f64::MAX, f64::min))
+            }
+            Shape::Sphere { radius, .. } | Shape::Capsule { radius, .. } => Some(2.0 * radius),
+            Shape::Cylinder { from, to, radius } => {
+                let len = (0..3)
+                    .map(|a| (to[a] - from[a]).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                Some(len.min(2.0 * radius))
+            }
+            Shape::Plane { .. } | Shape::Wave { .. } | Shape::Sampled(_) => None,
+        }
+    }
+
     /// The plane with its normal normalised (other shapes unchanged).
     pub fn normalized(self) -> Shape {
         match self {

@@ -81,7 +81,7 @@ fn unknown_key_is_named() {
 fn wrong_type_says_what_is_expected() {
     let d = scratch("type");
     let p = scene_file(&d, "s.toml", "name = \"x\"\n[solver]\ncfl = \"fast\"\n");
-    assert_refused(&[&p], &d, &["s.toml", "line 3", "expected f64"]);
+    assert_refused(&[&p], &d, &["s.toml", "line 3", "expected a number"]);
 }
 
 #[test]

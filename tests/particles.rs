@@ -373,7 +373,7 @@ fn ballistic_particles_appear_expire_and_stay_out_of_the_liquid() {
     let mut born_and_gone = false;
     for _ in 0..((0.8 * sim.scene.time.fps) as u32) {
         let mut ok = true;
-        sim.run_frame(|_| {});
+        sim.run_frame(|_| {}).unwrap();
         let p = sim.particles.as_ref().unwrap();
         let g = &sim.grid;
         seen = seen.max(p.spray.len());
@@ -451,7 +451,7 @@ fn liquid_on_a_thin_ledge_does_not_leak_through_it() {
     "#;
     let mut sim = Simulation::new(scene(ledge, &[])).unwrap();
     for _ in 0..3 {
-        sim.run_frame(|_| {});
+        sim.run_frame(|_| {}).unwrap();
         let g = &sim.grid;
         let mut under = 0;
         for s in 0..g.topology.len() {

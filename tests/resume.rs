@@ -153,3 +153,80 @@ fn damaged_or_foreign_checkpoints_are_refused() {
     std::fs::remove_file(&ckpt).unwrap();
     refuse(&mut exnb(&dir, 4, true), "nothing to resume");
 }
+
+/// A ball of liquid at 16 cells, with the method left to its default.
+const BALL: &str = r#"
+name = "ball"
+[domain]
+resolution = 16
+[[liquid]]
+shape = "sphere"
+center = [0.5, 0.4, 0.5]
+radius = 0.25
+"#;
+
+#[test]
+fn resume_compares_settings_cleans_up_and_checks_the_state() {
+    let dir = scratch("resume-class6");
+    let scene = write_file(&dir, "ball.toml", BALL);
+    let out = dir.join("out");
+    let out_s = out.display().to_string();
+    let run = |frames: &str, extra: &[&str]| {
+        let mut a = vec![
+            "run",
+            scene.as_str(),
+            "--frames",
+            frames,
+            "--out",
+            out_s.as_str(),
+        ];
+        a.extend_from_slice(extra);
+        exnb_run(&a)
+    };
+    assert_eq!(run("2", &["--quiet"]).code, 0);
+    // The default method, spelt out, is the same scene.
+    let stale = out.join(".ball.0003.vdb.999999999.tmp");
+    std::fs::write(&stale, b"half a frame").unwrap();
+    let o = run("3", &["--resume", "--method", "exnb"]);
+    assert_eq!(o.code, 0, "{}", o.stderr);
+    assert!(
+        !stale.exists(),
+        "a killed run's temporary file was left behind"
+    );
+    assert!(
+        o.stderr.contains("removed 1 temporary file"),
+        "{}",
+        o.stderr
+    );
+    // Going past a finished run's last frame is allowed, and said.
+    let o = run("4", &["--resume"]);
+    assert_eq!(o.code, 0, "{}", o.stderr);
+    assert!(o.stderr.contains("extends"), "{}", o.stderr);
+
+    let ckpt = out.join("checkpoint.bin");
+    let good = std::fs::read(&ckpt).unwrap();
+    let refused = |bytes: &[u8], needle: &str| {
+        std::fs::write(&ckpt, bytes).unwrap();
+        let o = run("5", &["--resume", "--quiet"]);
+        assert_eq!(o.code, 2, "{needle}: {}", o.stderr);
+        assert!(
+            o.stderr.contains("checkpoint.bin") && o.stderr.contains(needle),
+            "{}",
+            o.stderr
+        );
+    };
+    let mut junk = good.clone();
+    junk.extend_from_slice(b"appended junk");
+    refused(&junk, "appended");
+    // A state that passes its checksum but cannot be right: a NaN or negative time.
+    for time in [f64::NAN, -1.0, 1e300] {
+        let mut payload = exnb::sim::checkpoint::payload(&good).unwrap().to_vec();
+        payload[..8].copy_from_slice(&time.to_le_bytes());
+        let mut bent = good[..32].to_vec();
+        bent[28..32].copy_from_slice(&crc32fast::hash(&payload).to_le_bytes());
+        bent.extend_from_slice(&payload);
+        refused(&bent, "does not belong to its frame");
+    }
+    std::fs::write(&ckpt, &good).unwrap();
+    assert_eq!(run("5", &["--resume", "--quiet"]).code, 0);
+}

@@ -10,7 +10,7 @@ use exnb::sim::Simulation;
 use std::process::Command;
 
 fn reference(name: &str) -> String {
-    repo_path(&format!("../shared/data/openvdb-reference/{name}"))
+    repo_path(&format!("tests/data/openvdb-reference/{name}"))
         .display()
         .to_string()
 }
@@ -68,7 +68,7 @@ fn a_block_dropped_on_an_openvdb_sphere_flows_around_it() {
     let v0 = sim.initial_volume;
     let mut lowest = f64::INFINITY;
     for _ in 0..50 {
-        sim.run_frame(|_| {});
+        sim.run_frame(|_| {}).unwrap();
         // No liquid inside the sphere (one cell in from its surface), wherever the liquid is.
         let g = &sim.grid;
         for s in 0..g.topology.len() {
@@ -101,7 +101,7 @@ fn a_block_dropped_on_an_openvdb_sphere_flows_around_it() {
 }
 
 #[test]
-fn exnb_surfaces_read_back_as_liquid() {
+fn exnb_surfaces_read_back_as_liquid_in_every_output_format() {
     let ball = r#"
         name = "ball"
         [domain]
@@ -114,17 +114,89 @@ fn exnb_surfaces_read_back_as_liquid() {
         center = [0.4, 0.5, 0.55]
         radius = 0.2
     "#;
-    let mut sim = Simulation::new(scene(ball, &[])).unwrap();
-    sim.frame = 1;
-    let dir = scratch("vdb-roundtrip");
-    output::write_frame(&sim, &dir).unwrap();
-    let file = output::frame_path(&dir, "ball", 1);
-    let again = format!(
-        "name = \"again\"\n[domain]\nmax = [1.0, 1.0, 1.0]\nresolution = 32\n[solver]\nmethod = \"levelset\"\n[[liquid]]\nvdb = \"{}\"\n",
-        file.display()
+    for (compression, half) in [
+        ("zip", false),
+        ("zip", true),
+        ("none", false),
+        ("none", true),
+    ] {
+        let set = [
+            format!("output.compression=\"{compression}\""),
+            format!("output.half={half}"),
+        ];
+        let set: Vec<&str> = set.iter().map(String::as_str).collect();
+        let mut sim = Simulation::new(scene(ball, &set)).unwrap();
+        sim.frame = 1;
+        let dir = scratch(&format!("vdb-roundtrip-{compression}-{half}"));
+        output::write_frame(&sim, &dir).unwrap();
+        let file = output::frame_path(&dir, "ball", 1);
+        let again = format!(
+            "name = \"again\"\n[domain]\nmax = [1.0, 1.0, 1.0]\nresolution = 32\n[solver]\nmethod = \"levelset\"\n[[liquid]]\nvdb = \"{}\"\n",
+            file.display()
+        );
+        let sim2 = Simulation::new(scene(&again, &[])).unwrap();
+        let ratio = sim2.initial_volume / sim.initial_volume;
+        assert!(
+            (ratio - 1.0).abs() < 0.005,
+            "{compression}, half {half}: volume ratio {ratio}"
+        );
+    }
+}
+
+#[test]
+fn every_openvdb_encoding_of_a_sphere_reads_the_same_voxels() {
+    // blosc (OpenVDB's default), zip and half floats of one sphere: the same active voxels, the
+    // same values (half: within half precision), and the same as vdb-rs reads from the blosc file.
+    let read = |name: &str| {
+        let data = std::fs::read(reference(name)).unwrap();
+        exnb::io::vdb::read_float(&data, Some("surface")).unwrap_or_else(|e| panic!("{name}: {e}"))
+    };
+    let blosc = read("sphere_ls.vdb");
+    assert_eq!(
+        blosc.voxels.len(),
+        7674,
+        "OpenVDB's sphere has 7674 active voxels"
     );
-    let sim2 = Simulation::new(scene(&again, &[])).unwrap();
-    assert!((sim2.initial_volume / sim.initial_volume - 1.0).abs() < 0.005);
+    assert!((blosc.voxel_size - 0.1).abs() < 1e-7 && (blosc.background - 0.3).abs() < 1e-6);
+    for (name, tolerance) in [
+        ("sphere_ls_zip.vdb", 0.0),
+        ("sphere_ls_half.vdb", 2e-4),
+        ("multi.vdb", 0.0),
+    ] {
+        let other = read(name);
+        assert_eq!(other.voxels.len(), blosc.voxels.len(), "{name}");
+        for (a, b) in blosc.voxels.iter().zip(&other.voxels) {
+            assert_eq!(a.0, b.0, "{name}");
+            assert!((a.1 - b.1).abs() <= tolerance, "{name}: {:?} {:?}", a, b);
+        }
+    }
+    assert!(read("sphere_ls_half.vdb").half && !blosc.half);
+    let file = std::fs::File::open(reference("sphere_ls.vdb")).unwrap();
+    let mut r = vdb_rs::VdbReader::new(std::io::BufReader::new(file)).unwrap();
+    let g = r.read_grid::<f32>("surface").unwrap();
+    let mut theirs: Vec<([i32; 3], f32)> = g
+        .iter()
+        .map(|(p, v, _)| ([p.x as i32, p.y as i32, p.z as i32], v))
+        .collect();
+    let mut ours = blosc.voxels.clone();
+    theirs.sort_by_key(|v| v.0);
+    ours.sort_by_key(|v| v.0);
+    assert_eq!(ours, theirs, "exnb and vdb-rs read different voxels");
+}
+
+#[test]
+fn a_half_float_openvdb_sphere_becomes_liquid() {
+    let toml = format!(
+        "name = \"half\"\n[domain]\nmin = [-1.5, -1.5, -1.5]\nmax = [1.5, 1.5, 1.5]\nresolution = 30\n[solver]\nmethod = \"levelset\"\n[[liquid]]\nvdb = \"{}\"\n",
+        reference("sphere_ls_half.vdb")
+    );
+    let sim = Simulation::new(scene(&toml, &[])).unwrap();
+    let exact = 4.0 / 3.0 * std::f64::consts::PI;
+    assert!(
+        (sim.initial_volume / exact - 1.0).abs() < 0.03,
+        "volume {}",
+        sim.initial_volume
+    );
 }
 
 /// `exnb run` on a scene whose liquid is `file`: (status, stderr).

@@ -1,5 +1,5 @@
 //! OpenVDB output, checked with the real OpenVDB library (pyopenvdb through
-//! `../shared/tools/vdb_check.py`), its command-line tools, and vdb-rs.
+//! `tools/vdb_check.py`), its command-line tools, and vdb-rs.
 //!
 //! These tests need Debian's python3-openvdb and libopenvdb-tools (`tools/install-test-deps.sh` installs them);
 //! without them they fail and say so, never skip.
@@ -18,7 +18,7 @@ use std::process::Command;
 const PYTHON: &str = "/usr/bin/python3";
 
 fn checker() -> std::path::PathBuf {
-    repo_path("../shared/tools/vdb_check.py")
+    repo_path("tools/vdb_check.py")
 }
 
 /// Runs vdb_check.py on `file` with extra arguments; returns its JSON report and exit status.

@@ -128,7 +128,7 @@ pub fn run_case(case: &str) -> Result<MemoryCase, String> {
     };
     measure(&sim, &mut best);
     for _ in 0..frames {
-        sim.run_frame(|_| {});
+        sim.run_frame(|_| {}).map_err(|e| e.to_string())?;
         measure(&sim, &mut best);
     }
     let channels = 5.0 + sim.grid.solid.is_some() as u8 as f64 + sim.theta.is_some() as u8 as f64;

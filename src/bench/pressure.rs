@@ -139,7 +139,7 @@ pub fn dam_problem(resolution: i64, time: f64) -> (Simulation, Topology, Poisson
         .expect("the embedded scene is valid");
     let mut sim = Simulation::new(scene).expect("levelset is built");
     while sim.time < time {
-        sim.run_frame(|_| {});
+        sim.run_frame(|_| {}).expect("the dam break runs");
     }
     let dt = sim.choose_dt();
     let (topo, op, b) = sim.projection_problem(dt);

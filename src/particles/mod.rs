@@ -308,6 +308,15 @@ impl Particles {
         self.buckets.iter().map(|b| b.len()).sum()
     }
 
+    /// Whether every particle's position, velocity and affine matrix is finite.
+    pub fn all_finite(&self) -> bool {
+        let fin = |v: &[[f32; 3]]| v.iter().flatten().all(|x| x.is_finite());
+        self.buckets.par_iter().all(|b| {
+            fin(&b.pos) && fin(&b.vel) && b.affine.iter().all(|m| m.iter().all(|x| x.is_finite()))
+        }) && fin(&self.spray.pos)
+            && fin(&self.spray.vel)
+    }
+
     /// Ballistic particles.
     pub fn ballistic_count(&self) -> usize {
         self.spray.len()

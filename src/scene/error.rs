@@ -22,7 +22,7 @@ impl SceneError {
 
     /// Wraps a TOML error in `text`, naming the line and column it points at.
     pub fn toml(source: &str, text: &str, e: &toml::de::Error) -> Self {
-        let mut msg = e.message().trim().to_string();
+        let mut msg = super::user_terms(e.message());
         if let Some(span) = e.span() {
             let (line, col) = line_col(text, span.start);
             msg = format!("line {line}, column {col}: {msg}");

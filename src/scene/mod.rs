@@ -185,8 +185,10 @@ pub struct Scene {
     pub liquids: Vec<LiquidBody>,
     /// Static solids.
     pub obstacles: Vec<Obstacle>,
-    /// The scene file as finally applied (after overrides), for checkpoints and provenance.
+    /// Every setting as finally applied (after overrides, defaults filled in), for checkpoints.
     pub resolved_toml: String,
+    /// What the scene will do that its author may not expect (printed before a run).
+    pub warnings: Vec<String>,
 }
 
 impl Scene {
@@ -211,20 +213,27 @@ impl Scene {
             .parse()
             .map_err(|e| SceneError::toml(source, text, &e))?;
         let mut doc = toml::Value::Table(table);
+        // Some mistakes (an array too long) pass the first reading; this one names their key.
+        deserialize_keyed(doc.clone()).map_err(|m| SceneError::new(source, m))?;
         for o in overrides {
             overrides::apply(&mut doc, o).map_err(|m| SceneError::new(source, m))?;
         }
-        let file = SceneFile::deserialize(doc.clone()).map_err(|e| {
+        let file = deserialize_keyed(doc.clone()).map_err(|m| {
             SceneError::new(
                 source,
                 format!(
-                    "after --set {}: {}",
-                    overrides.join(" --set "),
-                    e.message().trim()
+                    "{m} (after {})",
+                    overrides
+                        .iter()
+                        .map(|o| format!("--set {o}"))
+                        .collect::<Vec<_>>()
+                        .join(" ")
                 ),
             )
         })?;
-        let resolved = toml::to_string(&doc).unwrap_or_default();
+        // Every setting with its default filled in, so that two spellings of one scene (a
+        // default left out or written) are the same scene to a checkpoint.
+        let resolved = toml::to_string(&file).unwrap_or_default();
         validate(file, source, resolved)
     }
 
@@ -232,6 +241,56 @@ impl Scene {
     pub fn with_method(mut self, method: Method) -> Scene {
         self.solver.method = method;
         self
+    }
+}
+
+/// The scene file from a TOML document; an error names the key at fault in the user's terms.
+fn deserialize_keyed(doc: toml::Value) -> Result<SceneFile, String> {
+    serde_path_to_error::deserialize::<_, SceneFile>(doc).map_err(|e| {
+        let path = e.path().to_string();
+        let message = user_terms(e.inner().message());
+        if path.is_empty() || path == "." {
+            message
+        } else {
+            format!("`{path}`: {message}")
+        }
+    })
+}
+
+/// A serde message with the schema's type names replaced by what a scene file calls them.
+pub(crate) fn user_terms(message: &str) -> String {
+    let mut out = String::new();
+    let mut rest = message.trim();
+    while let Some(i) = rest.find("struct ") {
+        out.push_str(&rest[..i]);
+        let after = &rest[i + 7..];
+        let end = after
+            .find(|c: char| !c.is_alphanumeric() && c != '_')
+            .unwrap_or(after.len());
+        out.push_str("a table");
+        rest = &after[end..];
+    }
+    out.push_str(rest);
+    let words = [
+        ("expected f64", "expected a number"),
+        ("expected f32", "expected a number"),
+        ("expected u32", "expected a whole number ≥ 0"),
+        ("expected u64", "expected a whole number ≥ 0"),
+        ("expected i64", "expected a whole number"),
+        ("expected a sequence", "expected an array"),
+    ];
+    for (from, to) in words {
+        out = out.replace(from, to);
+    }
+    out.replace('\n', " ")
+}
+
+/// A number as a message shows it: plain unless very large or very small.
+pub(crate) fn number(v: f64) -> String {
+    if v != 0.0 && v.is_finite() && !(1e-4..1e7).contains(&v.abs()) {
+        format!("{v:e}")
+    } else {
+        format!("{v}")
     }
 }
 
@@ -243,14 +302,40 @@ fn check(ok: bool, source: &str, key: &str, expected: &str) -> Result<(), SceneE
     }
 }
 
+/// `v` within `[lo, hi]` (a range a user can reach on purpose), or an error naming the key, the
+/// range with its unit, and the value given.
+fn within(src: &str, key: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), SceneError> {
+    check(
+        v >= lo && v <= hi,
+        src,
+        key,
+        &format!(
+            "expected {} to {}{unit}, got {}",
+            number(lo),
+            number(hi),
+            number(v)
+        ),
+    )
+}
+
+/// Coordinates of points and sizes in a scene stay within this many metres of the origin.
+pub const MAX_COORDINATE: f64 = 1e6;
+/// Speeds a scene may give (initial liquid, prescribed flows), in m/s.
+pub const MAX_SPEED: f64 = 1e4;
+
 fn finite3(v: [f64; 3]) -> bool {
     v.iter().all(|x| x.is_finite())
+}
+
+fn norm3(v: [f64; 3]) -> f64 {
+    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
 }
 
 fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, SceneError> {
     // Files a scene names (OpenVDB inputs) are relative to the scene file.
     let base = Path::new(src).parent().unwrap_or(Path::new("."));
     let name_ok = !f.name.is_empty()
+        && f.name.len() <= 128
         && f.name
             .chars()
             .all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c));
@@ -258,14 +343,56 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
         name_ok,
         src,
         "name",
-        "expected a non-empty name of letters, digits, `_`, `-` or `.` (it names output files)",
+        "expected 1 to 128 letters, digits, `_`, `-` or `.` (it names output files)",
     )?;
-    let d = &f.domain;
+    let domain = validate_domain(&f.domain, src)?;
+    validate_time(&f.time, src)?;
+    validate_physics(&f.physics, src)?;
+    validate_solver(&f.solver, &f.pressure, src)?;
+    validate_particles(&f.particles, f.solver.method, src)?;
+    validate_exnb(&f.exnb, src)?;
+    validate_output(&f.output, src)?;
+    validate_kinematic(&f.kinematic, src)?;
+    let mut warnings = Vec::new();
+    let liquids = validate_liquids(&f.liquid, &domain, src, base, &mut warnings)?;
+    let mut obstacles = Vec::new();
+    for (i, spec) in f.obstacle.iter().enumerate() {
+        let key = format!("obstacle[{i}]");
+        let (shape, invert) = spec
+            .to_obstacle(&key, base)
+            .map_err(|m| SceneError::new(src, m))?;
+        obstacles.push(Obstacle { shape, invert });
+    }
+    Ok(Scene {
+        name: f.name,
+        source: src.to_string(),
+        domain,
+        time: f.time,
+        physics: f.physics,
+        solver: f.solver,
+        pressure: f.pressure,
+        particles: f.particles,
+        exnb: f.exnb,
+        output: f.output,
+        kinematic: f.kinematic,
+        liquids,
+        obstacles,
+        resolved_toml,
+        warnings,
+    })
+}
+
+fn validate_domain(d: &DomainSpec, src: &str) -> Result<Domain, SceneError> {
     check(
-        finite3(d.min) && finite3(d.max),
+        finite3(d.min)
+            && finite3(d.max)
+            && d.min
+                .iter()
+                .chain(&d.max)
+                .all(|v| v.abs() <= MAX_COORDINATE),
         src,
         "domain.min/domain.max",
-        "expected finite coordinates in metres",
+        &format!("expected finite coordinates within ±{MAX_COORDINATE} m"),
     )?;
     let size = [
         d.max[0] - d.min[0],
@@ -291,6 +418,12 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
     )?;
     let longest = size.iter().cloned().fold(0.0, f64::max);
     let h = longest / d.resolution as f64;
+    check(
+        h >= 1e-6,
+        src,
+        "domain.resolution",
+        &format!("the cell size would be {h:e} m; expected cells of at least 1 µm: enlarge the domain or lower the resolution"),
+    )?;
     let cells = [
         ((size[0] / h).round() as i32).max(1),
         ((size[1] / h).round() as i32).max(1),
@@ -301,59 +434,55 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
     if d.ceiling {
         boundary[1][1] = Boundary::Wall;
     }
-    let domain = Domain {
+    Ok(Domain {
         transform: Transform {
             origin: d.min,
             voxel_size: h,
         },
         cells,
         boundary,
-    };
+    })
+}
 
-    let t = &f.time;
+fn validate_time(t: &TimeParams, src: &str) -> Result<(), SceneError> {
+    within(src, "time.fps", t.fps, 1e-3, 1e6, " frames per second")?;
+    within(src, "time.max_dt", t.max_dt, 1e-9, 1e3, " s")?;
     check(
-        t.fps > 0.0 && t.fps.is_finite(),
+        (1..=100_000_000).contains(&t.max_steps_per_frame),
         src,
-        "time.fps",
-        "expected frames per second > 0",
-    )?;
+        "time.max_steps_per_frame",
+        "expected 1 to 100000000 steps",
+    )
+}
+
+fn validate_physics(p: &PhysicsParams, src: &str) -> Result<(), SceneError> {
     check(
-        t.max_dt > 0.0 && t.max_dt.is_finite(),
-        src,
-        "time.max_dt",
-        "expected a largest time step > 0 seconds",
-    )?;
-    let p = &f.physics;
-    check(
-        finite3(p.gravity),
+        finite3(p.gravity) && norm3(p.gravity) <= 1e4,
         src,
         "physics.gravity",
-        "expected a finite vector in m/s²",
+        &format!(
+            "expected a finite vector of at most 1e4 m/s² (about 1000 g), got {:?}",
+            p.gravity
+        ),
     )?;
+    within(src, "physics.density", p.density, 1e-3, 1e5, " kg/m³")
+}
+
+fn validate_solver(s: &SolverParams, pr: &PressureParams, src: &str) -> Result<(), SceneError> {
+    within(src, "solver.cfl", s.cfl, 1e-3, 64.0, " cells per step")?;
     check(
-        p.density > 0.0 && p.density.is_finite(),
-        src,
-        "physics.density",
-        "expected a density > 0 kg/m³",
-    )?;
-    let s = &f.solver;
-    check(
-        s.cfl > 0.0 && s.cfl <= 64.0,
-        src,
-        "solver.cfl",
-        &format!("expected a CFL number in (0, 64], got {}", s.cfl),
-    )?;
-    check(
-        s.reinit_sweeps >= 1,
+        (1..=1000).contains(&s.reinit_sweeps),
         src,
         "solver.reinit_sweeps",
-        "expected at least 1",
+        "expected 1 to 1000 sweeps",
     )?;
-    check(
-        s.volume_correction_time > 0.0 && s.volume_correction_time.is_finite(),
+    within(
         src,
         "solver.volume_correction_time",
-        "expected a time constant > 0 seconds",
+        s.volume_correction_time,
+        1e-4,
+        1e6,
+        " s",
     )?;
     check(
         s.band_margin <= 32,
@@ -361,23 +490,24 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
         "solver.band_margin",
         "expected at most 32 cells",
     )?;
-    let pr = &f.pressure;
     check(
-        pr.tolerance > 0.0 && pr.tolerance < 1.0,
+        pr.tolerance >= 1e-12 && pr.tolerance < 1.0,
         src,
         "pressure.tolerance",
         &format!(
-            "expected a relative residual in (0, 1), got {}",
+            "expected a relative residual from 1e-12 to below 1, got {}",
             pr.tolerance
         ),
     )?;
     check(
-        pr.max_iterations >= 1,
+        (1..=100_000).contains(&pr.max_iterations),
         src,
         "pressure.max_iterations",
-        "expected at least 1",
-    )?;
-    let pa = &f.particles;
+        "expected 1 to 100000 iterations",
+    )
+}
+
+fn validate_particles(pa: &ParticleParams, method: Method, src: &str) -> Result<(), SceneError> {
     check(
         (1..=64).contains(&pa.per_cell),
         src,
@@ -390,51 +520,71 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
         "particles.band",
         "expected a band of 1 to 32 cells",
     )?;
-    check(
-        pa.ballistic_lifetime >= 0.0 && pa.ballistic_lifetime.is_finite(),
+    within(
         src,
         "particles.ballistic_lifetime",
-        "expected a lifetime ≥ 0 seconds",
+        pa.ballistic_lifetime,
+        0.0,
+        1e3,
+        " s",
     )?;
     check(
-        !(f.solver.method == Method::Exnb && pa.surface == SurfaceOffset::None),
+        !(method == Method::Exnb && pa.surface == SurfaceOffset::None),
         src,
         "particles.surface",
         "\"none\" is for nbflip and flip only: exnb's particle region ends inside the liquid, \
          where the tighter ball rounds it away (Zalesak's sphere loses 37 % in one turn); \
          use \"half_cell\" or another method",
-    )?;
-    let e = &f.exnb;
+    )
+}
+
+fn validate_exnb(e: &ExnbParams, src: &str) -> Result<(), SceneError> {
     check(
         e.sigma > 0.0 && e.sigma <= 8.0,
         src,
         "exnb.sigma",
-        "expected a Gaussian width in (0, 8] cells",
+        &format!("expected a Gaussian width in (0, 8] cells, got {}", e.sigma),
     )?;
     for (key, v) in [
         ("exnb.amp_velocity", e.amp_velocity),
         ("exnb.amp_geometry", e.amp_geometry),
         ("exnb.threshold_velocity", e.threshold_velocity),
         ("exnb.threshold_geometry", e.threshold_geometry),
-        ("exnb.cooling", e.cooling),
-        ("exnb.snap_distance", e.snap_distance),
     ] {
-        check(v >= 0.0 && v.is_finite(), src, key, "expected a value ≥ 0")?;
+        within(src, key, v, 0.0, 1e6, "")?;
     }
+    within(src, "exnb.cooling", e.cooling, 0.0, 1e6, " per second")?;
+    within(
+        src,
+        "exnb.snap_distance",
+        e.snap_distance,
+        0.0,
+        4.0,
+        " cells",
+    )?;
     check(
         e.propagation_dtau > 0.0 && e.propagation_dtau <= 1.0,
         src,
         "exnb.propagation_dtau",
         "expected Δτ in (0, 1] cells (the upwind scheme is unstable beyond one cell)",
     )?;
-    let o = &f.output;
+    check(
+        e.propagation_iterations <= 256,
+        src,
+        "exnb.propagation_iterations",
+        "expected 0 (tied to the particle band) to 256 iterations",
+    )
+}
+
+fn validate_output(o: &OutputParams, src: &str) -> Result<(), SceneError> {
     for g in &o.grids {
         check(
             ["surface", "vel", "theta", "pressure", "heat", "collision"].contains(&g.as_str()),
             src,
             "output.grids",
             &format!(
-                "unknown grid `{g}`: expected any of surface, vel, theta, pressure, heat, collision"
+                "unknown grid `{}`: expected any of surface, vel, theta, pressure, heat, collision",
+                printable(g)
             ),
         )?;
     }
@@ -443,32 +593,51 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
         src,
         "output.mesh_resolution",
         "expected 1 or 2",
-    )?;
+    )
+}
 
-    let k = &f.kinematic;
-    check(
-        k.period > 0.0 && k.period.is_finite(),
-        src,
-        "kinematic.period",
-        "expected a period > 0 seconds",
-    )?;
+fn validate_kinematic(k: &KinematicParams, src: &str) -> Result<(), SceneError> {
+    within(src, "kinematic.period", k.period, 1e-6, 1e6, " s")?;
     check(
         finite3(k.axis) && k.axis.iter().any(|&v| v != 0.0),
         src,
         "kinematic.axis",
         "expected a finite, non-zero axis",
     )?;
+    check(
+        k.center
+            .is_none_or(|c| finite3(c) && c.iter().all(|v| v.abs() <= MAX_COORDINATE)),
+        src,
+        "kinematic.center",
+        &format!("expected a finite point within ±{MAX_COORDINATE} m"),
+    )?;
+    check(
+        finite3(k.velocity) && norm3(k.velocity) <= MAX_SPEED,
+        src,
+        "kinematic.velocity",
+        &format!("expected a finite velocity of at most {MAX_SPEED} m/s"),
+    )
+}
 
+fn validate_liquids(
+    specs: &[ShapeSpec],
+    domain: &Domain,
+    src: &str,
+    base: &Path,
+    warnings: &mut Vec<String>,
+) -> Result<Vec<LiquidBody>, SceneError> {
+    let lo = domain.transform.origin;
+    let size = domain.size();
     let mut liquids = Vec::new();
-    for (i, spec) in f.liquid.iter().enumerate() {
+    for (i, spec) in specs.iter().enumerate() {
         let key = format!("liquid[{i}]");
         let (shape, velocity, subtract) = spec
             .to_liquid(&key, base)
             .map_err(|m| SceneError::new(src, m))?;
         let inside = match shape.bounds() {
-            Some((lo, hi)) => (0..3).all(|a| hi[a] > d.min[a] && lo[a] < d.max[a]),
+            Some((blo, bhi)) => (0..3).all(|a| bhi[a] > lo[a] && blo[a] < lo[a] + size[a]),
             None => true,
-        } && shape_reaches_domain(&shape, &domain)
+        } && shape_reaches_domain(&shape, domain)
             || subtract;
         check(
             inside,
@@ -476,6 +645,12 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
             &key,
             "this liquid lies entirely outside the domain: move it inside `domain.min`..`domain.max`",
         )?;
+        if let Some(t) = shape.thickness().filter(|&t| !subtract && t < domain.h()) {
+            warnings.push(format!(
+                "{src}: `{key}` is {t:.3e} m thick, thinner than a cell ({:.3e} m): it will be partly resolved or lost; raise `domain.resolution` to keep it",
+                domain.h()
+            ));
+        }
         liquids.push(LiquidBody {
             shape,
             velocity,
@@ -488,30 +663,16 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
         "liquid",
         "every liquid entry has `subtract = true`: add at least one body to carve from",
     )?;
-    let mut obstacles = Vec::new();
-    for (i, spec) in f.obstacle.iter().enumerate() {
-        let key = format!("obstacle[{i}]");
-        let (shape, invert) = spec
-            .to_obstacle(&key, base)
-            .map_err(|m| SceneError::new(src, m))?;
-        obstacles.push(Obstacle { shape, invert });
+    Ok(liquids)
+}
+
+/// `s` for a message: at most 64 characters, control characters escaped.
+pub fn printable(s: &str) -> String {
+    let mut out: String = s.chars().take(64).flat_map(char::escape_debug).collect();
+    if s.chars().count() > 64 {
+        out.push('…');
     }
-    Ok(Scene {
-        name: f.name,
-        source: src.to_string(),
-        domain,
-        time: f.time,
-        physics: f.physics,
-        solver: f.solver,
-        pressure: f.pressure,
-        particles: f.particles,
-        exnb: f.exnb,
-        output: f.output,
-        kinematic: f.kinematic,
-        liquids,
-        obstacles,
-        resolved_toml,
-    })
+    out
 }
 
 /// Whether some point of the domain is inside the shape (a coarse check on the box's corners and

@@ -192,8 +192,12 @@ impl ShapeSpec {
     ) -> Result<(Shape, [f64; 3], bool), String> {
         let shape = self.to_shape(key, &["velocity", "subtract"], base)?;
         let v = self.velocity.unwrap_or([0.0; 3]);
-        if !v.iter().all(|x| x.is_finite()) {
-            return Err(format!("`{key}.velocity`: expected a finite vector in m/s"));
+        let speed = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if !(v.iter().all(|x| x.is_finite()) && speed <= crate::scene::MAX_SPEED) {
+            return Err(format!(
+                "`{key}.velocity`: expected a finite velocity of at most {} m/s, got {v:?}",
+                crate::scene::MAX_SPEED
+            ));
         }
         let subtract = self.subtract.unwrap_or(false);
         if subtract && self.velocity.is_some() {
@@ -216,53 +220,80 @@ impl ShapeSpec {
     }
 }
 
+/// A point within the scene's coordinate range.
+fn point_ok(v: &[f64; 3]) -> bool {
+    v.iter()
+        .all(|x| x.is_finite() && x.abs() <= crate::scene::MAX_COORDINATE)
+}
+
+/// A length in (0, the scene's coordinate range].
+fn length_ok(v: f64) -> bool {
+    v > 0.0 && v <= crate::scene::MAX_COORDINATE
+}
+
 fn check_shape(shape: &Shape, key: &str) -> Result<(), String> {
-    let fin = |v: &[f64; 3]| v.iter().all(|x| x.is_finite());
+    let max = crate::scene::MAX_COORDINATE;
+    let point = |name: &str, v: &[f64; 3]| {
+        if point_ok(v) {
+            Ok(())
+        } else {
+            Err(format!(
+                "`{key}.{name}`: expected a finite point within ±{max} m, got {v:?}"
+            ))
+        }
+    };
+    let length = |name: &str, v: f64| {
+        if length_ok(v) {
+            Ok(())
+        } else {
+            Err(format!(
+                "`{key}.{name}`: expected a length > 0 and at most {max} m, got {v}"
+            ))
+        }
+    };
     match shape {
         Shape::Box { min, max } => {
-            if !fin(min) || !fin(max) || (0..3).any(|a| max[a] <= min[a]) {
+            point("min", min)?;
+            point("max", max)?;
+            if (0..3).any(|a| max[a] <= min[a]) {
                 return Err(format!(
-                    "`{key}.max`: a box needs finite corners with max > min on every axis, got min {min:?}, max {max:?}"
+                    "`{key}.max`: a box needs max > min on every axis, got min {min:?}, max {max:?}"
                 ));
             }
         }
         Shape::Sphere { center, radius } => {
-            if !(fin(center) && *radius > 0.0 && radius.is_finite()) {
-                return Err(format!(
-                    "`{key}.radius`: a sphere needs a finite centre and a radius > 0, got {radius}"
-                ));
-            }
+            point("center", center)?;
+            length("radius", *radius)?;
         }
         Shape::Cylinder { from, to, radius } | Shape::Capsule { from, to, radius } => {
-            let len: f64 = (0..3)
-                .map(|a| (to[a] - from[a]).powi(2))
-                .sum::<f64>()
-                .sqrt();
-            if !(fin(from) && fin(to) && *radius > 0.0 && radius.is_finite() && len > 0.0) {
-                return Err(format!(
-                    "`{key}`: needs finite, distinct `from` and `to` and a `radius` > 0"
-                ));
+            point("from", from)?;
+            point("to", to)?;
+            length("radius", *radius)?;
+            if from == to {
+                return Err(format!("`{key}.to`: must differ from `from`"));
             }
         }
-        Shape::Plane { point, normal } => {
+        Shape::Plane { point: p, normal } => {
+            point("point", p)?;
             let n: f64 = normal.iter().map(|x| x * x).sum::<f64>().sqrt();
-            if !fin(point) || !fin(normal) || n <= 0.0 {
+            if !(normal.iter().all(|x| x.is_finite()) && n > 0.0 && n.is_finite()) {
                 return Err(format!(
-                    "`{key}.normal`: a plane needs a finite point and a non-zero normal"
+                    "`{key}.normal`: expected a finite, non-zero vector, got {normal:?}"
                 ));
             }
         }
         Shape::Wave {
-            point,
+            point: p,
             amplitude,
             wavelength,
         } => {
-            let ok = fin(point) && amplitude.is_finite() && *wavelength > 0.0;
-            if !(ok && wavelength.is_finite()) {
+            point("point", p)?;
+            if !(amplitude.is_finite() && amplitude.abs() <= max) {
                 return Err(format!(
-                    "`{key}.wavelength`: a wave needs a finite point and amplitude and a wavelength > 0"
+                    "`{key}.amplitude`: expected a finite height within ±{max} m, got {amplitude}"
                 ));
             }
+            length("wavelength", *wavelength)?;
         }
         Shape::Sampled(_) => {}
     }

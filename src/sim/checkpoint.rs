@@ -6,7 +6,8 @@
 //! (little-endian: counters, the tile list in slot order, every field's tiles, the particles).
 
 use super::simulation::Simulation;
-use crate::grid::{Field, TILE_VOXELS};
+use crate::grid::{tile_origin, Field, TILE_VOXELS};
+use crate::io::bytes::ByteReader;
 use crate::particles::{Bucket, Particles};
 use nalgebra::Matrix3;
 
@@ -55,40 +56,37 @@ impl Out {
     }
 }
 
-struct In<'a> {
-    data: &'a [u8],
-    at: usize,
-}
+/// Reads the payload with the shared cursor; every failure is a message about the checkpoint.
+struct In<'a>(ByteReader<'a>);
 
 impl In<'_> {
-    fn take(&mut self, n: usize) -> Result<&[u8], String> {
-        if self.data.len().saturating_sub(self.at) < n {
-            return Err("the checkpoint is truncated".into());
-        }
-        self.at += n;
-        Ok(&self.data[self.at - n..self.at])
-    }
     fn u32(&mut self) -> Result<u32, String> {
-        Ok(u32::from_le_bytes(self.take(4)?.try_into().unwrap()))
+        self.0.u32("the checkpoint")
     }
     fn u64(&mut self) -> Result<u64, String> {
-        Ok(u64::from_le_bytes(self.take(8)?.try_into().unwrap()))
+        self.0.u64("the checkpoint")
     }
     fn f64(&mut self) -> Result<f64, String> {
-        Ok(f64::from_le_bytes(self.take(8)?.try_into().unwrap()))
+        self.0.f64("the checkpoint")
     }
+    /// A length-prefixed run of floats, refused unless that many bytes are left.
     fn f32s(&mut self) -> Result<Vec<f32>, String> {
-        let n = self.u64()? as usize;
-        let b = self.take(n.checked_mul(4).ok_or("a corrupt length")?)?;
+        let n = self.u64()?;
+        let bytes = usize::try_from(n)
+            .ok()
+            .and_then(|n| n.checked_mul(4))
+            .filter(|&b| b <= self.0.remaining())
+            .ok_or("the checkpoint is truncated or corrupt (a length runs past its end)")?;
+        let b = self.0.take(bytes, "the checkpoint")?;
         Ok(b.chunks_exact(4)
-            .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
             .collect())
     }
     fn field(&mut self, f: &mut Field<f32>) -> Result<(), String> {
         for t in f.tiles_mut() {
-            let b = self.take(TILE_VOXELS * 4)?;
+            let b = self.0.take(TILE_VOXELS * 4, "the checkpoint's fields")?;
             for (x, c) in t.iter_mut().zip(b.chunks_exact(4)) {
-                *x = f32::from_le_bytes(c.try_into().unwrap());
+                *x = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
             }
         }
         Ok(())
@@ -142,15 +140,24 @@ pub fn encode(sim: &Simulation) -> Vec<u8> {
         p.f32s(&s.life);
         p.f32s(&s.heat);
     }
-    let payload = p.0;
+    with_header(sim, &p.0)
+}
+
+/// A checkpoint file around `payload`: magic, version, `sim`'s scene identity, length, checksum.
+pub fn with_header(sim: &Simulation, payload: &[u8]) -> Vec<u8> {
     let mut out = Vec::with_capacity(payload.len() + 32);
     out.extend_from_slice(MAGIC);
     out.extend_from_slice(&VERSION.to_le_bytes());
     out.extend_from_slice(&scene_identity(sim).to_le_bytes());
     out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
-    out.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
-    out.extend_from_slice(&payload);
+    out.extend_from_slice(&crc32fast::hash(payload).to_le_bytes());
+    out.extend_from_slice(payload);
     out
+}
+
+/// The payload of a checkpoint file (after its 32-byte header), for tools that edit state.
+pub fn payload(data: &[u8]) -> Option<&[u8]> {
+    data.get(32..)
 }
 
 fn flat3(v: &[[f32; 3]]) -> Vec<f32> {
@@ -164,46 +171,69 @@ fn unflat3(v: Vec<f32>) -> Result<Vec<[f32; 3]>, String> {
     Ok(v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
 }
 
-/// Restores `sim` (freshly built from the same scene) to the state in `data`.
+/// Restores `sim` (freshly built from the same scene) to the state in `data`. The state is
+/// checked, not only the checksum: every tile inside the domain and listed once, every value
+/// finite, every particle in its own tile, the time consistent with the frame count.
 pub fn restore(sim: &mut Simulation, data: &[u8]) -> Result<(), String> {
-    let mut h = In { data, at: 0 };
-    if h.take(8)
-        .map_err(|_| "not an exnb checkpoint".to_string())?
-        != MAGIC
-    {
+    let mut h = ByteReader::new(data);
+    let not_ours = |_| "not an exnb checkpoint".to_string();
+    if h.take(8, "the magic number").map_err(not_ours)? != MAGIC {
         return Err("not an exnb checkpoint".into());
     }
-    let version = h.u32()?;
+    let version = h.u32("the format version").map_err(not_ours)?;
     if version != VERSION {
         return Err(format!(
             "checkpoint format {version}, this build reads {VERSION}"
         ));
     }
-    if h.u64()? != scene_identity(sim) {
+    if h.u64("the scene identity")? != scene_identity(sim) {
         return Err("the checkpoint is from another scene or other settings".into());
     }
-    let len = h.u64()? as usize;
-    let crc = h.u32()?;
-    let payload = h.take(len)?;
+    let len = h.u64("the payload length")?;
+    let crc = h.u32("the checksum")?;
+    if len != h.remaining() as u64 {
+        return Err(format!(
+            "the checkpoint holds {} bytes of state where its header says {len} (truncated, or data appended)",
+            h.remaining()
+        ));
+    }
+    let payload = h.take(h.remaining(), "the payload")?;
     if crc32fast::hash(payload) != crc {
         return Err("the checkpoint is corrupt (checksum mismatch)".into());
     }
-    let mut p = In {
-        data: payload,
-        at: 0,
-    };
+    let mut p = In(ByteReader::new(payload));
     let time = p.f64()?;
     let steps = p.u64()?;
     let frame = p.u32()?;
     let initial_volume = p.f64()?;
     let integral = p.f64()?;
-    let n = p.u64()? as usize;
-    if n > payload.len() / 12 {
-        return Err("a corrupt tile count".into());
+    let frame_time = frame as f64 / sim.scene.time.fps;
+    if !(time.is_finite() && time >= 0.0 && (time - frame_time).abs() <= 1e-9 * frame_time.max(1.0))
+    {
+        return Err(format!(
+            "the checkpoint's time {time} s does not belong to its frame {frame} (corrupt)"
+        ));
     }
-    let mut tiles = Vec::with_capacity(n);
+    if !(initial_volume.is_finite() && initial_volume >= 0.0 && integral.is_finite()) {
+        return Err("the checkpoint's volume record is not finite (corrupt)".into());
+    }
+    let n = p.u64()?;
+    // Each tile carries five fields of 512 floats: a count the payload cannot hold is refused
+    // before anything is allocated for it.
+    let tile_bytes = 12 + 5 * TILE_VOXELS as u64 * 4;
+    if n.saturating_mul(tile_bytes) > payload.len() as u64 {
+        return Err(format!("the checkpoint's tile count {n} is corrupt"));
+    }
+    let mut tiles = Vec::with_capacity(n as usize);
+    let mut seen = hashbrown::HashSet::with_capacity(n as usize);
     for _ in 0..n {
-        tiles.push([p.u32()? as i32, p.u32()? as i32, p.u32()? as i32]);
+        let t = [p.u32()? as i32, p.u32()? as i32, p.u32()? as i32];
+        if !sim.domain.allows_tile(t) || !seen.insert(t) {
+            return Err(format!(
+                "the checkpoint lists tile {t:?} twice or outside the domain (corrupt)"
+            ));
+        }
+        tiles.push(t);
     }
     let g = &mut sim.grid;
     // Onto the checkpoint's tiles (the fields are overwritten below; solid distances are a
@@ -221,48 +251,47 @@ pub fn restore(sim: &mut Simulation, data: &[u8]) -> Result<(), String> {
     } else {
         None
     };
+    let finite = |f: &Field<f32>| f.tiles().iter().flatten().all(|v| v.is_finite());
+    if !(finite(&g.phi)
+        && g.vel.iter().all(finite)
+        && finite(&g.pressure)
+        && sim.theta.as_ref().is_none_or(finite))
+    {
+        return Err("the checkpoint holds non-finite field values (corrupt)".into());
+    }
     if p.u32()? == 1 {
         let Some(parts) = &mut sim.particles else {
             return Err("the checkpoint has particles, the scene's method none".into());
         };
         let mut buckets = Vec::with_capacity(g.topology.len());
-        for _ in 0..g.topology.len() {
-            let pos = unflat3(p.f32s()?)?;
-            let vel = unflat3(p.f32s()?)?;
-            let aff = p.f32s()?;
-            let heat = p.f32s()?;
-            let nc = p.u64()? as usize;
-            if nc > payload.len() {
-                return Err("a corrupt length".into());
-            }
-            let mut cell_start = Vec::with_capacity(nc);
-            for _ in 0..nc {
-                cell_start.push(p.u32()?);
-            }
-            if vel.len() != pos.len() || aff.len() != 9 * pos.len() {
-                return Err("inconsistent particle arrays".into());
-            }
-            let affine = aff
-                .chunks_exact(9)
-                .map(Matrix3::from_column_slice)
-                .collect();
-            buckets.push(Bucket {
-                pos,
-                vel,
-                affine,
-                heat,
-                cell_start,
-            });
+        for s in 0..g.topology.len() {
+            let b = read_bucket(&mut p, parts.with_heat)?;
+            check_bucket(&b, tile_origin(g.topology.coord(s)))?;
+            buckets.push(b);
         }
         parts.buckets = buckets;
-        parts.spray.pos = unflat3(p.f32s()?)?;
-        parts.spray.vel = unflat3(p.f32s()?)?;
-        parts.spray.life = p.f32s()?;
-        parts.spray.heat = p.f32s()?;
+        let s = &mut parts.spray;
+        s.pos = unflat3(p.f32s()?)?;
+        s.vel = unflat3(p.f32s()?)?;
+        s.life = p.f32s()?;
+        s.heat = p.f32s()?;
+        let n = s.pos.len();
+        let heat_len = if parts.with_heat { n } else { 0 };
+        if s.vel.len() != n || s.life.len() != n || s.heat.len() != heat_len {
+            return Err("inconsistent ballistic particle arrays (corrupt)".into());
+        }
+        let all_finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
+        if !(all_finite(&flat3(&s.pos))
+            && all_finite(&flat3(&s.vel))
+            && all_finite(&s.life)
+            && all_finite(&s.heat))
+        {
+            return Err("the checkpoint holds non-finite ballistic particles (corrupt)".into());
+        }
     } else if let Some(parts) = &mut sim.particles {
         *parts = Particles::new(&g.topology, parts.with_heat, sim.scene.particles.per_cell);
     }
-    if p.at != payload.len() {
+    if p.0.remaining() != 0 {
         return Err("the checkpoint has trailing data".into());
     }
     sim.time = time;
@@ -270,5 +299,70 @@ pub fn restore(sim: &mut Simulation, data: &[u8]) -> Result<(), String> {
     sim.frame = frame;
     sim.initial_volume = initial_volume;
     sim.volume_error_integral = integral;
+    Ok(())
+}
+
+/// One tile's particles as stored.
+fn read_bucket(p: &mut In, with_heat: bool) -> Result<Bucket, String> {
+    let pos = unflat3(p.f32s()?)?;
+    let vel = unflat3(p.f32s()?)?;
+    let aff = p.f32s()?;
+    let heat = p.f32s()?;
+    let nc = p.u64()?;
+    if nc != 0 && nc != TILE_VOXELS as u64 + 1 {
+        return Err("a corrupt particle cell table".into());
+    }
+    // Capacity as the run had it, so a resumed run's memory statistics match.
+    let mut cell_start = Vec::with_capacity(nc as usize);
+    for _ in 0..nc {
+        cell_start.push(p.u32()?);
+    }
+    let heat_len = if with_heat { pos.len() } else { 0 };
+    if vel.len() != pos.len() || aff.len() != 9 * pos.len() || heat.len() != heat_len {
+        return Err("inconsistent particle arrays (corrupt)".into());
+    }
+    let affine = aff
+        .chunks_exact(9)
+        .map(Matrix3::from_column_slice)
+        .collect();
+    Ok(Bucket {
+        pos,
+        vel,
+        affine,
+        heat,
+        cell_start,
+    })
+}
+
+/// A bucket's particles are finite, in its tile (within the cell a particle may lie past its
+/// edge before migrating), and where its cell table says.
+fn check_bucket(b: &Bucket, origin: [i32; 3]) -> Result<(), String> {
+    let finite = b.pos.iter().chain(&b.vel).flatten().all(|v| v.is_finite())
+        && b.affine.iter().all(|m| m.iter().all(|v| v.is_finite()))
+        && b.heat.iter().all(|v| v.is_finite());
+    if !finite {
+        return Err("the checkpoint holds non-finite particles (corrupt)".into());
+    }
+    let inside = b.pos.iter().all(|&x| {
+        let c = crate::particles::cell_of(x);
+        (0..3).all(|a| (-1..=8).contains(&(c[a] - origin[a])))
+    });
+    if !inside {
+        return Err("the checkpoint holds a particle outside its tile (corrupt)".into());
+    }
+    let cs = &b.cell_start;
+    if !cs.is_empty() {
+        let ordered = cs[0] == 0 && cs.windows(2).all(|w| w[0] <= w[1]);
+        let runs_match = ordered
+            && cs[TILE_VOXELS] as usize == b.len()
+            && (0..TILE_VOXELS).all(|n| {
+                b.pos[b.cell_range(n)]
+                    .iter()
+                    .all(|&x| crate::particles::local_cell(x, origin) == n)
+            });
+        if !runs_match {
+            return Err("the checkpoint's particle cell table is corrupt".into());
+        }
+    }
     Ok(())
 }

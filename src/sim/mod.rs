@@ -2,10 +2,11 @@
 
 pub mod checkpoint;
 pub mod domain;
+pub mod footprint;
 pub mod kinematic;
 pub mod params;
 mod simulation;
 pub mod state;
 pub mod stats;
 
-pub use simulation::{Simulation, UnsupportedMethod};
+pub use simulation::{BuildError, Simulation, StepError};

@@ -48,6 +48,9 @@ pub struct TimeParams {
     pub frames: u32,
     /// Largest time step in seconds, whatever the CFL number allows.
     pub max_dt: f64,
+    /// A frame whose time step would need more steps than this stops the run with a message
+    /// (a speed or setting that would otherwise run for ever).
+    pub max_steps_per_frame: u32,
 }
 
 impl Default for TimeParams {
@@ -56,6 +59,7 @@ impl Default for TimeParams {
             fps: 30.0,
             frames: 30,
             max_dt: 1.0 / 120.0,
+            max_steps_per_frame: 10_000,
         }
     }
 }

@@ -18,22 +18,77 @@ use crate::transition::{self, HeatParams};
 use crate::velocity;
 use std::time::Instant;
 
-/// Why a scene cannot be simulated as asked (every method is built now; kept so that callers
-/// handle a refusal should a build leave one out).
+/// Why a scene cannot be simulated as written, found while building its initial state.
 #[derive(Debug, Clone, PartialEq)]
-pub struct UnsupportedMethod(pub Method);
+pub struct BuildError(pub String);
 
-impl std::fmt::Display for UnsupportedMethod {
+impl std::fmt::Display for BuildError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "method `{}` is not built yet; available: levelset, nbflip, exnb, flip",
-            self.0.name()
-        )
+        f.write_str(&self.0)
+    }
+}
+
+/// Why a run stopped part-way: the state it reached cannot be advanced honestly. The state
+/// before the failing step is what was last written.
+#[derive(Debug, Clone, PartialEq)]
+pub enum StepError {
+    /// The time step the rules give is zero or not finite.
+    TimeStep {
+        /// The step that would have been taken (from 1).
+        step: u64,
+        /// Simulated time (s).
+        time: f64,
+        /// The time step (s).
+        dt: f64,
+        /// What made it so.
+        cause: String,
+    },
+    /// The frame would take more steps than `time.max_steps_per_frame`.
+    TooManySteps {
+        /// The frame (from 1).
+        frame: u32,
+        /// The time step the rules give (s).
+        dt: f64,
+        /// Steps the frame would need.
+        needed: f64,
+        /// The limit.
+        limit: u32,
+        /// Which rule set the step (`time.max_dt` or the CFL number at the speed reached).
+        cause: String,
+    },
+    /// A step produced non-finite values.
+    NonFinite {
+        /// The step (from 1).
+        step: u64,
+        /// Simulated time at its start (s).
+        time: f64,
+        /// What went non-finite.
+        what: String,
+    },
+}
+
+impl std::fmt::Display for StepError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            StepError::TimeStep { step, time, dt, cause } => write!(
+                f,
+                "step {step} at t = {time} s: the time step is {dt} s ({cause}); the run stops here"
+            ),
+            StepError::TooManySteps { frame, dt, needed, limit, cause } => write!(
+                f,
+                "frame {frame}: the time step {dt:.3e} s ({cause}) would need {} steps for one frame, more than `time.max_steps_per_frame` = {limit}; lower `domain.resolution`, raise `time.max_dt` or `solver.cfl`, or raise the limit",
+                needed.ceil()
+            ),
+            StepError::NonFinite { step, time, what } => write!(
+                f,
+                "step {step} (from t = {time} s) made {what} non-finite; the run stops here, and the last frame and checkpoint written are from before it"
+            ),
+        }
     }
 }
 
 /// A running simulation.
+#[derive(Clone)]
 pub struct Simulation {
     /// The scene it runs.
     pub scene: Scene,
@@ -69,7 +124,7 @@ pub struct Simulation {
 impl Simulation {
     /// Builds the initial state of a scene: the liquid's tiles, its level set and velocity, and
     /// the particles of a particle method.
-    pub fn new(scene: Scene) -> Result<Simulation, UnsupportedMethod> {
+    pub fn new(scene: Scene) -> Result<Simulation, BuildError> {
         let method = scene.solver.method;
         let domain = scene.domain.clone();
         let solids = Solids {
@@ -137,6 +192,14 @@ impl Simulation {
             }
         }
         sim.initial_volume = sim.liquid_volume();
+        if !sim.scene.liquids.is_empty() && sim.initial_volume <= 0.0 {
+            return Err(BuildError(format!(
+                "the liquid resolves to nothing at this resolution (cell size {} m): it is \
+                 thinner than a cell or lies inside obstacles; raise `domain.resolution` or \
+                 thicken the liquid",
+                sim.domain.h()
+            )));
+        }
         Ok(sim)
     }
 
@@ -178,6 +241,12 @@ impl Simulation {
     /// The next time step: the CFL limit (with a look-ahead for gravity, as in Bridson's book),
     /// capped by `time.max_dt`, and shaped so the frame ends exactly on its time.
     pub fn choose_dt(&self) -> f64 {
+        self.shape_dt(self.stable_dt().0)
+    }
+
+    /// The longest step the rules allow (the CFL limit with the gravity look-ahead, capped by
+    /// `time.max_dt`), and which rule set it.
+    fn stable_dt(&self) -> (f64, String) {
         let h = self.domain.h();
         let g = self.scene.physics.gravity;
         let g = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
@@ -187,10 +256,25 @@ impl Simulation {
             (5.0 * h * g).sqrt()
         };
         let speed = velocity::max_speed(&self.grid.vel) + look_ahead;
-        let mut dt = self.scene.time.max_dt;
-        if speed > 0.0 {
-            dt = dt.min(self.scene.solver.cfl * h / speed);
+        let cap = self.scene.time.max_dt;
+        if speed > 0.0 && self.scene.solver.cfl * h / speed < cap {
+            let dt = self.scene.solver.cfl * h / speed;
+            (
+                dt,
+                format!(
+                    "CFL {} at {speed:.3e} m/s in {h:.3e} m cells",
+                    self.scene.solver.cfl
+                ),
+            )
+        } else if speed.is_finite() {
+            (cap, "`time.max_dt`".into())
+        } else {
+            (f64::NAN, "the velocity is not finite".into())
         }
+    }
+
+    /// `dt` shortened so that the frame ends exactly on its time.
+    fn shape_dt(&self, dt: f64) -> f64 {
         let left = self.frame_end_time() - self.time;
         if left <= dt * (1.0 + 1e-9) {
             left.max(0.0)
@@ -700,24 +784,86 @@ impl Simulation {
         }
     }
 
-    /// Simulates up to the end of the current frame, calling `on_step` after every step.
-    pub fn run_frame(&mut self, mut on_step: impl FnMut(&StepStats)) {
-        self.run_frame_observed(|_, s| on_step(s));
+    /// Simulates up to the end of the current frame, calling `on_step` after every step. A step
+    /// that cannot be taken, or that produces non-finite values, stops the frame with an error
+    /// (its statistics are not reported).
+    pub fn run_frame(&mut self, mut on_step: impl FnMut(&StepStats)) -> Result<(), StepError> {
+        self.run_frame_observed(|_, s| on_step(s))
     }
 
     /// As [`Simulation::run_frame`], with the state after each step for observers that probe it.
-    pub fn run_frame_observed(&mut self, mut on_step: impl FnMut(&Simulation, &StepStats)) {
+    pub fn run_frame_observed(
+        &mut self,
+        mut on_step: impl FnMut(&Simulation, &StepStats),
+    ) -> Result<(), StepError> {
         let end = self.frame_end_time();
-        while self.time < end - 1e-12 {
-            let dt = self.choose_dt();
-            if dt <= 0.0 {
-                break;
+        let frame_length = 1.0 / self.scene.time.fps;
+        let limit = self.scene.time.max_steps_per_frame;
+        let mut taken = 0u32;
+        while self.time < end - 1e-12f64.min(1e-6 * frame_length) {
+            let (stable, cause) = self.stable_dt();
+            let dt = self.shape_dt(stable);
+            if !(dt.is_finite() && dt > 0.0) {
+                return Err(StepError::TimeStep {
+                    step: self.steps + 1,
+                    time: self.time,
+                    dt,
+                    cause,
+                });
             }
+            let needed = frame_length / stable;
+            if needed > limit as f64 || taken >= limit {
+                return Err(StepError::TooManySteps {
+                    frame: self.frame + 1,
+                    dt: stable,
+                    needed: needed.max(taken as f64 + 1.0),
+                    limit,
+                    cause,
+                });
+            }
+            let time = self.time;
             let s = self.step(dt);
+            if let Some(what) = s.non_finite().or_else(|| self.non_finite_field()) {
+                return Err(StepError::NonFinite {
+                    step: s.step,
+                    time,
+                    what: what.into(),
+                });
+            }
+            taken += 1;
             on_step(self, &s);
         }
         self.time = end;
         self.frame += 1;
+        Ok(())
+    }
+
+    /// The first state field holding a non-finite value, if any: checked after every step (one
+    /// read of each field, about 1 % of a step), so that no statistic or file carries one.
+    pub fn non_finite_field(&self) -> Option<&'static str> {
+        use rayon::prelude::*;
+        let finite = |f: &Field<f32>| {
+            f.tiles()
+                .par_iter()
+                .all(|t| t.iter().all(|v| v.is_finite()))
+        };
+        let g = &self.grid;
+        if !finite(&g.phi) {
+            return Some("the level set");
+        }
+        if !g.vel.iter().all(finite) {
+            return Some("the velocity");
+        }
+        if !finite(&g.pressure) {
+            return Some("the pressure");
+        }
+        if !self.theta.as_ref().is_none_or(finite) {
+            return Some("the transition function θ");
+        }
+        if self.particles.as_ref().is_some_and(|p| !p.all_finite()) {
+            return Some("the particles");
+        }
+        None
     }
 }
 

@@ -96,3 +96,20 @@ pub struct StepStats {
     /// Milliseconds per phase, and `total`.
     pub timings_ms: Timings,
 }
+
+impl StepStats {
+    /// The first measure that is not finite, if any (a step that produced one is not reported).
+    pub fn non_finite(&self) -> Option<&'static str> {
+        [
+            ("the time step", self.dt),
+            ("the CFL number", self.cfl),
+            ("the liquid volume", self.liquid_volume),
+            ("the kinetic energy", self.kinetic_energy),
+            ("the liquid speed", self.max_speed),
+            ("the pressure residual", self.cg_residual),
+        ]
+        .into_iter()
+        .find(|(_, v)| !v.is_finite())
+        .map(|(what, _)| what)
+    }
+}

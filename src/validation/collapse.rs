@@ -81,7 +81,7 @@ pub(super) fn measure(
         }
     };
     observe(sim);
-    run.until(T_END / to_t, &mut observe);
+    run.until(T_END / to_t, &mut observe)?;
 
     let rel = |series: &[(f64, f64)], data: &[(f64, f64)]| -> Option<(f64, f64)> {
         let mut sq = 0.0;

@@ -180,18 +180,25 @@ impl<'p> Run<'p> {
     }
 
     /// Simulates whole frames until `t_end`, calling `observe` after every step.
-    pub fn until(&mut self, t_end: f64, mut observe: impl FnMut(&Simulation)) {
+    pub fn until(
+        &mut self,
+        t_end: f64,
+        mut observe: impl FnMut(&Simulation),
+    ) -> Result<(), String> {
         let frames = (t_end * self.sim.scene.time.fps - 1e-9).ceil().max(0.0) as u32;
         let first = self.sim.frame;
         let tally = &mut self.tally;
         while self.sim.frame < frames {
-            self.sim.run_frame_observed(|sim, s| {
-                observe(sim);
-                tally.add(s);
-            });
+            self.sim
+                .run_frame_observed(|sim, s| {
+                    observe(sim);
+                    tally.add(s);
+                })
+                .map_err(|e| e.to_string())?;
             let done = (self.sim.frame - first) as f64 / (frames - first).max(1) as f64;
             (self.progress)(done);
         }
+        Ok(())
     }
 }
 

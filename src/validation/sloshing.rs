@@ -45,7 +45,7 @@ pub(super) fn measure(
         }
     };
     wall(sim);
-    run.until(2.4 * period, &mut wall);
+    run.until(2.4 * period, &mut wall)?;
     let level_rise = match (levels.first(), levels.last()) {
         (Some(a), Some(b)) => b - a,
         _ => f64::NAN,

@@ -13,7 +13,7 @@ pub(super) fn measure(
     run.until(duration, |s| {
         final_speed = crate::velocity::max_speed(&s.grid.vel);
         worst = worst.max(final_speed);
-    });
+    })?;
     let sim = &run.sim;
     let mut m = BTreeMap::new();
     m.insert("max_spurious_speed".into(), worst.max(run.tally.max_speed));

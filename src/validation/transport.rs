@@ -32,7 +32,7 @@ pub(super) fn measure(
         .values()
         .map(|m| m.iter().filter(|&&b| b).count() as u64)
         .sum();
-    run.until(cycle, |_| {});
+    run.until(cycle, |_| {})?;
 
     let sim = &run.sim;
     let topo = &sim.grid.topology;

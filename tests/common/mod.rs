@@ -39,7 +39,7 @@ pub fn repo_path(rel: &str) -> PathBuf {
 pub fn run_frames(sim: &mut Simulation, frames: u32) -> Vec<StepStats> {
     let mut out = Vec::new();
     for _ in 0..frames {
-        sim.run_frame(|s| out.push(s.clone()));
+        sim.run_frame(|s| out.push(s.clone())).unwrap();
     }
     out
 }
@@ -72,4 +72,36 @@ pub fn all_finite(sim: &Simulation) -> bool {
     let g = &sim.grid;
     let ok = |f: &exnb::grid::Field<f32>| f.tiles().iter().flatten().all(|v| v.is_finite());
     ok(&g.phi) && g.vel.iter().all(ok) && ok(&g.pressure)
+}
+
+/// What `exnb ARGS` did: its exit status (-1 if killed by a signal) and its standard error.
+pub struct Outcome {
+    /// Exit status.
+    pub code: i32,
+    /// Standard error.
+    pub stderr: String,
+}
+
+/// Runs the exnb binary with `args` and asserts it did not panic.
+pub fn exnb_run(args: &[&str]) -> Outcome {
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_exnb"))
+        .args(args)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(
+        !stderr.contains("panicked"),
+        "exnb {args:?} panicked: {stderr}"
+    );
+    Outcome {
+        code: o.status.code().unwrap_or(-1),
+        stderr,
+    }
+}
+
+/// Writes `text` to `dir/name` and returns the path as a string.
+pub fn write_file(dir: &std::path::Path, name: &str, text: &str) -> String {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p.display().to_string()
 }

@@ -2,12 +2,13 @@
 //!
 //! A [`VdbGrid`] is a list of 8³ leaves, a background and the metadata OpenVDB readers use. It
 //! knows nothing of the simulation: `output` builds grids from the fields, this module turns them
-//! into bytes. The byte layout follows `../shared/reference/openvdb-file-format.md`.
+//! into bytes (format 224: the header, one descriptor per grid, topology then leaf buffers).
 
+mod blosc;
 mod read;
 mod write;
 
-pub use read::read_level_set;
+pub use read::{list_grids, read_float, read_level_set, FloatGrid, GridInfo};
 pub use write::{encode_file, Compression};
 
 use crate::grid::Coord;

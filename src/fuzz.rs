@@ -1,0 +1,80 @@
+//! The readers of untrusted input, each as one function of raw bytes: what the coverage-guided
+//! fuzz targets (`fuzz/`) call, and what `tests/fuzz_corpus.rs` replays on stable Rust. Each
+//! returns the reader's verdict; none may panic, abort, hang or allocate beyond a small multiple of
+//! its input.
+
+use crate::scene::Scene;
+use crate::sim::Simulation;
+use std::sync::OnceLock;
+
+/// A scene file's text, then up to four `--set` overrides, one per line after a line `---`.
+pub fn scene(data: &[u8]) -> Result<(), String> {
+    let text = String::from_utf8_lossy(data);
+    let (file, sets) = text.split_once("\n---\n").unwrap_or((&text, ""));
+    let overrides: Vec<String> = sets.lines().take(4).map(str::to_string).collect();
+    let scene = Scene::parse(file, "<fuzz>", &overrides).map_err(|e| e.to_string())?;
+    // Only scenes whose initial state is small are built: the fuzzer looks for crashes in the
+    // parser and validation, not for large allocations that a real run would refuse first.
+    let f = crate::sim::footprint::initial_footprint(&scene);
+    if f.bytes() < 64e6 {
+        Simulation::new(scene).map_err(|e| e.to_string())?;
+    }
+    Ok(())
+}
+
+/// An OpenVDB file: its grid list, then every float grid in it.
+pub fn vdb(data: &[u8]) -> Result<(), String> {
+    let grids = crate::io::vdb::list_grids(data)?;
+    let mut verdict = Ok(());
+    for g in grids.iter().filter(|g| g.is_float()) {
+        if let Err(e) = crate::io::vdb::read_float(data, Some(&g.name)) {
+            verdict = Err(e);
+        }
+    }
+    verdict
+}
+
+/// The small scene checkpoints are restored onto (a ball of liquid, EXNB-FLIP, 16 cells).
+pub const CHECKPOINT_SCENE: &str = r#"
+name = "fuzz"
+[domain]
+resolution = 16
+[[liquid]]
+shape = "sphere"
+center = [0.5, 0.4, 0.5]
+radius = 0.25
+velocity = [0.0, -0.5, 0.0]
+"#;
+
+fn checkpoint_base() -> &'static Simulation {
+    static BASE: OnceLock<Simulation> = OnceLock::new();
+    BASE.get_or_init(|| {
+        let scene = Scene::parse(CHECKPOINT_SCENE, "<fuzz>", &[]).expect("the fuzz scene is valid");
+        Simulation::new(scene).expect("the fuzz scene builds")
+    })
+}
+
+/// A checkpoint restored onto [`CHECKPOINT_SCENE`]. Bytes that do not start like a checkpoint
+/// file are taken as its payload alone and given a valid header and checksum, so that the fuzzer
+/// explores the state's reader past the checksum.
+pub fn checkpoint(data: &[u8]) -> Result<(), String> {
+    let mut sim = checkpoint_base().clone();
+    let bytes = if data.starts_with(b"EXNBCKPT") {
+        data.to_vec()
+    } else {
+        crate::sim::checkpoint::with_header(&sim, data)
+    };
+    crate::sim::checkpoint::restore(&mut sim, &bytes)?;
+    // A restored state must be one the solver can step.
+    let dt = sim.choose_dt().min(1e-3);
+    sim.step(dt);
+    Ok(())
+}
+
+/// A valid checkpoint of [`CHECKPOINT_SCENE`] after its first frame, the seed of the checkpoint
+/// corpus.
+pub fn checkpoint_seed() -> Vec<u8> {
+    let mut sim = checkpoint_base().clone();
+    sim.run_frame(|_| {}).expect("the fuzz scene runs");
+    crate::sim::checkpoint::encode(&sim)
+}

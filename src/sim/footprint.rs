@@ -1,0 +1,110 @@
+//! What a scene's initial state will cost, estimated from the scene alone before anything is
+//! allocated, so that a run too large for the machine is refused with the estimate instead of
+//! aborting inside an allocation.
+
+use crate::scene::Scene;
+
+/// Peak bytes per active voxel: the fields (φ, three face velocities, pressure, solid, θ), the
+/// topology, and the transient buffers of a step (solver hierarchy, advection scratch), as peak
+/// RSS measures them at large resolutions.
+const BYTES_PER_VOXEL: f64 = 100.0;
+/// Bytes per particle: position, velocity, affine matrix, heat and bucket overhead.
+const BYTES_PER_PARTICLE: f64 = 80.0;
+
+/// The estimate, and what it is made of.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Footprint {
+    /// Voxels of the tiles the initial liquid activates (an upper bound: each body's bounding
+    /// box, clipped to the domain and grown by the band).
+    pub voxels: f64,
+    /// Particles the method seeds (all of the liquid for `flip`, the band under the bounding
+    /// boxes' surfaces for the narrow-band methods, none for the level set).
+    pub particles: f64,
+}
+
+impl Footprint {
+    /// Estimated peak bytes.
+    pub fn bytes(&self) -> f64 {
+        self.voxels * BYTES_PER_VOXEL + self.particles * BYTES_PER_PARTICLE
+    }
+}
+
+/// Estimates the initial state of `scene` from its liquid's bounds (f64 throughout, so a huge
+/// resolution gives a huge number, not an overflow).
+pub fn initial_footprint(scene: &Scene) -> Footprint {
+    let d = &scene.domain;
+    let h = d.h();
+    let method = scene.solver.method;
+    let particle_band = if method.has_particles() {
+        scene.particles.band
+    } else {
+        0
+    };
+    let band = scene.solver.band_cells(particle_band) as f64 * h;
+    let lo = d.transform.origin;
+    let size = d.size();
+    let mut voxels = 0.0;
+    let mut surface_cells = 0.0;
+    for body in scene.liquids.iter().filter(|b| !b.subtract) {
+        let (blo, bhi) = body.shape.bounds().unwrap_or((lo, [0.0; 3]));
+        let mut tiles = 1.0;
+        let mut extent = [0.0f64; 3];
+        for a in 0..3 {
+            let hi_a = if body.shape.bounds().is_some() {
+                bhi[a]
+            } else {
+                lo[a] + size[a]
+            };
+            let from = (blo[a] - band).max(lo[a]);
+            let to = (hi_a + band).min(lo[a] + size[a]);
+            extent[a] = (to - from).max(0.0) / h;
+            tiles *= (extent[a] / 8.0).ceil() + 1.0;
+        }
+        voxels += tiles * 512.0;
+        surface_cells +=
+            2.0 * (extent[0] * extent[1] + extent[1] * extent[2] + extent[0] * extent[2]);
+    }
+    let per_cell = scene.particles.per_cell as f64;
+    let particles = match method {
+        crate::sim::params::Method::Levelset => 0.0,
+        crate::sim::params::Method::Flip => voxels * per_cell,
+        _ => (surface_cells * (scene.particles.band as f64 + 1.0)).min(voxels) * per_cell,
+    };
+    Footprint { voxels, particles }
+}
+
+/// This machine's physical memory in bytes (Linux `/proc/meminfo`), if it can be read.
+pub fn machine_memory() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemTotal:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024.0)
+}
+
+/// Refuses `scene` when its estimated footprint exceeds `limit` bytes (or, without a limit, the
+/// machine's memory).
+pub fn check_fits(scene: &Scene, limit: Option<f64>) -> Result<Footprint, String> {
+    let f = initial_footprint(scene);
+    let (limit, whose) = match limit {
+        Some(l) => (l, "`--max-memory`"),
+        None => match machine_memory() {
+            Some(m) => (m, "this machine's memory"),
+            None => return Ok(f),
+        },
+    };
+    if f.bytes() > limit {
+        return Err(format!(
+            "the initial state needs about {:.3} GB ({:.3e} voxels of active tiles, {:.3e} particles), more than {whose} ({:.3} GB); lower `domain.resolution`{}",
+            f.bytes() / 1e9,
+            f.voxels,
+            f.particles,
+            limit / 1e9,
+            if whose.starts_with('`') {
+                " or raise `--max-memory`"
+            } else {
+                " or give `--max-memory` to say how much may be used"
+            }
+        ));
+    }
+    Ok(f)
+}

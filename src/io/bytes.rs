@@ -108,6 +108,16 @@ impl<'a> ByteReader<'a> {
     }
 }
 
+/// A string from untrusted input as a message shows it: at most 64 characters, control characters
+/// escaped, so that a corrupt name never floods a terminal or breaks a one-line message.
+pub fn printable(s: &str) -> String {
+    let mut out: String = s.chars().take(64).flat_map(char::escape_debug).collect();
+    if s.chars().count() > 64 {
+        out.push('…');
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -9,6 +9,7 @@ pub use error::SceneError;
 pub use shape_spec::ShapeSpec;
 
 use crate::grid::Transform;
+use crate::io::bytes::printable;
 use crate::shapes::Shape;
 use crate::sim::domain::{Boundary, Domain};
 use crate::sim::params::*;
@@ -664,15 +665,6 @@ fn validate_liquids(
         "every liquid entry has `subtract = true`: add at least one body to carve from",
     )?;
     Ok(liquids)
-}
-
-/// `s` for a message: at most 64 characters, control characters escaped.
-pub fn printable(s: &str) -> String {
-    let mut out: String = s.chars().take(64).flat_map(char::escape_debug).collect();
-    if s.chars().count() > 64 {
-        out.push('…');
-    }
-    out
 }
 
 /// Whether some point of the domain is inside the shape (a coarse check on the box's corners and

@@ -8,7 +8,7 @@
 //! (what OpenVDB writes); active-mask compression with every inactive-value mode.
 
 use super::blosc;
-use crate::io::bytes::ByteReader;
+use crate::io::bytes::{printable, ByteReader};
 use crate::shapes::SampledSdf;
 use std::path::Path;
 
@@ -97,18 +97,21 @@ pub fn list_grids(data: &[u8]) -> Result<Vec<GridInfo>, String> {
             }
             _ => {
                 return Err(format!(
-                    "grid {g} (`{name}`) has offsets outside the file's {} bytes (truncated or corrupt)",
-                    data.len()
-                ))
+                "grid {g} (`{}`) has offsets outside the file's {} bytes (truncated or corrupt)",
+                printable(&name),
+                data.len()
+            ))
             }
         };
         if !parent.is_empty() {
             return Err(format!(
-                "grid `{name}` is an instance of `{parent}`, which exnb does not read"
+                "grid `{}` is an instance of `{}`, which exnb does not read",
+                printable(&name),
+                printable(&parent)
             ));
         }
         if grids.iter().any(|i| i.name == name) {
-            return Err(format!("two grids are named `{name}`"));
+            return Err(format!("two grids are named `{}`", printable(&name)));
         }
         grids.push(GridInfo {
             name,
@@ -188,7 +191,8 @@ fn read_transform(b: &mut ByteReader) -> Result<(f64, [f64; 3]), String> {
         }
         other => {
             return Err(format!(
-                "the grid's transform `{other}` is not supported (scale and translation maps are)"
+                "the grid's transform `{}` is not supported (scale and translation maps are)",
+                printable(other)
             ))
         }
     };
@@ -359,7 +363,8 @@ pub fn read_float_grid(data: &[u8], info: &GridInfo) -> Result<FloatGrid, String
     if !info.is_float() {
         return Err(format!(
             "grid `{}` holds {}, not floats",
-            info.name, info.tree
+            printable(&info.name),
+            printable(&info.tree)
         ));
     }
     let body = &data[..info.end_pos];
@@ -492,7 +497,7 @@ fn choose<'a>(grids: &'a [GridInfo], grid: Option<&str>) -> Result<&'a GridInfo,
     let names = || {
         grids
             .iter()
-            .map(|g| format!("`{}` ({})", g.name, g.tree))
+            .map(|g| format!("`{}` ({})", printable(&g.name), printable(&g.tree)))
             .collect::<Vec<_>>()
             .join(", ")
     };
@@ -522,7 +527,7 @@ fn choose<'a>(grids: &'a [GridInfo], grid: Option<&str>) -> Result<&'a GridInfo,
 pub fn read_float(data: &[u8], grid: Option<&str>) -> Result<FloatGrid, String> {
     let grids = list_grids(data)?;
     let info = choose(&grids, grid)?;
-    read_float_grid(data, info).map_err(|e| format!("grid `{}`: {e}", info.name))
+    read_float_grid(data, info).map_err(|e| format!("grid `{}`: {e}", printable(&info.name)))
 }
 
 /// The float level set `grid` of the file at `path` (or its only float grid, or `surface`).
@@ -530,7 +535,7 @@ pub fn read_level_set(path: &Path, grid: Option<&str>) -> Result<SampledSdf, Str
     let file = path.display();
     let data = std::fs::read(path).map_err(|e| format!("cannot read {file}: {e}"))?;
     let g = read_float(&data, grid).map_err(|e| format!("{file}: {e}"))?;
-    let name = &g.name;
+    let name = &printable(&g.name);
     if g.voxels.is_empty() {
         return Err(format!("{file}: grid `{name}` has no active voxels"));
     }

@@ -2,8 +2,8 @@
 //! is a thin layer over this.
 
 use crate::io::{write_atomic, StatsLog};
-use crate::scene::Scene;
 use crate::sim::stats::StepStats;
+use crate::sim::Scene;
 use crate::sim::Simulation;
 use std::io::{IsTerminal, Write};
 use std::path::PathBuf;

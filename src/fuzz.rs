@@ -3,7 +3,7 @@
 //! returns the reader's verdict; none may panic, abort, hang or allocate beyond a small multiple of
 //! its input.
 
-use crate::scene::Scene;
+use crate::sim::Scene;
 use crate::sim::Simulation;
 use std::sync::OnceLock;
 
@@ -13,10 +13,10 @@ pub fn scene(data: &[u8]) -> Result<(), String> {
     let (file, sets) = text.split_once("\n---\n").unwrap_or((&text, ""));
     let overrides: Vec<String> = sets.lines().take(4).map(str::to_string).collect();
     let scene = Scene::parse(file, "<fuzz>", &overrides).map_err(|e| e.to_string())?;
-    // Only scenes whose initial state is small are built: the fuzzer looks for crashes in the
-    // parser and validation, not for large allocations that a real run would refuse first.
+    // Only scenes whose initial state is tiny are built (a few tiles, about a millisecond): the
+    // fuzzer looks for crashes in parsing, validation and set-up, at thousands of inputs a second.
     let f = crate::sim::footprint::initial_footprint(&scene);
-    if f.bytes() < 64e6 {
+    if f.bytes() < 2e6 {
         Simulation::new(scene).map_err(|e| e.to_string())?;
     }
     Ok(())
@@ -34,15 +34,16 @@ pub fn vdb(data: &[u8]) -> Result<(), String> {
     verdict
 }
 
-/// The small scene checkpoints are restored onto (a ball of liquid, EXNB-FLIP, 16 cells).
+/// The small scene checkpoints are restored onto (a ball of liquid, EXNB-FLIP, 8 cells: a few
+/// tiles, so that a fuzzer restores and steps it thousands of times a second).
 pub const CHECKPOINT_SCENE: &str = r#"
 name = "fuzz"
 [domain]
-resolution = 16
+resolution = 8
 [[liquid]]
 shape = "sphere"
 center = [0.5, 0.4, 0.5]
-radius = 0.25
+radius = 0.3
 velocity = [0.0, -0.5, 0.0]
 "#;
 

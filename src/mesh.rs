@@ -6,8 +6,8 @@
 //! a closed liquid gives a closed (watertight) mesh. Outside a closed wall the lattice takes the
 //! mirrored magnitude |φ| of the cell inside, which closes the mesh on the wall plane.
 
+use crate::grid::Domain;
 use crate::grid::{tile_of, tile_origin, Field, Sampler, Topology};
-use crate::sim::domain::Domain;
 use rayon::prelude::*;
 
 /// A mesh in index space (cell centres at integers).

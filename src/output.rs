@@ -4,7 +4,6 @@
 use crate::grid::{local_coord, tile_origin, Coord, Field, Topology};
 use crate::io::vdb::{self, AnyGrid, GridClass, Leaf, Meta, VdbGrid};
 use crate::io::write_atomic;
-use crate::sim::params::Compression;
 use crate::sim::Simulation;
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
@@ -64,12 +63,8 @@ pub fn frame_grids(sim: &Simulation) -> Vec<AnyGrid> {
 /// Encodes the current state's grids as one OpenVDB file.
 pub fn encode_frame(sim: &Simulation) -> Vec<u8> {
     let o = &sim.scene.output;
-    let compression = match o.compression {
-        Compression::Zip => vdb::Compression::Zip,
-        Compression::None => vdb::Compression::None,
-    };
     let seed = (sim.frame as u64) ^ hash(&sim.scene.name);
-    vdb::encode_file(&frame_grids(sim), compression, o.half, seed)
+    vdb::encode_file(&frame_grids(sim), o.compression, o.half, seed)
 }
 
 /// Writes the current state as frame `sim.frame` (the frame just completed) and returns its size.

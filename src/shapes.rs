@@ -1,4 +1,5 @@
-//! Signed-distance primitives shared by initial liquid and obstacles (negative inside, metres).
+//! Signed-distance primitives shared by initial liquid and obstacles (negative inside, metres), and
+//! narrow-band level sets read from OpenVDB files.
 
 /// A 3-vector in world space (metres).
 pub type Vec3 = [f64; 3];
@@ -292,6 +293,34 @@ impl Shape {
             s => s,
         }
     }
+}
+
+/// The float level set `grid` of the file at `path` (or its only float grid, or `surface`).
+pub fn read_level_set(path: &std::path::Path, grid: Option<&str>) -> Result<SampledSdf, String> {
+    let file = path.display();
+    let data = std::fs::read(path).map_err(|e| format!("cannot read {file}: {e}"))?;
+    let g = crate::io::vdb::read_float(&data, grid).map_err(|e| format!("{file}: {e}"))?;
+    let name = &crate::io::bytes::printable(&g.name);
+    if g.voxels.is_empty() {
+        return Err(format!("{file}: grid `{name}` has no active voxels"));
+    }
+    if let Some(v) = g.voxels.iter().find(|v| !v.1.is_finite()) {
+        return Err(format!(
+            "{file}: grid `{name}` holds a non-finite value at voxel {:?}",
+            v.0
+        ));
+    }
+    if !g.voxels.iter().any(|v| v.1 < 0.0) || !g.voxels.iter().any(|v| v.1 > 0.0) {
+        return Err(format!(
+            "{file}: grid `{name}` is not a level set (its values do not change sign)"
+        ));
+    }
+    Ok(SampledSdf::from_voxels(
+        format!("{file}:{name}"),
+        g.voxel_size,
+        g.translation,
+        &g.voxels,
+    ))
 }
 
 #[cfg(test)]

@@ -2,8 +2,8 @@
 //! Selle et al. 2008 clamp for the MAC velocity. Every pass runs per tile in parallel and writes only
 //! its own tile, so results do not depend on the thread count.
 
+use crate::grid::Domain;
 use crate::grid::{local_coord, tile_origin, Field, Sampler, Topology, TILE_VOXELS};
-use crate::sim::domain::Domain;
 use rayon::prelude::*;
 
 /// Velocity (m/s) at cell-centred index positions, read from the MAC components around a home tile.

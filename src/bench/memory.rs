@@ -3,7 +3,7 @@
 //! resolution would need. Each case runs in its own process (`exnb bench memory --case NAME`),
 //! so the peak resident set is that case's alone.
 
-use crate::scene::Scene;
+use crate::sim::Scene;
 use crate::sim::Simulation;
 use serde::{Deserialize, Serialize};
 

@@ -4,7 +4,7 @@ use crate::grid::{local_coord, tile_origin, Field, Topology};
 use crate::pressure::{
     max_abs, pcg_refined, Direct, Jacobi, Mic0, Multigrid, MultigridParams, Poisson, SolveInfo,
 };
-use crate::scene::Scene;
+use crate::sim::Scene;
 use crate::sim::Simulation;
 use serde::Serialize;
 use std::time::Instant;

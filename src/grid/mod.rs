@@ -6,9 +6,11 @@
 //! without hashing. Every [`Field`] (channel) stores one 512-value block per slot and shares the
 //! topology of its siblings; voxels outside active tiles read the field's background value.
 //!
-//! Work is done per tile, in parallel with rayon; tiles are the unit of work and of ownership.
+//! Work is done per tile, in parallel with rayon; tiles are the unit of work and of ownership. A
+//! [`Domain`] is the nominal box the tiles may occupy, with what each of its faces does.
 
 mod coord;
+mod domain;
 mod field;
 mod mask;
 mod neighborhood;
@@ -20,6 +22,7 @@ mod transform;
 pub use coord::{
     local_coord, tile_of, tile_origin, voxel_offset, Coord, TILE_DIM, TILE_LOG2, TILE_VOXELS,
 };
+pub use domain::{Boundary, Domain};
 pub use field::{Field, FieldMemory};
 pub use mask::Mask;
 pub use neighborhood::{neighbor_index, Neighborhood};

@@ -1,7 +1,7 @@
 //! `stats.jsonl`: one JSON object per time step, each line written whole and flushed, so the file is
 //! valid JSON Lines at every moment of a run.
 
-use crate::sim::stats::StepStats;
+use serde::Serialize;
 use std::fs::{File, OpenOptions};
 use std::io::Write;
 use std::path::Path;
@@ -22,8 +22,8 @@ impl StatsLog {
         Ok(StatsLog { file })
     }
 
-    /// Appends one step.
-    pub fn write(&mut self, s: &StepStats) -> std::io::Result<()> {
+    /// Appends one record (a step's statistics).
+    pub fn write(&mut self, s: &impl Serialize) -> std::io::Result<()> {
         let mut line = serde_json::to_vec(s).map_err(std::io::Error::other)?;
         line.push(b'\n');
         self.file.write_all(&line)?;

@@ -1,8 +1,8 @@
 //! Which tiles the band needs: every tile holding a value inside the band, plus missing neighbours
 //! that the band is about to reach.
 
+use crate::grid::Domain;
 use crate::grid::{local_coord, Coord, Field, Topology, NO_SLOT};
-use crate::sim::domain::Domain;
 use rayon::prelude::*;
 
 /// The tiles to keep and to add so the band (|φ| < `band`) is covered. A tile is released once all

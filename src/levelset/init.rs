@@ -1,10 +1,21 @@
 //! The initial level set and velocity from the scene's liquid bodies, evaluated only on tiles near
 //! the liquid: the candidate tiles come from the bodies' bounding boxes, never from the domain.
 
+use crate::grid::Domain;
 use crate::grid::{local_coord, tile_of, tile_origin, Coord, Field, Topology, TILE_VOXELS};
-use crate::scene::LiquidBody;
-use crate::sim::domain::Domain;
+use crate::shapes::Shape;
 use rayon::prelude::*;
+
+/// A body of liquid at the start of the run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LiquidBody {
+    /// Where it is.
+    pub shape: Shape,
+    /// Its initial velocity in m/s.
+    pub velocity: [f64; 3],
+    /// Carved out of the other bodies rather than added.
+    pub subtract: bool,
+}
 
 /// Signed distance to the union of the added bodies less the subtracted ones at a world point, and
 /// the index of the nearest added body.

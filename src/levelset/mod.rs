@@ -7,12 +7,11 @@ mod particle_surface;
 mod reinit;
 
 pub use band::band_tiles;
-pub use init::{initial_tiles, initial_velocity, liquid_sdf_tile};
-pub use particle_surface::{particle_level_set, SurfaceOffset};
+pub use init::{initial_tiles, initial_velocity, liquid_sdf_tile, LiquidBody};
+pub use particle_surface::particle_level_set;
 pub use reinit::{reinitialize, Interface, ReinitStats};
 
-use crate::grid::{local_coord, Field, Topology};
-use crate::sim::domain::Domain;
+use crate::grid::{local_coord, Domain, Field, Topology};
 use rayon::prelude::*;
 
 /// Fraction of a cell filled with liquid from the level set at its centre: exact for planes aligned

@@ -7,8 +7,8 @@
 //! (Zhao 2005): Gauss–Seidel inside each tile in one of the eight sweep orders, Jacobi between tiles,
 //! so each pass is parallel over tiles and independent of the thread count.
 
+use crate::grid::Domain;
 use crate::grid::{local_coord, tile_origin, Field, Topology, NO_SLOT, TILE_VOXELS};
-use crate::sim::domain::Domain;
 use rayon::prelude::*;
 
 /// Interface cells whose |∇φ| is within this of 1 keep their value.

@@ -3,8 +3,8 @@
 
 use super::{Particles, Spray};
 use crate::advect::{trace_rk2, PositionClamp, VelocitySampler};
+use crate::grid::Domain;
 use crate::grid::{Field, Sampler, Topology};
-use crate::sim::domain::Domain;
 use rayon::prelude::*;
 
 /// Pushes a position out of the obstacles (node distances `solid`) along their gradient.

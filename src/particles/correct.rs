@@ -9,8 +9,8 @@
 
 use super::Particles;
 use crate::advect::PositionClamp;
+use crate::grid::Domain;
 use crate::grid::{central_gradient, tile_origin, Field, Sampler, Topology};
-use crate::sim::domain::Domain;
 use rayon::prelude::*;
 
 /// Pairs closer than this fraction of the mean spacing (twice the particle radius) are pushed

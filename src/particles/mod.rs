@@ -18,6 +18,7 @@ pub use seed::{resample, ResampleStats, SeedBand, SeedFilter};
 use crate::grid::{tile_of, Coord, Remap, Topology, NO_SLOT, TILE_VOXELS};
 use nalgebra::Matrix3;
 use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
 
 /// The particles of one tile, sorted by cell so neighbour queries can find a cell's particles.
 #[derive(Clone, Debug, Default)]
@@ -491,6 +492,98 @@ mod tests {
                     assert!(!full.is_empty(), "a particle is within reach of itself");
                 }
             }
+        }
+    }
+}
+
+/// Where the particle surface sits relative to its outermost particles, which fixes the ball
+/// radius r̄ and how close to the surface seeds are placed. A scene choice, `particles.surface`:
+/// each calibration trades one bias of the kernel-mean surface against another (measured in
+/// `tests/particles.rs` and README "Known limits").
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SurfaceOffset {
+    /// r̄ = half a cell diagonal (plus 1 %), so that even a lone particle's ball holds a cell
+    /// centre and is never overlooked by the grid (as mantaflow's NB-FLIP does). A uniform
+    /// half-space of particles then has its surface about half a cell beyond the outermost
+    /// particles, and seeds stay half a cell under the surface to match. Sharp convex features
+    /// keep their volume best (a cube's edges −0.6 % on the first step). Sheets are given
+    /// their particles' thickness plus a quarter cell a side (`sheet_skin`): the half cell
+    /// that a flat surface keeps would be created anew with every unit of splash area.
+    #[default]
+    HalfCell,
+    /// r̄ = 0.53 cells, which puts the surface of a uniformly seeded half-space on its boundary
+    /// (0.49 for a continuum; 0.53 measured with the stratified seeds: a pool at rest moves
+    /// < 0.1 % in its first step), and seeds fill up to the surface, so sheets hold exactly
+    /// their particles. Splashes gain less still (the obstacle course +3.7 % instead of +9.4 %
+    /// in 0.4 s without the controller); convex features are rounded more (−1.8 % on a cube's
+    /// first step), and the band carries ~25 % more particles. NB-FLIP and full FLIP only:
+    /// EXNB-FLIP's particle region ends inside the liquid, where the tighter ball rounds it
+    /// away.
+    None,
+}
+
+impl SurfaceOffset {
+    /// The ball radius r̄ in cells.
+    pub fn radius(self) -> f32 {
+        match self {
+            SurfaceOffset::HalfCell => 0.5 * 1.732_050_8 * 1.01,
+            SurfaceOffset::None => 0.53,
+        }
+    }
+
+    /// What a sheet's ball adds to its particles' half-thickness (cells; see `BallRule`).
+    /// `None`: 0, a sheet is exactly as thick as its particles. `HalfCell`: a quarter cell,
+    /// halfway between the 0 that suits a stretched sheet (its particles are all the liquid
+    /// there is) and the half cell of particle-free liquid that a slab seeded at rest has on
+    /// each side. Measured on the obstacle course (64, 0.4 s, no controller), nbflip / exnb:
+    /// a quarter cell +9.4 / +5.0 %, a half cell (nothing read) +49 / +45 %.
+    pub fn sheet_skin(self) -> f32 {
+        match self {
+            SurfaceOffset::HalfCell => 0.25,
+            SurfaceOffset::None => 0.0,
+        }
+    }
+
+    /// How far under the surface (cells) the first seeding and cells joining the particle region
+    /// stop: where this calibration puts the surface back.
+    pub fn seed_margin(self) -> f32 {
+        match self {
+            SurfaceOffset::HalfCell => 0.5,
+            SurfaceOffset::None => 0.0,
+        }
+    }
+}
+
+/// `[particles]`: APIC particles of the particle methods.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ParticleParams {
+    /// Depth of the particle band below the surface, in cells (NB-FLIP's R).
+    pub band: u32,
+    /// Particles seeded per cell; resampling keeps between this and twice as many.
+    pub per_cell: u32,
+    /// Seconds a ballistic (escaped) particle lives before it is removed.
+    pub ballistic_lifetime: f64,
+    /// Push overlapping particles apart (section 3.2.2) with the Jacobian velocity correction.
+    pub position_correction: bool,
+    /// Seed of the deterministic random stream used for jittered seeding.
+    pub seed: u64,
+    /// Where the particle surface sits: `half_cell` beyond the outermost particles, or `none`,
+    /// on them (sheets hold exactly their particles, convex edges are rounded more; not for
+    /// `exnb`).
+    pub surface: SurfaceOffset,
+}
+
+impl Default for ParticleParams {
+    fn default() -> Self {
+        ParticleParams {
+            band: 3,
+            per_cell: 8,
+            ballistic_lifetime: 0.5,
+            position_correction: true,
+            seed: 1,
+            surface: SurfaceOffset::HalfCell,
         }
     }
 }

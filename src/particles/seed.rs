@@ -111,7 +111,7 @@ pub fn resample(
     // two, while a particle at a convex corner sits up to a fraction of a cell outside the smoothed
     // particle surface and must keep supporting it). First seeds and joining cells stop
     // `band.margin` inside the surface, where the particle surface's calibration (see
-    // `levelset::SurfaceOffset`) puts it back.
+    // `SurfaceOffset`) puts it back.
     let escape = h;
     let margin = band.margin;
     let n_min = band.per_cell as usize;

@@ -16,8 +16,8 @@ pub use operator::{ghost_theta, Poisson, THETA_MIN};
 pub use pcg::{dot, max_abs, pcg, pcg_refined, residual_f64, Preconditioner, SolveInfo};
 
 use crate::grid::{local_coord, Field, Topology};
-use crate::sim::params::{PressureParams, PressureSolver};
 use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
 
 /// What a projection did.
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
@@ -242,4 +242,40 @@ fn apply_pressure(
             });
     }
     valid
+}
+
+/// Which linear solver the pressure projection uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PressureSolver {
+    /// Conjugate gradients preconditioned by a multigrid V-cycle (McAdams et al. 2010).
+    Mgpcg,
+    /// Conjugate gradients with a diagonal (Jacobi) preconditioner.
+    Jacobi,
+    /// Conjugate gradients with modified incomplete Cholesky, MIC(0) (Bridson's book).
+    Mic0,
+    /// A direct sparse Cholesky factorisation (faer); small grids only, the reference answer.
+    Direct,
+}
+
+/// `[pressure]`: the projection's linear solve.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PressureParams {
+    /// `mgpcg`, `jacobi`, `mic0` or `direct`.
+    pub solver: PressureSolver,
+    /// Stop when the residual's L∞ norm falls below this fraction of the right-hand side's.
+    pub tolerance: f64,
+    /// Give up after this many iterations (the step goes on; stats report the residual reached).
+    pub max_iterations: u32,
+}
+
+impl Default for PressureParams {
+    fn default() -> Self {
+        PressureParams {
+            solver: PressureSolver::Mgpcg,
+            tolerance: 1e-3,
+            max_iterations: 1000,
+        }
+    }
 }

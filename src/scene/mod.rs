@@ -8,11 +8,17 @@ mod shape_spec;
 pub use error::SceneError;
 pub use shape_spec::ShapeSpec;
 
-use crate::grid::Transform;
+use crate::grid::{Boundary, Domain, Transform};
 use crate::io::bytes::printable;
+use crate::levelset::LiquidBody;
+use crate::particles::{ParticleParams, SurfaceOffset};
+use crate::pressure::PressureParams;
 use crate::shapes::Shape;
-use crate::sim::domain::{Boundary, Domain};
 use crate::sim::params::*;
+use crate::solids::Obstacle;
+use crate::transition::ExnbParams;
+
+pub use crate::sim::Scene;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -123,73 +129,6 @@ pub struct SceneFile {
     /// `[[obstacle]]`: static solids, united.
     #[serde(default)]
     pub obstacle: Vec<ShapeSpec>,
-}
-
-/// A body of liquid at the start of the run.
-#[derive(Clone, Debug, PartialEq)]
-pub struct LiquidBody {
-    /// Where it is.
-    pub shape: Shape,
-    /// Its initial velocity in m/s.
-    pub velocity: [f64; 3],
-    /// Carved out of the other bodies rather than added.
-    pub subtract: bool,
-}
-
-/// A static solid.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Obstacle {
-    /// Its shape.
-    pub shape: Shape,
-    /// Solid outside the shape instead of inside (a container).
-    pub invert: bool,
-}
-
-impl Obstacle {
-    /// Signed distance to the solid, negative inside it.
-    pub fn sdf(&self, p: [f64; 3]) -> f64 {
-        let d = self.shape.sdf(p);
-        if self.invert {
-            -d
-        } else {
-            d
-        }
-    }
-}
-
-/// A validated scene: everything a simulation needs, in SI units.
-#[derive(Clone, Debug)]
-pub struct Scene {
-    /// Scene name.
-    pub name: String,
-    /// Where it came from (a path or the embedded default), for messages.
-    pub source: String,
-    /// The simulation box.
-    pub domain: Domain,
-    /// `[time]`.
-    pub time: TimeParams,
-    /// `[physics]`.
-    pub physics: PhysicsParams,
-    /// `[solver]`.
-    pub solver: SolverParams,
-    /// `[pressure]`.
-    pub pressure: PressureParams,
-    /// `[particles]`.
-    pub particles: ParticleParams,
-    /// `[exnb]`.
-    pub exnb: ExnbParams,
-    /// `[output]`.
-    pub output: OutputParams,
-    /// `[kinematic]`.
-    pub kinematic: KinematicParams,
-    /// Initial liquid.
-    pub liquids: Vec<LiquidBody>,
-    /// Static solids.
-    pub obstacles: Vec<Obstacle>,
-    /// Every setting as finally applied (after overrides, defaults filled in), for checkpoints.
-    pub resolved_toml: String,
-    /// What the scene will do that its author may not expect (printed before a run).
-    pub warnings: Vec<String>,
 }
 
 impl Scene {

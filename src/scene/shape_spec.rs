@@ -93,7 +93,7 @@ impl ShapeSpec {
                         .collect::<String>()
                 ));
             }
-            let g = crate::io::vdb::read_level_set(&base.join(file), self.grid.as_deref())
+            let g = crate::shapes::read_level_set(&base.join(file), self.grid.as_deref())
                 .map_err(|e| format!("`{key}.vdb`: {e}"))?;
             return Ok(Shape::Sampled(std::sync::Arc::new(g)));
         }

@@ -2,7 +2,7 @@
 //! allocated, so that a run too large for the machine is refused with the estimate instead of
 //! aborting inside an allocation.
 
-use crate::scene::Scene;
+use crate::sim::Scene;
 
 /// Peak bytes per active voxel: the fields (φ, three face velocities, pressure, solid, θ), the
 /// topology, and the transient buffers of a step (solver hierarchy, advection scratch), as peak

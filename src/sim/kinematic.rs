@@ -1,8 +1,8 @@
 //! Prescribed velocity fields, for measuring surface tracking alone: the liquid is carried by a
 //! known flow, so its shape after a full cycle can be compared with the start.
 
-use super::domain::Domain;
 use super::params::{Flow, KinematicParams};
+use crate::grid::Domain;
 use crate::grid::{Field, Topology};
 use std::f64::consts::PI;
 

@@ -1,9 +1,10 @@
-//! Parameters of a simulation, one struct per stage, each with the defaults a scene file starts from.
-//! They are also the scene file's tables (`[time]`, `[solver]`, …): a field's doc line is its
-//! documentation in `scenes/README.md`.
+//! The parameters the step and the run read (the method, time stepping, forces, the solver's
+//! rules, prescribed flows and what each frame writes), each with the defaults a scene file starts from. Each stage's own parameters
+//! live with the stage (`pressure::PressureParams`, `particles::ParticleParams`,
+//! `transition::ExnbParams`). They are also the scene file's tables.
 
-pub use crate::advect::Scheme;
-pub use crate::levelset::SurfaceOffset;
+use crate::advect::Scheme;
+use crate::io::vdb::Compression;
 use serde::{Deserialize, Serialize};
 
 /// How the liquid surface and its advection are represented.
@@ -137,163 +138,6 @@ impl SolverParams {
     }
 }
 
-/// Which linear solver the pressure projection uses.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum PressureSolver {
-    /// Conjugate gradients preconditioned by a multigrid V-cycle (McAdams et al. 2010).
-    Mgpcg,
-    /// Conjugate gradients with a diagonal (Jacobi) preconditioner.
-    Jacobi,
-    /// Conjugate gradients with modified incomplete Cholesky, MIC(0) (Bridson's book).
-    Mic0,
-    /// A direct sparse Cholesky factorisation (faer); small grids only, the reference answer.
-    Direct,
-}
-
-/// `[pressure]`: the projection's linear solve.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct PressureParams {
-    /// `mgpcg`, `jacobi`, `mic0` or `direct`.
-    pub solver: PressureSolver,
-    /// Stop when the residual's L∞ norm falls below this fraction of the right-hand side's.
-    pub tolerance: f64,
-    /// Give up after this many iterations (the step goes on; stats report the residual reached).
-    pub max_iterations: u32,
-}
-
-impl Default for PressureParams {
-    fn default() -> Self {
-        PressureParams {
-            solver: PressureSolver::Mgpcg,
-            tolerance: 1e-3,
-            max_iterations: 1000,
-        }
-    }
-}
-
-/// `[particles]`: APIC particles of the particle methods.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct ParticleParams {
-    /// Depth of the particle band below the surface, in cells (NB-FLIP's R).
-    pub band: u32,
-    /// Particles seeded per cell; resampling keeps between this and twice as many.
-    pub per_cell: u32,
-    /// Seconds a ballistic (escaped) particle lives before it is removed.
-    pub ballistic_lifetime: f64,
-    /// Push overlapping particles apart (section 3.2.2) with the Jacobian velocity correction.
-    pub position_correction: bool,
-    /// Seed of the deterministic random stream used for jittered seeding.
-    pub seed: u64,
-    /// Where the particle surface sits: `half_cell` beyond the outermost particles, or `none`,
-    /// on them (sheets hold exactly their particles, convex edges are rounded more; not for
-    /// `exnb`).
-    pub surface: SurfaceOffset,
-}
-
-impl Default for ParticleParams {
-    fn default() -> Self {
-        ParticleParams {
-            band: 3,
-            per_cell: 8,
-            ballistic_lifetime: 0.5,
-            position_correction: true,
-            seed: 1,
-            surface: SurfaceOffset::HalfCell,
-        }
-    }
-}
-
-/// `[exnb]`: the heat / transition function of the paper's section 3.3.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct ExnbParams {
-    /// Gaussian width σ of the high-pass filters, in cells.
-    pub sigma: f64,
-    /// Velocity amplification A_u.
-    pub amp_velocity: f64,
-    /// Geometry amplification A_g.
-    pub amp_geometry: f64,
-    /// Velocity threshold T_u.
-    pub threshold_velocity: f64,
-    /// Geometry threshold T_g.
-    pub threshold_geometry: f64,
-    /// Cooling rate α of particle heat, per second.
-    pub cooling: f64,
-    /// Fictional time step Δτ of heat propagation, in cells.
-    pub propagation_dtau: f64,
-    /// Propagation iterations; 0 ties the count to the particle band width.
-    pub propagation_iterations: u32,
-    /// Seeds this close to the surface (in cells) are snapped along the normal onto the
-    /// particles' own surface layer (0: no snapping).
-    pub snap_distance: f64,
-}
-
-impl Default for ExnbParams {
-    fn default() -> Self {
-        ExnbParams {
-            sigma: 1.0,
-            amp_velocity: 5.0,
-            amp_geometry: 5.0,
-            threshold_velocity: 0.2,
-            threshold_geometry: 1.0,
-            cooling: 10.0,
-            propagation_dtau: 0.75,
-            propagation_iterations: 4,
-            snap_distance: 0.75,
-        }
-    }
-}
-
-/// Compression of OpenVDB output.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Compression {
-    /// zlib (flate2) with active-value masks, readable by every OpenVDB build.
-    Zip,
-    /// Raw values with active-value masks.
-    None,
-}
-
-/// `[output]`: what each frame writes.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct OutputParams {
-    /// Write an OpenVDB file per frame.
-    pub vdb: bool,
-    /// Grids to write: any of `surface`, `vel`, `theta`, `pressure`, `heat`, `collision`.
-    pub grids: Vec<String>,
-    /// `zip` or `none`.
-    pub compression: Compression,
-    /// Save float values as half precision.
-    pub half: bool,
-    /// Write a binary PLY triangle mesh of the surface per frame.
-    pub mesh: bool,
-    /// Mesh sampling: 1 = simulation resolution, 2 = twice as fine.
-    pub mesh_resolution: u32,
-    /// Write a binary PLY of the particles per frame (particle methods).
-    pub particles: bool,
-    /// Write a checkpoint every this many frames so `--resume` can continue (0 = never).
-    pub checkpoint_every: u32,
-}
-
-impl Default for OutputParams {
-    fn default() -> Self {
-        OutputParams {
-            vdb: true,
-            grids: vec!["surface".into(), "vel".into(), "theta".into()],
-            compression: Compression::Zip,
-            half: false,
-            mesh: false,
-            mesh_resolution: 1,
-            particles: false,
-            checkpoint_every: 1,
-        }
-    }
-}
-
 /// A prescribed velocity field for transport tests: the surface is carried, nothing is solved.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
@@ -333,6 +177,43 @@ impl Default for KinematicParams {
             axis: [0.0, 0.0, 1.0],
             center: None,
             velocity: [0.0; 3],
+        }
+    }
+}
+
+/// `[output]`: what each frame writes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OutputParams {
+    /// Write an OpenVDB file per frame.
+    pub vdb: bool,
+    /// Grids to write: any of `surface`, `vel`, `theta`, `pressure`, `heat`, `collision`.
+    pub grids: Vec<String>,
+    /// `zip` or `none`.
+    pub compression: Compression,
+    /// Save float values as half precision.
+    pub half: bool,
+    /// Write a binary PLY triangle mesh of the surface per frame.
+    pub mesh: bool,
+    /// Mesh sampling: 1 = simulation resolution, 2 = twice as fine.
+    pub mesh_resolution: u32,
+    /// Write a binary PLY of the particles per frame (particle methods).
+    pub particles: bool,
+    /// Write a checkpoint every this many frames so `--resume` can continue (0 = never).
+    pub checkpoint_every: u32,
+}
+
+impl Default for OutputParams {
+    fn default() -> Self {
+        OutputParams {
+            vdb: true,
+            grids: vec!["surface".into(), "vel".into(), "theta".into()],
+            compression: Compression::Zip,
+            half: false,
+            mesh: false,
+            mesh_resolution: 1,
+            particles: false,
+            checkpoint_every: 1,
         }
     }
 }

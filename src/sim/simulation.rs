@@ -1,20 +1,18 @@
 //! A simulation: the state, and the step as a readable list of stages. For the particle methods
 //! the step is the paper's Algorithm 1; the level-set method runs its grid-only subset.
 
-use super::domain::Domain;
-use super::kinematic;
-use super::params::{Flow, Method};
+use super::params::{Flow, Method, SolverParams};
+use super::plan::MethodPlan;
+use super::stages;
 use super::state::FluidGrid;
 use super::stats::{StepStats, Timings};
-use crate::advect::{self, PositionClamp};
-use crate::grid::{Field, Topology};
+use crate::grid::{Domain, Field, Topology};
 use crate::levelset;
-use crate::particles::{self, Particles, ResampleStats, SeedBand};
-use crate::pressure::{self, Poisson, ProjectionStats};
-use crate::scene::Scene;
+use crate::particles::{Particles, ResampleStats};
+use crate::pressure::{Poisson, ProjectionStats};
+use crate::sim::Scene;
 use crate::solids::{face_weights, Solids};
 use crate::transfer;
-use crate::transition::{self, HeatParams};
 use crate::velocity;
 use std::time::Instant;
 
@@ -117,24 +115,22 @@ pub struct Simulation {
     /// EXNB-FLIP's transition function θ per cell (rasterised particle heat), on the current
     /// topology.
     pub theta: Option<Field<f32>>,
-    /// This step's propagated grid heat γ* (EXNB-FLIP), between the transition and reseeding.
-    heat_star: Option<Field<f32>>,
+    /// What the method runs.
+    pub plan: MethodPlan,
 }
 
 impl Simulation {
     /// Builds the initial state of a scene: the liquid's tiles, its level set and velocity, and
     /// the particles of a particle method.
     pub fn new(scene: Scene) -> Result<Simulation, BuildError> {
-        let method = scene.solver.method;
+        let plan = MethodPlan::new(scene.solver.method);
         let domain = scene.domain.clone();
         let solids = Solids {
             obstacles: scene.obstacles.clone(),
         };
-        let band_cells = scene.solver.band_cells(if method.has_particles() {
-            scene.particles.band
-        } else {
-            0
-        });
+        let band_cells = scene
+            .solver
+            .band_cells(plan.particle_band(scene.particles.band));
         let band = (band_cells as f64 * domain.h()) as f32;
         let mut grid = FluidGrid::new(band, !solids.is_empty());
         let tiles = levelset::initial_tiles(&scene.liquids, &domain, band);
@@ -148,21 +144,41 @@ impl Simulation {
         }
         levelset::initial_velocity(bodies, &domain, &grid.topology, &mut grid.vel);
         if scene.kinematic.flow != Flow::Dynamic {
-            kinematic::fill_faces(
-                &scene.kinematic,
-                &domain,
-                &grid.topology,
-                &mut grid.vel,
-                0.0,
-            );
+            stages::prescribe_flow(&mut grid, &scene.kinematic, &domain, 0.0);
         }
-        let particles = method.has_particles().then(|| {
+        let mut particles = plan.has_particles().then(|| {
             Particles::new(
                 &grid.topology,
-                method == Method::Exnb,
+                plan.has_transition(),
                 scene.particles.per_cell,
             )
         });
+        let mut t = Timings::default();
+        let redistance = levelset::Interface::Redistance;
+        stages::reinitialize(&mut grid, &domain, &scene.solver, 0, redistance, &mut t);
+        let life = scene.particles.ballistic_lifetime;
+        let p = particles.as_mut();
+        stages::update_topology(&mut grid, p, &domain, &solids, &scene.solver, life, &mut t);
+        let mut theta = None;
+        let mut last_resample = ResampleStats::default();
+        if let Some(p) = &mut particles {
+            let heat = plan
+                .has_transition()
+                .then(|| stages::grid_heat(&grid, &domain, &scene.exnb, scene.particles.band));
+            let r = stages::Reseeding {
+                plan,
+                params: &scene.particles,
+                exnb: &scene.exnb,
+                heat: heat.as_ref(),
+                theta: None,
+                steps: 0,
+            };
+            last_resample = stages::reseed(p, &grid, &domain, &r, 0.0, &mut t);
+            if plan.has_transition() {
+                theta = Some(stages::rasterize_theta(p, &grid, &mut t));
+            }
+            transfer::grid_to_particles(&grid.topology, p, &grid.vel);
+        }
         let mut sim = Simulation {
             initial_volume: 0.0,
             scene,
@@ -174,23 +190,11 @@ impl Simulation {
             steps: 0,
             frame: 0,
             last_projection: ProjectionStats::default(),
-            last_resample: ResampleStats::default(),
+            last_resample,
             volume_error_integral: 0.0,
-            theta: None,
-            heat_star: None,
+            theta,
+            plan,
         };
-        let mut t = Timings::default();
-        sim.reinitialize(&mut t, levelset::Interface::Redistance);
-        sim.update_topology(&mut t);
-        if sim.particles.is_some() {
-            sim.compute_heat(&mut t);
-            sim.reseed(&mut t, 0.0);
-            sim.rasterize_theta(&mut t);
-            let g = &sim.grid;
-            if let Some(p) = &mut sim.particles {
-                transfer::grid_to_particles(&g.topology, p, &g.vel);
-            }
-        }
         sim.initial_volume = sim.liquid_volume();
         if !sim.scene.liquids.is_empty() && sim.initial_volume <= 0.0 {
             return Err(BuildError(format!(
@@ -205,7 +209,7 @@ impl Simulation {
 
     /// The method being run.
     pub fn method(&self) -> Method {
-        self.scene.solver.method
+        self.plan.method
     }
 
     /// The transition function θ of EXNB-FLIP, where the method has one.
@@ -296,40 +300,101 @@ impl Simulation {
             t.add("total", start.elapsed().as_secs_f64() * 1e3);
             return self.stats(0.0, 0.0, t);
         }
-        if self.is_kinematic() {
+        let Simulation {
+            scene,
+            domain,
+            solids,
+            grid,
+            particles,
+            theta,
+            plan,
+            ..
+        } = self;
+        let plan = *plan;
+        let kinematic = scene.kinematic.flow != Flow::Dynamic;
+        if kinematic {
             // The midpoint velocity makes the surface's path second order in time.
-            self.prescribe_flow(self.time + 0.5 * dt);
+            stages::prescribe_flow(grid, &scene.kinematic, domain, self.time + 0.5 * dt);
         }
-        let speed_before = velocity::max_speed(&self.grid.vel);
+        let speed_before = velocity::max_speed(&grid.vel);
+        let pp = &scene.particles;
         // Algorithm 1, steps 1–2: move the particles, then spread them evenly.
-        self.advect_particles(dt, &mut t);
-        self.correct_positions(&mut t);
-        // Step 3: the transition function's grid heat (Algorithm 2, steps 1–2).
-        self.compute_heat(&mut t);
+        if let Some(p) = particles.as_mut() {
+            stages::advect_particles(p, grid, domain, scene.physics.gravity, pp, dt, &mut t);
+            stages::correct_positions(p, grid, domain, pp, &mut t);
+        }
+        // Step 3: the transition function's grid heat γ* (Algorithm 2, steps 1–2).
+        let heat = plan.has_transition().then(|| {
+            t.time("transition", || {
+                stages::grid_heat(grid, domain, &scene.exnb, pp.band)
+            })
+        });
         // Step 4: the grid's own advection.
-        self.advect_grid(dt, &mut t);
+        let phase = if plan.has_particles() {
+            "grid_advect"
+        } else {
+            "advect"
+        };
+        stages::advect_grid(grid, domain, &scene.solver, dt, phase, &mut t);
         // Steps 5–6: particles to grid, the surface update, reinitialisation, the overwrite.
-        let splats = self.particles_to_grid(&mut t);
-        self.update_surface(&mut t);
-        let theta = self.theta.take();
-        let rule = interface_rule(self.particles.is_some(), theta.as_ref());
-        let sweeps = self.reinitialize(&mut t, rule);
-        self.theta = theta;
-        self.overwrite_velocity(splats, &mut t);
-        // Algorithm 2, steps 3–5: seeding where γ* > 0, cooling, heat update.
-        self.reseed(&mut t, dt);
-        // γ* lives on this step's topology, which is about to change.
-        self.heat_star = None;
-        self.update_topology(&mut t);
+        let splats = particles
+            .as_ref()
+            .map(|p| stages::particles_to_grid(p, grid, pp.per_cell, &mut t));
+        if let Some(p) = particles.as_ref() {
+            stages::update_surface(grid, p, theta.as_ref(), domain, pp, &mut t);
+        }
+        let rule = interface_rule(plan.has_particles(), theta.as_ref());
+        let sweeps = stages::reinitialize(grid, domain, &scene.solver, self.steps, rule, &mut t);
+        if let Some(splats) = &splats {
+            stages::overwrite_velocity(grid, splats, &mut t);
+        }
+        // Algorithm 2, steps 3–5: seeding where γ* > 0, cooling, heat update. γ* lives on this
+        // step's topology, which is about to change, and ends here.
+        if let Some(p) = particles.as_mut() {
+            let r = stages::Reseeding {
+                plan,
+                params: pp,
+                exnb: &scene.exnb,
+                heat: heat.as_ref(),
+                theta: theta.as_ref(),
+                steps: self.steps,
+            };
+            self.last_resample = stages::reseed(p, grid, domain, &r, dt, &mut t);
+        }
+        drop(heat);
+        let life = pp.ballistic_lifetime;
+        let p = particles.as_mut();
+        stages::update_topology(grid, p, domain, solids, &scene.solver, life, &mut t);
         // Algorithm 2, step 6: θ for the next step's blend.
-        self.rasterize_theta(&mut t);
+        if let (true, Some(p)) = (plan.has_transition(), particles.as_ref()) {
+            *theta = Some(stages::rasterize_theta(p, grid, &mut t));
+        }
         // Steps 7–9: forces and projection, extrapolation, grid to particles.
-        let particle_vel = if self.is_kinematic() {
+        let particle_vel = if kinematic {
             None
         } else {
-            self.project(dt, &mut t)
+            let divergence = volume_controller(
+                &scene.solver,
+                levelset::liquid_volume(&grid.topology, domain, &grid.phi, grid.solid.as_ref()),
+                self.initial_volume,
+                &mut self.volume_error_integral,
+                dt,
+            );
+            let pr = stages::Projection {
+                domain,
+                gravity: scene.physics.gravity,
+                density: scene.physics.density,
+                params: &scene.pressure,
+                divergence,
+                particles: plan.has_particles(),
+            };
+            let (stats, vel) = stages::project(grid, &pr, dt, &mut t);
+            self.last_projection = stats;
+            vel
         };
-        self.grid_to_particles(particle_vel.as_ref(), &mut t);
+        if let Some(p) = particles.as_mut() {
+            stages::grid_to_particles(p, grid, particle_vel.as_ref(), &mut t);
+        }
         self.time += dt;
         self.steps += 1;
         t.add("total", start.elapsed().as_secs_f64() * 1e3);
@@ -338,414 +403,35 @@ impl Simulation {
         stats
     }
 
-    /// Sets the velocity to the prescribed flow at time `t`.
-    fn prescribe_flow(&mut self, t: f64) {
-        let g = &mut self.grid;
-        kinematic::fill_faces(
-            &self.scene.kinematic,
-            &self.domain,
-            &g.topology,
-            &mut g.vel,
-            t,
-        );
-    }
-
-    /// Particles along the grid velocity (RK2), spray along parabolas, then into their buckets.
-    fn advect_particles(&mut self, dt: f64, t: &mut Timings) {
-        let Some(p) = &mut self.particles else {
-            return;
-        };
-        let g = &self.grid;
-        let life = self.scene.particles.ballistic_lifetime as f32;
-        t.time("advect", || {
-            particles::advect_liquid(&g.topology, &self.domain, p, &g.vel, g.solid.as_ref(), dt);
-            particles::advect_spray(&mut p.spray, &self.domain, self.scene.physics.gravity, dt);
-            p.migrate(&g.topology, life);
-        });
-    }
-
-    /// Position correction (section 3.2.2).
-    fn correct_positions(&mut self, t: &mut Timings) {
-        if !self.scene.particles.position_correction {
-            return;
-        }
-        let Some(p) = &mut self.particles else {
-            return;
-        };
-        let g = &self.grid;
-        let life = self.scene.particles.ballistic_lifetime as f32;
-        t.time("position_correct", || {
-            particles::correct_positions(
-                &g.topology,
-                &self.domain,
-                p,
-                &g.vel,
-                &g.phi,
-                g.solid.as_ref(),
-            );
-            p.migrate(&g.topology, life);
-        });
-    }
-
-    /// Grid advection: φ semi-Lagrangian (or MacCormack), velocity MacCormack, the latter only near
-    /// the liquid (the rest is extrapolated after the projection).
-    fn advect_grid(&mut self, dt: f64, t: &mut Timings) {
-        let phase = if self.particles.is_some() {
-            "grid_advect"
-        } else {
-            "advect"
-        };
-        let g = &mut self.grid;
-        let (topo, domain) = (&g.topology, &self.domain);
-        let solver = &self.scene.solver;
-        let near = 2.0 * domain.h() as f32;
-        let (phi, vel) = t.time(phase, || {
-            let phi = advect::advect_level_set(
-                topo,
-                domain,
-                &g.phi,
-                &g.vel,
-                dt,
-                solver.levelset_advection,
-            );
-            let vel = advect::advect_velocity(
-                topo,
-                domain,
-                &g.vel,
-                dt,
-                solver.velocity_advection,
-                &phi,
-                near,
-            );
-            (phi, vel)
-        });
-        g.phi = phi;
-        g.vel = vel;
-    }
-
-    /// APIC particle-to-grid splats of the three velocity components.
-    fn particles_to_grid(&mut self, t: &mut Timings) -> Option<[transfer::Splat; 3]> {
-        let p = self.particles.as_ref()?;
-        let topo = &self.grid.topology;
-        let mass = 1.0 / self.scene.particles.per_cell as f32;
-        Some(t.time("grid_transfer", || {
-            [
-                transfer::particles_to_grid(topo, p, 0, mass),
-                transfer::particles_to_grid(topo, p, 1, mass),
-                transfer::particles_to_grid(topo, p, 2, mass),
-            ]
-        }))
-    }
-
-    /// Step 6's surface: the erosion and union of NB-FLIP (blended with θ for EXNB-FLIP).
-    fn update_surface(&mut self, t: &mut Timings) {
-        let Some(p) = &self.particles else {
-            return;
-        };
-        let g = &mut self.grid;
-        let h = self.domain.h() as f32;
-        let domain = &self.domain;
-        let theta = self.theta.as_ref();
-        let offset = self.scene.particles.surface;
-        t.time("surface_reconstruct", || {
-            let phi_p = levelset::particle_level_set(
-                &g.topology,
-                domain,
-                p,
-                &g.phi,
-                g.solid.as_ref(),
-                g.band,
-                offset,
-            );
-            levelset::unite_eroded(
-                &g.topology,
-                &mut g.phi,
-                &phi_p,
-                theta,
-                g.solid.as_ref(),
-                h,
-                g.band,
-            );
-        });
-    }
-
-    /// Step 6's velocity: the mass-weighted overwrite with the particles' momentum.
-    fn overwrite_velocity(&mut self, splats: Option<[transfer::Splat; 3]>, t: &mut Timings) {
-        let Some(splats) = splats else {
-            return;
-        };
-        let g = &mut self.grid;
-        t.time("grid_transfer", || {
-            for (a, s) in splats.iter().enumerate() {
-                transfer::overwrite(&g.topology, &g.phi, &mut g.vel[a], a, s);
-            }
-        });
-    }
-
-    /// Keeps the band populated: escapes, landings, removals, seeding.
-    fn reseed(&mut self, t: &mut Timings, dt: f64) {
-        let method = self.method();
-        let Some(p) = &mut self.particles else {
-            return;
-        };
-        let g = &self.grid;
-        let h = self.domain.h() as f32;
-        let params = &self.scene.particles;
-        let depth = match method {
-            Method::Flip => f32::INFINITY,
-            _ => params.band as f32 * h,
-        };
-        let band = SeedBand {
-            depth,
-            per_cell: params.per_cell,
-            seed: params.seed,
-            step: self.steps,
-            // After the start the surface layer (√3 cells, mantaflow's choice) is left to
-            // advected particles.
-            seed_below: if self.steps == 0 { 0.0 } else { 1.732 * h },
-            walls: PositionClamp::new(&self.domain),
-            snap: match method {
-                Method::Exnb => (self.scene.exnb.snap_distance * self.domain.h()) as f32,
-                _ => 0.0,
-            },
-            margin: params.surface.seed_margin() * h,
-        };
-        let (star, theta) = (self.heat_star.as_ref(), self.theta.as_ref());
-        // EXNB-FLIP seeds only where γ* > 0; a cell with no hot particle yet (θ = 0) is joining.
-        let filter = |s: usize, n: usize| -> Option<(f32, bool)> {
-            match star {
-                None => Some((0.0, false)),
-                Some(star) => {
-                    let g = star.tile(s)[n];
-                    (g > 0.0).then(|| (g, theta.is_none_or(|th| th.tile(s)[n] <= 0.0)))
-                }
-            }
-        };
-        let mut stats = t.time("reseed", || {
-            particles::resample(
-                &g.topology,
-                p,
-                &g.phi,
-                &g.vel,
-                g.solid.as_ref(),
-                band,
-                h,
-                params.ballistic_lifetime as f32,
-                &filter,
-            )
-        });
-        if let Some(star) = star {
-            let cool = (self.scene.exnb.cooling * dt) as f32;
-            stats.removed += t.time("transition", || {
-                transition::cool_and_heat(&g.topology, p, star, cool)
-            });
-        }
-        self.last_resample = stats;
-    }
-
-    /// Step 9: the particles take the projected velocity and its gradient (APIC), from `vel` if
-    /// given (the projection's linearly continued copy), else from the grid's.
-    fn grid_to_particles(&mut self, vel: Option<&[Field<f32>; 3]>, t: &mut Timings) {
-        let Some(p) = &mut self.particles else {
-            return;
-        };
-        let g = &self.grid;
-        let vel = vel.unwrap_or(&g.vel);
-        t.time("grid_transfer", || {
-            transfer::grid_to_particles(&g.topology, p, vel)
-        });
-    }
-
-    /// Where the particles define the surface, reinitialisation during a step must not move it.
-    /// Algorithm 2, steps 1–2: γ from the high-passed velocity and level set one cell below the
-    /// surface, propagated into the particle band (γ*). EXNB-FLIP only.
-    fn compute_heat(&mut self, t: &mut Timings) {
-        if self.method() != Method::Exnb {
-            return;
-        }
-        let star = t.time("transition", || self.grid_heat());
-        self.heat_star = star;
-    }
-
     /// The propagated grid heat γ* of the current state (EXNB-FLIP), on the current topology.
     pub fn grid_heat(&self) -> Option<Field<f32>> {
-        if self.method() != Method::Exnb {
-            return None;
-        }
-        let e = &self.scene.exnb;
-        let p = HeatParams {
-            sigma: e.sigma as f32,
-            amp_velocity: e.amp_velocity as f32,
-            amp_geometry: e.amp_geometry as f32,
-            threshold_velocity: e.threshold_velocity as f32,
-            threshold_geometry: e.threshold_geometry as f32,
-        };
-        let h = self.domain.h() as f32;
-        let band = self.scene.particles.band;
-        let iterations = if e.propagation_iterations == 0 {
-            band + 1
-        } else {
-            e.propagation_iterations
-        };
-        let dtau = e.propagation_dtau as f32;
-        let g = &self.grid;
-        let gamma = transition::heat(&g.topology, &self.domain, &g.phi, &g.vel, &p);
-        Some(transition::propagate(
-            &g.topology,
-            &self.domain,
-            &g.phi,
-            gamma,
-            // One cell past the band's depth: the deepest cells it reaches are partly inside.
-            (band + 1) as f32 * h,
-            dtau,
-            iterations,
-        ))
-    }
-
-    /// Algorithm 2, step 6: θ = min(1, hottest particle per cell). EXNB-FLIP only.
-    fn rasterize_theta(&mut self, t: &mut Timings) {
-        if self.method() != Method::Exnb {
-            return;
-        }
-        let Some(p) = &self.particles else {
-            return;
-        };
-        let topo = &self.grid.topology;
-        self.theta = Some(t.time("transition", || transition::rasterize(topo, p)));
-    }
-
-    fn reinitialize(&mut self, t: &mut Timings, interface: levelset::Interface) -> u32 {
-        let every = self.scene.solver.reinit_every as u64;
-        if self.steps > 0 && (every == 0 || !self.steps.is_multiple_of(every)) {
-            return 0;
-        }
-        let g = &mut self.grid;
-        let stats = t.time("reinit", || {
-            levelset::reinitialize(
-                &g.topology,
+        self.plan.has_transition().then(|| {
+            stages::grid_heat(
+                &self.grid,
                 &self.domain,
-                &mut g.phi,
-                g.band,
-                None,
-                self.scene.solver.reinit_sweeps,
-                interface,
+                &self.scene.exnb,
+                self.scene.particles.band,
             )
-        });
-        stats.sweeps
-    }
-
-    /// Grows and shrinks the active tiles to cover the band; new tiles get their distances from
-    /// their neighbours, and particle buckets follow their tiles.
-    fn update_topology(&mut self, t: &mut Timings) {
-        let start = Instant::now();
-        let g = &mut self.grid;
-        let life = self.scene.particles.ballistic_lifetime as f32;
-        for _round in 0..4 {
-            let tiles = levelset::band_tiles(&g.topology, &self.domain, &g.phi, g.band);
-            if tiles.as_slice() == g.topology.coords() {
-                break;
-            }
-            let remap = g.set_tiles(tiles, &self.domain, &self.solids);
-            if let Some(p) = &mut self.particles {
-                p.remap(&remap, life);
-            }
-            let fresh: Vec<usize> = remap.new_slots().collect();
-            if fresh.is_empty() {
-                break;
-            }
-            levelset::reinitialize(
-                &g.topology,
-                &self.domain,
-                &mut g.phi,
-                g.band,
-                Some(&fresh),
-                self.scene.solver.reinit_sweeps,
-                levelset::Interface::Redistance,
-            );
-        }
-        t.add("topology", start.elapsed().as_secs_f64() * 1e3);
-    }
-
-    /// Gravity, pressure projection, extrapolation and solid conditions. With particles, also
-    /// returns the velocity they are to read: the grid's with its first air layer continued
-    /// linearly (see `velocity::continue_linearly`).
-    fn project(&mut self, dt: f64, t: &mut Timings) -> Option<[Field<f32>; 3]> {
-        let divergence = self.volume_controller(dt);
-        let g = &mut self.grid;
-        let topo = &g.topology;
-        let weights = t.time("projection", || {
-            velocity::add_gravity(&mut g.vel, self.scene.physics.gravity, dt);
-            face_weights(&self.domain, topo, g.solid.as_ref())
-        });
-        let mut proj = t.time("projection", || {
-            pressure::project(
-                topo,
-                &g.phi,
-                &mut g.vel,
-                &mut g.pressure,
-                weights,
-                dt,
-                self.scene.physics.density,
-                self.domain.h(),
-                divergence,
-                &self.scene.pressure,
-            )
-        });
-        let layers = (g.band / self.domain.h() as f32).ceil() as u32 + 1;
-        let particles = self.particles.is_some();
-        let particle_vel = t.time("extrapolate", || {
-            velocity::extrapolate(topo, &mut g.vel, &mut proj.valid, layers);
-            velocity::enforce_solid(&mut g.vel, &proj.op.weights);
-            particles
-                .then(|| velocity::continue_linearly(topo, &g.vel, &proj.valid, &proj.op.weights))
-        });
-        self.last_projection = proj.stats;
-        particle_vel
+        })
     }
 
     /// The pressure problem the next step of length `dt` would solve (after advection and
     /// gravity; level-set state only), for benchmarks and solver tests: its topology, operator
     /// and right-hand side.
     pub fn projection_problem(&self, dt: f64) -> (Topology, Poisson, Field<f32>) {
-        let mut copy = Simulation {
-            scene: self.scene.clone(),
-            domain: self.domain.clone(),
-            solids: self.solids.clone(),
-            grid: self.grid.clone(),
-            particles: None,
-            time: self.time,
-            steps: self.steps,
-            frame: self.frame,
-            initial_volume: self.initial_volume,
-            last_projection: self.last_projection,
-            last_resample: self.last_resample,
-            volume_error_integral: self.volume_error_integral,
-            theta: None,
-            heat_star: None,
-        };
+        let mut g = self.grid.clone();
+        let (domain, solver) = (&self.domain, &self.scene.solver);
         let mut t = Timings::default();
-        copy.advect_grid(dt, &mut t);
-        copy.reinitialize(&mut t, levelset::Interface::Redistance);
-        copy.update_topology(&mut t);
-        let g = &mut copy.grid;
+        stages::advect_grid(&mut g, domain, solver, dt, "advect", &mut t);
+        let redistance = levelset::Interface::Redistance;
+        stages::reinitialize(&mut g, domain, solver, self.steps, redistance, &mut t);
+        let life = self.scene.particles.ballistic_lifetime;
+        stages::update_topology(&mut g, None, domain, &self.solids, solver, life, &mut t);
         velocity::add_gravity(&mut g.vel, self.scene.physics.gravity, dt);
-        let w = face_weights(&copy.domain, &g.topology, g.solid.as_ref());
+        let w = face_weights(domain, &g.topology, g.solid.as_ref());
         let op = Poisson::assemble(&g.topology, &g.phi, w);
         let b = op.divergence_rhs(&g.topology, &g.vel);
-        (copy.grid.topology, op, b)
-    }
-
-    /// The divergence (1/s) the volume controller asks of the liquid this step: proportional and
-    /// integral in the relative volume error, as Kim et al. 2007 (zero when the controller is off).
-    fn volume_controller(&mut self, dt: f64) -> f64 {
-        if !self.scene.solver.volume_correction || self.initial_volume <= 0.0 {
-            return 0.0;
-        }
-        let error = self.liquid_volume() / self.initial_volume - 1.0;
-        self.volume_error_integral += error * dt;
-        let kp = 1.0 / self.scene.solver.volume_correction_time;
-        let ki = kp * kp / 16.0;
-        -(kp * error + ki * self.volume_error_integral)
+        (g.topology, op, b)
     }
 
     fn stats(&self, dt: f64, cfl: f64, timings: Timings) -> StepStats {
@@ -875,4 +561,23 @@ fn interface_rule(particles: bool, theta: Option<&Field<f32>>) -> levelset::Inte
         (true, None) => levelset::Interface::Keep,
         _ => levelset::Interface::Redistance,
     }
+}
+
+/// The divergence (1/s) the volume controller asks of the liquid this step: proportional and
+/// integral in the relative volume error, as Kim et al. 2007 (zero when the controller is off).
+fn volume_controller(
+    solver: &SolverParams,
+    volume: f64,
+    initial: f64,
+    integral: &mut f64,
+    dt: f64,
+) -> f64 {
+    if !solver.volume_correction || initial <= 0.0 {
+        return 0.0;
+    }
+    let error = volume / initial - 1.0;
+    *integral += error * dt;
+    let kp = 1.0 / solver.volume_correction_time;
+    let ki = kp * kp / 16.0;
+    -(kp * error + ki * *integral)
 }

@@ -1,7 +1,7 @@
 //! The simulation state on the sparse grid: the topology and the fields that live on it.
 
+use crate::grid::Domain;
 use crate::grid::{Coord, Field, Remap, Topology};
-use crate::sim::domain::Domain;
 use crate::solids::Solids;
 
 /// Every grid field of the liquid, all on one topology.

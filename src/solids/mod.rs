@@ -7,10 +7,30 @@ mod fraction;
 
 pub use fraction::{fraction_inside_quad, fraction_inside_segment};
 
-use crate::grid::{local_coord, tile_origin, Field, Topology, TILE_VOXELS};
-use crate::scene::Obstacle;
-use crate::sim::domain::Domain;
+use crate::grid::{local_coord, tile_origin, Domain, Field, Topology, TILE_VOXELS};
+use crate::shapes::Shape;
 use rayon::prelude::*;
+
+/// A static solid.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Obstacle {
+    /// Its shape.
+    pub shape: Shape,
+    /// Solid outside the shape instead of inside (a container).
+    pub invert: bool,
+}
+
+impl Obstacle {
+    /// Signed distance to the solid, negative inside it.
+    pub fn sdf(&self, p: [f64; 3]) -> f64 {
+        let d = self.shape.sdf(p);
+        if self.invert {
+            -d
+        } else {
+            d
+        }
+    }
+}
 
 /// The union of a scene's static obstacles.
 #[derive(Clone, Debug, Default)]

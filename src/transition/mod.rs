@@ -5,24 +5,51 @@
 //! Everything runs over the active tiles; the Gaussian filters are separable passes whose taps
 //! cross tile faces through the neighbour table, and stop at the domain's walls (clamped reads).
 
+use crate::grid::Domain;
 use crate::grid::{local_coord, tile_origin, Field, Sampler, Topology, TILE_VOXELS};
 use crate::particles::{local_cell, Particles};
-use crate::sim::domain::Domain;
 use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
 
-/// The heat function's parameters (equations 3–6), σ in cells.
-#[derive(Clone, Copy, Debug)]
-pub struct HeatParams {
-    /// Gaussian width σ in cells.
-    pub sigma: f32,
-    /// A_u.
-    pub amp_velocity: f32,
-    /// A_g.
-    pub amp_geometry: f32,
-    /// T_u.
-    pub threshold_velocity: f32,
-    /// T_g.
-    pub threshold_geometry: f32,
+/// `[exnb]`: the heat / transition function of the paper's section 3.3.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ExnbParams {
+    /// Gaussian width σ of the high-pass filters, in cells.
+    pub sigma: f64,
+    /// Velocity amplification A_u.
+    pub amp_velocity: f64,
+    /// Geometry amplification A_g.
+    pub amp_geometry: f64,
+    /// Velocity threshold T_u.
+    pub threshold_velocity: f64,
+    /// Geometry threshold T_g.
+    pub threshold_geometry: f64,
+    /// Cooling rate α of particle heat, per second.
+    pub cooling: f64,
+    /// Fictional time step Δτ of heat propagation, in cells.
+    pub propagation_dtau: f64,
+    /// Propagation iterations; 0 ties the count to the particle band width.
+    pub propagation_iterations: u32,
+    /// Seeds this close to the surface (in cells) are snapped along the normal onto the
+    /// particles' own surface layer (0: no snapping).
+    pub snap_distance: f64,
+}
+
+impl Default for ExnbParams {
+    fn default() -> Self {
+        ExnbParams {
+            sigma: 1.0,
+            amp_velocity: 5.0,
+            amp_geometry: 5.0,
+            threshold_velocity: 0.2,
+            threshold_geometry: 1.0,
+            cooling: 10.0,
+            propagation_dtau: 0.75,
+            propagation_iterations: 4,
+            snap_distance: 0.75,
+        }
+    }
 }
 
 /// Normalised 1-D Gaussian taps for offsets −K..=K, K = ⌈3σ⌉ (at most 8, one tile).
@@ -260,7 +287,7 @@ pub fn heat(
     domain: &Domain,
     phi: &Field<f32>,
     vel: &[Field<f32>; 3],
-    p: &HeatParams,
+    p: &ExnbParams,
 ) -> Field<f32> {
     let h = domain.h() as f32;
     let heated = |v: f32| v < 0.0 && v >= -h;
@@ -272,10 +299,10 @@ pub fn heat(
         })
         .collect();
     let region = BlurRegion::around(topo, surface);
-    let q =
-        (p.amp_velocity > 0.0).then(|| velocity_highpass_in(topo, domain, vel, p.sigma, &region));
-    let c =
-        (p.amp_geometry > 0.0).then(|| pseudo_curvature_in(topo, domain, phi, p.sigma, &region));
+    let q = (p.amp_velocity > 0.0)
+        .then(|| velocity_highpass_in(topo, domain, vel, p.sigma as f32, &region));
+    let c = (p.amp_geometry > 0.0)
+        .then(|| pseudo_curvature_in(topo, domain, phi, p.sigma as f32, &region));
     let mut out = Field::new(topo, 0.0f32);
     out.tiles_mut()
         .par_iter_mut()
@@ -288,10 +315,12 @@ pub fn heat(
                     continue;
                 }
                 let gu = q.as_ref().map_or(0.0, |q| {
-                    (p.amp_velocity * q.tile(s)[n].min(1.0) - p.threshold_velocity).max(0.0)
+                    (p.amp_velocity as f32 * q.tile(s)[n].min(1.0) - p.threshold_velocity as f32)
+                        .max(0.0)
                 });
                 let gg = c.as_ref().map_or(0.0, |c| {
-                    (p.amp_geometry * c.tile(s)[n].abs() / h - p.threshold_geometry).max(0.0)
+                    (p.amp_geometry as f32 * c.tile(s)[n].abs() / h - p.threshold_geometry as f32)
+                        .max(0.0)
                 });
                 t[n] = gu.max(gg);
             }
@@ -404,8 +433,8 @@ pub fn rasterize(topo: &Topology, particles: &Particles) -> Field<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::grid::Boundary;
     use crate::grid::Transform;
-    use crate::sim::domain::Boundary;
 
     /// A restricted blur is the full blur, bit for bit, on its target tiles: the tiles of a
     /// 32×24×16 box (walls on every side, so the clamped reads are exercised too), with one target

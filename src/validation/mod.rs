@@ -9,8 +9,8 @@ mod sloshing;
 mod still;
 mod transport;
 
-use crate::scene::Scene;
 use crate::sim::stats::StepStats;
+use crate::sim::Scene;
 use crate::sim::Simulation;
 use serde::Serialize;
 use std::collections::BTreeMap;

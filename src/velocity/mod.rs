@@ -5,8 +5,8 @@ mod extrapolate;
 
 pub use extrapolate::{continue_linearly, extrapolate};
 
+use crate::grid::Domain;
 use crate::grid::{local_coord, tile_origin, Field, Topology};
-use crate::sim::domain::Domain;
 use rayon::prelude::*;
 
 /// u += g Δt on every face.

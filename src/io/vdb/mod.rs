@@ -8,7 +8,7 @@ mod blosc;
 mod read;
 mod write;
 
-pub use read::{list_grids, read_float, read_level_set, FloatGrid, GridInfo};
+pub use read::{list_grids, read_float, FloatGrid, GridInfo};
 pub use write::{encode_file, Compression};
 
 use crate::grid::Coord;

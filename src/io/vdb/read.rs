@@ -9,8 +9,6 @@
 
 use super::blosc;
 use crate::io::bytes::{printable, ByteReader};
-use crate::shapes::SampledSdf;
-use std::path::Path;
 
 const MAGIC: i64 = 0x5644_4220;
 const ZIP: u32 = 0x1;
@@ -528,32 +526,4 @@ pub fn read_float(data: &[u8], grid: Option<&str>) -> Result<FloatGrid, String> 
     let grids = list_grids(data)?;
     let info = choose(&grids, grid)?;
     read_float_grid(data, info).map_err(|e| format!("grid `{}`: {e}", printable(&info.name)))
-}
-
-/// The float level set `grid` of the file at `path` (or its only float grid, or `surface`).
-pub fn read_level_set(path: &Path, grid: Option<&str>) -> Result<SampledSdf, String> {
-    let file = path.display();
-    let data = std::fs::read(path).map_err(|e| format!("cannot read {file}: {e}"))?;
-    let g = read_float(&data, grid).map_err(|e| format!("{file}: {e}"))?;
-    let name = &printable(&g.name);
-    if g.voxels.is_empty() {
-        return Err(format!("{file}: grid `{name}` has no active voxels"));
-    }
-    if let Some(v) = g.voxels.iter().find(|v| !v.1.is_finite()) {
-        return Err(format!(
-            "{file}: grid `{name}` holds a non-finite value at voxel {:?}",
-            v.0
-        ));
-    }
-    if !g.voxels.iter().any(|v| v.1 < 0.0) || !g.voxels.iter().any(|v| v.1 > 0.0) {
-        return Err(format!(
-            "{file}: grid `{name}` is not a level set (its values do not change sign)"
-        ));
-    }
-    Ok(SampledSdf::from_voxels(
-        format!("{file}:{name}"),
-        g.voxel_size,
-        g.translation,
-        &g.voxels,
-    ))
 }

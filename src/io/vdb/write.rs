@@ -9,8 +9,9 @@ use std::collections::BTreeMap;
 use std::io::Write;
 
 /// How leaf and node values are stored. Both keep OpenVDB's active-value masks (only active
-/// values and the one or two distinct inactive ones are written).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// values and the one or two distinct inactive ones are written). It is also `output.compression`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Compression {
     /// zlib over the values (flate2), readable by every OpenVDB build.
     Zip,

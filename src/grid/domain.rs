@@ -1,6 +1,6 @@
 //! The simulation box: its cells, their size, and what each of its six faces does.
 
-use crate::grid::{tile_of, tile_origin, Coord, Mask, Transform, TILE_DIM};
+use super::{tile_of, tile_origin, Coord, Mask, Transform, TILE_DIM};
 use serde::{Deserialize, Serialize};
 
 /// What a face of the domain does to the liquid.

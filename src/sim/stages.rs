@@ -1,0 +1,410 @@
+//! The stages of a step as functions over explicit data: each signature says what the stage reads
+//! (shared references, parameters) and writes (`&mut`, return values). The step in
+//! `simulation.rs` calls them in the paper's order; a per-step value one stage makes and another
+//! uses (the splats, the heat γ*) is returned by the first and passed to the second.
+
+use super::kinematic;
+use super::params::{KinematicParams, SolverParams};
+use super::plan::MethodPlan;
+use super::state::FluidGrid;
+use super::stats::Timings;
+use crate::advect::{self, PositionClamp};
+use crate::grid::{Domain, Field};
+use crate::levelset;
+use crate::particles::{self, ParticleParams, Particles, ResampleStats, SeedBand};
+use crate::pressure::{self, PressureParams, ProjectionStats};
+use crate::solids::{face_weights, Solids};
+use crate::transfer;
+use crate::transition::{self, ExnbParams};
+use crate::velocity;
+use std::time::Instant;
+
+/// Sets the velocity to the prescribed flow at time `t`.
+pub fn prescribe_flow(grid: &mut FluidGrid, k: &KinematicParams, domain: &Domain, t: f64) {
+    kinematic::fill_faces(k, domain, &grid.topology, &mut grid.vel, t);
+}
+
+/// Particles along the grid velocity (RK2), spray along parabolas, then into their buckets.
+pub fn advect_particles(
+    p: &mut Particles,
+    grid: &FluidGrid,
+    domain: &Domain,
+    gravity: [f64; 3],
+    params: &ParticleParams,
+    dt: f64,
+    t: &mut Timings,
+) {
+    let life = params.ballistic_lifetime as f32;
+    t.time("advect", || {
+        particles::advect_liquid(
+            &grid.topology,
+            domain,
+            p,
+            &grid.vel,
+            grid.solid.as_ref(),
+            dt,
+        );
+        particles::advect_spray(&mut p.spray, domain, gravity, dt);
+        p.migrate(&grid.topology, life);
+    });
+}
+
+/// Position correction (section 3.2.2).
+pub fn correct_positions(
+    p: &mut Particles,
+    grid: &FluidGrid,
+    domain: &Domain,
+    params: &ParticleParams,
+    t: &mut Timings,
+) {
+    if !params.position_correction {
+        return;
+    }
+    let life = params.ballistic_lifetime as f32;
+    t.time("position_correct", || {
+        particles::correct_positions(
+            &grid.topology,
+            domain,
+            p,
+            &grid.vel,
+            &grid.phi,
+            grid.solid.as_ref(),
+        );
+        p.migrate(&grid.topology, life);
+    });
+}
+
+/// Algorithm 2, steps 1–2: the grid heat γ from the high-passed velocity and level set one cell
+/// below the surface, propagated into the particle band (γ*), on the current topology.
+pub fn grid_heat(grid: &FluidGrid, domain: &Domain, e: &ExnbParams, band: u32) -> Field<f32> {
+    let h = domain.h() as f32;
+    let iterations = if e.propagation_iterations == 0 {
+        band + 1
+    } else {
+        e.propagation_iterations
+    };
+    let gamma = transition::heat(&grid.topology, domain, &grid.phi, &grid.vel, e);
+    transition::propagate(
+        &grid.topology,
+        domain,
+        &grid.phi,
+        gamma,
+        // One cell past the band's depth: the deepest cells it reaches are partly inside.
+        (band + 1) as f32 * h,
+        e.propagation_dtau as f32,
+        iterations,
+    )
+}
+
+/// Grid advection: φ semi-Lagrangian (or MacCormack), velocity MacCormack, the latter only near
+/// the liquid (the rest is extrapolated after the projection). `phase` names it in the timings.
+pub fn advect_grid(
+    grid: &mut FluidGrid,
+    domain: &Domain,
+    solver: &SolverParams,
+    dt: f64,
+    phase: &'static str,
+    t: &mut Timings,
+) {
+    let topo = &grid.topology;
+    let near = 2.0 * domain.h() as f32;
+    let (phi, vel) = t.time(phase, || {
+        let phi = advect::advect_level_set(
+            topo,
+            domain,
+            &grid.phi,
+            &grid.vel,
+            dt,
+            solver.levelset_advection,
+        );
+        let vel = advect::advect_velocity(
+            topo,
+            domain,
+            &grid.vel,
+            dt,
+            solver.velocity_advection,
+            &phi,
+            near,
+        );
+        (phi, vel)
+    });
+    grid.phi = phi;
+    grid.vel = vel;
+}
+
+/// APIC particle-to-grid splats of the three velocity components.
+pub fn particles_to_grid(
+    p: &Particles,
+    grid: &FluidGrid,
+    per_cell: u32,
+    t: &mut Timings,
+) -> [transfer::Splat; 3] {
+    let topo = &grid.topology;
+    let mass = 1.0 / per_cell as f32;
+    t.time("grid_transfer", || {
+        [
+            transfer::particles_to_grid(topo, p, 0, mass),
+            transfer::particles_to_grid(topo, p, 1, mass),
+            transfer::particles_to_grid(topo, p, 2, mass),
+        ]
+    })
+}
+
+/// Step 6's surface: the erosion and union of NB-FLIP (blended with θ for EXNB-FLIP).
+pub fn update_surface(
+    grid: &mut FluidGrid,
+    p: &Particles,
+    theta: Option<&Field<f32>>,
+    domain: &Domain,
+    params: &ParticleParams,
+    t: &mut Timings,
+) {
+    let h = domain.h() as f32;
+    t.time("surface_reconstruct", || {
+        let phi_p = levelset::particle_level_set(
+            &grid.topology,
+            domain,
+            p,
+            &grid.phi,
+            grid.solid.as_ref(),
+            grid.band,
+            params.surface,
+        );
+        levelset::unite_eroded(
+            &grid.topology,
+            &mut grid.phi,
+            &phi_p,
+            theta,
+            grid.solid.as_ref(),
+            h,
+            grid.band,
+        );
+    });
+}
+
+/// Reinitialisation of φ every `solver.reinit_every` steps (and at the start); returns the sweeps.
+pub fn reinitialize(
+    grid: &mut FluidGrid,
+    domain: &Domain,
+    solver: &SolverParams,
+    steps: u64,
+    interface: levelset::Interface,
+    t: &mut Timings,
+) -> u32 {
+    let every = solver.reinit_every as u64;
+    if steps > 0 && (every == 0 || !steps.is_multiple_of(every)) {
+        return 0;
+    }
+    let stats = t.time("reinit", || {
+        levelset::reinitialize(
+            &grid.topology,
+            domain,
+            &mut grid.phi,
+            grid.band,
+            None,
+            solver.reinit_sweeps,
+            interface,
+        )
+    });
+    stats.sweeps
+}
+
+/// Step 6's velocity: the mass-weighted overwrite with the particles' momentum.
+pub fn overwrite_velocity(grid: &mut FluidGrid, splats: &[transfer::Splat; 3], t: &mut Timings) {
+    t.time("grid_transfer", || {
+        for (a, s) in splats.iter().enumerate() {
+            transfer::overwrite(&grid.topology, &grid.phi, &mut grid.vel[a], a, s);
+        }
+    });
+}
+
+/// What reseeding needs besides the particles and the grid.
+pub struct Reseeding<'a> {
+    /// The method's plan.
+    pub plan: MethodPlan,
+    /// `[particles]`.
+    pub params: &'a ParticleParams,
+    /// `[exnb]`.
+    pub exnb: &'a ExnbParams,
+    /// This step's propagated grid heat γ* (EXNB-FLIP).
+    pub heat: Option<&'a Field<f32>>,
+    /// The transition function θ of the step before (EXNB-FLIP).
+    pub theta: Option<&'a Field<f32>>,
+    /// Steps taken so far (0 at the start).
+    pub steps: u64,
+}
+
+/// Keeps the band populated: escapes, landings, removals, seeding; for EXNB-FLIP also the
+/// particles' cooling and heating (Algorithm 2, steps 3–5).
+pub fn reseed(
+    p: &mut Particles,
+    grid: &FluidGrid,
+    domain: &Domain,
+    r: &Reseeding,
+    dt: f64,
+    t: &mut Timings,
+) -> ResampleStats {
+    let h = domain.h() as f32;
+    let params = r.params;
+    let band = SeedBand {
+        depth: r.plan.seed_depth(params.band, h),
+        per_cell: params.per_cell,
+        seed: params.seed,
+        step: r.steps,
+        // After the start the surface layer (√3 cells, mantaflow's choice) is left to advected
+        // particles.
+        seed_below: if r.steps == 0 { 0.0 } else { 1.732 * h },
+        walls: PositionClamp::new(domain),
+        snap: if r.plan.has_transition() {
+            (r.exnb.snap_distance * domain.h()) as f32
+        } else {
+            0.0
+        },
+        margin: params.surface.seed_margin() * h,
+    };
+    let (star, theta) = (r.heat, r.theta);
+    // EXNB-FLIP seeds only where γ* > 0; a cell with no hot particle yet (θ = 0) is joining.
+    let filter = |s: usize, n: usize| -> Option<(f32, bool)> {
+        match star {
+            None => Some((0.0, false)),
+            Some(star) => {
+                let g = star.tile(s)[n];
+                (g > 0.0).then(|| (g, theta.is_none_or(|th| th.tile(s)[n] <= 0.0)))
+            }
+        }
+    };
+    let mut stats = t.time("reseed", || {
+        particles::resample(
+            &grid.topology,
+            p,
+            &grid.phi,
+            &grid.vel,
+            grid.solid.as_ref(),
+            band,
+            h,
+            params.ballistic_lifetime as f32,
+            &filter,
+        )
+    });
+    if let Some(star) = star {
+        let cool = (r.exnb.cooling * dt) as f32;
+        stats.removed += t.time("transition", || {
+            transition::cool_and_heat(&grid.topology, p, star, cool)
+        });
+    }
+    stats
+}
+
+/// Grows and shrinks the active tiles to cover the band; new tiles get their distances from
+/// their neighbours, and particle buckets follow their tiles.
+pub fn update_topology(
+    grid: &mut FluidGrid,
+    mut particles: Option<&mut Particles>,
+    domain: &Domain,
+    solids: &Solids,
+    solver: &SolverParams,
+    ballistic_lifetime: f64,
+    t: &mut Timings,
+) {
+    let start = Instant::now();
+    let life = ballistic_lifetime as f32;
+    for _round in 0..4 {
+        let tiles = levelset::band_tiles(&grid.topology, domain, &grid.phi, grid.band);
+        if tiles.as_slice() == grid.topology.coords() {
+            break;
+        }
+        let remap = grid.set_tiles(tiles, domain, solids);
+        if let Some(p) = particles.as_deref_mut() {
+            p.remap(&remap, life);
+        }
+        let fresh: Vec<usize> = remap.new_slots().collect();
+        if fresh.is_empty() {
+            break;
+        }
+        levelset::reinitialize(
+            &grid.topology,
+            domain,
+            &mut grid.phi,
+            grid.band,
+            Some(&fresh),
+            solver.reinit_sweeps,
+            levelset::Interface::Redistance,
+        );
+    }
+    t.add("topology", start.elapsed().as_secs_f64() * 1e3);
+}
+
+/// Algorithm 2, step 6: θ = min(1, hottest particle per cell), for the next step's blend.
+pub fn rasterize_theta(p: &Particles, grid: &FluidGrid, t: &mut Timings) -> Field<f32> {
+    t.time("transition", || transition::rasterize(&grid.topology, p))
+}
+
+/// What the projection needs besides the grid.
+pub struct Projection<'a> {
+    /// The box.
+    pub domain: &'a Domain,
+    /// Gravitational acceleration (m/s²).
+    pub gravity: [f64; 3],
+    /// Liquid density (kg/m³).
+    pub density: f64,
+    /// `[pressure]`.
+    pub params: &'a PressureParams,
+    /// The uniform divergence the volume controller asks for (1/s).
+    pub divergence: f64,
+    /// Whether particles will read the velocity afterwards.
+    pub particles: bool,
+}
+
+/// Gravity, pressure projection, extrapolation and solid conditions. Returns the projection's
+/// statistics and, with particles, the velocity they are to read: the grid's with its first air
+/// layer continued linearly (see `velocity::continue_linearly`).
+pub fn project(
+    grid: &mut FluidGrid,
+    pr: &Projection,
+    dt: f64,
+    t: &mut Timings,
+) -> (ProjectionStats, Option<[Field<f32>; 3]>) {
+    let domain = pr.domain;
+    let g = grid;
+    let topo = &g.topology;
+    let weights = t.time("projection", || {
+        velocity::add_gravity(&mut g.vel, pr.gravity, dt);
+        face_weights(domain, topo, g.solid.as_ref())
+    });
+    let mut proj = t.time("projection", || {
+        pressure::project(
+            topo,
+            &g.phi,
+            &mut g.vel,
+            &mut g.pressure,
+            weights,
+            dt,
+            pr.density,
+            domain.h(),
+            pr.divergence,
+            pr.params,
+        )
+    });
+    let layers = (g.band / domain.h() as f32).ceil() as u32 + 1;
+    let particle_vel = t.time("extrapolate", || {
+        velocity::extrapolate(topo, &mut g.vel, &mut proj.valid, layers);
+        velocity::enforce_solid(&mut g.vel, &proj.op.weights);
+        pr.particles
+            .then(|| velocity::continue_linearly(topo, &g.vel, &proj.valid, &proj.op.weights))
+    });
+    (proj.stats, particle_vel)
+}
+
+/// Step 9: the particles take the projected velocity and its gradient (APIC), from `vel` if
+/// given (the projection's linearly continued copy), else from the grid's.
+pub fn grid_to_particles(
+    p: &mut Particles,
+    grid: &FluidGrid,
+    vel: Option<&[Field<f32>; 3]>,
+    t: &mut Timings,
+) {
+    let vel = vel.unwrap_or(&grid.vel);
+    t.time("grid_transfer", || {
+        transfer::grid_to_particles(&grid.topology, p, vel)
+    });
+}

@@ -4,36 +4,20 @@
 mod common;
 
 use common::*;
-use std::process::Command;
-
-fn exnb() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_exnb"))
-}
 
 /// Runs `exnb run` with `args` and returns (status, stderr); asserts that `out` stays unwritten.
 fn run_bad(args: &[&str], dir: &std::path::Path) -> (i32, String) {
     let out = dir.join("out");
-    let output = exnb()
-        .arg("run")
-        .args(args)
-        .arg("--out")
-        .arg(&out)
-        .arg("--quiet")
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&output.stderr).into_owned();
+    let out = out.to_str().unwrap();
+    let mut a = vec!["run"];
+    a.extend_from_slice(args);
+    a.extend_from_slice(&["--out", out, "--quiet"]);
+    let o = exnb_run(&a);
     assert!(
-        !out.exists(),
+        !std::path::Path::new(out).exists(),
         "an output directory was created for {args:?}"
     );
-    assert!(!err.contains("panicked"), "panic for {args:?}: {err}");
-    (output.status.code().unwrap_or(-1), err)
-}
-
-fn scene_file(dir: &std::path::Path, name: &str, text: &str) -> String {
-    let p = dir.join(name);
-    std::fs::write(&p, text).unwrap();
-    p.display().to_string()
+    (o.code, o.stderr)
 }
 
 /// Asserts status 2, a single `error:` line, and that every `needle` is in the message.
@@ -60,27 +44,27 @@ fn missing_file() {
 #[test]
 fn toml_syntax_error_names_the_line() {
     let d = scratch("syntax");
-    let p = scene_file(&d, "s.toml", "name = \"x\"\n[solver]\ncfl = \n");
+    let p = write_file(&d, "s.toml", "name = \"x\"\n[solver]\ncfl = \n");
     assert_refused(&[&p], &d, &["s.toml", "line 3"]);
 }
 
 #[test]
 fn unknown_key_is_named() {
     let d = scratch("unknown");
-    let p = scene_file(&d, "s.toml", "name = \"x\"\n[solver]\ncfll = 2.0\n");
+    let p = write_file(&d, "s.toml", "name = \"x\"\n[solver]\ncfll = 2.0\n");
     assert_refused(
         &[&p],
         &d,
         &["s.toml", "line 3", "unknown field `cfll`", "`cfl`"],
     );
-    let p = scene_file(&d, "t.toml", "name = \"x\"\nspeed = 2.0\n");
+    let p = write_file(&d, "t.toml", "name = \"x\"\nspeed = 2.0\n");
     assert_refused(&[&p], &d, &["t.toml", "unknown field `speed`"]);
 }
 
 #[test]
 fn wrong_type_says_what_is_expected() {
     let d = scratch("type");
-    let p = scene_file(&d, "s.toml", "name = \"x\"\n[solver]\ncfl = \"fast\"\n");
+    let p = write_file(&d, "s.toml", "name = \"x\"\n[solver]\ncfl = \"fast\"\n");
     assert_refused(&[&p], &d, &["s.toml", "line 3", "expected a number"]);
 }
 
@@ -104,7 +88,7 @@ fn impossible_values_name_their_key() {
         ),
     ];
     for (i, (text, needles)) in cases.iter().enumerate() {
-        let p = scene_file(&d, &format!("v{i}.toml"), text);
+        let p = write_file(&d, &format!("v{i}.toml"), text);
         let mut n = needles.to_vec();
         n.push(&p);
         assert_refused(&[&p], &d, &n);
@@ -117,29 +101,29 @@ fn liquid_outside_the_domain() {
     let text =
         "name = \"x\"\n[[liquid]]\nshape = \"box\"\nmin = [0.1, 0.1, 0.1]\nmax = [0.2, 0.2, 0.2]\n\
                 [[liquid]]\nshape = \"sphere\"\ncenter = [5.0, 5.0, 5.0]\nradius = 0.1\n";
-    let p = scene_file(&d, "s.toml", text);
+    let p = write_file(&d, "s.toml", text);
     assert_refused(&[&p], &d, &["s.toml", "`liquid[1]`", "outside the domain"]);
 }
 
 #[test]
 fn shapes_need_their_keys() {
     let d = scratch("shapes");
-    let p = scene_file(
+    let p = write_file(
         &d,
         "s.toml",
         "name = \"x\"\n[[obstacle]]\nshape = \"sphere\"\ncenter = [0.5, 0.5, 0.5]\n",
     );
     assert_refused(&[&p], &d, &["`obstacle[0]`", "`radius`"]);
-    let p = scene_file(&d, "t.toml", "name = \"x\"\n[[liquid]]\nshape = \"cube\"\n");
+    let p = write_file(&d, "t.toml", "name = \"x\"\n[[liquid]]\nshape = \"cube\"\n");
     assert_refused(&[&p], &d, &["`liquid[0].shape`", "cube"]);
-    let p = scene_file(&d, "u.toml", "name = \"x\"\n[[liquid]]\nshape = \"box\"\nmin = [0.0,0.0,0.0]\nmax = [0.5,0.5,0.5]\nradius = 1.0\n");
+    let p = write_file(&d, "u.toml", "name = \"x\"\n[[liquid]]\nshape = \"box\"\nmin = [0.0,0.0,0.0]\nmax = [0.5,0.5,0.5]\nradius = 1.0\n");
     assert_refused(&[&p], &d, &["`liquid[0].radius` does not apply"]);
     // Waves need a wavelength; carving is for liquid only, and needs something to carve from.
-    let p = scene_file(&d, "w.toml", "name = \"x\"\n[[liquid]]\nshape = \"wave\"\npoint = [0.0,0.3,0.0]\namplitude = 0.01\nwavelength = 0.0\n");
+    let p = write_file(&d, "w.toml", "name = \"x\"\n[[liquid]]\nshape = \"wave\"\npoint = [0.0,0.3,0.0]\namplitude = 0.01\nwavelength = 0.0\n");
     assert_refused(&[&p], &d, &["`liquid[0].wavelength`", "> 0"]);
-    let p = scene_file(&d, "c.toml", "name = \"x\"\n[[obstacle]]\nshape = \"sphere\"\ncenter = [0.5,0.5,0.5]\nradius = 0.1\nsubtract = true\n");
+    let p = write_file(&d, "c.toml", "name = \"x\"\n[[obstacle]]\nshape = \"sphere\"\ncenter = [0.5,0.5,0.5]\nradius = 0.1\nsubtract = true\n");
     assert_refused(&[&p], &d, &["`obstacle[0].subtract`", "liquid only"]);
-    let p = scene_file(&d, "e.toml", "name = \"x\"\n[[liquid]]\nshape = \"sphere\"\ncenter = [0.5,0.5,0.5]\nradius = 0.1\nsubtract = true\n");
+    let p = write_file(&d, "e.toml", "name = \"x\"\n[[liquid]]\nshape = \"sphere\"\ncenter = [0.5,0.5,0.5]\nradius = 0.1\nsubtract = true\n");
     assert_refused(&[&p], &d, &["`liquid`", "subtract = true"]);
 }
 

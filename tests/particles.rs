@@ -148,18 +148,16 @@ fn rotating_ball(method: &str) {
     let g1 = grid_angular_momentum(&sim);
     let v1 = sim.liquid_volume();
     let n1 = sim.particles.as_ref().unwrap().liquid_count() as f64;
-    // The bound: measured 0.9946 (flip) and 0.9952 (nbflip). It was 0.977 / 0.976 before
-    // three fixes at the surface: particles read a velocity whose first air layer continues the
-    // field linearly (held constant, it is slower by ωΔx per cell there); seeds are placed only
-    // where there is room (refilling cells that particles had merely drifted out of raised the
-    // density step after step: 13947 → 15222 particles here); and with that, position correction
-    // contacts at the full spacing again (the crowding had made it pack the rim inwards).
+    // The bound: measured 0.9946 (flip) and 0.9952 (nbflip). It rests on the surface:
+    // particles read a velocity whose first air layer continues the field linearly (held
+    // constant, it is slower by ωΔx per cell there), seeds go only where there is room (else the
+    // density ratchets up step after step), and position correction contacts at the full spacing.
     assert!(
         g1 / g0 >= 0.99,
         "{method}: grid angular momentum kept {:.4}",
         g1 / g0
     );
-    // Measured −0.04 % (flip), +0.01 % (nbflip); −0.6 % before those fixes.
+    // Measured −0.04 % (flip), +0.01 % (nbflip).
     assert!(
         (v1 / v0 - 1.0).abs() < 0.002,
         "{method}: volume changed by {:+.3} %",

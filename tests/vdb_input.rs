@@ -7,7 +7,6 @@ use common::*;
 use exnb::grid::{local_coord, tile_origin};
 use exnb::output;
 use exnb::sim::Simulation;
-use std::process::Command;
 
 fn reference(name: &str) -> String {
     repo_path(&format!("tests/data/openvdb-reference/{name}"))
@@ -201,26 +200,23 @@ fn a_half_float_openvdb_sphere_becomes_liquid() {
 
 /// `exnb run` on a scene whose liquid is `file`: (status, stderr).
 fn run_with_vdb(dir: &std::path::Path, file: &str, grid: Option<&str>) -> (i32, String) {
-    let scene = dir.join("s.toml");
     let grid = grid
         .map(|g| format!("grid = \"{g}\"\n"))
         .unwrap_or_default();
-    std::fs::write(
-        &scene,
-        format!("name = \"s\"\n[domain]\nresolution = 16\n[[liquid]]\nvdb = \"{file}\"\n{grid}"),
-    )
-    .unwrap();
+    let text =
+        format!("name = \"s\"\n[domain]\nresolution = 16\n[[liquid]]\nvdb = \"{file}\"\n{grid}");
+    let scene = write_file(dir, "s.toml", &text);
     let out = dir.join("out");
-    let o = Command::new(env!("CARGO_BIN_EXE_exnb"))
-        .arg("run")
-        .arg(&scene)
-        .args(["--frames", "1", "--quiet", "--out"])
-        .arg(&out)
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr).into_owned();
-    assert!(!err.contains("panicked"), "{err}");
-    (o.status.code().unwrap_or(-1), err)
+    let o = exnb_run(&[
+        "run",
+        &scene,
+        "--frames",
+        "1",
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    (o.code, o.stderr)
 }
 
 #[test]

@@ -21,11 +21,11 @@ const KERNEL_RADIUS: f32 = 2.0;
 /// few particles are in reach (spray), a sparse particle then stands for about its own volume
 /// instead of a ball twenty times larger. At 8 particles per cell (and the default
 /// `SurfaceOffset::HalfCell`) a flat surface sees Σk ≈ 7.5 where φ_p = 0 and still about 2 a cell
-/// outside it, so the air side of a dense surface stays a distance: at 6 (an earlier choice) the
-/// radius already shrank within a cell of a flat surface, φ_p rose faster than the distance there
-/// (|∇φ| ≈ 1.4), and the zero crossing interpolated between cell centres sat up to 0.15 cells low
-/// or high depending on where the surface fell between them: a pool at rest settled 2.4 % low or
-/// crept up 1 %/s.
+/// outside it, so the air side of a dense surface stays a distance. A threshold as high as 6
+/// would shrink the radius within a cell of a flat surface, φ_p would rise faster than the
+/// distance there (|∇φ| ≈ 1.4), and the zero crossing interpolated between cell centres would sit
+/// up to 0.15 cells low or high depending on where the surface falls between them (a pool at rest
+/// settling 2.4 % low or creeping up 1 %/s).
 const DENSE_WEIGHT: f32 = 1.5;
 
 /// Cells the kernel reaches on each side. The cells skipped per voxel (see the gather loop) are
@@ -340,8 +340,8 @@ const DEEP: f32 = f32::MAX;
 ///   while past the x̄ of a flat or convex surface Σk only grows, so those keep r̄ (read at x̄
 ///   alone, a cube lost 2.4 % instead of 0.6 % in its first step, and a spinning ball 1.5 % of
 ///   its angular momentum). Read at the cell, a dense surface would look thin from outside.
-///   Without this reading every sheet was 2r̄ thick whatever its particles held, and
-///   splashes gained volume with their area (+49 % on the obstacle course at 64 in 0.4 s).
+///   Without this reading every sheet would be 2r̄ thick whatever its particles held, and
+///   splashes would gain volume with their area (+49 % on the obstacle course at 64 in 0.4 s).
 ///
 /// A sheet's ball is never smaller than one particle's own volume ((3/4πn)^⅓ cells): a thin
 /// filament or a lone drop is not a slab, and the slab reading would make it vanish.

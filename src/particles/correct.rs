@@ -14,13 +14,10 @@ use crate::grid::{central_gradient, tile_origin, Field, Sampler, Topology};
 use rayon::prelude::*;
 
 /// Pairs closer than this fraction of the mean spacing (twice the particle radius) are pushed
-/// apart: the full spacing. Closer contacts (0.95, then 0.9) were tried while seeding still
-/// refilled cells that particles had merely drifted out of: the density crept up, every push
-/// then had a surplus to spread, and at the surface, where the outward part is removed, the layer
-/// crept inwards (a spinning ball kept 98.6 % of its angular momentum at 1.0, 99.0 % at 0.95).
-/// With seeds placed only where there is room (`seed::resample`) the ball keeps 99.5 % at 1.0,
-/// and a pool at rest around obstacles stirs itself up at 0.9 (0.19 m/s in 5 s) but not at 1.0
-/// (0.071). The authors' code contacts at ~0.91 (r = ¼Δx at 6 per cell).
+/// apart: the full spacing. With seeds placed only where there is room (`seed::resample`), a
+/// spinning ball keeps 99.5 % of its angular momentum at 1.0 (98.6 % at 0.95), and a pool at
+/// rest around obstacles stays calm (0.071 m/s in 5 s; a closer contact, 0.9, stirs it to
+/// 0.19 m/s). The authors' code contacts at ~0.91 (r = ¼Δx at 6 per cell).
 pub(crate) const CONTACT: f32 = 1.0;
 
 /// Pushes apart every pair of liquid particles closer than `CONTACT` mean spacings (equal

@@ -15,6 +15,7 @@ use crate::particles::{ParticleParams, SurfaceOffset};
 use crate::pressure::PressureParams;
 use crate::shapes::Shape;
 use crate::sim::params::*;
+use crate::sim::plan::MethodPlan;
 use crate::solids::Obstacle;
 use crate::transition::ExnbParams;
 
@@ -469,7 +470,7 @@ fn validate_particles(pa: &ParticleParams, method: Method, src: &str) -> Result<
         " s",
     )?;
     check(
-        !(method == Method::Exnb && pa.surface == SurfaceOffset::None),
+        !(MethodPlan::new(method).region_ends_inside_liquid() && pa.surface == SurfaceOffset::None),
         src,
         "particles.surface",
         "\"none\" is for nbflip and flip only: exnb's particle region ends inside the liquid, \

@@ -2,6 +2,7 @@
 //! allocated, so that a run too large for the machine is refused with the estimate instead of
 //! aborting inside an allocation.
 
+use crate::sim::plan::{MethodPlan, ParticleRegion};
 use crate::sim::Scene;
 
 /// Peak bytes per active voxel: the fields (φ, three face velocities, pressure, solid, θ), the
@@ -34,13 +35,11 @@ impl Footprint {
 pub fn initial_footprint(scene: &Scene) -> Footprint {
     let d = &scene.domain;
     let h = d.h();
-    let method = scene.solver.method;
-    let particle_band = if method.has_particles() {
-        scene.particles.band
-    } else {
-        0
-    };
-    let band = scene.solver.band_cells(particle_band) as f64 * h;
+    let plan = MethodPlan::new(scene.solver.method);
+    let band = scene
+        .solver
+        .band_cells(plan.particle_band(scene.particles.band)) as f64
+        * h;
     let lo = d.transform.origin;
     let size = d.size();
     let mut voxels = 0.0;
@@ -65,10 +64,10 @@ pub fn initial_footprint(scene: &Scene) -> Footprint {
             2.0 * (extent[0] * extent[1] + extent[1] * extent[2] + extent[0] * extent[2]);
     }
     let per_cell = scene.particles.per_cell as f64;
-    let particles = match method {
-        crate::sim::params::Method::Levelset => 0.0,
-        crate::sim::params::Method::Flip => voxels * per_cell,
-        _ => (surface_cells * (scene.particles.band as f64 + 1.0)).min(voxels) * per_cell,
+    let particles = match plan.particles {
+        None => 0.0,
+        Some(ParticleRegion::Everywhere) => voxels * per_cell,
+        Some(_) => (surface_cells * (scene.particles.band as f64 + 1.0)).min(voxels) * per_cell,
     };
     Footprint { voxels, particles }
 }

@@ -32,11 +32,6 @@ impl Method {
             Method::Flip => "flip",
         }
     }
-
-    /// Whether the method carries particles.
-    pub fn has_particles(self) -> bool {
-        !matches!(self, Method::Levelset)
-    }
 }
 
 /// `[time]`: output frames and time-step limits.

@@ -4,8 +4,8 @@
 //!
 //! That constant continuation is what the grid's own advection needs: it creates no new extrema,
 //! so a surface face whose departure point lies in the air keeps its own value. A linear one
-//! (tried: u₁ plus the minmod of the slopes) fed ever larger values back into a falling column's
-//! top and the level set's dam break blew up within 0.2 s. Particles need the other: one within a
+//! (u₁ plus the minmod of the slopes) feeds ever larger values back into a falling column's top:
+//! the level set's dam break blows up within 0.2 s. Particles need the other: one within a
 //! cell of the surface interpolates between the last liquid face and the first air face, and
 //! there a rotating field held constant is slower by ωΔx. [`continue_linearly`] gives them a copy
 //! whose first air layer continues the field linearly.

@@ -114,17 +114,18 @@ impl std::fmt::Display for RunError {
     }
 }
 
+fn io_error(what: &str, e: std::io::Error) -> RunError {
+    RunError::Io(format!("{what}: {e}"))
+}
+
 /// Runs `scene` for its `time.frames` frames.
 pub fn run(scene: Scene, opts: &RunOptions) -> Result<RunSummary, RunError> {
-    let io = |what: &str, e: std::io::Error| RunError::Io(format!("{what}: {e}"));
     let source = scene.source.clone();
     let frames = scene.time.frames;
     // Everything that can refuse the scene runs before anything is written.
     crate::sim::footprint::check_fits(&scene, opts.max_memory)
         .map_err(|e| RunError::Scene(format!("{source}: {e}")))?;
     let mut sim = Simulation::new(scene).map_err(|e| RunError::Scene(format!("{source}: {e}")))?;
-    let stats_path = opts.out.join("stats.jsonl");
-    let ckpt = checkpoint_path(&opts.out);
     if opts.out.exists() && !opts.out.is_dir() {
         return Err(RunError::Io(format!(
             "--out {}: is a file, not a directory",
@@ -132,48 +133,120 @@ pub fn run(scene: Scene, opts: &RunOptions) -> Result<RunSummary, RunError> {
         )));
     }
     if opts.resume {
-        let data = std::fs::read(&ckpt).map_err(|e| {
-            RunError::Scene(format!(
-                "{}: nothing to resume ({e}); run without --resume to start afresh",
-                ckpt.display()
-            ))
-        })?;
-        crate::sim::checkpoint::restore(&mut sim, &data).map_err(|e| {
-            RunError::Scene(format!(
-                "{}: {e}; run without --resume to start afresh",
-                ckpt.display()
-            ))
-        })?;
-        // The log keeps the steps of the frames the checkpoint holds (steps of frame k say k).
-        let old = std::fs::read_to_string(&stats_path).unwrap_or_default();
-        let kept: String = old
-            .lines()
-            .filter(|l| {
-                serde_json::from_str::<serde_json::Value>(l)
-                    .ok()
-                    .and_then(|v| v["frame"].as_u64())
-                    .is_some_and(|f| f <= sim.frame as u64)
-            })
-            .map(|l| format!("{l}\n"))
-            .collect();
-        write_atomic(&stats_path, kept.as_bytes())
-            .map_err(|e| io(&format!("cannot write {}", stats_path.display()), e))?;
-        if opts.progress != Progress::Quiet {
-            let finished = opts.out.join("summary.json").exists();
-            eprintln!(
-                "resuming {} at frame {} of {frames}{}",
-                opts.out.display(),
-                sim.frame,
-                if finished && frames > sim.frame {
-                    " (the run had finished: this extends it)"
-                } else {
-                    ""
-                }
-            );
-        }
+        resume(&mut sim, opts)?;
     }
+    prepare_directory(opts)?;
+    let stats_path = opts.out.join("stats.jsonl");
+    let stats_error = |e| io_error(&format!("cannot write {}", stats_path.display()), e);
+    let mut log = StatsLog::open(&stats_path, opts.resume).map_err(stats_error)?;
+    let started = Instant::now();
+    let mut tally = Tally::default();
+    let mut bar = ProgressBar::new(opts.progress, frames);
+    for _ in sim.frame..frames {
+        let mut steps: Vec<StepStats> = Vec::new();
+        let ran = sim.run_frame(|s: &StepStats| {
+            tally.peak = tally.peak.max(s.memory_bytes);
+            tally.step_ms += s.timings_ms.get("total").unwrap_or(0.0);
+            steps.push(s.clone());
+            bar.step(s);
+        });
+        if let Err(why) = ran {
+            bar.finish();
+            // The good steps of the frame are kept, so the statistics show the run up to it.
+            for s in &steps {
+                log.write(s).map_err(stats_error)?;
+            }
+            return Err(RunError::Numerical(format!("{source}: {why}")));
+        }
+        // The frame's files, timed into its last step's `output` phase.
+        let (ms, bytes) = write_frame_files(&sim, &opts.out)?;
+        tally.output_ms += ms;
+        tally.output_bytes += bytes;
+        if let Some(last) = steps.last_mut().filter(|_| ms > 0.0) {
+            last.timings_ms.add("output", ms);
+        }
+        for s in &steps {
+            log.write(s).map_err(stats_error)?;
+        }
+        // Last: a checkpoint never runs ahead of the frames and statistics on disk.
+        let every = sim.scene.output.checkpoint_every;
+        if every > 0 && sim.frame.is_multiple_of(every) {
+            let ckpt = checkpoint_path(&opts.out);
+            write_atomic(&ckpt, &crate::sim::checkpoint::encode(&sim))
+                .map_err(|e| io_error(&format!("cannot write {}", ckpt.display()), e))?;
+        }
+        bar.frame_done(sim.frame);
+    }
+    bar.finish();
+    let summary = summarise(&sim, frames, started.elapsed().as_secs_f64(), &tally);
+    let json = serde_json::to_vec_pretty(&summary).map_err(|e| RunError::Io(e.to_string()))?;
+    let path = opts.out.join("summary.json");
+    write_atomic(&path, &json)
+        .map_err(|e| io_error(&format!("cannot write {}", path.display()), e))?;
+    Ok(summary)
+}
+
+/// What a run adds up over its steps and frames.
+#[derive(Default)]
+struct Tally {
+    peak: u64,
+    step_ms: f64,
+    output_ms: f64,
+    output_bytes: u64,
+}
+
+/// Restores `sim` from the checkpoint in `opts.out` and trims the statistics log to the frames
+/// it holds.
+fn resume(sim: &mut Simulation, opts: &RunOptions) -> Result<(), RunError> {
+    let ckpt = checkpoint_path(&opts.out);
+    let data = std::fs::read(&ckpt).map_err(|e| {
+        RunError::Scene(format!(
+            "{}: nothing to resume ({e}); run without --resume to start afresh",
+            ckpt.display()
+        ))
+    })?;
+    crate::sim::checkpoint::restore(sim, &data).map_err(|e| {
+        RunError::Scene(format!(
+            "{}: {e}; run without --resume to start afresh",
+            ckpt.display()
+        ))
+    })?;
+    // The log keeps the steps of the frames the checkpoint holds (steps of frame k say k).
+    let stats_path = opts.out.join("stats.jsonl");
+    let old = std::fs::read_to_string(&stats_path).unwrap_or_default();
+    let kept: String = old
+        .lines()
+        .filter(|l| {
+            serde_json::from_str::<serde_json::Value>(l)
+                .ok()
+                .and_then(|v| v["frame"].as_u64())
+                .is_some_and(|f| f <= sim.frame as u64)
+        })
+        .map(|l| format!("{l}\n"))
+        .collect();
+    write_atomic(&stats_path, kept.as_bytes())
+        .map_err(|e| io_error(&format!("cannot write {}", stats_path.display()), e))?;
+    if opts.progress != Progress::Quiet {
+        let frames = sim.scene.time.frames;
+        let finished = opts.out.join("summary.json").exists();
+        eprintln!(
+            "resuming {} at frame {} of {frames}{}",
+            opts.out.display(),
+            sim.frame,
+            if finished && frames > sim.frame {
+                " (the run had finished: this extends it)"
+            } else {
+                ""
+            }
+        );
+    }
+    Ok(())
+}
+
+/// Creates the output directory and removes what a killed run left half-written in it.
+fn prepare_directory(opts: &RunOptions) -> Result<(), RunError> {
     std::fs::create_dir_all(&opts.out).map_err(|e| {
-        io(
+        io_error(
             &format!("--out {}: cannot create the directory", opts.out.display()),
             e,
         )
@@ -185,99 +258,60 @@ pub fn run(scene: Scene, opts: &RunOptions) -> Result<RunSummary, RunError> {
             opts.out.display()
         );
     }
-    let mut log = StatsLog::open(&stats_path, opts.resume)
-        .map_err(|e| io(&format!("cannot write {}", stats_path.display()), e))?;
-    let started = Instant::now();
-    let mut peak = 0u64;
-    let mut total_ms = 0.0;
-    let mut bar = ProgressBar::new(opts.progress, frames);
-    let mut output_ms = 0.0;
-    let mut output_bytes = 0u64;
-    for _ in sim.frame..frames {
-        let mut steps: Vec<StepStats> = Vec::new();
-        let ran = sim.run_frame(|s: &StepStats| {
-            peak = peak.max(s.memory_bytes);
-            total_ms += s.timings_ms.get("total").unwrap_or(0.0);
-            steps.push(s.clone());
-            bar.step(s);
-        });
-        if let Err(why) = ran {
-            bar.finish();
-            // The good steps of the frame are kept, so the statistics show the run up to it.
-            for s in &steps {
-                log.write(s)
-                    .map_err(|e| io(&format!("cannot write {}", stats_path.display()), e))?;
-            }
-            return Err(RunError::Numerical(format!("{source}: {why}")));
-        }
-        // The frame's files, timed into its last step's `output` phase.
-        if sim.scene.output.mesh || sim.scene.output.particles {
-            let t0 = Instant::now();
-            let n = crate::output::write_extras(&sim, &opts.out).map_err(|e| {
-                io(
-                    &format!(
-                        "cannot write frame {} meshes or particles in {}",
-                        sim.frame,
-                        opts.out.display()
-                    ),
-                    e,
-                )
-            })?;
-            let ms = t0.elapsed().as_secs_f64() * 1e3;
-            output_ms += ms;
-            output_bytes += n as u64;
-            if let Some(last) = steps.last_mut() {
-                last.timings_ms.add("output", ms);
-            }
-        }
-        if sim.scene.output.vdb {
-            let t0 = Instant::now();
-            let path = crate::output::frame_path(&opts.out, &sim.scene.name, sim.frame);
-            let n = crate::output::write_frame(&sim, &opts.out)
-                .map_err(|e| io(&format!("cannot write {}", path.display()), e))?;
-            let ms = t0.elapsed().as_secs_f64() * 1e3;
-            output_ms += ms;
-            output_bytes += n as u64;
-            if let Some(last) = steps.last_mut() {
-                last.timings_ms.add("output", ms);
-            }
-        }
-        for s in &steps {
-            log.write(s)
-                .map_err(|e| io(&format!("cannot write {}", stats_path.display()), e))?;
-        }
-        // Last: a checkpoint never runs ahead of the frames and statistics on disk.
-        let every = sim.scene.output.checkpoint_every;
-        if every > 0 && sim.frame.is_multiple_of(every) {
-            write_atomic(&ckpt, &crate::sim::checkpoint::encode(&sim))
-                .map_err(|e| io(&format!("cannot write {}", ckpt.display()), e))?;
-        }
-        bar.frame_done(sim.frame);
+    Ok(())
+}
+
+/// Writes the frame just completed (meshes and particles, then the OpenVDB file, as the scene
+/// asks); returns the milliseconds and bytes it took.
+fn write_frame_files(sim: &Simulation, out: &std::path::Path) -> Result<(f64, u64), RunError> {
+    let mut ms = 0.0;
+    let mut bytes = 0u64;
+    if sim.scene.output.mesh || sim.scene.output.particles {
+        let t0 = Instant::now();
+        let n = crate::output::write_extras(sim, out).map_err(|e| {
+            io_error(
+                &format!(
+                    "cannot write frame {} meshes or particles in {}",
+                    sim.frame,
+                    out.display()
+                ),
+                e,
+            )
+        })?;
+        ms += t0.elapsed().as_secs_f64() * 1e3;
+        bytes += n as u64;
     }
-    bar.finish();
-    let summary = RunSummary {
+    if sim.scene.output.vdb {
+        let t0 = Instant::now();
+        let path = crate::output::frame_path(out, &sim.scene.name, sim.frame);
+        let n = crate::output::write_frame(sim, out)
+            .map_err(|e| io_error(&format!("cannot write {}", path.display()), e))?;
+        ms += t0.elapsed().as_secs_f64() * 1e3;
+        bytes += n as u64;
+    }
+    Ok((ms, bytes))
+}
+
+fn summarise(sim: &Simulation, frames: u32, wall_seconds: f64, tally: &Tally) -> RunSummary {
+    RunSummary {
         scene: sim.scene.name.clone(),
         method: sim.method().name(),
         cells: sim.domain.cells,
         frames,
         steps: sim.steps,
         simulated_seconds: sim.time,
-        wall_seconds: started.elapsed().as_secs_f64(),
+        wall_seconds,
         volume_start: sim.initial_volume,
         volume_end: sim.liquid_volume(),
-        peak_memory_bytes: peak,
+        peak_memory_bytes: tally.peak,
         mean_step_ms: if sim.steps > 0 {
-            total_ms / sim.steps as f64
+            tally.step_ms / sim.steps as f64
         } else {
             0.0
         },
-        output_ms,
-        output_bytes,
-    };
-    let json = serde_json::to_vec_pretty(&summary).map_err(|e| RunError::Io(e.to_string()))?;
-    let path = opts.out.join("summary.json");
-    write_atomic(&path, &json).map_err(|e| io(&format!("cannot write {}", path.display()), e))?;
-    Ok(summary)
+        output_ms: tally.output_ms,
+        output_bytes: tally.output_bytes,
+    }
 }
 
 /// Frame / step / Δt / ETA, on one redrawn line or as plain lines.

@@ -175,6 +175,38 @@ fn unflat3(v: Vec<f32>) -> Result<Vec<[f32; 3]>, String> {
 /// checked, not only the checksum: every tile inside the domain and listed once, every value
 /// finite, every particle in its own tile, the time consistent with the frame count.
 pub fn restore(sim: &mut Simulation, data: &[u8]) -> Result<(), String> {
+    let payload = checked_payload(sim, data)?;
+    let mut p = In(ByteReader::new(payload));
+    let time = p.f64()?;
+    let steps = p.u64()?;
+    let frame = p.u32()?;
+    let initial_volume = p.f64()?;
+    let integral = p.f64()?;
+    let frame_time = frame as f64 / sim.scene.time.fps;
+    if !(time.is_finite() && time >= 0.0 && (time - frame_time).abs() <= 1e-9 * frame_time.max(1.0))
+    {
+        return Err(format!(
+            "the checkpoint's time {time} s does not belong to its frame {frame} (corrupt)"
+        ));
+    }
+    if !(initial_volume.is_finite() && initial_volume >= 0.0 && integral.is_finite()) {
+        return Err("the checkpoint's volume record is not finite (corrupt)".into());
+    }
+    read_grid(&mut p, sim, payload.len())?;
+    read_particles(&mut p, sim)?;
+    if p.0.remaining() != 0 {
+        return Err("the checkpoint has trailing data".into());
+    }
+    sim.time = time;
+    sim.steps = steps;
+    sim.frame = frame;
+    sim.initial_volume = initial_volume;
+    sim.volume_error_integral = integral;
+    Ok(())
+}
+
+/// The payload of `data` after checking its header (magic, version, scene, length, checksum).
+fn checked_payload<'a>(sim: &Simulation, data: &'a [u8]) -> Result<&'a [u8], String> {
     let mut h = ByteReader::new(data);
     let not_ours = |_| "not an exnb checkpoint".to_string();
     if h.take(8, "the magic number").map_err(not_ours)? != MAGIC {
@@ -201,27 +233,16 @@ pub fn restore(sim: &mut Simulation, data: &[u8]) -> Result<(), String> {
     if crc32fast::hash(payload) != crc {
         return Err("the checkpoint is corrupt (checksum mismatch)".into());
     }
-    let mut p = In(ByteReader::new(payload));
-    let time = p.f64()?;
-    let steps = p.u64()?;
-    let frame = p.u32()?;
-    let initial_volume = p.f64()?;
-    let integral = p.f64()?;
-    let frame_time = frame as f64 / sim.scene.time.fps;
-    if !(time.is_finite() && time >= 0.0 && (time - frame_time).abs() <= 1e-9 * frame_time.max(1.0))
-    {
-        return Err(format!(
-            "the checkpoint's time {time} s does not belong to its frame {frame} (corrupt)"
-        ));
-    }
-    if !(initial_volume.is_finite() && initial_volume >= 0.0 && integral.is_finite()) {
-        return Err("the checkpoint's volume record is not finite (corrupt)".into());
-    }
+    Ok(payload)
+}
+
+/// The tiles, their fields and θ, onto `sim`'s grid.
+fn read_grid(p: &mut In, sim: &mut Simulation, payload_len: usize) -> Result<(), String> {
     let n = p.u64()?;
     // Each tile carries five fields of 512 floats: a count the payload cannot hold is refused
     // before anything is allocated for it.
     let tile_bytes = 12 + 5 * TILE_VOXELS as u64 * 4;
-    if n.saturating_mul(tile_bytes) > payload.len() as u64 {
+    if n.saturating_mul(tile_bytes) > payload_len as u64 {
         return Err(format!("the checkpoint's tile count {n} is corrupt"));
     }
     let mut tiles = Vec::with_capacity(n as usize);
@@ -259,13 +280,19 @@ pub fn restore(sim: &mut Simulation, data: &[u8]) -> Result<(), String> {
     {
         return Err("the checkpoint holds non-finite field values (corrupt)".into());
     }
+    Ok(())
+}
+
+/// The particles (liquid buckets, one per tile, and the spray), or a fresh empty set.
+fn read_particles(p: &mut In, sim: &mut Simulation) -> Result<(), String> {
+    let g = &sim.grid;
     if p.u32()? == 1 {
         let Some(parts) = &mut sim.particles else {
             return Err("the checkpoint has particles, the scene's method none".into());
         };
         let mut buckets = Vec::with_capacity(g.topology.len());
         for s in 0..g.topology.len() {
-            let b = read_bucket(&mut p, parts.with_heat)?;
+            let b = read_bucket(p, parts.with_heat)?;
             check_bucket(&b, tile_origin(g.topology.coord(s)))?;
             buckets.push(b);
         }
@@ -291,14 +318,6 @@ pub fn restore(sim: &mut Simulation, data: &[u8]) -> Result<(), String> {
     } else if let Some(parts) = &mut sim.particles {
         *parts = Particles::new(&g.topology, parts.with_heat, sim.scene.particles.per_cell);
     }
-    if p.0.remaining() != 0 {
-        return Err("the checkpoint has trailing data".into());
-    }
-    sim.time = time;
-    sim.steps = steps;
-    sim.frame = frame;
-    sim.initial_volume = initial_volume;
-    sim.volume_error_integral = integral;
     Ok(())
 }
 

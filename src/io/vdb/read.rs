@@ -389,60 +389,7 @@ pub fn read_float_grid(data: &[u8], info: &GridInfo) -> Result<FloatGrid, String
     if !background.is_finite() {
         return Err(format!("the grid's background {background} is not finite"));
     }
-    let root_tiles = b.count(17, "the root tile count")?;
-    let root_children = b.count(12 + 8192, "the root child count")?;
-    for _ in 0..root_tiles {
-        b.take(16, "a root tile")?;
-        if b.u8("a root tile's active flag")? != 0 {
-            return Err("the grid has active 4096³ tiles: not a narrow-band level set".into());
-        }
-    }
-    // Topology: leaves (origin, active bits) and active 8³ tiles (origin, value).
-    let budget = VOXELS_PER_FILE_BYTE * data.len();
-    let mut leaves: Vec<([i32; 3], Vec<u64>)> = Vec::new();
-    let mut tiles: Vec<([i32; 3], f32)> = Vec::new();
-    let mut voxels = 0usize;
-    for _ in 0..root_children {
-        let origin = [
-            b.i32("a root child")?,
-            b.i32("a root child")?,
-            b.i32("a root child")?,
-        ];
-        if origin.iter().any(|c| c & 4095 != 0) {
-            return Err(format!(
-                "a root child's origin {origin:?} is not a multiple of 4096 (corrupt)"
-            ));
-        }
-        let children = read_mask(&mut b, 32768, "a 4096³ node's child mask")?;
-        let active = read_mask(&mut b, 32768, "a 4096³ node's value mask")?;
-        if popcount(&active) > 0 {
-            return Err("the grid has active 128³ tiles: not a narrow-band level set".into());
-        }
-        codec.values(&mut b, 32768, &active, false)?;
-        for i in ones(&children) {
-            let o4 = child_origin(origin, i, 5, 7);
-            let children4 = read_mask(&mut b, 4096, "a 128³ node's child mask")?;
-            let active4 = read_mask(&mut b, 4096, "a 128³ node's value mask")?;
-            if children4.iter().zip(&active4).any(|(c, a)| c & a != 0) {
-                return Err("a 128³ node marks a slot both child and tile (corrupt)".into());
-            }
-            let values = codec.values(&mut b, 4096, &active4, true)?;
-            for (t, v) in ones(&active4).zip(values) {
-                tiles.push((child_origin(o4, t, 4, 3), v));
-                voxels += 512;
-            }
-            for l in ones(&children4) {
-                let mask = read_mask(&mut b, 512, "a leaf's value mask")?;
-                voxels += popcount(&mask);
-                leaves.push((child_origin(o4, l, 4, 3), mask));
-            }
-            if voxels > budget {
-                return Err(format!(
-                    "the grid would expand to more than {budget} voxels, {VOXELS_PER_FILE_BYTE} per byte of the file (corrupt, or not a narrow band)"
-                ));
-            }
-        }
-    }
+    let (leaves, tiles, voxels) = read_topology(&mut b, codec, VOXELS_PER_FILE_BYTE * data.len())?;
     if b.position() != info.block_pos {
         return Err(format!(
             "the grid's topology ends at byte {} but its leaf data starts at {} (corrupt)",
@@ -475,6 +422,67 @@ pub fn read_float_grid(data: &[u8], info: &GridInfo) -> Result<FloatGrid, String
         half: codec.half,
         voxels: out,
     })
+}
+
+/// Leaves and active 8³ tiles found in a tree's topology.
+type Topology = (Vec<([i32; 3], Vec<u64>)>, Vec<([i32; 3], f32)>, usize);
+
+/// Reads a tree's topology: its leaves (origin, active bits) and active 8³ tiles (origin, value),
+/// and the voxels they hold, refused past `budget`.
+fn read_topology(b: &mut ByteReader, codec: Codec, budget: usize) -> Result<Topology, String> {
+    let root_tiles = b.count(17, "the root tile count")?;
+    let root_children = b.count(12 + 8192, "the root child count")?;
+    for _ in 0..root_tiles {
+        b.take(16, "a root tile")?;
+        if b.u8("a root tile's active flag")? != 0 {
+            return Err("the grid has active 4096³ tiles: not a narrow-band level set".into());
+        }
+    }
+    let mut leaves: Vec<([i32; 3], Vec<u64>)> = Vec::new();
+    let mut tiles: Vec<([i32; 3], f32)> = Vec::new();
+    let mut voxels = 0usize;
+    for _ in 0..root_children {
+        let origin = [
+            b.i32("a root child")?,
+            b.i32("a root child")?,
+            b.i32("a root child")?,
+        ];
+        if origin.iter().any(|c| c & 4095 != 0) {
+            return Err(format!(
+                "a root child's origin {origin:?} is not a multiple of 4096 (corrupt)"
+            ));
+        }
+        let children = read_mask(b, 32768, "a 4096³ node's child mask")?;
+        let active = read_mask(b, 32768, "a 4096³ node's value mask")?;
+        if popcount(&active) > 0 {
+            return Err("the grid has active 128³ tiles: not a narrow-band level set".into());
+        }
+        codec.values(b, 32768, &active, false)?;
+        for i in ones(&children) {
+            let o4 = child_origin(origin, i, 5, 7);
+            let children4 = read_mask(b, 4096, "a 128³ node's child mask")?;
+            let active4 = read_mask(b, 4096, "a 128³ node's value mask")?;
+            if children4.iter().zip(&active4).any(|(c, a)| c & a != 0) {
+                return Err("a 128³ node marks a slot both child and tile (corrupt)".into());
+            }
+            let values = codec.values(b, 4096, &active4, true)?;
+            for (t, v) in ones(&active4).zip(values) {
+                tiles.push((child_origin(o4, t, 4, 3), v));
+                voxels += 512;
+            }
+            for l in ones(&children4) {
+                let mask = read_mask(b, 512, "a leaf's value mask")?;
+                voxels += popcount(&mask);
+                leaves.push((child_origin(o4, l, 4, 3), mask));
+            }
+            if voxels > budget {
+                return Err(format!(
+                    "the grid would expand to more than {budget} voxels, {VOXELS_PER_FILE_BYTE} per byte of the file (corrupt, or not a narrow band)"
+                ));
+            }
+        }
+    }
+    Ok((leaves, tiles, voxels))
 }
 
 /// The origin of child `index` of a node at `origin` whose children are `1 << child_log2` wide

@@ -106,20 +106,29 @@ pub fn resample(
         rejoined: rejoin(topology, particles, phi, &band.walls),
         ..Default::default()
     };
-    let with_heat = particles.with_heat;
-    // A particle escapes once it is a cell outside the surface (spray is farther within a step or
-    // two, while a particle at a convex corner sits up to a fraction of a cell outside the smoothed
-    // particle surface and must keep supporting it). First seeds and joining cells stop
-    // `band.margin` inside the surface, where the particle surface's calibration (see
-    // `SurfaceOffset`) puts it back.
-    let escape = h;
-    let margin = band.margin;
     let n_min = band.per_cell as usize;
-    let n_max = 2 * n_min;
-    // Candidates are stratified over m³ sub-cells, m = ⌊n^⅓⌋ (2 × 2 × 2 for the default 8).
-    let strata = ((n_min as f32).cbrt() + 1e-3).floor().max(1.0) as usize;
-    // A seed needs room: no particle closer than position correction's contact distance.
-    let room = 2.0 * particles.radius * super::correct::CONTACT;
+    let ctx = Resampling {
+        topology,
+        phi,
+        vel,
+        solid,
+        band,
+        h,
+        filter,
+        with_heat: particles.with_heat,
+        // A particle escapes once it is a cell outside the surface (spray is farther within a
+        // step or two, while a particle at a convex corner sits up to a fraction of a cell
+        // outside the smoothed particle surface and must keep supporting it). First seeds and
+        // joining cells stop `band.margin` inside the surface, where the particle surface's
+        // calibration (see `SurfaceOffset`) puts it back.
+        escape: h,
+        n_min,
+        n_max: 2 * n_min,
+        // Candidates are stratified over m³ sub-cells, m = ⌊n^⅓⌋ (2 × 2 × 2 for the default 8).
+        strata: ((n_min as f32).cbrt() + 1e-3).floor().max(1.0) as usize,
+        // A seed needs room: no particle closer than position correction's contact distance.
+        room: 2.0 * particles.radius * super::correct::CONTACT,
+    };
     // Per tile, from the buckets as they are (neighbours read, nothing written): which particles
     // stay, which escape, and the seeds to add.
     let buckets = &particles.buckets;
@@ -127,110 +136,173 @@ pub fn resample(
         .par_iter()
         .enumerate()
         .map(|(s, b)| {
-            let origin = tile_origin(topology.coord(s));
-            let ph = Sampler::new(phi, topology, s);
-            let sd = solid.map(|f| Sampler::new(f, topology, s));
-            let mut plan = TilePlan {
-                keep: vec![true; b.len()],
-                ..Default::default()
-            };
-            // Classify existing particles.
-            let mut count = [0u16; TILE_VOXELS];
-            for i in 0..b.len() {
-                let d = ph.trilinear(band.walls.apply(b.pos[i]));
-                if d > escape {
-                    plan.keep[i] = false;
-                    let heat = if with_heat { b.heat[i] } else { 0.0 };
-                    plan.escaped.push((b.pos[i], b.vel[i], heat));
-                } else if d < -band.depth {
-                    plan.keep[i] = false;
-                    plan.removed += 1;
-                } else {
-                    let c = super::local_cell(b.pos[i], origin);
-                    if count[c] as usize >= n_max {
-                        plan.keep[i] = false;
-                        plan.removed += 1;
-                    } else {
-                        count[c] += 1;
-                    }
-                }
-            }
-            // Refill band cells.
-            let u = VelocitySampler::new(vel, topology, s);
-            let mask = topology.active_mask(s);
-            let pt = phi.tile(s);
-            let row = topology.neighbors(s);
-            for n in mask.iter_ones() {
-                let have = count[n] as usize;
-                let centre = pt[n];
-                // Only cells the band reaches (a cell's centre may sit just above the surface
-                // while part of it is liquid).
-                if have >= n_min || centre >= 0.5 * h || centre < -band.depth - h {
-                    continue;
-                }
-                let Some((heat, fresh)) = filter(s, n) else {
-                    continue;
-                };
-                // A cell joining the particle region is filled up to the surface, as at the start.
-                let below = if fresh { 0.0 } else { band.seed_below };
-                if centre >= 0.5 * h - below {
-                    continue;
-                }
-                let l = local_coord(n);
-                let c = [origin[0] + l[0], origin[1] + l[1], origin[2] + l[2]];
-                // The cell's share of n: how many of n stratified candidates lie inside the band
-                // and outside obstacles. Filling only up to that share keeps the density uniform
-                // in cells the surface, the band's floor or a solid cuts (a cell a quarter inside
-                // gets a quarter of n), where filling to n would crowd the cut cell, and a crowded
-                // top layer lifts the particle surface. The share is drawn from a stream keyed by
-                // the cell alone, so it does not fluctuate from step to step (filling up to a
-                // fluctuating share would ratchet up to its largest draw).
-                let valid = |p: [f32; 3]| -> bool {
-                    let d = ph.trilinear(band.walls.apply(p));
-                    if d >= -margin.max(below) || d < -band.depth {
-                        return false;
-                    }
-                    sd.as_ref()
-                        .is_none_or(|sd| sd.trilinear([p[0] + 0.5, p[1] + 0.5, p[2] + 0.5]) >= 0.0)
-                };
-                let share_key = rng::cell_key(band.seed, u64::MAX, c);
-                let share = (0..n_min)
-                    .filter(|&k| valid(stratified(share_key, k, c, strata)))
-                    .count();
-                // New particles from this step's stream, a few tries per missing one. A cell short
-                // of its share only because particles drifted to a neighbour has no hole for a
-                // seed; filling it anyway while the neighbour keeps its surplus (up to 2n) raised
-                // the density step after step (a `flip` pool at rest: +10 % particles in 0.6 s).
-                let key = rng::cell_key(band.seed, band.step, c);
-                let mut made = have;
-                let mut k = 0;
-                while made < share && k < 4 * n_min {
-                    let p = stratified(key, k, c, strata);
-                    k += 1;
-                    if valid(p) {
-                        let p = snap_to_layer(&ph, sd.as_ref(), &band, p, origin, margin, h);
-                        // Particles never enter the outer half of a wall cell (the position
-                        // clamp), so a seed drawn there is placed where advection would put it,
-                        // and must find room there: unclamped, the wall cells kept losing their
-                        // seeds to the clamp plane, which position correction spread out again,
-                        // and were refilled every step.
-                        let p = band.walls.apply(p);
-                        // A joining cell is filled whole, as at the start: checked for room
-                        // against the particles next to it, its seeds left gaps along the seam
-                        // and the exnb dam break, uncorrected, swelled by 16 % in a second
-                        // instead of 9 %.
-                        if !fresh && !has_room(buckets, row, origin, p, room) {
-                            continue;
-                        }
-                        plan.seeds.push((p, u.at(p), heat));
-                        made += 1;
-                    }
-                }
-            }
+            let (mut plan, count) = ctx.classify(s, b);
+            ctx.refill(s, buckets, &count, &mut plan);
             plan
         })
         .collect();
-    let results: Vec<(usize, usize, Vec<Escape>)> = particles
+    let results = apply(topology, particles, plans);
+    for (added, removed, escaped) in results {
+        stats.added += added;
+        stats.removed += removed;
+        stats.escaped += escaped.len();
+        for (p, v, heat) in escaped {
+            particles.spray.pos.push(p);
+            particles.spray.vel.push(v);
+            particles.spray.life.push(lifetime);
+            if ctx.with_heat {
+                particles.spray.heat.push(heat);
+            }
+        }
+    }
+    stats
+}
+
+/// What every tile's resampling reads.
+struct Resampling<'a> {
+    topology: &'a Topology,
+    phi: &'a Field<f32>,
+    vel: &'a [Field<f32>; 3],
+    solid: Option<&'a Field<f32>>,
+    band: SeedBand,
+    h: f32,
+    filter: SeedFilter<'a>,
+    with_heat: bool,
+    escape: f32,
+    n_min: usize,
+    n_max: usize,
+    strata: usize,
+    room: f32,
+}
+
+impl Resampling<'_> {
+    /// Classifies tile `s`'s particles (stay, escape, too deep, too crowded) and counts those
+    /// that stay per cell.
+    fn classify(&self, s: usize, b: &super::Bucket) -> (TilePlan, [u16; TILE_VOXELS]) {
+        let origin = tile_origin(self.topology.coord(s));
+        let ph = Sampler::new(self.phi, self.topology, s);
+        let band = &self.band;
+        let mut plan = TilePlan {
+            keep: vec![true; b.len()],
+            ..Default::default()
+        };
+        let mut count = [0u16; TILE_VOXELS];
+        for i in 0..b.len() {
+            let d = ph.trilinear(band.walls.apply(b.pos[i]));
+            if d > self.escape {
+                plan.keep[i] = false;
+                let heat = if self.with_heat { b.heat[i] } else { 0.0 };
+                plan.escaped.push((b.pos[i], b.vel[i], heat));
+            } else if d < -band.depth {
+                plan.keep[i] = false;
+                plan.removed += 1;
+            } else {
+                let c = super::local_cell(b.pos[i], origin);
+                if count[c] as usize >= self.n_max {
+                    plan.keep[i] = false;
+                    plan.removed += 1;
+                } else {
+                    count[c] += 1;
+                }
+            }
+        }
+        (plan, count)
+    }
+
+    /// Adds to `plan` the seeds that bring tile `s`'s band cells up to their share of n.
+    fn refill(
+        &self,
+        s: usize,
+        buckets: &[super::Bucket],
+        count: &[u16; TILE_VOXELS],
+        plan: &mut TilePlan,
+    ) {
+        let (topology, band, h) = (self.topology, &self.band, self.h);
+        let (n_min, margin) = (self.n_min, band.margin);
+        let origin = tile_origin(topology.coord(s));
+        let ph = Sampler::new(self.phi, topology, s);
+        let sd = self.solid.map(|f| Sampler::new(f, topology, s));
+        let u = VelocitySampler::new(self.vel, topology, s);
+        let mask = topology.active_mask(s);
+        let pt = self.phi.tile(s);
+        let row = topology.neighbors(s);
+        for n in mask.iter_ones() {
+            let have = count[n] as usize;
+            let centre = pt[n];
+            // Only cells the band reaches (a cell's centre may sit just above the surface while
+            // part of it is liquid).
+            if have >= n_min || centre >= 0.5 * h || centre < -band.depth - h {
+                continue;
+            }
+            let Some((heat, fresh)) = (self.filter)(s, n) else {
+                continue;
+            };
+            // A cell joining the particle region is filled up to the surface, as at the start.
+            let below = if fresh { 0.0 } else { band.seed_below };
+            if centre >= 0.5 * h - below {
+                continue;
+            }
+            let l = local_coord(n);
+            let c = [origin[0] + l[0], origin[1] + l[1], origin[2] + l[2]];
+            // The cell's share of n: how many of n stratified candidates lie inside the band and
+            // outside obstacles. Filling only up to that share keeps the density uniform in cells
+            // the surface, the band's floor or a solid cuts (a cell a quarter inside gets a
+            // quarter of n), where filling to n would crowd the cut cell, and a crowded top layer
+            // lifts the particle surface. The share is drawn from a stream keyed by the cell
+            // alone, so it does not fluctuate from step to step (filling up to a fluctuating share
+            // would ratchet up to its largest draw).
+            let valid = |p: [f32; 3]| -> bool {
+                let d = ph.trilinear(band.walls.apply(p));
+                if d >= -margin.max(below) || d < -band.depth {
+                    return false;
+                }
+                sd.as_ref()
+                    .is_none_or(|sd| sd.trilinear([p[0] + 0.5, p[1] + 0.5, p[2] + 0.5]) >= 0.0)
+            };
+            let share_key = rng::cell_key(band.seed, u64::MAX, c);
+            let share = (0..n_min)
+                .filter(|&k| valid(stratified(share_key, k, c, self.strata)))
+                .count();
+            // New particles from this step's stream, a few tries per missing one. A cell short of
+            // its share only because particles drifted to a neighbour has no hole for a seed;
+            // filling it anyway while the neighbour keeps its surplus (up to 2n) would raise the
+            // density step after step (a `flip` pool at rest: +10 % particles in 0.6 s).
+            let key = rng::cell_key(band.seed, band.step, c);
+            let mut made = have;
+            let mut k = 0;
+            while made < share && k < 4 * n_min {
+                let p = stratified(key, k, c, self.strata);
+                k += 1;
+                if valid(p) {
+                    let p = snap_to_layer(&ph, sd.as_ref(), band, p, origin, margin, h);
+                    // Particles never enter the outer half of a wall cell (the position clamp),
+                    // so a seed drawn there is placed where advection would put it, and must find
+                    // room there: unclamped, wall cells would lose their seeds to the clamp plane
+                    // every step, and be refilled.
+                    let p = band.walls.apply(p);
+                    // A joining cell is filled whole, as at the start: checked for room against
+                    // the particles next to it, its seeds would leave gaps along the seam (the
+                    // exnb dam break, uncorrected, swells by 16 % in a second instead of 9 %).
+                    if !fresh && !has_room(buckets, row, origin, p, self.room) {
+                        continue;
+                    }
+                    plan.seeds.push((p, u.at(p), heat));
+                    made += 1;
+                }
+            }
+        }
+    }
+}
+
+/// Applies every tile's plan to its bucket; returns per tile the particles added, removed and
+/// escaped.
+fn apply(
+    topology: &Topology,
+    particles: &mut Particles,
+    plans: Vec<TilePlan>,
+) -> Vec<(usize, usize, Vec<Escape>)> {
+    let with_heat = particles.with_heat;
+    particles
         .buckets
         .par_iter_mut()
         .zip(plans)
@@ -248,21 +320,7 @@ pub fn resample(
             }
             (added, plan.removed, plan.escaped)
         })
-        .collect();
-    for (added, removed, escaped) in results {
-        stats.added += added;
-        stats.removed += removed;
-        stats.escaped += escaped.len();
-        for (p, v, heat) in escaped {
-            particles.spray.pos.push(p);
-            particles.spray.vel.push(v);
-            particles.spray.life.push(lifetime);
-            if with_heat {
-                particles.spray.heat.push(heat);
-            }
-        }
-    }
-    stats
+        .collect()
 }
 
 /// The paper snaps seeds within `band.snap` of the surface onto it along the normal, so that a

@@ -39,7 +39,6 @@ const TETS: [[usize; 4]; 6] = [
 /// The zero crossing of `phi` sampled `sub` times per cell (1 or 2).
 pub fn extract(topo: &Topology, domain: &Domain, phi: &Field<f32>, sub: u32) -> Mesh {
     let s = sub.max(1) as i32;
-    let inv = 1.0 / s as f32;
     let hi = [
         (domain.cells[0] - 1) as f32,
         (domain.cells[1] - 1) as f32,
@@ -48,103 +47,124 @@ pub fn extract(topo: &Topology, domain: &Domain, phi: &Field<f32>, sub: u32) -> 
     // Per tile: triangle corners as (edge key, position).
     let parts: Vec<Vec<[Corner; 3]>> = (0..topo.len())
         .into_par_iter()
-        .map(|slot| {
-            let sm = Sampler::new(phi, topo, slot);
-            let o = tile_origin(topo.coord(slot));
-            let value = |p: [f32; 3]| -> f32 {
-                let mut q = p;
-                let mut outside = false;
-                for a in 0..3 {
-                    if q[a] < 0.0 {
-                        q[a] = -1.0 - q[a];
-                        outside = true;
-                    } else if q[a] > hi[a] {
-                        q[a] = 2.0 * hi[a] + 1.0 - q[a];
-                        outside = true;
-                    }
-                    q[a] = q[a].clamp(0.0, hi[a]);
-                }
-                let v = sm.trilinear(q);
-                if outside {
-                    v.abs()
-                } else {
-                    v
-                }
-            };
-            // Nodes origin + k/s for k in −s..=8s (index k + s); the cubes just below the tile
-            // are its own when no tile lies there (the wall-closing layer).
-            let pos = |k: [i32; 3]| {
-                [
-                    o[0] as f32 + k[0] as f32 * inv,
-                    o[1] as f32 + k[1] as f32 * inv,
-                    o[2] as f32 + k[2] as f32 * inv,
-                ]
-            };
-            let m = (9 * s + 1) as usize;
-            let at = |k: [i32; 3]| {
-                (((k[0] + s) as usize * m + (k[1] + s) as usize) * m) + (k[2] + s) as usize
-            };
-            let c = topo.coord(slot);
-            let start: [i32; 3] = std::array::from_fn(|a| {
-                let mut t = c;
-                t[a] -= 1;
-                if topo.slot(t).is_some() {
-                    0
-                } else {
-                    -s
-                }
-            });
-            let mut vals = vec![0.0f32; m * m * m];
-            let mut any_in = false;
-            let mut any_out = false;
-            for x in start[0]..=8 * s {
-                for y in start[1]..=8 * s {
-                    for z in start[2]..=8 * s {
-                        let v = value(pos([x, y, z]));
-                        any_in |= v < 0.0;
-                        any_out |= v >= 0.0;
-                        vals[at([x, y, z])] = v;
-                    }
-                }
-            }
-            let mut tris = Vec::new();
-            if !(any_in && any_out) {
-                return tris;
-            }
-            for x in start[0]..8 * s {
-                for y in start[1]..8 * s {
-                    for z in start[2]..8 * s {
-                        let corner = |c: usize| {
-                            [
-                                x + (c & 1) as i32,
-                                y + ((c >> 1) & 1) as i32,
-                                z + ((c >> 2) & 1) as i32,
-                            ]
-                        };
-                        let cv: [f32; 8] = std::array::from_fn(|c| vals[at(corner(c))]);
-                        if cv.iter().all(|&v| v < 0.0) || cv.iter().all(|&v| v >= 0.0) {
-                            continue;
-                        }
-                        let node = |c: usize| {
-                            let k = corner(c);
-                            [o[0] * s + k[0], o[1] * s + k[1], o[2] * s + k[2]]
-                        };
-                        for tet in &TETS {
-                            march_tet(
-                                tet,
-                                &cv,
-                                &|c| pos(corner(c)),
-                                &|c| node_key(node(c)),
-                                &mut tris,
-                            );
-                        }
-                    }
-                }
-            }
-            tris
-        })
+        .map(|slot| tile_triangles(topo, phi, hi, s, slot))
         .collect();
-    // Weld: one vertex per lattice edge, in key order (deterministic).
+    let (vertices, triangles) = weld(&parts);
+    let normals = gradient_normals(topo, phi, &vertices);
+    Mesh {
+        vertices,
+        normals,
+        triangles,
+    }
+}
+
+/// The triangles of tile `slot`'s cubes, `s`³ per cell, with φ mirrored (as |φ|) past the domain's
+/// last cells `hi` so that the surface closes on the walls.
+fn tile_triangles(
+    topo: &Topology,
+    phi: &Field<f32>,
+    hi: [f32; 3],
+    s: i32,
+    slot: usize,
+) -> Vec<[Corner; 3]> {
+    let inv = 1.0 / s as f32;
+    let sm = Sampler::new(phi, topo, slot);
+    let o = tile_origin(topo.coord(slot));
+    let value = |p: [f32; 3]| -> f32 {
+        let mut q = p;
+        let mut outside = false;
+        for a in 0..3 {
+            if q[a] < 0.0 {
+                q[a] = -1.0 - q[a];
+                outside = true;
+            } else if q[a] > hi[a] {
+                q[a] = 2.0 * hi[a] + 1.0 - q[a];
+                outside = true;
+            }
+            q[a] = q[a].clamp(0.0, hi[a]);
+        }
+        let v = sm.trilinear(q);
+        if outside {
+            v.abs()
+        } else {
+            v
+        }
+    };
+    // Nodes origin + k/s for k in −s..=8s (index k + s); the cubes just below the tile
+    // are its own when no tile lies there (the wall-closing layer).
+    let pos = |k: [i32; 3]| {
+        [
+            o[0] as f32 + k[0] as f32 * inv,
+            o[1] as f32 + k[1] as f32 * inv,
+            o[2] as f32 + k[2] as f32 * inv,
+        ]
+    };
+    let m = (9 * s + 1) as usize;
+    let at =
+        |k: [i32; 3]| (((k[0] + s) as usize * m + (k[1] + s) as usize) * m) + (k[2] + s) as usize;
+    let c = topo.coord(slot);
+    let start: [i32; 3] = std::array::from_fn(|a| {
+        let mut t = c;
+        t[a] -= 1;
+        if topo.slot(t).is_some() {
+            0
+        } else {
+            -s
+        }
+    });
+    let mut vals = vec![0.0f32; m * m * m];
+    let mut any_in = false;
+    let mut any_out = false;
+    for x in start[0]..=8 * s {
+        for y in start[1]..=8 * s {
+            for z in start[2]..=8 * s {
+                let v = value(pos([x, y, z]));
+                any_in |= v < 0.0;
+                any_out |= v >= 0.0;
+                vals[at([x, y, z])] = v;
+            }
+        }
+    }
+    let mut tris = Vec::new();
+    if !(any_in && any_out) {
+        return tris;
+    }
+    for x in start[0]..8 * s {
+        for y in start[1]..8 * s {
+            for z in start[2]..8 * s {
+                let corner = |c: usize| {
+                    [
+                        x + (c & 1) as i32,
+                        y + ((c >> 1) & 1) as i32,
+                        z + ((c >> 2) & 1) as i32,
+                    ]
+                };
+                let cv: [f32; 8] = std::array::from_fn(|c| vals[at(corner(c))]);
+                if cv.iter().all(|&v| v < 0.0) || cv.iter().all(|&v| v >= 0.0) {
+                    continue;
+                }
+                let node = |c: usize| {
+                    let k = corner(c);
+                    [o[0] * s + k[0], o[1] * s + k[1], o[2] * s + k[2]]
+                };
+                for tet in &TETS {
+                    march_tet(
+                        tet,
+                        &cv,
+                        &|c| pos(corner(c)),
+                        &|c| node_key(node(c)),
+                        &mut tris,
+                    );
+                }
+            }
+        }
+    }
+    tris
+}
+
+/// One vertex per lattice edge, in key order (deterministic), and the triangles indexing them
+/// (degenerate ones dropped).
+fn weld(parts: &[Vec<[Corner; 3]>]) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
     let mut keyed: Vec<((u64, u64), [f32; 3])> =
         parts.iter().flatten().flatten().copied().collect();
     keyed.par_sort_by(|a, b| a.0.cmp(&b.0));
@@ -159,7 +179,12 @@ pub fn extract(topo: &Topology, domain: &Domain, phi: &Field<f32>, sub: u32) -> 
         })
         .filter(|t| t[0] != t[1] && t[1] != t[2] && t[0] != t[2])
         .collect();
-    let normals = vertices
+    (vertices, triangles)
+}
+
+/// Unit normals from φ's central differences at each vertex.
+fn gradient_normals(topo: &Topology, phi: &Field<f32>, vertices: &[[f32; 3]]) -> Vec<[f32; 3]> {
+    vertices
         .par_iter()
         .map(|&p| {
             let slot = topo
@@ -176,12 +201,7 @@ pub fn extract(topo: &Topology, domain: &Domain, phi: &Field<f32>, sub: u32) -> 
             let len = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt().max(1e-20);
             [g[0] / len, g[1] / len, g[2] / len]
         })
-        .collect();
-    Mesh {
-        vertices,
-        normals,
-        triangles,
-    }
+        .collect()
 }
 
 /// A triangle corner: the lattice edge it lies on (its two node keys) and its position.

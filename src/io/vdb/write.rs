@@ -138,8 +138,52 @@ fn append_grid<T: VdbValue>(
     compression: Compression,
     half: bool,
 ) {
-    // The tree: root children in ascending (x, y, z) order (OpenVDB hands buffers out in that
-    // order), N4 children and leaves by increasing index.
+    let tree = build_tree(g);
+    let bg = if half {
+        g.background.rounded_to_half()
+    } else {
+        g.background
+    };
+    let enc = Encoder {
+        zip: compression == Compression::Zip,
+        half,
+        bg,
+    };
+    // Grid data up to the topology.
+    let mut data = Vec::new();
+    data.extend_from_slice(&compression.flags().to_le_bytes());
+    put_meta(&mut data, &grid_metadata(g, compression, half));
+    put_transform(&mut data, g);
+    data.extend_from_slice(&1i32.to_le_bytes()); // buffer count
+    put_value(&mut data, &bg);
+    data.extend_from_slice(&0u32.to_le_bytes()); // root tiles
+    data.extend_from_slice(&(tree.len() as u32).to_le_bytes());
+    let order = put_topology(&mut data, &tree, g, &enc);
+    let topology_len = data.len();
+    for b in &leaf_buffers(g, &order, &enc) {
+        data.extend_from_slice(b);
+    }
+    // Descriptor with absolute offsets, then the data.
+    let tree_name = if half {
+        format!("{}_HalfFloat", T::TREE)
+    } else {
+        T::TREE.to_string()
+    };
+    put_str(out, &g.name);
+    put_str(out, &tree_name);
+    put_str(out, "");
+    let grid_pos = out.len() as i64 + 24;
+    let block_pos = grid_pos + topology_len as i64;
+    let end_pos = grid_pos + data.len() as i64;
+    for p in [grid_pos, block_pos, end_pos] {
+        out.extend_from_slice(&p.to_le_bytes());
+    }
+    out.extend_from_slice(&data);
+}
+
+/// The tree: root children in ascending (x, y, z) order (OpenVDB hands buffers out in that
+/// order), N4 children and leaves by increasing index.
+fn build_tree<T: VdbValue>(g: &VdbGrid<T>) -> BTreeMap<Coord, N5> {
     let mut tree: BTreeMap<Coord, N5> = BTreeMap::new();
     for (i, l) in g.leaves.iter().enumerate() {
         let o = l.origin;
@@ -157,22 +201,13 @@ fn append_grid<T: VdbValue>(
             .entry(n4_index(o))
             .or_insert(Slot::Tile(i));
     }
-    let bg = if half {
-        g.background.rounded_to_half()
-    } else {
-        g.background
-    };
-    let enc = Encoder {
-        zip: compression == Compression::Zip,
-        half,
-        bg,
-    };
+    tree
+}
 
-    // Grid data up to the topology.
-    let mut data = Vec::new();
-    data.extend_from_slice(&compression.flags().to_le_bytes());
-    put_meta(&mut data, &grid_metadata(g, compression, half));
-    put_str(&mut data, "UniformScaleTranslateMap");
+/// A `UniformScaleTranslateMap`: the translation, then scale, voxel size and the inverses
+/// OpenVDB reads as stored.
+fn put_transform<T: VdbValue>(data: &mut Vec<u8>, g: &VdbGrid<T>) {
+    put_str(data, "UniformScaleTranslateMap");
     let h = g.voxel_size;
     for v in g
         .translation
@@ -185,12 +220,19 @@ fn append_grid<T: VdbValue>(
     {
         data.extend_from_slice(&v.to_le_bytes());
     }
-    data.extend_from_slice(&1i32.to_le_bytes()); // buffer count
-    put_value(&mut data, &bg);
-    data.extend_from_slice(&0u32.to_le_bytes()); // root tiles
-    data.extend_from_slice(&(tree.len() as u32).to_le_bytes());
+}
+
+/// The root's children, their internal nodes and the leaves' masks; returns the leaves in the
+/// order their buffers must follow.
+fn put_topology<T: VdbValue>(
+    data: &mut Vec<u8>,
+    tree: &BTreeMap<Coord, N5>,
+    g: &VdbGrid<T>,
+    enc: &Encoder<T>,
+) -> Vec<usize> {
+    let (bg, half) = (enc.bg, enc.half);
     let mut order = Vec::with_capacity(g.leaves.len());
-    for (origin, n5) in &tree {
+    for (origin, n5) in tree {
         for c in origin {
             data.extend_from_slice(&c.to_le_bytes());
         }
@@ -198,12 +240,12 @@ fn append_grid<T: VdbValue>(
         for &i in n5.keys() {
             child[i >> 6] |= 1 << (i & 63);
         }
-        put_mask(&mut data, &child);
-        put_mask(&mut data, &vec![0u64; N5_SLOTS / 64]);
+        put_mask(data, &child);
+        put_mask(data, &vec![0u64; N5_SLOTS / 64]);
         let values: Vec<T> = (0..N5_SLOTS)
             .map(|i| if n5.contains_key(&i) { T::zero() } else { bg })
             .collect();
-        enc.values(&mut data, &values, &vec![0u64; N5_SLOTS / 64], Some(&child));
+        enc.values(data, &values, &vec![0u64; N5_SLOTS / 64], Some(&child));
         for n4 in n5.values() {
             let mut child = vec![0u64; N4_SLOTS / 64];
             let mut values = vec![bg; N4_SLOTS];
@@ -223,25 +265,28 @@ fn append_grid<T: VdbValue>(
                     }
                 }
             }
-            put_mask(&mut data, &child);
-            put_mask(&mut data, &vec![0u64; N4_SLOTS / 64]);
-            enc.values(&mut data, &values, &vec![0u64; N4_SLOTS / 64], Some(&child));
+            put_mask(data, &child);
+            put_mask(data, &vec![0u64; N4_SLOTS / 64]);
+            enc.values(data, &values, &vec![0u64; N4_SLOTS / 64], Some(&child));
             for (_, slot) in n4.iter().filter(|(_, s)| matches!(s, Slot::Leaf(_))) {
                 if let Slot::Leaf(l) = *slot {
-                    put_mask(&mut data, &g.leaves[l].active);
+                    put_mask(data, &g.leaves[l].active);
                 }
             }
         }
     }
-    let topology_len = data.len();
-    // Leaf buffers are independent: encode (and deflate) them in parallel, append in order.
-    let buffers: Vec<Vec<u8>> = order
+    order
+}
+
+/// The leaves' buffers (mask again, then values), encoded and deflated in parallel, in `order`.
+fn leaf_buffers<T: VdbValue>(g: &VdbGrid<T>, order: &[usize], enc: &Encoder<T>) -> Vec<Vec<u8>> {
+    order
         .par_iter()
         .map(|&l| {
             let leaf = &g.leaves[l];
             let mut buf = Vec::with_capacity(64 + 512 * 4 * T::COMPONENTS);
             put_mask(&mut buf, &leaf.active);
-            let values: Vec<T> = if half {
+            let values: Vec<T> = if enc.half {
                 leaf.values.iter().map(|v| v.rounded_to_half()).collect()
             } else {
                 leaf.values.to_vec()
@@ -249,27 +294,7 @@ fn append_grid<T: VdbValue>(
             enc.values(&mut buf, &values, &leaf.active, None);
             buf
         })
-        .collect();
-    for b in &buffers {
-        data.extend_from_slice(b);
-    }
-
-    // Descriptor with absolute offsets, then the data.
-    let tree_name = if half {
-        format!("{}_HalfFloat", T::TREE)
-    } else {
-        T::TREE.to_string()
-    };
-    put_str(out, &g.name);
-    put_str(out, &tree_name);
-    put_str(out, "");
-    let grid_pos = out.len() as i64 + 24;
-    let block_pos = grid_pos + topology_len as i64;
-    let end_pos = grid_pos + data.len() as i64;
-    for p in [grid_pos, block_pos, end_pos] {
-        out.extend_from_slice(&p.to_le_bytes());
-    }
-    out.extend_from_slice(&data);
+        .collect()
 }
 
 fn grid_metadata<T: VdbValue>(

@@ -48,6 +48,51 @@ struct Halo {
 }
 
 impl Halo {
+    /// Σk and Σk·p over the particles (and obstacle images) within the kernel's reach of cell
+    /// `origin + l`, from the gathered halo.
+    fn kernel_sum(&self, origin: [i32; 3], l: [i32; 3]) -> (f32, [f32; 3]) {
+        let inv_r2 = 1.0 / (KERNEL_RADIUS * KERNEL_RADIUS);
+        let x = [
+            (origin[0] + l[0]) as f32,
+            (origin[1] + l[1]) as f32,
+            (origin[2] + l[2]) as f32,
+        ];
+        let mut wsum = 0.0f32;
+        let mut sum = [0.0f32; 3];
+        let mut add = |p: [f32; 3]| {
+            let e = [p[0] - x[0], p[1] - x[1], p[2] - x[2]];
+            let s2 = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]) * inv_r2;
+            if s2 < 1.0 {
+                let k = (1.0 - s2) * (1.0 - s2) * (1.0 - s2);
+                wsum += k;
+                sum[0] += k * p[0];
+                sum[1] += k * p[1];
+                sum[2] += k * p[2];
+            }
+        };
+        for dx in -REACH..=REACH {
+            for dy in -REACH..=REACH {
+                // Cells whose nearest point is R or more away hold no particle in reach: with two
+                // offsets of 2 (or one and dz = ±2) they are skipped.
+                let edge = (dx.abs() == REACH) as i32 + (dy.abs() == REACH) as i32;
+                if edge == 2 {
+                    continue;
+                }
+                let dz = REACH - edge;
+                for &p in self.column(l[0] + dx, l[1] + dy, l[2] - dz, l[2] + dz) {
+                    add(p);
+                }
+            }
+        }
+        for &(p, c, u) in &self.images {
+            let side = (x[0] - c[0]) * u[0] + (x[1] - c[1]) * u[1] + (x[2] - c[2]) * u[2];
+            if side >= -0.5 {
+                add(p);
+            }
+        }
+        (wsum, sum)
+    }
+
     fn gather(
         &mut self,
         o: [i32; 3],
@@ -198,9 +243,23 @@ pub fn particle_level_set(
     offset: SurfaceOffset,
 ) -> Field<f32> {
     let h = domain.h() as f32;
-    let r = offset.radius();
-    let skip_below = -(r + 1.0) * h;
-    let inv_r2 = 1.0 / (KERNEL_RADIUS * KERNEL_RADIUS);
+    let skip_below = -(offset.radius() + 1.0) * h;
+    let (weight, mean) = kernel_moments(topology, domain, particles, phi_grid, solid, skip_below);
+    let ball = BallRule::new(offset, particles.per_cell_density());
+    ball_distances(topology, &weight, &mean, &ball, band, h)
+}
+
+/// The first pass: Σk of each cell (0: no particle in reach; `DEEP`: below `skip_below`, where the
+/// liquid is bulk) and the kernel-weighted mean x̄ (cell-centred index coordinates).
+fn kernel_moments(
+    topology: &Topology,
+    domain: &Domain,
+    particles: &Particles,
+    phi_grid: &Field<f32>,
+    solid: Option<&Field<f32>>,
+    skip_below: f32,
+) -> (Field<f32>, Field<[f32; 3]>) {
+    let h = domain.h() as f32;
     let buckets = &particles.buckets;
     let images = solid.map(|f| obstacle_images(topology, particles, f, h));
     // Mirror planes of the walls, in cell-centred coordinates (−½ and n − ½).
@@ -210,8 +269,6 @@ pub fn particle_level_set(
             (!domain.is_open(a, 1)).then_some(domain.cells[a] as f32 - 0.5),
         ]
     });
-    // Σk of each cell (0: no particle in reach; `DEEP`: below the union's reach, where the liquid
-    // is bulk) and the mean x̄ (cell-centred index coordinates).
     let mut weight: Field<f32> = Field::new(topology, 0.0);
     let mut mean: Field<[f32; 3]> = Field::new(topology, [0.0; 3]);
     weight
@@ -243,52 +300,26 @@ pub fn particle_level_set(
                     wt[n] = DEEP;
                     continue;
                 }
-                let l = local_coord(n);
-                let x = [
-                    (o[0] + l[0]) as f32,
-                    (o[1] + l[1]) as f32,
-                    (o[2] + l[2]) as f32,
-                ];
-                let mut wsum = 0.0f32;
-                let mut sum = [0.0f32; 3];
-                let mut add = |p: [f32; 3]| {
-                    let e = [p[0] - x[0], p[1] - x[1], p[2] - x[2]];
-                    let s2 = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]) * inv_r2;
-                    if s2 < 1.0 {
-                        let k = (1.0 - s2) * (1.0 - s2) * (1.0 - s2);
-                        wsum += k;
-                        sum[0] += k * p[0];
-                        sum[1] += k * p[1];
-                        sum[2] += k * p[2];
-                    }
-                };
-                for dx in -REACH..=REACH {
-                    for dy in -REACH..=REACH {
-                        // Cells whose nearest point is R or more away hold no particle in reach:
-                        // with two offsets of 2 (or one and dz = ±2) they are skipped.
-                        let edge = (dx.abs() == REACH) as i32 + (dy.abs() == REACH) as i32;
-                        if edge == 2 {
-                            continue;
-                        }
-                        let dz = REACH - edge;
-                        for &p in halo.column(l[0] + dx, l[1] + dy, l[2] - dz, l[2] + dz) {
-                            add(p);
-                        }
-                    }
-                }
-                for &(p, c, u) in &halo.images {
-                    let side = (x[0] - c[0]) * u[0] + (x[1] - c[1]) * u[1] + (x[2] - c[2]) * u[2];
-                    if side >= -0.5 {
-                        add(p);
-                    }
-                }
+                let (wsum, sum) = halo.kernel_sum(o, local_coord(n));
                 if wsum > 0.0 {
                     wt[n] = wsum;
                     mt[n] = [sum[0] / wsum, sum[1] / wsum, sum[2] / wsum];
                 }
             }
         });
-    let ball = BallRule::new(offset, particles.per_cell_density());
+    (weight, mean)
+}
+
+/// The second pass: φ_p (metres, clamped to ±band) from each cell's distance to x̄ less the
+/// ball's radius, Σk read back at x̄ (trilinearly) to size the ball there.
+fn ball_distances(
+    topology: &Topology,
+    weight: &Field<f32>,
+    mean: &Field<[f32; 3]>,
+    ball: &BallRule,
+    band: f32,
+    h: f32,
+) -> Field<f32> {
     let mut out = Field::new(topology, band);
     out.tiles_mut()
         .par_iter_mut()
@@ -298,7 +329,7 @@ pub fn particle_level_set(
             if w.iter().all(|&v| v == 0.0 || v == DEEP) {
                 return;
             }
-            let at_mean = Sampler::new(&weight, topology, s);
+            let at_mean = Sampler::new(weight, topology, s);
             let o = tile_origin(topology.coord(s));
             for n in 0..crate::grid::TILE_VOXELS {
                 if w[n] == 0.0 || w[n] == DEEP {

@@ -3,7 +3,8 @@
 //! The crate is layered like OpenVDB (`tree/` apart from `tools/`) and rapier (the step as a list of
 //! stages over explicit data):
 //!
-//! - [`grid`]: the sparse tiled block grid; data only, knows nothing of fluids;
+//! - [`grid`], [`vec3`]: the sparse tiled block grid (data only, knows nothing of fluids) and the
+//!   three-vector arithmetic everything shares;
 //! - [`shapes`], [`solids`]: signed-distance primitives and static obstacles;
 //! - [`advect`], [`levelset`], [`pressure`], [`velocity`]: solver stages as functions over the grid;
 //! - [`sim`]: parameters, state, the time step, statistics;
@@ -31,4 +32,5 @@ pub mod solids;
 pub mod transfer;
 pub mod transition;
 pub mod validation;
+pub mod vec3;
 pub mod velocity;

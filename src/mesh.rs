@@ -8,6 +8,7 @@
 
 use crate::grid::Domain;
 use crate::grid::{tile_of, tile_origin, Field, Sampler, Topology};
+use crate::vec3::{dot, norm};
 use rayon::prelude::*;
 
 /// A mesh in index space (cell centres at integers).
@@ -198,7 +199,7 @@ fn gradient_normals(topo: &Topology, phi: &Field<f32>, vertices: &[[f32; 3]]) ->
                 up[a] += d;
                 sm.trilinear(up) - sm.trilinear(lo)
             });
-            let len = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt().max(1e-20);
+            let len = norm(g).max(1e-20);
             [g[0] / len, g[1] / len, g[2] / len]
         })
         .collect()
@@ -255,7 +256,7 @@ fn march_tet(
             u[2] * v[0] - u[0] * v[2],
             u[0] * v[1] - u[1] * v[0],
         ];
-        if n[0] * outward[0] + n[1] * outward[1] + n[2] * outward[2] >= 0.0 {
+        if dot(n, outward) >= 0.0 {
             out.push([a, b, c]);
         } else {
             out.push([a, c, b]);

@@ -1,6 +1,9 @@
 //! Signed-distance primitives shared by initial liquid and obstacles (negative inside, metres), and
 //! narrow-band level sets read from OpenVDB files.
 
+use crate::vec3::add;
+use crate::vec3::{dot, norm, sub};
+
 /// A 3-vector in world space (metres).
 pub type Vec3 = [f64; 3];
 
@@ -168,24 +171,11 @@ impl SampledSdf {
                 .map(|a| if o[a] == 1 { t[a] } else { 1.0 - t[a] })
                 .product();
             if w > 0.0 {
-                sum += w * self.voxel([i[0] + o[0], i[1] + o[1], i[2] + o[2]]) as f64;
+                sum += w * self.voxel(add(i, o)) as f64;
             }
         }
         sum
     }
-}
-
-#[inline]
-fn sub(a: Vec3, b: Vec3) -> Vec3 {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-#[inline]
-fn dot(a: Vec3, b: Vec3) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-#[inline]
-fn norm(a: Vec3) -> f64 {
-    dot(a, a).sqrt()
 }
 
 impl Shape {

@@ -3,6 +3,7 @@
 
 use super::median_seconds;
 use crate::grid::{local_coord, tile_origin, Coord, Field, Mask, Sampler, Topology, TILE_VOXELS};
+use crate::vec3::add;
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -58,7 +59,7 @@ pub fn run(edge: i32) -> GridBench {
             let o = tile_origin(topo.coord(s));
             for (n, v) in t.iter_mut().enumerate() {
                 let l = local_coord(n);
-                *v = value([o[0] + l[0], o[1] + l[1], o[2] + l[2]]);
+                *v = value(add(o, l));
             }
         });
     let e = edge as usize;
@@ -121,7 +122,7 @@ pub fn run(edge: i32) -> GridBench {
         let o = tile_origin(c);
         for n in (0..TILE_VOXELS).step_by(37) {
             let l = local_coord(n);
-            let g = [o[0] + l[0], o[1] + l[1], o[2] + l[2]];
+            let g = add(o, l);
             let d = out_dense[((g[0] as usize) * e + g[1] as usize) * e + g[2] as usize];
             assert!(
                 (out_sparse.tile(s)[n] - d).abs() < 1e-4,

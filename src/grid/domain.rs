@@ -1,6 +1,7 @@
 //! The simulation box: its cells, their size, and what each of its six faces does.
 
 use super::{tile_of, tile_origin, Coord, Mask, Transform, TILE_DIM};
+use crate::vec3::add;
 use serde::{Deserialize, Serialize};
 
 /// What a face of the domain does to the liquid.
@@ -84,7 +85,7 @@ impl Domain {
         let mut m = Mask::EMPTY;
         for i in 0..512 {
             let l = crate::grid::local_coord(i);
-            m.set(i, self.contains([o[0] + l[0], o[1] + l[1], o[2] + l[2]]));
+            m.set(i, self.contains(add(o, l)));
         }
         m
     }

@@ -4,6 +4,7 @@ use super::coord::{tile_origin, Coord};
 use super::field::Field;
 use super::neighborhood::Neighborhood;
 use super::topology::Topology;
+use crate::vec3::add;
 
 /// Samples a field around one home tile. Positions within the home tile's 3×3×3 tile block (the usual
 /// case for back-traces at moderate CFL numbers) read through the neighbour table; anything farther
@@ -101,7 +102,7 @@ impl<'a> Sampler<'a> {
             let mut c = [0.0; 8];
             for (n, v) in c.iter_mut().enumerate() {
                 let d = [(n >> 2) as i32 & 1, (n >> 1) as i32 & 1, n as i32 & 1];
-                *v = self.voxel([i[0] + d[0], i[1] + d[1], i[2] + d[2]]);
+                *v = self.voxel(add(i, d));
             }
             c
         };

@@ -3,6 +3,7 @@
 
 use super::coord::Coord;
 use super::mask::Mask;
+use crate::vec3::add;
 use hashbrown::HashMap;
 use rayon::prelude::*;
 
@@ -83,7 +84,7 @@ impl Topology {
                 let mut row = [NO_SLOT; 27];
                 for (n, entry) in row.iter_mut().enumerate() {
                     let d = neighbor_offset(n);
-                    let c = [t[0] + d[0], t[1] + d[1], t[2] + d[2]];
+                    let c = add(t, d);
                     if let Some(&s) = map.get(&c) {
                         *entry = s;
                     }
@@ -209,7 +210,7 @@ mod tests {
             for n in 0..27 {
                 let d = neighbor_offset(n);
                 assert_eq!(neighbor_index(d), n);
-                let expect = topo.slot([c[0] + d[0], c[1] + d[1], c[2] + d[2]]);
+                let expect = topo.slot(add(c, d));
                 assert_eq!(topo.neighbor(s, d), expect);
             }
         }

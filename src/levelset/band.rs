@@ -3,6 +3,7 @@
 
 use crate::grid::Domain;
 use crate::grid::{local_coord, Coord, Field, Topology, NO_SLOT};
+use crate::vec3::add;
 use rayon::prelude::*;
 
 /// The tiles to keep and to add so the band (|φ| < `band`) is covered. A tile is released once all
@@ -54,7 +55,7 @@ pub fn band_tiles(topology: &Topology, domain: &Domain, phi: &Field<f32>, band: 
                 }
                 let kk = k as i32;
                 let d = [kk / 9 - 1, (kk / 3) % 3 - 1, kk % 3 - 1];
-                let nc = [c[0] + d[0], c[1] + d[1], c[2] + d[2]];
+                let nc = add(c, d);
                 if domain.allows_tile(nc) {
                     out.push(nc);
                 }

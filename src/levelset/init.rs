@@ -4,6 +4,7 @@
 use crate::grid::Domain;
 use crate::grid::{local_coord, tile_of, tile_origin, Coord, Field, Topology, TILE_VOXELS};
 use crate::shapes::Shape;
+use crate::vec3::add;
 use rayon::prelude::*;
 
 /// A body of liquid at the start of the run.
@@ -45,7 +46,7 @@ pub fn liquid_sdf_tile(
     let mut out = [band; TILE_VOXELS];
     for (n, v) in out.iter_mut().enumerate() {
         let l = local_coord(n);
-        let c = [o[0] + l[0], o[1] + l[1], o[2] + l[2]];
+        let c = add(o, l);
         if domain.contains(c) {
             let p = domain.transform.voxel_center(c);
             *v = (union_sdf(bodies, p).0 as f32).clamp(-band, band);

@@ -13,6 +13,7 @@ use crate::grid::{
     local_coord, neighbor_index, tile_origin, voxel_offset, Field, Sampler, Topology, NO_SLOT,
 };
 use crate::particles::{Particles, SurfaceOffset};
+use crate::vec3::{dot, norm};
 use rayon::prelude::*;
 
 /// Kernel radius R in cells (Zhu and Bridson's 2Δx).
@@ -61,7 +62,7 @@ impl Halo {
         let mut sum = [0.0f32; 3];
         let mut add = |p: [f32; 3]| {
             let e = [p[0] - x[0], p[1] - x[1], p[2] - x[2]];
-            let s2 = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]) * inv_r2;
+            let s2 = (dot(e, e)) * inv_r2;
             if s2 < 1.0 {
                 let k = (1.0 - s2) * (1.0 - s2) * (1.0 - s2);
                 wsum += k;
@@ -208,7 +209,7 @@ fn obstacle_images(
                     lo[a] -= 0.25;
                     g[a] = (sd.trilinear(hi) - sd.trilinear(lo)) / (0.5 * h);
                 }
-                let n = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+                let n = norm(g);
                 if n < 1e-3 {
                     continue;
                 }
@@ -337,7 +338,7 @@ fn ball_distances(
                 }
                 let l = local_coord(n);
                 let e = std::array::from_fn::<f32, 3, _>(|a| m[n][a] - (o[a] + l[a]) as f32);
-                let dist = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
+                let dist = norm(e);
                 let radius = ball.radius(w[n], at_mean.trilinear(m[n]), || {
                     // Σk further along the line from the cell through x̄: a sheet's mid-plane
                     // (its x̄) is its largest; past the x̄ of a flat or convex surface it grows.

@@ -9,6 +9,7 @@
 
 use crate::grid::Domain;
 use crate::grid::{local_coord, tile_origin, Field, Topology, NO_SLOT, TILE_VOXELS};
+use crate::vec3::{add, dot};
 use rayon::prelude::*;
 
 /// Interface cells whose |∇φ| is within this of 1 keep their value.
@@ -188,11 +189,11 @@ fn interface_pass(
         let p = nb.home()[n];
         let inside = p < 0.0;
         let at = |d: [i32; 3]| -> [i32; 3] {
-            let q = [l[0] + d[0], l[1] + d[1], l[2] + d[2]];
+            let q = add(l, d);
             if interior {
                 q
             } else {
-                let g = domain.clamp_walls([o[0] + q[0], o[1] + q[1], o[2] + q[2]]);
+                let g = domain.clamp_walls(add(o, q));
                 [g[0] - o[0], g[1] - o[1], g[2] - o[2]]
             }
         };
@@ -303,7 +304,7 @@ fn sweep_tile(
                     let q = if interior {
                         q
                     } else {
-                        let g = domain.clamp_walls([o[0] + q[0], o[1] + q[1], o[2] + q[2]]);
+                        let g = domain.clamp_walls(add(o, q));
                         if g == [o[0] + x, o[1] + y, o[2] + z] {
                             return f32::INFINITY; // mirrored onto itself: no information
                         }
@@ -351,7 +352,7 @@ fn eikonal_update(mut a: [f32; 3], h: f32) -> f32 {
         d = 0.5 * (a[0] + a[1] + (2.0 * h * h - diff * diff).max(0.0).sqrt());
         if d > a[2] {
             let s = a[0] + a[1] + a[2];
-            let q = a[0] * a[0] + a[1] * a[1] + a[2] * a[2] - h * h;
+            let q = dot(a, a) - h * h;
             d = (s + (s * s - 3.0 * q).max(0.0).sqrt()) / 3.0;
         }
     }

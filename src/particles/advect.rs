@@ -5,6 +5,7 @@ use super::{Particles, Spray};
 use crate::advect::{trace_rk2, PositionClamp, VelocitySampler};
 use crate::grid::Domain;
 use crate::grid::{Field, Sampler, Topology};
+use crate::vec3::dot;
 use rayon::prelude::*;
 
 /// Pushes a position out of the obstacles (node distances `solid`) along their gradient.
@@ -26,7 +27,7 @@ pub(crate) fn push_out_of_solid(solid: &Sampler, p: [f32; 3]) -> [f32; 3] {
         g[a] = (solid.trilinear(hi) - solid.trilinear(lo)) / (2.0 * e);
     }
     // g is in metres per cell, so −d·g/|g|² is the way out in cells, whatever the cell size.
-    let n2 = g[0] * g[0] + g[1] * g[1] + g[2] * g[2];
+    let n2 = dot(g, g);
     if n2 < 1e-20 {
         return p;
     }

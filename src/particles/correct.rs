@@ -11,6 +11,7 @@ use super::Particles;
 use crate::advect::PositionClamp;
 use crate::grid::Domain;
 use crate::grid::{central_gradient, tile_origin, Field, Sampler, Topology};
+use crate::vec3::{add, dot};
 use rayon::prelude::*;
 
 /// Pairs closer than this fraction of the mean spacing (twice the particle radius) are pushed
@@ -53,7 +54,7 @@ pub fn correct_positions(
                         return true;
                     }
                     let e = [p[0] - o[0], p[1] - o[1], p[2] - o[2]];
-                    let dist2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2];
+                    let dist2 = dot(e, e);
                     if dist2 >= r2 * r2 {
                         return true;
                     }
@@ -108,15 +109,15 @@ pub fn correct_positions(
                 let phi_at = |q: [f32; 3]| ph.trilinear(clamp.apply(q));
                 if phi_at(p) > -h {
                     let g = central_gradient(p, phi_at);
-                    let n2 = g[0] * g[0] + g[1] * g[1] + g[2] * g[2];
-                    let out = d[0] * g[0] + d[1] * g[1] + d[2] * g[2];
+                    let n2 = dot(g, g);
+                    let out = dot(d, g);
                     if n2 > 0.0 && out > 0.0 {
                         for a in 0..3 {
                             d[a] -= out / n2 * g[a];
                         }
                     }
                 }
-                let mut q = clamp.apply([p[0] + d[0], p[1] + d[1], p[2] + d[2]]);
+                let mut q = clamp.apply(add(p, d));
                 if let Some(sd) = &sd {
                     q = clamp.apply(super::advect::push_out_of_solid(sd, q));
                 }

@@ -442,6 +442,7 @@ impl Particles {
 mod tests {
     use super::*;
     use crate::grid::{tile_origin, Topology};
+    use crate::vec3::dot;
 
     /// The narrowed visit finds every particle within its reach, in the order a full scan of the
     /// 27 cells finds them, for reaches below and above half a cell and for positions near cell
@@ -478,7 +479,7 @@ mod tests {
                     }
                     let near = |q: [f32; 3]| {
                         let e = [p[0] - q[0], p[1] - q[1], p[2] - q[2]];
-                        e[0] * e[0] + e[1] * e[1] + e[2] * e[2] < reach * reach
+                        dot(e, e) < reach * reach
                     };
                     full.retain(|&(t, j)| near(b[t].pos[j]));
                     let mut seen = Vec::new();

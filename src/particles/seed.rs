@@ -10,6 +10,7 @@ use crate::advect::{PositionClamp, VelocitySampler};
 use crate::grid::{
     central_gradient, local_coord, tile_of, tile_origin, Field, Sampler, Topology, TILE_VOXELS,
 };
+use crate::vec3::{add, dot, norm};
 use nalgebra::Matrix3;
 use rayon::prelude::*;
 
@@ -83,7 +84,7 @@ fn has_room(
 ) -> bool {
     super::visit_near(buckets, row, origin, p, room, |_, _, o| {
         let e = [p[0] - o[0], p[1] - o[1], p[2] - o[2]];
-        e[0] * e[0] + e[1] * e[1] + e[2] * e[2] >= room * room
+        dot(e, e) >= room * room
     })
 }
 
@@ -243,7 +244,7 @@ impl Resampling<'_> {
                 continue;
             }
             let l = local_coord(n);
-            let c = [origin[0] + l[0], origin[1] + l[1], origin[2] + l[2]];
+            let c = add(origin, l);
             // The cell's share of n: how many of n stratified candidates lie inside the band and
             // outside obstacles. Filling only up to that share keeps the density uniform in cells
             // the surface, the band's floor or a solid cuts (a cell a quarter inside gets a
@@ -351,7 +352,7 @@ fn snap_to_layer(
     for _ in 0..2 {
         let d = phi_at(q);
         let g = central_gradient(q, phi_at);
-        let len = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+        let len = norm(g);
         if len <= 0.0 {
             return p;
         }

@@ -20,6 +20,7 @@ use super::direct::Direct;
 use super::operator::Poisson;
 use super::pcg::Preconditioner;
 use crate::grid::{local_coord, Coord, Field, Topology, NO_SLOT, TILE_VOXELS};
+use crate::vec3::add;
 use hashbrown::HashMap;
 use rayon::prelude::*;
 use std::sync::Mutex;
@@ -590,7 +591,7 @@ fn restrict(
                 continue;
             }
             let l = local_coord(n);
-            let f = [fo[0] + l[0], fo[1] + l[1], fo[2] + l[2]];
+            let f = add(fo, l);
             for (cc, w) in stencil(f, coarse_unknown) {
                 if w != 0.0 {
                     let q = [cc[0] - bo[0], cc[1] - bo[1], cc[2] - bo[2]];
@@ -680,7 +681,7 @@ fn prolong_add(topo: &Topology, op: &Poisson, c: &Coarse, xc: &Field<f32>, x: &m
                     continue;
                 }
                 let l = local_coord(n);
-                let f = [fo[0] + l[0], fo[1] + l[1], fo[2] + l[2]];
+                let f = add(fo, l);
                 let mut v = 0.0;
                 for (cc, w) in stencil(f, coarse_unknown) {
                     if w != 0.0 {

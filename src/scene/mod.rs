@@ -20,6 +20,7 @@ use crate::solids::Obstacle;
 use crate::transition::ExnbParams;
 
 pub use crate::sim::Scene;
+use crate::vec3::norm;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -268,10 +269,6 @@ fn finite3(v: [f64; 3]) -> bool {
     v.iter().all(|x| x.is_finite())
 }
 
-fn norm3(v: [f64; 3]) -> f64 {
-    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
-}
-
 fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, SceneError> {
     // Files a scene names (OpenVDB inputs) are relative to the scene file.
     let base = Path::new(src).parent().unwrap_or(Path::new("."));
@@ -398,7 +395,7 @@ fn validate_time(t: &TimeParams, src: &str) -> Result<(), SceneError> {
 
 fn validate_physics(p: &PhysicsParams, src: &str) -> Result<(), SceneError> {
     check(
-        finite3(p.gravity) && norm3(p.gravity) <= 1e4,
+        finite3(p.gravity) && norm(p.gravity) <= 1e4,
         src,
         "physics.gravity",
         &format!(
@@ -553,7 +550,7 @@ fn validate_kinematic(k: &KinematicParams, src: &str) -> Result<(), SceneError> 
         &format!("expected a finite point within ±{MAX_COORDINATE} m"),
     )?;
     check(
-        finite3(k.velocity) && norm3(k.velocity) <= MAX_SPEED,
+        finite3(k.velocity) && norm(k.velocity) <= MAX_SPEED,
         src,
         "kinematic.velocity",
         &format!("expected a finite velocity of at most {MAX_SPEED} m/s"),

@@ -4,6 +4,7 @@
 use super::params::{Flow, KinematicParams};
 use crate::grid::Domain;
 use crate::grid::{Field, Topology};
+use crate::vec3::norm;
 use std::f64::consts::PI;
 
 /// Velocity (m/s) of the prescribed flow at world point `p` and time `t`.
@@ -18,7 +19,7 @@ pub fn velocity(k: &KinematicParams, domain: &Domain, p: [f64; 3], t: f64) -> [f
                 [o[0] + 0.5 * s[0], o[1] + 0.5 * s[1], o[2] + 0.5 * s[2]]
             });
             let n = k.axis;
-            let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+            let len = norm(n);
             let w = 2.0 * PI / k.period;
             let a = [n[0] / len * w, n[1] / len * w, n[2] / len * w];
             let r = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];

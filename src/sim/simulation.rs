@@ -13,6 +13,7 @@ use crate::pressure::{Poisson, ProjectionStats};
 use crate::sim::Scene;
 use crate::solids::{face_weights, Solids};
 use crate::transfer;
+use crate::vec3::norm;
 use crate::velocity;
 use std::time::Instant;
 
@@ -253,7 +254,7 @@ impl Simulation {
     fn stable_dt(&self) -> (f64, String) {
         let h = self.domain.h();
         let g = self.scene.physics.gravity;
-        let g = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+        let g = norm(g);
         let look_ahead = if self.is_kinematic() {
             0.0
         } else {

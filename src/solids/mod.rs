@@ -9,6 +9,7 @@ pub use fraction::{fraction_inside_quad, fraction_inside_segment};
 
 use crate::grid::{local_coord, tile_origin, Domain, Field, Topology, TILE_VOXELS};
 use crate::shapes::Shape;
+use crate::vec3::add;
 use rayon::prelude::*;
 
 /// A static solid.
@@ -109,7 +110,7 @@ pub fn face_weights(
                 let (b, c) = ((axis + 1) % 3, (axis + 2) % 3);
                 for (n, wv) in out.iter_mut().enumerate() {
                     let l = local_coord(n);
-                    let g = [o[0] + l[0], o[1] + l[1], o[2] + l[2]];
+                    let g = add(o, l);
                     let mut open = face_open_in_domain(domain, g, axis);
                     if open > 0.0 {
                         if let Some(nb) = &nb {

@@ -8,6 +8,7 @@
 use crate::grid::Domain;
 use crate::grid::{local_coord, tile_origin, Field, Sampler, Topology, TILE_VOXELS};
 use crate::particles::{local_cell, Particles};
+use crate::vec3::add;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -147,7 +148,7 @@ fn blur_axis(
                         let r = if interior {
                             q
                         } else {
-                            let g = domain.clamp_walls([o[0] + q[0], o[1] + q[1], o[2] + q[2]]);
+                            let g = domain.clamp_walls(add(o, q));
                             [g[0] - o[0], g[1] - o[1], g[2] - o[2]]
                         };
                         *slot = nb.at(r[0], r[1], r[2]);
@@ -362,7 +363,7 @@ pub fn propagate(
                         for side in [-1, 1] {
                             let mut q = l;
                             q[a] += side;
-                            let c = [o[0] + q[0], o[1] + q[1], o[2] + q[2]];
+                            let c = add(o, q);
                             if !domain.contains(c) {
                                 continue;
                             }

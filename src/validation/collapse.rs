@@ -6,6 +6,7 @@
 
 use super::{interpolate, probe, Run};
 use crate::shapes::Shape;
+use crate::vec3::norm;
 use std::collections::BTreeMap;
 
 /// Surge front Z = x/a against T, for a = 2.25 in (Martin & Moyce 1952, Fig. 3,
@@ -63,7 +64,7 @@ pub(super) fn measure(
         ));
     }
     let g = sim.scene.physics.gravity;
-    let g = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+    let g = norm(g);
     let to_t = (2.0 * g / a).sqrt();
     // The heights were tabulated against τ = T / n.
     let n = (height / a).sqrt();

@@ -4,6 +4,7 @@
 
 use super::{probe, Run};
 use crate::shapes::Shape;
+use crate::vec3::norm;
 use std::collections::BTreeMap;
 
 pub(super) fn measure(
@@ -23,7 +24,7 @@ pub(super) fn measure(
         return Err("the sloshing case needs a `wave` liquid".into());
     };
     let g = sim.scene.physics.gravity;
-    let g = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+    let g = norm(g);
     let floor = sim.domain.transform.origin[1];
     let depth = point[1] - floor;
     let k = 2.0 * std::f64::consts::PI / wavelength;

@@ -7,6 +7,7 @@ pub use extrapolate::{continue_linearly, extrapolate};
 
 use crate::grid::Domain;
 use crate::grid::{local_coord, tile_origin, Field, Topology};
+use crate::vec3::add;
 use rayon::prelude::*;
 
 /// u += g Δt on every face.
@@ -58,10 +59,7 @@ pub fn fill_faces(
                 let o = tile_origin(topology.coord(s));
                 for (n, v) in t.iter_mut().enumerate() {
                     let l = local_coord(n);
-                    let mut p =
-                        domain
-                            .transform
-                            .voxel_center([o[0] + l[0], o[1] + l[1], o[2] + l[2]]);
+                    let mut p = domain.transform.voxel_center(add(o, l));
                     p[a] -= 0.5 * h;
                     *v = u(p, a);
                 }

@@ -8,15 +8,13 @@ use common::*;
 use std::path::Path;
 
 /// A small scene that runs: a box of liquid in a 16-cell unit box.
-const SMALL: &str = r#"
-name = "small"
-[domain]
-resolution = 16
-[[liquid]]
-shape = "box"
-min = [0.1, 0.1, 0.1]
-max = [0.9, 0.5, 0.9]
-"#;
+fn small() -> String {
+    unit_box_scene(
+        "small",
+        16,
+        "shape = \"box\"\nmin = [0.1, 0.1, 0.1]\nmax = [0.9, 0.5, 0.9]",
+    )
+}
 
 /// `exnb run SCENE ARGS --out DIR/out --quiet`: the outcome, after checking that a refusal
 /// (exit 2) wrote nothing and that every failure printed exactly one one-line message.
@@ -63,7 +61,7 @@ fn refused(dir: &Path, scene: &str, args: &[&str], needles: &[&str]) {
 #[test]
 fn class_2_a_state_too_large_for_the_machine_is_refused_before_allocating() {
     let d = scratch("hostile-memory");
-    let s = write_file(&d, "small.toml", SMALL);
+    let s = write_file(&d, "small.toml", &small());
     // 100000 cells along the box: its initial state alone is terabytes.
     refused(
         &d,
@@ -82,7 +80,7 @@ fn class_2_a_state_too_large_for_the_machine_is_refused_before_allocating() {
 #[test]
 fn class_3_settings_that_would_never_finish_are_refused_or_stopped() {
     let d = scratch("hostile-forever");
-    let s = write_file(&d, "small.toml", SMALL);
+    let s = write_file(&d, "small.toml", &small());
     let cases: [(&str, &str); 7] = [
         ("time.fps=1e-6", "`time.fps`"),
         ("time.max_dt=1e-12", "`time.max_dt`"),
@@ -229,7 +227,7 @@ fn sphere_vdb(dir: &Path, name: &str, voxel_size: f64) -> String {
 #[test]
 fn class_4_values_that_would_silently_give_a_wrong_answer_are_refused() {
     let d = scratch("hostile-wrong");
-    let s = write_file(&d, "small.toml", SMALL);
+    let s = write_file(&d, "small.toml", &small());
     let cases: [(&str, &str); 10] = [
         ("liquid.0.velocity=[1e300,0,0]", "`liquid[0].velocity`"),
         ("liquid.0.velocity=[inf,0,0]", "`liquid[0].velocity`"),
@@ -310,7 +308,7 @@ fn class_4_values_that_would_silently_give_a_wrong_answer_are_refused() {
 
 #[test]
 fn class_4_a_step_that_goes_non_finite_stops_the_frame_unreported() {
-    let mut sim = exnb::sim::Simulation::new(scene(SMALL, &[])).unwrap();
+    let mut sim = exnb::sim::Simulation::new(scene(&small(), &[])).unwrap();
     sim.run_frame(|_| {}).unwrap();
     // Poison the velocity of a tile inside the liquid, as an unstable step would.
     let slot = (0..sim.grid.topology.len())
@@ -335,7 +333,7 @@ fn class_4_a_step_that_goes_non_finite_stops_the_frame_unreported() {
 #[test]
 fn class_5_exit_codes_and_messages_speak_the_users_terms() {
     let d = scratch("hostile-messages");
-    let s = write_file(&d, "small.toml", SMALL);
+    let s = write_file(&d, "small.toml", &small());
     let file = write_file(&d, "a_file", "x");
     let under = format!("{file}/x");
     for out in [file.as_str(), under.as_str(), "/proc/exnb-out"] {

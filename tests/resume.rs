@@ -154,21 +154,16 @@ fn damaged_or_foreign_checkpoints_are_refused() {
     refuse(&mut exnb(&dir, 4, true), "nothing to resume");
 }
 
-/// A ball of liquid at 16 cells, with the method left to its default.
-const BALL: &str = r#"
-name = "ball"
-[domain]
-resolution = 16
-[[liquid]]
-shape = "sphere"
-center = [0.5, 0.4, 0.5]
-radius = 0.25
-"#;
-
 #[test]
 fn resume_compares_settings_cleans_up_and_checks_the_state() {
     let dir = scratch("resume-class6");
-    let scene = write_file(&dir, "ball.toml", BALL);
+    // A ball of liquid at 16 cells, with the method left to its default.
+    let ball = unit_box_scene(
+        "ball",
+        16,
+        "shape = \"sphere\"\ncenter = [0.5, 0.4, 0.5]\nradius = 0.25",
+    );
+    let scene = write_file(&dir, "ball.toml", &ball);
     let out = dir.join("out");
     let out_s = out.display().to_string();
     let run = |frames: &str, extra: &[&str]| {

@@ -14,9 +14,9 @@ fn reference(name: &str) -> String {
         .to_string()
 }
 
-#[test]
-fn an_openvdb_sphere_becomes_liquid_with_its_volume() {
-    // sphere_ls.vdb: radius 1 at the origin, voxel 0.1, written by OpenVDB (blosc).
+/// The initial volume of OpenVDB's unit sphere read from reference file `name` as liquid, over
+/// the exact 4π/3.
+fn sphere_volume_ratio(name: &str) -> f64 {
     let toml = format!(
         r#"
         name = "vdb_liquid"
@@ -29,15 +29,20 @@ fn an_openvdb_sphere_becomes_liquid_with_its_volume() {
         [[liquid]]
         vdb = "{}"
         "#,
-        reference("sphere_ls.vdb")
+        reference(name)
     );
     let sim = Simulation::new(scene(&toml, &[])).unwrap();
-    let exact = 4.0 / 3.0 * std::f64::consts::PI;
-    assert!(
-        (sim.initial_volume / exact - 1.0).abs() < 0.03,
-        "volume {}",
-        sim.initial_volume
-    );
+    sim.initial_volume / (4.0 / 3.0 * std::f64::consts::PI)
+}
+
+#[test]
+fn an_openvdb_sphere_becomes_liquid_with_its_volume() {
+    // sphere_ls.vdb: radius 1 at the origin, voxel 0.1, written by OpenVDB (blosc); and the same
+    // sphere saved as half floats.
+    for name in ["sphere_ls.vdb", "sphere_ls_half.vdb"] {
+        let r = sphere_volume_ratio(name);
+        assert!((r - 1.0).abs() < 0.03, "{name}: volume ratio {r}");
+    }
 }
 
 #[test]
@@ -181,21 +186,6 @@ fn every_openvdb_encoding_of_a_sphere_reads_the_same_voxels() {
     theirs.sort_by_key(|v| v.0);
     ours.sort_by_key(|v| v.0);
     assert_eq!(ours, theirs, "exnb and vdb-rs read different voxels");
-}
-
-#[test]
-fn a_half_float_openvdb_sphere_becomes_liquid() {
-    let toml = format!(
-        "name = \"half\"\n[domain]\nmin = [-1.5, -1.5, -1.5]\nmax = [1.5, 1.5, 1.5]\nresolution = 30\n[solver]\nmethod = \"levelset\"\n[[liquid]]\nvdb = \"{}\"\n",
-        reference("sphere_ls_half.vdb")
-    );
-    let sim = Simulation::new(scene(&toml, &[])).unwrap();
-    let exact = 4.0 / 3.0 * std::f64::consts::PI;
-    assert!(
-        (sim.initial_volume / exact - 1.0).abs() < 0.03,
-        "volume {}",
-        sim.initial_volume
-    );
 }
 
 /// `exnb run` on a scene whose liquid is `file`: (status, stderr).

@@ -18,6 +18,12 @@ pub const BLOCK: &str = r#"
     max = [0.7, 0.7, 0.7]
 "#;
 
+/// A scene named `name` in the unit box at `resolution` cells whose liquid is one `[[liquid]]`
+/// entry with the keys `liquid` (one per line), for the small inline scenes tests build.
+pub fn unit_box_scene(name: &str, resolution: u32, liquid: &str) -> String {
+    format!("name = \"{name}\"\n[domain]\nresolution = {resolution}\n[[liquid]]\n{liquid}\n")
+}
+
 /// A scene from TOML text, with overrides.
 pub fn scene(toml: &str, overrides: &[&str]) -> Scene {
     let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();

@@ -63,6 +63,8 @@ pub enum StepError {
         time: f64,
         /// What went non-finite.
         what: String,
+        /// The first stage that left them, where a stage's check found them.
+        stage: Option<&'static str>,
     },
 }
 
@@ -78,9 +80,15 @@ impl std::fmt::Display for StepError {
                 "frame {frame}: the time step {dt:.3e} s ({cause}) would need {} steps for one frame, more than `time.max_steps_per_frame` = {limit}; lower `domain.resolution`, raise `time.max_dt` or `solver.cfl`, or raise the limit",
                 needed.ceil()
             ),
-            StepError::NonFinite { step, time, what } => write!(
+            StepError::NonFinite {
+                step,
+                time,
+                what,
+                stage,
+            } => write!(
                 f,
-                "step {step} (from t = {time} s) made {what} non-finite; the run stops here, and the last frame and checkpoint written are from before it"
+                "step {step} (from t = {time} s) made {what} non-finite{}; the run stops here, and the last frame and checkpoint written are from before it",
+                stage.map_or(String::new(), |s| format!(" (first in the {s} stage)"))
             ),
         }
     }
@@ -118,6 +126,35 @@ pub struct Simulation {
     pub theta: Option<Field<f32>>,
     /// What the method runs.
     pub plan: MethodPlan,
+    /// The first stage of the last step that left non-finite values, and in what.
+    fault: Option<Fault>,
+}
+
+/// A stage that left non-finite values, and the quantity that holds them.
+type Fault = (&'static str, &'static str);
+
+/// After a stage: records it as the step's fault if it is the first to leave a non-finite value
+/// in what it wrote (`ok` false). Each stage's outputs are read once (about 1 % of a step).
+fn guard(
+    fault: &mut Option<Fault>,
+    stage: &'static str,
+    what: &'static str,
+    ok: impl FnOnce() -> bool,
+) {
+    if fault.is_none() && !ok() {
+        *fault = Some((stage, what));
+    }
+}
+
+fn finite(f: &Field<f32>) -> bool {
+    use rayon::prelude::*;
+    f.tiles()
+        .par_iter()
+        .all(|t| t.iter().all(|v| v.is_finite()))
+}
+
+fn finite_vel(v: &[Field<f32>; 3]) -> bool {
+    v.iter().all(finite)
 }
 
 impl Simulation {
@@ -195,6 +232,7 @@ impl Simulation {
             volume_error_integral: 0.0,
             theta,
             plan,
+            fault: None,
         };
         sim.initial_volume = sim.liquid_volume();
         if !sim.scene.liquids.is_empty() && sim.initial_volume <= 0.0 {
@@ -312,6 +350,7 @@ impl Simulation {
             ..
         } = self;
         let plan = *plan;
+        let mut fault = None;
         let kinematic = scene.kinematic.flow != Flow::Dynamic;
         if kinematic {
             // The midpoint velocity makes the surface's path second order in time.
@@ -322,7 +361,13 @@ impl Simulation {
         // Algorithm 1, steps 1–2: move the particles, then spread them evenly.
         if let Some(p) = particles.as_mut() {
             stages::advect_particles(p, grid, domain, scene.physics.gravity, pp, dt, &mut t);
+            guard(&mut fault, "particle advection", "the particles", || {
+                p.all_finite()
+            });
             stages::correct_positions(p, grid, domain, pp, &mut t);
+            guard(&mut fault, "position correction", "the particles", || {
+                p.all_finite()
+            });
         }
         // Step 3: the transition function's grid heat γ* (Algorithm 2, steps 1–2).
         let heat = plan.has_transition().then(|| {
@@ -337,17 +382,38 @@ impl Simulation {
             "advect"
         };
         stages::advect_grid(grid, domain, &scene.solver, dt, phase, &mut t);
+        guard(&mut fault, "grid advection", "the level set", || {
+            finite(&grid.phi)
+        });
+        guard(&mut fault, "grid advection", "the velocity", || {
+            finite_vel(&grid.vel)
+        });
         // Steps 5–6: particles to grid, the surface update, reinitialisation, the overwrite.
         let splats = particles
             .as_ref()
             .map(|p| stages::particles_to_grid(p, grid, pp.per_cell, &mut t));
         if let Some(p) = particles.as_ref() {
             stages::update_surface(grid, p, theta.as_ref(), domain, pp, &mut t);
+            guard(
+                &mut fault,
+                "surface reconstruction",
+                "the level set",
+                || finite(&grid.phi),
+            );
         }
         let rule = interface_rule(plan.has_particles(), theta.as_ref());
         let sweeps = stages::reinitialize(grid, domain, &scene.solver, self.steps, rule, &mut t);
+        guard(&mut fault, "reinitialisation", "the level set", || {
+            finite(&grid.phi)
+        });
         if let Some(splats) = &splats {
             stages::overwrite_velocity(grid, splats, &mut t);
+            guard(
+                &mut fault,
+                "particle-to-grid transfer",
+                "the velocity",
+                || finite_vel(&grid.vel),
+            );
         }
         // Algorithm 2, steps 3–5: seeding where γ* > 0, cooling, heat update. γ* lives on this
         // step's topology, which is about to change, and ends here.
@@ -361,14 +427,25 @@ impl Simulation {
                 steps: self.steps,
             };
             self.last_resample = stages::reseed(p, grid, domain, &r, dt, &mut t);
+            guard(&mut fault, "reseeding", "the particles", || p.all_finite());
         }
         drop(heat);
         let life = pp.ballistic_lifetime;
         let p = particles.as_mut();
         stages::update_topology(grid, p, domain, solids, &scene.solver, life, &mut t);
+        guard(&mut fault, "topology update", "the level set", || {
+            finite(&grid.phi)
+        });
         // Algorithm 2, step 6: θ for the next step's blend.
         if let (true, Some(p)) = (plan.has_transition(), particles.as_ref()) {
-            *theta = Some(stages::rasterize_theta(p, grid, &mut t));
+            let th = stages::rasterize_theta(p, grid, &mut t);
+            guard(
+                &mut fault,
+                "transition",
+                "the transition function θ",
+                || finite(&th),
+            );
+            *theta = Some(th);
         }
         // Steps 7–9: forces and projection, extrapolation, grid to particles.
         let particle_vel = if kinematic {
@@ -390,12 +467,25 @@ impl Simulation {
                 particles: plan.has_particles(),
             };
             let (stats, vel) = stages::project(grid, &pr, dt, &mut t);
+            guard(&mut fault, "pressure projection", "the velocity", || {
+                finite_vel(&grid.vel)
+            });
+            guard(&mut fault, "pressure projection", "the pressure", || {
+                finite(&grid.pressure)
+            });
             self.last_projection = stats;
             vel
         };
         if let Some(p) = particles.as_mut() {
             stages::grid_to_particles(p, grid, particle_vel.as_ref(), &mut t);
+            guard(
+                &mut fault,
+                "grid-to-particle transfer",
+                "the particles",
+                || p.all_finite(),
+            );
         }
+        self.fault = fault;
         self.time += dt;
         self.steps += 1;
         t.add("total", start.elapsed().as_secs_f64() * 1e3);
@@ -510,11 +600,13 @@ impl Simulation {
             }
             let time = self.time;
             let s = self.step(dt);
-            if let Some(what) = s.non_finite().or_else(|| self.non_finite_field()) {
+            let fault = self.fault.take();
+            if let Some(what) = fault.map(|f| f.1).or_else(|| s.non_finite()) {
                 return Err(StepError::NonFinite {
                     step: s.step,
                     time,
                     what: what.into(),
+                    stage: fault.map(|f| f.0),
                 });
             }
             taken += 1;

@@ -1,7 +1,7 @@
-//! A little-endian cursor over a byte slice with bounds checks, for the binary formats exnb reads
-//! (OpenVDB files, checkpoints). Every read names what it was reading, so a truncated or corrupt
-//! input becomes a message instead of a panic, and no length field is trusted before it is checked
-//! against the bytes that are left.
+//! Little-endian bytes for the binary formats exnb reads and writes (OpenVDB files, checkpoints):
+//! a cursor over a byte slice with bounds checks, and its writing side, [`ByteWriter`]. Every
+//! read names what it was reading, so a truncated or corrupt input becomes a message instead of a
+//! panic, and no length field is trusted before it is checked against the bytes that are left.
 
 /// Reads little-endian values from `data`, starting at `at`.
 pub struct ByteReader<'a> {
@@ -105,6 +105,46 @@ impl<'a> ByteReader<'a> {
     pub fn string(&mut self, what: &str) -> Result<String, String> {
         let n = self.count(1, what)?;
         Ok(String::from_utf8_lossy(self.take(n, what)?).into_owned())
+    }
+}
+
+/// A number stored little-endian.
+pub trait LittleEndian: Copy {
+    /// Appends the value's bytes to `out`.
+    fn append_to(self, out: &mut Vec<u8>);
+}
+
+macro_rules! little_endian {
+    ($($t:ty),*) => {
+        $(impl LittleEndian for $t {
+            #[inline]
+            fn append_to(self, out: &mut Vec<u8>) {
+                out.extend_from_slice(&self.to_le_bytes());
+            }
+        })*
+    };
+}
+
+little_endian!(u8, u32, i32, u64, i64, f32, f64, half::f16);
+
+/// Appending little-endian numbers and `u32`-length-prefixed strings: the writing side of
+/// [`ByteReader`].
+pub trait ByteWriter {
+    /// Appends `v`.
+    fn put<T: LittleEndian>(&mut self, v: T);
+    /// Appends the string's length as a `u32`, then its bytes.
+    fn put_str(&mut self, s: &str);
+}
+
+impl ByteWriter for Vec<u8> {
+    #[inline]
+    fn put<T: LittleEndian>(&mut self, v: T) {
+        v.append_to(self);
+    }
+
+    fn put_str(&mut self, s: &str) {
+        self.put(s.len() as u32);
+        self.extend_from_slice(s.as_bytes());
     }
 }
 

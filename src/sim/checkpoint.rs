@@ -7,7 +7,7 @@
 
 use super::simulation::Simulation;
 use crate::grid::{tile_origin, Field, TILE_VOXELS};
-use crate::io::bytes::ByteReader;
+use crate::io::bytes::{ByteReader, ByteWriter};
 use crate::particles::{Bucket, Particles};
 use nalgebra::Matrix3;
 
@@ -33,24 +33,24 @@ struct Out(Vec<u8>);
 
 impl Out {
     fn u32(&mut self, v: u32) {
-        self.0.extend_from_slice(&v.to_le_bytes());
+        self.0.put(v);
     }
     fn u64(&mut self, v: u64) {
-        self.0.extend_from_slice(&v.to_le_bytes());
+        self.0.put(v);
     }
     fn f64(&mut self, v: f64) {
-        self.0.extend_from_slice(&v.to_le_bytes());
+        self.0.put(v);
     }
     fn f32s(&mut self, v: &[f32]) {
         self.u64(v.len() as u64);
         for x in v {
-            self.0.extend_from_slice(&x.to_le_bytes());
+            self.0.put(*x);
         }
     }
     fn field(&mut self, f: &Field<f32>) {
         for t in f.tiles() {
             for x in t.iter() {
-                self.0.extend_from_slice(&x.to_le_bytes());
+                self.0.put(*x);
             }
         }
     }
@@ -147,10 +147,10 @@ pub fn encode(sim: &Simulation) -> Vec<u8> {
 pub fn with_header(sim: &Simulation, payload: &[u8]) -> Vec<u8> {
     let mut out = Vec::with_capacity(payload.len() + 32);
     out.extend_from_slice(MAGIC);
-    out.extend_from_slice(&VERSION.to_le_bytes());
-    out.extend_from_slice(&scene_identity(sim).to_le_bytes());
-    out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
-    out.extend_from_slice(&crc32fast::hash(payload).to_le_bytes());
+    out.put(VERSION);
+    out.put(scene_identity(sim));
+    out.put(payload.len() as u64);
+    out.put(crc32fast::hash(payload));
     out.extend_from_slice(payload);
     out
 }

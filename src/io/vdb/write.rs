@@ -3,6 +3,7 @@
 
 use super::{AnyGrid, GridClass, Meta, VdbGrid, VdbValue};
 use crate::grid::Coord;
+use crate::io::bytes::ByteWriter;
 use flate2::write::ZlibEncoder;
 use rayon::prelude::*;
 use std::collections::BTreeMap;
@@ -47,14 +48,14 @@ pub fn encode_file(
     uuid_seed: u64,
 ) -> Vec<u8> {
     let mut out = Vec::new();
-    out.extend_from_slice(&0x5644_4220i64.to_le_bytes());
-    out.extend_from_slice(&FILE_VERSION.to_le_bytes());
-    out.extend_from_slice(&10u32.to_le_bytes());
-    out.extend_from_slice(&0u32.to_le_bytes());
+    out.put(0x5644_4220i64);
+    out.put(FILE_VERSION);
+    out.put(10u32);
+    out.put(0u32);
     out.push(1); // has grid offsets
     out.extend_from_slice(uuid(uuid_seed).as_bytes());
-    out.extend_from_slice(&0u32.to_le_bytes()); // no file metadata
-    out.extend_from_slice(&(grids.len() as i32).to_le_bytes());
+    out.put(0u32); // no file metadata
+    out.put(grids.len() as i32);
     for g in grids {
         match g {
             AnyGrid::Float(g) => append_grid(&mut out, g, compression, half),
@@ -87,15 +88,10 @@ fn uuid(seed: u64) -> String {
     )
 }
 
-fn put_str(out: &mut Vec<u8>, s: &str) {
-    out.extend_from_slice(&(s.len() as u32).to_le_bytes());
-    out.extend_from_slice(s.as_bytes());
-}
-
 fn put_meta(out: &mut Vec<u8>, entries: &BTreeMap<String, Meta>) {
-    out.extend_from_slice(&(entries.len() as u32).to_le_bytes());
+    out.put(entries.len() as u32);
     for (name, value) in entries {
-        put_str(out, name);
+        out.put_str(name);
         let (ty, bytes): (&str, Vec<u8>) = match value {
             Meta::Str(s) => ("string", s.as_bytes().to_vec()),
             Meta::Int(v) => ("int32", v.to_le_bytes().to_vec()),
@@ -104,8 +100,8 @@ fn put_meta(out: &mut Vec<u8>, entries: &BTreeMap<String, Meta>) {
             Meta::Bool(v) => ("bool", vec![*v as u8]),
             Meta::Vec3i(v) => ("vec3i", v.iter().flat_map(|c| c.to_le_bytes()).collect()),
         };
-        put_str(out, ty);
-        out.extend_from_slice(&(bytes.len() as u32).to_le_bytes());
+        out.put_str(ty);
+        out.put(bytes.len() as u32);
         out.extend_from_slice(&bytes);
     }
 }
@@ -151,13 +147,13 @@ fn append_grid<T: VdbValue>(
     };
     // Grid data up to the topology.
     let mut data = Vec::new();
-    data.extend_from_slice(&compression.flags().to_le_bytes());
+    data.put(compression.flags());
     put_meta(&mut data, &grid_metadata(g, compression, half));
     put_transform(&mut data, g);
-    data.extend_from_slice(&1i32.to_le_bytes()); // buffer count
+    data.put(1i32); // buffer count
     put_value(&mut data, &bg);
-    data.extend_from_slice(&0u32.to_le_bytes()); // root tiles
-    data.extend_from_slice(&(tree.len() as u32).to_le_bytes());
+    data.put(0u32); // root tiles
+    data.put(tree.len() as u32);
     let order = put_topology(&mut data, &tree, g, &enc);
     let topology_len = data.len();
     for b in &leaf_buffers(g, &order, &enc) {
@@ -169,14 +165,14 @@ fn append_grid<T: VdbValue>(
     } else {
         T::TREE.to_string()
     };
-    put_str(out, &g.name);
-    put_str(out, &tree_name);
-    put_str(out, "");
+    out.put_str(&g.name);
+    out.put_str(&tree_name);
+    out.put_str("");
     let grid_pos = out.len() as i64 + 24;
     let block_pos = grid_pos + topology_len as i64;
     let end_pos = grid_pos + data.len() as i64;
     for p in [grid_pos, block_pos, end_pos] {
-        out.extend_from_slice(&p.to_le_bytes());
+        out.put(p);
     }
     out.extend_from_slice(&data);
 }
@@ -207,7 +203,7 @@ fn build_tree<T: VdbValue>(g: &VdbGrid<T>) -> BTreeMap<Coord, N5> {
 /// A `UniformScaleTranslateMap`: the translation, then scale, voxel size and the inverses
 /// OpenVDB reads as stored.
 fn put_transform<T: VdbValue>(data: &mut Vec<u8>, g: &VdbGrid<T>) {
-    put_str(data, "UniformScaleTranslateMap");
+    data.put_str("UniformScaleTranslateMap");
     let h = g.voxel_size;
     for v in g
         .translation
@@ -218,7 +214,7 @@ fn put_transform<T: VdbValue>(data: &mut Vec<u8>, g: &VdbGrid<T>) {
         .chain(&[1.0 / (h * h); 3])
         .chain(&[0.5 / h; 3])
     {
-        data.extend_from_slice(&v.to_le_bytes());
+        data.put(*v);
     }
 }
 
@@ -234,7 +230,7 @@ fn put_topology<T: VdbValue>(
     let mut order = Vec::with_capacity(g.leaves.len());
     for (origin, n5) in tree {
         for c in origin {
-            data.extend_from_slice(&c.to_le_bytes());
+            data.put(*c);
         }
         let mut child = vec![0u64; N5_SLOTS / 64];
         for &i in n5.keys() {
@@ -357,7 +353,7 @@ fn grid_metadata<T: VdbValue>(
 
 fn put_mask(out: &mut Vec<u8>, words: &[u64]) {
     for w in words {
-        out.extend_from_slice(&w.to_le_bytes());
+        out.put(*w);
     }
 }
 
@@ -365,7 +361,7 @@ fn put_mask(out: &mut Vec<u8>, words: &[u64]) {
 fn put_value<T: VdbValue>(out: &mut Vec<u8>, v: &T) {
     let c = v.components();
     for x in &c[..T::COMPONENTS] {
-        out.extend_from_slice(&x.to_le_bytes());
+        out.put(*x);
     }
 }
 
@@ -453,15 +449,15 @@ impl<T: VdbValue> Encoder<T> {
             count += 1;
             for x in &v.components()[..T::COMPONENTS] {
                 if self.half {
-                    raw.extend_from_slice(&half::f16::from_f32(*x).to_le_bytes());
+                    raw.put(half::f16::from_f32(*x));
                 } else {
-                    raw.extend_from_slice(&x.to_le_bytes());
+                    raw.put(*x);
                 }
             }
         }
         if count == 0 {
             if self.zip && !self.half {
-                out.extend_from_slice(&0i64.to_le_bytes());
+                out.put(0i64);
             }
             return;
         }
@@ -470,10 +466,10 @@ impl<T: VdbValue> Encoder<T> {
             z.write_all(&raw).expect("writing to memory");
             let packed = z.finish().expect("writing to memory");
             if packed.len() < raw.len() {
-                out.extend_from_slice(&(packed.len() as i64).to_le_bytes());
+                out.put(packed.len() as i64);
                 out.extend_from_slice(&packed);
             } else {
-                out.extend_from_slice(&(-(raw.len() as i64)).to_le_bytes());
+                out.put(-(raw.len() as i64));
                 out.extend_from_slice(&raw);
             }
         } else {

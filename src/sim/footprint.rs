@@ -45,17 +45,14 @@ pub fn initial_footprint(scene: &Scene) -> Footprint {
     let mut voxels = 0.0;
     let mut surface_cells = 0.0;
     for body in scene.liquids.iter().filter(|b| !b.subtract) {
-        let (blo, bhi) = body.shape.bounds().unwrap_or((lo, [0.0; 3]));
+        // Unbounded shapes (planes, waves) may fill the whole domain.
+        let top = crate::vec3::add(lo, size);
+        let (blo, bhi) = body.shape.bounds().unwrap_or((lo, top));
         let mut tiles = 1.0;
         let mut extent = [0.0f64; 3];
         for a in 0..3 {
-            let hi_a = if body.shape.bounds().is_some() {
-                bhi[a]
-            } else {
-                lo[a] + size[a]
-            };
             let from = (blo[a] - band).max(lo[a]);
-            let to = (hi_a + band).min(lo[a] + size[a]);
+            let to = (bhi[a] + band).min(top[a]);
             extent[a] = (to - from).max(0.0) / h;
             tiles *= (extent[a] / 8.0).ceil() + 1.0;
         }

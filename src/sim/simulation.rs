@@ -617,20 +617,14 @@ impl Simulation {
         Ok(())
     }
 
-    /// The first state field holding a non-finite value, if any: checked after every step (one
-    /// read of each field, about 1 % of a step), so that no statistic or file carries one.
+    /// The first state field holding a non-finite value, if any (the step itself checks each
+    /// stage's outputs as it goes; this reads the whole state, for callers that inspect one).
     pub fn non_finite_field(&self) -> Option<&'static str> {
-        use rayon::prelude::*;
-        let finite = |f: &Field<f32>| {
-            f.tiles()
-                .par_iter()
-                .all(|t| t.iter().all(|v| v.is_finite()))
-        };
         let g = &self.grid;
         if !finite(&g.phi) {
             return Some("the level set");
         }
-        if !g.vel.iter().all(finite) {
+        if !finite_vel(&g.vel) {
             return Some("the velocity");
         }
         if !finite(&g.pressure) {

@@ -1,7 +1,7 @@
 //! The readers of untrusted input, each as one function of raw bytes: what the coverage-guided
 //! fuzz targets (`fuzz/`) call, and what `tests/fuzz_corpus.rs` replays on stable Rust. Each
 //! returns the reader's verdict; none may panic, abort, hang or allocate beyond a small multiple of
-//! its input.
+//! its input. The verdict is the refusal's message: the harness only asks whether there was one.
 
 use crate::sim::Scene;
 use crate::sim::Simulation;
@@ -24,11 +24,11 @@ pub fn scene(data: &[u8]) -> Result<(), String> {
 
 /// An OpenVDB file: its grid list, then every float grid in it.
 pub fn vdb(data: &[u8]) -> Result<(), String> {
-    let grids = crate::io::vdb::list_grids(data)?;
+    let grids = crate::io::vdb::list_grids(data).map_err(|e| e.to_string())?;
     let mut verdict = Ok(());
     for g in grids.iter().filter(|g| g.is_float()) {
         if let Err(e) = crate::io::vdb::read_float(data, Some(&g.name)) {
-            verdict = Err(e);
+            verdict = Err(e.to_string());
         }
     }
     verdict
@@ -65,7 +65,7 @@ pub fn checkpoint(data: &[u8]) -> Result<(), String> {
     } else {
         crate::sim::checkpoint::with_header(&sim, data)
     };
-    crate::sim::checkpoint::restore(&mut sim, &bytes)?;
+    crate::sim::checkpoint::restore(&mut sim, &bytes).map_err(|e| e.to_string())?;
     // A restored state must be one the solver can step.
     let dt = sim.choose_dt().min(1e-3);
     sim.step(dt);

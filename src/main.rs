@@ -165,7 +165,7 @@ fn bench(
                     .into_iter()
                     .map(|r| match r {
                         Ok(c) => serde_json::to_value(c).unwrap_or_default(),
-                        Err(e) => serde_json::json!({ "error": e }),
+                        Err(e) => serde_json::json!({ "error": e.to_string() }),
                     })
                     .collect();
                 serde_json::to_string_pretty(&rows)

@@ -285,24 +285,69 @@ impl Shape {
     }
 }
 
+/// Why a VDB file cannot serve as a level-set shape.
+#[derive(Debug, thiserror::Error)]
+pub enum LevelSetFileError {
+    /// The file cannot be read.
+    #[error("cannot read {file}: {error}")]
+    Read {
+        /// The file.
+        file: String,
+        /// The system's reason.
+        error: std::io::Error,
+    },
+    /// The file does not decode.
+    #[error("{file}: {error}")]
+    Format {
+        /// The file.
+        file: String,
+        /// What is wrong with its bytes.
+        error: crate::io::FormatError,
+    },
+    /// The grid decodes but is no level set exnb can use.
+    #[error("{file}: grid `{grid}` {problem}")]
+    NotALevelSet {
+        /// The file.
+        file: String,
+        /// The grid's (printable) name.
+        grid: String,
+        /// What it lacks.
+        problem: String,
+    },
+}
+
 /// The float level set `grid` of the file at `path` (or its only float grid, or `surface`).
-pub fn read_level_set(path: &std::path::Path, grid: Option<&str>) -> Result<SampledSdf, String> {
-    let file = path.display();
-    let data = std::fs::read(path).map_err(|e| format!("cannot read {file}: {e}"))?;
-    let g = crate::io::vdb::read_float(&data, grid).map_err(|e| format!("{file}: {e}"))?;
-    let name = &crate::io::bytes::printable(&g.name);
+pub fn read_level_set(
+    path: &std::path::Path,
+    grid: Option<&str>,
+) -> Result<SampledSdf, LevelSetFileError> {
+    let file = path.display().to_string();
+    let data = std::fs::read(path).map_err(|error| LevelSetFileError::Read {
+        file: file.clone(),
+        error,
+    })?;
+    let g = crate::io::vdb::read_float(&data, grid).map_err(|error| LevelSetFileError::Format {
+        file: file.clone(),
+        error,
+    })?;
+    let name = crate::io::bytes::printable(&g.name);
+    let refuse = |problem: String| LevelSetFileError::NotALevelSet {
+        file: file.clone(),
+        grid: name.clone(),
+        problem,
+    };
     if g.voxels.is_empty() {
-        return Err(format!("{file}: grid `{name}` has no active voxels"));
+        return Err(refuse("has no active voxels".into()));
     }
     if let Some(v) = g.voxels.iter().find(|v| !v.1.is_finite()) {
-        return Err(format!(
-            "{file}: grid `{name}` holds a non-finite value at voxel {:?}",
+        return Err(refuse(format!(
+            "holds a non-finite value at voxel {:?}",
             v.0
-        ));
+        )));
     }
     if !g.voxels.iter().any(|v| v.1 < 0.0) || !g.voxels.iter().any(|v| v.1 > 0.0) {
-        return Err(format!(
-            "{file}: grid `{name}` is not a level set (its values do not change sign)"
+        return Err(refuse(
+            "is not a level set (its values do not change sign)".into(),
         ));
     }
     Ok(SampledSdf::from_voxels(

@@ -370,7 +370,8 @@ fn splashes_keep_their_volume() {
 #[test]
 fn validation_refuses_unknown_cases_and_bad_overrides() {
     let e = validation::run("no_such_case", &[], &mut |_| {}).unwrap_err();
-    assert!(e.contains("no_such_case") && e.contains("sloshing"), "{e}");
+    assert!(matches!(&e, validation::CaseError::UnknownCase(c) if c == "no_such_case"));
+    assert!(e.to_string().contains("sloshing"), "{e}");
     let e = validation::run("sloshing", &["solver.cfl=-1".into()], &mut |_| {}).unwrap_err();
-    assert!(e.contains("solver.cfl"), "{e}");
+    assert!(matches!(&e, validation::CaseError::Scene(s) if s.message.contains("solver.cfl")));
 }

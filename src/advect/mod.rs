@@ -3,7 +3,9 @@
 //! its own tile, so results do not depend on the thread count.
 
 use crate::grid::Domain;
-use crate::grid::{local_coord, tile_origin, Field, Sampler, Topology, TILE_VOXELS};
+use crate::grid::{
+    index_position, local_coord, tile_origin, voxel_coord, Field, Sampler, Topology, TILE_VOXELS,
+};
 use rayon::prelude::*;
 
 /// Velocity (m/s) at cell-centred index positions, read from the MAC components around a home tile.
@@ -116,12 +118,7 @@ impl Staggering {
     /// Cell-centred index position of the sample at offset `n` of a tile with origin `o`.
     #[inline]
     fn position(self, o: [i32; 3], n: usize) -> [f32; 3] {
-        let l = local_coord(n);
-        let mut p = [
-            (o[0] + l[0]) as f32,
-            (o[1] + l[1]) as f32,
-            (o[2] + l[2]) as f32,
-        ];
+        let mut p = index_position(voxel_coord(o, n));
         if let Staggering::Face(a) = self {
             p[a] -= 0.5;
         }

@@ -2,8 +2,10 @@
 //! trilinear sampling, and the cost of rebuilding the topology and its neighbour table.
 
 use super::median_seconds;
-use crate::grid::{local_coord, tile_origin, Coord, Field, Mask, Sampler, Topology, TILE_VOXELS};
-use crate::vec3::add;
+use crate::grid::{
+    index_position, tile_origin, tile_voxels, voxel_coord, Coord, Field, Mask, Sampler, Topology,
+    TILE_VOXELS,
+};
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -57,9 +59,8 @@ pub fn run(edge: i32) -> GridBench {
         .enumerate()
         .for_each(|(s, t)| {
             let o = tile_origin(topo.coord(s));
-            for (n, v) in t.iter_mut().enumerate() {
-                let l = local_coord(n);
-                *v = value(add(o, l));
+            for ((_, c), v) in tile_voxels(o).zip(t.iter_mut()) {
+                *v = value(c);
             }
         });
     let e = edge as usize;
@@ -121,8 +122,7 @@ pub fn run(edge: i32) -> GridBench {
     for (s, &c) in topo.coords().iter().enumerate().step_by(97) {
         let o = tile_origin(c);
         for n in (0..TILE_VOXELS).step_by(37) {
-            let l = local_coord(n);
-            let g = add(o, l);
+            let g = voxel_coord(o, n);
             let d = out_dense[((g[0] as usize) * e + g[1] as usize) * e + g[2] as usize];
             assert!(
                 (out_sparse.tile(s)[n] - d).abs() < 1e-4,
@@ -147,12 +147,9 @@ pub fn run(edge: i32) -> GridBench {
             let o = tile_origin(topo.coord(s));
             let mut a = 0.0;
             for (n, d) in offsets.iter().enumerate() {
-                let l = local_coord(n);
-                let p = [
-                    ((o[0] + l[0]) as f32 + d[0]).clamp(0.0, (edge - 1) as f32),
-                    ((o[1] + l[1]) as f32 + d[1]).clamp(0.0, (edge - 1) as f32),
-                    ((o[2] + l[2]) as f32 + d[2]).clamp(0.0, (edge - 1) as f32),
-                ];
+                let c = index_position(voxel_coord(o, n));
+                let p: [f32; 3] =
+                    std::array::from_fn(|a| (c[a] + d[a]).clamp(0.0, (edge - 1) as f32));
                 a += smp.trilinear(p);
             }
             *acc = a;
@@ -163,12 +160,9 @@ pub fn run(edge: i32) -> GridBench {
             let o = tile_origin(topo.coord(s));
             let mut a = 0.0;
             for (n, d) in offsets.iter().enumerate() {
-                let l = local_coord(n);
-                let p = [
-                    ((o[0] + l[0]) as f32 + d[0]).clamp(0.0, (edge - 1) as f32),
-                    ((o[1] + l[1]) as f32 + d[1]).clamp(0.0, (edge - 1) as f32),
-                    ((o[2] + l[2]) as f32 + d[2]).clamp(0.0, (edge - 1) as f32),
-                ];
+                let c = index_position(voxel_coord(o, n));
+                let p: [f32; 3] =
+                    std::array::from_fn(|a| (c[a] + d[a]).clamp(0.0, (edge - 1) as f32));
                 a += dense_trilinear(&dense, e, p);
             }
             *acc = a;

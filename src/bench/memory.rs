@@ -3,6 +3,7 @@
 //! resolution would need. Each case runs in its own process (`exnb bench memory --case NAME`),
 //! so the peak resident set is that case's alone.
 
+use super::BenchError;
 use crate::sim::Scene;
 use crate::sim::Simulation;
 use serde::{Deserialize, Serialize};
@@ -57,22 +58,21 @@ fn drop_scene(edge: u32) -> String {
     )
 }
 
-fn scene_for(case: &str) -> Result<(Scene, u32), String> {
-    let (name, method) = case.split_once('-').ok_or("a case is SCENE-METHOD")?;
+fn scene_for(case: &str) -> Result<(Scene, u32), BenchError> {
+    let (name, method) = case
+        .split_once('-')
+        .ok_or_else(|| BenchError::UnknownCase(format!("{case} (a case is SCENE-METHOD)")))?;
     let over = vec![format!("solver.method={method}")];
     let (scene, frames) = if let Some(edge) = name
         .strip_prefix("drop")
         .and_then(|e| e.parse::<u32>().ok())
     {
-        (
-            Scene::parse(&drop_scene(edge), case, &over).map_err(|e| e.to_string())?,
-            3,
-        )
+        (Scene::parse(&drop_scene(edge), case, &over)?, 3)
     } else {
         let path = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
             .join("scenes")
             .join(format!("{name}.toml"));
-        (Scene::load(&path, &over).map_err(|e| e.to_string())?, 10)
+        (Scene::load(&path, &over)?, 10)
     };
     Ok((scene, frames))
 }
@@ -90,10 +90,10 @@ pub fn peak_rss() -> u64 {
 }
 
 /// Runs one case in this process.
-pub fn run_case(case: &str) -> Result<MemoryCase, String> {
+pub fn run_case(case: &str) -> Result<MemoryCase, BenchError> {
     let (scene, frames) = scene_for(case)?;
     let method = scene.solver.method.name().to_string();
-    let mut sim = Simulation::new(scene).map_err(|e| e.to_string())?;
+    let mut sim = Simulation::new(scene)?;
     let mut best = MemoryCase {
         case: case.into(),
         method,
@@ -128,7 +128,7 @@ pub fn run_case(case: &str) -> Result<MemoryCase, String> {
     };
     measure(&sim, &mut best);
     for _ in 0..frames {
-        sim.run_frame(|_| {}).map_err(|e| e.to_string())?;
+        sim.run_frame(|_| {})?;
         measure(&sim, &mut best);
     }
     let channels = 5.0 + sim.grid.solid.is_some() as u8 as f64 + sim.theta.is_some() as u8 as f64;
@@ -139,18 +139,22 @@ pub fn run_case(case: &str) -> Result<MemoryCase, String> {
 }
 
 /// Runs every case, each in a child process of `exe` (this program).
-pub fn run_all(exe: &std::path::Path) -> Vec<Result<MemoryCase, String>> {
+pub fn run_all(exe: &std::path::Path) -> Vec<Result<MemoryCase, BenchError>> {
     CASES
         .iter()
         .map(|case| {
+            let child = |message: String| BenchError::Child {
+                case: case.to_string(),
+                message,
+            };
             let out = std::process::Command::new(exe)
                 .args(["bench", "memory", "--case", case])
                 .output()
-                .map_err(|e| format!("{case}: {e}"))?;
+                .map_err(|e| child(e.to_string()))?;
             if !out.status.success() {
-                return Err(format!("{case}: {}", String::from_utf8_lossy(&out.stderr)));
+                return Err(child(String::from_utf8_lossy(&out.stderr).into_owned()));
             }
-            serde_json::from_slice(&out.stdout).map_err(|e| format!("{case}: {e}"))
+            serde_json::from_slice(&out.stdout).map_err(|e| child(e.to_string()))
         })
         .collect()
 }

@@ -1,6 +1,6 @@
 //! The pressure solvers side by side on the same problems: a box of liquid and a dam-break frame.
 
-use crate::grid::{local_coord, tile_origin, Field, Topology};
+use crate::grid::{tile_origin, Field, Topology};
 use crate::pressure::{
     max_abs, pcg_refined, Direct, Jacobi, Mic0, Multigrid, MultigridParams, Poisson, SolveInfo,
 };
@@ -51,10 +51,10 @@ fn noise_rhs(topo: &Topology, op: &Poisson) -> Field<f32> {
         let d = op.diag.tile(s);
         for (n, v) in b.tile_mut(s).iter_mut().enumerate() {
             if d[n] > 0.0 {
-                let l = local_coord(n);
-                let mut h = ((o[0] + l[0]) as u32).wrapping_mul(73856093)
-                    ^ ((o[1] + l[1]) as u32).wrapping_mul(19349663)
-                    ^ ((o[2] + l[2]) as u32).wrapping_mul(83492791);
+                let c = crate::grid::voxel_coord(o, n);
+                let mut h = (c[0] as u32).wrapping_mul(73856093)
+                    ^ (c[1] as u32).wrapping_mul(19349663)
+                    ^ (c[2] as u32).wrapping_mul(83492791);
                 h ^= h >> 13;
                 h = h.wrapping_mul(0x5bd1e995);
                 *v = (h >> 8) as f32 / (1u32 << 23) as f32 - 1.0;

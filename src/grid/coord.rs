@@ -36,6 +36,26 @@ pub fn local_coord(offset: usize) -> Coord {
     [(o >> 6) & 7, (o >> 3) & 7, o & 7]
 }
 
+/// The coordinate of voxel `offset` of the tile whose lowest corner is `origin`.
+#[inline(always)]
+pub fn voxel_coord(origin: Coord, offset: usize) -> Coord {
+    let l = local_coord(offset);
+    [origin[0] + l[0], origin[1] + l[1], origin[2] + l[2]]
+}
+
+/// A tile's voxels in storage order, as (offset, coordinate): the loop every per-voxel pass over
+/// a tile runs.
+#[inline]
+pub fn tile_voxels(origin: Coord) -> impl Iterator<Item = (usize, Coord)> {
+    (0..TILE_VOXELS).map(move |n| (n, voxel_coord(origin, n)))
+}
+
+/// A voxel coordinate as a position in cells (the voxel's centre in index space).
+#[inline(always)]
+pub fn index_position(c: Coord) -> [f32; 3] {
+    [c[0] as f32, c[1] as f32, c[2] as f32]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -48,5 +68,11 @@ mod tests {
         for o in 0..TILE_VOXELS {
             assert_eq!(voxel_offset(local_coord(o)), o);
         }
+        let origin = tile_origin([-1, 2, 0]);
+        for (n, v) in tile_voxels(origin) {
+            assert_eq!(tile_of(v), [-1, 2, 0]);
+            assert_eq!(voxel_offset(v), n);
+        }
+        assert_eq!(tile_voxels(origin).count(), TILE_VOXELS);
     }
 }

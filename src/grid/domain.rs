@@ -1,7 +1,6 @@
 //! The simulation box: its cells, their size, and what each of its six faces does.
 
 use super::{tile_of, tile_origin, Coord, Mask, Transform, TILE_DIM};
-use crate::vec3::add;
 use serde::{Deserialize, Serialize};
 
 /// What a face of the domain does to the liquid.
@@ -83,9 +82,8 @@ impl Domain {
             return Mask::FULL;
         }
         let mut m = Mask::EMPTY;
-        for i in 0..512 {
-            let l = crate::grid::local_coord(i);
-            m.set(i, self.contains(add(o, l)));
+        for (i, c) in crate::grid::tile_voxels(o) {
+            m.set(i, self.contains(c));
         }
         m
     }

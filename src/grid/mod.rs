@@ -20,7 +20,8 @@ mod topology;
 mod transform;
 
 pub use coord::{
-    local_coord, tile_of, tile_origin, voxel_offset, Coord, TILE_DIM, TILE_LOG2, TILE_VOXELS,
+    index_position, local_coord, tile_of, tile_origin, tile_voxels, voxel_coord, voxel_offset,
+    Coord, TILE_DIM, TILE_LOG2, TILE_VOXELS,
 };
 pub use domain::{Boundary, Domain};
 pub use field::{Field, FieldMemory};

@@ -159,13 +159,8 @@ mod tests {
         let lin = |p: [f32; 3]| 0.5 * p[0] - 0.25 * p[1] + 2.0 * p[2] + 1.0;
         for s in 0..topo.len() {
             let o = tile_origin(topo.coord(s));
-            for (n, v) in f.tile_mut(s).iter_mut().enumerate() {
-                let l = crate::grid::local_coord(n);
-                *v = lin([
-                    (o[0] + l[0]) as f32,
-                    (o[1] + l[1]) as f32,
-                    (o[2] + l[2]) as f32,
-                ]);
+            for ((_, c), v) in crate::grid::tile_voxels(o).zip(f.tile_mut(s).iter_mut()) {
+                *v = lin(crate::grid::index_position(c));
             }
         }
         let home = topo.slot([0, 0, 0]).unwrap();

@@ -3,6 +3,8 @@
 //! read names what it was reading, so a truncated or corrupt input becomes a message instead of a
 //! panic, and no length field is trusted before it is checked against the bytes that are left.
 
+use super::FormatError;
+
 /// Reads little-endian values from `data`, starting at `at`.
 pub struct ByteReader<'a> {
     data: &'a [u8],
@@ -26,83 +28,88 @@ impl<'a> ByteReader<'a> {
     }
 
     /// Moves the cursor to `at` (within the data).
-    pub fn seek(&mut self, at: usize, what: &str) -> Result<(), String> {
+    pub fn seek(&mut self, at: usize, what: &str) -> Result<(), FormatError> {
         if at > self.data.len() {
-            return Err(format!(
-                "{what} at byte {at} lies past the end ({} bytes)",
-                self.data.len()
-            ));
+            return Err(FormatError::PastEnd {
+                what: what.to_string(),
+                at,
+                len: self.data.len(),
+            });
         }
         self.at = at;
         Ok(())
     }
 
     /// The next `n` bytes.
-    pub fn take(&mut self, n: usize, what: &str) -> Result<&'a [u8], String> {
+    pub fn take(&mut self, n: usize, what: &str) -> Result<&'a [u8], FormatError> {
         if self.remaining() < n {
-            return Err(format!("truncated at byte {} (reading {what})", self.at));
+            return Err(FormatError::Truncated {
+                what: what.to_string(),
+                at: self.at,
+            });
         }
         self.at += n;
         Ok(&self.data[self.at - n..self.at])
     }
 
-    fn array<const N: usize>(&mut self, what: &str) -> Result<[u8; N], String> {
+    fn array<const N: usize>(&mut self, what: &str) -> Result<[u8; N], FormatError> {
         let mut a = [0u8; N];
         a.copy_from_slice(self.take(N, what)?);
         Ok(a)
     }
 
     /// One byte.
-    pub fn u8(&mut self, what: &str) -> Result<u8, String> {
+    pub fn u8(&mut self, what: &str) -> Result<u8, FormatError> {
         Ok(self.take(1, what)?[0])
     }
 
     /// A `u32`.
-    pub fn u32(&mut self, what: &str) -> Result<u32, String> {
+    pub fn u32(&mut self, what: &str) -> Result<u32, FormatError> {
         self.array(what).map(u32::from_le_bytes)
     }
 
     /// An `i32`.
-    pub fn i32(&mut self, what: &str) -> Result<i32, String> {
+    pub fn i32(&mut self, what: &str) -> Result<i32, FormatError> {
         self.array(what).map(i32::from_le_bytes)
     }
 
     /// A `u64`.
-    pub fn u64(&mut self, what: &str) -> Result<u64, String> {
+    pub fn u64(&mut self, what: &str) -> Result<u64, FormatError> {
         self.array(what).map(u64::from_le_bytes)
     }
 
     /// An `i64`.
-    pub fn i64(&mut self, what: &str) -> Result<i64, String> {
+    pub fn i64(&mut self, what: &str) -> Result<i64, FormatError> {
         self.array(what).map(i64::from_le_bytes)
     }
 
     /// An `f32`.
-    pub fn f32(&mut self, what: &str) -> Result<f32, String> {
+    pub fn f32(&mut self, what: &str) -> Result<f32, FormatError> {
         self.array(what).map(f32::from_le_bytes)
     }
 
     /// An `f64`.
-    pub fn f64(&mut self, what: &str) -> Result<f64, String> {
+    pub fn f64(&mut self, what: &str) -> Result<f64, FormatError> {
         self.array(what).map(f64::from_le_bytes)
     }
 
     /// A count of items of at least `min_size` bytes each: refused if that many could not fit in
     /// what is left, so a corrupt count never sizes an allocation.
-    pub fn count(&mut self, min_size: usize, what: &str) -> Result<usize, String> {
+    pub fn count(&mut self, min_size: usize, what: &str) -> Result<usize, FormatError> {
         let n = self.u32(what)? as usize;
         if n.saturating_mul(min_size.max(1)) > self.remaining() {
-            return Err(format!(
-                "{what} {n} at byte {} cannot fit in the {} bytes left (truncated or corrupt)",
-                self.at - 4,
-                self.remaining()
-            ));
+            return Err(FormatError::Count {
+                what: what.to_string(),
+                count: n,
+                at: self.at - 4,
+                left: self.remaining(),
+            });
         }
         Ok(n)
     }
 
     /// A `u32`-length-prefixed string (lossy UTF-8).
-    pub fn string(&mut self, what: &str) -> Result<String, String> {
+    pub fn string(&mut self, what: &str) -> Result<String, FormatError> {
         let n = self.count(1, what)?;
         Ok(String::from_utf8_lossy(self.take(n, what)?).into_owned())
     }
@@ -174,8 +181,19 @@ mod tests {
         assert_eq!(r.i64("b").unwrap(), -2);
         assert_eq!(r.string("c").unwrap(), "abc");
         let e = r.string("a name").unwrap_err();
-        assert!(e.contains("a name") && e.contains("cannot fit"), "{e}");
+        assert!(
+            matches!(&e, FormatError::Count { what, count, at: 19, left: 0 }
+                if what == "a name" && *count == u32::MAX as usize),
+            "{e}"
+        );
+        assert!(e.to_string().contains("cannot fit"), "{e}");
         let mut r = ByteReader::new(&bytes[..3]);
-        assert!(r.u32("x").unwrap_err().contains("truncated at byte 0"));
+        assert_eq!(
+            r.u32("x").unwrap_err(),
+            FormatError::Truncated {
+                what: "x".into(),
+                at: 0
+            }
+        );
     }
 }

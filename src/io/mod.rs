@@ -3,9 +3,12 @@
 
 mod atomic;
 pub mod bytes;
+mod error;
 pub mod ply;
 mod stats_log;
 pub mod vdb;
 
 pub use atomic::{remove_stale_temporaries, write_atomic};
+pub use error::FormatError;
+pub(crate) use error::{corrupt, unsupported};
 pub use stats_log::StatsLog;

@@ -2,9 +2,8 @@
 //! the liquid: the candidate tiles come from the bodies' bounding boxes, never from the domain.
 
 use crate::grid::Domain;
-use crate::grid::{local_coord, tile_of, tile_origin, Coord, Field, Topology, TILE_VOXELS};
+use crate::grid::{tile_of, tile_origin, tile_voxels, Coord, Field, Topology, TILE_VOXELS};
 use crate::shapes::Shape;
-use crate::vec3::add;
 use rayon::prelude::*;
 
 /// A body of liquid at the start of the run.
@@ -44,9 +43,7 @@ pub fn liquid_sdf_tile(
 ) -> [f32; TILE_VOXELS] {
     let o = tile_origin(tile);
     let mut out = [band; TILE_VOXELS];
-    for (n, v) in out.iter_mut().enumerate() {
-        let l = local_coord(n);
-        let c = add(o, l);
+    for ((_, c), v) in tile_voxels(o).zip(out.iter_mut()) {
         if domain.contains(c) {
             let p = domain.transform.voxel_center(c);
             *v = (union_sdf(bodies, p).0 as f32).clamp(-band, band);

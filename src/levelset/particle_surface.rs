@@ -50,14 +50,11 @@ struct Halo {
 
 impl Halo {
     /// Σk and Σk·p over the particles (and obstacle images) within the kernel's reach of cell
-    /// `origin + l`, from the gathered halo.
-    fn kernel_sum(&self, origin: [i32; 3], l: [i32; 3]) -> (f32, [f32; 3]) {
+    /// `n` of the tile at `origin`, from the gathered halo.
+    fn kernel_sum(&self, origin: [i32; 3], n: usize) -> (f32, [f32; 3]) {
         let inv_r2 = 1.0 / (KERNEL_RADIUS * KERNEL_RADIUS);
-        let x = [
-            (origin[0] + l[0]) as f32,
-            (origin[1] + l[1]) as f32,
-            (origin[2] + l[2]) as f32,
-        ];
+        let l = local_coord(n);
+        let x = crate::grid::index_position(crate::grid::voxel_coord(origin, n));
         let mut wsum = 0.0f32;
         let mut sum = [0.0f32; 3];
         let mut add = |p: [f32; 3]| {
@@ -301,7 +298,7 @@ fn kernel_moments(
                     wt[n] = DEEP;
                     continue;
                 }
-                let (wsum, sum) = halo.kernel_sum(o, local_coord(n));
+                let (wsum, sum) = halo.kernel_sum(o, n);
                 if wsum > 0.0 {
                     wt[n] = wsum;
                     mt[n] = [sum[0] / wsum, sum[1] / wsum, sum[2] / wsum];

@@ -8,9 +8,9 @@
 use super::{cell_of, rng, Particles};
 use crate::advect::{PositionClamp, VelocitySampler};
 use crate::grid::{
-    central_gradient, local_coord, tile_of, tile_origin, Field, Sampler, Topology, TILE_VOXELS,
+    central_gradient, tile_of, tile_origin, voxel_coord, Field, Sampler, Topology, TILE_VOXELS,
 };
-use crate::vec3::{add, dot, norm};
+use crate::vec3::{dot, norm};
 use nalgebra::Matrix3;
 use rayon::prelude::*;
 
@@ -243,8 +243,7 @@ impl Resampling<'_> {
             if centre >= 0.5 * h - below {
                 continue;
             }
-            let l = local_coord(n);
-            let c = add(origin, l);
+            let c = voxel_coord(origin, n);
             // The cell's share of n: how many of n stratified candidates lie inside the band and
             // outside obstacles. Filling only up to that share keeps the density uniform in cells
             // the surface, the band's floor or a solid cuts (a cell a quarter inside gets a

@@ -156,15 +156,16 @@ impl Scene {
             .map_err(|e| SceneError::toml(source, text, &e))?;
         let mut doc = toml::Value::Table(table);
         // Some mistakes (an array too long) pass the first reading; this one names their key.
-        deserialize_keyed(doc.clone()).map_err(|m| SceneError::new(source, m))?;
+        deserialize_keyed(doc.clone(), source)?;
         for o in overrides {
-            overrides::apply(&mut doc, o).map_err(|m| SceneError::new(source, m))?;
+            overrides::apply(&mut doc, o).map_err(|e| SceneError::new(source, e.to_string()))?;
         }
-        let file = deserialize_keyed(doc.clone()).map_err(|m| {
+        let file = deserialize_keyed(doc.clone(), source).map_err(|e| {
             SceneError::new(
                 source,
                 format!(
-                    "{m} (after {})",
+                    "{} (after {})",
+                    e.message,
                     overrides
                         .iter()
                         .map(|o| format!("--set {o}"))
@@ -187,14 +188,14 @@ impl Scene {
 }
 
 /// The scene file from a TOML document; an error names the key at fault in the user's terms.
-fn deserialize_keyed(doc: toml::Value) -> Result<SceneFile, String> {
+fn deserialize_keyed(doc: toml::Value, source: &str) -> Result<SceneFile, SceneError> {
     serde_path_to_error::deserialize::<_, SceneFile>(doc).map_err(|e| {
         let path = e.path().to_string();
         let message = user_terms(e.inner().message());
         if path.is_empty() || path == "." {
-            message
+            SceneError::new(source, message)
         } else {
-            format!("`{path}`: {message}")
+            SceneError::new(source, format!("`{path}`: {message}"))
         }
     })
 }
@@ -296,9 +297,7 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
     let mut obstacles = Vec::new();
     for (i, spec) in f.obstacle.iter().enumerate() {
         let key = format!("obstacle[{i}]");
-        let (shape, invert) = spec
-            .to_obstacle(&key, base)
-            .map_err(|m| SceneError::new(src, m))?;
+        let (shape, invert) = spec.to_obstacle(&key, base, src)?;
         obstacles.push(Obstacle { shape, invert });
     }
     Ok(Scene {
@@ -569,9 +568,7 @@ fn validate_liquids(
     let mut liquids = Vec::new();
     for (i, spec) in specs.iter().enumerate() {
         let key = format!("liquid[{i}]");
-        let (shape, velocity, subtract) = spec
-            .to_liquid(&key, base)
-            .map_err(|m| SceneError::new(src, m))?;
+        let (shape, velocity, subtract) = spec.to_liquid(&key, base, src)?;
         let inside = match shape.bounds() {
             Some((blo, bhi)) => (0..3).all(|a| bhi[a] > lo[a] && blo[a] < lo[a] + size[a]),
             None => true,

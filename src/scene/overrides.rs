@@ -1,19 +1,56 @@
 //! `--set dotted.key=value`: edits the scene's TOML before it is validated, so overrides get
 //! exactly the checks the file gets.
 
+/// A `--set` that cannot be applied.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum OverrideError {
+    /// No `=`.
+    #[error("--set {0}: expected KEY=VALUE, e.g. --set solver.cfl=5")]
+    NotAnAssignment(String),
+    /// A key such as `solver..cfl`.
+    #[error("--set {0}: the key has an empty part; expected e.g. solver.cfl")]
+    EmptyKeyPart(String),
+    /// A list indexed with a name.
+    #[error("--set {key}: {here} is a list; index it with a number (e.g. `.0`)")]
+    ListNeedsIndex {
+        /// The key given.
+        key: String,
+        /// The list, in the user's terms.
+        here: String,
+    },
+    /// An index past the list's end.
+    #[error("--set {key}: {here} has {len} entries, so index {index} does not exist")]
+    NoSuchEntry {
+        /// The key given.
+        key: String,
+        /// The list.
+        here: String,
+        /// Its length.
+        len: usize,
+        /// The index given.
+        index: usize,
+    },
+    /// A key that goes below a plain value.
+    #[error("--set {key}: {here} is a value, not a table")]
+    NotATable {
+        /// The key given.
+        key: String,
+        /// The value.
+        here: String,
+    },
+}
+
 /// Applies one `KEY=VALUE` override to the scene document `root` (a table). `KEY` is a dotted path
 /// (`solver.cfl`, `liquid.0.radius`, where a number indexes an array of tables); `VALUE` is a TOML
 /// value, or a bare string.
-pub fn apply(root: &mut toml::Value, assignment: &str) -> Result<(), String> {
-    let (key, raw) = assignment.split_once('=').ok_or_else(|| {
-        format!("--set {assignment}: expected KEY=VALUE, e.g. --set solver.cfl=5")
-    })?;
+pub fn apply(root: &mut toml::Value, assignment: &str) -> Result<(), OverrideError> {
+    let (key, raw) = assignment
+        .split_once('=')
+        .ok_or_else(|| OverrideError::NotAnAssignment(assignment.to_string()))?;
     let key = key.trim();
     let parts: Vec<&str> = key.split('.').collect();
     if parts.iter().any(|p| p.is_empty()) {
-        return Err(format!(
-            "--set {assignment}: the key has an empty part; expected e.g. solver.cfl"
-        ));
+        return Err(OverrideError::EmptyKeyPart(assignment.to_string()));
     }
     let value = parse_value(raw.trim());
     let mut node = root;
@@ -34,12 +71,16 @@ pub fn apply(root: &mut toml::Value, assignment: &str) -> Result<(), String> {
                     .or_insert_with(|| toml::Value::Table(toml::Table::new()))
             }
             toml::Value::Array(a) => {
-                let i: usize = part.parse().map_err(|_| {
-                    format!("--set {key}: {here} is a list; index it with a number (e.g. `.0`)")
+                let i: usize = part.parse().map_err(|_| OverrideError::ListNeedsIndex {
+                    key: key.to_string(),
+                    here: here.clone(),
                 })?;
                 let len = a.len();
-                let slot = a.get_mut(i).ok_or_else(|| {
-                    format!("--set {key}: {here} has {len} entries, so index {i} does not exist")
+                let slot = a.get_mut(i).ok_or_else(|| OverrideError::NoSuchEntry {
+                    key: key.to_string(),
+                    here: here.clone(),
+                    len,
+                    index: i,
                 })?;
                 if last {
                     *slot = value;
@@ -47,7 +88,12 @@ pub fn apply(root: &mut toml::Value, assignment: &str) -> Result<(), String> {
                 }
                 slot
             }
-            _ => return Err(format!("--set {key}: {here} is a value, not a table")),
+            _ => {
+                return Err(OverrideError::NotATable {
+                    key: key.to_string(),
+                    here,
+                })
+            }
         };
     }
     Ok(())
@@ -79,12 +125,20 @@ mod tests {
         assert_eq!(v["solver"]["cfl"].as_integer(), Some(5));
         assert_eq!(v["liquid"][0]["radius"].as_float(), Some(0.5));
         assert_eq!(v["name"].as_str(), Some("drop"));
-        assert!(apply(&mut v, "liquid.3.radius=1")
-            .unwrap_err()
-            .contains("1 entries"));
-        assert!(apply(&mut v, "solver.cfl.x=1")
-            .unwrap_err()
-            .contains("not a table"));
-        assert!(apply(&mut v, "nonsense").unwrap_err().contains("KEY=VALUE"));
+        assert!(matches!(
+            apply(&mut v, "liquid.3.radius=1").unwrap_err(),
+            OverrideError::NoSuchEntry {
+                len: 1,
+                index: 3,
+                ..
+            }
+        ));
+        assert!(matches!(
+            apply(&mut v, "solver.cfl.x=1").unwrap_err(),
+            OverrideError::NotATable { .. }
+        ));
+        let e = apply(&mut v, "nonsense").unwrap_err();
+        assert_eq!(e, OverrideError::NotAnAssignment("nonsense".into()));
+        assert!(e.to_string().contains("KEY=VALUE"));
     }
 }

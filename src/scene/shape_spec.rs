@@ -1,5 +1,6 @@
 //! `[[liquid]]` and `[[obstacle]]` entries: a `shape` name and the keys that shape takes.
 
+use super::SceneError;
 use crate::shapes::Shape;
 use serde::{Deserialize, Serialize};
 
@@ -80,30 +81,42 @@ impl ShapeSpec {
 
     /// The geometric shape, checking that exactly the keys it needs are given. `base` is the
     /// directory relative paths start from.
-    fn to_shape(&self, key: &str, extra: &[&str], base: &std::path::Path) -> Result<Shape, String> {
+    fn to_shape(
+        &self,
+        key: &str,
+        extra: &[&str],
+        base: &std::path::Path,
+        src: &str,
+    ) -> Result<Shape, SceneError> {
         if let Some(file) = &self.vdb {
             let mut others = self.keys_present();
             others.retain(|k| !extra.contains(k));
             if !self.shape.is_empty() || !others.is_empty() {
-                return Err(format!(
-                    "`{key}`: `vdb` replaces the shape; remove `shape`{}",
-                    others
-                        .iter()
-                        .map(|k| format!(", `{k}`"))
-                        .collect::<String>()
+                return Err(SceneError::new(
+                    src,
+                    format!(
+                        "`{key}`: `vdb` replaces the shape; remove `shape`{}",
+                        others
+                            .iter()
+                            .map(|k| format!(", `{k}`"))
+                            .collect::<String>()
+                    ),
                 ));
             }
             let g = crate::shapes::read_level_set(&base.join(file), self.grid.as_deref())
-                .map_err(|e| format!("`{key}.vdb`: {e}"))?;
+                .map_err(|e| SceneError::new(src, format!("`{key}.vdb`: {e}")))?;
             return Ok(Shape::Sampled(std::sync::Arc::new(g)));
         }
         if self.grid.is_some() {
-            return Err(format!("`{key}.grid` only applies with `vdb`"));
+            return Err(SceneError::new(
+                src,
+                format!("`{key}.grid` only applies with `vdb`"),
+            ));
         }
         if self.shape.is_empty() {
-            return Err(format!(
+            return Err(SceneError::new(src, format!(
                 "`{key}`: give a `shape` (box, sphere, cylinder, capsule, plane, wave) or a `vdb` file"
-            ));
+            )));
         }
         let (needs, shape): (&[&str], Option<Shape>) = match self.shape.as_str() {
             "box" => (
@@ -150,37 +163,43 @@ impl ShapeSpec {
                     }),
             ),
             other => {
-                return Err(format!(
+                return Err(SceneError::new(src, format!(
                     "`{key}.shape`: unknown shape \"{other}\": expected box, sphere, cylinder, capsule, plane or wave"
-                ))
+                )))
             }
         };
         for k in self.keys_present() {
             if !needs.contains(&k) && !extra.contains(&k) {
-                return Err(format!(
-                    "`{key}.{k}` does not apply to shape \"{}\" (it takes {})",
-                    self.shape,
-                    needs
-                        .iter()
-                        .chain(extra)
-                        .map(|s| format!("`{s}`"))
-                        .collect::<Vec<_>>()
-                        .join(", ")
+                return Err(SceneError::new(
+                    src,
+                    format!(
+                        "`{key}.{k}` does not apply to shape \"{}\" (it takes {})",
+                        self.shape,
+                        needs
+                            .iter()
+                            .chain(extra)
+                            .map(|s| format!("`{s}`"))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ),
                 ));
             }
         }
         let shape = shape.ok_or_else(|| {
-            format!(
-                "`{key}`: shape \"{}\" needs {}",
-                self.shape,
-                needs
-                    .iter()
-                    .map(|s| format!("`{s}`"))
-                    .collect::<Vec<_>>()
-                    .join(" and ")
+            SceneError::new(
+                src,
+                format!(
+                    "`{key}`: shape \"{}\" needs {}",
+                    self.shape,
+                    needs
+                        .iter()
+                        .map(|s| format!("`{s}`"))
+                        .collect::<Vec<_>>()
+                        .join(" and ")
+                ),
             )
         })?;
-        check_shape(&shape, key)?;
+        check_shape(&shape, key, src)?;
         Ok(shape.normalized())
     }
 
@@ -189,33 +208,46 @@ impl ShapeSpec {
         &self,
         key: &str,
         base: &std::path::Path,
-    ) -> Result<(Shape, [f64; 3], bool), String> {
-        let shape = self.to_shape(key, &["velocity", "subtract"], base)?;
+        src: &str,
+    ) -> Result<(Shape, [f64; 3], bool), SceneError> {
+        let shape = self.to_shape(key, &["velocity", "subtract"], base, src)?;
         let v = self.velocity.unwrap_or([0.0; 3]);
         let speed = v.iter().map(|x| x * x).sum::<f64>().sqrt();
         if !(v.iter().all(|x| x.is_finite()) && speed <= crate::scene::MAX_SPEED) {
-            return Err(format!(
-                "`{key}.velocity`: expected a finite velocity of at most {} m/s, got {v:?}",
-                crate::scene::MAX_SPEED
+            return Err(SceneError::new(
+                src,
+                format!(
+                    "`{key}.velocity`: expected a finite velocity of at most {} m/s, got {v:?}",
+                    crate::scene::MAX_SPEED
+                ),
             ));
         }
         let subtract = self.subtract.unwrap_or(false);
         if subtract && self.velocity.is_some() {
-            return Err(format!(
+            return Err(SceneError::new(
+                src,
+                format!(
                 "`{key}`: a subtracted shape carries no liquid; remove `velocity` or `subtract`"
+            ),
             ));
         }
         Ok((shape, v, subtract))
     }
 
     /// An obstacle: its shape and whether it is inverted.
-    pub fn to_obstacle(&self, key: &str, base: &std::path::Path) -> Result<(Shape, bool), String> {
+    pub fn to_obstacle(
+        &self,
+        key: &str,
+        base: &std::path::Path,
+        src: &str,
+    ) -> Result<(Shape, bool), SceneError> {
         if self.subtract.is_some() {
-            return Err(format!(
-                "`{key}.subtract` applies to liquid only; carve obstacles with `invert`"
+            return Err(SceneError::new(
+                src,
+                format!("`{key}.subtract` applies to liquid only; carve obstacles with `invert`"),
             ));
         }
-        let shape = self.to_shape(key, &["invert"], base)?;
+        let shape = self.to_shape(key, &["invert"], base, src)?;
         Ok((shape, self.invert.unwrap_or(false)))
     }
 }
@@ -231,14 +263,15 @@ fn length_ok(v: f64) -> bool {
     v > 0.0 && v <= crate::scene::MAX_COORDINATE
 }
 
-fn check_shape(shape: &Shape, key: &str) -> Result<(), String> {
+fn check_shape(shape: &Shape, key: &str, src: &str) -> Result<(), SceneError> {
     let max = crate::scene::MAX_COORDINATE;
     let point = |name: &str, v: &[f64; 3]| {
         if point_ok(v) {
             Ok(())
         } else {
-            Err(format!(
-                "`{key}.{name}`: expected a finite point within ±{max} m, got {v:?}"
+            Err(SceneError::new(
+                src,
+                format!("`{key}.{name}`: expected a finite point within ±{max} m, got {v:?}"),
             ))
         }
     };
@@ -246,8 +279,9 @@ fn check_shape(shape: &Shape, key: &str) -> Result<(), String> {
         if length_ok(v) {
             Ok(())
         } else {
-            Err(format!(
-                "`{key}.{name}`: expected a length > 0 and at most {max} m, got {v}"
+            Err(SceneError::new(
+                src,
+                format!("`{key}.{name}`: expected a length > 0 and at most {max} m, got {v}"),
             ))
         }
     };
@@ -256,8 +290,11 @@ fn check_shape(shape: &Shape, key: &str) -> Result<(), String> {
             point("min", min)?;
             point("max", max)?;
             if (0..3).any(|a| max[a] <= min[a]) {
-                return Err(format!(
+                return Err(SceneError::new(
+                    src,
+                    format!(
                     "`{key}.max`: a box needs max > min on every axis, got min {min:?}, max {max:?}"
+                ),
                 ));
             }
         }
@@ -270,15 +307,19 @@ fn check_shape(shape: &Shape, key: &str) -> Result<(), String> {
             point("to", to)?;
             length("radius", *radius)?;
             if from == to {
-                return Err(format!("`{key}.to`: must differ from `from`"));
+                return Err(SceneError::new(
+                    src,
+                    format!("`{key}.to`: must differ from `from`"),
+                ));
             }
         }
         Shape::Plane { point: p, normal } => {
             point("point", p)?;
             let n: f64 = normal.iter().map(|x| x * x).sum::<f64>().sqrt();
             if !(normal.iter().all(|x| x.is_finite()) && n > 0.0 && n.is_finite()) {
-                return Err(format!(
-                    "`{key}.normal`: expected a finite, non-zero vector, got {normal:?}"
+                return Err(SceneError::new(
+                    src,
+                    format!("`{key}.normal`: expected a finite, non-zero vector, got {normal:?}"),
                 ));
             }
         }
@@ -289,8 +330,11 @@ fn check_shape(shape: &Shape, key: &str) -> Result<(), String> {
         } => {
             point("point", p)?;
             if !(amplitude.is_finite() && amplitude.abs() <= max) {
-                return Err(format!(
+                return Err(SceneError::new(
+                    src,
+                    format!(
                     "`{key}.amplitude`: expected a finite height within ±{max} m, got {amplitude}"
+                ),
                 ));
             }
             length("wavelength", *wavelength)?;

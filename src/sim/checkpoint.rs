@@ -8,10 +8,60 @@
 use super::simulation::Simulation;
 use crate::grid::{tile_origin, Field, TILE_VOXELS};
 use crate::io::bytes::{ByteReader, ByteWriter};
+use crate::io::FormatError;
 use crate::particles::{Bucket, Particles};
 use nalgebra::Matrix3;
+use thiserror::Error;
 
 const MAGIC: &[u8; 8] = b"EXNBCKPT";
+
+/// Why a checkpoint cannot be resumed from.
+#[derive(Clone, Debug, Error, PartialEq)]
+pub enum CheckpointError {
+    /// The bytes do not decode.
+    #[error("{0}")]
+    Format(#[from] FormatError),
+    /// The file is not a checkpoint at all.
+    #[error("not an exnb checkpoint")]
+    NotACheckpoint,
+    /// Written by a build with another layout.
+    #[error("checkpoint format {found}, this build reads {VERSION}")]
+    Version {
+        /// The file's format version.
+        found: u32,
+    },
+    /// Written by a run of another scene or other settings.
+    #[error("the checkpoint is from another scene or other settings")]
+    OtherScene,
+    /// The payload is not as long as the header says.
+    #[error("the checkpoint holds {stored} bytes of state where its header says {header} (truncated, or data appended)")]
+    Length {
+        /// Bytes after the header.
+        stored: usize,
+        /// The length the header records.
+        header: u64,
+    },
+    /// The payload's CRC-32 does not match.
+    #[error("the checkpoint is corrupt (checksum mismatch)")]
+    Checksum,
+    /// The recorded time is not its frame's.
+    #[error("the checkpoint's time {time} s does not belong to its frame {frame} (corrupt)")]
+    Time {
+        /// The recorded time (s).
+        time: f64,
+        /// The recorded frame.
+        frame: u32,
+    },
+    /// A tile listed twice or outside the domain.
+    #[error("the checkpoint lists tile {tile:?} twice or outside the domain (corrupt)")]
+    Tile {
+        /// The tile's coordinates.
+        tile: [i32; 3],
+    },
+    /// The checksum holds but the state is impossible (a tile twice, a value not finite …).
+    #[error("the checkpoint {0} (corrupt)")]
+    Corrupt(&'static str),
+}
 const VERSION: u32 = 1;
 
 /// The scene identity a checkpoint must match: its resolved description, frame count excluded
@@ -60,29 +110,31 @@ impl Out {
 struct In<'a>(ByteReader<'a>);
 
 impl In<'_> {
-    fn u32(&mut self) -> Result<u32, String> {
-        self.0.u32("the checkpoint")
+    fn u32(&mut self) -> Result<u32, CheckpointError> {
+        Ok(self.0.u32("the checkpoint")?)
     }
-    fn u64(&mut self) -> Result<u64, String> {
-        self.0.u64("the checkpoint")
+    fn u64(&mut self) -> Result<u64, CheckpointError> {
+        Ok(self.0.u64("the checkpoint")?)
     }
-    fn f64(&mut self) -> Result<f64, String> {
-        self.0.f64("the checkpoint")
+    fn f64(&mut self) -> Result<f64, CheckpointError> {
+        Ok(self.0.f64("the checkpoint")?)
     }
     /// A length-prefixed run of floats, refused unless that many bytes are left.
-    fn f32s(&mut self) -> Result<Vec<f32>, String> {
+    fn f32s(&mut self) -> Result<Vec<f32>, CheckpointError> {
         let n = self.u64()?;
         let bytes = usize::try_from(n)
             .ok()
             .and_then(|n| n.checked_mul(4))
             .filter(|&b| b <= self.0.remaining())
-            .ok_or("the checkpoint is truncated or corrupt (a length runs past its end)")?;
+            .ok_or(CheckpointError::Corrupt(
+                "has a length that runs past its end",
+            ))?;
         let b = self.0.take(bytes, "the checkpoint")?;
         Ok(b.chunks_exact(4)
             .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
             .collect())
     }
-    fn field(&mut self, f: &mut Field<f32>) -> Result<(), String> {
+    fn field(&mut self, f: &mut Field<f32>) -> Result<(), CheckpointError> {
         for t in f.tiles_mut() {
             let b = self.0.take(TILE_VOXELS * 4, "the checkpoint's fields")?;
             for (x, c) in t.iter_mut().zip(b.chunks_exact(4)) {
@@ -164,9 +216,11 @@ fn flat3(v: &[[f32; 3]]) -> Vec<f32> {
     v.iter().flatten().copied().collect()
 }
 
-fn unflat3(v: Vec<f32>) -> Result<Vec<[f32; 3]>, String> {
+fn unflat3(v: Vec<f32>) -> Result<Vec<[f32; 3]>, CheckpointError> {
     if !v.len().is_multiple_of(3) {
-        return Err("a corrupt vector length".into());
+        return Err(CheckpointError::Corrupt(
+            "has a vector length not a multiple of 3",
+        ));
     }
     Ok(v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
 }
@@ -174,7 +228,7 @@ fn unflat3(v: Vec<f32>) -> Result<Vec<[f32; 3]>, String> {
 /// Restores `sim` (freshly built from the same scene) to the state in `data`. The state is
 /// checked, not only the checksum: every tile inside the domain and listed once, every value
 /// finite, every particle in its own tile, the time consistent with the frame count.
-pub fn restore(sim: &mut Simulation, data: &[u8]) -> Result<(), String> {
+pub fn restore(sim: &mut Simulation, data: &[u8]) -> Result<(), CheckpointError> {
     let payload = checked_payload(sim, data)?;
     let mut p = In(ByteReader::new(payload));
     let time = p.f64()?;
@@ -185,17 +239,17 @@ pub fn restore(sim: &mut Simulation, data: &[u8]) -> Result<(), String> {
     let frame_time = frame as f64 / sim.scene.time.fps;
     if !(time.is_finite() && time >= 0.0 && (time - frame_time).abs() <= 1e-9 * frame_time.max(1.0))
     {
-        return Err(format!(
-            "the checkpoint's time {time} s does not belong to its frame {frame} (corrupt)"
-        ));
+        return Err(CheckpointError::Time { time, frame });
     }
     if !(initial_volume.is_finite() && initial_volume >= 0.0 && integral.is_finite()) {
-        return Err("the checkpoint's volume record is not finite (corrupt)".into());
+        return Err(CheckpointError::Corrupt(
+            "has a volume record that is not finite",
+        ));
     }
     read_grid(&mut p, sim, payload.len())?;
     read_particles(&mut p, sim)?;
     if p.0.remaining() != 0 {
-        return Err("the checkpoint has trailing data".into());
+        return Err(CheckpointError::Corrupt("has trailing data"));
     }
     sim.time = time;
     sim.steps = steps;
@@ -206,53 +260,51 @@ pub fn restore(sim: &mut Simulation, data: &[u8]) -> Result<(), String> {
 }
 
 /// The payload of `data` after checking its header (magic, version, scene, length, checksum).
-fn checked_payload<'a>(sim: &Simulation, data: &'a [u8]) -> Result<&'a [u8], String> {
+fn checked_payload<'a>(sim: &Simulation, data: &'a [u8]) -> Result<&'a [u8], CheckpointError> {
     let mut h = ByteReader::new(data);
-    let not_ours = |_| "not an exnb checkpoint".to_string();
+    let not_ours = |_| CheckpointError::NotACheckpoint;
     if h.take(8, "the magic number").map_err(not_ours)? != MAGIC {
-        return Err("not an exnb checkpoint".into());
+        return Err(CheckpointError::NotACheckpoint);
     }
     let version = h.u32("the format version").map_err(not_ours)?;
     if version != VERSION {
-        return Err(format!(
-            "checkpoint format {version}, this build reads {VERSION}"
-        ));
+        return Err(CheckpointError::Version { found: version });
     }
     if h.u64("the scene identity")? != scene_identity(sim) {
-        return Err("the checkpoint is from another scene or other settings".into());
+        return Err(CheckpointError::OtherScene);
     }
     let len = h.u64("the payload length")?;
     let crc = h.u32("the checksum")?;
     if len != h.remaining() as u64 {
-        return Err(format!(
-            "the checkpoint holds {} bytes of state where its header says {len} (truncated, or data appended)",
-            h.remaining()
-        ));
+        return Err(CheckpointError::Length {
+            stored: h.remaining(),
+            header: len,
+        });
     }
     let payload = h.take(h.remaining(), "the payload")?;
     if crc32fast::hash(payload) != crc {
-        return Err("the checkpoint is corrupt (checksum mismatch)".into());
+        return Err(CheckpointError::Checksum);
     }
     Ok(payload)
 }
 
 /// The tiles, their fields and θ, onto `sim`'s grid.
-fn read_grid(p: &mut In, sim: &mut Simulation, payload_len: usize) -> Result<(), String> {
+fn read_grid(p: &mut In, sim: &mut Simulation, payload_len: usize) -> Result<(), CheckpointError> {
     let n = p.u64()?;
     // Each tile carries five fields of 512 floats: a count the payload cannot hold is refused
     // before anything is allocated for it.
     let tile_bytes = 12 + 5 * TILE_VOXELS as u64 * 4;
     if n.saturating_mul(tile_bytes) > payload_len as u64 {
-        return Err(format!("the checkpoint's tile count {n} is corrupt"));
+        return Err(CheckpointError::Corrupt(
+            "has a tile count its payload cannot hold",
+        ));
     }
     let mut tiles = Vec::with_capacity(n as usize);
     let mut seen = hashbrown::HashSet::with_capacity(n as usize);
     for _ in 0..n {
         let t = [p.u32()? as i32, p.u32()? as i32, p.u32()? as i32];
         if !sim.domain.allows_tile(t) || !seen.insert(t) {
-            return Err(format!(
-                "the checkpoint lists tile {t:?} twice or outside the domain (corrupt)"
-            ));
+            return Err(CheckpointError::Tile { tile: t });
         }
         tiles.push(t);
     }
@@ -278,17 +330,19 @@ fn read_grid(p: &mut In, sim: &mut Simulation, payload_len: usize) -> Result<(),
         && finite(&g.pressure)
         && sim.theta.as_ref().is_none_or(finite))
     {
-        return Err("the checkpoint holds non-finite field values (corrupt)".into());
+        return Err(CheckpointError::Corrupt("holds non-finite field values"));
     }
     Ok(())
 }
 
 /// The particles (liquid buckets, one per tile, and the spray), or a fresh empty set.
-fn read_particles(p: &mut In, sim: &mut Simulation) -> Result<(), String> {
+fn read_particles(p: &mut In, sim: &mut Simulation) -> Result<(), CheckpointError> {
     let g = &sim.grid;
     if p.u32()? == 1 {
         let Some(parts) = &mut sim.particles else {
-            return Err("the checkpoint has particles, the scene's method none".into());
+            return Err(CheckpointError::Corrupt(
+                "has particles where the scene's method has none",
+            ));
         };
         let mut buckets = Vec::with_capacity(g.topology.len());
         for s in 0..g.topology.len() {
@@ -305,7 +359,9 @@ fn read_particles(p: &mut In, sim: &mut Simulation) -> Result<(), String> {
         let n = s.pos.len();
         let heat_len = if parts.with_heat { n } else { 0 };
         if s.vel.len() != n || s.life.len() != n || s.heat.len() != heat_len {
-            return Err("inconsistent ballistic particle arrays (corrupt)".into());
+            return Err(CheckpointError::Corrupt(
+                "has inconsistent ballistic particle arrays",
+            ));
         }
         let all_finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
         if !(all_finite(&flat3(&s.pos))
@@ -313,7 +369,9 @@ fn read_particles(p: &mut In, sim: &mut Simulation) -> Result<(), String> {
             && all_finite(&s.life)
             && all_finite(&s.heat))
         {
-            return Err("the checkpoint holds non-finite ballistic particles (corrupt)".into());
+            return Err(CheckpointError::Corrupt(
+                "holds non-finite ballistic particles",
+            ));
         }
     } else if let Some(parts) = &mut sim.particles {
         *parts = Particles::new(&g.topology, parts.with_heat, sim.scene.particles.per_cell);
@@ -322,14 +380,16 @@ fn read_particles(p: &mut In, sim: &mut Simulation) -> Result<(), String> {
 }
 
 /// One tile's particles as stored.
-fn read_bucket(p: &mut In, with_heat: bool) -> Result<Bucket, String> {
+fn read_bucket(p: &mut In, with_heat: bool) -> Result<Bucket, CheckpointError> {
     let pos = unflat3(p.f32s()?)?;
     let vel = unflat3(p.f32s()?)?;
     let aff = p.f32s()?;
     let heat = p.f32s()?;
     let nc = p.u64()?;
     if nc != 0 && nc != TILE_VOXELS as u64 + 1 {
-        return Err("a corrupt particle cell table".into());
+        return Err(CheckpointError::Corrupt(
+            "has a particle cell table of the wrong size",
+        ));
     }
     // Capacity as the run had it, so a resumed run's memory statistics match.
     let mut cell_start = Vec::with_capacity(nc as usize);
@@ -338,7 +398,7 @@ fn read_bucket(p: &mut In, with_heat: bool) -> Result<Bucket, String> {
     }
     let heat_len = if with_heat { pos.len() } else { 0 };
     if vel.len() != pos.len() || aff.len() != 9 * pos.len() || heat.len() != heat_len {
-        return Err("inconsistent particle arrays (corrupt)".into());
+        return Err(CheckpointError::Corrupt("has inconsistent particle arrays"));
     }
     let affine = aff
         .chunks_exact(9)
@@ -355,19 +415,21 @@ fn read_bucket(p: &mut In, with_heat: bool) -> Result<Bucket, String> {
 
 /// A bucket's particles are finite, in its tile (within the cell a particle may lie past its
 /// edge before migrating), and where its cell table says.
-fn check_bucket(b: &Bucket, origin: [i32; 3]) -> Result<(), String> {
+fn check_bucket(b: &Bucket, origin: [i32; 3]) -> Result<(), CheckpointError> {
     let finite = b.pos.iter().chain(&b.vel).flatten().all(|v| v.is_finite())
         && b.affine.iter().all(|m| m.iter().all(|v| v.is_finite()))
         && b.heat.iter().all(|v| v.is_finite());
     if !finite {
-        return Err("the checkpoint holds non-finite particles (corrupt)".into());
+        return Err(CheckpointError::Corrupt("holds non-finite particles"));
     }
     let inside = b.pos.iter().all(|&x| {
         let c = crate::particles::cell_of(x);
         (0..3).all(|a| (-1..=8).contains(&(c[a] - origin[a])))
     });
     if !inside {
-        return Err("the checkpoint holds a particle outside its tile (corrupt)".into());
+        return Err(CheckpointError::Corrupt(
+            "holds a particle outside its tile",
+        ));
     }
     let cs = &b.cell_start;
     if !cs.is_empty() {
@@ -380,7 +442,9 @@ fn check_bucket(b: &Bucket, origin: [i32; 3]) -> Result<(), String> {
                     .all(|&x| crate::particles::local_cell(x, origin) == n)
             });
         if !runs_match {
-            return Err("the checkpoint's particle cell table is corrupt".into());
+            return Err(CheckpointError::Corrupt(
+                "has a particle cell table that does not match its particles",
+            ));
         }
     }
     Ok(())

@@ -77,30 +77,43 @@ pub fn machine_memory() -> Option<f64> {
     Some(kb * 1024.0)
 }
 
+/// An initial state larger than the memory a run may use.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error(
+    "the initial state needs about {:.3} GB ({:.3e} voxels of active tiles, {:.3e} particles), more than {} ({:.3} GB); lower `domain.resolution`{}",
+    .needed.bytes() / 1e9,
+    .needed.voxels,
+    .needed.particles,
+    if *.from_flag { "`--max-memory`" } else { "this machine's memory" },
+    .limit / 1e9,
+    if *.from_flag { " or raise `--max-memory`" } else { " or give `--max-memory` to say how much may be used" }
+)]
+pub struct TooLarge {
+    /// The estimate.
+    pub needed: Footprint,
+    /// The limit (bytes).
+    pub limit: f64,
+    /// Whether the limit is `--max-memory` (else the machine's memory).
+    pub from_flag: bool,
+}
+
 /// Refuses `scene` when its estimated footprint exceeds `limit` bytes (or, without a limit, the
 /// machine's memory).
-pub fn check_fits(scene: &Scene, limit: Option<f64>) -> Result<Footprint, String> {
+pub fn check_fits(scene: &Scene, limit: Option<f64>) -> Result<Footprint, TooLarge> {
     let f = initial_footprint(scene);
-    let (limit, whose) = match limit {
-        Some(l) => (l, "`--max-memory`"),
+    let (limit, from_flag) = match limit {
+        Some(l) => (l, true),
         None => match machine_memory() {
-            Some(m) => (m, "this machine's memory"),
+            Some(m) => (m, false),
             None => return Ok(f),
         },
     };
     if f.bytes() > limit {
-        return Err(format!(
-            "the initial state needs about {:.3} GB ({:.3e} voxels of active tiles, {:.3e} particles), more than {whose} ({:.3} GB); lower `domain.resolution`{}",
-            f.bytes() / 1e9,
-            f.voxels,
-            f.particles,
-            limit / 1e9,
-            if whose.starts_with('`') {
-                " or raise `--max-memory`"
-            } else {
-                " or give `--max-memory` to say how much may be used"
-            }
-        ));
+        return Err(TooLarge {
+            needed: f,
+            limit,
+            from_flag,
+        });
     }
     Ok(f)
 }

@@ -68,6 +68,10 @@ pub enum StepError {
     },
 }
 
+impl std::error::Error for BuildError {}
+
+impl std::error::Error for StepError {}
+
 impl std::fmt::Display for StepError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {

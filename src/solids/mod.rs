@@ -7,7 +7,7 @@ mod fraction;
 
 pub use fraction::{fraction_inside_quad, fraction_inside_segment};
 
-use crate::grid::{local_coord, tile_origin, Domain, Field, Topology, TILE_VOXELS};
+use crate::grid::{local_coord, tile_origin, tile_voxels, Domain, Field, Topology, TILE_VOXELS};
 use crate::shapes::Shape;
 use crate::vec3::add;
 use rayon::prelude::*;
@@ -61,12 +61,11 @@ impl Solids {
         let h = domain.h();
         let w = domain.transform.origin;
         let mut out = [0.0f32; TILE_VOXELS];
-        for (n, v) in out.iter_mut().enumerate() {
-            let l = local_coord(n);
+        for ((_, c), v) in tile_voxels(o).zip(out.iter_mut()) {
             let p = [
-                w[0] + (o[0] + l[0]) as f64 * h,
-                w[1] + (o[1] + l[1]) as f64 * h,
-                w[2] + (o[2] + l[2]) as f64 * h,
+                w[0] + c[0] as f64 * h,
+                w[1] + c[1] as f64 * h,
+                w[2] + c[2] as f64 * h,
             ];
             *v = self.sdf(p) as f32;
         }

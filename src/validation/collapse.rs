@@ -4,7 +4,7 @@
 //! n² = 2 case, in their dimensionless forms: the surge front against T = t·sqrt(2g/a), the
 //! residual height against τ = t·sqrt(g/a).
 
-use super::{interpolate, probe, Run};
+use super::{interpolate, probe, CaseError, Run};
 use crate::shapes::Shape;
 use crate::vec3::norm;
 use std::collections::BTreeMap;
@@ -44,7 +44,7 @@ const T_END: f64 = 3.4;
 
 pub(super) fn measure(
     run: &mut Run,
-) -> Result<(&'static str, &'static str, BTreeMap<String, f64>), String> {
+) -> Result<(&'static str, &'static str, BTreeMap<String, f64>), CaseError> {
     let sim = &run.sim;
     let origin = sim.domain.transform.origin;
     let column = sim
@@ -55,13 +55,15 @@ pub(super) fn measure(
             Shape::Box { max, .. } => Some(max),
             _ => None,
         })
-        .ok_or("the dam_collapse case needs a `box` liquid column")?;
+        .ok_or_else(|| {
+            CaseError::NotMeasurable("the dam_collapse case needs a `box` liquid column".into())
+        })?;
     let a = column[0] - origin[0];
     let height = column[1] - origin[1];
     if !(a > 0.0 && (height / a - 2.0).abs() < 0.05) {
-        return Err(format!(
+        return Err(CaseError::NotMeasurable(format!(
             "the column must be twice as high as it is wide (n² = 2), got width {a} m, height {height} m"
-        ));
+        )));
     }
     let g = sim.scene.physics.gravity;
     let g = norm(g);
@@ -94,9 +96,10 @@ pub(super) fn measure(
         }
         Some(((sq / data.len() as f64).sqrt(), worst))
     };
-    let (front_rms, front_max) = rel(&front, &FRONT).ok_or("the front was never found")?;
-    let (height_rms, height_max) =
-        rel(&residual, &heights).ok_or("the residual column was never found")?;
+    let (front_rms, front_max) = rel(&front, &FRONT)
+        .ok_or_else(|| CaseError::NotMeasurable("the front was never found".into()))?;
+    let (height_rms, height_max) = rel(&residual, &heights)
+        .ok_or_else(|| CaseError::NotMeasurable("the residual column was never found".into()))?;
     let mut m = BTreeMap::new();
     for &(t, _) in &FRONT {
         m.insert(

@@ -9,9 +9,11 @@ mod sloshing;
 mod still;
 mod transport;
 
+use crate::scene::SceneError;
 use crate::sim::stats::StepStats;
 use crate::sim::Scene;
 use crate::sim::Simulation;
+use crate::sim::{BuildError, StepError};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::time::Instant;
@@ -24,6 +26,26 @@ pub const CASES: [&str; 5] = [
     "enright",
     "still_obstacles",
 ];
+
+/// Why a validation case gives no result.
+#[derive(Debug, thiserror::Error)]
+pub enum CaseError {
+    /// No case of that name.
+    #[error("unknown validation case `{0}`: expected one of {cases}", cases = CASES.join(", "))]
+    UnknownCase(String),
+    /// The case's scene, with the overrides given, is not valid.
+    #[error("{0}")]
+    Scene(#[from] SceneError),
+    /// The scene does not build.
+    #[error("{0}")]
+    Build(#[from] BuildError),
+    /// The run stopped part-way.
+    #[error("{0}")]
+    Step(#[from] StepError),
+    /// The overrides changed the scene into one the case cannot measure.
+    #[error("{0}")]
+    NotMeasurable(String),
+}
 
 /// One validation run: its error measures and its cost.
 #[derive(Clone, Debug, Serialize)]
@@ -78,15 +100,10 @@ pub fn scene_text(case: &str) -> Option<&'static str> {
 }
 
 /// The scene of a case with overrides applied (`solver.method=…`, `domain.resolution=…`, …).
-pub fn scene(case: &str, overrides: &[String]) -> Result<Scene, String> {
-    let text = scene_text(case).ok_or_else(|| {
-        format!(
-            "unknown validation case `{case}`: expected one of {}",
-            CASES.join(", ")
-        )
-    })?;
+pub fn scene(case: &str, overrides: &[String]) -> Result<Scene, CaseError> {
+    let text = scene_text(case).ok_or_else(|| CaseError::UnknownCase(case.to_string()))?;
     let source = format!("scenes/validation/{case}.toml");
-    Scene::parse(text, &source, overrides).map_err(|e| e.to_string())
+    Ok(Scene::parse(text, &source, overrides)?)
 }
 
 /// Runs a case to its end. `progress` is told the fraction done after every frame.
@@ -94,7 +111,7 @@ pub fn run(
     case: &str,
     overrides: &[String],
     progress: &mut dyn FnMut(f64),
-) -> Result<CaseResult, String> {
+) -> Result<CaseResult, CaseError> {
     let scene = scene(case, overrides)?;
     let start = Instant::now();
     let mut run = Run::new(scene, progress)?;
@@ -106,9 +123,9 @@ pub fn run(
         _ => unreachable!("scene() refused unknown cases"),
     };
     let wall_s = start.elapsed().as_secs_f64();
-    let error = *measures
-        .get(error_name)
-        .ok_or_else(|| format!("case {case} did not measure {error_name}"))?;
+    let error = *measures.get(error_name).ok_or_else(|| {
+        CaseError::NotMeasurable(format!("case {case} did not measure {error_name}"))
+    })?;
     let sim = &run.sim;
     Ok(CaseResult {
         case: case.to_string(),
@@ -163,8 +180,8 @@ pub(crate) struct Run<'p> {
 }
 
 impl<'p> Run<'p> {
-    fn new(scene: Scene, progress: &'p mut dyn FnMut(f64)) -> Result<Self, String> {
-        let sim = Simulation::new(scene).map_err(|e| e.to_string())?;
+    fn new(scene: Scene, progress: &'p mut dyn FnMut(f64)) -> Result<Self, CaseError> {
+        let sim = Simulation::new(scene)?;
         Ok(Run {
             sim,
             progress,
@@ -184,17 +201,15 @@ impl<'p> Run<'p> {
         &mut self,
         t_end: f64,
         mut observe: impl FnMut(&Simulation),
-    ) -> Result<(), String> {
+    ) -> Result<(), CaseError> {
         let frames = (t_end * self.sim.scene.time.fps - 1e-9).ceil().max(0.0) as u32;
         let first = self.sim.frame;
         let tally = &mut self.tally;
         while self.sim.frame < frames {
-            self.sim
-                .run_frame_observed(|sim, s| {
-                    observe(sim);
-                    tally.add(s);
-                })
-                .map_err(|e| e.to_string())?;
+            self.sim.run_frame_observed(|sim, s| {
+                observe(sim);
+                tally.add(s);
+            })?;
             let done = (self.sim.frame - first) as f64 / (frames - first).max(1) as f64;
             (self.progress)(done);
         }

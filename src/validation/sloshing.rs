@@ -2,14 +2,14 @@
 //! surface `d + a cos(k x)` (Lamb, Hydrodynamics, §227). The period is read from the zero
 //! crossings of the water line at the −x wall, where the mode has its antinode.
 
-use super::{probe, Run};
+use super::{probe, CaseError, Run};
 use crate::shapes::Shape;
 use crate::vec3::norm;
 use std::collections::BTreeMap;
 
 pub(super) fn measure(
     run: &mut Run,
-) -> Result<(&'static str, &'static str, BTreeMap<String, f64>), String> {
+) -> Result<(&'static str, &'static str, BTreeMap<String, f64>), CaseError> {
     let sim = &run.sim;
     let Some((point, amplitude, wavelength)) =
         sim.scene.liquids.iter().find_map(|b| match b.shape {
@@ -21,7 +21,9 @@ pub(super) fn measure(
             _ => None,
         })
     else {
-        return Err("the sloshing case needs a `wave` liquid".into());
+        return Err(CaseError::NotMeasurable(
+            "the sloshing case needs a `wave` liquid".into(),
+        ));
     };
     let g = sim.scene.physics.gravity;
     let g = norm(g);
@@ -61,11 +63,11 @@ pub(super) fn measure(
         }
     }
     if crossings.len() < 3 {
-        return Err(format!(
+        return Err(CaseError::NotMeasurable(format!(
             "the water line crossed its mean level {} times in {:.2} s (expected 4): the wave did not oscillate",
             crossings.len(),
             run.sim.time
-        ));
+        )));
     }
     let n = crossings.len();
     let measured = 2.0 * (crossings[n - 1] - crossings[0]) / (n - 1) as f64;

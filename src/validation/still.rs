@@ -1,12 +1,13 @@
 //! Hydrostatic rest around obstacles: the exact answer is no motion at all, so the largest speed
 //! over the run is the spurious current the discretisation makes.
 
+use super::CaseError;
 use super::Run;
 use std::collections::BTreeMap;
 
 pub(super) fn measure(
     run: &mut Run,
-) -> Result<(&'static str, &'static str, BTreeMap<String, f64>), String> {
+) -> Result<(&'static str, &'static str, BTreeMap<String, f64>), CaseError> {
     let duration = run.sim.scene.time.frames as f64 / run.sim.scene.time.fps;
     let mut final_speed = 0.0;
     let mut worst: f64 = 0.0;

@@ -3,6 +3,7 @@
 //! the initial shape. Measured: the volume lost and the symmetric difference between the final and
 //! the initial liquid, cell by cell, both as fractions of the initial volume.
 
+use super::CaseError;
 use super::Run;
 use crate::grid::{Coord, TILE_VOXELS};
 use crate::levelset;
@@ -11,10 +12,12 @@ use std::collections::BTreeMap;
 
 pub(super) fn measure(
     run: &mut Run,
-) -> Result<(&'static str, &'static str, BTreeMap<String, f64>), String> {
+) -> Result<(&'static str, &'static str, BTreeMap<String, f64>), CaseError> {
     let sim = &run.sim;
     if !sim.is_kinematic() {
-        return Err("a transport case needs a `[kinematic]` flow".into());
+        return Err(CaseError::NotMeasurable(
+            "a transport case needs a `[kinematic]` flow".into(),
+        ));
     }
     let cycle = sim.scene.kinematic.period;
     // The exact answer: the initial bodies' inside, on the tiles that hold them.

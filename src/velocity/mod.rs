@@ -6,8 +6,7 @@ mod extrapolate;
 pub use extrapolate::{continue_linearly, extrapolate};
 
 use crate::grid::Domain;
-use crate::grid::{local_coord, tile_origin, Field, Topology};
-use crate::vec3::add;
+use crate::grid::{local_coord, tile_origin, tile_voxels, Field, Topology};
 use rayon::prelude::*;
 
 /// u += g Δt on every face.
@@ -57,9 +56,8 @@ pub fn fill_faces(
             .enumerate()
             .for_each(|(s, t)| {
                 let o = tile_origin(topology.coord(s));
-                for (n, v) in t.iter_mut().enumerate() {
-                    let l = local_coord(n);
-                    let mut p = domain.transform.voxel_center(add(o, l));
+                for ((_, c), v) in tile_voxels(o).zip(t.iter_mut()) {
+                    let mut p = domain.transform.voxel_center(c);
                     p[a] -= 0.5 * h;
                     *v = u(p, a);
                 }

@@ -3,6 +3,8 @@
 //! (version, flags, type size, sizes), a start offset per block, then per block one stream per
 //! byte of the type (or one stream), each prefixed by its compressed size.
 
+use crate::io::{corrupt, unsupported, FormatError};
+
 const HEADER: usize = 16;
 const DO_SHUFFLE: u8 = 0x1;
 const MEMCPYED: u8 = 0x2;
@@ -14,9 +16,9 @@ const MAX_SPLITS: usize = 16;
 const MIN_SPLIT_BLOCK: usize = 128;
 
 /// The bytes a blosc frame holds, which must be exactly `expected` of them.
-pub fn decompress(src: &[u8], expected: usize) -> Result<Vec<u8>, String> {
+pub fn decompress(src: &[u8], expected: usize) -> Result<Vec<u8>, FormatError> {
     if src.len() < HEADER {
-        return Err(format!(
+        return Err(corrupt!(
             "a blosc frame of {} bytes has no header",
             src.len()
         ));
@@ -28,12 +30,12 @@ pub fn decompress(src: &[u8], expected: usize) -> Result<Vec<u8>, String> {
     let blocksize = word(8) as usize;
     let cbytes = word(12) as usize;
     if nbytes != expected {
-        return Err(format!(
+        return Err(corrupt!(
             "a blosc frame holds {nbytes} bytes where {expected} are expected"
         ));
     }
     if cbytes != src.len() {
-        return Err(format!(
+        return Err(corrupt!(
             "a blosc frame says it is {cbytes} bytes long but {} are stored",
             src.len()
         ));
@@ -45,23 +47,22 @@ pub fn decompress(src: &[u8], expected: usize) -> Result<Vec<u8>, String> {
         return src
             .get(HEADER..HEADER + nbytes)
             .map(<[u8]>::to_vec)
-            .ok_or_else(|| "a stored blosc frame is truncated".to_string());
+            .ok_or_else(|| corrupt!("a stored blosc frame is truncated"));
     }
     if typesize == 0 || blocksize == 0 {
-        return Err("a blosc frame has a zero type or block size".into());
+        return Err(corrupt!("a blosc frame has a zero type or block size"));
     }
     if flags & DO_BITSHUFFLE != 0 && blocksize >= typesize {
-        return Err(
+        return Err(unsupported!(
             "the file uses blosc's bit shuffle, which exnb does not read; re-save it with zip \
              (vdb_tool -read IN -write codec=zip OUT)"
-                .into(),
-        );
+        ));
     }
     let codec = Codec::from_flags(flags)?;
     let nblocks = nbytes.div_ceil(blocksize);
     let starts_end = HEADER + 4 * nblocks;
     if starts_end > src.len() {
-        return Err("a blosc frame's block table is truncated".into());
+        return Err(corrupt!("a blosc frame's block table is truncated"));
     }
     let shuffle = flags & DO_SHUFFLE != 0 && typesize > 1;
     let mut out = vec![0u8; nbytes];
@@ -79,7 +80,7 @@ pub fn decompress(src: &[u8], expected: usize) -> Result<Vec<u8>, String> {
             1
         };
         if block.len() % splits != 0 {
-            return Err("a blosc block does not divide into its streams".into());
+            return Err(corrupt!("a blosc block does not divide into its streams"));
         }
         let stream_len = block.len() / splits;
         let dest: &mut [u8] = if shuffle {
@@ -92,12 +93,12 @@ pub fn decompress(src: &[u8], expected: usize) -> Result<Vec<u8>, String> {
             let size = src
                 .get(at..at + 4)
                 .map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                .ok_or("a blosc stream header lies past the frame")?;
+                .ok_or(corrupt!("a blosc stream header lies past the frame"))?;
             at += 4;
             let data = usize::try_from(size)
                 .ok()
                 .and_then(|n| src.get(at..at.checked_add(n)?))
-                .ok_or("a blosc stream is longer than its frame")?;
+                .ok_or(corrupt!("a blosc stream is longer than its frame"))?;
             at += data.len();
             if data.len() == stream_len {
                 stream.copy_from_slice(data);
@@ -119,11 +120,11 @@ enum Codec {
 }
 
 impl Codec {
-    fn from_flags(flags: u8) -> Result<Codec, String> {
+    fn from_flags(flags: u8) -> Result<Codec, FormatError> {
         match flags >> 5 {
             1 => Ok(Codec::Lz4),
             3 => Ok(Codec::Zlib),
-            n => Err(format!(
+            n => Err(unsupported!(
                 "the file's blosc frames use {}, which exnb does not read (it reads LZ4 and zlib, \
                  what OpenVDB writes); re-save it with zip (vdb_tool -read IN -write codec=zip OUT)",
                 match n {
@@ -137,19 +138,19 @@ impl Codec {
     }
 
     /// Decompresses `src` into exactly `dest.len()` bytes.
-    fn decompress(&self, src: &[u8], dest: &mut [u8]) -> Result<(), String> {
+    fn decompress(&self, src: &[u8], dest: &mut [u8]) -> Result<(), FormatError> {
         let n = match self {
             Codec::Lz4 => lz4_flex::block::decompress_into(src, dest)
-                .map_err(|e| format!("a blosc LZ4 stream is corrupt ({e})"))?,
+                .map_err(|e| corrupt!("a blosc LZ4 stream is corrupt ({e})"))?,
             Codec::Zlib => {
                 let mut z = flate2::Decompress::new(true);
                 z.decompress(src, dest, flate2::FlushDecompress::Finish)
-                    .map_err(|e| format!("a blosc zlib stream is corrupt ({e})"))?;
+                    .map_err(|e| corrupt!("a blosc zlib stream is corrupt ({e})"))?;
                 z.total_out() as usize
             }
         };
         if n != dest.len() {
-            return Err(format!(
+            return Err(corrupt!(
                 "a blosc stream gave {n} bytes where {} are expected",
                 dest.len()
             ));
@@ -198,13 +199,19 @@ mod tests {
         let data: Vec<u8> = (0..2048u32).map(|i| (i * 37 % 251) as u8).collect();
         let frame = raw_split_frame(&data, 4);
         assert_eq!(decompress(&frame, 2048).unwrap(), data);
-        assert!(decompress(&frame, 2047).unwrap_err().contains("2047"));
+        assert!(matches!(
+            decompress(&frame, 2047).unwrap_err(),
+            FormatError::Corrupt(m) if m.contains("2047")
+        ));
         let mut cut = frame.clone();
         cut.truncate(frame.len() - 10);
         assert!(decompress(&cut, 2048).is_err());
         let mut bad = frame;
         bad[2] = DO_SHUFFLE; // blosclz
-        assert!(decompress(&bad, 2048).unwrap_err().contains("blosclz"));
+        assert!(matches!(
+            decompress(&bad, 2048).unwrap_err(),
+            FormatError::Unsupported(m) if m.contains("blosclz")
+        ));
     }
 
     #[test]

@@ -9,6 +9,7 @@
 
 use super::blosc;
 use crate::io::bytes::{printable, ByteReader};
+use crate::io::{corrupt, unsupported, FormatError};
 
 const MAGIC: i64 = 0x5644_4220;
 const ZIP: u32 = 0x1;
@@ -60,20 +61,24 @@ pub struct FloatGrid {
 }
 
 /// The grids of an OpenVDB file, after checking its header and every descriptor's offsets.
-pub fn list_grids(data: &[u8]) -> Result<Vec<GridInfo>, String> {
+pub fn list_grids(data: &[u8]) -> Result<Vec<GridInfo>, FormatError> {
     let mut b = ByteReader::new(data);
     if b.i64("the magic number")? != MAGIC {
-        return Err("not an OpenVDB file (wrong magic number)".into());
+        return Err(FormatError::NotThisFormat(
+            "an OpenVDB file (wrong magic number)",
+        ));
     }
     let version = b.u32("the file version")?;
     if !(222..=225).contains(&version) {
-        return Err(format!(
+        return Err(unsupported!(
             "file format version {version} is not supported (222 to 225 are: OpenVDB 3 and later)"
         ));
     }
     b.take(8, "the library version")?;
     if b.u8("the offsets flag")? != 1 {
-        return Err("the file has no grid offsets (written as a stream, not a file)".into());
+        return Err(unsupported!(
+            "the file has no grid offsets (written as a stream, not a file)"
+        ));
     }
     b.take(36, "the UUID")?;
     skip_metadata(&mut b)?;
@@ -94,7 +99,7 @@ pub fn list_grids(data: &[u8]) -> Result<Vec<GridInfo>, String> {
                 (g, bl, e)
             }
             _ => {
-                return Err(format!(
+                return Err(corrupt!(
                 "grid {g} (`{}`) has offsets outside the file's {} bytes (truncated or corrupt)",
                 printable(&name),
                 data.len()
@@ -102,14 +107,14 @@ pub fn list_grids(data: &[u8]) -> Result<Vec<GridInfo>, String> {
             }
         };
         if !parent.is_empty() {
-            return Err(format!(
+            return Err(unsupported!(
                 "grid `{}` is an instance of `{}`, which exnb does not read",
                 printable(&name),
                 printable(&parent)
             ));
         }
         if grids.iter().any(|i| i.name == name) {
-            return Err(format!("two grids are named `{}`", printable(&name)));
+            return Err(corrupt!("two grids are named `{}`", printable(&name)));
         }
         grids.push(GridInfo {
             name,
@@ -123,7 +128,7 @@ pub fn list_grids(data: &[u8]) -> Result<Vec<GridInfo>, String> {
     Ok(grids)
 }
 
-fn skip_metadata(b: &mut ByteReader) -> Result<(), String> {
+fn skip_metadata(b: &mut ByteReader) -> Result<(), FormatError> {
     for _ in 0..b.count(12, "the metadata count")? {
         b.string("a metadata name")?;
         b.string("a metadata type")?;
@@ -139,7 +144,7 @@ struct GridMeta {
     half: Option<bool>,
 }
 
-fn read_metadata(b: &mut ByteReader) -> Result<GridMeta, String> {
+fn read_metadata(b: &mut ByteReader) -> Result<GridMeta, FormatError> {
     let mut m = GridMeta {
         class: None,
         half: None,
@@ -159,10 +164,11 @@ fn read_metadata(b: &mut ByteReader) -> Result<GridMeta, String> {
 }
 
 /// Reads the transform: the voxel size and the world position of voxel (0,0,0).
-fn read_transform(b: &mut ByteReader) -> Result<(f64, [f64; 3]), String> {
+fn read_transform(b: &mut ByteReader) -> Result<(f64, [f64; 3]), FormatError> {
     let map = b.string("the transform's map type")?;
-    let mut f =
-        |n: usize| -> Result<Vec<f64>, String> { (0..n).map(|_| b.f64("the transform")).collect() };
+    let mut f = |n: usize| -> Result<Vec<f64>, FormatError> {
+        (0..n).map(|_| b.f64("the transform")).collect()
+    };
     let (scale, translation) = match map.as_str() {
         "UniformScaleMap" | "ScaleMap" => {
             let v = f(15)?;
@@ -180,15 +186,12 @@ fn read_transform(b: &mut ByteReader) -> Result<(f64, [f64; 3]), String> {
             let m = f(16)?;
             let off_diagonal = [1, 2, 3, 4, 6, 7, 8, 9, 11];
             if off_diagonal.iter().any(|&i| m[i] != 0.0) || m[15] != 1.0 {
-                return Err(
-                    "the grid's transform rotates or shears; exnb reads scaled and translated grids only"
-                        .into(),
-                );
+                return Err(unsupported!("the grid's transform rotates or shears; exnb reads scaled and translated grids only"));
             }
             ([m[0], m[5], m[10]], [m[12], m[13], m[14]])
         }
         other => {
-            return Err(format!(
+            return Err(unsupported!(
                 "the grid's transform `{}` is not supported (scale and translation maps are)",
                 printable(other)
             ))
@@ -196,23 +199,24 @@ fn read_transform(b: &mut ByteReader) -> Result<(f64, [f64; 3]), String> {
     };
     let s = scale[0];
     if scale.iter().any(|&v| v < 0.0) {
-        return Err(format!(
+        return Err(corrupt!(
             "the grid's transform mirrors space (voxel size {scale:?}); a level set needs positive voxel sizes"
         ));
     }
     if !scale.iter().all(|v| v.is_finite()) || !translation.iter().all(|v| v.is_finite()) {
-        return Err(format!(
+        return Err(corrupt!(
             "the grid's transform is not finite (voxel size {scale:?}, translation {translation:?})"
         ));
     }
     if !(VOXEL_SIZE_RANGE.0..=VOXEL_SIZE_RANGE.1).contains(&s) {
-        return Err(format!(
+        return Err(corrupt!(
             "the grid's voxel size {s} is outside {} to {} (scene units, metres)",
-            VOXEL_SIZE_RANGE.0, VOXEL_SIZE_RANGE.1
+            VOXEL_SIZE_RANGE.0,
+            VOXEL_SIZE_RANGE.1
         ));
     }
     if (scale[1] - s).abs() > 1e-9 * s || (scale[2] - s).abs() > 1e-9 * s {
-        return Err(format!(
+        return Err(corrupt!(
             "the grid has non-uniform voxels {scale:?}; a level set needs cubes"
         ));
     }
@@ -235,7 +239,7 @@ fn ones(mask: &[u64]) -> impl Iterator<Item = usize> + '_ {
     })
 }
 
-fn read_mask(b: &mut ByteReader, bits: usize, what: &str) -> Result<Vec<u64>, String> {
+fn read_mask(b: &mut ByteReader, bits: usize, what: &str) -> Result<Vec<u64>, FormatError> {
     Ok(b.take(bits / 8, what)?
         .chunks_exact(8)
         .map(|c| u64::from_le_bytes(c.try_into().expect("8 bytes")))
@@ -255,10 +259,10 @@ impl Codec {
         n: usize,
         mask: &[u64],
         want: bool,
-    ) -> Result<Vec<f32>, String> {
+    ) -> Result<Vec<f32>, FormatError> {
         let meta = b.u8("a node's compression byte")?;
         if meta > 6 {
-            return Err(format!(
+            return Err(corrupt!(
                 "a node's compression byte is {meta} at byte {} (0 to 6 are valid)",
                 b.position() - 1
             ));
@@ -300,7 +304,7 @@ impl Codec {
     }
 
     /// The data chunk of `bytes` bytes (empty when not `want`, after checking its framing).
-    fn chunk(&self, b: &mut ByteReader, bytes: usize, want: bool) -> Result<Vec<u8>, String> {
+    fn chunk(&self, b: &mut ByteReader, bytes: usize, want: bool) -> Result<Vec<u8>, FormatError> {
         let packed = self.compression & (ZIP | BLOSC) != 0;
         if !packed {
             let raw = b.take(bytes, "node values")?;
@@ -317,33 +321,33 @@ impl Codec {
                 .and_then(|v| usize::try_from(v).ok())
                 .filter(|&v| v == bytes)
                 .ok_or_else(|| {
-                    format!("an uncompressed chunk at byte {at} holds {n} bytes where {bytes} are expected")
+                    corrupt!("an uncompressed chunk at byte {at} holds {n} bytes where {bytes} are expected")
                 })?;
             let raw = b.take(len, "node values")?;
             return Ok(if want { raw.to_vec() } else { Vec::new() });
         }
-        let len = usize::try_from(n).map_err(|_| "a chunk size overflows".to_string())?;
+        let len = usize::try_from(n).map_err(|_| corrupt!("a chunk size overflows"))?;
         let data = b.take(len, "a compressed chunk")?;
         if !want {
             return Ok(Vec::new());
         }
         if self.compression & BLOSC != 0 {
-            blosc::decompress(data, bytes).map_err(|e| format!("{e} (chunk at byte {at})"))
+            blosc::decompress(data, bytes).map_err(|e| e.within(format!("the chunk at byte {at}")))
         } else {
-            inflate(data, bytes).map_err(|e| format!("{e} (chunk at byte {at})"))
+            inflate(data, bytes).map_err(|e| e.within(format!("the chunk at byte {at}")))
         }
     }
 }
 
 /// Inflates a zlib stream that must give exactly `bytes` bytes.
-fn inflate(data: &[u8], bytes: usize) -> Result<Vec<u8>, String> {
+fn inflate(data: &[u8], bytes: usize) -> Result<Vec<u8>, FormatError> {
     let mut out = vec![0u8; bytes];
     let mut z = flate2::Decompress::new(true);
     let status = z
         .decompress(data, &mut out, flate2::FlushDecompress::Finish)
-        .map_err(|e| format!("a zip chunk is corrupt ({e})"))?;
+        .map_err(|e| corrupt!("a zip chunk is corrupt ({e})"))?;
     if z.total_out() as usize != bytes || status != flate2::Status::StreamEnd {
-        return Err(format!(
+        return Err(corrupt!(
             "a zip chunk inflates to {}{} bytes where {bytes} are expected",
             z.total_out(),
             if status == flate2::Status::StreamEnd {
@@ -357,9 +361,9 @@ fn inflate(data: &[u8], bytes: usize) -> Result<Vec<u8>, String> {
 }
 
 /// Reads float grid `info` of the file `data`.
-pub fn read_float_grid(data: &[u8], info: &GridInfo) -> Result<FloatGrid, String> {
+pub fn read_float_grid(data: &[u8], info: &GridInfo) -> Result<FloatGrid, FormatError> {
     if !info.is_float() {
-        return Err(format!(
+        return Err(corrupt!(
             "grid `{}` holds {}, not floats",
             printable(&info.name),
             printable(&info.tree)
@@ -370,7 +374,7 @@ pub fn read_float_grid(data: &[u8], info: &GridInfo) -> Result<FloatGrid, String
     b.seek(info.grid_pos, "the grid")?;
     let compression = b.u32("the grid's compression")?;
     if compression & !(ZIP | ACTIVE_MASK | BLOSC) != 0 {
-        return Err(format!(
+        return Err(corrupt!(
             "the grid's compression flags {compression:#x} are not OpenVDB's"
         ));
     }
@@ -383,15 +387,15 @@ pub fn read_float_grid(data: &[u8], info: &GridInfo) -> Result<FloatGrid, String
             .unwrap_or_else(|| info.tree.ends_with("_HalfFloat")),
     };
     if b.i32("the buffer count")? != 1 {
-        return Err("the grid's buffer count is not 1".into());
+        return Err(corrupt!("the grid's buffer count is not 1"));
     }
     let background = b.f32("the background")?;
     if !background.is_finite() {
-        return Err(format!("the grid's background {background} is not finite"));
+        return Err(corrupt!("the grid's background {background} is not finite"));
     }
     let (leaves, tiles, voxels) = read_topology(&mut b, codec, VOXELS_PER_FILE_BYTE * data.len())?;
     if b.position() != info.block_pos {
-        return Err(format!(
+        return Err(corrupt!(
             "the grid's topology ends at byte {} but its leaf data starts at {} (corrupt)",
             b.position(),
             info.block_pos
@@ -400,7 +404,7 @@ pub fn read_float_grid(data: &[u8], info: &GridInfo) -> Result<FloatGrid, String
     let mut out = Vec::with_capacity(voxels);
     for (o, mask) in &leaves {
         if read_mask(&mut b, 512, "a leaf's value mask")? != *mask {
-            return Err(format!(
+            return Err(corrupt!(
                 "leaf {o:?}'s two copies of its value mask differ (corrupt)"
             ));
         }
@@ -429,13 +433,15 @@ type Topology = (Vec<([i32; 3], Vec<u64>)>, Vec<([i32; 3], f32)>, usize);
 
 /// Reads a tree's topology: its leaves (origin, active bits) and active 8³ tiles (origin, value),
 /// and the voxels they hold, refused past `budget`.
-fn read_topology(b: &mut ByteReader, codec: Codec, budget: usize) -> Result<Topology, String> {
+fn read_topology(b: &mut ByteReader, codec: Codec, budget: usize) -> Result<Topology, FormatError> {
     let root_tiles = b.count(17, "the root tile count")?;
     let root_children = b.count(12 + 8192, "the root child count")?;
     for _ in 0..root_tiles {
         b.take(16, "a root tile")?;
         if b.u8("a root tile's active flag")? != 0 {
-            return Err("the grid has active 4096³ tiles: not a narrow-band level set".into());
+            return Err(corrupt!(
+                "the grid has active 4096³ tiles: not a narrow-band level set"
+            ));
         }
     }
     let mut leaves: Vec<([i32; 3], Vec<u64>)> = Vec::new();
@@ -448,14 +454,16 @@ fn read_topology(b: &mut ByteReader, codec: Codec, budget: usize) -> Result<Topo
             b.i32("a root child")?,
         ];
         if origin.iter().any(|c| c & 4095 != 0) {
-            return Err(format!(
+            return Err(corrupt!(
                 "a root child's origin {origin:?} is not a multiple of 4096 (corrupt)"
             ));
         }
         let children = read_mask(b, 32768, "a 4096³ node's child mask")?;
         let active = read_mask(b, 32768, "a 4096³ node's value mask")?;
         if popcount(&active) > 0 {
-            return Err("the grid has active 128³ tiles: not a narrow-band level set".into());
+            return Err(corrupt!(
+                "the grid has active 128³ tiles: not a narrow-band level set"
+            ));
         }
         codec.values(b, 32768, &active, false)?;
         for i in ones(&children) {
@@ -463,7 +471,9 @@ fn read_topology(b: &mut ByteReader, codec: Codec, budget: usize) -> Result<Topo
             let children4 = read_mask(b, 4096, "a 128³ node's child mask")?;
             let active4 = read_mask(b, 4096, "a 128³ node's value mask")?;
             if children4.iter().zip(&active4).any(|(c, a)| c & a != 0) {
-                return Err("a 128³ node marks a slot both child and tile (corrupt)".into());
+                return Err(corrupt!(
+                    "a 128³ node marks a slot both child and tile (corrupt)"
+                ));
             }
             let values = codec.values(b, 4096, &active4, true)?;
             for (t, v) in ones(&active4).zip(values) {
@@ -476,7 +486,7 @@ fn read_topology(b: &mut ByteReader, codec: Codec, budget: usize) -> Result<Topo
                 leaves.push((child_origin(o4, l, 4, 3), mask));
             }
             if voxels > budget {
-                return Err(format!(
+                return Err(corrupt!(
                     "the grid would expand to more than {budget} voxels, {VOXELS_PER_FILE_BYTE} per byte of the file (corrupt, or not a narrow band)"
                 ));
             }
@@ -498,7 +508,7 @@ fn child_origin(origin: [i32; 3], index: usize, log2: u32, child_log2: u32) -> [
 }
 
 /// Chooses the grid to read: `grid` by name, else the file's only float grid, else `surface`.
-fn choose<'a>(grids: &'a [GridInfo], grid: Option<&str>) -> Result<&'a GridInfo, String> {
+fn choose<'a>(grids: &'a [GridInfo], grid: Option<&str>) -> Result<&'a GridInfo, FormatError> {
     let floats: Vec<&GridInfo> = grids.iter().filter(|g| g.is_float()).collect();
     let names = || {
         grids
@@ -511,16 +521,16 @@ fn choose<'a>(grids: &'a [GridInfo], grid: Option<&str>) -> Result<&'a GridInfo,
         Some(g) => floats
             .into_iter()
             .find(|i| i.name == g)
-            .ok_or_else(|| format!("no float grid named `{g}`; the file has {}", names())),
+            .ok_or_else(|| corrupt!("no float grid named `{g}`; the file has {}", names())),
         None if floats.len() == 1 => Ok(floats[0]),
         None => floats
             .into_iter()
             .find(|i| i.name == "surface")
             .ok_or_else(|| {
                 if grids.is_empty() {
-                    "the file holds no grids".to_string()
+                    corrupt!("the file holds no grids")
                 } else {
-                    format!(
+                    corrupt!(
                         "say which grid to use with `grid = \"…\"`; the file has {}",
                         names()
                     )
@@ -530,8 +540,8 @@ fn choose<'a>(grids: &'a [GridInfo], grid: Option<&str>) -> Result<&'a GridInfo,
 }
 
 /// Reads the float grid `grid` of an OpenVDB file's bytes (or its only float grid, or `surface`).
-pub fn read_float(data: &[u8], grid: Option<&str>) -> Result<FloatGrid, String> {
+pub fn read_float(data: &[u8], grid: Option<&str>) -> Result<FloatGrid, FormatError> {
     let grids = list_grids(data)?;
     let info = choose(&grids, grid)?;
-    read_float_grid(data, info).map_err(|e| format!("grid `{}`: {e}", printable(&info.name)))
+    read_float_grid(data, info).map_err(|e| e.within(format!("grid `{}`", printable(&info.name))))
 }

@@ -196,6 +196,11 @@ fn bench(
         }
     };
     let json = json.expect("benchmark results serialise");
+    emit_json(&json, out)
+}
+
+/// Prints a result's JSON and, with `--out`, writes it there atomically.
+fn emit_json(json: &str, out: Option<PathBuf>) -> ExitCode {
     println!("{json}");
     if let Some(p) = out {
         if let Err(e) = exnb::io::write_atomic(&p, json.as_bytes()) {
@@ -227,14 +232,7 @@ fn validate(case: &str, set: &[String], out: Option<PathBuf>, quiet: bool) -> Ex
         }
     };
     let json = serde_json::to_string_pretty(&result).expect("validation results serialise");
-    println!("{json}");
-    if let Some(p) = out {
-        if let Err(e) = exnb::io::write_atomic(&p, json.as_bytes()) {
-            eprintln!("error: cannot write {}: {e}", p.display());
-            return ExitCode::from(1);
-        }
-    }
-    ExitCode::SUCCESS
+    emit_json(&json, out)
 }
 
 fn main() -> ExitCode {

@@ -44,40 +44,89 @@ fn value(g: Coord) -> f32 {
     ((g[0] * 7 + g[1] * 13 + g[2] * 29) % 97) as f32 * 0.01
 }
 
+/// The benchmark's data: an `edge`³ block of voxels, as sparse tiles and as a dense array.
+struct Block {
+    edge: i32,
+    coords: Vec<Coord>,
+    topo: Topology,
+    src: Field<f32>,
+    dense: Vec<f32>,
+}
+
+impl Block {
+    fn new(edge: i32) -> Block {
+        let tiles_per_edge = edge / 8;
+        let coords: Vec<Coord> = (0..tiles_per_edge)
+            .flat_map(|x| {
+                (0..tiles_per_edge).flat_map(move |y| (0..tiles_per_edge).map(move |z| [x, y, z]))
+            })
+            .collect();
+        let topo = Topology::from_tiles(coords.clone());
+        let mut src = Field::new(&topo, 0.0f32);
+        src.tiles_mut()
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(s, t)| {
+                let o = tile_origin(topo.coord(s));
+                for ((_, c), v) in tile_voxels(o).zip(t.iter_mut()) {
+                    *v = value(c);
+                }
+            });
+        let e = edge as usize;
+        let dense: Vec<f32> = (0..e * e * e)
+            .into_par_iter()
+            .map(|i| value([(i / (e * e)) as i32, ((i / e) % e) as i32, (i % e) as i32]))
+            .collect();
+        Block {
+            edge,
+            coords,
+            topo,
+            src,
+            dense,
+        }
+    }
+}
+
 /// Runs the benchmark on an `edge`³ block of voxels (`edge` a multiple of 8).
 pub fn run(edge: i32) -> GridBench {
-    let tiles_per_edge = edge / 8;
-    let coords: Vec<Coord> = (0..tiles_per_edge)
-        .flat_map(|x| {
-            (0..tiles_per_edge).flat_map(move |y| (0..tiles_per_edge).map(move |z| [x, y, z]))
-        })
-        .collect();
-    let topo = Topology::from_tiles(coords.clone());
-    let mut src = Field::new(&topo, 0.0f32);
-    src.tiles_mut()
-        .par_iter_mut()
-        .enumerate()
-        .for_each(|(s, t)| {
-            let o = tile_origin(topo.coord(s));
-            for ((_, c), v) in tile_voxels(o).zip(t.iter_mut()) {
-                *v = value(c);
-            }
-        });
-    let e = edge as usize;
-    let dense: Vec<f32> = (0..e * e * e)
-        .into_par_iter()
-        .map(|i| value([(i / (e * e)) as i32, ((i / e) % e) as i32, (i % e) as i32]))
-        .collect();
+    let block = Block::new(edge);
+    let (stencil_sparse_s, stencil_dense_s) = stencil_seconds(&block);
+    let (sample_sparse, sample_dense, samples) = sampling_seconds(&block);
+    let (rebuild_s, remap_field_s) = rebuild_seconds(&block);
+    let topo = &block.topo;
+    let voxels = topo.active_voxels();
+    GridBench {
+        edge,
+        voxels,
+        threads: rayon::current_num_threads(),
+        stencil_sparse_s,
+        stencil_dense_s,
+        stencil_ratio: stencil_sparse_s / stencil_dense_s,
+        stencil_sparse_voxels_per_s: voxels as f64 / stencil_sparse_s,
+        sample_sparse_per_s: samples / sample_sparse,
+        sample_dense_per_s: samples / sample_dense,
+        sample_ratio: sample_sparse / sample_dense,
+        rebuild_s,
+        remap_field_s,
+        tiles: topo.len(),
+    }
+}
 
-    // 7-point stencil: out = 6c − Σ neighbours, zero outside.
-    let mut out_sparse = Field::new(&topo, 0.0f32);
+/// Seconds per 7-point sweep (out = 6c − Σ neighbours, zero outside) on the tiles and on the
+/// dense array, after checking that the two agree.
+fn stencil_seconds(block: &Block) -> (f64, f64) {
+    let Block {
+        topo, src, dense, ..
+    } = block;
+    let e = block.edge as usize;
+    let mut out_sparse = Field::new(topo, 0.0f32);
     let stencil_sparse_s = median_seconds(5, || {
         out_sparse
             .tiles_mut()
             .par_iter_mut()
             .enumerate()
             .for_each(|(s, out)| {
-                sweep_tile(&src, &topo, s, out);
+                sweep_tile(src, topo, s, out);
             });
     });
     // The dense baseline gets a zero-padded copy so its inner loop has no branches at all.
@@ -130,7 +179,21 @@ pub fn run(edge: i32) -> GridBench {
             );
         }
     }
+    (stencil_sparse_s, stencil_dense_s)
+}
 
+/// Seconds per pass of trilinear samples on the tiles and on the dense array, and the samples a
+/// pass takes.
+fn sampling_seconds(block: &Block) -> (f64, f64, f64) {
+    let Block {
+        topo,
+        src,
+        dense,
+        edge,
+        ..
+    } = block;
+    let (topo, edge) = (topo, *edge);
+    let e = edge as usize;
     // Trilinear sampling at positions offset up to ±3 cells from each voxel (like back-traces).
     let per_tile = 512usize;
     let offsets: Vec<[f32; 3]> = (0..per_tile)
@@ -143,7 +206,7 @@ pub fn run(edge: i32) -> GridBench {
     let mut sink = vec![0.0f32; topo.len()];
     let sample_sparse = median_seconds(3, || {
         sink.par_iter_mut().enumerate().for_each(|(s, acc)| {
-            let smp = Sampler::new(&src, &topo, s);
+            let smp = Sampler::new(src, topo, s);
             let o = tile_origin(topo.coord(s));
             let mut a = 0.0;
             for (n, d) in offsets.iter().enumerate() {
@@ -163,13 +226,20 @@ pub fn run(edge: i32) -> GridBench {
                 let c = index_position(voxel_coord(o, n));
                 let p: [f32; 3] =
                     std::array::from_fn(|a| (c[a] + d[a]).clamp(0.0, (edge - 1) as f32));
-                a += dense_trilinear(&dense, e, p);
+                a += dense_trilinear(dense, e, p);
             }
             *acc = a;
         });
     });
+    (sample_sparse, sample_dense, samples)
+}
 
-    // Rebuild from scratch and remap one field.
+/// Seconds to build the topology of every tile from scratch, and to remap one field onto a
+/// shifted one.
+fn rebuild_seconds(block: &Block) -> (f64, f64) {
+    let Block {
+        coords, topo, src, ..
+    } = block;
     let rebuild_s = median_seconds(3, || {
         let t = Topology::build(coords.clone(), |_| Mask::FULL);
         std::hint::black_box(t.len());
@@ -184,23 +254,7 @@ pub fn run(edge: i32) -> GridBench {
         std::hint::black_box(f.len());
     });
     std::hint::black_box(shifted.len());
-
-    let voxels = topo.active_voxels();
-    GridBench {
-        edge,
-        voxels,
-        threads: rayon::current_num_threads(),
-        stencil_sparse_s,
-        stencil_dense_s,
-        stencil_ratio: stencil_sparse_s / stencil_dense_s,
-        stencil_sparse_voxels_per_s: voxels as f64 / stencil_sparse_s,
-        sample_sparse_per_s: samples / sample_sparse,
-        sample_dense_per_s: samples / sample_dense,
-        sample_ratio: sample_sparse / sample_dense,
-        rebuild_s,
-        remap_field_s,
-        tiles: topo.len(),
-    }
+    (rebuild_s, remap_field_s)
 }
 
 /// The stencil on one tile, a row of 8 voxels at a time.

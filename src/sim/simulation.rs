@@ -137,16 +137,17 @@ pub struct Simulation {
 /// A stage that left non-finite values, and the quantity that holds them.
 type Fault = (&'static str, &'static str);
 
-/// After a stage: records it as the step's fault if it is the first to leave a non-finite value
-/// in what it wrote (`ok` false). Each stage's outputs are read once (about 1 % of a step).
-fn guard(
-    fault: &mut Option<Fault>,
-    stage: &'static str,
-    what: &'static str,
-    ok: impl FnOnce() -> bool,
-) {
-    if fault.is_none() && !ok() {
-        *fault = Some((stage, what));
+/// The first stage of a step that left a non-finite value in what it wrote.
+#[derive(Default)]
+struct FirstFault(Option<Fault>);
+
+impl FirstFault {
+    /// After a stage: `ok` says whether its output `what` is finite. Each stage's outputs are
+    /// read once (about 1 % of a step).
+    fn check(&mut self, stage: &'static str, what: &'static str, ok: bool) {
+        if self.0.is_none() && !ok {
+            self.0 = Some((stage, what));
+        }
     }
 }
 
@@ -346,6 +347,39 @@ impl Simulation {
         let Simulation {
             scene,
             domain,
+            grid,
+            ..
+        } = self;
+        let mut fault = FirstFault::default();
+        let kinematic = scene.kinematic.flow != Flow::Dynamic;
+        if kinematic {
+            // The midpoint velocity makes the surface's path second order in time.
+            stages::prescribe_flow(grid, &scene.kinematic, domain, self.time + 0.5 * dt);
+        }
+        let speed_before = velocity::max_speed(&grid.vel);
+        let sweeps = self.move_surface(dt, &mut fault, &mut t);
+        if !kinematic {
+            self.project(dt, &mut fault, &mut t);
+        } else if let Some(p) = self.particles.as_mut() {
+            stages::grid_to_particles(p, &self.grid, None, &mut t);
+            fault.check("grid-to-particle transfer", "the particles", p.all_finite());
+        }
+        self.fault = fault.0;
+        self.time += dt;
+        self.steps += 1;
+        t.add("total", start.elapsed().as_secs_f64() * 1e3);
+        let mut stats = self.stats(dt, speed_before * dt / self.domain.h(), t);
+        stats.reinit_sweeps = sweeps;
+        stats
+    }
+
+    /// Algorithm 1, steps 1–6, with Algorithm 2: the particles and the grid advected, the
+    /// surface rebuilt from both, the topology updated and θ rasterised for the next step.
+    /// Returns the reinitialisation's sweep count.
+    fn move_surface(&mut self, dt: f64, fault: &mut FirstFault, t: &mut Timings) -> u32 {
+        let Simulation {
+            scene,
+            domain,
             solids,
             grid,
             particles,
@@ -354,24 +388,13 @@ impl Simulation {
             ..
         } = self;
         let plan = *plan;
-        let mut fault = None;
-        let kinematic = scene.kinematic.flow != Flow::Dynamic;
-        if kinematic {
-            // The midpoint velocity makes the surface's path second order in time.
-            stages::prescribe_flow(grid, &scene.kinematic, domain, self.time + 0.5 * dt);
-        }
-        let speed_before = velocity::max_speed(&grid.vel);
         let pp = &scene.particles;
         // Algorithm 1, steps 1–2: move the particles, then spread them evenly.
         if let Some(p) = particles.as_mut() {
-            stages::advect_particles(p, grid, domain, scene.physics.gravity, pp, dt, &mut t);
-            guard(&mut fault, "particle advection", "the particles", || {
-                p.all_finite()
-            });
-            stages::correct_positions(p, grid, domain, pp, &mut t);
-            guard(&mut fault, "position correction", "the particles", || {
-                p.all_finite()
-            });
+            stages::advect_particles(p, grid, domain, scene.physics.gravity, pp, dt, t);
+            fault.check("particle advection", "the particles", p.all_finite());
+            stages::correct_positions(p, grid, domain, pp, t);
+            fault.check("position correction", "the particles", p.all_finite());
         }
         // Step 3: the transition function's grid heat γ* (Algorithm 2, steps 1–2).
         let heat = plan.has_transition().then(|| {
@@ -385,38 +408,26 @@ impl Simulation {
         } else {
             "advect"
         };
-        stages::advect_grid(grid, domain, &scene.solver, dt, phase, &mut t);
-        guard(&mut fault, "grid advection", "the level set", || {
-            finite(&grid.phi)
-        });
-        guard(&mut fault, "grid advection", "the velocity", || {
-            finite_vel(&grid.vel)
-        });
+        stages::advect_grid(grid, domain, &scene.solver, dt, phase, t);
+        fault.check("grid advection", "the level set", finite(&grid.phi));
+        fault.check("grid advection", "the velocity", finite_vel(&grid.vel));
         // Steps 5–6: particles to grid, the surface update, reinitialisation, the overwrite.
         let splats = particles
             .as_ref()
-            .map(|p| stages::particles_to_grid(p, grid, pp.per_cell, &mut t));
+            .map(|p| stages::particles_to_grid(p, grid, pp.per_cell, t));
         if let Some(p) = particles.as_ref() {
-            stages::update_surface(grid, p, theta.as_ref(), domain, pp, &mut t);
-            guard(
-                &mut fault,
-                "surface reconstruction",
-                "the level set",
-                || finite(&grid.phi),
-            );
+            stages::update_surface(grid, p, theta.as_ref(), domain, pp, t);
+            fault.check("surface reconstruction", "the level set", finite(&grid.phi));
         }
         let rule = interface_rule(plan.has_particles(), theta.as_ref());
-        let sweeps = stages::reinitialize(grid, domain, &scene.solver, self.steps, rule, &mut t);
-        guard(&mut fault, "reinitialisation", "the level set", || {
-            finite(&grid.phi)
-        });
+        let sweeps = stages::reinitialize(grid, domain, &scene.solver, self.steps, rule, t);
+        fault.check("reinitialisation", "the level set", finite(&grid.phi));
         if let Some(splats) = &splats {
-            stages::overwrite_velocity(grid, splats, &mut t);
-            guard(
-                &mut fault,
+            stages::overwrite_velocity(grid, splats, t);
+            fault.check(
                 "particle-to-grid transfer",
                 "the velocity",
-                || finite_vel(&grid.vel),
+                finite_vel(&grid.vel),
             );
         }
         // Algorithm 2, steps 3–5: seeding where γ* > 0, cooling, heat update. γ* lives on this
@@ -430,72 +441,58 @@ impl Simulation {
                 theta: theta.as_ref(),
                 steps: self.steps,
             };
-            self.last_resample = stages::reseed(p, grid, domain, &r, dt, &mut t);
-            guard(&mut fault, "reseeding", "the particles", || p.all_finite());
+            self.last_resample = stages::reseed(p, grid, domain, &r, dt, t);
+            fault.check("reseeding", "the particles", p.all_finite());
         }
         drop(heat);
         let life = pp.ballistic_lifetime;
         let p = particles.as_mut();
-        stages::update_topology(grid, p, domain, solids, &scene.solver, life, &mut t);
-        guard(&mut fault, "topology update", "the level set", || {
-            finite(&grid.phi)
-        });
+        stages::update_topology(grid, p, domain, solids, &scene.solver, life, t);
+        fault.check("topology update", "the level set", finite(&grid.phi));
         // Algorithm 2, step 6: θ for the next step's blend.
         if let (true, Some(p)) = (plan.has_transition(), particles.as_ref()) {
-            let th = stages::rasterize_theta(p, grid, &mut t);
-            guard(
-                &mut fault,
-                "transition",
-                "the transition function θ",
-                || finite(&th),
-            );
+            let th = stages::rasterize_theta(p, grid, t);
+            fault.check("transition", "the transition function θ", finite(&th));
             *theta = Some(th);
         }
-        // Steps 7–9: forces and projection, extrapolation, grid to particles.
-        let particle_vel = if kinematic {
-            None
-        } else {
-            let divergence = volume_controller(
-                &scene.solver,
-                levelset::liquid_volume(&grid.topology, domain, &grid.phi, grid.solid.as_ref()),
-                self.initial_volume,
-                &mut self.volume_error_integral,
-                dt,
-            );
-            let pr = stages::Projection {
-                domain,
-                gravity: scene.physics.gravity,
-                density: scene.physics.density,
-                params: &scene.pressure,
-                divergence,
-                particles: plan.has_particles(),
-            };
-            let (stats, vel) = stages::project(grid, &pr, dt, &mut t);
-            guard(&mut fault, "pressure projection", "the velocity", || {
-                finite_vel(&grid.vel)
-            });
-            guard(&mut fault, "pressure projection", "the pressure", || {
-                finite(&grid.pressure)
-            });
-            self.last_projection = stats;
-            vel
+        sweeps
+    }
+
+    /// Algorithm 1, steps 7–9: the volume controller's divergence, forces and projection,
+    /// extrapolation, and the grid's velocity back to the particles.
+    fn project(&mut self, dt: f64, fault: &mut FirstFault, t: &mut Timings) {
+        let Simulation {
+            scene,
+            domain,
+            grid,
+            particles,
+            plan,
+            ..
+        } = self;
+        let divergence = volume_controller(
+            &scene.solver,
+            levelset::liquid_volume(&grid.topology, domain, &grid.phi, grid.solid.as_ref()),
+            self.initial_volume,
+            &mut self.volume_error_integral,
+            dt,
+        );
+        let pr = stages::Projection {
+            domain,
+            gravity: scene.physics.gravity,
+            density: scene.physics.density,
+            params: &scene.pressure,
+            divergence,
+            particles: plan.has_particles(),
         };
+        let (stats, particle_vel) = stages::project(grid, &pr, dt, t);
+        fault.check("pressure projection", "the velocity", finite_vel(&grid.vel));
+        let pressure_ok = finite(&grid.pressure);
+        fault.check("pressure projection", "the pressure", pressure_ok);
+        self.last_projection = stats;
         if let Some(p) = particles.as_mut() {
-            stages::grid_to_particles(p, grid, particle_vel.as_ref(), &mut t);
-            guard(
-                &mut fault,
-                "grid-to-particle transfer",
-                "the particles",
-                || p.all_finite(),
-            );
+            stages::grid_to_particles(p, grid, particle_vel.as_ref(), t);
+            fault.check("grid-to-particle transfer", "the particles", p.all_finite());
         }
-        self.fault = fault;
-        self.time += dt;
-        self.steps += 1;
-        t.add("total", start.elapsed().as_secs_f64() * 1e3);
-        let mut stats = self.stats(dt, speed_before * dt / self.domain.h(), t);
-        stats.reinit_sweeps = sweeps;
-        stats
     }
 
     /// The propagated grid heat γ* of the current state (EXNB-FLIP), on the current topology.

@@ -79,6 +79,37 @@ pub fn max_speed(vel: &[Field<f32>; 3]) -> f64 {
     (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt()
 }
 
+/// Calls `f` with the squared speed at the centre of each liquid cell of tile `s` (per axis the
+/// mean of the cell's two faces), in mask order.
+fn for_liquid_centre_speeds(
+    topology: &Topology,
+    phi: &Field<f32>,
+    vel: &[Field<f32>; 3],
+    s: usize,
+    mut f: impl FnMut(f64),
+) {
+    let p = phi.tile(s);
+    let u = [
+        vel[0].neighborhood(topology, s),
+        vel[1].neighborhood(topology, s),
+        vel[2].neighborhood(topology, s),
+    ];
+    for n in topology.active_mask(s).iter_ones() {
+        if p[n] >= 0.0 {
+            continue;
+        }
+        let l = local_coord(n);
+        let mut sq = 0.0f64;
+        for (a, ua) in u.iter().enumerate() {
+            let mut hi = l;
+            hi[a] += 1;
+            let c = 0.5 * (ua.home()[n] as f64 + ua.at(hi[0], hi[1], hi[2]) as f64);
+            sq += c * c;
+        }
+        f(sq);
+    }
+}
+
 /// Kinetic energy of the liquid in J: ½ρ|u|² over liquid cells, with cell-centred velocity.
 pub fn kinetic_energy(
     topology: &Topology,
@@ -91,27 +122,8 @@ pub fn kinetic_energy(
     let parts: Vec<f64> = (0..topology.len())
         .into_par_iter()
         .map(|s| {
-            let p = phi.tile(s);
-            let u = [
-                vel[0].neighborhood(topology, s),
-                vel[1].neighborhood(topology, s),
-                vel[2].neighborhood(topology, s),
-            ];
             let mut sum = 0.0f64;
-            for n in topology.active_mask(s).iter_ones() {
-                if p[n] >= 0.0 {
-                    continue;
-                }
-                let l = local_coord(n);
-                let mut sq = 0.0f64;
-                for (a, ua) in u.iter().enumerate() {
-                    let mut hi = l;
-                    hi[a] += 1;
-                    let c = 0.5 * (ua.home()[n] as f64 + ua.at(hi[0], hi[1], hi[2]) as f64);
-                    sq += c * c;
-                }
-                sum += sq;
-            }
+            for_liquid_centre_speeds(topology, phi, vel, s, |sq| sum += sq);
             0.5 * density * cell * sum
         })
         .collect();
@@ -123,27 +135,8 @@ pub fn max_liquid_speed(topology: &Topology, phi: &Field<f32>, vel: &[Field<f32>
     (0..topology.len())
         .into_par_iter()
         .map(|s| {
-            let p = phi.tile(s);
-            let u = [
-                vel[0].neighborhood(topology, s),
-                vel[1].neighborhood(topology, s),
-                vel[2].neighborhood(topology, s),
-            ];
             let mut m = 0.0f64;
-            for n in topology.active_mask(s).iter_ones() {
-                if p[n] >= 0.0 {
-                    continue;
-                }
-                let l = local_coord(n);
-                let mut sq = 0.0f64;
-                for (a, ua) in u.iter().enumerate() {
-                    let mut hi = l;
-                    hi[a] += 1;
-                    let c = 0.5 * (ua.home()[n] as f64 + ua.at(hi[0], hi[1], hi[2]) as f64);
-                    sq += c * c;
-                }
-                m = m.max(sq.sqrt());
-            }
+            for_liquid_centre_speeds(topology, phi, vel, s, |sq| m = m.max(sq.sqrt()));
             m
         })
         .reduce(|| 0.0, f64::max)

@@ -94,30 +94,44 @@ enum Command {
     },
     /// Measure speed or memory and write JSON (to stdout, or --out FILE).
     Bench {
-        /// What to measure: grid, pressure or memory.
+        /// What to measure: grid, pressure, memory or scale.
         what: String,
-        /// Write the JSON here as well as to stdout.
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Edge of the voxel cube for `grid` (a multiple of 8).
-        #[arg(long, default_value_t = 128)]
-        edge: i32,
-        /// Worker threads (default: all cores).
-        #[arg(long)]
-        threads: Option<usize>,
-        /// Resolutions for `pressure` (cells along the longest axis), comma separated.
-        #[arg(long, default_value = "64,128")]
-        sizes: String,
-        /// Relative L∞ tolerance for `pressure`.
-        #[arg(long, default_value_t = 1e-6)]
-        tolerance: f64,
-        /// Also run the slow baselines (Jacobi) at every size.
-        #[arg(long)]
-        all: bool,
-        /// For `memory`: run one case in this process (default: every case, one process each).
-        #[arg(long)]
-        case: Option<String>,
+        #[command(flatten)]
+        options: BenchOptions,
     },
+}
+
+#[derive(clap::Args)]
+struct BenchOptions {
+    /// Write the JSON here as well as to stdout.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Edge of the voxel cube for `grid` (a multiple of 8).
+    #[arg(long, default_value_t = 128)]
+    edge: i32,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Resolutions, comma separated: for `pressure` cells along the longest axis (default
+    /// 64,128), for `scale` the dam break's cells along x (default 128,256,512).
+    #[arg(long)]
+    sizes: Option<String>,
+    /// Relative L∞ tolerance for `pressure`.
+    #[arg(long, default_value_t = 1e-6)]
+    tolerance: f64,
+    /// Also run the slow baselines (Jacobi) at every size.
+    #[arg(long)]
+    all: bool,
+    /// For `memory`: run one case in this process (default: every case, one process each); for
+    /// `scale`: one resolution in this process.
+    #[arg(long)]
+    case: Option<String>,
+    /// For `scale`: the method (default exnb).
+    #[arg(long, default_value = "exnb")]
+    method: String,
+    /// For `scale`: at most this many steps per size (default: the first frame).
+    #[arg(long)]
+    steps: Option<u64>,
 }
 
 /// Sets the global thread pool; an error message on failure.
@@ -138,15 +152,18 @@ fn set_threads(threads: Option<usize>) -> Result<(), String> {
     Ok(())
 }
 
-fn bench(
-    what: &str,
-    out: Option<PathBuf>,
-    edge: i32,
-    sizes: &str,
-    tol: f64,
-    all: bool,
-    case: Option<String>,
-) -> ExitCode {
+fn bench(what: &str, o: BenchOptions) -> ExitCode {
+    let BenchOptions {
+        out,
+        edge,
+        threads,
+        sizes,
+        tolerance: tol,
+        all,
+        case,
+        method,
+        steps,
+    } = o;
     let json = match what {
         "memory" => match case {
             Some(c) => match exnb::bench::memory::run_case(&c) {
@@ -178,7 +195,12 @@ fn bench(
             }
             serde_json::to_string_pretty(&exnb::bench::grid::run(edge))
         }
+        "scale" => match bench_scale(case, sizes, &method, steps, threads) {
+            Ok(json) => Ok(json),
+            Err(code) => return code,
+        },
         "pressure" => {
+            let sizes = sizes.as_deref().unwrap_or("64,128");
             let sizes: Result<Vec<i64>, _> = sizes.split(',').map(|s| s.trim().parse()).collect();
             match sizes {
                 Ok(s) if s.iter().all(|&n| n >= 8) && tol > 0.0 && tol < 1.0 => {
@@ -191,12 +213,56 @@ fn bench(
             }
         }
         other => {
-            eprintln!("error: bench `{other}`: expected grid, pressure or memory");
+            eprintln!("error: bench `{other}`: expected grid, pressure, memory or scale");
             return ExitCode::from(2);
         }
     };
     let json = json.expect("benchmark results serialise");
     emit_json(&json, out)
+}
+
+/// `exnb bench scale`: one size in this process (`--case`), else every size in a child each.
+fn bench_scale(
+    case: Option<String>,
+    sizes: Option<String>,
+    method: &str,
+    steps: Option<u64>,
+    threads: Option<usize>,
+) -> Result<String, ExitCode> {
+    use exnb::bench::scale;
+    let refuse = |m: String| {
+        eprintln!("error: bench scale: {m}");
+        ExitCode::from(2)
+    };
+    let parse = |s: &str| {
+        s.trim()
+            .parse::<u32>()
+            .ok()
+            .filter(|&r| (8..=8192).contains(&r))
+    };
+    if let Some(c) = case {
+        let r = parse(&c)
+            .ok_or_else(|| refuse(format!("--case {c}: expected a resolution 8 to 8192")))?;
+        let result = scale::run_case(r, method, steps).map_err(|e| refuse(e.to_string()))?;
+        return Ok(serde_json::to_string_pretty(&result).expect("results serialise"));
+    }
+    let sizes = sizes.unwrap_or_else(|| "128,256,512".into());
+    let list: Option<Vec<u32>> = sizes.split(',').map(parse).collect();
+    let list = list.ok_or_else(|| {
+        refuse(format!(
+            "--sizes {sizes}: expected resolutions 8 to 8192 like 128,256"
+        ))
+    })?;
+    scale::scene(list[0], method).map_err(|e| refuse(e.to_string()))?;
+    let exe = std::env::current_exe().unwrap_or_else(|_| PathBuf::from("exnb"));
+    let rows: Vec<serde_json::Value> = scale::run_all(&exe, &list, method, steps, threads)
+        .into_iter()
+        .map(|r| match r {
+            Ok(c) => serde_json::to_value(c).unwrap_or_default(),
+            Err(e) => serde_json::json!({ "error": e.to_string() }),
+        })
+        .collect();
+    Ok(serde_json::to_string_pretty(&rows).expect("results serialise"))
 }
 
 /// Prints a result's JSON and, with `--out`, writes it there atomically.
@@ -251,21 +317,12 @@ fn main() -> ExitCode {
             }
             validate(&case, &scene_options.overrides(), out, quiet)
         }
-        Command::Bench {
-            what,
-            out,
-            edge,
-            threads,
-            sizes,
-            tolerance,
-            all,
-            case,
-        } => {
-            if let Err(e) = set_threads(threads) {
+        Command::Bench { what, options } => {
+            if let Err(e) = set_threads(options.threads) {
                 eprintln!("error: {e}");
                 return ExitCode::from(2);
             }
-            bench(&what, out, edge, &sizes, tolerance, all, case)
+            bench(&what, options)
         }
         Command::Run {
             scene,

@@ -4,6 +4,7 @@
 pub mod grid;
 pub mod memory;
 pub mod pressure;
+pub mod scale;
 
 use std::time::Instant;
 

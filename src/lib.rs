@@ -19,6 +19,7 @@ pub mod bench;
 pub mod driver;
 pub mod fuzz;
 pub mod grid;
+pub mod heap;
 pub mod io;
 pub mod levelset;
 pub mod mesh;

@@ -8,6 +8,10 @@ use exnb::scene::load_scene;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+/// Counts heap bytes for the benchmarks' measured memory (`exnb::heap`).
+#[global_allocator]
+static HEAP: exnb::heap::Counting = exnb::heap::Counting;
+
 #[derive(Parser)]
 #[command(
     name = "exnb",

@@ -4,7 +4,7 @@
 mod common;
 
 use common::*;
-use exnb::grid::{local_coord, tile_origin, Field, Sampler};
+use exnb::grid::{tile_origin, Field, Sampler};
 use exnb::sim::Simulation;
 use exnb::transition;
 
@@ -27,8 +27,7 @@ fn surface_cells(sim: &Simulation) -> Vec<(usize, usize, [i32; 3])> {
         for n in g.topology.active_mask(s).iter_ones() {
             let p = g.phi.tile(s)[n];
             if p < 0.0 && p >= -h {
-                let l = local_coord(n);
-                out.push((s, n, [o[0] + l[0], o[1] + l[1], o[2] + l[2]]));
+                out.push((s, n, exnb::grid::voxel_coord(o, n)));
             }
         }
     }
@@ -217,8 +216,7 @@ fn theta_is_a_fraction_and_the_blended_surface_stays_a_distance() {
         for s in 0..g.topology.len() {
             let o = tile_origin(g.topology.coord(s));
             for n in g.topology.active_mask(s).iter_ones() {
-                let l = local_coord(n);
-                let c = [o[0] + l[0], o[1] + l[1], o[2] + l[2]];
+                let c = exnb::grid::voxel_coord(o, n);
                 let (now, was) = (g.phi.tile(s)[n], before.get(&topo_before, c));
                 let th_was = theta_before.get(&topo_before, c);
                 if (theta.tile(s)[n] - th_was).abs() > 0.2 && now.abs() < h {

@@ -29,8 +29,7 @@ fn neighbourhood_reads_equal_hashed_reads_everywhere() {
     for s in 0..topo.len() {
         let o = tile_origin(topo.coord(s));
         for (n, v) in f.tile_mut(s).iter_mut().enumerate() {
-            let l = exnb::grid::local_coord(n);
-            *v = hash([o[0] + l[0], o[1] + l[1], o[2] + l[2]]);
+            *v = hash(exnb::grid::voxel_coord(o, n));
         }
     }
     let mut checked = 0;

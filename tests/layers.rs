@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 /// The floors, bottom first. A module may use any module on its floor or below.
 const FLOORS: &[&[&str]] = &[
-    &["grid", "vec3"],
+    &["grid", "heap", "vec3"],
     &["io"],
     &["shapes"],
     &[

@@ -7,7 +7,6 @@ use common::*;
 use exnb::output;
 use exnb::sim::Simulation;
 use std::collections::HashMap;
-use std::process::Command;
 
 /// The header lines and the body of a PLY file.
 fn split_ply(data: &[u8]) -> (Vec<String>, &[u8]) {
@@ -196,23 +195,22 @@ fn particle_files_hold_every_particle_with_its_flag() {
 #[test]
 fn the_run_writes_meshes_and_particles_per_frame() {
     let dir = scratch("extras-run");
-    let out = Command::new(env!("CARGO_BIN_EXE_exnb"))
-        .args(["run", "--frames", "2", "--resolution", "32", "--quiet"])
-        .args([
-            "--set",
-            "output.mesh=true",
-            "--set",
-            "output.particles=true",
-            "--out",
-        ])
-        .arg(&dir)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let d = dir.display().to_string();
+    let out = exnb_run(&[
+        "run",
+        "--frames",
+        "2",
+        "--resolution",
+        "32",
+        "--quiet",
+        "--set",
+        "output.mesh=true",
+        "--set",
+        "output.particles=true",
+        "--out",
+        &d,
+    ]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
     for f in [
         "dam_break.0002.ply",
         "dam_break.0002.particles.ply",

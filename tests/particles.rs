@@ -49,8 +49,7 @@ fn set_rigid_motion(sim: &mut Simulation, v: [f64; 3], omega: f64) {
         for s in 0..g.topology.len() {
             let o = tile_origin(g.topology.coord(s));
             for n in 0..512 {
-                let l = local_coord(n);
-                let c = [o[0] + l[0], o[1] + l[1], o[2] + l[2]];
+                let c = exnb::grid::voxel_coord(o, n);
                 let mut x = sim.domain.transform.voxel_center(c);
                 x[a] -= 0.5 * h;
                 g.vel[a].tile_mut(s)[n] = u(x)[a] as f32;
@@ -256,11 +255,10 @@ fn liquid_centroid_x(sim: &Simulation) -> f64 {
         let o = tile_origin(g.topology.coord(s));
         for k in g.topology.active_mask(s).iter_ones() {
             if g.phi.tile(s)[k] < 0.0 {
-                let l = local_coord(k);
                 sx += sim
                     .domain
                     .transform
-                    .voxel_center([o[0] + l[0], o[1] + l[1], o[2] + l[2]])[0];
+                    .voxel_center(exnb::grid::voxel_coord(o, k))[0];
                 n += 1.0;
             }
         }
@@ -455,11 +453,10 @@ fn liquid_on_a_thin_ledge_does_not_leak_through_it() {
         for s in 0..g.topology.len() {
             let o = tile_origin(g.topology.coord(s));
             for n in g.topology.active_mask(s).iter_ones() {
-                let l = local_coord(n);
                 let x = sim
                     .domain
                     .transform
-                    .voxel_center([o[0] + l[0], o[1] + l[1], o[2] + l[2]]);
+                    .voxel_center(exnb::grid::voxel_coord(o, n));
                 // Under the shelf, away from its ends (where liquid may pour off later).
                 if g.phi.tile(s)[n] < 0.0 && x[1] < 0.2 && (0.2..0.5).contains(&x[0]) {
                     under += 1;

@@ -5,7 +5,7 @@
 mod common;
 
 use common::*;
-use exnb::grid::{local_coord, tile_origin, Coord, Field, Topology};
+use exnb::grid::{tile_origin, tile_voxels, Coord, Field, Topology};
 use exnb::pressure::{
     max_abs, pcg_refined, Direct, Jacobi, Mic0, Multigrid, MultigridParams, Poisson,
 };
@@ -62,10 +62,7 @@ fn manufactured_error(n: i64) -> (f64, f64) {
     for s in 0..topo.len() {
         let o = tile_origin(topo.coord(s));
         for (k, v) in phi.tile_mut(s).iter_mut().enumerate() {
-            let l = local_coord(k);
-            *v = psi(domain
-                .transform
-                .voxel_center([o[0] + l[0], o[1] + l[1], o[2] + l[2]])) as f32;
+            *v = psi(domain.transform.voxel_center(exnb::grid::voxel_coord(o, k))) as f32;
         }
     }
     let w = face_weights(&domain, &topo, None);
@@ -74,12 +71,9 @@ fn manufactured_error(n: i64) -> (f64, f64) {
     let mut b = Field::new(&topo, 0.0f32);
     for s in 0..topo.len() {
         let o = tile_origin(topo.coord(s));
-        for k in 0..512 {
+        for (k, c) in tile_voxels(o) {
             if op.diag.tile(s)[k] > 0.0 {
-                let l = local_coord(k);
-                let p = domain
-                    .transform
-                    .voxel_center([o[0] + l[0], o[1] + l[1], o[2] + l[2]]);
+                let p = domain.transform.voxel_center(c);
                 b.tile_mut(s)[k] = (-h * h * laplacian(p)) as f32;
             }
         }
@@ -93,12 +87,9 @@ fn manufactured_error(n: i64) -> (f64, f64) {
     let mut count = 0usize;
     for s in 0..topo.len() {
         let o = tile_origin(topo.coord(s));
-        for k in 0..512 {
+        for (k, c) in tile_voxels(o) {
             if op.diag.tile(s)[k] > 0.0 {
-                let l = local_coord(k);
-                let p = domain
-                    .transform
-                    .voxel_center([o[0] + l[0], o[1] + l[1], o[2] + l[2]]);
+                let p = domain.transform.voxel_center(c);
                 let e = (x.tile(s)[k] as f64 - exact(p)).abs();
                 err = err.max(e);
                 sq += e * e;
@@ -174,11 +165,10 @@ fn still_water_around_obstacles_is_hydrostatic() {
             if g.phi.tile(s)[k] >= 0.0 || exnb::levelset::cell_in_solid(&nodes, k) {
                 continue;
             }
-            let l = local_coord(k);
             let y = sim
                 .domain
                 .transform
-                .voxel_center([o[0] + l[0], o[1] + l[1], o[2] + l[2]])[1];
+                .voxel_center(exnb::grid::voxel_coord(o, k))[1];
             let expect = rho * grav * (ys - y);
             worst_p = worst_p.max((g.pressure.tile(s)[k] as f64 - expect).abs());
             checked += 1;

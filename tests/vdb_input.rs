@@ -4,7 +4,7 @@
 mod common;
 
 use common::*;
-use exnb::grid::{local_coord, tile_origin};
+use exnb::grid::tile_origin;
 use exnb::output;
 use exnb::sim::Simulation;
 
@@ -81,11 +81,10 @@ fn a_block_dropped_on_an_openvdb_sphere_flows_around_it() {
                 if g.phi.tile(s)[n] >= 0.0 {
                     continue;
                 }
-                let l = local_coord(n);
                 let x = sim
                     .domain
                     .transform
-                    .voxel_center([o[0] + l[0], o[1] + l[1], o[2] + l[2]]);
+                    .voxel_center(exnb::grid::voxel_coord(o, n));
                 let r = (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt();
                 assert!(
                     r > 1.0 - 1.5 * h,

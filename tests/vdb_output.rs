@@ -311,24 +311,18 @@ fn openvdb_tools_open_and_render_a_frame() {
 #[test]
 fn frames_are_written_atomically_by_the_run() {
     let dir = scratch("vdb-run");
-    let out = Command::new(env!("CARGO_BIN_EXE_exnb"))
-        .args([
-            "run",
-            "--frames",
-            "2",
-            "--resolution",
-            "32",
-            "--quiet",
-            "--out",
-        ])
-        .arg(&dir)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let d = dir.display().to_string();
+    let out = exnb_run(&[
+        "run",
+        "--frames",
+        "2",
+        "--resolution",
+        "32",
+        "--quiet",
+        "--out",
+        &d,
+    ]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
     let mut names: Vec<String> = std::fs::read_dir(&dir)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())

@@ -79,7 +79,18 @@ impl PositionClamp {
 /// forward in time).
 #[inline]
 pub fn trace_rk2(u: &VelocitySampler, clamp: &PositionClamp, p: [f32; 3], scale: f32) -> [f32; 3] {
-    let v0 = u.at(p);
+    trace_rk2_from(u, clamp, p, u.at(p), scale)
+}
+
+/// [`trace_rk2`] given the velocity `v0` at `p` (known exactly at a grid sample, from its faces).
+#[inline]
+fn trace_rk2_from(
+    u: &VelocitySampler,
+    clamp: &PositionClamp,
+    p: [f32; 3],
+    v0: [f32; 3],
+    scale: f32,
+) -> [f32; 3] {
     let mid = clamp.apply([
         p[0] - 0.5 * scale * v0[0],
         p[1] - 0.5 * scale * v0[1],
@@ -115,6 +126,49 @@ pub enum Staggering {
 }
 
 impl Staggering {
+    /// The velocity at the sample of the voxel at local coordinate `l` of the samplers' home
+    /// tile: at a cell centre each component is the mean of its
+    /// two faces; at a face of axis a, component a is stored there and each other component is
+    /// the mean of the four faces around it. The same value trilinear sampling gives, from 2 or 4
+    /// reads instead of 8.
+    #[inline(always)]
+    fn velocity_at(self, u: &VelocitySampler, l: [i32; 3]) -> [f32; 3] {
+        #[inline(always)]
+        fn mean(lo: f32, hi: f32) -> f32 {
+            lo + (hi - lo) * 0.5
+        }
+        #[inline(always)]
+        fn shifted(l: [i32; 3], axis: usize, k: i32) -> [i32; 3] {
+            let mut q = l;
+            q[axis] += k;
+            q
+        }
+        let s = |b: usize| u.component(b);
+        match self {
+            Staggering::Centre => [
+                mean(s(0).local(l), s(0).local(shifted(l, 0, 1))),
+                mean(s(1).local(l), s(1).local(shifted(l, 1, 1))),
+                mean(s(2).local(l), s(2).local(shifted(l, 2, 1))),
+            ],
+            Staggering::Face(a) => {
+                // Component b at the face: its four faces at v, v + e_b, v − e_a, v − e_a + e_b.
+                let back = shifted(l, a, -1);
+                let mut w = [0.0; 3];
+                for (b, wb) in w.iter_mut().enumerate() {
+                    let c = s(b);
+                    *wb = if b == a {
+                        c.local(l)
+                    } else {
+                        let here = mean(c.local(l), c.local(shifted(l, b, 1)));
+                        let behind = mean(c.local(back), c.local(shifted(back, b, 1)));
+                        mean(behind, here)
+                    };
+                }
+                w
+            }
+        }
+    }
+
     /// Cell-centred index position of the sample at offset `n` of a tile with origin `o`.
     #[inline]
     fn position(self, o: [i32; 3], n: usize) -> [f32; 3] {
@@ -171,7 +225,9 @@ pub fn advect_field(
                 if !sel[n] {
                     continue;
                 }
-                let b = trace_rk2(&u, &clamp, stagger.position(o, n), scale);
+                let p = stagger.position(o, n);
+                let v0 = stagger.velocity_at(&u, local_coord(n));
+                let b = trace_rk2_from(&u, &clamp, p, v0, scale);
                 let (v, l, h) = from.trilinear_with_range(stagger.own(b));
                 *d = v;
                 if let Some((lt, ht)) = lo.as_mut() {
@@ -216,7 +272,9 @@ pub fn advect_field(
                 if !sel[n] {
                     continue;
                 }
-                let ahead = trace_rk2(&u, &clamp, stagger.position(o, n), -scale);
+                let p = stagger.position(o, n);
+                let v0 = stagger.velocity_at(&u, local_coord(n));
+                let ahead = trace_rk2_from(&u, &clamp, p, v0, -scale);
                 let again = back.trilinear(stagger.own(ahead));
                 let corrected = fwd[n] + 0.5 * (old[n] - again);
                 *d = if corrected >= lo_t[n] && corrected <= hi_t[n] {

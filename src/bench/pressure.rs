@@ -100,6 +100,7 @@ pub fn compare(
                         iterations: 1,
                         residual: res,
                         converged: res <= tolerance,
+                        scratch_bytes: 0,
                     }
                 }
                 Err(_) => continue,

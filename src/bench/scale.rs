@@ -5,6 +5,7 @@
 //! quoted from.
 
 use super::BenchError;
+use crate::pressure::MultigridParams;
 use crate::sim::stats::StepStats;
 use crate::sim::{Scene, Simulation};
 use rayon::prelude::*;
@@ -38,10 +39,20 @@ fn floor_bytes(phase: &str) -> Option<(f64, bool)> {
     })
 }
 
-/// Bytes per unknown one MGPCG iteration must move at the least: the operator (p, three face
-/// weights and the diagonal read, A·p written), two dot products, three vector updates and a
-/// preconditioner that reads r and writes z: twenty f32 passes.
-const CG_ITERATION_BYTES: f64 = 80.0;
+/// Bytes per unknown one MGPCG iteration must move at the least, counting the passes the
+/// iteration makes, each reading and writing its fields once:
+/// - CG itself: the operator (p, the diagonal and three face weights read, A·p written: 24 B),
+///   two dot products (16 B), three vector updates (36 B) and the residual's norm (4 B): 80 B;
+/// - the V-cycle on the finest level: `smooth` red-black sweeps before and after the coarse
+///   correction, each two colour passes that read x, b, the diagonal and three weights and
+///   write x (28 B a pass), a residual (28 B), restriction (r read, an eighth written: 5 B) and
+///   prolongation (an eighth read, x read and written: 9 B); every coarser level an eighth of the
+///   one above (× 8/7). Boundary-only sweeps are left out (they cover a fraction of the tiles).
+fn cg_iteration_bytes(smooth: u32) -> f64 {
+    let sweeps = 2.0 * smooth as f64;
+    let finest = sweeps * 2.0 * 28.0 + 28.0 + 5.0 + 9.0;
+    80.0 + finest * 8.0 / 7.0
+}
 
 /// One phase of one size.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -98,6 +109,11 @@ pub struct ScaleCase {
     pub cg_iteration_over_floor: f64,
     /// The largest `memory_bytes` any step reported.
     pub memory_bytes: u64,
+    /// The heap's high-water mark within a step, measured by the counting allocator (the largest
+    /// over the steps; zero where exnb's allocator is not installed).
+    pub heap_peak_bytes: u64,
+    /// heap_peak_bytes / memory_bytes.
+    pub heap_over_memory: f64,
     /// Peak resident set of the process that ran it.
     pub peak_rss_bytes: u64,
     /// peak_rss_bytes / memory_bytes.
@@ -146,10 +162,13 @@ pub fn run_case(
     let cfl = scene.solver.cfl;
     let mut sim = Simulation::new(scene)?;
     let mut log: Vec<StepStats> = Vec::new();
+    let mut heap_peak = 0usize;
     let frame_end = sim.frame_end_time();
     while sim.time < frame_end - 1e-9 && steps.is_none_or(|n| (log.len() as u64) < n) {
         let dt = sim.choose_dt();
+        crate::heap::reset_peak();
         let s = sim.step(dt);
+        heap_peak = heap_peak.max(crate::heap::peak_bytes());
         if let Some(what) = s.non_finite() {
             return Err(BenchError::Child {
                 case: format!("{resolution}"),
@@ -163,7 +182,7 @@ pub fn run_case(
     drop(sim);
     let peak_rss_bytes = super::memory::peak_rss();
     let copy = copy_bandwidth();
-    Ok(reduce(
+    let mut case = reduce(
         resolution,
         cells,
         method,
@@ -172,7 +191,10 @@ pub fn run_case(
         peak_rss_bytes,
         simulated_s,
         copy,
-    ))
+    );
+    case.heap_peak_bytes = heap_peak as u64;
+    case.heap_over_memory = heap_peak as f64 / case.memory_bytes.max(1) as f64;
+    Ok(case)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -232,8 +254,11 @@ fn reduce(
         cfl,
         cg_iterations,
         cg_iteration_s,
-        cg_iteration_over_floor: cg_iteration_s / (CG_ITERATION_BYTES * unknowns / copy).max(1e-30),
+        cg_iteration_over_floor: cg_iteration_s
+            / (cg_iteration_bytes(MultigridParams::default().smooth) * unknowns / copy).max(1e-30),
         memory_bytes,
+        heap_peak_bytes: 0,
+        heap_over_memory: 0.0,
         peak_rss_bytes,
         rss_over_memory: peak_rss_bytes as f64 / memory_bytes.max(1) as f64,
         rss_per_active_voxel: peak_rss_bytes as f64 / voxels.max(1.0),

@@ -28,6 +28,13 @@ impl<'a> Sampler<'a> {
         }
     }
 
+    /// The value at local coordinate `l` relative to the home tile's origin, each component in
+    /// -8..16 (within the home tile's 3×3×3 block: no range check).
+    #[inline(always)]
+    pub fn local(&self, l: Coord) -> f32 {
+        self.nb.at(l[0], l[1], l[2])
+    }
+
     /// The value at voxel `v` (global index coordinates).
     #[inline(always)]
     pub fn voxel(&self, v: Coord) -> f32 {
@@ -39,8 +46,16 @@ impl<'a> Sampler<'a> {
         if ((l[0] + 8) as u32) < 24 && ((l[1] + 8) as u32) < 24 && ((l[2] + 8) as u32) < 24 {
             self.nb.at(l[0], l[1], l[2])
         } else {
-            self.field.get(self.topology, v)
+            self.far_voxel(v)
         }
+    }
+
+    /// A voxel beyond the home tile's block: a hashed lookup, kept out of line so the fast path
+    /// inlines into the stencils.
+    #[cold]
+    #[inline(never)]
+    fn far_voxel(&self, v: Coord) -> f32 {
+        self.field.get(self.topology, v)
     }
 
     /// Trilinear interpolation at continuous index coordinates `p` (voxel centres at integers).
@@ -58,6 +73,18 @@ impl<'a> Sampler<'a> {
         let lo = c.iter().copied().fold(f32::INFINITY, f32::min);
         let hi = c.iter().copied().fold(f32::NEG_INFINITY, f32::max);
         (trilinear_weights(c, t), lo, hi)
+    }
+
+    /// The eight voxels from `i` (x-major, z fastest) when some lie beyond the home tile's block.
+    #[cold]
+    #[inline(never)]
+    fn far_corners(&self, i: Coord) -> [f32; 8] {
+        let mut c = [0.0; 8];
+        for (n, v) in c.iter_mut().enumerate() {
+            let d = [(n >> 2) as i32 & 1, (n >> 1) as i32 & 1, n as i32 & 1];
+            *v = self.voxel(add(i, d));
+        }
+        c
     }
 
     /// The eight voxels around `p` (x-major, z fastest) and the fractional offsets.
@@ -87,24 +114,32 @@ impl<'a> Sampler<'a> {
                 t[b + 73],
             ]
         } else if fast {
-            let nb = &self.nb;
+            // Per axis, the tile (0..3 of the block) and the offset in it of both corners.
+            let split = |v: i32, stride: usize, shift: u32| {
+                let (a, b) = (v, v + 1);
+                (
+                    ((a >> 3) + 1) as usize * stride,
+                    ((b >> 3) + 1) as usize * stride,
+                    ((a & 7) as usize) << shift,
+                    ((b & 7) as usize) << shift,
+                )
+            };
+            let (tx0, tx1, ox0, ox1) = split(l[0], 9, 6);
+            let (ty0, ty1, oy0, oy1) = split(l[1], 3, 3);
+            let (tz0, tz1, oz0, oz1) = split(l[2], 1, 0);
+            let t = &self.nb.tiles;
             [
-                nb.at(l[0], l[1], l[2]),
-                nb.at(l[0], l[1], l[2] + 1),
-                nb.at(l[0], l[1] + 1, l[2]),
-                nb.at(l[0], l[1] + 1, l[2] + 1),
-                nb.at(l[0] + 1, l[1], l[2]),
-                nb.at(l[0] + 1, l[1], l[2] + 1),
-                nb.at(l[0] + 1, l[1] + 1, l[2]),
-                nb.at(l[0] + 1, l[1] + 1, l[2] + 1),
+                t[tx0 + ty0 + tz0][ox0 | oy0 | oz0],
+                t[tx0 + ty0 + tz1][ox0 | oy0 | oz1],
+                t[tx0 + ty1 + tz0][ox0 | oy1 | oz0],
+                t[tx0 + ty1 + tz1][ox0 | oy1 | oz1],
+                t[tx1 + ty0 + tz0][ox1 | oy0 | oz0],
+                t[tx1 + ty0 + tz1][ox1 | oy0 | oz1],
+                t[tx1 + ty1 + tz0][ox1 | oy1 | oz0],
+                t[tx1 + ty1 + tz1][ox1 | oy1 | oz1],
             ]
         } else {
-            let mut c = [0.0; 8];
-            for (n, v) in c.iter_mut().enumerate() {
-                let d = [(n >> 2) as i32 & 1, (n >> 1) as i32 & 1, n as i32 & 1];
-                *v = self.voxel(add(i, d));
-            }
-            c
+            self.far_corners(i)
         };
         (c, t)
     }

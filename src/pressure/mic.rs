@@ -85,6 +85,10 @@ impl<'a> Mic0<'a> {
 }
 
 impl Preconditioner for Mic0<'_> {
+    fn memory_bytes(&self) -> usize {
+        self.precon.memory().bytes
+    }
+
     fn apply(&self, topology: &Topology, r: &Field<f32>, z: &mut Field<f32>) {
         let op = self.op;
         let pc = &self.precon;

@@ -26,6 +26,9 @@ pub struct ProjectionStats {
     pub unknowns: usize,
     /// The linear solve.
     pub solve: SolveInfo,
+    /// Bytes the projection held at its peak besides the state: the operator, the right-hand
+    /// side and solution, the faces it set, and the solve's scratch.
+    pub working_bytes: usize,
 }
 
 /// The result of a projection besides the new velocity: the operator (whose weights later stages
@@ -99,10 +102,16 @@ pub fn project(
                 p[n] = xt[n] * to_pa;
             }
         });
+    let working_bytes = op.memory_bytes()
+        + b.memory().bytes
+        + x.memory().bytes
+        + valid.iter().map(|v| v.memory().bytes).sum::<usize>()
+        + solve.scratch_bytes;
     Projection {
         stats: ProjectionStats {
             unknowns: op.unknowns,
             solve,
+            working_bytes,
         },
         op,
         valid,
@@ -178,6 +187,7 @@ pub fn solve(
                     iterations: 1,
                     residual: worst / bn,
                     converged: worst / bn <= tol,
+                    scratch_bytes: 0,
                 }
             }
             // A singular (closed, all-Neumann) system has no Cholesky factor: fall back to CG.

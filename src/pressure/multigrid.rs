@@ -232,6 +232,10 @@ impl Preconditioner for Multigrid<'_> {
         let mut scratch = self.scratch.lock().expect("multigrid scratch");
         self.vcycle(0, r, z, &mut scratch);
     }
+
+    fn memory_bytes(&self) -> usize {
+        Multigrid::memory_bytes(self)
+    }
 }
 
 /// Tiles holding an unknown next to a cell that is not one (surface, walls, solids).

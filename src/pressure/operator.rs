@@ -45,6 +45,13 @@ pub fn ghost_theta(phi_i: f32, phi_j: f32) -> f32 {
 }
 
 impl Poisson {
+    /// Bytes it holds: the diagonal, the face weights and the per-tile flags.
+    pub fn memory_bytes(&self) -> usize {
+        self.diag.memory().bytes
+            + self.weights.iter().map(|w| w.memory().bytes).sum::<usize>()
+            + self.in_system.capacity()
+    }
+
     /// Builds the operator from the level set and the face weights (consumed; they stay available
     /// as `weights`). Liquid cells (φ < 0) with an open face are the unknowns; air cells are
     /// Dirichlet through the ghost-fluid condition.

@@ -14,12 +14,24 @@ pub struct SolveInfo {
     pub residual: f64,
     /// Whether the tolerance was reached.
     pub converged: bool,
+    /// Bytes the solve held besides its inputs: its vectors and the preconditioner.
+    pub scratch_bytes: usize,
 }
 
 /// A symmetric preconditioner z ≈ A⁻¹ r.
 pub trait Preconditioner: Sync {
     /// Writes z for the residual r (both zero outside the unknowns).
     fn apply(&self, topology: &Topology, r: &Field<f32>, z: &mut Field<f32>);
+
+    /// Bytes it holds (hierarchy, factors, scratch).
+    fn memory_bytes(&self) -> usize {
+        0
+    }
+}
+
+/// Bytes of one `T` field on `topology`.
+fn field_bytes<T>(topology: &Topology) -> usize {
+    (topology.len() + 1) * std::mem::size_of::<[T; crate::grid::TILE_VOXELS]>()
 }
 
 /// Σ a·b over the system tiles, in f64.
@@ -63,11 +75,29 @@ fn zero_solution(x: &mut Field<f32>) -> SolveInfo {
         iterations: 0,
         residual: 0.0,
         converged: true,
+        scratch_bytes: 0,
     }
 }
 
 /// Solves A x = b from the initial guess in x.
 pub fn pcg(
+    topology: &Topology,
+    op: &Poisson,
+    b: &Field<f32>,
+    x: &mut Field<f32>,
+    pre: &dyn Preconditioner,
+    tolerance: f64,
+    max_iterations: u32,
+) -> SolveInfo {
+    let info = pcg_vectors(topology, op, b, x, pre, tolerance, max_iterations);
+    SolveInfo {
+        // r, z, p and q.
+        scratch_bytes: 4 * field_bytes::<f32>(topology) + pre.memory_bytes(),
+        ..info
+    }
+}
+
+fn pcg_vectors(
     topology: &Topology,
     op: &Poisson,
     b: &Field<f32>,
@@ -97,6 +127,7 @@ pub fn pcg(
             iterations: 0,
             residual,
             converged: true,
+            scratch_bytes: 0,
         };
     }
     let mut z = Field::new(topology, 0.0f32);
@@ -132,6 +163,7 @@ pub fn pcg(
                 iterations: it,
                 residual,
                 converged: true,
+                scratch_bytes: 0,
             };
         }
         pre.apply(topology, &r, &mut z);
@@ -154,6 +186,7 @@ pub fn pcg(
         iterations: it,
         residual,
         converged: residual <= tolerance,
+        scratch_bytes: 0,
     }
 }
 
@@ -281,5 +314,10 @@ pub fn pcg_refined(
         iterations,
         residual,
         converged: residual <= tolerance,
+        // x in f64, r and d, and the inner solves'.
+        scratch_bytes: field_bytes::<f64>(topology)
+            + 2 * field_bytes::<f32>(topology)
+            + 4 * field_bytes::<f32>(topology)
+            + pre.memory_bytes(),
     }
 }

@@ -552,7 +552,9 @@ impl Simulation {
             max_speed: velocity::max_liquid_speed(&g.topology, &g.phi, &g.vel),
             particles: (liquid + ballistic) as u64,
             ballistic_particles: ballistic as u64,
-            memory_bytes: (g.memory_bytes() + pmem) as u64,
+            // The state, plus what the projection held on top of it: the step's high-water mark on
+            // the grid (tests/memory.rs checks it against the heap's).
+            memory_bytes: (g.memory_bytes() + pmem + self.last_projection.working_bytes) as u64,
             pressure_unknowns: self.last_projection.unknowns,
             cg_iterations: self.last_projection.solve.iterations,
             cg_residual: self.last_projection.solve.residual,

@@ -81,7 +81,8 @@ pub struct StepStats {
     pub particles: u64,
     /// Ballistic particles among them.
     pub ballistic_particles: u64,
-    /// Bytes held by the grid, its fields and the particles at the end of the step.
+    /// The step's memory high-water mark: the grid, its fields and the particles, plus what the
+    /// projection held on top of them (operator, solver vectors, multigrid hierarchy).
     pub memory_bytes: u64,
     /// Pressure unknowns.
     pub pressure_unknowns: usize,

@@ -195,22 +195,15 @@ fn particle_files_hold_every_particle_with_its_flag() {
 #[test]
 fn the_run_writes_meshes_and_particles_per_frame() {
     let dir = scratch("extras-run");
-    let d = dir.display().to_string();
-    let out = exnb_run(&[
-        "run",
-        "--frames",
-        "2",
-        "--resolution",
-        "32",
-        "--quiet",
-        "--set",
-        "output.mesh=true",
-        "--set",
-        "output.particles=true",
-        "--out",
-        &d,
-    ]);
-    assert_eq!(out.code, 0, "{}", out.stderr);
+    run_default_scene(
+        &dir,
+        &[
+            "--set",
+            "output.mesh=true",
+            "--set",
+            "output.particles=true",
+        ],
+    );
     for f in [
         "dam_break.0002.ply",
         "dam_break.0002.particles.ply",

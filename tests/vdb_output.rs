@@ -311,18 +311,7 @@ fn openvdb_tools_open_and_render_a_frame() {
 #[test]
 fn frames_are_written_atomically_by_the_run() {
     let dir = scratch("vdb-run");
-    let d = dir.display().to_string();
-    let out = exnb_run(&[
-        "run",
-        "--frames",
-        "2",
-        "--resolution",
-        "32",
-        "--quiet",
-        "--out",
-        &d,
-    ]);
-    assert_eq!(out.code, 0, "{}", out.stderr);
+    run_default_scene(&dir, &[]);
     let mut names: Vec<String> = std::fs::read_dir(&dir)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())

@@ -204,34 +204,53 @@ fn sampling_seconds(block: &Block) -> (f64, f64, f64) {
         .collect();
     let samples = (topo.len() * per_tile) as f64;
     let mut sink = vec![0.0f32; topo.len()];
-    let sample_sparse = median_seconds(3, || {
-        sink.par_iter_mut().enumerate().for_each(|(s, acc)| {
-            let smp = Sampler::new(src, topo, s);
-            let o = tile_origin(topo.coord(s));
-            let mut a = 0.0;
-            for (n, d) in offsets.iter().enumerate() {
-                let c = index_position(voxel_coord(o, n));
-                let p: [f32; 3] =
-                    std::array::from_fn(|a| (c[a] + d[a]).clamp(0.0, (edge - 1) as f32));
-                a += smp.trilinear(p);
-            }
-            *acc = a;
-        });
-    });
-    let sample_dense = median_seconds(3, || {
-        sink.par_iter_mut().enumerate().for_each(|(s, acc)| {
-            let o = tile_origin(topo.coord(s));
-            let mut a = 0.0;
-            for (n, d) in offsets.iter().enumerate() {
-                let c = index_position(voxel_coord(o, n));
-                let p: [f32; 3] =
-                    std::array::from_fn(|a| (c[a] + d[a]).clamp(0.0, (edge - 1) as f32));
-                a += dense_trilinear(dense, e, p);
-            }
-            *acc = a;
-        });
-    });
+    let hi = (edge - 1) as f32;
+    let sample_sparse = sample_pass(
+        topo,
+        &offsets,
+        hi,
+        &mut sink,
+        |s| Sampler::new(src, topo, s),
+        |m, p| m.trilinear(p),
+    );
+    let sample_dense = sample_pass(
+        topo,
+        &offsets,
+        hi,
+        &mut sink,
+        |_| (),
+        |_, p| dense_trilinear(dense, e, p),
+    );
     (sample_sparse, sample_dense, samples)
+}
+
+/// Median seconds of one pass over every tile: a per-tile sampler from `setup`, then each voxel's
+/// offset position (clamped into the block) read through `read`.
+fn sample_pass<S>(
+    topo: &Topology,
+    offsets: &[[f32; 3]],
+    hi: f32,
+    sink: &mut [f32],
+    setup: impl Fn(usize) -> S + Sync,
+    read: impl Fn(&S, [f32; 3]) -> f32 + Sync,
+) -> f64 {
+    median_seconds(3, || {
+        sink.par_iter_mut().enumerate().for_each(|(s, acc)| {
+            let smp = setup(s);
+            let o = tile_origin(topo.coord(s));
+            let mut a = 0.0;
+            for (n, d) in offsets.iter().enumerate() {
+                let c = index_position(voxel_coord(o, n));
+                let p = [
+                    (c[0] + d[0]).clamp(0.0, hi),
+                    (c[1] + d[1]).clamp(0.0, hi),
+                    (c[2] + d[2]).clamp(0.0, hi),
+                ];
+                a += read(&smp, p);
+            }
+            *acc = a;
+        });
+    })
 }
 
 /// Seconds to build the topology of every tile from scratch, and to remap one field onto a

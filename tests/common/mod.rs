@@ -105,6 +105,17 @@ pub fn exnb_run(args: &[&str]) -> Outcome {
     }
 }
 
+/// Runs the embedded default scene (the dam break) for two frames at 32 cells into `dir`, with
+/// `extra` arguments, and asserts it succeeded.
+pub fn run_default_scene(dir: &std::path::Path, extra: &[&str]) {
+    let d = dir.display().to_string();
+    let mut args = vec!["run", "--frames", "2", "--resolution", "32", "--quiet"];
+    args.extend_from_slice(extra);
+    args.extend_from_slice(&["--out", &d]);
+    let out = exnb_run(&args);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+}
+
 /// Writes `text` to `dir/name` and returns the path as a string.
 pub fn write_file(dir: &std::path::Path, name: &str, text: &str) -> String {
     let p = dir.join(name);

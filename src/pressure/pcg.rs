@@ -89,27 +89,12 @@ pub fn pcg(
     tolerance: f64,
     max_iterations: u32,
 ) -> SolveInfo {
-    let info = pcg_vectors(topology, op, b, x, pre, tolerance, max_iterations);
-    SolveInfo {
-        // r, z, p and q.
-        scratch_bytes: 4 * field_bytes::<f32>(topology) + pre.memory_bytes(),
-        ..info
-    }
-}
-
-fn pcg_vectors(
-    topology: &Topology,
-    op: &Poisson,
-    b: &Field<f32>,
-    x: &mut Field<f32>,
-    pre: &dyn Preconditioner,
-    tolerance: f64,
-    max_iterations: u32,
-) -> SolveInfo {
     let bnorm = max_abs(op, b);
     if bnorm == 0.0 {
         return zero_solution(x);
     }
+    // r now; z, p and q once iterating; and the preconditioner's own.
+    let scratch = field_bytes::<f32>(topology);
     let mut r = Field::new(topology, 0.0f32);
     op.apply(topology, x, &mut r);
     // r = b − A x
@@ -127,7 +112,7 @@ fn pcg_vectors(
             iterations: 0,
             residual,
             converged: true,
-            scratch_bytes: 0,
+            scratch_bytes: scratch,
         };
     }
     let mut z = Field::new(topology, 0.0f32);
@@ -163,7 +148,7 @@ fn pcg_vectors(
                 iterations: it,
                 residual,
                 converged: true,
-                scratch_bytes: 0,
+                scratch_bytes: 4 * scratch + pre.memory_bytes(),
             };
         }
         pre.apply(topology, &r, &mut z);
@@ -186,17 +171,17 @@ fn pcg_vectors(
         iterations: it,
         residual,
         converged: residual <= tolerance,
-        scratch_bytes: 0,
+        scratch_bytes: 4 * scratch + pre.memory_bytes(),
     }
 }
 
-/// The true residual r = b − A x of an f64 solution, accumulated in f64: returns max |r| and
+/// The true residual r = b − A x of a solution (f32 or f64), accumulated in f64: returns max |r| and
 /// writes r (rounded to f32) for the next correction.
-pub fn residual_f64(
+pub fn residual_f64<T: Copy + Send + Sync + Into<f64>>(
     topology: &Topology,
     op: &Poisson,
     b: &Field<f32>,
-    x: &Field<f64>,
+    x: &Field<T>,
     r: &mut Field<f32>,
 ) -> f64 {
     r.tiles_mut()
@@ -220,14 +205,17 @@ pub fn residual_f64(
                     continue;
                 }
                 let l = crate::grid::local_coord(n);
-                let mut ax = d[n] as f64 * xn.home()[n];
+                let mut ax = d[n] as f64 * xn.home()[n].into();
                 for a in 0..3 {
                     let mut lo = l;
                     lo[a] -= 1;
                     let mut hi = l;
                     hi[a] += 1;
-                    ax -= w[a].home()[n] as f64 * xn.at(lo[0], lo[1], lo[2])
-                        + w[a].at(hi[0], hi[1], hi[2]) as f64 * xn.at(hi[0], hi[1], hi[2]);
+                    let (xl, xh): (f64, f64) = (
+                        xn.at(lo[0], lo[1], lo[2]).into(),
+                        xn.at(hi[0], hi[1], hi[2]).into(),
+                    );
+                    ax -= w[a].home()[n] as f64 * xl + w[a].at(hi[0], hi[1], hi[2]) as f64 * xh;
                 }
                 let v = bt[n] as f64 - ax;
                 rt[n] = v as f32;
@@ -257,6 +245,23 @@ pub fn pcg_refined(
     }
     // What one f32 solve can reach, relative to its right-hand side.
     const F32_FLOOR: f64 = 2e-6;
+    let mut done = 0;
+    if tolerance >= F32_FLOOR {
+        // Within f32's reach: one solve, confirmed by its true residual; refined only if the
+        // recursive residual was optimistic.
+        let info = pcg(topology, op, b, x, pre, tolerance, max_iterations);
+        let mut r = Field::new(topology, 0.0f32);
+        let residual = residual_f64(topology, op, b, x, &mut r) / bnorm;
+        if residual <= tolerance || !info.converged || info.iterations >= max_iterations {
+            return SolveInfo {
+                residual,
+                converged: residual <= tolerance,
+                scratch_bytes: info.scratch_bytes + field_bytes::<f32>(topology),
+                ..info
+            };
+        }
+        done = info.iterations;
+    }
     let mut x64 = Field::new(topology, 0.0f64);
     x64.tiles_mut()
         .par_iter_mut()
@@ -268,7 +273,7 @@ pub fn pcg_refined(
         });
     let mut r = Field::new(topology, 0.0f32);
     let mut d = Field::new(topology, 0.0f32);
-    let mut iterations = 0;
+    let mut iterations = done;
     let mut residual = residual_f64(topology, op, b, &x64, &mut r) / bnorm;
     for _round in 0..8 {
         if residual <= tolerance || iterations >= max_iterations {

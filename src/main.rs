@@ -182,14 +182,7 @@ fn bench(what: &str, o: BenchOptions) -> ExitCode {
             },
             None => {
                 let exe = std::env::current_exe().unwrap_or_else(|_| PathBuf::from("exnb"));
-                let rows: Vec<serde_json::Value> = exnb::bench::memory::run_all(&exe)
-                    .into_iter()
-                    .map(|r| match r {
-                        Ok(c) => serde_json::to_value(c).unwrap_or_default(),
-                        Err(e) => serde_json::json!({ "error": e.to_string() }),
-                    })
-                    .collect();
-                serde_json::to_string_pretty(&rows)
+                Ok(case_rows(exnb::bench::memory::run_all(&exe)))
             }
         },
         "grid" => {
@@ -259,14 +252,21 @@ fn bench_scale(
     })?;
     scale::scene(list[0], method).map_err(|e| refuse(e.to_string()))?;
     let exe = std::env::current_exe().unwrap_or_else(|_| PathBuf::from("exnb"));
-    let rows: Vec<serde_json::Value> = scale::run_all(&exe, &list, method, steps, threads)
+    Ok(case_rows(scale::run_all(
+        &exe, &list, method, steps, threads,
+    )))
+}
+
+/// Per-case results as a JSON array: each case's figures, or `{"error": …}` for one that failed.
+fn case_rows<T: serde::Serialize>(results: Vec<Result<T, exnb::bench::BenchError>>) -> String {
+    let rows: Vec<serde_json::Value> = results
         .into_iter()
         .map(|r| match r {
             Ok(c) => serde_json::to_value(c).unwrap_or_default(),
             Err(e) => serde_json::json!({ "error": e.to_string() }),
         })
         .collect();
-    Ok(serde_json::to_string_pretty(&rows).expect("results serialise"))
+    serde_json::to_string_pretty(&rows).expect("results serialise")
 }
 
 /// Prints a result's JSON and, with `--out`, writes it there atomically.

@@ -16,11 +16,12 @@ const DAM_BREAK: &str = include_str!("../../scenes/dam_break.toml");
 
 /// Bytes per active voxel a grid phase must read and write at the least (f32 fields, each read
 /// once and written once), and whether the phase is a grid phase (else a particle phase, whose
-/// floor is per particle).
-fn floor_bytes(phase: &str) -> Option<(f64, bool)> {
+/// floor is per particle). Without particles, `advect` is the grid's advection.
+fn floor_bytes(phase: &str, with_particles: bool) -> Option<(f64, bool)> {
     Some(match phase {
         // φ, u, v, w read; the same written.
-        "grid_advect" | "advect_grid" => (32.0, true),
+        "grid_advect" => (32.0, true),
+        "advect" if !with_particles => (32.0, true),
         // φ read and written.
         "reinit" => (8.0, true),
         // φ and u, v, w read; u, v, w written.
@@ -142,8 +143,7 @@ pub fn copy_bandwidth() -> f64 {
     2.0 * 4.0 * n as f64 / seconds
 }
 
-/// The dam break at `resolution` cells along x with `method`, for one frame or `steps` steps
-/// (whichever ends first).
+/// The dam break at `resolution` cells along x with `method`.
 pub fn scene(resolution: u32, method: &str) -> Result<Scene, BenchError> {
     let over = [
         format!("domain.resolution={resolution}"),
@@ -152,7 +152,17 @@ pub fn scene(resolution: u32, method: &str) -> Result<Scene, BenchError> {
     Ok(Scene::parse(DAM_BREAK, "scenes/dam_break.toml", &over)?)
 }
 
-/// Runs one size in this process.
+/// What one run measured, before it is reduced to a [`ScaleCase`].
+struct Measured {
+    cells: [i32; 3],
+    log: Vec<StepStats>,
+    simulated_s: f64,
+    heap_peak_bytes: u64,
+    peak_rss_bytes: u64,
+    copy_bandwidth: f64,
+}
+
+/// Runs one size in this process, for one frame or `steps` steps (whichever ends first).
 pub fn run_case(
     resolution: u32,
     method: &str,
@@ -161,6 +171,7 @@ pub fn run_case(
     let scene = scene(resolution, method)?;
     let cfl = scene.solver.cfl;
     let mut sim = Simulation::new(scene)?;
+    let with_particles = sim.plan.has_particles();
     let mut log: Vec<StepStats> = Vec::new();
     let mut heap_peak = 0usize;
     let frame_end = sim.frame_end_time();
@@ -177,37 +188,29 @@ pub fn run_case(
         }
         log.push(s);
     }
-    let cells = sim.domain.cells;
-    let simulated_s = sim.time;
+    let (cells, simulated_s) = (sim.domain.cells, sim.time);
     drop(sim);
+    // Peak RSS before the bandwidth test's buffers exist.
     let peak_rss_bytes = super::memory::peak_rss();
-    let copy = copy_bandwidth();
-    let mut case = reduce(
-        resolution,
+    let m = Measured {
         cells,
-        method,
-        cfl,
-        &log,
-        peak_rss_bytes,
+        log,
         simulated_s,
-        copy,
-    );
-    case.heap_peak_bytes = heap_peak as u64;
-    case.heap_over_memory = heap_peak as f64 / case.memory_bytes.max(1) as f64;
-    Ok(case)
+        heap_peak_bytes: heap_peak as u64,
+        peak_rss_bytes,
+        copy_bandwidth: copy_bandwidth(),
+    };
+    Ok(reduce(resolution, method, cfl, with_particles, &m))
 }
 
-#[allow(clippy::too_many_arguments)]
 fn reduce(
     resolution: u32,
-    cells: [i32; 3],
     method: &str,
     cfl: f64,
-    log: &[StepStats],
-    peak_rss_bytes: u64,
-    simulated_s: f64,
-    copy: f64,
+    with_particles: bool,
+    m: &Measured,
 ) -> ScaleCase {
+    let (log, copy) = (&m.log[..], m.copy_bandwidth);
     let avg = if log.len() > 1 { &log[1..] } else { log };
     let n = avg.len().max(1) as f64;
     let mean = |f: &dyn Fn(&StepStats) -> f64| avg.iter().map(f).sum::<f64>() / n;
@@ -217,7 +220,7 @@ fn reduce(
     let mut phases = Vec::new();
     if let Some(first) = avg.first() {
         for (phase, _) in first.timings_ms.phases() {
-            let Some((bytes, grid_phase)) = floor_bytes(phase) else {
+            let Some((bytes, grid_phase)) = floor_bytes(phase, with_particles) else {
                 continue;
             };
             let seconds = mean(&|s| s.timings_ms.get(phase).unwrap_or(0.0)) * 1e-3;
@@ -238,14 +241,16 @@ fn reduce(
     let unknowns = mean(&|s| s.pressure_unknowns as f64);
     let projection_s = mean(&|s| s.timings_ms.get("projection").unwrap_or(0.0)) * 1e-3;
     let cg_iteration_s = projection_s / cg_iterations.max(1.0);
+    let cg_floor_s = cg_iteration_bytes(MultigridParams::default().smooth) * unknowns / copy;
     let memory_bytes = log.iter().map(|s| s.memory_bytes).max().unwrap_or(0);
+    let per_memory = |b: u64| b as f64 / memory_bytes.max(1) as f64;
     ScaleCase {
         resolution,
-        cells,
+        cells: m.cells,
         method: method.to_string(),
         threads: rayon::current_num_threads(),
         steps: log.len() as u64,
-        simulated_s,
+        simulated_s: m.simulated_s,
         active_voxels: voxels,
         particles,
         step_s,
@@ -254,14 +259,13 @@ fn reduce(
         cfl,
         cg_iterations,
         cg_iteration_s,
-        cg_iteration_over_floor: cg_iteration_s
-            / (cg_iteration_bytes(MultigridParams::default().smooth) * unknowns / copy).max(1e-30),
+        cg_iteration_over_floor: cg_iteration_s / cg_floor_s.max(1e-30),
         memory_bytes,
-        heap_peak_bytes: 0,
-        heap_over_memory: 0.0,
-        peak_rss_bytes,
-        rss_over_memory: peak_rss_bytes as f64 / memory_bytes.max(1) as f64,
-        rss_per_active_voxel: peak_rss_bytes as f64 / voxels.max(1.0),
+        heap_peak_bytes: m.heap_peak_bytes,
+        heap_over_memory: per_memory(m.heap_peak_bytes),
+        peak_rss_bytes: m.peak_rss_bytes,
+        rss_over_memory: per_memory(m.peak_rss_bytes),
+        rss_per_active_voxel: m.peak_rss_bytes as f64 / voxels.max(1.0),
         copy_bandwidth: copy,
         phases,
     }

@@ -114,29 +114,16 @@ impl<'a> Sampler<'a> {
                 t[b + 73],
             ]
         } else if fast {
-            // Per axis, the tile (0..3 of the block) and the offset in it of both corners.
-            let split = |v: i32, stride: usize, shift: u32| {
-                let (a, b) = (v, v + 1);
-                (
-                    ((a >> 3) + 1) as usize * stride,
-                    ((b >> 3) + 1) as usize * stride,
-                    ((a & 7) as usize) << shift,
-                    ((b & 7) as usize) << shift,
-                )
-            };
-            let (tx0, tx1, ox0, ox1) = split(l[0], 9, 6);
-            let (ty0, ty1, oy0, oy1) = split(l[1], 3, 3);
-            let (tz0, tz1, oz0, oz1) = split(l[2], 1, 0);
-            let t = &self.nb.tiles;
+            let nb = &self.nb;
             [
-                t[tx0 + ty0 + tz0][ox0 | oy0 | oz0],
-                t[tx0 + ty0 + tz1][ox0 | oy0 | oz1],
-                t[tx0 + ty1 + tz0][ox0 | oy1 | oz0],
-                t[tx0 + ty1 + tz1][ox0 | oy1 | oz1],
-                t[tx1 + ty0 + tz0][ox1 | oy0 | oz0],
-                t[tx1 + ty0 + tz1][ox1 | oy0 | oz1],
-                t[tx1 + ty1 + tz0][ox1 | oy1 | oz0],
-                t[tx1 + ty1 + tz1][ox1 | oy1 | oz1],
+                nb.at(l[0], l[1], l[2]),
+                nb.at(l[0], l[1], l[2] + 1),
+                nb.at(l[0], l[1] + 1, l[2]),
+                nb.at(l[0], l[1] + 1, l[2] + 1),
+                nb.at(l[0] + 1, l[1], l[2]),
+                nb.at(l[0] + 1, l[1], l[2] + 1),
+                nb.at(l[0] + 1, l[1] + 1, l[2]),
+                nb.at(l[0] + 1, l[1] + 1, l[2] + 1),
             ]
         } else {
             self.far_corners(i)

@@ -319,10 +319,9 @@ pub fn pcg_refined(
         iterations,
         residual,
         converged: residual <= tolerance,
-        // x in f64, r and d, and the inner solves'.
+        // x in f64; r and d; the inner solves' r, z, p and q.
         scratch_bytes: field_bytes::<f64>(topology)
-            + 2 * field_bytes::<f32>(topology)
-            + 4 * field_bytes::<f32>(topology)
+            + 6 * field_bytes::<f32>(topology)
             + pre.memory_bytes(),
     }
 }

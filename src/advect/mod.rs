@@ -82,7 +82,7 @@ pub fn trace_rk2(u: &VelocitySampler, clamp: &PositionClamp, p: [f32; 3], scale:
     trace_rk2_from(u, clamp, p, u.at(p), scale)
 }
 
-/// [`trace_rk2`] given the velocity `v0` at `p` (known exactly at a grid sample, from its faces).
+/// [`trace_rk2`] given the velocity `v0` at `p`.
 #[inline]
 fn trace_rk2_from(
     u: &VelocitySampler,
@@ -193,6 +193,62 @@ impl Staggering {
 /// Per tile, which samples to advect (`None`: none; the tile keeps its values).
 pub type Selection<'a> = &'a (dyn Fn(usize) -> Option<[bool; TILE_VOXELS]> + Sync);
 
+/// Samples traced together. One trace is a chain of dependent loads and arithmetic; a batch
+/// runs each stage for all its samples before the next, so independent samples overlap in the
+/// pipeline instead of waiting on each other.
+const BATCH: usize = 8;
+
+/// The back-traced positions (in the field's own index space) of the selected samples `idx` of
+/// the home tile with origin `o`, over `scale = Δt/h` (negative: forward in time).
+#[inline(always)]
+fn trace_batch(
+    u: &VelocitySampler,
+    clamp: &PositionClamp,
+    stagger: Staggering,
+    o: [i32; 3],
+    idx: &[u16],
+    scale: f32,
+) -> [[f32; 3]; BATCH] {
+    let mut p = [[0.0f32; 3]; BATCH];
+    let mut v = [[0.0f32; 3]; BATCH];
+    for (k, &n) in idx.iter().enumerate() {
+        p[k] = stagger.position(o, n as usize);
+        v[k] = stagger.velocity_at(u, local_coord(n as usize));
+    }
+    let mut mid = [[0.0f32; 3]; BATCH];
+    for k in 0..idx.len() {
+        mid[k] = clamp.apply([
+            p[k][0] - 0.5 * scale * v[k][0],
+            p[k][1] - 0.5 * scale * v[k][1],
+            p[k][2] - 0.5 * scale * v[k][2],
+        ]);
+    }
+    for k in 0..idx.len() {
+        v[k] = u.at(mid[k]);
+    }
+    let mut out = [[0.0f32; 3]; BATCH];
+    for k in 0..idx.len() {
+        out[k] = stagger.own(clamp.apply([
+            p[k][0] - scale * v[k][0],
+            p[k][1] - scale * v[k][1],
+            p[k][2] - scale * v[k][2],
+        ]));
+    }
+    out
+}
+
+/// The offsets of a tile's selected samples, in order, and how many there are.
+#[inline]
+fn selected(sel: &[bool; TILE_VOXELS]) -> ([u16; TILE_VOXELS], usize) {
+    let mut idx = [0u16; TILE_VOXELS];
+    let mut len = 0;
+    for (n, &on) in sel.iter().enumerate() {
+        idx[len] = n as u16;
+        len += on as usize;
+    }
+    (idx, len)
+}
+
 /// Advects `src` by `vel` over `dt` with `scheme`; samples not selected keep their values.
 #[allow(clippy::too_many_arguments)]
 pub fn advect_field(
@@ -220,19 +276,17 @@ pub fn advect_field(
             let u = VelocitySampler::new(vel, topology, s);
             let from = Sampler::new(src, topology, s);
             let o = tile_origin(topology.coord(s));
+            let (idx, len) = selected(&sel);
             let mut lo = lo;
-            for (n, d) in dst.iter_mut().enumerate() {
-                if !sel[n] {
-                    continue;
-                }
-                let p = stagger.position(o, n);
-                let v0 = stagger.velocity_at(&u, local_coord(n));
-                let b = trace_rk2_from(&u, &clamp, p, v0, scale);
-                let (v, l, h) = from.trilinear_with_range(stagger.own(b));
-                *d = v;
-                if let Some((lt, ht)) = lo.as_mut() {
-                    lt[n] = l;
-                    ht[n] = h;
+            for batch in idx[..len].chunks(BATCH) {
+                let b = trace_batch(&u, &clamp, stagger, o, batch, scale);
+                for (k, &n) in batch.iter().enumerate() {
+                    let (v, l, h) = from.trilinear_with_range(b[k]);
+                    dst[n as usize] = v;
+                    if let Some((lt, ht)) = lo.as_mut() {
+                        lt[n as usize] = l;
+                        ht[n as usize] = h;
+                    }
                 }
             }
         };
@@ -268,20 +322,19 @@ pub fn advect_field(
             let o = tile_origin(topology.coord(s));
             let (old, fwd) = (src.tile(s), hat.tile(s));
             let (lo_t, hi_t) = (lo.tile(s), hi.tile(s));
-            for (n, d) in dst.iter_mut().enumerate() {
-                if !sel[n] {
-                    continue;
+            let (idx, len) = selected(&sel);
+            for batch in idx[..len].chunks(BATCH) {
+                let ahead = trace_batch(&u, &clamp, stagger, o, batch, -scale);
+                for (k, &n) in batch.iter().enumerate() {
+                    let n = n as usize;
+                    let again = back.trilinear(ahead[k]);
+                    let corrected = fwd[n] + 0.5 * (old[n] - again);
+                    dst[n] = if corrected >= lo_t[n] && corrected <= hi_t[n] {
+                        corrected
+                    } else {
+                        fwd[n]
+                    };
                 }
-                let p = stagger.position(o, n);
-                let v0 = stagger.velocity_at(&u, local_coord(n));
-                let ahead = trace_rk2_from(&u, &clamp, p, v0, -scale);
-                let again = back.trilinear(stagger.own(ahead));
-                let corrected = fwd[n] + 0.5 * (old[n] - again);
-                *d = if corrected >= lo_t[n] && corrected <= hi_t[n] {
-                    corrected
-                } else {
-                    fwd[n]
-                };
             }
         });
     out

@@ -101,6 +101,7 @@ pub fn compare(
                         residual: res,
                         converged: res <= tolerance,
                         scratch_bytes: 0,
+                        ..SolveInfo::default()
                     }
                 }
                 Err(_) => continue,

@@ -101,11 +101,13 @@ pub struct ScaleCase {
     pub effective_cfl: f64,
     /// `solver.cfl`.
     pub cfl: f64,
-    /// Mean CG iterations per step, and seconds per iteration (the whole projection phase over
-    /// its iterations), against the floor of one iteration.
+    /// Mean CG iterations per step.
     pub cg_iterations: f64,
-    /// Seconds per CG iteration.
+    /// Seconds per CG iteration: the time iterating over the iterations (the preconditioner's
+    /// build and the operator's assembly are not iterations).
     pub cg_iteration_s: f64,
+    /// Mean seconds per step building the preconditioner (the multigrid hierarchy).
+    pub cg_setup_s: f64,
     /// cg_iteration_s over what an iteration must move at the copy bandwidth.
     pub cg_iteration_over_floor: f64,
     /// The largest `memory_bytes` any step reported.
@@ -239,8 +241,7 @@ fn reduce(
     }
     let cg_iterations = mean(&|s| s.cg_iterations as f64);
     let unknowns = mean(&|s| s.pressure_unknowns as f64);
-    let projection_s = mean(&|s| s.timings_ms.get("projection").unwrap_or(0.0)) * 1e-3;
-    let cg_iteration_s = projection_s / cg_iterations.max(1.0);
+    let cg_iteration_s = mean(&|s| s.cg_iterate_ms) * 1e-3 / cg_iterations.max(1.0);
     let cg_floor_s = cg_iteration_bytes(MultigridParams::default().smooth) * unknowns / copy;
     let memory_bytes = log.iter().map(|s| s.memory_bytes).max().unwrap_or(0);
     let per_memory = |b: u64| b as f64 / memory_bytes.max(1) as f64;
@@ -259,6 +260,7 @@ fn reduce(
         cfl,
         cg_iterations,
         cg_iteration_s,
+        cg_setup_s: mean(&|s| s.cg_setup_ms) * 1e-3,
         cg_iteration_over_floor: cg_iteration_s / cg_floor_s.max(1e-30),
         memory_bytes,
         heap_peak_bytes: m.heap_peak_bytes,

@@ -18,6 +18,7 @@ pub use pcg::{dot, max_abs, pcg, pcg_refined, residual_f64, Preconditioner, Solv
 use crate::grid::{local_coord, Field, Topology};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use std::time::Instant;
 
 /// What a projection did.
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
@@ -27,7 +28,7 @@ pub struct ProjectionStats {
     /// The linear solve.
     pub solve: SolveInfo,
     /// Bytes the projection held at its peak besides the state: the operator, the right-hand
-    /// side and solution, the faces it set, and the solve's scratch.
+    /// side, the faces it set, and the solve's scratch (the solution is the pressure field).
     pub working_bytes: usize,
 }
 
@@ -78,33 +79,28 @@ pub fn project(
                 }
             });
     }
-    // Warm start from the last pressure, in solver units P = Δt p / (ρ h).
+    // Warm start from the last pressure, in solver units P = Δt p / (ρ h), solved in place:
+    // the pressure field is the solution vector, so the solve needs no field of its own.
     let to_solver = (dt / (density * h)) as f32;
-    let mut x = Field::new(topology, 0.0f32);
+    let x = pressure;
     x.tiles_mut()
         .par_iter_mut()
-        .enumerate()
-        .for_each(|(s, xt)| {
-            let (p, d) = (pressure.tile(s), op.diag.tile(s));
+        .zip(op.diag.tiles().par_iter())
+        .for_each(|(xt, d)| {
             for n in 0..512 {
-                xt[n] = if d[n] > 0.0 { p[n] * to_solver } else { 0.0 };
+                xt[n] = if d[n] > 0.0 { xt[n] * to_solver } else { 0.0 };
             }
         });
-    let solve = solve(topology, &op, &b, &mut x, params);
-    let valid = apply_pressure(topology, &op, phi, vel, &x);
+    let solve = solve(topology, &op, &b, x, params);
+    let valid = apply_pressure(topology, &op, phi, vel, x);
     let to_pa = (density * h / dt) as f32;
-    pressure
-        .tiles_mut()
-        .par_iter_mut()
-        .zip(x.tiles().par_iter())
-        .for_each(|(p, xt)| {
-            for n in 0..512 {
-                p[n] = xt[n] * to_pa;
-            }
-        });
+    x.tiles_mut().par_iter_mut().for_each(|xt| {
+        for v in xt.iter_mut() {
+            *v *= to_pa;
+        }
+    });
     let working_bytes = op.memory_bytes()
         + b.memory().bytes
-        + x.memory().bytes
         + valid.iter().map(|v| v.memory().bytes).sum::<usize>()
         + solve.scratch_bytes;
     Projection {
@@ -161,15 +157,34 @@ pub fn solve(
     params: &PressureParams,
 ) -> SolveInfo {
     let (tol, iters) = (params.tolerance, params.max_iterations);
+    let timed = |setup: Instant, iterate: Instant, info: SolveInfo| SolveInfo {
+        setup_ms: (iterate - setup).as_secs_f64() * 1e3,
+        iterate_ms: iterate.elapsed().as_secs_f64() * 1e3,
+        ..info
+    };
+    let start = Instant::now();
     match params.solver {
-        PressureSolver::Jacobi => pcg_refined(topology, op, b, x, &Jacobi { op }, tol, iters),
+        PressureSolver::Jacobi => {
+            let info = pcg_refined(topology, op, b, x, &Jacobi { op }, tol, iters);
+            timed(start, start, info)
+        }
         PressureSolver::Mic0 => {
             let pre = Mic0::new(topology, op);
-            pcg_refined(topology, op, b, x, &pre, tol, iters)
+            let built = Instant::now();
+            timed(
+                start,
+                built,
+                pcg_refined(topology, op, b, x, &pre, tol, iters),
+            )
         }
         PressureSolver::Mgpcg => {
             let pre = Multigrid::new(topology, op, MultigridParams::default());
-            pcg_refined(topology, op, b, x, &pre, tol, iters)
+            let built = Instant::now();
+            timed(
+                start,
+                built,
+                pcg_refined(topology, op, b, x, &pre, tol, iters),
+            )
         }
         PressureSolver::Direct => match Direct::new(topology, op, 0.0) {
             Ok(d) => {
@@ -188,6 +203,7 @@ pub fn solve(
                     residual: worst / bn,
                     converged: worst / bn <= tol,
                     scratch_bytes: 0,
+                    ..SolveInfo::default()
                 }
             }
             // A singular (closed, all-Neumann) system has no Cholesky factor: fall back to CG.

@@ -16,6 +16,10 @@ pub struct SolveInfo {
     pub converged: bool,
     /// Bytes the solve held besides its inputs: its vectors and the preconditioner.
     pub scratch_bytes: usize,
+    /// Milliseconds building the preconditioner (multigrid hierarchy, incomplete factor).
+    pub setup_ms: f64,
+    /// Milliseconds iterating (the refinement included).
+    pub iterate_ms: f64,
 }
 
 /// A symmetric preconditioner z ≈ A⁻¹ r.
@@ -76,6 +80,7 @@ fn zero_solution(x: &mut Field<f32>) -> SolveInfo {
         residual: 0.0,
         converged: true,
         scratch_bytes: 0,
+        ..SolveInfo::default()
     }
 }
 
@@ -113,6 +118,7 @@ pub fn pcg(
             residual,
             converged: true,
             scratch_bytes: scratch,
+            ..SolveInfo::default()
         };
     }
     let mut z = Field::new(topology, 0.0f32);
@@ -149,6 +155,7 @@ pub fn pcg(
                 residual,
                 converged: true,
                 scratch_bytes: 4 * scratch + pre.memory_bytes(),
+                ..SolveInfo::default()
             };
         }
         pre.apply(topology, &r, &mut z);
@@ -172,6 +179,7 @@ pub fn pcg(
         residual,
         converged: residual <= tolerance,
         scratch_bytes: 4 * scratch + pre.memory_bytes(),
+        ..SolveInfo::default()
     }
 }
 
@@ -323,5 +331,6 @@ pub fn pcg_refined(
         scratch_bytes: field_bytes::<f64>(topology)
             + 6 * field_bytes::<f32>(topology)
             + pre.memory_bytes(),
+        ..SolveInfo::default()
     }
 }

@@ -559,6 +559,8 @@ impl Simulation {
             cg_iterations: self.last_projection.solve.iterations,
             cg_residual: self.last_projection.solve.residual,
             cg_converged: self.last_projection.solve.converged,
+            cg_setup_ms: self.last_projection.solve.setup_ms,
+            cg_iterate_ms: self.last_projection.solve.iterate_ms,
             reinit_sweeps: 0,
             timings_ms: timings,
         }

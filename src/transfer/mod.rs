@@ -14,12 +14,31 @@ use rayon::prelude::*;
 const BOX: usize = 10;
 const BOX_CELLS: usize = BOX * BOX * BOX;
 
-/// Particle mass and momentum splatted onto one velocity component's faces.
+/// Particle mass and momentum splatted onto one velocity component's faces, held only on the
+/// tiles the particles reach (a band under the surface, not the whole liquid).
 pub struct Splat {
+    /// Per slot of the topology, its block in `mass` and `momentum` (`NO_SLOT`: none).
+    block: Vec<u32>,
     /// Σ w m_p per face (in cell volumes).
-    pub mass: Field<f32>,
+    mass: Vec<[f32; TILE_VOXELS]>,
     /// Σ w m_p (v_p + C_p (x_f − x_p)) per face.
-    pub momentum: Field<f32>,
+    momentum: Vec<[f32; TILE_VOXELS]>,
+}
+
+impl Splat {
+    /// Mass and momentum of slot `s`'s faces, if particles reach the tile.
+    #[inline]
+    pub fn tile(&self, s: usize) -> Option<(&[f32; TILE_VOXELS], &[f32; TILE_VOXELS])> {
+        let b = self.block[s];
+        (b != NO_SLOT).then(|| (&self.mass[b as usize], &self.momentum[b as usize]))
+    }
+
+    /// Allocated bytes.
+    pub fn memory_bytes(&self) -> usize {
+        self.block.capacity() * 4
+            + (self.mass.capacity() + self.momentum.capacity())
+                * std::mem::size_of::<[f32; TILE_VOXELS]>()
+    }
 }
 
 /// Trilinear weights and their gradients at own-space position q: base node and, for the 8 nodes
@@ -95,21 +114,29 @@ pub fn particles_to_grid(topology: &Topology, particles: &Particles, a: usize, m
             Some(bx)
         })
         .collect();
-    // Gather: each tile sums the parts of its 27 neighbours' boxes that overlap it.
-    let mut m = Field::new(topology, 0.0f32);
-    let mut p = Field::new(topology, 0.0f32);
-    m.tiles_mut()
-        .par_iter_mut()
-        .zip(p.tiles_mut().par_iter_mut())
-        .enumerate()
-        .for_each(|(s, (mt, pt))| {
-            let row = topology.neighbors(s);
-            if row
+    // Gather: each tile a box reaches sums the parts of its 27 neighbours' boxes that overlap it.
+    let reached: Vec<bool> = (0..topology.len())
+        .into_par_iter()
+        .map(|s| {
+            topology
+                .neighbors(s)
                 .iter()
-                .all(|&t| t == NO_SLOT || boxes[t as usize].is_none())
-            {
-                return;
-            }
+                .any(|&t| t != NO_SLOT && boxes[t as usize].is_some())
+        })
+        .collect();
+    let mut block = vec![NO_SLOT; topology.len()];
+    let mut slots = Vec::new();
+    for (s, _) in reached.iter().enumerate().filter(|(_, &r)| r) {
+        block[s] = slots.len() as u32;
+        slots.push(s);
+    }
+    let mut m = vec![[0.0f32; TILE_VOXELS]; slots.len()];
+    let mut p = vec![[0.0f32; TILE_VOXELS]; slots.len()];
+    m.par_iter_mut()
+        .zip(p.par_iter_mut())
+        .zip(slots.par_iter())
+        .for_each(|((mt, pt), &s)| {
+            let row = topology.neighbors(s);
             let o = tile_origin(topology.coord(s));
             for &t in row.iter() {
                 if t == NO_SLOT {
@@ -149,6 +176,7 @@ pub fn particles_to_grid(topology: &Topology, particles: &Particles, a: usize, m
             }
         });
     Splat {
+        block,
         mass: m,
         momentum: p,
     }
@@ -176,11 +204,12 @@ pub fn overwrite(
         .par_iter_mut()
         .enumerate()
         .map(|(s, ut)| {
-            let mt = splat.mass.tile(s);
+            let Some((mt, pt)) = splat.tile(s) else {
+                return 0;
+            };
             if mt.iter().all(|&m| m == 0.0) {
                 return 0;
             }
-            let pt = splat.momentum.tile(s);
             let ph = phi.neighborhood(topology, s);
             let mut touched = 0;
             for n in 0..TILE_VOXELS {

@@ -16,6 +16,7 @@ mod mask;
 mod neighborhood;
 pub mod par;
 mod sample;
+mod subfield;
 mod topology;
 mod transform;
 
@@ -28,5 +29,6 @@ pub use field::{Field, FieldMemory};
 pub use mask::Mask;
 pub use neighborhood::{neighbor_index, Neighborhood};
 pub use sample::{central_gradient, floor_i32, Sampler};
+pub use subfield::{SubField, Voxels};
 pub use topology::{Remap, Topology, TopologyMemory, NO_SLOT};
 pub use transform::Transform;

@@ -1,8 +1,8 @@
 //! Trilinear sampling at arbitrary positions, served from a home tile's neighbourhood.
 
 use super::coord::{tile_origin, Coord};
-use super::field::Field;
 use super::neighborhood::Neighborhood;
+use super::subfield::Voxels;
 use super::topology::Topology;
 use crate::vec3::add;
 
@@ -11,7 +11,7 @@ use crate::vec3::add;
 /// falls back to a hashed lookup, so the result is right for any position.
 #[derive(Clone, Copy)]
 pub struct Sampler<'a> {
-    field: &'a Field<f32>,
+    field: &'a dyn Voxels,
     topology: &'a Topology,
     nb: Neighborhood<'a, f32>,
     origin: Coord,
@@ -19,7 +19,7 @@ pub struct Sampler<'a> {
 
 impl<'a> Sampler<'a> {
     /// A sampler whose fast path covers the tiles around `slot`.
-    pub fn new(field: &'a Field<f32>, topology: &'a Topology, slot: usize) -> Self {
+    pub fn new(field: &'a impl Voxels, topology: &'a Topology, slot: usize) -> Self {
         Sampler {
             field,
             topology,
@@ -55,7 +55,7 @@ impl<'a> Sampler<'a> {
     #[cold]
     #[inline(never)]
     fn far_voxel(&self, v: Coord) -> f32 {
-        self.field.get(self.topology, v)
+        self.field.voxel(self.topology, v)
     }
 
     /// Trilinear interpolation at continuous index coordinates `p` (voxel centres at integers).
@@ -170,6 +170,7 @@ fn trilinear_weights(c: [f32; 8], t: [f32; 3]) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::grid::Field;
 
     #[test]
     fn trilinear_reproduces_linear_functions_across_tiles() {

@@ -11,7 +11,7 @@ pub use init::{initial_tiles, initial_velocity, liquid_sdf_tile, LiquidBody};
 pub use particle_surface::particle_level_set;
 pub use reinit::{reinitialize, Interface, ReinitStats};
 
-use crate::grid::{local_coord, Domain, Field, Topology};
+use crate::grid::{local_coord, Domain, Field, SubField, Topology};
 use rayon::prelude::*;
 
 /// Fraction of a cell filled with liquid from the level set at its centre: exact for planes aligned
@@ -79,7 +79,7 @@ pub fn cell_solid_distance(nodes: &crate::grid::Neighborhood<f32>, n: usize) -> 
 pub fn unite_eroded(
     topology: &Topology,
     phi: &mut Field<f32>,
-    phi_p: &Field<f32>,
+    phi_p: &SubField<f32>,
     theta: Option<&Field<f32>>,
     solid: Option<&Field<f32>>,
     h: f32,

@@ -8,10 +8,10 @@
 //! obstacle bring their mirror image across its surface: solids then look like more liquid, as a
 //! Neumann condition should.
 
-use crate::grid::Domain;
 use crate::grid::{
     local_coord, neighbor_index, tile_origin, voxel_offset, Field, Sampler, Topology, NO_SLOT,
 };
+use crate::grid::{Domain, SubField};
 use crate::particles::{Particles, SurfaceOffset};
 use crate::vec3::{dot, norm};
 use rayon::prelude::*;
@@ -239,7 +239,7 @@ pub fn particle_level_set(
     solid: Option<&Field<f32>>,
     band: f32,
     offset: SurfaceOffset,
-) -> Field<f32> {
+) -> SubField<f32> {
     let h = domain.h() as f32;
     let skip_below = -(offset.radius() + 1.0) * h;
     let (weight, mean) = kernel_moments(topology, domain, particles, phi_grid, solid, skip_below);
@@ -256,7 +256,7 @@ fn kernel_moments(
     phi_grid: &Field<f32>,
     solid: Option<&Field<f32>>,
     skip_below: f32,
-) -> (Field<f32>, Field<[f32; 3]>) {
+) -> (SubField<f32>, SubField<[f32; 3]>) {
     let h = domain.h() as f32;
     let buckets = &particles.buckets;
     let images = solid.map(|f| obstacle_images(topology, particles, f, h));
@@ -267,21 +267,20 @@ fn kernel_moments(
             (!domain.is_open(a, 1)).then_some(domain.cells[a] as f32 - 0.5),
         ]
     });
-    let mut weight: Field<f32> = Field::new(topology, 0.0);
-    let mut mean: Field<[f32; 3]> = Field::new(topology, [0.0; 3]);
+    // Only tiles with particles in reach hold moments.
+    let reached = |s: usize| {
+        topology
+            .neighbors(s)
+            .iter()
+            .any(|&n| n != NO_SLOT && !buckets[n as usize].is_empty())
+    };
+    let mut weight = SubField::new(topology, 0.0f32, reached);
+    let mut mean = SubField::new(topology, [0.0f32; 3], reached);
     weight
-        .tiles_mut()
-        .par_iter_mut()
-        .zip(mean.tiles_mut().par_iter_mut())
-        .enumerate()
-        .for_each_init(Halo::default, |halo, (s, (wt, mt))| {
+        .par_tiles_mut()
+        .zip(mean.par_tiles_mut())
+        .for_each_init(Halo::default, |halo, ((s, wt), (_, mt))| {
             let row = topology.neighbors(s);
-            if row
-                .iter()
-                .all(|&n| n == NO_SLOT || buckets[n as usize].is_empty())
-            {
-                return;
-            }
             let g = phi_grid.tile(s);
             // A tile wholly below the union's reach keeps the grid's value: nothing to gather.
             if g.iter().all(|&v| v < skip_below) {
@@ -312,46 +311,42 @@ fn kernel_moments(
 /// ball's radius, Σk read back at x̄ (trilinearly) to size the ball there.
 fn ball_distances(
     topology: &Topology,
-    weight: &Field<f32>,
-    mean: &Field<[f32; 3]>,
+    weight: &SubField<f32>,
+    mean: &SubField<[f32; 3]>,
     ball: &BallRule,
     band: f32,
     h: f32,
-) -> Field<f32> {
-    let mut out = Field::new(topology, band);
-    out.tiles_mut()
-        .par_iter_mut()
-        .enumerate()
-        .for_each(|(s, t)| {
-            let (w, m) = (weight.tile(s), mean.tile(s));
-            if w.iter().all(|&v| v == 0.0 || v == DEEP) {
-                return;
+) -> SubField<f32> {
+    let mut out = SubField::new(topology, band, |s| {
+        weight.has(s) && weight.tile(s).iter().any(|&v| v != 0.0 && v != DEEP)
+    });
+    out.par_tiles_mut().for_each(|(s, t)| {
+        let (w, m) = (weight.tile(s), mean.tile(s));
+        let at_mean = Sampler::new(weight, topology, s);
+        let o = tile_origin(topology.coord(s));
+        for n in 0..crate::grid::TILE_VOXELS {
+            if w[n] == 0.0 || w[n] == DEEP {
+                continue;
             }
-            let at_mean = Sampler::new(weight, topology, s);
-            let o = tile_origin(topology.coord(s));
-            for n in 0..crate::grid::TILE_VOXELS {
-                if w[n] == 0.0 || w[n] == DEEP {
-                    continue;
-                }
-                let l = local_coord(n);
-                let e = std::array::from_fn::<f32, 3, _>(|a| m[n][a] - (o[a] + l[a]) as f32);
-                let dist = norm(e);
-                let radius = ball.radius(w[n], at_mean.trilinear(m[n]), || {
-                    // Σk further along the line from the cell through x̄: a sheet's mid-plane
-                    // (its x̄) is its largest; past the x̄ of a flat or convex surface it grows.
-                    let mut most = 0.0f32;
-                    if dist > 1e-3 {
-                        for step in [0.5, 1.0] {
-                            let q = std::array::from_fn(|a| m[n][a] + step * e[a] / dist);
-                            most = most.max(at_mean.trilinear(q));
-                        }
+            let l = local_coord(n);
+            let e = std::array::from_fn::<f32, 3, _>(|a| m[n][a] - (o[a] + l[a]) as f32);
+            let dist = norm(e);
+            let radius = ball.radius(w[n], at_mean.trilinear(m[n]), || {
+                // Σk further along the line from the cell through x̄: a sheet's mid-plane
+                // (its x̄) is its largest; past the x̄ of a flat or convex surface it grows.
+                let mut most = 0.0f32;
+                if dist > 1e-3 {
+                    for step in [0.5, 1.0] {
+                        let q = std::array::from_fn(|a| m[n][a] + step * e[a] / dist);
+                        most = most.max(at_mean.trilinear(q));
                     }
-                    most
-                });
-                let d = dist - radius;
-                t[n] = (d * h).clamp(-band, band);
-            }
-        });
+                }
+                most
+            });
+            let d = dist - radius;
+            t[n] = (d * h).clamp(-band, band);
+        }
+    });
     out
 }
 
@@ -447,7 +442,7 @@ mod tests {
 
     /// A closed 32³ box of unit cells, every tile active, a flat grid level set (nothing skipped),
     /// and particles at 8 per cell on a regular lattice filling `y` in [lo, hi) across the box.
-    fn slab(lo: f32, hi: f32, offset: SurfaceOffset) -> (Topology, Field<f32>) {
+    fn slab(lo: f32, hi: f32, offset: SurfaceOffset) -> (Topology, SubField<f32>) {
         let domain = Domain {
             transform: Transform {
                 origin: [0.0; 3],
@@ -485,8 +480,8 @@ mod tests {
 
     /// The liquid the solver counts in the column x = z = 16 (cells), and where φ crosses zero
     /// going up and down it (cell-corner coordinates, as a slab's `lo` and `hi` are).
-    fn column(topology: &Topology, phi: &Field<f32>) -> (f32, f32, f32) {
-        let at = |y: i32| phi.get(topology, [16, y, 16]);
+    fn column(topology: &Topology, phi: &SubField<f32>) -> (f32, f32, f32) {
+        let at = |y: i32| crate::grid::Voxels::voxel(phi, topology, [16, y, 16]);
         let volume = (0..32)
             .map(|y| super::super::cell_fraction(at(y), 1.0))
             .sum();

@@ -5,7 +5,7 @@
 //! followed by a gather of the boxes overlapping each tile, in a fixed order: parallel over tiles,
 //! no atomics, and bit-identical whatever the thread count.
 
-use crate::grid::{tile_origin, Field, Neighborhood, Topology, NO_SLOT, TILE_VOXELS};
+use crate::grid::{tile_origin, Field, Neighborhood, SubField, Topology, NO_SLOT, TILE_VOXELS};
 use crate::particles::Particles;
 use nalgebra::Matrix3;
 use rayon::prelude::*;
@@ -17,28 +17,10 @@ const BOX_CELLS: usize = BOX * BOX * BOX;
 /// Particle mass and momentum splatted onto one velocity component's faces, held only on the
 /// tiles the particles reach (a band under the surface, not the whole liquid).
 pub struct Splat {
-    /// Per slot of the topology, its block in `mass` and `momentum` (`NO_SLOT`: none).
-    block: Vec<u32>,
     /// Σ w m_p per face (in cell volumes).
-    mass: Vec<[f32; TILE_VOXELS]>,
+    pub mass: SubField<f32>,
     /// Σ w m_p (v_p + C_p (x_f − x_p)) per face.
-    momentum: Vec<[f32; TILE_VOXELS]>,
-}
-
-impl Splat {
-    /// Mass and momentum of slot `s`'s faces, if particles reach the tile.
-    #[inline]
-    pub fn tile(&self, s: usize) -> Option<(&[f32; TILE_VOXELS], &[f32; TILE_VOXELS])> {
-        let b = self.block[s];
-        (b != NO_SLOT).then(|| (&self.mass[b as usize], &self.momentum[b as usize]))
-    }
-
-    /// Allocated bytes.
-    pub fn memory_bytes(&self) -> usize {
-        self.block.capacity() * 4
-            + (self.mass.capacity() + self.momentum.capacity())
-                * std::mem::size_of::<[f32; TILE_VOXELS]>()
-    }
+    pub momentum: SubField<f32>,
 }
 
 /// Trilinear weights and their gradients at own-space position q: base node and, for the 8 nodes
@@ -115,27 +97,17 @@ pub fn particles_to_grid(topology: &Topology, particles: &Particles, a: usize, m
         })
         .collect();
     // Gather: each tile a box reaches sums the parts of its 27 neighbours' boxes that overlap it.
-    let reached: Vec<bool> = (0..topology.len())
-        .into_par_iter()
-        .map(|s| {
-            topology
-                .neighbors(s)
-                .iter()
-                .any(|&t| t != NO_SLOT && boxes[t as usize].is_some())
-        })
-        .collect();
-    let mut block = vec![NO_SLOT; topology.len()];
-    let mut slots = Vec::new();
-    for (s, _) in reached.iter().enumerate().filter(|(_, &r)| r) {
-        block[s] = slots.len() as u32;
-        slots.push(s);
-    }
-    let mut m = vec![[0.0f32; TILE_VOXELS]; slots.len()];
-    let mut p = vec![[0.0f32; TILE_VOXELS]; slots.len()];
-    m.par_iter_mut()
-        .zip(p.par_iter_mut())
-        .zip(slots.par_iter())
-        .for_each(|((mt, pt), &s)| {
+    let reached = |s: usize| {
+        topology
+            .neighbors(s)
+            .iter()
+            .any(|&t| t != NO_SLOT && boxes[t as usize].is_some())
+    };
+    let mut m = SubField::new(topology, 0.0f32, reached);
+    let mut p = SubField::new(topology, 0.0f32, reached);
+    m.par_tiles_mut()
+        .zip(p.par_tiles_mut())
+        .for_each(|((s, mt), (_, pt))| {
             let row = topology.neighbors(s);
             let o = tile_origin(topology.coord(s));
             for &t in row.iter() {
@@ -176,7 +148,6 @@ pub fn particles_to_grid(topology: &Topology, particles: &Particles, a: usize, m
             }
         });
     Splat {
-        block,
         mass: m,
         momentum: p,
     }
@@ -204,9 +175,10 @@ pub fn overwrite(
         .par_iter_mut()
         .enumerate()
         .map(|(s, ut)| {
-            let Some((mt, pt)) = splat.tile(s) else {
+            if !splat.mass.has(s) {
                 return 0;
-            };
+            }
+            let (mt, pt) = (splat.mass.tile(s), splat.momentum.tile(s));
             if mt.iter().all(|&m| m == 0.0) {
                 return 0;
             }

@@ -1,0 +1,163 @@
+//! Values on a subset of a topology's slots: for stages whose intermediate data lives near the
+//! particles or the surface, so that it costs what the band costs, not what the liquid does.
+
+use super::coord::{tile_of, voxel_offset, Coord, TILE_VOXELS};
+use super::field::Field;
+use super::neighborhood::Neighborhood;
+use super::topology::{Topology, NO_SLOT};
+use rayon::prelude::*;
+
+/// A field whose voxels can be read one at a time and a tile's neighbourhood at once: what a
+/// [`super::Sampler`] reads from.
+pub trait Voxels {
+    /// The value at voxel `v` (hashes the tile coordinate: rare fallbacks only).
+    fn voxel(&self, topology: &Topology, v: Coord) -> f32;
+    /// The block of tile `slot` with its 26 neighbours.
+    fn neighborhood<'a>(&'a self, topology: &Topology, slot: usize) -> Neighborhood<'a, f32>;
+}
+
+impl Voxels for Field<f32> {
+    fn voxel(&self, topology: &Topology, v: Coord) -> f32 {
+        self.get(topology, v)
+    }
+    fn neighborhood<'a>(&'a self, topology: &Topology, slot: usize) -> Neighborhood<'a, f32> {
+        Field::neighborhood(self, topology, slot)
+    }
+}
+
+/// Blocks for some slots of a topology; every other slot reads as the background.
+#[derive(Clone, Debug)]
+pub struct SubField<T> {
+    /// Per slot of the topology, its block in `tiles` (`NO_SLOT`: none).
+    block: Vec<u32>,
+    /// Per block, its slot.
+    slots: Vec<u32>,
+    tiles: Vec<[T; TILE_VOXELS]>,
+    background: T,
+    background_tile: Box<[T; TILE_VOXELS]>,
+}
+
+impl<T: Copy + Send + Sync> SubField<T> {
+    /// Blocks at `background` for the slots of `topology` where `include` holds.
+    pub fn new(topology: &Topology, background: T, include: impl Fn(usize) -> bool + Sync) -> Self {
+        let wanted: Vec<bool> = (0..topology.len()).into_par_iter().map(&include).collect();
+        let mut block = vec![NO_SLOT; topology.len()];
+        let mut slots = Vec::new();
+        for (s, _) in wanted.iter().enumerate().filter(|(_, &w)| w) {
+            block[s] = slots.len() as u32;
+            slots.push(s as u32);
+        }
+        SubField {
+            tiles: vec![[background; TILE_VOXELS]; slots.len()],
+            block,
+            slots,
+            background,
+            background_tile: Box::new([background; TILE_VOXELS]),
+        }
+    }
+
+    /// Whether slot `s` has a block.
+    #[inline]
+    pub fn has(&self, s: usize) -> bool {
+        self.block[s] != NO_SLOT
+    }
+
+    /// The block of slot `s`, or a block of the background where it has none.
+    #[inline]
+    pub fn tile(&self, s: usize) -> &[T; TILE_VOXELS] {
+        match self.block[s] {
+            NO_SLOT => &self.background_tile,
+            b => &self.tiles[b as usize],
+        }
+    }
+
+    /// The slots that have blocks, in slot order.
+    pub fn slots(&self) -> impl ExactSizeIterator<Item = usize> + '_ {
+        self.slots.iter().map(|&s| s as usize)
+    }
+
+    /// The blocks with their slots, writable, in parallel.
+    pub fn par_tiles_mut(
+        &mut self,
+    ) -> impl IndexedParallelIterator<Item = (usize, &mut [T; TILE_VOXELS])> {
+        self.slots
+            .par_iter()
+            .map(|&s| s as usize)
+            .zip(self.tiles.par_iter_mut())
+    }
+
+    /// The background value.
+    pub fn background(&self) -> T {
+        self.background
+    }
+
+    /// Allocated bytes.
+    pub fn memory_bytes(&self) -> usize {
+        (self.block.capacity() + self.slots.capacity()) * 4
+            + (self.tiles.capacity() + 1) * std::mem::size_of::<[T; TILE_VOXELS]>()
+    }
+}
+
+impl Voxels for SubField<f32> {
+    fn voxel(&self, topology: &Topology, v: Coord) -> f32 {
+        match topology.slot(tile_of(v)) {
+            Some(s) => self.tile(s)[voxel_offset(v)],
+            None => self.background,
+        }
+    }
+    fn neighborhood<'a>(&'a self, topology: &Topology, slot: usize) -> Neighborhood<'a, f32> {
+        let mut tiles = [&*self.background_tile; 27];
+        for (entry, &s) in tiles.iter_mut().zip(topology.neighbors(slot).iter()) {
+            if s != NO_SLOT {
+                *entry = self.tile(s as usize);
+            }
+        }
+        Neighborhood { tiles }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grid::{tile_origin, tile_voxels, Sampler};
+
+    #[test]
+    fn a_subfield_reads_like_the_field_it_stands_for() {
+        let tiles: Vec<Coord> = (-1..2)
+            .flat_map(|x| (-1..2).flat_map(move |y| (-1..2).map(move |z| [x, y, z])))
+            .collect();
+        let topo = Topology::from_tiles(tiles);
+        // The field is zero except on tiles with x >= 0; the subfield holds only those.
+        let value = |c: Coord| (c[0] as f32 * 0.3).sin() + c[1] as f32 * 0.01 - c[2] as f32;
+        let mut full = Field::new(&topo, 0.0f32);
+        let mut sub = SubField::new(&topo, 0.0f32, |s| topo.coord(s)[0] >= 0);
+        for s in 0..topo.len() {
+            if topo.coord(s)[0] < 0 {
+                continue;
+            }
+            let o = tile_origin(topo.coord(s));
+            for ((_, c), v) in tile_voxels(o).zip(full.tile_mut(s).iter_mut()) {
+                *v = value(c);
+            }
+        }
+        sub.par_tiles_mut().for_each(|(s, t)| *t = *full.tile(s));
+        assert_eq!(sub.slots().len(), 18);
+        assert!(!sub.has(topo.slot([-1, 0, 0]).unwrap()));
+        let home = topo.slot([0, 0, 0]).unwrap();
+        let (a, b) = (
+            Sampler::new(&full, &topo, home),
+            Sampler::new(&sub, &topo, home),
+        );
+        for p in [
+            [0.5, 0.5, 0.5],
+            [-3.2, 7.7, 1.0],
+            [7.5, -0.5, 15.2],
+            [20.0, 3.0, -9.5],
+        ] {
+            assert_eq!(a.trilinear(p).to_bits(), b.trilinear(p).to_bits(), "{p:?}");
+        }
+        assert_eq!(sub.voxel(&topo, [-5, 0, 0]), 0.0);
+        assert_eq!(sub.voxel(&topo, [5, 1, 2]), value([5, 1, 2]));
+        assert_eq!(sub.voxel(&topo, [500, 0, 0]), 0.0);
+    }
+}

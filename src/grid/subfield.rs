@@ -14,6 +14,8 @@ pub trait Voxels {
     fn voxel(&self, topology: &Topology, v: Coord) -> f32;
     /// The block of tile `slot` with its 26 neighbours.
     fn neighborhood<'a>(&'a self, topology: &Topology, slot: usize) -> Neighborhood<'a, f32>;
+    /// The value of voxels without a block.
+    fn background(&self) -> f32;
 }
 
 impl Voxels for Field<f32> {
@@ -22,6 +24,9 @@ impl Voxels for Field<f32> {
     }
     fn neighborhood<'a>(&'a self, topology: &Topology, slot: usize) -> Neighborhood<'a, f32> {
         Field::neighborhood(self, topology, slot)
+    }
+    fn background(&self) -> f32 {
+        Field::background(self)
     }
 }
 
@@ -86,6 +91,17 @@ impl<T: Copy + Send + Sync> SubField<T> {
             .zip(self.tiles.par_iter_mut())
     }
 
+    /// A whole field with these values (for output, which walks every tile).
+    pub fn to_field(&self, topology: &Topology) -> Field<T> {
+        let mut f = Field::new(topology, self.background);
+        f.tiles_mut()
+            .par_iter_mut()
+            .enumerate()
+            .filter(|(s, _)| self.has(*s))
+            .for_each(|(s, t)| *t = *self.tile(s));
+        f
+    }
+
     /// The background value.
     pub fn background(&self) -> T {
         self.background
@@ -113,6 +129,9 @@ impl Voxels for SubField<f32> {
             }
         }
         Neighborhood { tiles }
+    }
+    fn background(&self) -> f32 {
+        self.background
     }
 }
 

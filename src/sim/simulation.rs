@@ -504,6 +504,7 @@ impl Simulation {
                 &self.scene.exnb,
                 self.scene.particles.band,
             )
+            .to_field(&self.grid.topology)
         })
     }
 

@@ -9,7 +9,7 @@ use super::plan::MethodPlan;
 use super::state::FluidGrid;
 use super::stats::Timings;
 use crate::advect::{self, PositionClamp};
-use crate::grid::{Domain, Field};
+use crate::grid::{Domain, Field, SubField};
 use crate::levelset;
 use crate::particles::{self, ParticleParams, Particles, ResampleStats, SeedBand};
 use crate::pressure::{self, PressureParams, ProjectionStats};
@@ -76,7 +76,7 @@ pub fn correct_positions(
 
 /// Algorithm 2, steps 1–2: the grid heat γ from the high-passed velocity and level set one cell
 /// below the surface, propagated into the particle band (γ*), on the current topology.
-pub fn grid_heat(grid: &FluidGrid, domain: &Domain, e: &ExnbParams, band: u32) -> Field<f32> {
+pub fn grid_heat(grid: &FluidGrid, domain: &Domain, e: &ExnbParams, band: u32) -> SubField<f32> {
     let h = domain.h() as f32;
     let iterations = if e.propagation_iterations == 0 {
         band + 1
@@ -227,7 +227,7 @@ pub struct Reseeding<'a> {
     /// `[exnb]`.
     pub exnb: &'a ExnbParams,
     /// This step's propagated grid heat γ* (EXNB-FLIP).
-    pub heat: Option<&'a Field<f32>>,
+    pub heat: Option<&'a SubField<f32>>,
     /// The transition function θ of the step before (EXNB-FLIP).
     pub theta: Option<&'a Field<f32>>,
     /// Steps taken so far (0 at the start).

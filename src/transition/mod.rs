@@ -6,7 +6,9 @@
 //! cross tile faces through the neighbour table, and stop at the domain's walls (clamped reads).
 
 use crate::grid::Domain;
-use crate::grid::{local_coord, tile_origin, Field, Sampler, Topology, TILE_VOXELS};
+use crate::grid::{
+    local_coord, tile_origin, Field, Sampler, SubField, Topology, Voxels, TILE_VOXELS,
+};
 use crate::particles::{local_cell, Particles};
 use crate::vec3::add;
 use rayon::prelude::*;
@@ -119,67 +121,63 @@ impl BlurRegion {
 fn blur_axis(
     topo: &Topology,
     domain: &Domain,
-    src: &Field<f32>,
+    src: &(impl Voxels + Sync),
     axis: usize,
     w: &[f32],
     region: &[bool],
-) -> Field<f32> {
+) -> SubField<f32> {
     let k = (w.len() / 2) as i32;
     let reach = 8 + 2 * k as usize;
-    let mut out = Field::new(topo, src.background());
-    out.tiles_mut()
-        .par_iter_mut()
-        .enumerate()
-        .filter(|(s, _)| region[*s])
-        .for_each(|(s, t)| {
-            let nb = src.neighborhood(topo, s);
-            let o = tile_origin(topo.coord(s));
-            let interior = domain.tile_is_interior(topo.coord(s));
-            let (b, c) = ((axis + 1) % 3, (axis + 2) % 3);
-            // One row along `axis` at a time: its 8 + 2K inputs gathered once, then convolved.
-            let mut line = [0.0f32; 8 + 16];
-            for u in 0..8 {
-                for v in 0..8 {
-                    let mut q = [0i32; 3];
-                    q[b] = u;
-                    q[c] = v;
-                    for (i, slot) in line[..reach].iter_mut().enumerate() {
-                        q[axis] = i as i32 - k;
-                        let r = if interior {
-                            q
-                        } else {
-                            let g = domain.clamp_walls(add(o, q));
-                            [g[0] - o[0], g[1] - o[1], g[2] - o[2]]
-                        };
-                        *slot = nb.at(r[0], r[1], r[2]);
+    let mut out = SubField::new(topo, src.background(), |s| region[s]);
+    out.par_tiles_mut().for_each(|(s, t)| {
+        let nb = src.neighborhood(topo, s);
+        let o = tile_origin(topo.coord(s));
+        let interior = domain.tile_is_interior(topo.coord(s));
+        let (b, c) = ((axis + 1) % 3, (axis + 2) % 3);
+        // One row along `axis` at a time: its 8 + 2K inputs gathered once, then convolved.
+        let mut line = [0.0f32; 8 + 16];
+        for u in 0..8 {
+            for v in 0..8 {
+                let mut q = [0i32; 3];
+                q[b] = u;
+                q[c] = v;
+                for (i, slot) in line[..reach].iter_mut().enumerate() {
+                    q[axis] = i as i32 - k;
+                    let r = if interior {
+                        q
+                    } else {
+                        let g = domain.clamp_walls(add(o, q));
+                        [g[0] - o[0], g[1] - o[1], g[2] - o[2]]
+                    };
+                    *slot = nb.at(r[0], r[1], r[2]);
+                }
+                for i in 0..8 {
+                    let mut acc = 0.0f32;
+                    for (j, wj) in w.iter().enumerate() {
+                        acc += wj * line[i + j];
                     }
-                    for i in 0..8 {
-                        let mut acc = 0.0f32;
-                        for (j, wj) in w.iter().enumerate() {
-                            acc += wj * line[i + j];
-                        }
-                        q[axis] = i as i32;
-                        t[((q[0] << 6) | (q[1] << 3) | q[2]) as usize] = acc;
-                    }
+                    q[axis] = i as i32;
+                    t[((q[0] << 6) | (q[1] << 3) | q[2]) as usize] = acc;
                 }
             }
-        });
+        }
+    });
     out
 }
 
 /// G(σ) ∗ f by three separable passes.
-pub fn gaussian(topo: &Topology, domain: &Domain, f: &Field<f32>, sigma: f32) -> Field<f32> {
+pub fn gaussian(topo: &Topology, domain: &Domain, f: &Field<f32>, sigma: f32) -> SubField<f32> {
     gaussian_in(topo, domain, f, sigma, &BlurRegion::all(topo))
 }
 
-/// G(σ) ∗ f, exact on the target tiles of `region`.
+/// G(σ) ∗ f, exact on the target tiles of `region` (and held only on the tiles each pass needs).
 fn gaussian_in(
     topo: &Topology,
     domain: &Domain,
-    f: &Field<f32>,
+    f: &(impl Voxels + Sync),
     sigma: f32,
     region: &BlurRegion,
-) -> Field<f32> {
+) -> SubField<f32> {
     let w = taps(sigma);
     let a = blur_axis(topo, domain, f, 0, &w, &region.passes[0]);
     let b = blur_axis(topo, domain, &a, 1, &w, &region.passes[1]);
@@ -188,21 +186,17 @@ fn gaussian_in(
 
 /// The cell-centred velocity components (mean of each cell's two faces) on the tiles marked in
 /// `region`.
-fn cell_velocity(topo: &Topology, vel: &[Field<f32>; 3], region: &[bool]) -> [Field<f32>; 3] {
+fn cell_velocity(topo: &Topology, vel: &[Field<f32>; 3], region: &[bool]) -> [SubField<f32>; 3] {
     std::array::from_fn(|a| {
-        let mut out = Field::new(topo, 0.0f32);
-        out.tiles_mut()
-            .par_iter_mut()
-            .enumerate()
-            .filter(|(s, _)| region[*s])
-            .for_each(|(s, t)| {
-                let nb = vel[a].neighborhood(topo, s);
-                for (n, v) in t.iter_mut().enumerate() {
-                    let mut hi = local_coord(n);
-                    hi[a] += 1;
-                    *v = 0.5 * (nb.home()[n] + nb.at(hi[0], hi[1], hi[2]));
-                }
-            });
+        let mut out = SubField::new(topo, 0.0f32, |s| region[s]);
+        out.par_tiles_mut().for_each(|(s, t)| {
+            let nb = vel[a].neighborhood(topo, s);
+            for (n, v) in t.iter_mut().enumerate() {
+                let mut hi = local_coord(n);
+                hi[a] += 1;
+                *v = 0.5 * (nb.home()[n] + nb.at(hi[0], hi[1], hi[2]));
+            }
+        });
         out
     })
 }
@@ -214,7 +208,7 @@ pub fn velocity_highpass(
     domain: &Domain,
     vel: &[Field<f32>; 3],
     sigma: f32,
-) -> Field<f32> {
+) -> SubField<f32> {
     velocity_highpass_in(topo, domain, vel, sigma, &BlurRegion::all(topo))
 }
 
@@ -225,27 +219,23 @@ fn velocity_highpass_in(
     vel: &[Field<f32>; 3],
     sigma: f32,
     region: &BlurRegion,
-) -> Field<f32> {
+) -> SubField<f32> {
     let u = cell_velocity(topo, vel, &region.input);
-    let smooth: Vec<Field<f32>> = u
+    let smooth: Vec<SubField<f32>> = u
         .iter()
         .map(|c| gaussian_in(topo, domain, c, sigma, region))
         .collect();
-    let mut out = Field::new(topo, 0.0f32);
-    out.tiles_mut()
-        .par_iter_mut()
-        .enumerate()
-        .filter(|(s, _)| region.target(*s))
-        .for_each(|(s, t)| {
-            for (n, v) in t.iter_mut().enumerate() {
-                let mut sq = 0.0f32;
-                for a in 0..3 {
-                    let d = u[a].tile(s)[n] - smooth[a].tile(s)[n];
-                    sq += d * d;
-                }
-                *v = sq.sqrt();
+    let mut out = SubField::new(topo, 0.0f32, |s| region.target(s));
+    out.par_tiles_mut().for_each(|(s, t)| {
+        for (n, v) in t.iter_mut().enumerate() {
+            let mut sq = 0.0f32;
+            for a in 0..3 {
+                let d = u[a].tile(s)[n] - smooth[a].tile(s)[n];
+                sq += d * d;
             }
-        });
+            *v = sq.sqrt();
+        }
+    });
     out
 }
 
@@ -255,7 +245,7 @@ pub fn pseudo_curvature(
     domain: &Domain,
     phi: &Field<f32>,
     sigma: f32,
-) -> Field<f32> {
+) -> SubField<f32> {
     pseudo_curvature_in(topo, domain, phi, sigma, &BlurRegion::all(topo))
 }
 
@@ -266,19 +256,15 @@ fn pseudo_curvature_in(
     phi: &Field<f32>,
     sigma: f32,
     region: &BlurRegion,
-) -> Field<f32> {
+) -> SubField<f32> {
     let smooth = gaussian_in(topo, domain, phi, sigma, region);
-    let mut out = Field::new(topo, 0.0f32);
-    out.tiles_mut()
-        .par_iter_mut()
-        .enumerate()
-        .filter(|(s, _)| region.target(*s))
-        .for_each(|(s, t)| {
-            let (p, g) = (phi.tile(s), smooth.tile(s));
-            for n in 0..TILE_VOXELS {
-                t[n] = p[n] - g[n];
-            }
-        });
+    let mut out = SubField::new(topo, 0.0f32, |s| region.target(s));
+    out.par_tiles_mut().for_each(|(s, t)| {
+        let (p, g) = (phi.tile(s), smooth.tile(s));
+        for n in 0..TILE_VOXELS {
+            t[n] = p[n] - g[n];
+        }
+    });
     out
 }
 
@@ -289,7 +275,7 @@ pub fn heat(
     phi: &Field<f32>,
     vel: &[Field<f32>; 3],
     p: &ExnbParams,
-) -> Field<f32> {
+) -> SubField<f32> {
     let h = domain.h() as f32;
     let heated = |v: f32| v < 0.0 && v >= -h;
     let surface: Vec<bool> = (0..topo.len())
@@ -304,80 +290,83 @@ pub fn heat(
         .then(|| velocity_highpass_in(topo, domain, vel, p.sigma as f32, &region));
     let c = (p.amp_geometry > 0.0)
         .then(|| pseudo_curvature_in(topo, domain, phi, p.sigma as f32, &region));
-    let mut out = Field::new(topo, 0.0f32);
-    out.tiles_mut()
-        .par_iter_mut()
-        .enumerate()
-        .filter(|(s, _)| region.target(*s))
-        .for_each(|(s, t)| {
-            let ph = phi.tile(s);
-            for n in topo.active_mask(s).iter_ones() {
-                if !heated(ph[n]) {
-                    continue;
-                }
-                let gu = q.as_ref().map_or(0.0, |q| {
-                    (p.amp_velocity as f32 * q.tile(s)[n].min(1.0) - p.threshold_velocity as f32)
-                        .max(0.0)
-                });
-                let gg = c.as_ref().map_or(0.0, |c| {
-                    (p.amp_geometry as f32 * c.tile(s)[n].abs() / h - p.threshold_geometry as f32)
-                        .max(0.0)
-                });
-                t[n] = gu.max(gg);
+    let mut out = SubField::new(topo, 0.0f32, |s| region.target(s));
+    out.par_tiles_mut().for_each(|(s, t)| {
+        let ph = phi.tile(s);
+        for n in topo.active_mask(s).iter_ones() {
+            if !heated(ph[n]) {
+                continue;
             }
-        });
+            let gu = q.as_ref().map_or(0.0, |q| {
+                (p.amp_velocity as f32 * q.tile(s)[n].min(1.0) - p.threshold_velocity as f32)
+                    .max(0.0)
+            });
+            let gg = c.as_ref().map_or(0.0, |c| {
+                (p.amp_geometry as f32 * c.tile(s)[n].abs() / h - p.threshold_geometry as f32)
+                    .max(0.0)
+            });
+            t[n] = gu.max(gg);
+        }
+    });
     out
 }
 
 /// γ → γ*: `iterations` explicit steps of ∂γ/∂τ = |∇γ| (first-order upwind, Δτ in cells) over
 /// the liquid down to `depth` below the surface. Each cell moves towards its larger neighbours and
-/// never past the largest, so local maxima stay fixed and heat fades as it travels inwards.
+/// never past the largest, so local maxima stay fixed and heat fades as it travels inwards. Held
+/// on the tiles that reach that deep only (γ's tiles are among them): elsewhere it stays zero.
 pub fn propagate(
     topo: &Topology,
     domain: &Domain,
     phi: &Field<f32>,
-    gamma: Field<f32>,
+    gamma: SubField<f32>,
     depth: f32,
     dtau: f32,
     iterations: u32,
-) -> Field<f32> {
-    let mut g = gamma;
+) -> SubField<f32> {
+    let within = |v: f32| v < 0.0 && v >= -depth;
+    let mut g = SubField::new(topo, gamma.background(), |s| {
+        gamma.has(s)
+            || topo
+                .active_mask(s)
+                .iter_ones()
+                .any(|n| within(phi.tile(s)[n]))
+    });
+    g.par_tiles_mut().for_each(|(s, t)| *t = *gamma.tile(s));
+    drop(gamma);
     for _ in 0..iterations {
         let mut next = g.clone();
-        next.tiles_mut()
-            .par_iter_mut()
-            .enumerate()
-            .for_each(|(s, t)| {
-                let nb = g.neighborhood(topo, s);
-                let ph = phi.tile(s);
-                let o = tile_origin(topo.coord(s));
-                for n in topo.active_mask(s).iter_ones() {
-                    if !(ph[n] < 0.0 && ph[n] >= -depth) {
-                        continue;
-                    }
-                    let l = local_coord(n);
-                    let here = nb.home()[n];
-                    let (mut sq, mut top) = (0.0f32, here);
-                    for a in 0..3 {
-                        let mut up = 0.0f32;
-                        for side in [-1, 1] {
-                            let mut q = l;
-                            q[a] += side;
-                            let c = add(o, q);
-                            if !domain.contains(c) {
-                                continue;
-                            }
-                            let v = nb.at(q[0], q[1], q[2]);
-                            up = up.max(v - here);
-                            top = top.max(v);
-                        }
-                        sq += up * up;
-                    }
-                    if sq > 0.0 {
-                        t[n] = (here + dtau * sq.sqrt()).min(top);
-                    }
+        next.par_tiles_mut().for_each(|(s, t)| {
+            let nb = g.neighborhood(topo, s);
+            let ph = phi.tile(s);
+            let o = tile_origin(topo.coord(s));
+            for n in topo.active_mask(s).iter_ones() {
+                if !within(ph[n]) {
+                    continue;
                 }
-            });
+                let l = local_coord(n);
+                let here = nb.home()[n];
+                let (mut sq, mut top) = (0.0f32, here);
+                for a in 0..3 {
+                    let mut up = 0.0f32;
+                    for side in [-1, 1] {
+                        let mut q = l;
+                        q[a] += side;
+                        let c = add(o, q);
+                        if !domain.contains(c) {
+                            continue;
+                        }
+                        let v = nb.at(q[0], q[1], q[2]);
+                        up = up.max(v - here);
+                        top = top.max(v);
+                    }
+                    sq += up * up;
+                }
+                if sq > 0.0 {
+                    t[n] = (here + dtau * sq.sqrt()).min(top);
+                }
+            }
+        });
         g = next;
     }
     g
@@ -389,7 +378,7 @@ pub fn propagate(
 pub fn cool_and_heat(
     topo: &Topology,
     particles: &mut Particles,
-    gamma_star: &Field<f32>,
+    gamma_star: &SubField<f32>,
     cool: f32,
 ) -> usize {
     particles

@@ -59,7 +59,7 @@ impl<'a> Sampler<'a> {
     }
 
     /// Trilinear interpolation at continuous index coordinates `p` (voxel centres at integers).
-    #[inline]
+    #[inline(always)]
     pub fn trilinear(&self, p: [f32; 3]) -> f32 {
         let (c, t) = self.corners(p);
         trilinear_weights(c, t)
@@ -87,7 +87,8 @@ impl<'a> Sampler<'a> {
         c
     }
 
-    /// The eight voxels around `p` (x-major, z fastest) and the fractional offsets.
+    /// The eight voxels around `p` (x-major, z fastest) and the fractional offsets. The home
+    /// tile's case inlines into the caller; the others are calls.
     #[inline(always)]
     fn corners(&self, p: [f32; 3]) -> ([f32; 8], [f32; 3]) {
         let i = [floor_i32(p[0]), floor_i32(p[1]), floor_i32(p[2])];
@@ -98,7 +99,6 @@ impl<'a> Sampler<'a> {
             i[2] - self.origin[2],
         ];
         let home = (l[0] as u32) < 7 && (l[1] as u32) < 7 && (l[2] as u32) < 7;
-        let fast = ((l[0] + 8) as u32) < 23 && ((l[1] + 8) as u32) < 23 && ((l[2] + 8) as u32) < 23;
         let c = if home {
             // All eight corners inside the home tile: fixed offsets from one base index.
             let t = self.nb.home();
@@ -113,22 +113,30 @@ impl<'a> Sampler<'a> {
                 t[b + 72],
                 t[b + 73],
             ]
-        } else if fast {
-            let nb = &self.nb;
-            [
-                nb.at(l[0], l[1], l[2]),
-                nb.at(l[0], l[1], l[2] + 1),
-                nb.at(l[0], l[1] + 1, l[2]),
-                nb.at(l[0], l[1] + 1, l[2] + 1),
-                nb.at(l[0] + 1, l[1], l[2]),
-                nb.at(l[0] + 1, l[1], l[2] + 1),
-                nb.at(l[0] + 1, l[1] + 1, l[2]),
-                nb.at(l[0] + 1, l[1] + 1, l[2] + 1),
-            ]
         } else {
-            self.far_corners(i)
+            self.corners_beyond_home(i, l)
         };
         (c, t)
+    }
+
+    /// The eight voxels from `i` (local `l`) when some lie outside the home tile.
+    #[inline(never)]
+    fn corners_beyond_home(&self, i: Coord, l: Coord) -> [f32; 8] {
+        let fast = ((l[0] + 8) as u32) < 23 && ((l[1] + 8) as u32) < 23 && ((l[2] + 8) as u32) < 23;
+        if !fast {
+            return self.far_corners(i);
+        }
+        let nb = &self.nb;
+        [
+            nb.at(l[0], l[1], l[2]),
+            nb.at(l[0], l[1], l[2] + 1),
+            nb.at(l[0], l[1] + 1, l[2]),
+            nb.at(l[0], l[1] + 1, l[2] + 1),
+            nb.at(l[0] + 1, l[1], l[2]),
+            nb.at(l[0] + 1, l[1], l[2] + 1),
+            nb.at(l[0] + 1, l[1] + 1, l[2]),
+            nb.at(l[0] + 1, l[1] + 1, l[2] + 1),
+        ]
     }
 }
 

@@ -98,7 +98,9 @@ pub fn pcg(
     if bnorm == 0.0 {
         return zero_solution(x);
     }
-    // r now; z, p and q once iterating; and the preconditioner's own.
+    // r now; z and p once iterating (q = A p lives in z's storage: z is spent once p has taken it
+    // and is not needed again until the next preconditioner application); and the
+    // preconditioner's own.
     let scratch = field_bytes::<f32>(topology);
     let mut r = Field::new(topology, 0.0f32);
     op.apply(topology, x, &mut r);
@@ -124,13 +126,14 @@ pub fn pcg(
     let mut z = Field::new(topology, 0.0f32);
     pre.apply(topology, &r, &mut z);
     let mut p = z.clone();
-    let mut q = Field::new(topology, 0.0f32);
     let mut rz = dot(op, &r, &z);
     let mut it = 0;
     while it < max_iterations {
         it += 1;
-        op.apply(topology, &p, &mut q);
-        let pq = dot(op, &p, &q);
+        let q = &mut z;
+        op.apply(topology, &p, q);
+        let q = &*q;
+        let pq = dot(op, &p, q);
         if pq <= 0.0 || !pq.is_finite() {
             break;
         }
@@ -154,7 +157,7 @@ pub fn pcg(
                 iterations: it,
                 residual,
                 converged: true,
-                scratch_bytes: 4 * scratch + pre.memory_bytes(),
+                scratch_bytes: 3 * scratch + pre.memory_bytes(),
                 ..SolveInfo::default()
             };
         }
@@ -178,7 +181,7 @@ pub fn pcg(
         iterations: it,
         residual,
         converged: residual <= tolerance,
-        scratch_bytes: 4 * scratch + pre.memory_bytes(),
+        scratch_bytes: 3 * scratch + pre.memory_bytes(),
         ..SolveInfo::default()
     }
 }
@@ -327,9 +330,9 @@ pub fn pcg_refined(
         iterations,
         residual,
         converged: residual <= tolerance,
-        // x in f64; r and d; the inner solves' r, z, p and q.
+        // x in f64; r and d; the inner solves' r, z (sharing q) and p.
         scratch_bytes: field_bytes::<f64>(topology)
-            + 6 * field_bytes::<f32>(topology)
+            + 5 * field_bytes::<f32>(topology)
             + pre.memory_bytes(),
         ..SolveInfo::default()
     }

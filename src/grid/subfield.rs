@@ -30,7 +30,8 @@ impl Voxels for Field<f32> {
     }
 }
 
-/// Blocks for some slots of a topology; every other slot reads as the background.
+/// Blocks for some slots of a topology. A slot without a block reads as the fill value (like an
+/// OpenVDB tile value: uniform over the tile), a tile outside the topology as the background.
 #[derive(Clone, Debug)]
 pub struct SubField<T> {
     /// Per slot of the topology, its block in `tiles` (`NO_SLOT`: none).
@@ -40,11 +41,24 @@ pub struct SubField<T> {
     tiles: Vec<[T; TILE_VOXELS]>,
     background: T,
     background_tile: Box<[T; TILE_VOXELS]>,
+    fill_tile: Box<[T; TILE_VOXELS]>,
 }
 
 impl<T: Copy + Send + Sync> SubField<T> {
-    /// Blocks at `background` for the slots of `topology` where `include` holds.
+    /// Blocks at `background` for the slots of `topology` where `include` holds; the other slots
+    /// read as the background too.
     pub fn new(topology: &Topology, background: T, include: impl Fn(usize) -> bool + Sync) -> Self {
+        Self::with_fill(topology, background, background, include)
+    }
+
+    /// Blocks at `fill` for the slots of `topology` where `include` holds; the other slots read
+    /// as `fill`, tiles outside the topology as `background`.
+    pub fn with_fill(
+        topology: &Topology,
+        background: T,
+        fill: T,
+        include: impl Fn(usize) -> bool + Sync,
+    ) -> Self {
         let wanted: Vec<bool> = (0..topology.len()).into_par_iter().map(&include).collect();
         let mut block = vec![NO_SLOT; topology.len()];
         let mut slots = Vec::new();
@@ -53,11 +67,12 @@ impl<T: Copy + Send + Sync> SubField<T> {
             slots.push(s as u32);
         }
         SubField {
-            tiles: vec![[background; TILE_VOXELS]; slots.len()],
+            tiles: vec![[fill; TILE_VOXELS]; slots.len()],
             block,
             slots,
             background,
             background_tile: Box::new([background; TILE_VOXELS]),
+            fill_tile: Box::new([fill; TILE_VOXELS]),
         }
     }
 
@@ -67,13 +82,26 @@ impl<T: Copy + Send + Sync> SubField<T> {
         self.block[s] != NO_SLOT
     }
 
-    /// The block of slot `s`, or a block of the background where it has none.
+    /// The block of slot `s`, or a block of the fill value where it has none.
     #[inline]
     pub fn tile(&self, s: usize) -> &[T; TILE_VOXELS] {
         match self.block[s] {
-            NO_SLOT => &self.background_tile,
+            NO_SLOT => &self.fill_tile,
             b => &self.tiles[b as usize],
         }
+    }
+
+    /// A tile's block (or fill) with its 26 neighbours, tiles outside the topology reading as
+    /// the background.
+    #[inline]
+    pub fn neighborhood<'a>(&'a self, topology: &Topology, slot: usize) -> Neighborhood<'a, T> {
+        let mut tiles = [&*self.background_tile; 27];
+        for (entry, &s) in tiles.iter_mut().zip(topology.neighbors(slot).iter()) {
+            if s != NO_SLOT {
+                *entry = self.tile(s as usize);
+            }
+        }
+        Neighborhood { tiles }
     }
 
     /// The slots that have blocks, in slot order.
@@ -110,7 +138,7 @@ impl<T: Copy + Send + Sync> SubField<T> {
     /// Allocated bytes.
     pub fn memory_bytes(&self) -> usize {
         (self.block.capacity() + self.slots.capacity()) * 4
-            + (self.tiles.capacity() + 1) * std::mem::size_of::<[T; TILE_VOXELS]>()
+            + (self.tiles.capacity() + 2) * std::mem::size_of::<[T; TILE_VOXELS]>()
     }
 }
 
@@ -122,13 +150,7 @@ impl Voxels for SubField<f32> {
         }
     }
     fn neighborhood<'a>(&'a self, topology: &Topology, slot: usize) -> Neighborhood<'a, f32> {
-        let mut tiles = [&*self.background_tile; 27];
-        for (entry, &s) in tiles.iter_mut().zip(topology.neighbors(slot).iter()) {
-            if s != NO_SLOT {
-                *entry = self.tile(s as usize);
-            }
-        }
-        Neighborhood { tiles }
+        SubField::neighborhood(self, topology, slot)
     }
     fn background(&self) -> f32 {
         self.background
@@ -178,5 +200,18 @@ mod tests {
         assert_eq!(sub.voxel(&topo, [-5, 0, 0]), 0.0);
         assert_eq!(sub.voxel(&topo, [5, 1, 2]), value([5, 1, 2]));
         assert_eq!(sub.voxel(&topo, [500, 0, 0]), 0.0);
+        // A fill value: slots without blocks read it, tiles beyond the topology the background.
+        let w = SubField::with_fill(&topo, 0.0f32, 1.0, |s| topo.coord(s) == [1, 1, 1]);
+        assert_eq!(w.slots().len(), 1);
+        let home = topo.slot([0, 0, 0]).unwrap();
+        let nb = w.neighborhood(&topo, home);
+        assert_eq!(
+            (nb.at(3, 3, 3), nb.at(9, 9, 9), nb.at(-4, 0, 0)),
+            (1.0, 1.0, 1.0)
+        );
+        let edge = topo.slot([1, 1, 1]).unwrap();
+        assert_eq!(w.neighborhood(&topo, edge).at(8, 0, 0), 0.0);
+        assert_eq!(w.voxel(&topo, [20, 0, 0]), 0.0);
+        assert_eq!(w.voxel(&topo, [-3, 2, 2]), 1.0);
     }
 }

@@ -15,7 +15,7 @@ pub use multigrid::{Multigrid, MultigridParams};
 pub use operator::{ghost_theta, Poisson, THETA_MIN};
 pub use pcg::{dot, max_abs, pcg, pcg_refined, residual_f64, Preconditioner, SolveInfo};
 
-use crate::grid::{local_coord, Field, Topology};
+use crate::grid::{local_coord, Field, SubField, Topology};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
@@ -53,7 +53,7 @@ pub fn project(
     phi: &Field<f32>,
     vel: &mut [Field<f32>; 3],
     pressure: &mut Field<f32>,
-    weights: [Field<f32>; 3],
+    weights: [SubField<f32>; 3],
     dt: f64,
     density: f64,
     h: f64,

@@ -19,7 +19,7 @@
 use super::direct::Direct;
 use super::operator::Poisson;
 use super::pcg::Preconditioner;
-use crate::grid::{local_coord, Coord, Field, Topology, NO_SLOT, TILE_VOXELS};
+use crate::grid::{local_coord, Coord, Field, SubField, Topology, NO_SLOT, TILE_VOXELS};
 use crate::vec3::add;
 use hashbrown::HashMap;
 use rayon::prelude::*;
@@ -159,7 +159,7 @@ impl<'a> Multigrid<'a> {
         for c in &self.coarse {
             b += c.topology.memory().total()
                 + c.op.diag.memory().bytes
-                + c.op.weights.iter().map(|w| w.memory().bytes).sum::<usize>()
+                + c.op.weights.iter().map(|w| w.memory_bytes()).sum::<usize>()
                 + c.parent.len() * 4
                 + c.children.len() * 256;
         }
@@ -474,11 +474,9 @@ fn coarsen(topo: &Topology, op: &Poisson) -> Coarse {
         .collect();
     // Operator: per coarse tile, gather from its 8 child tiles (indices dx, dy, dz ∈ {0, 1}).
     let mut diag = Field::new(&ctopo, 0.0f32);
-    let mut weights = [
-        Field::new(&ctopo, 0.0f32),
-        Field::new(&ctopo, 0.0f32),
-        Field::new(&ctopo, 0.0f32),
-    ];
+    // Coarse faces sum several fine ones: no uniform value to leave out, a block per tile.
+    let mut weights: [SubField<f32>; 3] =
+        std::array::from_fn(|_| SubField::new(&ctopo, 0.0f32, |_| true));
     let results: Vec<([f32; TILE_VOXELS], [[f32; TILE_VOXELS]; 3])> = (0..ctopo.len())
         .into_par_iter()
         .map(|c| {
@@ -533,12 +531,12 @@ fn coarsen(topo: &Topology, op: &Poisson) -> Coarse {
         })
         .collect();
     let mut counts = vec![0usize; ctopo.len()];
-    for (c, (d, w)) in results.into_iter().enumerate() {
+    for (c, (d, _)) in results.iter().enumerate() {
         counts[c] = d.iter().filter(|&&v| v > 0.0).count();
-        *diag.tile_mut(c) = d;
-        for a in 0..3 {
-            *weights[a].tile_mut(c) = w[a];
-        }
+        *diag.tile_mut(c) = *d;
+    }
+    for (a, wa) in weights.iter_mut().enumerate() {
+        wa.par_tiles_mut().for_each(|(c, t)| *t = results[c].1[a]);
     }
     let cop = Poisson {
         in_system: counts.iter().map(|&n| n > 0).collect(),

@@ -11,7 +11,7 @@
 //! matrix is symmetric positive (semi-)definite; the off-diagonal coefficients are the face weights
 //! themselves, and every vector is zero outside the unknowns, so the weights serve as the stencil.
 
-use crate::grid::{Field, Neighborhood, Topology, TILE_VOXELS};
+use crate::grid::{Field, Neighborhood, SubField, Topology, TILE_VOXELS};
 use rayon::prelude::*;
 
 /// Smallest surface fraction θ the ghost-fluid condition uses. The face velocity next to the
@@ -26,8 +26,9 @@ pub const THETA_MIN: f32 = 1e-3;
 pub struct Poisson {
     /// Diagonal; zero where a cell is not an unknown.
     pub diag: Field<f32>,
-    /// Open fraction of each face (component `a` at voxel v: the face between v − e_a and v).
-    pub weights: [Field<f32>; 3],
+    /// Open fraction of each face (component `a` at voxel v: the face between v − e_a and v),
+    /// held on the tiles where some face is not fully open.
+    pub weights: [SubField<f32>; 3],
     /// Per slot, whether the tile holds at least one unknown.
     pub in_system: Vec<bool>,
     /// Number of unknowns.
@@ -48,14 +49,14 @@ impl Poisson {
     /// Bytes it holds: the diagonal, the face weights and the per-tile flags.
     pub fn memory_bytes(&self) -> usize {
         self.diag.memory().bytes
-            + self.weights.iter().map(|w| w.memory().bytes).sum::<usize>()
+            + self.weights.iter().map(|w| w.memory_bytes()).sum::<usize>()
             + self.in_system.capacity()
     }
 
     /// Builds the operator from the level set and the face weights (consumed; they stay available
     /// as `weights`). Liquid cells (φ < 0) with an open face are the unknowns; air cells are
     /// Dirichlet through the ghost-fluid condition.
-    pub fn assemble(topology: &Topology, phi: &Field<f32>, weights: [Field<f32>; 3]) -> Poisson {
+    pub fn assemble(topology: &Topology, phi: &Field<f32>, weights: [SubField<f32>; 3]) -> Poisson {
         let mut diag = Field::new(topology, 0.0f32);
         let counts: Vec<(usize, bool)> = diag
             .tiles_mut()

@@ -7,7 +7,9 @@ mod fraction;
 
 pub use fraction::{fraction_inside_quad, fraction_inside_segment};
 
-use crate::grid::{local_coord, tile_origin, tile_voxels, Domain, Field, Topology, TILE_VOXELS};
+use crate::grid::{
+    local_coord, tile_origin, tile_voxels, Domain, Field, SubField, Topology, TILE_VOXELS,
+};
 use crate::shapes::Shape;
 use crate::vec3::add;
 use rayon::prelude::*;
@@ -88,54 +90,63 @@ pub const MIN_OPEN_FRACTION: f32 = 0.01;
 
 /// Open fractions of the three faces stored at each voxel (face `a` of voxel v lies between cells
 /// `v - e_a` and `v`), from the domain walls and, when present, the obstacles' node distances.
+/// Held only on the tiles where some face is not fully open (walls, obstacles): every other
+/// tile of the topology reads 1, and tiles beyond it 0 (closed).
 pub fn face_weights(
     domain: &Domain,
     topology: &Topology,
     solid: Option<&Field<f32>>,
-) -> [Field<f32>; 3] {
-    let mut w = [
-        Field::new(topology, 0.0f32),
-        Field::new(topology, 0.0f32),
-        Field::new(topology, 0.0f32),
-    ];
-    for (axis, field) in w.iter_mut().enumerate() {
-        field
-            .tiles_mut()
-            .par_iter_mut()
-            .enumerate()
-            .for_each(|(s, out)| {
-                let o = tile_origin(topology.coord(s));
-                let nb = solid.map(|f| f.neighborhood(topology, s));
-                let (b, c) = ((axis + 1) % 3, (axis + 2) % 3);
-                for (n, wv) in out.iter_mut().enumerate() {
-                    let l = local_coord(n);
-                    let g = add(o, l);
-                    let mut open = face_open_in_domain(domain, g, axis);
-                    if open > 0.0 {
-                        if let Some(nb) = &nb {
-                            // The face's four corners: nodes v, v+e_b, v+e_c, v+e_b+e_c (cyclic order).
-                            let at = |db: i32, dc: i32| {
-                                let mut q = l;
-                                q[b] += db;
-                                q[c] += dc;
-                                nb.at(q[0], q[1], q[2])
-                            };
-                            let inside =
-                                fraction_inside_quad(at(0, 0), at(1, 0), at(1, 1), at(0, 1));
-                            open = 1.0 - inside;
-                            // A sliver of a face barely constrains the divergence, so the
-                            // projection leaves its velocity free to run away (60 m/s seen at
-                            // w = 5e-4 beside the obstacle course's posts): treat it as closed.
-                            if open < MIN_OPEN_FRACTION {
-                                open = 0.0;
-                            }
-                        }
-                    }
-                    *wv = open;
+) -> [SubField<f32>; 3] {
+    std::array::from_fn(|axis| {
+        let partly_closed = |s: usize| {
+            let mut t = [0.0f32; TILE_VOXELS];
+            tile_face_weights(domain, topology, solid, axis, s, &mut t);
+            t.iter().any(|&w| w != 1.0)
+        };
+        let mut w = SubField::with_fill(topology, 0.0f32, 1.0, partly_closed);
+        w.par_tiles_mut()
+            .for_each(|(s, out)| tile_face_weights(domain, topology, solid, axis, s, out));
+        w
+    })
+}
+
+/// The open fractions of the faces of one axis stored in tile `s`.
+fn tile_face_weights(
+    domain: &Domain,
+    topology: &Topology,
+    solid: Option<&Field<f32>>,
+    axis: usize,
+    s: usize,
+    out: &mut [f32; TILE_VOXELS],
+) {
+    let o = tile_origin(topology.coord(s));
+    let nb = solid.map(|f| f.neighborhood(topology, s));
+    let (b, c) = ((axis + 1) % 3, (axis + 2) % 3);
+    for (n, wv) in out.iter_mut().enumerate() {
+        let l = local_coord(n);
+        let g = add(o, l);
+        let mut open = face_open_in_domain(domain, g, axis);
+        if open > 0.0 {
+            if let Some(nb) = &nb {
+                // The face's four corners: nodes v, v+e_b, v+e_c, v+e_b+e_c (cyclic order).
+                let at = |db: i32, dc: i32| {
+                    let mut q = l;
+                    q[b] += db;
+                    q[c] += dc;
+                    nb.at(q[0], q[1], q[2])
+                };
+                let inside = fraction_inside_quad(at(0, 0), at(1, 0), at(1, 1), at(0, 1));
+                open = 1.0 - inside;
+                // A sliver of a face barely constrains the divergence, so the projection
+                // leaves its velocity free to run away (60 m/s seen at w = 5e-4 beside the
+                // obstacle course's posts): treat it as closed.
+                if open < MIN_OPEN_FRACTION {
+                    open = 0.0;
                 }
-            });
+            }
+        }
+        *wv = open;
     }
-    w
 }
 
 /// 1 for a face between two cells the liquid may occupy, 0 for a face on or beyond a wall.

@@ -10,7 +10,7 @@
 //! there a rotating field held constant is slower by ωΔx. [`continue_linearly`] gives them a copy
 //! whose first air layer continues the field linearly.
 
-use crate::grid::{local_coord, Field, Topology, TILE_VOXELS};
+use crate::grid::{local_coord, Field, SubField, Topology, TILE_VOXELS};
 use rayon::prelude::*;
 
 /// Extends each component outwards from its valid faces by up to `layers` faces; faces still
@@ -108,7 +108,7 @@ pub fn continue_linearly(
     topology: &Topology,
     vel: &[Field<f32>; 3],
     valid: &[Field<u8>; 3],
-    weights: &[Field<f32>; 3],
+    weights: &[SubField<f32>; 3],
 ) -> [Field<f32>; 3] {
     std::array::from_fn(|a| {
         let (u, ok, w) = (&vel[a], &valid[a], &weights[a]);

@@ -6,7 +6,7 @@ mod extrapolate;
 pub use extrapolate::{continue_linearly, extrapolate};
 
 use crate::grid::Domain;
-use crate::grid::{local_coord, tile_origin, tile_voxels, Field, Topology};
+use crate::grid::{local_coord, tile_origin, tile_voxels, Field, SubField, Topology};
 use rayon::prelude::*;
 
 /// u += g Δt on every face.
@@ -25,12 +25,14 @@ pub fn add_gravity(vel: &mut [Field<f32>; 3], gravity: [f64; 3], dt: f64) {
 }
 
 /// Zero velocity on closed faces (weight 0): walls and faces buried in static obstacles.
-pub fn enforce_solid(vel: &mut [Field<f32>; 3], weights: &[Field<f32>; 3]) {
+pub fn enforce_solid(vel: &mut [Field<f32>; 3], weights: &[SubField<f32>; 3]) {
     for (f, w) in vel.iter_mut().zip(weights.iter()) {
         f.tiles_mut()
             .par_iter_mut()
-            .zip(w.tiles().par_iter())
-            .for_each(|(t, wt)| {
+            .enumerate()
+            .filter(|(s, _)| w.has(*s))
+            .for_each(|(s, t)| {
+                let wt = w.tile(s);
                 for n in 0..512 {
                     if wt[n] <= 0.0 {
                         t[n] = 0.0;

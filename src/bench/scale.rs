@@ -46,12 +46,14 @@ fn floor_bytes(phase: &str, with_particles: bool) -> Option<(f64, bool)> {
 ///   two dot products (16 B), three vector updates (36 B) and the residual's norm (4 B): 80 B;
 /// - the V-cycle on the finest level: `smooth` red-black sweeps before and after the coarse
 ///   correction, each two colour passes that read x, b, the diagonal and three weights and
-///   write x (28 B a pass), a residual (28 B), restriction (r read, an eighth written: 5 B) and
-///   prolongation (an eighth read, x read and written: 9 B); every coarser level an eighth of the
-///   one above (× 8/7). Boundary-only sweeps are left out (they cover a fraction of the tiles).
+///   write x (28 B a pass), the residual computed inside the restriction (x, b, the diagonal and
+///   three weights read, an eighth written: 24.5 B) and prolongation (an eighth read, x read and
+///   written: 8.5 B); every coarser level an eighth of the one above (× 8/7). Boundary-only
+///   sweeps are left out (they cover a fraction of the tiles), and the face weights are counted
+///   whole although tiles without walls or obstacles hold none.
 fn cg_iteration_bytes(smooth: u32) -> f64 {
     let sweeps = 2.0 * smooth as f64;
-    let finest = sweeps * 2.0 * 28.0 + 28.0 + 5.0 + 9.0;
+    let finest = sweeps * 2.0 * 28.0 + 24.5 + 8.5;
     80.0 + finest * 8.0 / 7.0
 }
 

@@ -64,7 +64,6 @@ struct Coarse {
 struct Scratch {
     x: Field<f32>,
     b: Field<f32>,
-    r: Field<f32>,
     /// Per tile of this level, the box its residual restricts into.
     boxes: Vec<[f32; BOX_CELLS]>,
 }
@@ -116,18 +115,16 @@ impl<'a> Multigrid<'a> {
         let mut scratch = vec![Scratch {
             x: Field::new(topology, 0.0),
             b: Field::new(topology, 0.0),
-            r: Field::new(topology, 0.0),
             boxes: Vec::new(),
         }];
         for c in &coarse {
             scratch.push(Scratch {
                 x: Field::new(&c.topology, 0.0),
                 b: Field::new(&c.topology, 0.0),
-                r: Field::new(&c.topology, 0.0),
                 boxes: Vec::new(),
             });
         }
-        // The finest level's x and b are the caller's z and r; its r is kept.
+        // The finest level's x and b are the caller's z and r.
         scratch[0].x = Field::new(&Topology::empty(), 0.0);
         scratch[0].b = Field::new(&Topology::empty(), 0.0);
         Multigrid {
@@ -165,10 +162,7 @@ impl<'a> Multigrid<'a> {
         }
         if let Ok(s) = self.scratch.lock() {
             for l in s.iter() {
-                b += l.x.memory().bytes
-                    + l.b.memory().bytes
-                    + l.r.memory().bytes
-                    + l.boxes.capacity() * BOX_CELLS * 4;
+                b += l.x.memory().bytes + l.b.memory().bytes + l.boxes.capacity() * BOX_CELLS * 4;
             }
         }
         b
@@ -207,10 +201,9 @@ impl<'a> Multigrid<'a> {
             rbgs(topo, op, b, x, Some(bt), [0, 1]);
         }
         let (mine, below) = scratch.split_first_mut().expect("a scratch per level");
-        residual(topo, op, b, x, &mut mine.r);
         let c = &self.coarse[l];
         let next = &mut below[0];
-        restrict(topo, op, &mine.r, c, &mut mine.boxes, &mut next.b);
+        restrict(topo, op, b, x, c, &mut mine.boxes, &mut next.b);
         let mut xc = std::mem::replace(&mut next.x, Field::new(&Topology::empty(), 0.0));
         let bc = std::mem::replace(&mut next.b, Field::new(&Topology::empty(), 0.0));
         self.vcycle(l + 1, &bc, &mut xc, below);
@@ -260,24 +253,6 @@ fn boundary_tiles(topology: &Topology, op: &Poisson) -> Vec<usize> {
             })
         })
         .collect()
-}
-
-/// r = b − A x on the unknowns.
-fn residual(topo: &Topology, op: &Poisson, b: &Field<f32>, x: &Field<f32>, r: &mut Field<f32>) {
-    r.tiles_mut()
-        .par_iter_mut()
-        .enumerate()
-        .for_each(|(s, rt)| {
-            if !op.in_system[s] {
-                *rt = [0.0; TILE_VOXELS];
-                return;
-            }
-            op.apply_tile(topo, x, s, rt);
-            let bt = b.tile(s);
-            for n in 0..TILE_VOXELS {
-                rt[n] = bt[n] - rt[n];
-            }
-        });
 }
 
 /// A field's tiles shared by the tasks of one red-black colour pass. Each task writes only cells
@@ -559,12 +534,14 @@ const BOX: i32 = 6;
 /// Cells in that box.
 const BOX_CELLS: usize = (BOX * BOX * BOX) as usize;
 
-/// b_c = Pᵀ r in two deterministic passes: every fine tile scatters its cells into a small box
-/// of its own, then every coarse tile sums the boxes that overlap it in a fixed order.
+/// b_c = Pᵀ (b − A x) in two deterministic passes: every fine tile computes its residual and
+/// scatters it into a small box of its own, then every coarse tile sums the boxes that overlap
+/// it in a fixed order. The residual never exists as a field.
 fn restrict(
     topo: &Topology,
     op: &Poisson,
-    r: &Field<f32>,
+    b: &Field<f32>,
+    x: &Field<f32>,
     c: &Coarse,
     boxes: &mut Vec<[f32; BOX_CELLS]>,
     bc: &mut Field<f32>,
@@ -587,7 +564,13 @@ fn restrict(
         let fo = crate::grid::tile_origin(ft);
         // The box's lowest coarse cell: the tile's first parent minus one.
         let bo = [4 * ft[0] - 1, 4 * ft[1] - 1, 4 * ft[2] - 1];
-        let (rt, dt) = (r.tile(s), op.diag.tile(s));
+        let mut rt = [0.0f32; TILE_VOXELS];
+        op.apply_tile(topo, x, s, &mut rt);
+        let bt = b.tile(s);
+        for n in 0..TILE_VOXELS {
+            rt[n] = bt[n] - rt[n];
+        }
+        let dt = op.diag.tile(s);
         for n in 0..TILE_VOXELS {
             if dt[n] <= 0.0 || rt[n] == 0.0 {
                 continue;

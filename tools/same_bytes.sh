@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Fingerprints what a build of exnb writes for the three paper scenes and all four methods (small
 # resolution, a few frames): one sha256 per frame file and per stats.jsonl with the wall-clock
-# timings removed (wall-clock fields). A refactoring that must not change behaviour gives the same list before and
+# timings removed. A refactoring that must not change behaviour gives the same list before and
 # after:
 #   tools/same_bytes.sh BINARY > before.txt; (change, rebuild); tools/same_bytes.sh BINARY > after.txt
 #   diff before.txt after.txt
@@ -21,10 +21,7 @@ for scene in dam_break drop_pool obstacle_course; do
     python3 -c '
 import json, sys
 for line in open(sys.argv[1]):
-    d = json.loads(line)
-    for k in ("timings_ms", "cg_setup_ms", "cg_iterate_ms"):
-        d.pop(k, None)
-    print(json.dumps(d, sort_keys=True))
+    d = json.loads(line); d.pop("timings_ms", None); print(json.dumps(d, sort_keys=True))
 ' "$out/stats.jsonl" | sha256sum | cut -c1-16 | sed "s/\$/ $scene $method stats.jsonl/"
   done
 done

@@ -243,7 +243,8 @@ fn reduce(
     }
     let cg_iterations = mean(&|s| s.cg_iterations as f64);
     let unknowns = mean(&|s| s.pressure_unknowns as f64);
-    let cg_iteration_s = mean(&|s| s.cg_iterate_ms) * 1e-3 / cg_iterations.max(1.0);
+    let sub = |s: &StepStats, k: &str| s.timings_ms.get(k).unwrap_or(0.0) * 1e-3;
+    let cg_iteration_s = mean(&|s| sub(s, "cg_iterate")) / cg_iterations.max(1.0);
     let cg_floor_s = cg_iteration_bytes(MultigridParams::default().smooth) * unknowns / copy;
     let memory_bytes = log.iter().map(|s| s.memory_bytes).max().unwrap_or(0);
     let per_memory = |b: u64| b as f64 / memory_bytes.max(1) as f64;
@@ -262,7 +263,7 @@ fn reduce(
         cfl,
         cg_iterations,
         cg_iteration_s,
-        cg_setup_s: mean(&|s| s.cg_setup_ms) * 1e-3,
+        cg_setup_s: mean(&|s| sub(s, "cg_setup")),
         cg_iteration_over_floor: cg_iteration_s / cg_floor_s.max(1e-30),
         memory_bytes,
         heap_peak_bytes: m.heap_peak_bytes,

@@ -488,6 +488,9 @@ impl Simulation {
         fault.check("pressure projection", "the velocity", finite_vel(&grid.vel));
         let pressure_ok = finite(&grid.pressure);
         fault.check("pressure projection", "the pressure", pressure_ok);
+        // The solve's share of `projection`, as sub-phases.
+        t.add("cg_setup", stats.solve.setup_ms);
+        t.add("cg_iterate", stats.solve.iterate_ms);
         self.last_projection = stats;
         if let Some(p) = particles.as_mut() {
             stages::grid_to_particles(p, grid, particle_vel.as_ref(), t);
@@ -560,8 +563,6 @@ impl Simulation {
             cg_iterations: self.last_projection.solve.iterations,
             cg_residual: self.last_projection.solve.residual,
             cg_converged: self.last_projection.solve.converged,
-            cg_setup_ms: self.last_projection.solve.setup_ms,
-            cg_iterate_ms: self.last_projection.solve.iterate_ms,
             reinit_sweeps: 0,
             timings_ms: timings,
         }

@@ -92,10 +92,6 @@ pub struct StepStats {
     pub cg_residual: f64,
     /// Whether the pressure solve reached its tolerance.
     pub cg_converged: bool,
-    /// Milliseconds of the projection spent building the preconditioner (multigrid hierarchy).
-    pub cg_setup_ms: f64,
-    /// Milliseconds of the projection spent iterating.
-    pub cg_iterate_ms: f64,
     /// Reinitialisation sweeps.
     pub reinit_sweeps: u32,
     /// Milliseconds per phase, and `total`.

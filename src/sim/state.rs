@@ -17,7 +17,8 @@ pub struct FluidGrid {
     pub phi: Field<f32>,
     /// MAC velocity components (m/s).
     pub vel: [Field<f32>; 3],
-    /// The last projection's pressure in the solver's units (Δt·p / (ρ·h)), kept as a warm start.
+    /// The last projection's pressure (Pa), the next solve's warm start (and its solution vector:
+    /// the solve runs in place, in the solver's units Δt·p / (ρ·h)).
     pub pressure: Field<f32>,
     /// Obstacle signed distance at cell corners; `None` when the scene has no obstacles.
     pub solid: Option<Field<f32>>,

@@ -79,11 +79,21 @@ fn scene_for(case: &str) -> Result<(Scene, u32), BenchError> {
 
 /// Peak resident set of this process, in bytes.
 pub fn peak_rss() -> u64 {
+    proc_status_bytes("VmHWM:")
+}
+
+/// Resident set of this process now, in bytes.
+pub fn current_rss() -> u64 {
+    proc_status_bytes("VmRSS:")
+}
+
+/// A size field of `/proc/self/status` (0 where there is none).
+fn proc_status_bytes(key: &str) -> u64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
         .and_then(|s| {
             s.lines()
-                .find(|l| l.starts_with("VmHWM:"))
+                .find(|l| l.starts_with(key))
                 .and_then(|l| l.split_whitespace().nth(1)?.parse::<u64>().ok())
         })
         .map_or(0, |kb| kb * 1024)

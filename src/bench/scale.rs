@@ -123,6 +123,11 @@ pub struct ScaleCase {
     pub peak_rss_bytes: u64,
     /// peak_rss_bytes / memory_bytes.
     pub rss_over_memory: f64,
+    /// Resident set before the scene was built: the program itself (binary, libraries, thread
+    /// stacks), which no scene's `memory_bytes` includes.
+    pub baseline_rss_bytes: u64,
+    /// (peak_rss_bytes − baseline_rss_bytes) / memory_bytes: what the run added to the process.
+    pub rss_growth_over_memory: f64,
     /// Peak RSS per active voxel (bytes).
     pub rss_per_active_voxel: f64,
     /// Copy bandwidth measured after the run (bytes read + written per second).
@@ -163,6 +168,7 @@ struct Measured {
     simulated_s: f64,
     heap_peak_bytes: u64,
     peak_rss_bytes: u64,
+    baseline_rss_bytes: u64,
     copy_bandwidth: f64,
 }
 
@@ -172,6 +178,10 @@ pub fn run_case(
     method: &str,
     steps: Option<u64>,
 ) -> Result<ScaleCase, BenchError> {
+    // rayon's pool starts on first use: start it before the baseline, its threads are the
+    // program's.
+    rayon::current_num_threads();
+    let baseline_rss_bytes = super::memory::current_rss();
     let scene = scene(resolution, method)?;
     let cfl = scene.solver.cfl;
     let mut sim = Simulation::new(scene)?;
@@ -202,6 +212,7 @@ pub fn run_case(
         simulated_s,
         heap_peak_bytes: heap_peak as u64,
         peak_rss_bytes,
+        baseline_rss_bytes,
         copy_bandwidth: copy_bandwidth(),
     };
     Ok(reduce(resolution, method, cfl, with_particles, &m))
@@ -270,6 +281,8 @@ fn reduce(
         heap_over_memory: per_memory(m.heap_peak_bytes),
         peak_rss_bytes: m.peak_rss_bytes,
         rss_over_memory: per_memory(m.peak_rss_bytes),
+        baseline_rss_bytes: m.baseline_rss_bytes,
+        rss_growth_over_memory: per_memory(m.peak_rss_bytes.saturating_sub(m.baseline_rss_bytes)),
         rss_per_active_voxel: m.peak_rss_bytes as f64 / voxels.max(1.0),
         copy_bandwidth: copy,
         phases,

@@ -48,13 +48,13 @@ fn floor_bytes(phase: &str, with_particles: bool) -> Option<(f64, bool)> {
 ///   correction, each two colour passes that read x, b, the diagonal and three weights and
 ///   write x (28 B a pass), the residual computed inside the restriction (x, b, the diagonal and
 ///   three weights read, an eighth written: 24.5 B) and prolongation (an eighth read, x read and
-///   written: 8.5 B); every coarser level an eighth of the one above (× 8/7). Boundary-only
-///   sweeps are left out (they cover a fraction of the tiles), and the face weights are counted
-///   whole although tiles without walls or obstacles hold none.
+///   written: 8.5 B); every coarser level an eighth of the one above with twice the sweeps
+///   (the sweeps × 4/3 over the levels, the rest × 8/7). Boundary-only sweeps are left out
+///   (they cover a fraction of the tiles), and the face weights are counted whole although
+///   tiles without walls or obstacles hold none.
 fn cg_iteration_bytes(smooth: u32) -> f64 {
-    let sweeps = 2.0 * smooth as f64;
-    let finest = sweeps * 2.0 * 28.0 + 24.5 + 8.5;
-    80.0 + finest * 8.0 / 7.0
+    let sweeps = 2.0 * smooth as f64 * 2.0 * 28.0;
+    80.0 + sweeps * 4.0 / 3.0 + (24.5 + 8.5) * 8.0 / 7.0
 }
 
 /// One phase of one size.

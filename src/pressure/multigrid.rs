@@ -28,7 +28,10 @@ use std::sync::Mutex;
 /// Shape of the V-cycle.
 #[derive(Clone, Copy, Debug)]
 pub struct MultigridParams {
-    /// Red-black sweeps before and after the coarse correction.
+    /// Red-black sweeps before and after the coarse correction on the finest level; level l
+    /// sweeps `smooth · 2^min(l, 3)` times. Coarse levels are small (an eighth each), and the
+    /// extra sweeps keep the cycle's convergence from degrading with resolution: at
+    /// 1024×512×256 they cut the dam break's CG iterations from 7 to 4.5 per step.
     pub smooth: u32,
     /// Extra sweeps on boundary tiles.
     pub boundary_smooth: u32,
@@ -194,7 +197,8 @@ impl<'a> Multigrid<'a> {
         }
         let p = &self.params;
         let bt = &self.boundary[l];
-        for _ in 0..p.smooth {
+        let smooth = p.smooth << l.min(3);
+        for _ in 0..smooth {
             rbgs(topo, op, b, x, None, [0, 1]);
         }
         for _ in 0..p.boundary_smooth {
@@ -214,7 +218,7 @@ impl<'a> Multigrid<'a> {
         for _ in 0..p.boundary_smooth {
             rbgs(topo, op, b, x, Some(bt), [1, 0]);
         }
-        for _ in 0..p.smooth {
+        for _ in 0..smooth {
             rbgs(topo, op, b, x, None, [1, 0]);
         }
     }

@@ -79,18 +79,7 @@ impl PositionClamp {
 /// forward in time).
 #[inline]
 pub fn trace_rk2(u: &VelocitySampler, clamp: &PositionClamp, p: [f32; 3], scale: f32) -> [f32; 3] {
-    trace_rk2_from(u, clamp, p, u.at(p), scale)
-}
-
-/// [`trace_rk2`] given the velocity `v0` at `p`.
-#[inline]
-fn trace_rk2_from(
-    u: &VelocitySampler,
-    clamp: &PositionClamp,
-    p: [f32; 3],
-    v0: [f32; 3],
-    scale: f32,
-) -> [f32; 3] {
+    let v0 = u.at(p);
     let mid = clamp.apply([
         p[0] - 0.5 * scale * v0[0],
         p[1] - 0.5 * scale * v0[1],

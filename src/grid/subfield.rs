@@ -76,6 +76,41 @@ impl<T: Copy + Send + Sync> SubField<T> {
         }
     }
 
+    /// Each slot's block from `compute`, kept only where some value differs from `fill` (the
+    /// others read as `fill`); tiles outside the topology read as `background`. One pass: a
+    /// tile is computed once, and only the kept blocks are stored.
+    pub fn from_blocks(
+        topology: &Topology,
+        background: T,
+        fill: T,
+        compute: impl Fn(usize, &mut [T; TILE_VOXELS]) + Sync,
+    ) -> Self
+    where
+        T: PartialEq,
+    {
+        let kept: Vec<(u32, [T; TILE_VOXELS])> = (0..topology.len())
+            .into_par_iter()
+            .filter_map(|s| {
+                let mut t = [fill; TILE_VOXELS];
+                compute(s, &mut t);
+                t.iter().any(|&v| v != fill).then_some((s as u32, t))
+            })
+            .collect();
+        let mut block = vec![NO_SLOT; topology.len()];
+        for (b, (s, _)) in kept.iter().enumerate() {
+            block[*s as usize] = b as u32;
+        }
+        let (slots, tiles) = kept.into_iter().unzip();
+        SubField {
+            block,
+            slots,
+            tiles,
+            background,
+            background_tile: Box::new([background; TILE_VOXELS]),
+            fill_tile: Box::new([fill; TILE_VOXELS]),
+        }
+    }
+
     /// Whether slot `s` has a block.
     #[inline]
     pub fn has(&self, s: usize) -> bool {
@@ -125,7 +160,6 @@ impl<T: Copy + Send + Sync> SubField<T> {
         f.tiles_mut()
             .par_iter_mut()
             .enumerate()
-            .filter(|(s, _)| self.has(*s))
             .for_each(|(s, t)| *t = *self.tile(s));
         f
     }
@@ -213,5 +247,20 @@ mod tests {
         assert_eq!(w.neighborhood(&topo, edge).at(8, 0, 0), 0.0);
         assert_eq!(w.voxel(&topo, [20, 0, 0]), 0.0);
         assert_eq!(w.voxel(&topo, [-3, 2, 2]), 1.0);
+        // Computed blocks equal to the fill are not stored; to_field writes the fill back.
+        let c = SubField::from_blocks(&topo, 0.0f32, 1.0, |s, t| {
+            if topo.coord(s) == [0, 1, 0] {
+                t[7] = 2.5;
+            }
+        });
+        assert_eq!(
+            c.slots().collect::<Vec<_>>(),
+            vec![topo.slot([0, 1, 0]).unwrap()]
+        );
+        let whole = c.to_field(&topo);
+        assert_eq!(whole.get(&topo, [0, 8, 7]), 2.5);
+        assert_eq!(whole.get(&topo, [0, 8, 6]), 1.0);
+        assert_eq!(whole.get(&topo, [-8, 0, 0]), 1.0);
+        assert_eq!(whole.get(&topo, [99, 0, 0]), 0.0);
     }
 }

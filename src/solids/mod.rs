@@ -98,15 +98,9 @@ pub fn face_weights(
     solid: Option<&Field<f32>>,
 ) -> [SubField<f32>; 3] {
     std::array::from_fn(|axis| {
-        let partly_closed = |s: usize| {
-            let mut t = [0.0f32; TILE_VOXELS];
-            tile_face_weights(domain, topology, solid, axis, s, &mut t);
-            t.iter().any(|&w| w != 1.0)
-        };
-        let mut w = SubField::with_fill(topology, 0.0f32, 1.0, partly_closed);
-        w.par_tiles_mut()
-            .for_each(|(s, out)| tile_face_weights(domain, topology, solid, axis, s, out));
-        w
+        SubField::from_blocks(topology, 0.0f32, 1.0, |s, out| {
+            tile_face_weights(domain, topology, solid, axis, s, out)
+        })
     })
 }
 

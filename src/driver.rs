@@ -1,12 +1,14 @@
 //! Running a scene from start to finish: frames, statistics, progress and outputs. The command line
 //! is a thin layer over this.
 
+use crate::dist::{Comm, Counted};
 use crate::io::{write_atomic, StatsLog};
 use crate::sim::stats::StepStats;
 use crate::sim::Scene;
 use crate::sim::Simulation;
 use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Instant;
 
 /// How a run reports progress.
@@ -120,6 +122,23 @@ fn io_error(what: &str, e: std::io::Error) -> RunError {
 
 /// Runs `scene` for its `time.frames` frames.
 pub fn run(scene: Scene, opts: &RunOptions) -> Result<RunSummary, RunError> {
+    run_ranks(scene, opts, None)
+}
+
+/// Runs `scene` as one rank of a distributed run over `comm` (or alone, without one). Rank 0
+/// writes every file, from the state gathered from all ranks; an error that only rank 0 meets
+/// (its files) ends every rank, since the others would wait for it forever.
+pub fn run_ranks(
+    scene: Scene,
+    opts: &RunOptions,
+    comm: Option<Arc<dyn Comm>>,
+) -> Result<RunSummary, RunError> {
+    let comm = comm.filter(|c| c.size() > 1).map(Counted::new);
+    let root = comm.as_ref().is_none_or(|c| c.rank() == 0);
+    let opts = &RunOptions {
+        progress: if root { opts.progress } else { Progress::Quiet },
+        ..opts.clone()
+    };
     let source = scene.source.clone();
     let frames = scene.time.frames;
     // Everything that can refuse the scene runs before anything is written.
@@ -133,12 +152,36 @@ pub fn run(scene: Scene, opts: &RunOptions) -> Result<RunSummary, RunError> {
         )));
     }
     if opts.resume {
-        resume(&mut sim, opts)?;
+        resume(&mut sim, opts, root)?;
     }
-    prepare_directory(opts)?;
+    if let Some(c) = &comm {
+        sim.distribute(c.clone())
+            .map_err(|e| RunError::Scene(format!("{source}: {e}")))?;
+    }
+    // Ends every rank if rank 0 cannot write.
+    let fail = |e: RunError| -> RunError {
+        if let Some(c) = &comm {
+            eprintln!("exnb: rank 0: {e}; ending all {} ranks", c.size());
+            c.abort(e.exit_code() as i32);
+        }
+        e
+    };
     let stats_path = opts.out.join("stats.jsonl");
     let stats_error = |e| io_error(&format!("cannot write {}", stats_path.display()), e);
-    let mut log = StatsLog::open(&stats_path, opts.resume).map_err(stats_error)?;
+    let mut log = None;
+    if root {
+        prepare_directory(opts).map_err(fail)?;
+        let l = StatsLog::open(&stats_path, opts.resume).map_err(|e| fail(stats_error(e)))?;
+        log = Some(l);
+    }
+    let mut write_log = |steps: &[StepStats]| -> Result<(), RunError> {
+        if let Some(log) = log.as_mut() {
+            for s in steps {
+                log.write(s).map_err(|e| fail(stats_error(e)))?;
+            }
+        }
+        Ok(())
+    };
     let started = Instant::now();
     let mut tally = Tally::default();
     let mut bar = ProgressBar::new(opts.progress, frames);
@@ -153,36 +196,41 @@ pub fn run(scene: Scene, opts: &RunOptions) -> Result<RunSummary, RunError> {
         if let Err(why) = ran {
             bar.finish();
             // The good steps of the frame are kept, so the statistics show the run up to it.
-            for s in &steps {
-                log.write(s).map_err(stats_error)?;
-            }
+            write_log(&steps)?;
             return Err(RunError::Numerical(format!("{source}: {why}")));
         }
-        // The frame's files, timed into its last step's `output` phase.
-        let (ms, bytes) = write_frame_files(&sim, &opts.out)?;
-        tally.output_ms += ms;
-        tally.output_bytes += bytes;
-        if let Some(last) = steps.last_mut().filter(|_| ms > 0.0) {
-            last.timings_ms.add("output", ms);
-        }
-        for s in &steps {
-            log.write(s).map_err(stats_error)?;
-        }
-        // Last: a checkpoint never runs ahead of the frames and statistics on disk.
         let every = sim.scene.output.checkpoint_every;
-        if every > 0 && sim.frame.is_multiple_of(every) {
+        let checkpoint = every > 0 && sim.frame.is_multiple_of(every);
+        let output = &sim.scene.output;
+        let files = output.vdb || output.mesh || output.particles;
+        // The whole state, once per frame, on the rank that writes.
+        let whole = (files || checkpoint).then(|| sim.gathered()).flatten();
+        if let Some(whole) = &whole {
+            // The frame's files, timed into its last step's `output` phase.
+            let (ms, bytes) = write_frame_files(whole.as_ref(), &opts.out).map_err(fail)?;
+            tally.output_ms += ms;
+            tally.output_bytes += bytes;
+            if let Some(last) = steps.last_mut().filter(|_| ms > 0.0) {
+                last.timings_ms.add("output", ms);
+            }
+        }
+        write_log(&steps)?;
+        // Last: a checkpoint never runs ahead of the frames and statistics on disk.
+        if let (true, Some(whole)) = (checkpoint, &whole) {
             let ckpt = checkpoint_path(&opts.out);
-            write_atomic(&ckpt, &crate::sim::checkpoint::encode(&sim))
-                .map_err(|e| io_error(&format!("cannot write {}", ckpt.display()), e))?;
+            write_atomic(&ckpt, &crate::sim::checkpoint::encode(whole.as_ref()))
+                .map_err(|e| fail(io_error(&format!("cannot write {}", ckpt.display()), e)))?;
         }
         bar.frame_done(sim.frame);
     }
     bar.finish();
     let summary = summarise(&sim, frames, started.elapsed().as_secs_f64(), &tally);
-    let json = serde_json::to_vec_pretty(&summary).map_err(|e| RunError::Io(e.to_string()))?;
-    let path = opts.out.join("summary.json");
-    write_atomic(&path, &json)
-        .map_err(|e| io_error(&format!("cannot write {}", path.display()), e))?;
+    if root {
+        let json = serde_json::to_vec_pretty(&summary).map_err(|e| RunError::Io(e.to_string()))?;
+        let path = opts.out.join("summary.json");
+        write_atomic(&path, &json)
+            .map_err(|e| fail(io_error(&format!("cannot write {}", path.display()), e)))?;
+    }
     Ok(summary)
 }
 
@@ -197,7 +245,7 @@ struct Tally {
 
 /// Restores `sim` from the checkpoint in `opts.out` and trims the statistics log to the frames
 /// it holds.
-fn resume(sim: &mut Simulation, opts: &RunOptions) -> Result<(), RunError> {
+fn resume(sim: &mut Simulation, opts: &RunOptions, root: bool) -> Result<(), RunError> {
     let ckpt = checkpoint_path(&opts.out);
     let data = std::fs::read(&ckpt).map_err(|e| {
         RunError::Scene(format!(
@@ -211,6 +259,9 @@ fn resume(sim: &mut Simulation, opts: &RunOptions) -> Result<(), RunError> {
             ckpt.display()
         ))
     })?;
+    if !root {
+        return Ok(());
+    }
     // The log keeps the steps of the frames the checkpoint holds (steps of frame k say k).
     let stats_path = opts.out.join("stats.jsonl");
     let old = std::fs::read_to_string(&stats_path).unwrap_or_default();

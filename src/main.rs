@@ -342,6 +342,16 @@ fn main() -> ExitCode {
                 eprintln!("error: {e}");
                 return ExitCode::from(2);
             }
+            // Under mpirun, this process is one rank of the run.
+            let comm = match exnb::dist::join() {
+                Ok(c) => c,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            let root = comm.as_ref().is_none_or(|c| c.rank() == 0);
+            let quiet = quiet || !root;
             if let Some(m) = max_memory.filter(|m| !(m.is_finite() && *m > 0.0)) {
                 eprintln!("error: --max-memory {m}: expected a number of GB > 0");
                 return ExitCode::from(2);
@@ -369,7 +379,7 @@ fn main() -> ExitCode {
                 resume,
                 max_memory: max_memory.map(|gb| gb * 1e9),
             };
-            match driver::run(scene, &opts) {
+            match driver::run_ranks(scene, &opts, comm) {
                 Ok(s) => {
                     if !quiet {
                         eprintln!(

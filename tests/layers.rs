@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 /// The floors, bottom first. A module may use any module on its floor or below.
 const FLOORS: &[&[&str]] = &[
     &["grid", "heap", "vec3"],
-    &["io"],
+    &["io", "dist"],
     &["shapes"],
     &[
         "solids",

@@ -4,7 +4,8 @@
 
 use crate::grid::Domain;
 use crate::grid::{
-    index_position, local_coord, tile_origin, voxel_coord, Field, Sampler, Topology, TILE_VOXELS,
+    index_position, local_coord, tile_origin, voxel_coord, Field, Halo, Sampler, Topology,
+    TILE_VOXELS,
 };
 use rayon::prelude::*;
 
@@ -238,7 +239,9 @@ fn selected(sel: &[bool; TILE_VOXELS]) -> ([u16; TILE_VOXELS], usize) {
     (idx, len)
 }
 
-/// Advects `src` by `vel` over `dt` with `scheme`; samples not selected keep their values.
+/// Advects `src` by `vel` over `dt` with `scheme`; samples not selected keep their values. The
+/// result's ghost tiles are fresh (and MacCormack's forward result is refreshed before its
+/// backward pass reads it), so a back-trace may reach as far as the ghost ring is wide.
 #[allow(clippy::too_many_arguments)]
 pub fn advect_field(
     topology: &Topology,
@@ -249,6 +252,7 @@ pub fn advect_field(
     dt: f64,
     scheme: Scheme,
     select: Selection,
+    halo: &dyn Halo,
 ) -> Field<f32> {
     let clamp = PositionClamp::new(domain);
     let scale = (dt / domain.h()) as f32;
@@ -296,6 +300,7 @@ pub fn advect_field(
             .enumerate()
             .for_each(|(s, d)| forward(s, d, None)),
     }
+    halo.refresh(&mut hat);
     let Some((lo, hi)) = range else {
         return hat;
     };
@@ -326,6 +331,7 @@ pub fn advect_field(
                 }
             }
         });
+    halo.refresh(&mut out);
     out
 }
 
@@ -338,6 +344,7 @@ pub fn advect_level_set(
     vel: &[Field<f32>; 3],
     dt: f64,
     scheme: Scheme,
+    halo: &dyn Halo,
 ) -> Field<f32> {
     let select = |s: usize| -> Option<[bool; TILE_VOXELS]> {
         if is_uniform(phi.tile(s)) && neighbours_uniform(phi, topology, s) {
@@ -359,6 +366,7 @@ pub fn advect_level_set(
         dt,
         scheme,
         &select,
+        halo,
     )
 }
 
@@ -382,6 +390,7 @@ fn neighbours_uniform(field: &Field<f32>, topology: &Topology, s: usize) -> bool
 /// Advects the MAC velocity by itself: each component with `scheme`, on the faces next to a cell
 /// whose level set (after advection) is below `near_below`; the rest keep their old values (the
 /// projection's extrapolation overwrites them).
+#[allow(clippy::too_many_arguments)]
 pub fn advect_velocity(
     topology: &Topology,
     domain: &Domain,
@@ -390,6 +399,7 @@ pub fn advect_velocity(
     scheme: Scheme,
     phi: &Field<f32>,
     near_below: f32,
+    halo: &dyn Halo,
 ) -> [Field<f32>; 3] {
     let one = |a: usize| {
         let select = |s: usize| -> Option<[bool; TILE_VOXELS]> {
@@ -414,6 +424,7 @@ pub fn advect_velocity(
             dt,
             scheme,
             &select,
+            halo,
         )
     };
     [one(0), one(1), one(2)]

@@ -12,6 +12,7 @@
 mod coord;
 mod domain;
 mod field;
+mod halo;
 mod mask;
 mod neighborhood;
 pub mod par;
@@ -26,6 +27,7 @@ pub use coord::{
 };
 pub use domain::{Boundary, Domain};
 pub use field::{Field, FieldMemory};
+pub use halo::{Halo, WholeGrid};
 pub use mask::Mask;
 pub use neighborhood::{neighbor_index, Neighborhood};
 pub use sample::{central_gradient, floor_i32, Sampler};

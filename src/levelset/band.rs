@@ -2,14 +2,21 @@
 //! that the band is about to reach.
 
 use crate::grid::Domain;
-use crate::grid::{local_coord, Coord, Field, Topology, NO_SLOT};
+use crate::grid::{local_coord, Coord, Field, Halo, Topology, NO_SLOT};
 use crate::vec3::add;
 use rayon::prelude::*;
 
 /// The tiles to keep and to add so the band (|φ| < `band`) is covered. A tile is released once all
 /// its cells sit at the clamp value +band. A missing neighbour is added when a cell of this tile
 /// next to it lies more than √3 cells inside the band (so the neighbour's own cells do too).
-pub fn band_tiles(topology: &Topology, domain: &Domain, phi: &Field<f32>, band: f32) -> Vec<Coord> {
+/// Each process proposes from the tiles it owns; the answer is the union, sorted.
+pub fn band_tiles(
+    topology: &Topology,
+    domain: &Domain,
+    phi: &Field<f32>,
+    band: f32,
+    halo: &dyn Halo,
+) -> Vec<Coord> {
     let h = domain.h() as f32;
     let keep_below = band * (1.0 - 1e-6);
     let grow_below = band - 1.75 * h;
@@ -20,7 +27,7 @@ pub fn band_tiles(topology: &Topology, domain: &Domain, phi: &Field<f32>, band: 
             let c = topology.coord(s);
             let min = t.iter().copied().fold(f32::INFINITY, f32::min);
             let mut out = Vec::new();
-            if min >= keep_below {
+            if min >= keep_below || !halo.owns(s) {
                 return out;
             }
             out.push(c);
@@ -63,8 +70,5 @@ pub fn band_tiles(topology: &Topology, domain: &Domain, phi: &Field<f32>, band: 
             out
         })
         .collect();
-    let mut tiles: Vec<Coord> = per_tile.into_iter().flatten().collect();
-    tiles.par_sort_unstable();
-    tiles.dedup();
-    tiles
+    halo.union(per_tile.into_iter().flatten().collect())
 }

@@ -28,9 +28,21 @@ pub fn liquid_volume(
     phi: &Field<f32>,
     solid: Option<&Field<f32>>,
 ) -> f64 {
+    liquid_volume_parts(topology, domain, phi, solid)
+        .into_iter()
+        .sum()
+}
+
+/// The liquid volume of each tile (m³), in slot order.
+pub fn liquid_volume_parts(
+    topology: &Topology,
+    domain: &Domain,
+    phi: &Field<f32>,
+    solid: Option<&Field<f32>>,
+) -> Vec<f64> {
     let h = domain.h() as f32;
     let cell = domain.h().powi(3);
-    let parts: Vec<f64> = (0..topology.len())
+    (0..topology.len())
         .into_par_iter()
         .map(|s| {
             let mask = topology.active_mask(s);
@@ -47,8 +59,7 @@ pub fn liquid_volume(
             }
             sum * cell
         })
-        .collect();
-    parts.into_iter().sum()
+        .collect()
 }
 
 /// Whether a cell's centre lies inside an obstacle, from the mean of its eight corner distances.

@@ -8,7 +8,7 @@
 //! so each pass is parallel over tiles and independent of the thread count.
 
 use crate::grid::Domain;
-use crate::grid::{local_coord, tile_origin, Field, Topology, NO_SLOT, TILE_VOXELS};
+use crate::grid::{local_coord, tile_origin, Field, Halo, Topology, NO_SLOT, TILE_VOXELS};
 use crate::vec3::{add, dot};
 use rayon::prelude::*;
 
@@ -39,25 +39,33 @@ pub struct ReinitStats {
 }
 
 /// The tiles whose values can change: any tile holding a value inside the band, and its neighbours.
-fn tiles_in_band(topology: &Topology, phi: &Field<f32>, band: f32) -> Vec<usize> {
+/// Each process decides for the tiles it owns; ghost tiles take their owners' decision.
+fn tiles_in_band(topology: &Topology, phi: &Field<f32>, band: f32, halo: &dyn Halo) -> Vec<usize> {
     let inside: Vec<bool> = phi
         .tiles()
         .par_iter()
         .map(|t| t.iter().any(|v| v.abs() < band))
         .collect();
-    (0..topology.len())
+    let mut member: Vec<f32> = (0..topology.len())
         .into_par_iter()
-        .filter(|&s| {
-            topology
-                .neighbors(s)
-                .iter()
-                .any(|&n| n != NO_SLOT && inside[n as usize])
+        .map(|s| {
+            let near = halo.owns(s)
+                && topology
+                    .neighbors(s)
+                    .iter()
+                    .any(|&n| n != NO_SLOT && inside[n as usize]);
+            near as u8 as f32
         })
-        .collect()
+        .collect();
+    halo.refresh_values(&mut member, 1);
+    (0..topology.len()).filter(|&s| member[s] > 0.0).collect()
 }
 
 /// Reinitialises φ on the band tiles (or only on `work`, reading the other tiles as fixed: used for
 /// tiles just added to the band). `band` is the clamp in metres; at most `max_sweeps` sweeps.
+/// Ghost tiles are refreshed after every pass, and the sweeps stop when no process has a tile left
+/// to sweep.
+#[allow(clippy::too_many_arguments)]
 pub fn reinitialize(
     topology: &Topology,
     domain: &Domain,
@@ -66,13 +74,14 @@ pub fn reinitialize(
     work: Option<&[usize]>,
     max_sweeps: u32,
     interface: Interface,
+    halo: &dyn Halo,
 ) -> ReinitStats {
     let h = domain.h() as f32;
     let work: Vec<usize> = match work {
         Some(w) => w.to_vec(),
-        None => tiles_in_band(topology, phi, band),
+        None => tiles_in_band(topology, phi, band, halo),
     };
-    if work.is_empty() {
+    if !halo.any(!work.is_empty()) {
         return ReinitStats::default();
     }
     // Which interface cells are already distance-like (a first pass, so that both cells of a
@@ -99,8 +108,10 @@ pub fn reinitialize(
         *phi.tile_mut(s) = vals;
         fixed.push(fix);
     }
+    halo.refresh(phi);
+    let owned_work = work.iter().filter(|&&s| halo.owns(s)).count();
     let mut stats = ReinitStats {
-        tiles: work.len(),
+        tiles: halo.total(owned_work as u64) as usize,
         ..Default::default()
     };
     let tol = 1e-5 * h;
@@ -128,25 +139,34 @@ pub fn reinitialize(
             .map(|&i| sweep_tile(topology, domain, phi, work[i], &fixed[i], dir, band, h))
             .collect();
         let mut change = 0.0f32;
-        let mut next = vec![false; work.len()];
+        // Tiles that changed (or that run before every sweep order has run once), whose
+        // neighbours sweep again; ghost tiles take their owners' marks.
+        let mut marks = vec![0.0f32; topology.len()];
         for (&i, (vals, c)) in live.iter().zip(updated) {
             let s = work[i];
             *phi.tile_mut(s) = vals;
-            change = change.max(c);
+            if halo.owns(s) {
+                change = change.max(c);
+            }
             if c > tol || sweep < 7 {
-                // Keep it and its neighbours for the next sweep (all of them until every sweep
-                // order has run once).
-                for &n in topology.neighbors(s) {
-                    if n != NO_SLOT && in_work[n as usize] {
-                        next[index_of[n as usize] as usize] = true;
-                    }
+                marks[s] = 1.0;
+            }
+        }
+        halo.refresh(phi);
+        halo.refresh_values(&mut marks, 1);
+        let mut next = vec![false; work.len()];
+        for (s, _) in marks.iter().enumerate().filter(|(_, &m)| m > 0.0) {
+            for &n in topology.neighbors(s) {
+                if n != NO_SLOT && in_work[n as usize] {
+                    next[index_of[n as usize] as usize] = true;
                 }
             }
         }
         stats.sweeps = sweep + 1;
-        stats.last_change = change;
+        stats.last_change = halo.max(change as f64) as f32;
         live = (0..work.len()).filter(|&i| next[i]).collect();
-        if live.is_empty() {
+        let owned_live = live.iter().any(|&i| halo.owns(work[i]));
+        if !halo.any(owned_live) {
             break;
         }
     }

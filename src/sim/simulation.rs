@@ -5,8 +5,9 @@ use super::params::{Flow, Method, SolverParams};
 use super::plan::MethodPlan;
 use super::stages;
 use super::state::FluidGrid;
-use super::stats::{StepStats, Timings};
-use crate::grid::{Domain, Field, Topology};
+use super::stats::{RankStats, StepStats, Timings};
+use crate::dist::{Counted, Decomposition};
+use crate::grid::{Domain, Field, Halo, Topology, WholeGrid};
 use crate::levelset;
 use crate::particles::{Particles, ResampleStats};
 use crate::pressure::{Poisson, ProjectionStats};
@@ -132,6 +133,9 @@ pub struct Simulation {
     pub plan: MethodPlan,
     /// The first stage of the last step that left non-finite values, and in what.
     fault: Option<Fault>,
+    /// This rank's share of the tiles in a distributed run (`None` on one process, which holds
+    /// every tile).
+    dist: Option<Decomposition>,
 }
 
 /// A stage that left non-finite values, and the quantity that holds them.
@@ -198,10 +202,20 @@ impl Simulation {
         });
         let mut t = Timings::default();
         let redistance = levelset::Interface::Redistance;
-        stages::reinitialize(&mut grid, &domain, &scene.solver, 0, redistance, &mut t);
+        let whole = &WholeGrid;
+        stages::reinitialize(
+            &mut grid,
+            &domain,
+            &scene.solver,
+            0,
+            redistance,
+            whole,
+            &mut t,
+        );
         let life = scene.particles.ballistic_lifetime;
         let p = particles.as_mut();
-        stages::update_topology(&mut grid, p, &domain, &solids, &scene.solver, life, &mut t);
+        let solver = &scene.solver;
+        stages::update_topology(&mut grid, p, &domain, &solids, solver, life, None, &mut t);
         let mut theta = None;
         let mut last_resample = ResampleStats::default();
         if let Some(p) = &mut particles {
@@ -238,6 +252,7 @@ impl Simulation {
             theta,
             plan,
             fault: None,
+            dist: None,
         };
         sim.initial_volume = sim.liquid_volume();
         if !sim.scene.liquids.is_empty() && sim.initial_volume <= 0.0 {
@@ -266,14 +281,80 @@ impl Simulation {
         self.grid.band
     }
 
-    /// Current liquid volume (m³).
+    /// Current liquid volume (m³), over every rank.
     pub fn liquid_volume(&self) -> f64 {
-        levelset::liquid_volume(
-            &self.grid.topology,
-            &self.domain,
-            &self.grid.phi,
-            self.grid.solid.as_ref(),
-        )
+        let g = &self.grid;
+        let parts =
+            levelset::liquid_volume_parts(&g.topology, &self.domain, &g.phi, g.solid.as_ref());
+        self.halo().sum(&g.topology, &parts)
+    }
+
+    /// The tiles this process computes and how the rest are kept current.
+    pub fn halo(&self) -> &dyn Halo {
+        match &self.dist {
+            Some(d) => d,
+            None => &WholeGrid,
+        }
+    }
+
+    /// This rank's share of a distributed run, if it is one.
+    pub fn decomposition(&self) -> Option<&Decomposition> {
+        self.dist.as_ref()
+    }
+
+    /// Makes this process one rank of a distributed run: it keeps the tiles the partition gives
+    /// it (balanced by active voxels along the Morton curve) and a ring of ghost tiles wide enough
+    /// for the scene's CFL number. Every rank calls it with the same state (built or restored in
+    /// full). The level-set method on prescribed flows runs distributed so far; other scenes
+    /// are refused.
+    pub fn distribute(&mut self, comm: Counted) -> Result<(), BuildError> {
+        if self.plan.has_particles() || !self.is_kinematic() {
+            let what = if self.plan.has_particles() {
+                format!("`solver.method = \"{}\"`", self.method().name())
+            } else {
+                "a dynamic scene (no `kinematic.flow`)".to_string()
+            };
+            return Err(BuildError(format!(
+                "runs over several MPI ranks support the level-set method on prescribed flows \
+                 (`solver.method = \"levelset\"` with `kinematic.flow`) so far, not {what}; run \
+                 it as one process (without mpirun)"
+            )));
+        }
+        let domain = &self.domain;
+        let ring = ring_for_reach(self.scene.solver.cfl);
+        let tiles = self.grid.topology.coords().to_vec();
+        let mut d = Decomposition::new(comm, tiles, |t| domain.cell_mask(t).count() as u64, ring);
+        self.grid = self.grid.localize(&mut d, domain);
+        self.dist = Some(d);
+        Ok(())
+    }
+
+    /// The whole run's state, for writing frames and checkpoints: this simulation itself on one
+    /// process; on rank 0 of a distributed run, every rank's owned tiles gathered; `None` on the
+    /// other ranks. Collective.
+    pub fn gathered(&self) -> Option<std::borrow::Cow<'_, Simulation>> {
+        let Some(d) = &self.dist else {
+            return Some(std::borrow::Cow::Borrowed(self));
+        };
+        let grid = self.grid.gather(d, &self.domain, &self.solids)?;
+        Some(std::borrow::Cow::Owned(Simulation {
+            scene: self.scene.clone(),
+            domain: self.domain.clone(),
+            solids: self.solids.clone(),
+            grid,
+            particles: None,
+            time: self.time,
+            steps: self.steps,
+            frame: self.frame,
+            initial_volume: self.initial_volume,
+            last_projection: self.last_projection,
+            last_resample: self.last_resample,
+            volume_error_integral: self.volume_error_integral,
+            theta: None,
+            plan: self.plan,
+            fault: None,
+            dist: None,
+        }))
     }
 
     /// Time of the end of the frame in progress.
@@ -303,7 +384,7 @@ impl Simulation {
         } else {
             (5.0 * h * g).sqrt()
         };
-        let speed = velocity::max_speed(&self.grid.vel) + look_ahead;
+        let speed = self.halo().max(velocity::max_speed(&self.grid.vel)) + look_ahead;
         let cap = self.scene.time.max_dt;
         if speed > 0.0 && self.scene.solver.cfl * h / speed < cap {
             let dt = self.scene.solver.cfl * h / speed;
@@ -347,7 +428,9 @@ impl Simulation {
         let Simulation {
             scene,
             domain,
+            solids,
             grid,
+            dist,
             ..
         } = self;
         let mut fault = FirstFault::default();
@@ -356,7 +439,19 @@ impl Simulation {
             // The midpoint velocity makes the surface's path second order in time.
             stages::prescribe_flow(grid, &scene.kinematic, domain, self.time + 0.5 * dt);
         }
-        let speed_before = velocity::max_speed(&grid.vel);
+        let halo: &dyn Halo = match dist {
+            Some(d) => d,
+            None => &WholeGrid,
+        };
+        let speed_before = halo.max(velocity::max_speed(&grid.vel));
+        if let Some(d) = dist {
+            // Back-traces must stay inside the ghost ring.
+            let ring = ring_for_reach(speed_before * dt / domain.h());
+            if ring > d.ring() {
+                let tiles = d.global_tiles().to_vec();
+                grid.relocate(d, tiles, ring, domain, solids);
+            }
+        }
         let sweeps = self.move_surface(dt, &mut fault, &mut t);
         if !kinematic {
             self.project(dt, &mut fault, &mut t);
@@ -385,10 +480,16 @@ impl Simulation {
             particles,
             theta,
             plan,
+            dist,
             ..
         } = self;
         let plan = *plan;
         let pp = &scene.particles;
+        let whole = WholeGrid;
+        let halo: &dyn Halo = match dist.as_ref() {
+            Some(d) => d,
+            None => &whole,
+        };
         // Algorithm 1, steps 1–2: move the particles, then spread them evenly.
         if let Some(p) = particles.as_mut() {
             stages::advect_particles(p, grid, domain, scene.physics.gravity, pp, dt, t);
@@ -408,9 +509,14 @@ impl Simulation {
         } else {
             "advect"
         };
-        stages::advect_grid(grid, domain, &scene.solver, dt, phase, t);
-        fault.check("grid advection", "the level set", finite(&grid.phi));
-        fault.check("grid advection", "the velocity", finite_vel(&grid.vel));
+        stages::advect_grid(grid, domain, &scene.solver, dt, phase, halo, t);
+        fault.check(
+            "grid advection",
+            "the level set",
+            halo.all(finite(&grid.phi)),
+        );
+        let vel_ok = halo.all(finite_vel(&grid.vel));
+        fault.check("grid advection", "the velocity", vel_ok);
         // Steps 5–6: particles to grid, the surface update, reinitialisation, the overwrite.
         let splats = particles
             .as_ref()
@@ -420,8 +526,13 @@ impl Simulation {
             fault.check("surface reconstruction", "the level set", finite(&grid.phi));
         }
         let rule = interface_rule(plan.has_particles(), theta.as_ref());
-        let sweeps = stages::reinitialize(grid, domain, &scene.solver, self.steps, rule, t);
-        fault.check("reinitialisation", "the level set", finite(&grid.phi));
+        let solver = &scene.solver;
+        let sweeps = stages::reinitialize(grid, domain, solver, self.steps, rule, halo, t);
+        fault.check(
+            "reinitialisation",
+            "the level set",
+            halo.all(finite(&grid.phi)),
+        );
         if let Some(splats) = &splats {
             stages::overwrite_velocity(grid, splats, t);
             fault.check(
@@ -447,8 +558,16 @@ impl Simulation {
         drop(heat);
         let life = pp.ballistic_lifetime;
         let p = particles.as_mut();
-        stages::update_topology(grid, p, domain, solids, &scene.solver, life, t);
-        fault.check("topology update", "the level set", finite(&grid.phi));
+        stages::update_topology(grid, p, domain, solids, solver, life, dist.as_mut(), t);
+        let halo: &dyn Halo = match dist.as_ref() {
+            Some(d) => d,
+            None => &whole,
+        };
+        fault.check(
+            "topology update",
+            "the level set",
+            halo.all(finite(&grid.phi)),
+        );
         // Algorithm 2, step 6: θ for the next step's blend.
         if let (true, Some(p)) = (plan.has_transition(), particles.as_ref()) {
             let th = stages::rasterize_theta(p, grid, t);
@@ -518,11 +637,15 @@ impl Simulation {
         let mut g = self.grid.clone();
         let (domain, solver) = (&self.domain, &self.scene.solver);
         let mut t = Timings::default();
-        stages::advect_grid(&mut g, domain, solver, dt, "advect", &mut t);
+        let whole = &WholeGrid;
+        stages::advect_grid(&mut g, domain, solver, dt, "advect", whole, &mut t);
         let redistance = levelset::Interface::Redistance;
-        stages::reinitialize(&mut g, domain, solver, self.steps, redistance, &mut t);
+        stages::reinitialize(
+            &mut g, domain, solver, self.steps, redistance, whole, &mut t,
+        );
         let life = self.scene.particles.ballistic_lifetime;
-        stages::update_topology(&mut g, None, domain, &self.solids, solver, life, &mut t);
+        let solids = &self.solids;
+        stages::update_topology(&mut g, None, domain, solids, solver, life, None, &mut t);
         velocity::add_gravity(&mut g.vel, self.scene.physics.gravity, dt);
         let w = face_weights(domain, &g.topology, g.solid.as_ref());
         let op = Poisson::assemble(&g.topology, &g.phi, w);
@@ -532,10 +655,26 @@ impl Simulation {
 
     fn stats(&self, dt: f64, cfl: f64, timings: Timings) -> StepStats {
         let g = &self.grid;
+        let halo = self.halo();
         let (liquid, ballistic, pmem) = match &self.particles {
             Some(p) => (p.liquid_count(), p.ballistic_count(), p.memory_bytes()),
             None => (0, 0, 0),
         };
+        let owned = |s: &usize| halo.owns(*s);
+        let tiles = (0..g.topology.len()).filter(owned).count() as u64;
+        let voxels: u64 = (0..g.topology.len())
+            .filter(owned)
+            .map(|s| g.topology.active_mask(s).count() as u64)
+            .sum();
+        let energy = velocity::kinetic_energy_parts(
+            &g.topology,
+            &self.domain,
+            &g.phi,
+            &g.vel,
+            self.scene.physics.density,
+        );
+        let max_speed = velocity::max_liquid_speed(&g.topology, &g.phi, &g.vel);
+        let memory = g.memory_bytes() + pmem + self.last_projection.working_bytes;
         StepStats {
             frame: self.frame + 1,
             step: self.steps,
@@ -543,28 +682,24 @@ impl Simulation {
             dt,
             cfl,
             method: self.method().name(),
-            active_tiles: g.topology.len(),
-            active_voxels: g.topology.active_voxels(),
+            active_tiles: halo.total(tiles) as usize,
+            active_voxels: halo.total(voxels),
             liquid_volume: self.liquid_volume(),
-            kinetic_energy: velocity::kinetic_energy(
-                &g.topology,
-                &self.domain,
-                &g.phi,
-                &g.vel,
-                self.scene.physics.density,
-            ),
-            max_speed: velocity::max_liquid_speed(&g.topology, &g.phi, &g.vel),
+            kinetic_energy: halo.sum(&g.topology, &energy),
+            max_speed: halo.max(max_speed),
             particles: (liquid + ballistic) as u64,
             ballistic_particles: ballistic as u64,
             // The state, plus what the projection held on top of it: the step's high-water mark on
             // the grid (tests/memory.rs checks it against the heap's).
-            memory_bytes: (g.memory_bytes() + pmem + self.last_projection.working_bytes) as u64,
+            // Over every rank (ghost tiles included) in a distributed run.
+            memory_bytes: halo.total(memory as u64),
             pressure_unknowns: self.last_projection.unknowns,
             cg_iterations: self.last_projection.solve.iterations,
             cg_residual: self.last_projection.solve.residual,
             cg_converged: self.last_projection.solve.converged,
             reinit_sweeps: 0,
             timings_ms: timings,
+            ranks: self.dist.as_ref().map(rank_stats),
         }
     }
 
@@ -644,6 +779,32 @@ impl Simulation {
             return Some("the particles");
         }
         None
+    }
+}
+
+/// The ghost ring, in tiles, that holds back-traces of `reach` cells and the stencils around them.
+fn ring_for_reach(reach: f64) -> i32 {
+    if !reach.is_finite() {
+        return 1;
+    }
+    (((reach.ceil() as i64 + 3 + 7) / 8).clamp(1, 64)) as i32
+}
+
+/// Every rank's traffic so far, the balance and the ring. Collective.
+fn rank_stats(d: &Decomposition) -> RankStats {
+    let mine = d.comm().traffic();
+    let mut b = Vec::with_capacity(16);
+    b.extend_from_slice(&mine.bytes_sent.to_le_bytes());
+    b.extend_from_slice(&mine.wait_s.to_le_bytes());
+    let all = d.comm().all_gather(&b);
+    let word = |r: &Vec<u8>, i: usize| -> [u8; 8] { r[8 * i..8 * i + 8].try_into().unwrap() };
+    RankStats {
+        ranks: all.len(),
+        ring: d.ring(),
+        imbalance: d.imbalance(),
+        rebalances: d.rebalances(),
+        bytes_sent: all.iter().map(|r| u64::from_le_bytes(word(r, 0))).collect(),
+        wait_s: all.iter().map(|r| f64::from_le_bytes(word(r, 1))).collect(),
     }
 }
 

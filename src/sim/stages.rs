@@ -9,7 +9,8 @@ use super::plan::MethodPlan;
 use super::state::FluidGrid;
 use super::stats::Timings;
 use crate::advect::{self, PositionClamp};
-use crate::grid::{Domain, Field, SubField};
+use crate::dist::Decomposition;
+use crate::grid::{Domain, Field, Halo, SubField, WholeGrid};
 use crate::levelset;
 use crate::particles::{self, ParticleParams, Particles, ResampleStats, SeedBand};
 use crate::pressure::{self, PressureParams, ProjectionStats};
@@ -104,6 +105,7 @@ pub fn advect_grid(
     solver: &SolverParams,
     dt: f64,
     phase: &'static str,
+    halo: &dyn Halo,
     t: &mut Timings,
 ) {
     let topo = &grid.topology;
@@ -116,6 +118,7 @@ pub fn advect_grid(
             &grid.vel,
             dt,
             solver.levelset_advection,
+            halo,
         );
         let vel = advect::advect_velocity(
             topo,
@@ -125,6 +128,7 @@ pub fn advect_grid(
             solver.velocity_advection,
             &phi,
             near,
+            halo,
         );
         (phi, vel)
     });
@@ -189,6 +193,7 @@ pub fn reinitialize(
     solver: &SolverParams,
     steps: u64,
     interface: levelset::Interface,
+    halo: &dyn Halo,
     t: &mut Timings,
 ) -> u32 {
     let every = solver.reinit_every as u64;
@@ -204,6 +209,7 @@ pub fn reinitialize(
             None,
             solver.reinit_sweeps,
             interface,
+            halo,
         )
     });
     stats.sweeps
@@ -296,7 +302,10 @@ pub fn reseed(
 }
 
 /// Grows and shrinks the active tiles to cover the band; new tiles get their distances from
-/// their neighbours, and particle buckets follow their tiles.
+/// their neighbours, and particle buckets follow their tiles. With `dist` (a rank of a
+/// distributed run) the run's tiles are the union of every rank's proposal, and the rank moves
+/// onto its share of them.
+#[allow(clippy::too_many_arguments)]
 pub fn update_topology(
     grid: &mut FluidGrid,
     mut particles: Option<&mut Particles>,
@@ -304,21 +313,44 @@ pub fn update_topology(
     solids: &Solids,
     solver: &SolverParams,
     ballistic_lifetime: f64,
+    mut dist: Option<&mut Decomposition>,
     t: &mut Timings,
 ) {
     let start = Instant::now();
     let life = ballistic_lifetime as f32;
     for _round in 0..4 {
-        let tiles = levelset::band_tiles(&grid.topology, domain, &grid.phi, grid.band);
-        if tiles.as_slice() == grid.topology.coords() {
+        let halo: &dyn Halo = match dist.as_deref() {
+            Some(d) => d,
+            None => &WholeGrid,
+        };
+        let tiles = levelset::band_tiles(&grid.topology, domain, &grid.phi, grid.band, halo);
+        let now = match dist.as_deref() {
+            Some(d) => d.global_tiles(),
+            None => grid.topology.coords(),
+        };
+        if tiles.as_slice() == now {
             break;
         }
-        let remap = grid.set_tiles(tiles, domain, solids);
+        let (remap, fresh) = match dist.as_deref_mut() {
+            None => {
+                let remap = grid.set_tiles(tiles, domain, solids);
+                let fresh: Vec<usize> = remap.new_slots().collect();
+                (remap, fresh)
+            }
+            Some(d) => {
+                let ring = d.ring();
+                let r = grid.relocate(d, tiles, ring, domain, solids);
+                (r.remap, r.fresh)
+            }
+        };
         if let Some(p) = particles.as_deref_mut() {
             p.remap(&remap, life);
         }
-        let fresh: Vec<usize> = remap.new_slots().collect();
-        if fresh.is_empty() {
+        let halo: &dyn Halo = match dist.as_deref() {
+            Some(d) => d,
+            None => &WholeGrid,
+        };
+        if !halo.any(!fresh.is_empty()) {
             break;
         }
         levelset::reinitialize(
@@ -329,6 +361,7 @@ pub fn update_topology(
             Some(&fresh),
             solver.reinit_sweeps,
             levelset::Interface::Redistance,
+            halo,
         );
     }
     t.add("topology", start.elapsed().as_secs_f64() * 1e3);

@@ -1,7 +1,8 @@
 //! The simulation state on the sparse grid: the topology and the fields that live on it.
 
+use crate::dist::{Decomposition, Relocation};
 use crate::grid::Domain;
-use crate::grid::{Coord, Field, Remap, Topology};
+use crate::grid::{Coord, Field, Remap, Topology, TILE_VOXELS};
 use crate::solids::Solids;
 
 /// Every grid field of the liquid, all on one topology.
@@ -60,6 +61,83 @@ impl FluidGrid {
         }
         self.topology = next;
         remap
+    }
+
+    /// Moves every field onto this rank's share of the run's tiles `global` (see
+    /// [`Decomposition::relocate`]); solid distances of tiles it did not hold are evaluated from
+    /// the obstacles. Collective.
+    pub fn relocate(
+        &mut self,
+        d: &mut Decomposition,
+        global: Vec<Coord>,
+        ring: i32,
+        domain: &Domain,
+        solids: &Solids,
+    ) -> Relocation {
+        let FluidGrid {
+            topology,
+            phi,
+            vel: [u, v, w],
+            pressure,
+            ..
+        } = self;
+        let mut channels = [phi, u, v, w, pressure];
+        let r = d.relocate(topology, &mut channels, global, ring, |t| {
+            domain.cell_mask(t)
+        });
+        let topology = &self.topology;
+        if let Some(s) = &mut self.solid {
+            s.remap_with(&r.remap, |slot| {
+                Some(solids.node_tile(domain, topology.coord(slot)))
+            });
+        }
+        r
+    }
+
+    /// The fields of a rank's owned tiles in the run's layout (on rank 0; `None` elsewhere).
+    /// Collective.
+    pub fn gather(&self, d: &Decomposition, domain: &Domain, solids: &Solids) -> Option<FluidGrid> {
+        let channels = [
+            &self.phi,
+            &self.vel[0],
+            &self.vel[1],
+            &self.vel[2],
+            &self.pressure,
+        ];
+        let data = d.gather(&self.topology, &channels)?;
+        let mut whole = FluidGrid::new(self.band, self.solid.is_some());
+        whole.set_tiles(d.global_tiles().to_vec(), domain, solids);
+        let [u, v, w] = &mut whole.vel;
+        let mut fields = [&mut whole.phi, u, v, w, &mut whole.pressure];
+        for (f, values) in fields.iter_mut().zip(data) {
+            for (tile, v) in f
+                .tiles_mut()
+                .iter_mut()
+                .zip(values.chunks_exact(TILE_VOXELS))
+            {
+                tile.copy_from_slice(v);
+            }
+        }
+        Some(whole)
+    }
+
+    /// This rank's share of a whole grid: the tiles `d` gives it, copied (no communication).
+    pub fn localize(&self, d: &mut Decomposition, domain: &Domain) -> FluidGrid {
+        let (local, remap) = self
+            .topology
+            .rebuild(d.local_tiles(), |t| domain.cell_mask(t));
+        d.plan(&local);
+        let mut g = self.clone();
+        g.phi.remap(&remap);
+        for v in &mut g.vel {
+            v.remap(&remap);
+        }
+        g.pressure.remap(&remap);
+        if let Some(s) = &mut g.solid {
+            s.remap(&remap);
+        }
+        g.topology = local;
+        g
     }
 
     /// Bytes held by the topology and every field.

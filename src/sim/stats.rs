@@ -96,6 +96,26 @@ pub struct StepStats {
     pub reinit_sweeps: u32,
     /// Milliseconds per phase, and `total`.
     pub timings_ms: Timings,
+    /// A distributed run's ranks: load balance and traffic (absent on one process).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ranks: Option<RankStats>,
+}
+
+/// What the ranks of a distributed run did up to a step.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct RankStats {
+    /// Number of ranks.
+    pub ranks: usize,
+    /// Ghost ring width in tiles.
+    pub ring: i32,
+    /// Heaviest rank's active voxels over the mean.
+    pub imbalance: f64,
+    /// Times the partition was recomputed.
+    pub rebalances: u64,
+    /// Per rank: bytes sent to other ranks since the run started.
+    pub bytes_sent: Vec<u64>,
+    /// Per rank: seconds spent inside collectives since the run started.
+    pub wait_s: Vec<f64>,
 }
 
 impl StepStats {

@@ -120,16 +120,28 @@ pub fn kinetic_energy(
     vel: &[Field<f32>; 3],
     density: f64,
 ) -> f64 {
+    kinetic_energy_parts(topology, domain, phi, vel, density)
+        .into_iter()
+        .sum()
+}
+
+/// The kinetic energy of each tile's liquid (J), in slot order.
+pub fn kinetic_energy_parts(
+    topology: &Topology,
+    domain: &Domain,
+    phi: &Field<f32>,
+    vel: &[Field<f32>; 3],
+    density: f64,
+) -> Vec<f64> {
     let cell = domain.h().powi(3);
-    let parts: Vec<f64> = (0..topology.len())
+    (0..topology.len())
         .into_par_iter()
         .map(|s| {
             let mut sum = 0.0f64;
             for_liquid_centre_speeds(topology, phi, vel, s, |sq| sum += sq);
             0.5 * density * cell * sum
         })
-        .collect();
-    parts.into_iter().sum()
+        .collect()
 }
 
 /// Largest speed (m/s) at the centres of liquid cells, for stability tests and statistics.

@@ -1,0 +1,322 @@
+//! The few collective operations a distributed run needs, over byte buffers, and what they cost:
+//! bytes sent and the time spent inside them (waiting for the slowest rank and moving the data).
+//!
+//! Collectives are called from the thread that started the run, between stages, never from rayon
+//! workers: MPI runs at its lowest threading level.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// A group of processes running one scene together.
+pub trait Comm: Send + Sync {
+    /// This process's rank, from 0.
+    fn rank(&self) -> usize;
+    /// Number of ranks.
+    fn size(&self) -> usize;
+    /// Every rank's `mine`, in rank order (on every rank).
+    fn all_gather(&self, mine: &[u8]) -> Vec<Vec<u8>>;
+    /// Sends `out[r]` to rank r; returns what each rank sent this one, in rank order.
+    fn all_to_all(&self, out: &[Vec<u8>]) -> Vec<Vec<u8>>;
+    /// Every rank's `mine` on rank 0 (in rank order); `None` on the others.
+    fn gather(&self, mine: &[u8]) -> Option<Vec<Vec<u8>>>;
+    /// The largest of every rank's value.
+    fn max(&self, v: f64) -> f64;
+    /// Ends every rank of the run with exit status `code` (a rank that cannot go on must not leave
+    /// the others waiting for it).
+    fn abort(&self, code: i32) -> !;
+}
+
+/// What a rank's collectives cost so far.
+#[derive(Debug, Default)]
+pub struct Traffic {
+    bytes_sent: AtomicU64,
+    wait_ns: AtomicU64,
+}
+
+/// A snapshot of [`Traffic`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct TrafficTotals {
+    /// Bytes this rank sent to other ranks.
+    pub bytes_sent: u64,
+    /// Seconds spent inside collectives.
+    pub wait_s: f64,
+}
+
+impl Traffic {
+    /// Totals so far.
+    pub fn totals(&self) -> TrafficTotals {
+        TrafficTotals {
+            bytes_sent: self.bytes_sent.load(Ordering::Relaxed),
+            wait_s: self.wait_ns.load(Ordering::Relaxed) as f64 * 1e-9,
+        }
+    }
+
+    fn add(&self, bytes: usize, since: Instant) {
+        self.bytes_sent.fetch_add(bytes as u64, Ordering::Relaxed);
+        self.wait_ns
+            .fetch_add(since.elapsed().as_nanos() as u64, Ordering::Relaxed);
+    }
+}
+
+/// A communicator with its traffic counted.
+#[derive(Clone)]
+pub struct Counted {
+    inner: Arc<dyn Comm>,
+    traffic: Arc<Traffic>,
+}
+
+impl Counted {
+    /// Counts the traffic of `inner`.
+    pub fn new(inner: Arc<dyn Comm>) -> Counted {
+        Counted {
+            inner,
+            traffic: Arc::new(Traffic::default()),
+        }
+    }
+
+    /// What the collectives cost so far.
+    pub fn traffic(&self) -> TrafficTotals {
+        self.traffic.totals()
+    }
+
+    /// This rank.
+    pub fn rank(&self) -> usize {
+        self.inner.rank()
+    }
+
+    /// Number of ranks.
+    pub fn size(&self) -> usize {
+        self.inner.size()
+    }
+
+    /// See [`Comm::all_gather`].
+    pub fn all_gather(&self, mine: &[u8]) -> Vec<Vec<u8>> {
+        let t0 = Instant::now();
+        let r = self.inner.all_gather(mine);
+        self.traffic.add(mine.len() * (self.size() - 1), t0);
+        r
+    }
+
+    /// See [`Comm::all_to_all`].
+    pub fn all_to_all(&self, out: &[Vec<u8>]) -> Vec<Vec<u8>> {
+        let t0 = Instant::now();
+        let r = self.inner.all_to_all(out);
+        let me = self.rank();
+        let sent = out
+            .iter()
+            .enumerate()
+            .filter(|(p, _)| *p != me)
+            .map(|(_, b)| b.len())
+            .sum();
+        self.traffic.add(sent, t0);
+        r
+    }
+
+    /// See [`Comm::gather`].
+    pub fn gather(&self, mine: &[u8]) -> Option<Vec<Vec<u8>>> {
+        let t0 = Instant::now();
+        let r = self.inner.gather(mine);
+        let sent = if self.rank() == 0 { 0 } else { mine.len() };
+        self.traffic.add(sent, t0);
+        r
+    }
+
+    /// See [`Comm::max`].
+    pub fn max(&self, v: f64) -> f64 {
+        let t0 = Instant::now();
+        let r = self.inner.max(v);
+        self.traffic.add(8 * (self.size() - 1), t0);
+        r
+    }
+
+    /// See [`Comm::abort`].
+    pub fn abort(&self, code: i32) -> ! {
+        self.inner.abort(code)
+    }
+}
+
+/// A run of one process (a communicator of size 1), for tests of the distributed code paths.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Alone;
+
+impl Comm for Alone {
+    fn rank(&self) -> usize {
+        0
+    }
+    fn size(&self) -> usize {
+        1
+    }
+    fn all_gather(&self, mine: &[u8]) -> Vec<Vec<u8>> {
+        vec![mine.to_vec()]
+    }
+    fn all_to_all(&self, out: &[Vec<u8>]) -> Vec<Vec<u8>> {
+        out.to_vec()
+    }
+    fn gather(&self, mine: &[u8]) -> Option<Vec<Vec<u8>>> {
+        Some(vec![mine.to_vec()])
+    }
+    fn max(&self, v: f64) -> f64 {
+        v
+    }
+    fn abort(&self, code: i32) -> ! {
+        std::process::exit(code)
+    }
+}
+
+#[cfg(feature = "mpi")]
+pub use mpi_comm::Mpi;
+
+#[cfg(feature = "mpi")]
+mod mpi_comm {
+    use super::Comm;
+    use mpi::datatype::{Partition, PartitionMut};
+    use mpi::topology::{Communicator, SimpleCommunicator};
+    use mpi::traits::*;
+    use mpi::Count;
+
+    /// MPI's world communicator.
+    pub struct Mpi {
+        // Kept for the life of the run: dropping it finalises MPI.
+        _universe: mpi::environment::Universe,
+        world: SimpleCommunicator,
+    }
+
+    // SAFETY: MPI is initialised at its single-thread level and exnb calls it only from the
+    // thread that started the run (between stages, never from rayon workers); the communicator
+    // is shared only so that the simulation state that holds it can be `Send + Sync`.
+    unsafe impl Send for Mpi {}
+    unsafe impl Sync for Mpi {}
+
+    impl Mpi {
+        /// Initialises MPI; `None` if it was initialised already.
+        pub fn init() -> Option<Mpi> {
+            let universe = mpi::initialize()?;
+            let world = universe.world();
+            Some(Mpi {
+                _universe: universe,
+                world,
+            })
+        }
+    }
+
+    fn count(n: usize) -> Count {
+        Count::try_from(n).unwrap_or_else(|_| {
+            eprintln!("exnb: a message of {n} bytes is more than MPI's 2 GiB limit");
+            std::process::abort()
+        })
+    }
+
+    fn displacements(counts: &[Count]) -> Vec<Count> {
+        let mut d = Vec::with_capacity(counts.len());
+        let mut at: i64 = 0;
+        for &c in counts {
+            d.push(count(at as usize));
+            at += c as i64;
+        }
+        d
+    }
+
+    /// A buffer of `n` bytes and one more: an empty Vec's pointer is 0x1, which OpenMPI reads as
+    /// `MPI_IN_PLACE`.
+    fn buffer(n: usize) -> Vec<u8> {
+        vec![0u8; n + 1]
+    }
+
+    /// `data` with one byte more (see [`buffer`]).
+    fn padded(data: &[u8]) -> Vec<u8> {
+        let mut v = Vec::with_capacity(data.len() + 1);
+        v.extend_from_slice(data);
+        v.push(0);
+        v
+    }
+
+    fn split(buf: Vec<u8>, counts: &[Count]) -> Vec<Vec<u8>> {
+        let mut out = Vec::with_capacity(counts.len());
+        let mut at = 0usize;
+        for &c in counts {
+            out.push(buf[at..at + c as usize].to_vec());
+            at += c as usize;
+        }
+        out
+    }
+
+    impl Comm for Mpi {
+        fn rank(&self) -> usize {
+            self.world.rank() as usize
+        }
+
+        fn size(&self) -> usize {
+            self.world.size() as usize
+        }
+
+        fn all_gather(&self, mine: &[u8]) -> Vec<Vec<u8>> {
+            let n = self.size();
+            let mut counts = vec![0 as Count; n];
+            self.world
+                .all_gather_into(&count(mine.len()), &mut counts[..]);
+            let displs = displacements(&counts);
+            let total: usize = counts.iter().map(|&c| c as usize).sum();
+            let mut buf = buffer(total);
+            let mine = padded(mine);
+            {
+                let mut part = PartitionMut::new(&mut buf[..], &counts[..], &displs[..]);
+                self.world
+                    .all_gather_varcount_into(&mine[..mine.len() - 1], &mut part);
+            }
+            split(buf, &counts)
+        }
+
+        fn all_to_all(&self, out: &[Vec<u8>]) -> Vec<Vec<u8>> {
+            let send_counts: Vec<Count> = out.iter().map(|b| count(b.len())).collect();
+            let mut recv_counts = vec![0 as Count; self.size()];
+            self.world
+                .all_to_all_into(&send_counts[..], &mut recv_counts[..]);
+            let send: Vec<u8> = padded(&out.concat());
+            let send_displs = displacements(&send_counts);
+            let recv_displs = displacements(&recv_counts);
+            let total: usize = recv_counts.iter().map(|&c| c as usize).sum();
+            let mut buf = buffer(total);
+            {
+                let part = Partition::new(&send[..], &send_counts[..], &send_displs[..]);
+                let mut into = PartitionMut::new(&mut buf[..], &recv_counts[..], &recv_displs[..]);
+                self.world.all_to_all_varcount_into(&part, &mut into);
+            }
+            split(buf, &recv_counts)
+        }
+
+        fn gather(&self, mine: &[u8]) -> Option<Vec<Vec<u8>>> {
+            let root = self.world.process_at_rank(0);
+            let n = count(mine.len());
+            if self.rank() == 0 {
+                let mut counts = vec![0 as Count; self.size()];
+                root.gather_into_root(&n, &mut counts[..]);
+                let displs = displacements(&counts);
+                let total: usize = counts.iter().map(|&c| c as usize).sum();
+                let mut buf = buffer(total);
+                let mine = padded(mine);
+                {
+                    let mut part = PartitionMut::new(&mut buf[..], &counts[..], &displs[..]);
+                    root.gather_varcount_into_root(&mine[..mine.len() - 1], &mut part);
+                }
+                Some(split(buf, &counts))
+            } else {
+                root.gather_into(&n);
+                let mine = padded(mine);
+                root.gather_varcount_into(&mine[..mine.len() - 1]);
+                None
+            }
+        }
+
+        fn max(&self, v: f64) -> f64 {
+            let mut out = 0.0f64;
+            self.world
+                .all_reduce_into(&v, &mut out, mpi::collective::SystemOperation::max());
+            out
+        }
+
+        fn abort(&self, code: i32) -> ! {
+            self.world.abort(code)
+        }
+    }
+}

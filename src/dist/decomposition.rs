@@ -1,0 +1,402 @@
+//! One rank's share of the tile map: the tiles it owns, a ring of ghost tiles around them (copies
+//! of tiles its neighbours own, as wide as the widest stencil or back-trace between two
+//! refreshes), and the exchange plan that keeps the ghosts current.
+//!
+//! Every rank knows the whole list of tiles (12 bytes a tile) and the partition, so each can work
+//! out, without asking, which of its tiles every other rank holds as ghosts. Local slots follow
+//! the tiles' coordinates like any topology's, so a send list and the matching receive list are in
+//! the same order on both sides.
+
+use super::comm::Counted;
+use super::partition::{imbalance, Partition};
+use crate::grid::{Coord, Field, Halo, Mask, Remap, Topology, TILE_VOXELS};
+use crate::vec3::add;
+use hashbrown::HashSet;
+
+/// Rebalance when the heaviest rank carries this much more than the mean.
+pub const REBALANCE_ABOVE: f64 = 1.1;
+
+/// A rank's tiles, ghosts and exchange plan.
+#[derive(Clone)]
+pub struct Decomposition {
+    comm: Counted,
+    partition: Partition,
+    /// Every tile of the run, sorted.
+    global: Vec<Coord>,
+    global_set: HashSet<Coord>,
+    /// Ghost ring width in tiles.
+    ring: i32,
+    /// Per local slot: owned here.
+    owned: Vec<bool>,
+    /// Per rank: the local slots it holds as ghosts (sent to it), and the local ghost slots it
+    /// owns (received from it), both in slot order.
+    send: Vec<Vec<u32>>,
+    recv: Vec<Vec<u32>>,
+    /// The partition's imbalance over the current tiles (see [`imbalance`]).
+    imbalance: f64,
+    /// Times the partition was recomputed.
+    rebalances: u64,
+}
+
+/// How a rank's tiles changed in [`Decomposition::relocate`].
+pub struct Relocation {
+    /// From the old local topology to the new one (`NO_SLOT` for a tile not held before, even if
+    /// it was fetched from another rank).
+    pub remap: Remap,
+    /// New local slots of tiles that did not exist anywhere before.
+    pub fresh: Vec<usize>,
+}
+
+fn coord_bytes(c: Coord, out: &mut Vec<u8>) {
+    for v in c {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+}
+
+fn read_coords(b: &[u8]) -> Vec<Coord> {
+    b.chunks_exact(12)
+        .map(|c| {
+            let v = |i: usize| i32::from_le_bytes(c[4 * i..4 * i + 4].try_into().unwrap());
+            [v(0), v(1), v(2)]
+        })
+        .collect()
+}
+
+fn f32_bytes(v: &[f32], out: &mut Vec<u8>) {
+    out.reserve(4 * v.len());
+    for x in v {
+        out.extend_from_slice(&x.to_le_bytes());
+    }
+}
+
+fn read_f32s(b: &[u8], into: &mut [f32]) {
+    for (x, c) in into.iter_mut().zip(b.chunks_exact(4)) {
+        *x = f32::from_le_bytes(c.try_into().unwrap());
+    }
+}
+
+impl Decomposition {
+    /// The share of this rank over `global` (every tile of the run), split evenly by `weight`,
+    /// with ghost rings `ring` tiles wide; returns it with the local tiles to build a topology
+    /// from (then call [`Decomposition::plan`] on that topology).
+    pub fn new(
+        comm: Counted,
+        global: Vec<Coord>,
+        weight: impl Fn(Coord) -> u64,
+        ring: i32,
+    ) -> Decomposition {
+        let partition = Partition::balanced(&global, &weight, comm.size());
+        let loads = partition.loads(&global, &weight);
+        let global_set = global.iter().copied().collect();
+        Decomposition {
+            comm,
+            partition,
+            global,
+            global_set,
+            ring: ring.max(1),
+            owned: Vec::new(),
+            send: Vec::new(),
+            recv: Vec::new(),
+            imbalance: imbalance(&loads),
+            rebalances: 0,
+        }
+    }
+
+    /// The communicator.
+    pub fn comm(&self) -> &Counted {
+        &self.comm
+    }
+
+    /// Every tile of the run, sorted.
+    pub fn global_tiles(&self) -> &[Coord] {
+        &self.global
+    }
+
+    /// Ghost ring width in tiles.
+    pub fn ring(&self) -> i32 {
+        self.ring
+    }
+
+    /// The partition's imbalance over the current tiles (heaviest rank over the mean).
+    pub fn imbalance(&self) -> f64 {
+        self.imbalance
+    }
+
+    /// Times the partition was recomputed because the imbalance passed [`REBALANCE_ABOVE`].
+    pub fn rebalances(&self) -> u64 {
+        self.rebalances
+    }
+
+    /// Owned tiles of this rank.
+    pub fn owned_count(&self) -> usize {
+        self.owned.iter().filter(|&&o| o).count()
+    }
+
+    /// The tiles this rank holds: those it owns and every existing tile within `ring` tiles of
+    /// them, sorted.
+    pub fn local_tiles(&self) -> Vec<Coord> {
+        let me = self.comm.rank();
+        let mut out = Vec::new();
+        let r = self.ring;
+        for &t in self
+            .global
+            .iter()
+            .filter(|&&t| self.partition.owner(t) == me)
+        {
+            for dx in -r..=r {
+                for dy in -r..=r {
+                    for dz in -r..=r {
+                        let c = add(t, [dx, dy, dz]);
+                        if self.global_set.contains(&c) {
+                            out.push(c);
+                        }
+                    }
+                }
+            }
+        }
+        out.sort_unstable();
+        out.dedup();
+        out
+    }
+
+    /// Builds the exchange plan for `local`, the topology over [`Decomposition::local_tiles`].
+    pub fn plan(&mut self, local: &Topology) {
+        let me = self.comm.rank();
+        let n = self.comm.size();
+        self.owned = local
+            .coords()
+            .iter()
+            .map(|&t| self.partition.owner(t) == me)
+            .collect();
+        self.send = vec![Vec::new(); n];
+        self.recv = vec![Vec::new(); n];
+        let r = self.ring;
+        for (s, &t) in local.coords().iter().enumerate() {
+            if !self.owned[s] {
+                self.recv[self.partition.owner(t)].push(s as u32);
+                continue;
+            }
+            // The ranks owning a tile within the ring hold this one as a ghost.
+            let mut to = vec![false; n];
+            for dx in -r..=r {
+                for dy in -r..=r {
+                    for dz in -r..=r {
+                        let c = add(t, [dx, dy, dz]);
+                        if self.global_set.contains(&c) {
+                            to[self.partition.owner(c)] = true;
+                        }
+                    }
+                }
+            }
+            for (p, &yes) in to.iter().enumerate() {
+                if yes && p != me {
+                    self.send[p].push(s as u32);
+                }
+            }
+        }
+    }
+
+    /// Moves this rank onto a new set of run tiles `global` (sorted), a ring `ring` tiles wide,
+    /// and the partition (kept while its imbalance stays below [`REBALANCE_ABOVE`]). `channels`
+    /// are the fields on `topology` that carry their values: tiles this rank held are copied,
+    /// tiles it did not are fetched from their old owners, tiles new to the run take each field's
+    /// background. Collective: every rank calls it with the same `global` and `ring`.
+    pub fn relocate(
+        &mut self,
+        topology: &mut Topology,
+        channels: &mut [&mut Field<f32>],
+        global: Vec<Coord>,
+        ring: i32,
+        mask: impl Fn(Coord) -> Mask + Sync,
+    ) -> Relocation {
+        let n = self.comm.size();
+        let old_partition = self.partition.clone();
+        let old_set = std::mem::take(&mut self.global_set);
+        self.global_set = global.iter().copied().collect();
+        self.global = global;
+        self.ring = ring.max(1);
+        let weight = |t: Coord| mask(t).count() as u64;
+        let loads = self.partition.loads(&self.global, weight);
+        self.imbalance = imbalance(&loads);
+        if self.imbalance > REBALANCE_ABOVE {
+            self.partition = Partition::balanced(&self.global, weight, n);
+            self.imbalance = imbalance(&self.partition.loads(&self.global, weight));
+            self.rebalances += 1;
+        }
+        let tiles = self.local_tiles();
+        let (next, remap) = topology.rebuild(tiles, &mask);
+        // Tiles held now but not before: fetched from their old owners, or new to the run.
+        let mut fresh = Vec::new();
+        let mut want: Vec<Vec<(usize, Coord)>> = vec![Vec::new(); n];
+        for s in remap.new_slots() {
+            let t = next.coord(s);
+            if old_set.contains(&t) {
+                want[old_partition.owner(t)].push((s, t));
+            } else {
+                fresh.push(s);
+            }
+        }
+        let requests: Vec<Vec<u8>> = want
+            .iter()
+            .map(|w| {
+                let mut b = Vec::with_capacity(12 * w.len());
+                for &(_, t) in w {
+                    coord_bytes(t, &mut b);
+                }
+                b
+            })
+            .collect();
+        let asked = self.comm.all_to_all(&requests);
+        // Answered from the old layout, which owned every tile asked for.
+        let replies: Vec<Vec<u8>> = asked
+            .iter()
+            .map(|b| {
+                let mut out = Vec::new();
+                for t in read_coords(b) {
+                    let s = topology.slot(t).expect("the old owner of a tile holds it");
+                    for c in channels.iter() {
+                        f32_bytes(&c.tiles()[s], &mut out);
+                    }
+                }
+                out
+            })
+            .collect();
+        let got = self.comm.all_to_all(&replies);
+        for c in channels.iter_mut() {
+            c.remap(&remap);
+        }
+        let tile_bytes = 4 * TILE_VOXELS;
+        let per_tile = channels.len();
+        for (w, b) in want.iter().zip(&got) {
+            for (k, &(s, _)) in w.iter().enumerate() {
+                for (ci, c) in channels.iter_mut().enumerate() {
+                    let at = (k * per_tile + ci) * tile_bytes;
+                    read_f32s(&b[at..at + tile_bytes], &mut c.tiles_mut()[s]);
+                }
+            }
+        }
+        *topology = next;
+        self.plan(topology);
+        Relocation { remap, fresh }
+    }
+
+    /// Every rank's owned tiles of `channels`, gathered on rank 0 in the run's tile order (`None`
+    /// on the other ranks): the whole run's fields, for writing.
+    pub fn gather(&self, topology: &Topology, channels: &[&Field<f32>]) -> Option<Vec<Vec<f32>>> {
+        let mut mine = Vec::new();
+        for (s, &t) in topology.coords().iter().enumerate() {
+            if !self.owned[s] {
+                continue;
+            }
+            coord_bytes(t, &mut mine);
+            for c in channels {
+                f32_bytes(&c.tiles()[s], &mut mine);
+            }
+        }
+        let parts = self.comm.gather(&mine)?;
+        let per = 12 + channels.len() * 4 * TILE_VOXELS;
+        let mut out = vec![vec![0.0f32; self.global.len() * TILE_VOXELS]; channels.len()];
+        let index: hashbrown::HashMap<Coord, usize> = self
+            .global
+            .iter()
+            .enumerate()
+            .map(|(i, &t)| (t, i))
+            .collect();
+        for b in &parts {
+            for rec in b.chunks_exact(per) {
+                let t = read_coords(&rec[..12])[0];
+                let i = index[&t];
+                for (ci, o) in out.iter_mut().enumerate() {
+                    let at = 12 + ci * 4 * TILE_VOXELS;
+                    read_f32s(
+                        &rec[at..at + 4 * TILE_VOXELS],
+                        &mut o[i * TILE_VOXELS..(i + 1) * TILE_VOXELS],
+                    );
+                }
+            }
+        }
+        Some(out)
+    }
+}
+
+impl Halo for Decomposition {
+    fn owns(&self, slot: usize) -> bool {
+        self.owned[slot]
+    }
+
+    fn refresh_values(&self, data: &mut [f32], per_slot: usize) {
+        let out: Vec<Vec<u8>> = self
+            .send
+            .iter()
+            .map(|slots| {
+                let mut b = Vec::with_capacity(4 * per_slot * slots.len());
+                for &s in slots {
+                    let s = s as usize;
+                    f32_bytes(&data[s * per_slot..(s + 1) * per_slot], &mut b);
+                }
+                b
+            })
+            .collect();
+        let got = self.comm.all_to_all(&out);
+        for (slots, b) in self.recv.iter().zip(&got) {
+            for (k, &s) in slots.iter().enumerate() {
+                let s = s as usize;
+                let bytes = &b[4 * per_slot * k..4 * per_slot * (k + 1)];
+                read_f32s(bytes, &mut data[s * per_slot..(s + 1) * per_slot]);
+            }
+        }
+    }
+
+    fn sum(&self, topology: &Topology, parts: &[f64]) -> f64 {
+        let mut mine = Vec::new();
+        for (s, &t) in topology.coords().iter().enumerate() {
+            if self.owned[s] {
+                coord_bytes(t, &mut mine);
+                mine.extend_from_slice(&parts[s].to_le_bytes());
+            }
+        }
+        let all = self.comm.all_gather(&mine);
+        let mut pairs: Vec<(Coord, f64)> = all
+            .iter()
+            .flat_map(|b| b.chunks_exact(20))
+            .map(|c| {
+                let t = read_coords(&c[..12])[0];
+                (t, f64::from_le_bytes(c[12..20].try_into().unwrap()))
+            })
+            .collect();
+        pairs.sort_unstable_by_key(|p| p.0);
+        pairs.iter().map(|p| p.1).sum()
+    }
+
+    fn max(&self, local: f64) -> f64 {
+        self.comm.max(local)
+    }
+
+    fn any(&self, local: bool) -> bool {
+        self.comm.max(if local { 1.0 } else { 0.0 }) > 0.0
+    }
+
+    fn total(&self, local: u64) -> u64 {
+        self.comm
+            .all_gather(&local.to_le_bytes())
+            .iter()
+            .map(|b| u64::from_le_bytes(b[..8].try_into().unwrap()))
+            .sum()
+    }
+
+    fn union(&self, mine: Vec<Coord>) -> Vec<Coord> {
+        let mut b = Vec::with_capacity(12 * mine.len());
+        for t in mine {
+            coord_bytes(t, &mut b);
+        }
+        let mut all: Vec<Coord> = self
+            .comm
+            .all_gather(&b)
+            .iter()
+            .flat_map(|b| read_coords(b))
+            .collect();
+        all.sort_unstable();
+        all.dedup();
+        all
+    }
+}

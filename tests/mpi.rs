@@ -1,0 +1,294 @@
+//! Runs over several MPI ranks (`--features mpi`, under OpenMPI's `mpirun`): the same bytes as one
+//! process whatever the rank count, checkpoints that resume with another rank count, a killed
+//! rank that ends the run instead of hanging it, and scenes not yet distributed refused by name.
+#![cfg(feature = "mpi")]
+
+mod common;
+
+use common::*;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// `exnb ARGS` on `ranks` ranks (1: plain, without mpirun).
+fn exnb(ranks: usize, args: &[&str]) -> Command {
+    let bin = env!("CARGO_BIN_EXE_exnb");
+    let mut c = if ranks == 1 {
+        Command::new(bin)
+    } else {
+        let mut c = Command::new("mpirun");
+        c.args(["--oversubscribe", "-n", &ranks.to_string(), bin]);
+        c
+    };
+    // CI runs as root, in containers where cross-memory attach may be refused.
+    c.env("OMPI_ALLOW_RUN_AS_ROOT", "1")
+        .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
+        .env("OMPI_MCA_btl_vader_single_copy_mechanism", "none")
+        .args(args)
+        .args(["--quiet", "--threads", "1"]);
+    c
+}
+
+fn run_ok(ranks: usize, args: &[&str]) {
+    let o = exnb(ranks, args).output().expect("mpirun starts");
+    assert!(
+        o.status.success(),
+        "{ranks} ranks: exnb {args:?}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+fn files(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".vdb") || n == "checkpoint.bin")
+        .collect();
+    v.sort();
+    v
+}
+
+/// The step records without what depends on the machine or the layout: wall-clock timings,
+/// per-rank traffic and memory (ghost tiles are extra copies).
+fn steps(dir: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(dir.join("stats.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            for k in ["timings_ms", "ranks", "memory_bytes"] {
+                v.as_object_mut().unwrap().remove(k);
+            }
+            v
+        })
+        .collect()
+}
+
+fn assert_same(a: &Path, b: &Path, frames: usize) {
+    let fa = files(a);
+    assert_eq!(fa.len(), frames + 1, "{fa:?}");
+    assert_eq!(fa, files(b));
+    for f in &fa {
+        let same = std::fs::read(a.join(f)).unwrap() == std::fs::read(b.join(f)).unwrap();
+        assert!(same, "{f}: {} and {} differ", a.display(), b.display());
+    }
+    let (sa, sb) = (steps(a), steps(b));
+    assert!(!sa.is_empty());
+    assert_eq!(sa, sb, "stats.jsonl of {} and {}", a.display(), b.display());
+}
+
+/// The last step's `ranks` record.
+fn ranks_record(dir: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(dir.join("stats.jsonl")).unwrap();
+    let last: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
+    last["ranks"].clone()
+}
+
+const CASES: [(&str, &str); 2] = [
+    ("scenes/validation/zalesak.toml", "40"),
+    ("scenes/validation/enright.toml", "32"),
+];
+
+#[test]
+fn one_two_and_three_ranks_write_the_same_bytes() {
+    for (scene, res) in CASES {
+        let scene = repo_path(scene);
+        let scene = scene.to_str().unwrap();
+        let name = Path::new(scene).file_stem().unwrap().to_string_lossy();
+        let mut dirs = Vec::new();
+        for ranks in 1..=3 {
+            let out = scratch(&format!("mpi-{name}-{ranks}"));
+            let o = out.to_str().unwrap();
+            let args = [
+                "run",
+                scene,
+                "--method",
+                "levelset",
+                "--resolution",
+                res,
+                "--frames",
+                "3",
+                "--out",
+                o,
+            ];
+            run_ok(ranks, &args);
+            let r = ranks_record(&out);
+            if ranks == 1 {
+                assert!(r.is_null(), "one process reports no ranks: {r}");
+            } else {
+                // The tiles really were shared out: every rank sent halos.
+                assert_eq!(r["ranks"], ranks);
+                let sent = r["bytes_sent"].as_array().unwrap();
+                assert_eq!(sent.len(), ranks);
+                assert!(sent.iter().all(|b| b.as_u64().unwrap() > 0), "{r}");
+                assert!(r["imbalance"].as_f64().unwrap() < 1.5, "{r}");
+            }
+            dirs.push(out);
+        }
+        assert_same(&dirs[0], &dirs[1], 3);
+        assert_same(&dirs[0], &dirs[2], 3);
+    }
+}
+
+fn zalesak_args(out: &str, frames: &str, resume: bool) -> Vec<String> {
+    let scene = repo_path("scenes/validation/zalesak.toml");
+    let mut a: Vec<String> = [
+        "run",
+        scene.to_str().unwrap(),
+        "--method",
+        "levelset",
+        "--resolution",
+        "40",
+        "--frames",
+        frames,
+        "--set",
+        "output.checkpoint_every=1",
+        "--out",
+        out,
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    if resume {
+        a.push("--resume".into());
+    }
+    a
+}
+
+fn args_ref(a: &[String]) -> Vec<&str> {
+    a.iter().map(|s| s.as_str()).collect()
+}
+
+#[test]
+fn a_checkpoint_resumes_with_another_rank_count() {
+    let whole = scratch("mpi-resume-whole");
+    run_ok(
+        1,
+        &args_ref(&zalesak_args(whole.to_str().unwrap(), "5", false)),
+    );
+    let parts = scratch("mpi-resume-parts");
+    let p = parts.to_str().unwrap();
+    run_ok(2, &args_ref(&zalesak_args(p, "2", false)));
+    run_ok(3, &args_ref(&zalesak_args(p, "4", true)));
+    run_ok(1, &args_ref(&zalesak_args(p, "5", true)));
+    assert_same(&whole, &parts, 5);
+}
+
+/// The pids of the processes of rank `rank` whose command line names `out`.
+fn rank_pids(out: &str, rank: usize) -> Vec<i32> {
+    let mut pids = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else {
+            continue;
+        };
+        let cmd = std::fs::read(e.path().join("cmdline")).unwrap_or_default();
+        let cmd = String::from_utf8_lossy(&cmd);
+        if !cmd.contains(out) || cmd.starts_with("mpirun") {
+            continue;
+        }
+        let env = std::fs::read(e.path().join("environ")).unwrap_or_default();
+        let env = String::from_utf8_lossy(&env);
+        if env
+            .split('\0')
+            .any(|v| v == format!("OMPI_COMM_WORLD_RANK={rank}"))
+        {
+            pids.push(pid);
+        }
+    }
+    pids
+}
+
+#[test]
+fn a_killed_rank_ends_the_run_and_resume_finishes_it() {
+    let whole = scratch("mpi-kill-whole");
+    let frames = "12";
+    run_ok(
+        1,
+        &args_ref(&zalesak_args(whole.to_str().unwrap(), frames, false)),
+    );
+
+    let killed = scratch("mpi-kill");
+    let k = killed.to_str().unwrap().to_string();
+    let mut child = exnb(2, &args_ref(&zalesak_args(&k, frames, false)))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let second = killed.join("zalesak.0002.vdb");
+    let start = Instant::now();
+    while !second.exists() {
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "frame 2 never appeared"
+        );
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let pids = rank_pids(&k, 1);
+    assert_eq!(pids.len(), 1, "rank 1's process: {pids:?}");
+    let status = Command::new("kill")
+        .args(["-KILL", &pids[0].to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    // The whole run ends, with a failure status, and does not hang.
+    let start = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "the run hangs after a rank died"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert!(!status.success(), "{err}");
+    assert!(
+        err.contains("signal 9") || err.contains("Killed") || err.contains("killed"),
+        "the failure names the dead rank's signal: {err}"
+    );
+    assert!(
+        !killed.join("zalesak.0012.vdb").exists(),
+        "the run finished before the rank was killed"
+    );
+    // Continued on a different rank count, it ends where the uninterrupted run did.
+    run_ok(3, &args_ref(&zalesak_args(&k, frames, true)));
+    assert_same(&whole, &killed, 12);
+}
+
+#[test]
+fn scenes_not_yet_distributed_are_refused_by_name() {
+    let out = scratch("mpi-refused");
+    let scene = repo_path("scenes/dam_break.toml");
+    for (method, needle) in [
+        ("exnb", "solver.method = \"exnb\""),
+        ("levelset", "kinematic.flow"),
+    ] {
+        let o = exnb(
+            2,
+            &[
+                "run",
+                scene.to_str().unwrap(),
+                "--method",
+                method,
+                "--resolution",
+                "32",
+                "--out",
+                out.to_str().unwrap(),
+            ],
+        )
+        .output()
+        .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success());
+        assert!(
+            err.contains("dam_break.toml") && err.contains(needle),
+            "{err}"
+        );
+        assert!(err.contains("without mpirun"), "{err}");
+        assert!(!err.contains("panicked"), "{err}");
+        assert!(!out.join("stats.jsonl").exists(), "nothing is written");
+    }
+}

@@ -1,6 +1,6 @@
 //! Runs over several MPI ranks (`--features mpi`, under OpenMPI's `mpirun`): the same bytes as one
 //! process whatever the rank count, checkpoints that resume with another rank count, a killed
-//! rank that ends the run instead of hanging it, and scenes not yet distributed refused by name.
+//! rank that ends the run instead of hanging it, and what cannot run distributed refused by name.
 #![cfg(feature = "mpi")]
 
 mod common;
@@ -84,22 +84,35 @@ fn ranks_record(dir: &Path) -> serde_json::Value {
     last["ranks"].clone()
 }
 
-const CASES: [(&str, &str); 2] = [
-    ("scenes/validation/zalesak.toml", "40"),
-    ("scenes/validation/enright.toml", "32"),
+/// Scene, resolution, frames, extra overrides: the prescribed flows, the paper's three scenes
+/// (whose projection spans the ranks), the drop at 64 (a multigrid of three levels, the coarsest
+/// gathered) and the Jacobi-preconditioned solve.
+const CASES: [(&str, &str, &str, &str); 7] = [
+    ("scenes/validation/zalesak.toml", "40", "3", ""),
+    ("scenes/validation/enright.toml", "32", "3", ""),
+    ("scenes/dam_break.toml", "32", "3", ""),
+    ("scenes/drop_pool.toml", "32", "3", ""),
+    ("scenes/obstacle_course.toml", "32", "3", ""),
+    ("scenes/drop_pool.toml", "64", "2", ""),
+    (
+        "scenes/dam_break.toml",
+        "32",
+        "2",
+        "pressure.solver=\"jacobi\"",
+    ),
 ];
 
 #[test]
 fn one_two_and_three_ranks_write_the_same_bytes() {
-    for (scene, res) in CASES {
+    for (case, (scene, res, frames, set)) in CASES.into_iter().enumerate() {
         let scene = repo_path(scene);
         let scene = scene.to_str().unwrap();
         let name = Path::new(scene).file_stem().unwrap().to_string_lossy();
         let mut dirs = Vec::new();
         for ranks in 1..=3 {
-            let out = scratch(&format!("mpi-{name}-{ranks}"));
+            let out = scratch(&format!("mpi-{name}-{case}-{ranks}"));
             let o = out.to_str().unwrap();
-            let args = [
+            let mut args = vec![
                 "run",
                 scene,
                 "--method",
@@ -107,10 +120,13 @@ fn one_two_and_three_ranks_write_the_same_bytes() {
                 "--resolution",
                 res,
                 "--frames",
-                "3",
+                frames,
                 "--out",
                 o,
             ];
+            if !set.is_empty() {
+                args.extend(["--set", set]);
+            }
             run_ok(ranks, &args);
             let r = ranks_record(&out);
             if ranks == 1 {
@@ -125,20 +141,25 @@ fn one_two_and_three_ranks_write_the_same_bytes() {
             }
             dirs.push(out);
         }
-        assert_same(&dirs[0], &dirs[1], 3);
-        assert_same(&dirs[0], &dirs[2], 3);
+        let frames: usize = frames.parse().unwrap();
+        assert_same(&dirs[0], &dirs[1], frames);
+        assert_same(&dirs[0], &dirs[2], frames);
     }
 }
 
 fn zalesak_args(out: &str, frames: &str, resume: bool) -> Vec<String> {
-    let scene = repo_path("scenes/validation/zalesak.toml");
+    scene_args("scenes/validation/zalesak.toml", "40", out, frames, resume)
+}
+
+fn scene_args(scene: &str, res: &str, out: &str, frames: &str, resume: bool) -> Vec<String> {
+    let scene = repo_path(scene);
     let mut a: Vec<String> = [
         "run",
         scene.to_str().unwrap(),
         "--method",
         "levelset",
         "--resolution",
-        "40",
+        res,
         "--frames",
         frames,
         "--set",
@@ -172,6 +193,23 @@ fn a_checkpoint_resumes_with_another_rank_count() {
     run_ok(3, &args_ref(&zalesak_args(p, "4", true)));
     run_ok(1, &args_ref(&zalesak_args(p, "5", true)));
     assert_same(&whole, &parts, 5);
+
+    // A dynamic scene: the pressure's warm start crosses the checkpoint too.
+    let dam = |out: &Path, frames: &str, resume: bool| {
+        scene_args(
+            "scenes/dam_break.toml",
+            "32",
+            out.to_str().unwrap(),
+            frames,
+            resume,
+        )
+    };
+    let whole = scratch("mpi-resume-dam-whole");
+    run_ok(1, &args_ref(&dam(&whole, "4", false)));
+    let parts = scratch("mpi-resume-dam-parts");
+    run_ok(3, &args_ref(&dam(&parts, "2", false)));
+    run_ok(2, &args_ref(&dam(&parts, "4", true)));
+    assert_same(&whole, &parts, 4);
 }
 
 /// The pids of the processes of rank `rank` whose command line names `out`.
@@ -259,12 +297,17 @@ fn a_killed_rank_ends_the_run_and_resume_finishes_it() {
 }
 
 #[test]
-fn scenes_not_yet_distributed_are_refused_by_name() {
+fn what_cannot_run_distributed_is_refused_by_name() {
     let out = scratch("mpi-refused");
     let scene = repo_path("scenes/dam_break.toml");
-    for (method, needle) in [
-        ("exnb", "solver.method = \"exnb\""),
-        ("levelset", "kinematic.flow"),
+    for (method, set, needle) in [
+        ("exnb", "time.frames=1", "solver.method = \"exnb\""),
+        ("nbflip", "time.frames=1", "solver.method = \"nbflip\""),
+        (
+            "levelset",
+            "pressure.solver=\"mic0\"",
+            "pressure.solver = \"mic0\"",
+        ),
     ] {
         let o = exnb(
             2,
@@ -273,6 +316,8 @@ fn scenes_not_yet_distributed_are_refused_by_name() {
                 scene.to_str().unwrap(),
                 "--method",
                 method,
+                "--set",
+                set,
                 "--resolution",
                 "32",
                 "--out",

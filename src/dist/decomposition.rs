@@ -2,16 +2,17 @@
 //! of tiles its neighbours own, as wide as the widest stencil or back-trace between two
 //! refreshes), and the exchange plan that keeps the ghosts current.
 //!
-//! Every rank knows the whole list of tiles (12 bytes a tile) and the partition, so each can work
-//! out, without asking, which of its tiles every other rank holds as ghosts. Local slots follow
-//! the tiles' coordinates like any topology's, so a send list and the matching receive list are in
+//! Every rank knows the whole list of tiles (12 bytes a tile) and the partition. A [`Layout`] is
+//! the exchange over one topology: each rank tells every owner which of its tiles it holds as
+//! ghosts, once, and refreshes are then one all-to-all of tile blocks. Local slots follow the
+//! tiles' coordinates like any topology's, so a send list and the matching receive list are in
 //! the same order on both sides.
 
 use super::comm::Counted;
 use super::partition::{imbalance, Partition};
-use crate::grid::{Coord, Field, Halo, Mask, Remap, Topology, TILE_VOXELS};
+use crate::grid::{Coord, Field, Halo, Mask, Owners, Remap, Topology, TILE_VOXELS};
 use crate::vec3::add;
-use hashbrown::HashSet;
+use hashbrown::{HashMap, HashSet};
 
 /// Rebalance when the heaviest rank carries this much more than the mean.
 pub const REBALANCE_ABOVE: f64 = 1.1;
@@ -26,12 +27,8 @@ pub struct Decomposition {
     global_set: HashSet<Coord>,
     /// Ghost ring width in tiles.
     ring: i32,
-    /// Per local slot: owned here.
-    owned: Vec<bool>,
-    /// Per rank: the local slots it holds as ghosts (sent to it), and the local ghost slots it
-    /// owns (received from it), both in slot order.
-    send: Vec<Vec<u32>>,
-    recv: Vec<Vec<u32>>,
+    /// The exchange over the local topology.
+    layout: Layout,
     /// The partition's imbalance over the current tiles (see [`imbalance`]).
     imbalance: f64,
     /// Times the partition was recomputed.
@@ -94,9 +91,7 @@ impl Decomposition {
             global,
             global_set,
             ring: ring.max(1),
-            owned: Vec::new(),
-            send: Vec::new(),
-            recv: Vec::new(),
+            layout: Layout::empty(),
             imbalance: imbalance(&loads),
             rebalances: 0,
         }
@@ -129,7 +124,7 @@ impl Decomposition {
 
     /// Owned tiles of this rank.
     pub fn owned_count(&self) -> usize {
-        self.owned.iter().filter(|&&o| o).count()
+        self.layout.owned.iter().filter(|&&o| o).count()
     }
 
     /// The tiles this rank holds: those it owns and every existing tile within `ring` tiles of
@@ -160,40 +155,10 @@ impl Decomposition {
     }
 
     /// Builds the exchange plan for `local`, the topology over [`Decomposition::local_tiles`].
+    /// Collective.
     pub fn plan(&mut self, local: &Topology) {
-        let me = self.comm.rank();
-        let n = self.comm.size();
-        self.owned = local
-            .coords()
-            .iter()
-            .map(|&t| self.partition.owner(t) == me)
-            .collect();
-        self.send = vec![Vec::new(); n];
-        self.recv = vec![Vec::new(); n];
-        let r = self.ring;
-        for (s, &t) in local.coords().iter().enumerate() {
-            if !self.owned[s] {
-                self.recv[self.partition.owner(t)].push(s as u32);
-                continue;
-            }
-            // The ranks owning a tile within the ring hold this one as a ghost.
-            let mut to = vec![false; n];
-            for dx in -r..=r {
-                for dy in -r..=r {
-                    for dz in -r..=r {
-                        let c = add(t, [dx, dy, dz]);
-                        if self.global_set.contains(&c) {
-                            to[self.partition.owner(c)] = true;
-                        }
-                    }
-                }
-            }
-            for (p, &yes) in to.iter().enumerate() {
-                if yes && p != me {
-                    self.send[p].push(s as u32);
-                }
-            }
-        }
+        let partition = &self.partition;
+        self.layout = Layout::new(&self.comm, local, &|t| partition.owner(t));
     }
 
     /// Moves this rank onto a new set of run tiles `global` (sorted), a ring `ring` tiles wide,
@@ -285,7 +250,7 @@ impl Decomposition {
     pub fn gather(&self, topology: &Topology, channels: &[&Field<f32>]) -> Option<Vec<Vec<f32>>> {
         let mut mine = Vec::new();
         for (s, &t) in topology.coords().iter().enumerate() {
-            if !self.owned[s] {
+            if !self.layout.owned[s] {
                 continue;
             }
             coord_bytes(t, &mut mine);
@@ -319,30 +284,121 @@ impl Decomposition {
     }
 }
 
-impl Halo for Decomposition {
+/// The exchange over one topology: which slots this rank owns, and per other rank the slots it
+/// sends (its tiles the other holds as ghosts) and receives (ghosts the other owns).
+#[derive(Clone)]
+pub struct Layout {
+    comm: Option<Counted>,
+    owned: Vec<bool>,
+    send: Vec<Vec<u32>>,
+    recv: Vec<Vec<u32>>,
+    /// The owner of every tile of the topology.
+    owners: HashMap<Coord, u32>,
+}
+
+impl Layout {
+    fn empty() -> Layout {
+        Layout {
+            comm: None,
+            owned: Vec::new(),
+            send: Vec::new(),
+            recv: Vec::new(),
+            owners: HashMap::new(),
+        }
+    }
+
+    /// The exchange over `local` (this rank's tiles, owned and ghosts), `owner` giving each tile's
+    /// owner: every rank asks each owner once for the ghosts it holds. Collective.
+    pub fn new(comm: &Counted, local: &Topology, owner: Owners) -> Layout {
+        let me = comm.rank();
+        let n = comm.size();
+        let owners: HashMap<Coord, u32> = local
+            .coords()
+            .iter()
+            .map(|&t| (t, owner(t) as u32))
+            .collect();
+        let owned: Vec<bool> = local
+            .coords()
+            .iter()
+            .map(|t| owners[t] as usize == me)
+            .collect();
+        let mut recv = vec![Vec::new(); n];
+        let mut asks = vec![Vec::new(); n];
+        for (s, &t) in local.coords().iter().enumerate() {
+            if !owned[s] {
+                let p = owners[&t] as usize;
+                recv[p].push(s as u32);
+                coord_bytes(t, &mut asks[p]);
+            }
+        }
+        let asked = comm.all_to_all(&asks);
+        let send = asked
+            .iter()
+            .map(|b| {
+                read_coords(b)
+                    .into_iter()
+                    .map(|t| {
+                        let s = local
+                            .slot(t)
+                            .expect("a rank asks only for tiles their owner holds");
+                        s as u32
+                    })
+                    .collect()
+            })
+            .collect();
+        Layout {
+            comm: Some(comm.clone()),
+            owned,
+            send,
+            recv,
+            owners,
+        }
+    }
+
+    fn comm(&self) -> &Counted {
+        self.comm.as_ref().expect("a planned layout")
+    }
+}
+
+fn gather_u64(comm: &Counted, v: u64) -> u64 {
+    comm.all_gather(&v.to_le_bytes())
+        .iter()
+        .map(|b| u64::from_le_bytes(b[..8].try_into().unwrap()))
+        .sum()
+}
+
+impl Halo for Layout {
     fn owns(&self, slot: usize) -> bool {
         self.owned[slot]
     }
 
-    fn refresh_values(&self, data: &mut [f32], per_slot: usize) {
+    fn rank(&self) -> (usize, usize) {
+        (self.comm().rank(), self.comm().size())
+    }
+
+    fn owner(&self, t: Coord) -> usize {
+        self.owners.get(&t).map_or(0, |&o| o as usize)
+    }
+
+    fn refresh_bytes(&self, data: &mut [u8], per_slot: usize) {
         let out: Vec<Vec<u8>> = self
             .send
             .iter()
             .map(|slots| {
-                let mut b = Vec::with_capacity(4 * per_slot * slots.len());
+                let mut b = Vec::with_capacity(per_slot * slots.len());
                 for &s in slots {
                     let s = s as usize;
-                    f32_bytes(&data[s * per_slot..(s + 1) * per_slot], &mut b);
+                    b.extend_from_slice(&data[s * per_slot..(s + 1) * per_slot]);
                 }
                 b
             })
             .collect();
-        let got = self.comm.all_to_all(&out);
+        let got = self.comm().all_to_all(&out);
         for (slots, b) in self.recv.iter().zip(&got) {
             for (k, &s) in slots.iter().enumerate() {
                 let s = s as usize;
-                let bytes = &b[4 * per_slot * k..4 * per_slot * (k + 1)];
-                read_f32s(bytes, &mut data[s * per_slot..(s + 1) * per_slot]);
+                data[s * per_slot..(s + 1) * per_slot]
+                    .copy_from_slice(&b[per_slot * k..per_slot * (k + 1)]);
             }
         }
     }
@@ -355,7 +411,7 @@ impl Halo for Decomposition {
                 mine.extend_from_slice(&parts[s].to_le_bytes());
             }
         }
-        let all = self.comm.all_gather(&mine);
+        let all = self.comm().all_gather(&mine);
         let mut pairs: Vec<(Coord, f64)> = all
             .iter()
             .flat_map(|b| b.chunks_exact(20))
@@ -369,19 +425,15 @@ impl Halo for Decomposition {
     }
 
     fn max(&self, local: f64) -> f64 {
-        self.comm.max(local)
+        self.comm().max(local)
     }
 
     fn any(&self, local: bool) -> bool {
-        self.comm.max(if local { 1.0 } else { 0.0 }) > 0.0
+        self.comm().max(if local { 1.0 } else { 0.0 }) > 0.0
     }
 
     fn total(&self, local: u64) -> u64 {
-        self.comm
-            .all_gather(&local.to_le_bytes())
-            .iter()
-            .map(|b| u64::from_le_bytes(b[..8].try_into().unwrap()))
-            .sum()
+        gather_u64(self.comm(), local)
     }
 
     fn union(&self, mine: Vec<Coord>) -> Vec<Coord> {
@@ -390,7 +442,7 @@ impl Halo for Decomposition {
             coord_bytes(t, &mut b);
         }
         let mut all: Vec<Coord> = self
-            .comm
+            .comm()
             .all_gather(&b)
             .iter()
             .flat_map(|b| read_coords(b))
@@ -398,5 +450,49 @@ impl Halo for Decomposition {
         all.sort_unstable();
         all.dedup();
         all
+    }
+
+    fn all_gather(&self, mine: &[u8]) -> Vec<Vec<u8>> {
+        self.comm().all_gather(mine)
+    }
+
+    fn level(&self, topology: &Topology, owner: Owners) -> Box<dyn Halo> {
+        Box::new(Layout::new(self.comm(), topology, owner))
+    }
+}
+
+impl Halo for Decomposition {
+    fn owns(&self, slot: usize) -> bool {
+        self.layout.owns(slot)
+    }
+    fn rank(&self) -> (usize, usize) {
+        (self.comm.rank(), self.comm.size())
+    }
+    fn owner(&self, t: Coord) -> usize {
+        self.partition.owner(t)
+    }
+    fn refresh_bytes(&self, data: &mut [u8], per_slot: usize) {
+        self.layout.refresh_bytes(data, per_slot)
+    }
+    fn sum(&self, topology: &Topology, parts: &[f64]) -> f64 {
+        self.layout.sum(topology, parts)
+    }
+    fn max(&self, local: f64) -> f64 {
+        self.comm.max(local)
+    }
+    fn any(&self, local: bool) -> bool {
+        self.comm.max(if local { 1.0 } else { 0.0 }) > 0.0
+    }
+    fn total(&self, local: u64) -> u64 {
+        gather_u64(&self.comm, local)
+    }
+    fn union(&self, mine: Vec<Coord>) -> Vec<Coord> {
+        self.layout.union(mine)
+    }
+    fn all_gather(&self, mine: &[u8]) -> Vec<Vec<u8>> {
+        self.comm.all_gather(mine)
+    }
+    fn level(&self, topology: &Topology, owner: Owners) -> Box<dyn Halo> {
+        Box::new(Layout::new(&self.comm, topology, owner))
     }
 }

@@ -10,14 +10,34 @@ use super::coord::{Coord, TILE_VOXELS};
 use super::field::Field;
 use super::topology::Topology;
 
+/// Plain data a halo copies as bytes: no padding, every bit pattern valid.
+///
+/// # Safety
+/// Implement only for types whose bytes can be copied in and out freely.
+pub unsafe trait Plain: Copy + Send + Sync {}
+unsafe impl Plain for u8 {}
+unsafe impl Plain for u32 {}
+unsafe impl Plain for f32 {}
+unsafe impl Plain for f64 {}
+
+/// Who owns which tile: the owner of tile `t`.
+pub type Owners<'a> = &'a (dyn Fn(Coord) -> usize + Sync);
+
 /// The slots this process computes and the exchanges that keep the other slots current.
 pub trait Halo: Sync {
     /// Whether this process owns (computes) `slot`; ghost slots are copies of another's.
     fn owns(&self, slot: usize) -> bool;
 
-    /// Overwrites the ghost slots of a per-slot array (`per_slot` consecutive values per slot of
-    /// the topology) with their owners' values.
-    fn refresh_values(&self, data: &mut [f32], per_slot: usize);
+    /// This process's rank and the number of ranks.
+    fn rank(&self) -> (usize, usize);
+
+    /// The rank owning tile `t` (on the finest level any tile of the run's domain; on a level
+    /// made by [`Halo::level`], the tiles of its topology).
+    fn owner(&self, t: Coord) -> usize;
+
+    /// Overwrites the ghost slots of a per-slot byte array (`per_slot` consecutive bytes per slot
+    /// of the topology) with their owners' bytes.
+    fn refresh_bytes(&self, data: &mut [u8], per_slot: usize);
 
     /// The sum of `parts` (one per slot of `topology`) over every owned slot of every process, added
     /// in the order of the tiles' coordinates: the order one process adds them in.
@@ -34,17 +54,38 @@ pub trait Halo: Sync {
 
     /// Every tile any process proposes (its `mine`), sorted and without duplicates.
     fn union(&self, mine: Vec<Coord>) -> Vec<Coord>;
+
+    /// Every process's `mine`, in rank order.
+    fn all_gather(&self, mine: &[u8]) -> Vec<Vec<u8>>;
+
+    /// The share of another topology (a coarser level) among the same processes: `topology` holds
+    /// this process's tiles of it (owned and ghosts), `owner` says who owns each. Collective.
+    fn level(&self, topology: &Topology, owner: Owners) -> Box<dyn Halo>;
 }
 
 impl dyn Halo + '_ {
     /// Overwrites the ghost tiles of `f` with their owners' values.
-    pub fn refresh(&self, f: &mut Field<f32>) {
-        self.refresh_values(f.tiles_mut().as_flattened_mut(), TILE_VOXELS);
+    pub fn refresh<T: Plain>(&self, f: &mut Field<T>) {
+        self.refresh_slice(f.tiles_mut().as_flattened_mut(), TILE_VOXELS);
+    }
+
+    /// Overwrites the ghost slots of a per-slot array (`per_slot` values per slot).
+    pub fn refresh_slice<T: Plain>(&self, data: &mut [T], per_slot: usize) {
+        let len = std::mem::size_of_val(data);
+        // SAFETY: `T: Plain` has no padding and accepts any bytes; the view covers exactly the
+        // slice and lives only for this call.
+        let bytes = unsafe { std::slice::from_raw_parts_mut(data.as_mut_ptr() as *mut u8, len) };
+        self.refresh_bytes(bytes, per_slot * std::mem::size_of::<T>());
     }
 
     /// Whether every process's `local` is true.
     pub fn all(&self, local: bool) -> bool {
         !self.any(!local)
+    }
+
+    /// Whether this is a run of several processes.
+    pub fn is_distributed(&self) -> bool {
+        self.rank().1 > 1
     }
 }
 
@@ -57,7 +98,15 @@ impl Halo for WholeGrid {
         true
     }
 
-    fn refresh_values(&self, _data: &mut [f32], _per_slot: usize) {}
+    fn rank(&self) -> (usize, usize) {
+        (0, 1)
+    }
+
+    fn owner(&self, _t: Coord) -> usize {
+        0
+    }
+
+    fn refresh_bytes(&self, _data: &mut [u8], _per_slot: usize) {}
 
     fn sum(&self, _topology: &Topology, parts: &[f64]) -> f64 {
         parts.iter().sum()
@@ -79,5 +128,13 @@ impl Halo for WholeGrid {
         mine.sort_unstable();
         mine.dedup();
         mine
+    }
+
+    fn all_gather(&self, mine: &[u8]) -> Vec<Vec<u8>> {
+        vec![mine.to_vec()]
+    }
+
+    fn level(&self, _topology: &Topology, _owner: Owners) -> Box<dyn Halo> {
+        Box::new(WholeGrid)
     }
 }

@@ -139,6 +139,11 @@ impl<T: Copy + Send + Sync> SubField<T> {
         Neighborhood { tiles }
     }
 
+    /// The blocks, in the order of [`SubField::slots`].
+    pub fn blocks_mut(&mut self) -> &mut [[T; TILE_VOXELS]] {
+        &mut self.tiles
+    }
+
     /// The slots that have blocks, in slot order.
     pub fn slots(&self) -> impl ExactSizeIterator<Item = usize> + '_ {
         self.slots.iter().map(|&s| s as usize)

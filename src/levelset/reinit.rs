@@ -57,7 +57,7 @@ fn tiles_in_band(topology: &Topology, phi: &Field<f32>, band: f32, halo: &dyn Ha
             near as u8 as f32
         })
         .collect();
-    halo.refresh_values(&mut member, 1);
+    halo.refresh_slice(&mut member, 1);
     (0..topology.len()).filter(|&s| member[s] > 0.0).collect()
 }
 
@@ -153,7 +153,7 @@ pub fn reinitialize(
             }
         }
         halo.refresh(phi);
-        halo.refresh_values(&mut marks, 1);
+        halo.refresh_slice(&mut marks, 1);
         let mut next = vec![false; work.len()];
         for (s, _) in marks.iter().enumerate().filter(|(_, &m)| m > 0.0) {
             for &n in topology.neighbors(s) {

@@ -13,9 +13,11 @@ pub use jacobi::Jacobi;
 pub use mic::Mic0;
 pub use multigrid::{Multigrid, MultigridParams};
 pub use operator::{ghost_theta, Poisson, THETA_MIN};
-pub use pcg::{dot, max_abs, pcg, pcg_refined, residual_f64, Preconditioner, SolveInfo};
+pub use pcg::{
+    dot, max_abs, pcg, pcg_refined, pcg_refined_on, residual_f64, Preconditioner, SolveInfo,
+};
 
-use crate::grid::{local_coord, Field, SubField, Topology};
+use crate::grid::{local_coord, Field, Halo, SubField, Topology, WholeGrid};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
@@ -46,7 +48,8 @@ pub struct Projection {
 
 /// Makes `vel` divergence-free on the liquid (or of divergence `divergence` per second everywhere
 /// in it, for volume control). `pressure` (Pa) is the warm start and receives the new pressure.
-/// `weights` are the faces' open fractions.
+/// `weights` are the faces' open fractions. Over several processes (`halo`) the solve spans them
+/// all and the pressure's and velocity's ghost tiles are current on return. Collective.
 #[allow(clippy::too_many_arguments)]
 pub fn project(
     topology: &Topology,
@@ -59,13 +62,14 @@ pub fn project(
     h: f64,
     divergence: f64,
     params: &PressureParams,
+    halo: &dyn Halo,
 ) -> Projection {
-    let op = Poisson::assemble(topology, phi, weights);
+    let op = Poisson::assemble_on(topology, phi, weights, halo);
     let mut b = op.divergence_rhs(topology, vel);
     if !op.has_dirichlet {
         // A closed body of liquid: its volume cannot change (no controller source), and the
         // right-hand side loses its mean so the singular system has a solution.
-        remove_mean(topology, &op, &mut b);
+        remove_mean(topology, &op, &mut b, halo);
     } else if divergence != 0.0 {
         let source = (divergence * h) as f32;
         b.tiles_mut()
@@ -91,7 +95,8 @@ pub fn project(
                 xt[n] = if d[n] > 0.0 { xt[n] * to_solver } else { 0.0 };
             }
         });
-    let solve = solve(topology, &op, &b, x, params);
+    let solve = solve_on(topology, &op, &b, x, params, halo);
+    halo.refresh(x);
     let valid = apply_pressure(topology, &op, phi, vel, x);
     let to_pa = (density * h / dt) as f32;
     x.tiles_mut().par_iter_mut().for_each(|xt| {
@@ -115,10 +120,13 @@ pub fn project(
 }
 
 /// Subtracts the mean of `b` over the unknowns (summed in slot order, in f64).
-fn remove_mean(topology: &Topology, op: &Poisson, b: &mut Field<f32>) {
+fn remove_mean(topology: &Topology, op: &Poisson, b: &mut Field<f32>, halo: &dyn Halo) {
     let parts: Vec<(f64, usize)> = (0..topology.len())
         .into_par_iter()
         .map(|s| {
+            if !halo.owns(s) {
+                return (0.0, 0);
+            }
             let (bt, d) = (b.tile(s), op.diag.tile(s));
             let mut sum = 0.0f64;
             let mut n = 0;
@@ -131,7 +139,9 @@ fn remove_mean(topology: &Topology, op: &Poisson, b: &mut Field<f32>) {
             (sum, n)
         })
         .collect();
-    let (sum, n) = parts.iter().fold((0.0, 0), |a, p| (a.0 + p.0, a.1 + p.1));
+    let sums: Vec<f64> = parts.iter().map(|p| p.0).collect();
+    let sum = halo.sum(topology, &sums);
+    let n = halo.total(parts.iter().map(|p| p.1 as u64).sum());
     if n == 0 {
         return;
     }
@@ -156,6 +166,25 @@ pub fn solve(
     x: &mut Field<f32>,
     params: &PressureParams,
 ) -> SolveInfo {
+    solve_on(topology, op, b, x, params, &WholeGrid)
+}
+
+/// [`solve`] over this process's share `halo` of the tiles. Multigrid- and Jacobi-preconditioned
+/// CG span the processes; MIC(0) and the direct solver are sequential by nature and run only on
+/// one process (a distributed run refuses them before it starts). Collective.
+pub fn solve_on(
+    topology: &Topology,
+    op: &Poisson,
+    b: &Field<f32>,
+    x: &mut Field<f32>,
+    params: &PressureParams,
+    halo: &dyn Halo,
+) -> SolveInfo {
+    assert!(
+        !halo.is_distributed() || params.solver.spans_processes(),
+        "a distributed run refuses the {:?} solver before it starts",
+        params.solver
+    );
     let (tol, iters) = (params.tolerance, params.max_iterations);
     let timed = |setup: Instant, iterate: Instant, info: SolveInfo| SolveInfo {
         setup_ms: (iterate - setup).as_secs_f64() * 1e3,
@@ -165,7 +194,7 @@ pub fn solve(
     let start = Instant::now();
     match params.solver {
         PressureSolver::Jacobi => {
-            let info = pcg_refined(topology, op, b, x, &Jacobi { op }, tol, iters);
+            let info = pcg_refined_on(topology, op, b, x, &Jacobi { op }, tol, iters, halo);
             timed(start, start, info)
         }
         PressureSolver::Mic0 => {
@@ -178,12 +207,12 @@ pub fn solve(
             )
         }
         PressureSolver::Mgpcg => {
-            let pre = Multigrid::new(topology, op, MultigridParams::default());
+            let pre = Multigrid::new_on(topology, op, MultigridParams::default(), halo);
             let built = Instant::now();
             timed(
                 start,
                 built,
-                pcg_refined(topology, op, b, x, &pre, tol, iters),
+                pcg_refined_on(topology, op, b, x, &pre, tol, iters, halo),
             )
         }
         PressureSolver::Direct => match Direct::new(topology, op, 0.0) {
@@ -282,6 +311,13 @@ pub enum PressureSolver {
     Mic0,
     /// A direct sparse Cholesky factorisation (faer); small grids only, the reference answer.
     Direct,
+}
+
+impl PressureSolver {
+    /// Whether the solver runs over several processes.
+    pub fn spans_processes(self) -> bool {
+        matches!(self, PressureSolver::Mgpcg | PressureSolver::Jacobi)
+    }
 }
 
 /// `[pressure]`: the projection's linear solve.

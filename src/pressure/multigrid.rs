@@ -15,11 +15,19 @@
 //! - The smoother is red-black Gauss–Seidel, in place, with extra sweeps on the tiles that touch a
 //!   boundary; post-smoothing runs the colours in reverse, so the cycle is symmetric.
 //! - The coarsest level is solved exactly with faer's sparse Cholesky.
+//! - Over several processes each level has its own owners and ghost tiles: a coarse tile belongs
+//!   to the owner of its first child that is in the system, and a rank holds the coarse tiles it
+//!   owns, two rings around them and one around the parents of its own fine tiles. Owners build
+//!   their coarse tiles' operators (every child is within a tile of the first) and refresh the
+//!   ghosts; the smoother refreshes after each colour, the restriction reads a refreshed residual,
+//!   and the coarsest level is gathered on every rank and solved there as one process would.
 
 use super::direct::Direct;
 use super::operator::Poisson;
 use super::pcg::Preconditioner;
-use crate::grid::{local_coord, Coord, Field, SubField, Topology, NO_SLOT, TILE_VOXELS};
+use crate::grid::{
+    local_coord, Coord, Field, Halo, Owners, SubField, Topology, WholeGrid, NO_SLOT, TILE_VOXELS,
+};
 use crate::vec3::add;
 use hashbrown::HashMap;
 use rayon::prelude::*;
@@ -61,22 +69,41 @@ struct Coarse {
     /// Per slot of this level, the finer level's slots in the 4³ block of tiles 2T − 1 ..= 2T + 2
     /// (index (dx+1)·16 + (dy+1)·4 + (dz+1)), the cells its restriction reads.
     children: Vec<[u32; 64]>,
+    /// This level's share among the processes.
+    halo: Box<dyn Halo>,
 }
 
 /// Vectors of one level, reused by every application of the preconditioner.
 struct Scratch {
     x: Field<f32>,
     b: Field<f32>,
+    /// The residual the restriction reads, over several processes (one process fuses it into
+    /// the restriction).
+    r: Option<Field<f32>>,
     /// Per tile of this level, the box its residual restricts into.
     boxes: Vec<[f32; BOX_CELLS]>,
+}
+
+/// The exact solve of the coarsest level.
+enum Coarsest {
+    /// This process holds the whole level.
+    Local(Direct),
+    /// The level gathered from every rank: its tiles in the run's order, the factor, and per
+    /// local slot of the level its slot there.
+    Gathered {
+        topology: Topology,
+        direct: Direct,
+        global_slot: Vec<u32>,
+    },
 }
 
 /// The hierarchy over a fine operator.
 pub struct Multigrid<'a> {
     fine_topology: &'a Topology,
     fine: &'a Poisson,
+    fine_halo: &'a dyn Halo,
     coarse: Vec<Coarse>,
-    direct: Option<Direct>,
+    direct: Option<Coarsest>,
     boundary: Vec<Vec<usize>>,
     params: MultigridParams,
     scratch: Mutex<Vec<Scratch>>,
@@ -85,29 +112,55 @@ pub struct Multigrid<'a> {
 impl<'a> Multigrid<'a> {
     /// Builds the hierarchy.
     pub fn new(topology: &'a Topology, fine: &'a Poisson, params: MultigridParams) -> Self {
+        Self::new_on(topology, fine, params, &WholeGrid)
+    }
+
+    /// Builds the hierarchy over this process's share `halo` of the fine level (the operator's
+    /// `unknowns` count every process's). Collective.
+    pub fn new_on(
+        topology: &'a Topology,
+        fine: &'a Poisson,
+        params: MultigridParams,
+        halo: &'a dyn Halo,
+    ) -> Self {
         let mut coarse: Vec<Coarse> = Vec::new();
+        let mut owners: Option<HashMap<Coord, u32>> = None;
         loop {
-            let (t, op) = match coarse.last() {
-                Some(c) => (&c.topology, &c.op),
-                None => (topology, fine),
+            let (t, op, h): (&Topology, &Poisson, &dyn Halo) = match coarse.last() {
+                Some(c) => (&c.topology, &c.op, &*c.halo),
+                None => (topology, fine, halo),
             };
             if op.unknowns <= params.coarsest_unknowns || coarse.len() + 1 >= params.max_levels {
                 break;
             }
-            let next = coarsen(t, op);
+            let next = if halo.is_distributed() {
+                let owner = |c: Coord| match &owners {
+                    Some(m) => m[&c] as usize,
+                    None => halo.owner(c),
+                };
+                let (next, m) = coarsen_shared(t, op, h, &owner);
+                owners = Some(m);
+                next
+            } else {
+                coarsen(t, op)
+            };
             if next.op.unknowns == 0 || next.op.unknowns >= op.unknowns {
                 break;
             }
             coarse.push(next);
         }
-        let (last_t, last_op) = match coarse.last() {
-            Some(c) => (&c.topology, &c.op),
-            None => (topology, fine),
+        let (last_t, last_op, last_h): (&Topology, &Poisson, &dyn Halo) = match coarse.last() {
+            Some(c) => (&c.topology, &c.op, &*c.halo),
+            None => (topology, fine, halo),
         };
         // A small shift keeps closed, all-Neumann regions definite; it only affects the
         // preconditioner, never the answer CG converges to.
         let direct = if last_op.unknowns > 0 && last_op.unknowns <= 4 * params.coarsest_unknowns {
-            Direct::new(last_t, last_op, 1e-7).ok()
+            if halo.is_distributed() {
+                gather_coarsest(last_t, last_op, last_h)
+            } else {
+                Direct::new(last_t, last_op, 1e-7).ok().map(Coarsest::Local)
+            }
         } else {
             None
         };
@@ -115,15 +168,19 @@ impl<'a> Multigrid<'a> {
         for c in &coarse {
             boundary.push(boundary_tiles(&c.topology, &c.op));
         }
+        let shared = halo.is_distributed();
+        let residual = |t: &Topology| shared.then(|| Field::new(t, 0.0));
         let mut scratch = vec![Scratch {
             x: Field::new(topology, 0.0),
             b: Field::new(topology, 0.0),
+            r: residual(topology),
             boxes: Vec::new(),
         }];
         for c in &coarse {
             scratch.push(Scratch {
                 x: Field::new(&c.topology, 0.0),
                 b: Field::new(&c.topology, 0.0),
+                r: residual(&c.topology),
                 boxes: Vec::new(),
             });
         }
@@ -133,6 +190,7 @@ impl<'a> Multigrid<'a> {
         Multigrid {
             fine_topology: topology,
             fine,
+            fine_halo: halo,
             coarse,
             direct,
             boundary,
@@ -165,31 +223,40 @@ impl<'a> Multigrid<'a> {
         }
         if let Ok(s) = self.scratch.lock() {
             for l in s.iter() {
-                b += l.x.memory().bytes + l.b.memory().bytes + l.boxes.capacity() * BOX_CELLS * 4;
+                b += l.x.memory().bytes
+                    + l.b.memory().bytes
+                    + l.r.as_ref().map_or(0, |r| r.memory().bytes)
+                    + l.boxes.capacity() * BOX_CELLS * 4;
             }
         }
         b
     }
 
-    fn level(&self, l: usize) -> (&Topology, &Poisson) {
+    fn level(&self, l: usize) -> (&Topology, &Poisson, &dyn Halo) {
         if l == 0 {
-            (self.fine_topology, self.fine)
+            (self.fine_topology, self.fine, self.fine_halo)
         } else {
-            (&self.coarse[l - 1].topology, &self.coarse[l - 1].op)
+            let c = &self.coarse[l - 1];
+            (&c.topology, &c.op, &*c.halo)
         }
     }
 
     /// One V-cycle from x = 0 on level `l`: x ≈ A⁻¹ b. `scratch[0]` belongs to level `l`,
     /// `scratch[1]` to the next coarser one, and so on.
     fn vcycle(&self, l: usize, b: &Field<f32>, x: &mut Field<f32>, scratch: &mut [Scratch]) {
-        let (topo, op) = self.level(l);
+        let (topo, op, halo) = self.level(l);
         x.fill(0.0);
         if l == self.coarse.len() {
             match &self.direct {
-                Some(d) => d.solve(b, x),
+                Some(Coarsest::Local(d)) => d.solve(b, x),
+                Some(Coarsest::Gathered {
+                    topology,
+                    direct,
+                    global_slot,
+                }) => solve_gathered(topo, op, halo, topology, direct, global_slot, b, x),
                 None => {
                     for _ in 0..20 {
-                        rbgs(topo, op, b, x, None, [0, 1]);
+                        rbgs(topo, op, b, x, None, [0, 1], halo);
                     }
                 }
             }
@@ -199,27 +266,170 @@ impl<'a> Multigrid<'a> {
         let bt = &self.boundary[l];
         let smooth = p.smooth << l.min(3);
         for _ in 0..smooth {
-            rbgs(topo, op, b, x, None, [0, 1]);
+            rbgs(topo, op, b, x, None, [0, 1], halo);
         }
         for _ in 0..p.boundary_smooth {
-            rbgs(topo, op, b, x, Some(bt), [0, 1]);
+            rbgs(topo, op, b, x, Some(bt), [0, 1], halo);
         }
         let (mine, below) = scratch.split_first_mut().expect("a scratch per level");
         let c = &self.coarse[l];
         let next = &mut below[0];
-        restrict(topo, op, b, x, c, &mut mine.boxes, &mut next.b);
+        let residual = match mine.r.as_mut() {
+            Some(r) => {
+                residual_into(topo, op, b, x, r, halo);
+                Some(&*r)
+            }
+            None => None,
+        };
+        restrict(topo, op, b, x, residual, c, &mut mine.boxes, &mut next.b);
         let mut xc = std::mem::replace(&mut next.x, Field::new(&Topology::empty(), 0.0));
         let bc = std::mem::replace(&mut next.b, Field::new(&Topology::empty(), 0.0));
         self.vcycle(l + 1, &bc, &mut xc, below);
         prolong_add(topo, op, c, &xc, x);
+        halo.refresh(x);
         let next = &mut below[0];
         next.x = xc;
         next.b = bc;
         for _ in 0..p.boundary_smooth {
-            rbgs(topo, op, b, x, Some(bt), [1, 0]);
+            rbgs(topo, op, b, x, Some(bt), [1, 0], halo);
         }
         for _ in 0..smooth {
-            rbgs(topo, op, b, x, None, [1, 0]);
+            rbgs(topo, op, b, x, None, [1, 0], halo);
+        }
+    }
+}
+
+/// r = b − A x on this process's unknowns, then its ghosts refreshed.
+fn residual_into(
+    topo: &Topology,
+    op: &Poisson,
+    b: &Field<f32>,
+    x: &Field<f32>,
+    r: &mut Field<f32>,
+    halo: &dyn Halo,
+) {
+    r.tiles_mut()
+        .par_iter_mut()
+        .enumerate()
+        .for_each(|(s, rt)| {
+            *rt = [0.0; TILE_VOXELS];
+            if !op.in_system[s] || !halo.owns(s) {
+                return;
+            }
+            op.apply_tile(topo, x, s, rt);
+            let bt = b.tile(s);
+            for n in 0..TILE_VOXELS {
+                rt[n] = bt[n] - rt[n];
+            }
+        });
+    halo.refresh(r);
+}
+
+/// The coarsest level of every rank gathered: its operator on the run's tiles, factorised on
+/// every rank alike.
+fn gather_coarsest(topo: &Topology, op: &Poisson, halo: &dyn Halo) -> Option<Coarsest> {
+    let mut mine = Vec::new();
+    for s in (0..topo.len()).filter(|&s| halo.owns(s)) {
+        for v in topo.coord(s) {
+            mine.extend_from_slice(&v.to_le_bytes());
+        }
+        for block in [
+            op.diag.tile(s),
+            op.weights[0].tile(s),
+            op.weights[1].tile(s),
+            op.weights[2].tile(s),
+        ] {
+            for v in block {
+                mine.extend_from_slice(&v.to_le_bytes());
+            }
+        }
+    }
+    let per = 12 + 4 * 4 * TILE_VOXELS;
+    let mut records: Vec<(Coord, &[u8])> = Vec::new();
+    let all = halo.all_gather(&mine);
+    for b in &all {
+        for rec in b.chunks_exact(per) {
+            let c = |i: usize| i32::from_le_bytes(rec[4 * i..4 * i + 4].try_into().unwrap());
+            records.push(([c(0), c(1), c(2)], &rec[12..]));
+        }
+    }
+    records.sort_unstable_by_key(|r| r.0);
+    let topology = Topology::from_tiles(records.iter().map(|r| r.0));
+    let read = |bytes: &[u8], k: usize, out: &mut [f32; TILE_VOXELS]| {
+        let at = k * 4 * TILE_VOXELS;
+        for (n, v) in out.iter_mut().enumerate() {
+            *v = f32::from_le_bytes(bytes[at + 4 * n..at + 4 * n + 4].try_into().unwrap());
+        }
+    };
+    let mut diag = Field::new(&topology, 0.0f32);
+    let mut weights: [SubField<f32>; 3] =
+        std::array::from_fn(|_| SubField::new(&topology, 0.0f32, |_| true));
+    for (g, r) in records.iter().enumerate() {
+        read(r.1, 0, diag.tile_mut(g));
+        for (a, w) in weights.iter_mut().enumerate() {
+            read(r.1, a + 1, &mut w.blocks_mut()[g]);
+        }
+    }
+    let counts: Vec<usize> = diag
+        .tiles()
+        .iter()
+        .map(|t| t.iter().filter(|&&v| v > 0.0).count())
+        .collect();
+    let global = Poisson {
+        in_system: counts.iter().map(|&n| n > 0).collect(),
+        unknowns: counts.iter().sum(),
+        diag,
+        weights,
+        has_dirichlet: op.has_dirichlet,
+    };
+    let direct = Direct::new(&topology, &global, 1e-7).ok()?;
+    let global_slot = topo
+        .coords()
+        .iter()
+        .map(|&t| topology.slot(t).map_or(NO_SLOT, |g| g as u32))
+        .collect();
+    Some(Coarsest::Gathered {
+        topology,
+        direct,
+        global_slot,
+    })
+}
+
+/// The coarsest solve over several processes: every rank's owned right-hand side gathered, the
+/// whole level solved on each, and each keeping its own tiles (ghosts included).
+#[allow(clippy::too_many_arguments)]
+fn solve_gathered(
+    topo: &Topology,
+    op: &Poisson,
+    halo: &dyn Halo,
+    global: &Topology,
+    direct: &Direct,
+    global_slot: &[u32],
+    b: &Field<f32>,
+    x: &mut Field<f32>,
+) {
+    let _ = op;
+    let mut mine = Vec::new();
+    for s in (0..topo.len()).filter(|&s| halo.owns(s)) {
+        mine.extend_from_slice(&global_slot[s].to_le_bytes());
+        for v in b.tile(s) {
+            mine.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    let mut bg = Field::new(global, 0.0f32);
+    for part in halo.all_gather(&mine) {
+        for rec in part.chunks_exact(4 + 4 * TILE_VOXELS) {
+            let g = u32::from_le_bytes(rec[..4].try_into().unwrap()) as usize;
+            for (n, v) in bg.tile_mut(g).iter_mut().enumerate() {
+                *v = f32::from_le_bytes(rec[4 + 4 * n..8 + 4 * n].try_into().unwrap());
+            }
+        }
+    }
+    let mut xg = Field::new(global, 0.0f32);
+    direct.solve(&bg, &mut xg);
+    for (s, &g) in global_slot.iter().enumerate() {
+        if g != NO_SLOT {
+            *x.tile_mut(s) = *xg.tile(g as usize);
         }
     }
 }
@@ -279,6 +489,7 @@ fn rbgs(
     x: &mut Field<f32>,
     only: Option<&[usize]>,
     order: [u32; 2],
+    halo: &dyn Halo,
 ) {
     let all: Vec<usize>;
     let tiles = match only {
@@ -370,6 +581,7 @@ fn rbgs(
                 }
             }
         });
+        halo.refresh(x);
     }
 }
 
@@ -411,18 +623,66 @@ fn stencil(f: Coord, coarse_unknown: impl Fn(Coord) -> bool) -> [(Coord, f32); 8
     out
 }
 
-/// Builds the next coarser level of `(topo, op)`.
-fn coarsen(topo: &Topology, op: &Poisson) -> Coarse {
-    let mut tiles: Vec<Coord> = (0..topo.len())
-        .filter(|&s| op.in_system[s])
-        .map(|s| {
-            let t = topo.coord(s);
-            [t[0] >> 1, t[1] >> 1, t[2] >> 1]
-        })
-        .collect();
-    tiles.sort_unstable();
-    tiles.dedup();
-    let ctopo = Topology::from_tiles(tiles);
+/// The operator of one coarse tile from the finer level: diagonal and low-side face weights
+/// of its 8³ cells, from the 8 child tiles among `children` (its 4³ block of finer slots).
+fn coarse_tile_operator(
+    topo: &Topology,
+    op: &Poisson,
+    children: &[u32; 64],
+) -> ([f32; TILE_VOXELS], [[f32; TILE_VOXELS]; 3]) {
+    let mut d = [0.0f32; TILE_VOXELS];
+    let mut w = [[0.0f32; TILE_VOXELS]; 3];
+    for k in 0..8usize {
+        let (dx, dy, dz) = ((k >> 2) & 1, (k >> 1) & 1, k & 1);
+        let idx = (dx + 1) * 16 + (dy + 1) * 4 + (dz + 1);
+        let s = children[idx];
+        if s == NO_SLOT || !op.in_system[s as usize] {
+            continue;
+        }
+        let s = s as usize;
+        let fd = op.diag.neighborhood(topo, s);
+        for n in 0..TILE_VOXELS {
+            if fd.home()[n] <= 0.0 {
+                continue;
+            }
+            let l = local_coord(n);
+            // Fine cell's coordinate inside the coarse tile's 16³ block, then the coarse cell.
+            let g = [
+                l[0] + 8 * dx as i32,
+                l[1] + 8 * dy as i32,
+                l[2] + 8 * dz as i32,
+            ];
+            let cn = (((g[0] >> 1) << 6) | ((g[1] >> 1) << 3) | (g[2] >> 1)) as usize;
+            d[cn] += fd.home()[n];
+            for a in 0..3 {
+                let mut q = l;
+                q[a] -= 1;
+                if fd.at(q[0], q[1], q[2]) <= 0.0 {
+                    continue;
+                }
+                let wf = op.weights[a].tile(s)[n];
+                if g[a] & 1 == 1 {
+                    d[cn] -= 2.0 * wf; // internal face between two children
+                } else {
+                    w[a][cn] += wf; // face on the coarse cell's low side
+                }
+            }
+        }
+    }
+    for v in d.iter_mut() {
+        *v *= 0.5;
+    }
+    for wa in w.iter_mut() {
+        for v in wa.iter_mut() {
+            *v *= 0.5;
+        }
+    }
+    (d, w)
+}
+
+/// Per finer slot the coarse slot of its parent, and per coarse slot the finer slots of its 4³
+/// block (see [`Coarse`]).
+fn links(topo: &Topology, ctopo: &Topology) -> (Vec<u32>, Vec<[u32; 64]>) {
     let parent: Vec<u32> = (0..topo.len())
         .map(|s| {
             let t = topo.coord(s);
@@ -451,6 +711,120 @@ fn coarsen(topo: &Topology, op: &Poisson) -> Coarse {
             out
         })
         .collect();
+    (parent, children)
+}
+
+/// The next coarser level over several processes (see the module's notes): its tiles are the
+/// halves of every rank's finer tiles in the system, each owned by the owner (`owner`) of its
+/// first such child; returns it with the owner of each of its tiles. Collective.
+fn coarsen_shared(
+    topo: &Topology,
+    op: &Poisson,
+    halo: &dyn Halo,
+    owner: Owners,
+) -> (Coarse, HashMap<Coord, u32>) {
+    let me = halo.rank().0;
+    let half = |t: Coord| [t[0] >> 1, t[1] >> 1, t[2] >> 1];
+    let mine: Vec<Coord> = (0..topo.len())
+        .filter(|&s| op.in_system[s] && halo.owns(s))
+        .map(|s| topo.coord(s))
+        .collect();
+    let finer = halo.union(mine);
+    let mut owners: HashMap<Coord, u32> = HashMap::new();
+    for &t in &finer {
+        owners.entry(half(t)).or_insert(owner(t) as u32);
+    }
+    // Owned tiles and two rings (the restriction's 4³ blocks and the stencils around their
+    // parents), and a ring around the parents of this rank's own finer tiles (prolongation).
+    let mut local: Vec<Coord> = Vec::new();
+    let around = |c: Coord, r: i32, out: &mut Vec<Coord>| {
+        for dx in -r..=r {
+            for dy in -r..=r {
+                for dz in -r..=r {
+                    let n = add(c, [dx, dy, dz]);
+                    if owners.contains_key(&n) {
+                        out.push(n);
+                    }
+                }
+            }
+        }
+    };
+    let owned: Vec<Coord> = owners
+        .iter()
+        .filter(|(_, &o)| o as usize == me)
+        .map(|(&c, _)| c)
+        .collect();
+    for c in owned {
+        around(c, 2, &mut local);
+    }
+    for s in (0..topo.len()).filter(|&s| op.in_system[s] && halo.owns(s)) {
+        around(half(topo.coord(s)), 1, &mut local);
+    }
+    let ctopo = Topology::from_tiles(local);
+    let (parent, children) = links(topo, &ctopo);
+    let chalo = halo.level(&ctopo, &|c| owners[&c] as usize);
+    let results: Vec<([f32; TILE_VOXELS], [[f32; TILE_VOXELS]; 3])> = (0..ctopo.len())
+        .into_par_iter()
+        .map(|c| {
+            if chalo.owns(c) {
+                coarse_tile_operator(topo, op, &children[c])
+            } else {
+                ([0.0; TILE_VOXELS], [[0.0; TILE_VOXELS]; 3])
+            }
+        })
+        .collect();
+    let mut diag = Field::new(&ctopo, 0.0f32);
+    let mut weights: [SubField<f32>; 3] =
+        std::array::from_fn(|_| SubField::new(&ctopo, 0.0f32, |_| true));
+    for (c, (d, w)) in results.iter().enumerate() {
+        *diag.tile_mut(c) = *d;
+        for a in 0..3 {
+            weights[a].blocks_mut()[c] = w[a];
+        }
+    }
+    chalo.refresh(&mut diag);
+    for w in &mut weights {
+        chalo.refresh_slice(w.blocks_mut().as_flattened_mut(), TILE_VOXELS);
+    }
+    let counts: Vec<usize> = diag
+        .tiles()
+        .iter()
+        .map(|t| t.iter().filter(|&&v| v > 0.0).count())
+        .collect();
+    let owned_unknowns = (0..ctopo.len())
+        .filter(|&c| chalo.owns(c))
+        .map(|c| counts[c] as u64)
+        .sum();
+    let cop = Poisson {
+        in_system: counts.iter().map(|&n| n > 0).collect(),
+        unknowns: chalo.total(owned_unknowns) as usize,
+        diag,
+        weights,
+        has_dirichlet: op.has_dirichlet,
+    };
+    let coarse = Coarse {
+        topology: ctopo,
+        op: cop,
+        parent,
+        children,
+        halo: chalo,
+    };
+    (coarse, owners)
+}
+
+/// Builds the next coarser level of `(topo, op)`.
+fn coarsen(topo: &Topology, op: &Poisson) -> Coarse {
+    let mut tiles: Vec<Coord> = (0..topo.len())
+        .filter(|&s| op.in_system[s])
+        .map(|s| {
+            let t = topo.coord(s);
+            [t[0] >> 1, t[1] >> 1, t[2] >> 1]
+        })
+        .collect();
+    tiles.sort_unstable();
+    tiles.dedup();
+    let ctopo = Topology::from_tiles(tiles);
+    let (parent, children) = links(topo, &ctopo);
     // Operator: per coarse tile, gather from its 8 child tiles (indices dx, dy, dz ∈ {0, 1}).
     let mut diag = Field::new(&ctopo, 0.0f32);
     // Coarse faces sum several fine ones: no uniform value to leave out, a block per tile.
@@ -458,56 +832,7 @@ fn coarsen(topo: &Topology, op: &Poisson) -> Coarse {
         std::array::from_fn(|_| SubField::new(&ctopo, 0.0f32, |_| true));
     let results: Vec<([f32; TILE_VOXELS], [[f32; TILE_VOXELS]; 3])> = (0..ctopo.len())
         .into_par_iter()
-        .map(|c| {
-            let mut d = [0.0f32; TILE_VOXELS];
-            let mut w = [[0.0f32; TILE_VOXELS]; 3];
-            for k in 0..8usize {
-                let (dx, dy, dz) = ((k >> 2) & 1, (k >> 1) & 1, k & 1);
-                let idx = (dx + 1) * 16 + (dy + 1) * 4 + (dz + 1);
-                let s = children[c][idx];
-                if s == NO_SLOT || !op.in_system[s as usize] {
-                    continue;
-                }
-                let s = s as usize;
-                let fd = op.diag.neighborhood(topo, s);
-                for n in 0..TILE_VOXELS {
-                    if fd.home()[n] <= 0.0 {
-                        continue;
-                    }
-                    let l = local_coord(n);
-                    // Fine cell's coordinate inside the coarse tile's 16³ block, then the coarse cell.
-                    let g = [
-                        l[0] + 8 * dx as i32,
-                        l[1] + 8 * dy as i32,
-                        l[2] + 8 * dz as i32,
-                    ];
-                    let cn = (((g[0] >> 1) << 6) | ((g[1] >> 1) << 3) | (g[2] >> 1)) as usize;
-                    d[cn] += fd.home()[n];
-                    for a in 0..3 {
-                        let mut q = l;
-                        q[a] -= 1;
-                        if fd.at(q[0], q[1], q[2]) <= 0.0 {
-                            continue;
-                        }
-                        let wf = op.weights[a].tile(s)[n];
-                        if g[a] & 1 == 1 {
-                            d[cn] -= 2.0 * wf; // internal face between two children
-                        } else {
-                            w[a][cn] += wf; // face on the coarse cell's low side
-                        }
-                    }
-                }
-            }
-            for v in d.iter_mut() {
-                *v *= 0.5;
-            }
-            for wa in w.iter_mut() {
-                for v in wa.iter_mut() {
-                    *v *= 0.5;
-                }
-            }
-            (d, w)
-        })
+        .map(|c| coarse_tile_operator(topo, op, &children[c]))
         .collect();
     let mut counts = vec![0usize; ctopo.len()];
     for (c, (d, _)) in results.iter().enumerate() {
@@ -529,6 +854,7 @@ fn coarsen(topo: &Topology, op: &Poisson) -> Coarse {
         op: cop,
         parent,
         children,
+        halo: Box::new(WholeGrid),
     }
 }
 
@@ -541,11 +867,13 @@ const BOX_CELLS: usize = (BOX * BOX * BOX) as usize;
 /// b_c = Pᵀ (b − A x) in two deterministic passes: every fine tile computes its residual and
 /// scatters it into a small box of its own, then every coarse tile sums the boxes that overlap
 /// it in a fixed order. The residual never exists as a field.
+#[allow(clippy::too_many_arguments)]
 fn restrict(
     topo: &Topology,
     op: &Poisson,
     b: &Field<f32>,
     x: &Field<f32>,
+    residual: Option<&Field<f32>>,
     c: &Coarse,
     boxes: &mut Vec<[f32; BOX_CELLS]>,
     bc: &mut Field<f32>,
@@ -568,12 +896,18 @@ fn restrict(
         let fo = crate::grid::tile_origin(ft);
         // The box's lowest coarse cell: the tile's first parent minus one.
         let bo = [4 * ft[0] - 1, 4 * ft[1] - 1, 4 * ft[2] - 1];
-        let mut rt = [0.0f32; TILE_VOXELS];
-        op.apply_tile(topo, x, s, &mut rt);
-        let bt = b.tile(s);
-        for n in 0..TILE_VOXELS {
-            rt[n] = bt[n] - rt[n];
-        }
+        let rt = match residual {
+            Some(r) => *r.tile(s),
+            None => {
+                let mut rt = [0.0f32; TILE_VOXELS];
+                op.apply_tile(topo, x, s, &mut rt);
+                let bt = b.tile(s);
+                for n in 0..TILE_VOXELS {
+                    rt[n] = bt[n] - rt[n];
+                }
+                rt
+            }
+        };
         let dt = op.diag.tile(s);
         for n in 0..TILE_VOXELS {
             if dt[n] <= 0.0 || rt[n] == 0.0 {

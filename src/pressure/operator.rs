@@ -11,7 +11,7 @@
 //! matrix is symmetric positive (semi-)definite; the off-diagonal coefficients are the face weights
 //! themselves, and every vector is zero outside the unknowns, so the weights serve as the stencil.
 
-use crate::grid::{Field, Neighborhood, SubField, Topology, TILE_VOXELS};
+use crate::grid::{Field, Halo, Neighborhood, SubField, Topology, WholeGrid, TILE_VOXELS};
 use rayon::prelude::*;
 
 /// Smallest surface fraction θ the ghost-fluid condition uses. The face velocity next to the
@@ -57,6 +57,17 @@ impl Poisson {
     /// as `weights`). Liquid cells (φ < 0) with an open face are the unknowns; air cells are
     /// Dirichlet through the ghost-fluid condition.
     pub fn assemble(topology: &Topology, phi: &Field<f32>, weights: [SubField<f32>; 3]) -> Poisson {
+        Self::assemble_on(topology, phi, weights, &WholeGrid)
+    }
+
+    /// [`Poisson::assemble`] over this process's share `halo` of the tiles: `unknowns` and
+    /// `has_dirichlet` count every process's owned tiles. Collective.
+    pub fn assemble_on(
+        topology: &Topology,
+        phi: &Field<f32>,
+        weights: [SubField<f32>; 3],
+        halo: &dyn Halo,
+    ) -> Poisson {
         let mut diag = Field::new(topology, 0.0f32);
         let counts: Vec<(usize, bool)> = diag
             .tiles_mut()
@@ -110,12 +121,15 @@ impl Poisson {
                 (count, dirichlet)
             })
             .collect();
+        let owned = || (0..topology.len()).filter(|&s| halo.owns(s));
+        let unknowns = owned().map(|s| counts[s].0 as u64).sum();
+        let dirichlet = owned().any(|s| counts[s].1);
         Poisson {
             diag,
             weights,
             in_system: counts.iter().map(|&c| c.0 > 0).collect(),
-            unknowns: counts.iter().map(|c| c.0).sum(),
-            has_dirichlet: counts.iter().any(|c| c.1),
+            unknowns: halo.total(unknowns) as usize,
+            has_dirichlet: halo.any(dirichlet),
         }
     }
 

@@ -2,7 +2,7 @@
 //! slot order (bit-identical whatever the thread count).
 
 use super::operator::Poisson;
-use crate::grid::{Field, Topology};
+use crate::grid::{Field, Halo, Topology, WholeGrid};
 use rayon::prelude::*;
 
 /// What a solve did.
@@ -40,10 +40,21 @@ fn field_bytes<T>(topology: &Topology) -> usize {
 
 /// Σ a·b over the system tiles, in f64.
 pub fn dot(op: &Poisson, a: &Field<f32>, b: &Field<f32>) -> f64 {
+    dot_on(op, a, b, &Topology::empty(), &WholeGrid)
+}
+
+/// [`dot`] over every process's owned tiles (`topology` orders the sum).
+fn dot_on(
+    op: &Poisson,
+    a: &Field<f32>,
+    b: &Field<f32>,
+    topology: &Topology,
+    halo: &dyn Halo,
+) -> f64 {
     let parts: Vec<f64> = (0..a.len())
         .into_par_iter()
         .map(|s| {
-            if !op.in_system[s] {
+            if !op.in_system[s] || !halo.owns(s) {
                 return 0.0;
             }
             let (x, y) = (a.tile(s), b.tile(s));
@@ -56,20 +67,26 @@ pub fn dot(op: &Poisson, a: &Field<f32>, b: &Field<f32>) -> f64 {
             acc.iter().sum()
         })
         .collect();
-    parts.into_iter().sum()
+    halo.sum(topology, &parts)
 }
 
 /// max |a| over the system tiles.
 pub fn max_abs(op: &Poisson, a: &Field<f32>) -> f64 {
-    (0..a.len())
+    max_abs_on(op, a, &WholeGrid)
+}
+
+/// [`max_abs`] over every process's owned tiles.
+fn max_abs_on(op: &Poisson, a: &Field<f32>, halo: &dyn Halo) -> f64 {
+    let local = (0..a.len())
         .into_par_iter()
         .map(|s| {
-            if !op.in_system[s] {
+            if !op.in_system[s] || !halo.owns(s) {
                 return 0.0;
             }
             a.tile(s).iter().fold(0.0f32, |m, v| m.max(v.abs())) as f64
         })
-        .reduce(|| 0.0, f64::max)
+        .reduce(|| 0.0, f64::max);
+    halo.max(local)
 }
 
 /// A x = 0 has x = 0: no iteration needed.
@@ -94,7 +111,35 @@ pub fn pcg(
     tolerance: f64,
     max_iterations: u32,
 ) -> SolveInfo {
-    let bnorm = max_abs(op, b);
+    pcg_on(
+        topology,
+        op,
+        b,
+        x,
+        pre,
+        tolerance,
+        max_iterations,
+        &WholeGrid,
+    )
+}
+
+/// [`pcg`] over this process's share `halo` of the tiles: reductions over every process, the
+/// preconditioned residual refreshed before it spreads (x and the search direction are then
+/// updated alike on every copy of a tile). x's ghosts may be stale on return. Collective.
+#[allow(clippy::too_many_arguments)]
+fn pcg_on(
+    topology: &Topology,
+    op: &Poisson,
+    b: &Field<f32>,
+    x: &mut Field<f32>,
+    pre: &dyn Preconditioner,
+    tolerance: f64,
+    max_iterations: u32,
+    halo: &dyn Halo,
+) -> SolveInfo {
+    let max_abs = |a: &Field<f32>| max_abs_on(op, a, halo);
+    let dot = |a: &Field<f32>, b: &Field<f32>| dot_on(op, a, b, topology, halo);
+    let bnorm = max_abs(b);
     if bnorm == 0.0 {
         return zero_solution(x);
     }
@@ -103,6 +148,7 @@ pub fn pcg(
     // preconditioner's own.
     let scratch = field_bytes::<f32>(topology);
     let mut r = Field::new(topology, 0.0f32);
+    halo.refresh(x);
     op.apply(topology, x, &mut r);
     // r = b − A x
     r.tiles_mut()
@@ -113,7 +159,7 @@ pub fn pcg(
                 rt[n] = bt[n] - rt[n];
             }
         });
-    let mut residual = max_abs(op, &r) / bnorm;
+    let mut residual = max_abs(&r) / bnorm;
     if residual <= tolerance {
         return SolveInfo {
             iterations: 0,
@@ -125,15 +171,16 @@ pub fn pcg(
     }
     let mut z = Field::new(topology, 0.0f32);
     pre.apply(topology, &r, &mut z);
+    halo.refresh(&mut z);
     let mut p = z.clone();
-    let mut rz = dot(op, &r, &z);
+    let mut rz = dot(&r, &z);
     let mut it = 0;
     while it < max_iterations {
         it += 1;
         let q = &mut z;
         op.apply(topology, &p, q);
         let q = &*q;
-        let pq = dot(op, &p, q);
+        let pq = dot(&p, q);
         if pq <= 0.0 || !pq.is_finite() {
             break;
         }
@@ -151,7 +198,7 @@ pub fn pcg(
                     }
                 }
             });
-        residual = max_abs(op, &r) / bnorm;
+        residual = max_abs(&r) / bnorm;
         if residual <= tolerance {
             return SolveInfo {
                 iterations: it,
@@ -162,7 +209,8 @@ pub fn pcg(
             };
         }
         pre.apply(topology, &r, &mut z);
-        let rz_new = dot(op, &r, &z);
+        halo.refresh(&mut z);
+        let rz_new = dot(&r, &z);
         let beta = (rz_new / rz) as f32;
         rz = rz_new;
         p.tiles_mut()
@@ -195,12 +243,26 @@ pub fn residual_f64<T: Copy + Send + Sync + Into<f64>>(
     x: &Field<T>,
     r: &mut Field<f32>,
 ) -> f64 {
-    r.tiles_mut()
+    residual_f64_on(topology, op, b, x, r, &WholeGrid)
+}
+
+/// [`residual_f64`] on this process's owned tiles (zero elsewhere), the maximum over every
+/// process's. x's ghosts must be current. Collective.
+fn residual_f64_on<T: Copy + Send + Sync + Into<f64>>(
+    topology: &Topology,
+    op: &Poisson,
+    b: &Field<f32>,
+    x: &Field<T>,
+    r: &mut Field<f32>,
+    halo: &dyn Halo,
+) -> f64 {
+    let local = r
+        .tiles_mut()
         .par_iter_mut()
         .enumerate()
         .map(|(s, rt)| {
             *rt = [0.0; 512];
-            if !op.in_system[s] {
+            if !op.in_system[s] || !halo.owns(s) {
                 return 0.0;
             }
             let xn = x.neighborhood(topology, s);
@@ -234,7 +296,8 @@ pub fn residual_f64<T: Copy + Send + Sync + Into<f64>>(
             }
             worst
         })
-        .reduce(|| 0.0, f64::max)
+        .reduce(|| 0.0, f64::max);
+    halo.max(local)
 }
 
 /// Solves A x = b to `tolerance` even below what f32 vectors can hold: PCG in f32 when the
@@ -250,7 +313,35 @@ pub fn pcg_refined(
     tolerance: f64,
     max_iterations: u32,
 ) -> SolveInfo {
-    let bnorm = max_abs(op, b);
+    pcg_refined_on(
+        topology,
+        op,
+        b,
+        x,
+        pre,
+        tolerance,
+        max_iterations,
+        &WholeGrid,
+    )
+}
+
+/// [`pcg_refined`] over this process's share `halo` of the tiles; x's ghosts are current on
+/// return. Collective.
+#[allow(clippy::too_many_arguments)]
+pub fn pcg_refined_on(
+    topology: &Topology,
+    op: &Poisson,
+    b: &Field<f32>,
+    x: &mut Field<f32>,
+    pre: &dyn Preconditioner,
+    tolerance: f64,
+    max_iterations: u32,
+    halo: &dyn Halo,
+) -> SolveInfo {
+    let pcg = |b: &Field<f32>, x: &mut Field<f32>, tol: f64, iters: u32| {
+        pcg_on(topology, op, b, x, pre, tol, iters, halo)
+    };
+    let bnorm = max_abs_on(op, b, halo);
     if bnorm == 0.0 {
         return zero_solution(x);
     }
@@ -260,9 +351,10 @@ pub fn pcg_refined(
     if tolerance >= F32_FLOOR {
         // Within f32's reach: one solve, confirmed by its true residual; refined only if the
         // recursive residual was optimistic.
-        let info = pcg(topology, op, b, x, pre, tolerance, max_iterations);
+        let info = pcg(b, x, tolerance, max_iterations);
+        halo.refresh(x);
         let mut r = Field::new(topology, 0.0f32);
-        let residual = residual_f64(topology, op, b, x, &mut r) / bnorm;
+        let residual = residual_f64_on(topology, op, b, x, &mut r, halo) / bnorm;
         if residual <= tolerance || !info.converged || info.iterations >= max_iterations {
             return SolveInfo {
                 residual,
@@ -285,7 +377,8 @@ pub fn pcg_refined(
     let mut r = Field::new(topology, 0.0f32);
     let mut d = Field::new(topology, 0.0f32);
     let mut iterations = done;
-    let mut residual = residual_f64(topology, op, b, &x64, &mut r) / bnorm;
+    halo.refresh(&mut x64);
+    let mut residual = residual_f64_on(topology, op, b, &x64, &mut r, halo) / bnorm;
     for _round in 0..8 {
         if residual <= tolerance || iterations >= max_iterations {
             break;
@@ -293,15 +386,8 @@ pub fn pcg_refined(
         // Solve A d = r far enough that this round gains what f32 allows.
         let inner = (tolerance / residual).clamp(F32_FLOOR, 0.5);
         d.fill(0.0);
-        let info = pcg(
-            topology,
-            op,
-            &r,
-            &mut d,
-            pre,
-            inner,
-            max_iterations - iterations,
-        );
+        let info = pcg(&r, &mut d, inner, max_iterations - iterations);
+        halo.refresh(&mut d);
         iterations += info.iterations.max(1);
         x64.tiles_mut()
             .par_iter_mut()
@@ -311,7 +397,7 @@ pub fn pcg_refined(
                     a[n] += b[n] as f64;
                 }
             });
-        let next = residual_f64(topology, op, b, &x64, &mut r) / bnorm;
+        let next = residual_f64_on(topology, op, b, &x64, &mut r, halo) / bnorm;
         let stalled = next > 0.9 * residual;
         residual = next;
         if stalled {

@@ -305,23 +305,31 @@ impl Simulation {
     /// Makes this process one rank of a distributed run: it keeps the tiles the partition gives
     /// it (balanced by active voxels along the Morton curve) and a ring of ghost tiles wide enough
     /// for the scene's CFL number. Every rank calls it with the same state (built or restored in
-    /// full). The level-set method on prescribed flows runs distributed so far; other scenes
-    /// are refused.
+    /// full). The level-set method runs distributed so far; the particle methods are refused.
     pub fn distribute(&mut self, comm: Counted) -> Result<(), BuildError> {
-        if self.plan.has_particles() || !self.is_kinematic() {
-            let what = if self.plan.has_particles() {
-                format!("`solver.method = \"{}\"`", self.method().name())
-            } else {
-                "a dynamic scene (no `kinematic.flow`)".to_string()
-            };
+        if self.plan.has_particles() {
             return Err(BuildError(format!(
-                "runs over several MPI ranks support the level-set method on prescribed flows \
-                 (`solver.method = \"levelset\"` with `kinematic.flow`) so far, not {what}; run \
-                 it as one process (without mpirun)"
+                "runs over several MPI ranks support the level-set method so far \
+                 (`solver.method = \"levelset\"`), not `solver.method = \"{}\"`; run it as one \
+                 process (without mpirun)",
+                self.method().name()
+            )));
+        }
+        let solver = self.scene.pressure.solver;
+        if !self.is_kinematic() && !solver.spans_processes() {
+            return Err(BuildError(format!(
+                "`pressure.solver = \"{}\"` runs on one process only; use \"mgpcg\" or \
+                 \"jacobi\" over several MPI ranks, or run without mpirun",
+                serde_json::to_value(solver)
+                    .ok()
+                    .and_then(|v| v.as_str().map(String::from))
+                    .unwrap_or_default()
             )));
         }
         let domain = &self.domain;
-        let ring = ring_for_reach(self.scene.solver.cfl);
+        // The projection's multigrid reads two tiles around a rank's own.
+        let least = if self.is_kinematic() { 1 } else { 2 };
+        let ring = ring_for_reach(self.scene.solver.cfl).max(least);
         let tiles = self.grid.topology.coords().to_vec();
         let mut d = Decomposition::new(comm, tiles, |t| domain.cell_mask(t).count() as u64, ring);
         self.grid = self.grid.localize(&mut d, domain);
@@ -384,7 +392,7 @@ impl Simulation {
         } else {
             (5.0 * h * g).sqrt()
         };
-        let speed = self.halo().max(velocity::max_speed(&self.grid.vel)) + look_ahead;
+        let speed = velocity::max_speed_on(&self.grid.vel, self.halo()) + look_ahead;
         let cap = self.scene.time.max_dt;
         if speed > 0.0 && self.scene.solver.cfl * h / speed < cap {
             let dt = self.scene.solver.cfl * h / speed;
@@ -443,7 +451,7 @@ impl Simulation {
             Some(d) => d,
             None => &WholeGrid,
         };
-        let speed_before = halo.max(velocity::max_speed(&grid.vel));
+        let speed_before = velocity::max_speed_on(&grid.vel, halo);
         if let Some(d) = dist {
             // Back-traces must stay inside the ghost ring.
             let ring = ring_for_reach(speed_before * dt / domain.h());
@@ -586,11 +594,18 @@ impl Simulation {
             grid,
             particles,
             plan,
+            dist,
             ..
         } = self;
+        let halo: &dyn Halo = match dist.as_ref() {
+            Some(d) => d,
+            None => &WholeGrid,
+        };
+        let parts =
+            levelset::liquid_volume_parts(&grid.topology, domain, &grid.phi, grid.solid.as_ref());
         let divergence = volume_controller(
             &scene.solver,
-            levelset::liquid_volume(&grid.topology, domain, &grid.phi, grid.solid.as_ref()),
+            halo.sum(&grid.topology, &parts),
             self.initial_volume,
             &mut self.volume_error_integral,
             dt,
@@ -603,9 +618,10 @@ impl Simulation {
             divergence,
             particles: plan.has_particles(),
         };
-        let (stats, particle_vel) = stages::project(grid, &pr, dt, t);
-        fault.check("pressure projection", "the velocity", finite_vel(&grid.vel));
-        let pressure_ok = finite(&grid.pressure);
+        let (stats, particle_vel) = stages::project(grid, &pr, dt, halo, t);
+        let vel_ok = halo.all(finite_vel(&grid.vel));
+        fault.check("pressure projection", "the velocity", vel_ok);
+        let pressure_ok = halo.all(finite(&grid.pressure));
         fault.check("pressure projection", "the pressure", pressure_ok);
         // The solve's share of `projection`, as sub-phases.
         t.add("cg_setup", stats.solve.setup_ms);

@@ -395,6 +395,7 @@ pub fn project(
     grid: &mut FluidGrid,
     pr: &Projection,
     dt: f64,
+    halo: &dyn Halo,
     t: &mut Timings,
 ) -> (ProjectionStats, Option<[Field<f32>; 3]>) {
     let domain = pr.domain;
@@ -416,11 +417,12 @@ pub fn project(
             domain.h(),
             pr.divergence,
             pr.params,
+            halo,
         )
     });
     let layers = (g.band / domain.h() as f32).ceil() as u32 + 1;
     let particle_vel = t.time("extrapolate", || {
-        velocity::extrapolate(topo, &mut g.vel, &mut proj.valid, layers);
+        velocity::extrapolate(topo, &mut g.vel, &mut proj.valid, layers, halo);
         velocity::enforce_solid(&mut g.vel, &proj.op.weights);
         pr.particles
             .then(|| velocity::continue_linearly(topo, &g.vel, &proj.valid, &proj.op.weights))

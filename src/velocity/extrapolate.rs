@@ -10,25 +10,30 @@
 //! there a rotating field held constant is slower by ωΔx. [`continue_linearly`] gives them a copy
 //! whose first air layer continues the field linearly.
 
-use crate::grid::{local_coord, Field, SubField, Topology, TILE_VOXELS};
+use crate::grid::{local_coord, Field, Halo, SubField, Topology, TILE_VOXELS};
 use rayon::prelude::*;
 
 /// Extends each component outwards from its valid faces by up to `layers` faces; faces still
 /// without a value afterwards are set to zero. `valid` comes in as 1 on the faces the projection
-/// set and leaves marked with the layer each face was filled in (2 for the first, …).
+/// set and leaves marked with the layer each face was filled in (2 for the first, …). Ghost
+/// tiles are refreshed before each pass and on return; the passes stop when no process's tiles
+/// grow. Collective.
 pub fn extrapolate(
     topology: &Topology,
     vel: &mut [Field<f32>; 3],
     valid: &mut [Field<u8>; 3],
     layers: u32,
+    halo: &dyn Halo,
 ) {
     for (u, ok) in vel.iter_mut().zip(valid.iter_mut()) {
+        halo.refresh(u);
+        halo.refresh(ok);
         for pass in 0..layers {
             let todo: Vec<usize> = (0..topology.len())
                 .into_par_iter()
                 .filter(|&s| ok.tile(s).contains(&0))
                 .collect();
-            if todo.is_empty() {
+            if !halo.any(todo.iter().any(|&s| halo.owns(s))) {
                 break;
             }
             let results: Vec<Option<([f32; TILE_VOXELS], [u8; TILE_VOXELS])>> = todo
@@ -40,10 +45,12 @@ pub fn extrapolate(
                 if let Some((vals, flags)) = r {
                     *u.tile_mut(s) = vals;
                     *ok.tile_mut(s) = flags;
-                    grew = true;
+                    grew |= halo.owns(s);
                 }
             }
-            if !grew {
+            halo.refresh(u);
+            halo.refresh(ok);
+            if !halo.any(grew) {
                 break;
             }
         }

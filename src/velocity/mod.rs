@@ -6,7 +6,9 @@ mod extrapolate;
 pub use extrapolate::{continue_linearly, extrapolate};
 
 use crate::grid::Domain;
-use crate::grid::{local_coord, tile_origin, tile_voxels, Field, SubField, Topology};
+use crate::grid::{
+    local_coord, tile_origin, tile_voxels, Field, Halo, SubField, Topology, WholeGrid,
+};
 use rayon::prelude::*;
 
 /// u += g Δt on every face.
@@ -69,13 +71,20 @@ pub fn fill_faces(
 
 /// An upper bound on the speed anywhere: the norm of the per-component maxima (m/s).
 pub fn max_speed(vel: &[Field<f32>; 3]) -> f64 {
+    max_speed_on(vel, &WholeGrid)
+}
+
+/// [`max_speed`] over every process's tiles (each component's maximum reduced before the norm).
+pub fn max_speed_on(vel: &[Field<f32>; 3], halo: &dyn Halo) -> f64 {
     let m: Vec<f64> = vel
         .iter()
         .map(|f| {
-            f.tiles()
+            let local = f
+                .tiles()
                 .par_iter()
                 .map(|t| t.iter().fold(0.0f32, |m, v| m.max(v.abs())))
-                .reduce(|| 0.0, f32::max) as f64
+                .reduce(|| 0.0, f32::max) as f64;
+            halo.max(local)
         })
         .collect();
     (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt()

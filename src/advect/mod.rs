@@ -265,6 +265,10 @@ pub fn advect_field(
         |s: usize,
          dst: &mut [f32; TILE_VOXELS],
          lo: Option<(&mut [f32; TILE_VOXELS], &mut [f32; TILE_VOXELS])>| {
+            // Ghost tiles are refreshed from their owners afterwards.
+            if !halo.owns(s) {
+                return;
+            }
             let Some(sel) = select(s) else { return };
             let u = VelocitySampler::new(vel, topology, s);
             let from = Sampler::new(src, topology, s);
@@ -310,6 +314,10 @@ pub fn advect_field(
         .par_iter_mut()
         .enumerate()
         .for_each(|(s, dst)| {
+            // Ghost tiles are refreshed from their owners afterwards.
+            if !halo.owns(s) {
+                return;
+            }
             let Some(sel) = select(s) else { return };
             let u = VelocitySampler::new(vel, topology, s);
             let back = Sampler::new(&hat, topology, s);

@@ -10,7 +10,7 @@
 
 use super::comm::Counted;
 use super::partition::{imbalance, Partition};
-use crate::grid::{Coord, Field, Halo, Mask, Owners, Remap, Topology, TILE_VOXELS};
+use crate::grid::{Coord, Field, Halo, Mask, Owners, Remap, Topology, NO_SLOT, TILE_VOXELS};
 use crate::vec3::add;
 use hashbrown::{HashMap, HashSet};
 
@@ -37,8 +37,7 @@ pub struct Decomposition {
 
 /// How a rank's tiles changed in [`Decomposition::relocate`].
 pub struct Relocation {
-    /// From the old local topology to the new one (`NO_SLOT` for a tile not held before, even if
-    /// it was fetched from another rank).
+    /// From the old local topology to the new one (`NO_SLOT` for a tile not held before).
     pub remap: Remap,
     /// New local slots of tiles that did not exist anywhere before.
     pub fresh: Vec<usize>,
@@ -190,11 +189,17 @@ impl Decomposition {
         }
         let tiles = self.local_tiles();
         let (next, remap) = topology.rebuild(tiles, &mask);
-        // Tiles held now but not before: fetched from their old owners, or new to the run.
+        // Tiles this rank owned are copied; the others it holds now are fetched from their old
+        // owners (a ghost copy is current only within a tile of the old owned tiles), and tiles
+        // new to the run start at each field's background.
         let mut fresh = Vec::new();
         let mut want: Vec<Vec<(usize, Coord)>> = vec![Vec::new(); n];
-        for s in remap.new_slots() {
+        for (s, &o) in remap.old_slot.iter().enumerate() {
             let t = next.coord(s);
+            let owned_before = o != NO_SLOT && self.layout.owned[o as usize];
+            if owned_before {
+                continue;
+            }
             if old_set.contains(&t) {
                 want[old_partition.owner(t)].push((s, t));
             } else {
@@ -290,8 +295,10 @@ impl Decomposition {
 pub struct Layout {
     comm: Option<Counted>,
     owned: Vec<bool>,
-    send: Vec<Vec<u32>>,
-    recv: Vec<Vec<u32>>,
+    /// Every ghost tile.
+    all: Plan,
+    /// The ghost tiles within one tile of an owned one.
+    near: Plan,
     /// The owner of every tile of the topology.
     owners: HashMap<Coord, u32>,
 }
@@ -301,8 +308,8 @@ impl Layout {
         Layout {
             comm: None,
             owned: Vec::new(),
-            send: Vec::new(),
-            recv: Vec::new(),
+            all: Plan::default(),
+            near: Plan::default(),
             owners: HashMap::new(),
         }
     }
@@ -311,7 +318,6 @@ impl Layout {
     /// owner: every rank asks each owner once for the ghosts it holds. Collective.
     pub fn new(comm: &Counted, local: &Topology, owner: Owners) -> Layout {
         let me = comm.rank();
-        let n = comm.size();
         let owners: HashMap<Coord, u32> = local
             .coords()
             .iter()
@@ -322,14 +328,57 @@ impl Layout {
             .iter()
             .map(|t| owners[t] as usize == me)
             .collect();
+        let ghosts: Vec<usize> = (0..local.len()).filter(|&s| !owned[s]).collect();
+        let near: Vec<usize> = ghosts
+            .iter()
+            .copied()
+            .filter(|&s| {
+                local
+                    .neighbors(s)
+                    .iter()
+                    .any(|&n| n != crate::grid::NO_SLOT && owned[n as usize])
+            })
+            .collect();
+        let plan = |slots: &[usize]| Plan::new(comm, local, &owners, slots);
+        let all = plan(&ghosts);
+        let near = plan(&near);
+        Layout {
+            comm: Some(comm.clone()),
+            owned,
+            all,
+            near,
+            owners,
+        }
+    }
+
+    fn comm(&self) -> &Counted {
+        self.comm.as_ref().expect("a planned layout")
+    }
+}
+
+/// Per rank, the local slots sent to it and the ghost slots received from it, in slot order.
+#[derive(Clone, Default)]
+struct Plan {
+    send: Vec<Vec<u32>>,
+    recv: Vec<Vec<u32>>,
+}
+
+impl Plan {
+    /// The plan that refreshes `ghosts` (local slots): each owner is asked once. Collective.
+    fn new(
+        comm: &Counted,
+        local: &Topology,
+        owners: &HashMap<Coord, u32>,
+        ghosts: &[usize],
+    ) -> Plan {
+        let n = comm.size();
         let mut recv = vec![Vec::new(); n];
         let mut asks = vec![Vec::new(); n];
-        for (s, &t) in local.coords().iter().enumerate() {
-            if !owned[s] {
-                let p = owners[&t] as usize;
-                recv[p].push(s as u32);
-                coord_bytes(t, &mut asks[p]);
-            }
+        for &s in ghosts {
+            let t = local.coord(s);
+            let p = owners[&t] as usize;
+            recv[p].push(s as u32);
+            coord_bytes(t, &mut asks[p]);
         }
         let asked = comm.all_to_all(&asks);
         let send = asked
@@ -346,17 +395,31 @@ impl Layout {
                     .collect()
             })
             .collect();
-        Layout {
-            comm: Some(comm.clone()),
-            owned,
-            send,
-            recv,
-            owners,
-        }
+        Plan { send, recv }
     }
 
-    fn comm(&self) -> &Counted {
-        self.comm.as_ref().expect("a planned layout")
+    /// Copies the owners' bytes into the ghost slots of `data`. Collective.
+    fn refresh(&self, comm: &Counted, data: &mut [u8], per_slot: usize) {
+        let out: Vec<Vec<u8>> = self
+            .send
+            .iter()
+            .map(|slots| {
+                let mut b = Vec::with_capacity(per_slot * slots.len());
+                for &s in slots {
+                    let s = s as usize;
+                    b.extend_from_slice(&data[s * per_slot..(s + 1) * per_slot]);
+                }
+                b
+            })
+            .collect();
+        let got = comm.all_to_all(&out);
+        for (slots, b) in self.recv.iter().zip(&got) {
+            for (k, &s) in slots.iter().enumerate() {
+                let s = s as usize;
+                data[s * per_slot..(s + 1) * per_slot]
+                    .copy_from_slice(&b[per_slot * k..per_slot * (k + 1)]);
+            }
+        }
     }
 }
 
@@ -381,26 +444,11 @@ impl Halo for Layout {
     }
 
     fn refresh_bytes(&self, data: &mut [u8], per_slot: usize) {
-        let out: Vec<Vec<u8>> = self
-            .send
-            .iter()
-            .map(|slots| {
-                let mut b = Vec::with_capacity(per_slot * slots.len());
-                for &s in slots {
-                    let s = s as usize;
-                    b.extend_from_slice(&data[s * per_slot..(s + 1) * per_slot]);
-                }
-                b
-            })
-            .collect();
-        let got = self.comm().all_to_all(&out);
-        for (slots, b) in self.recv.iter().zip(&got) {
-            for (k, &s) in slots.iter().enumerate() {
-                let s = s as usize;
-                data[s * per_slot..(s + 1) * per_slot]
-                    .copy_from_slice(&b[per_slot * k..per_slot * (k + 1)]);
-            }
-        }
+        self.near.refresh(self.comm(), data, per_slot)
+    }
+
+    fn refresh_all_bytes(&self, data: &mut [u8], per_slot: usize) {
+        self.all.refresh(self.comm(), data, per_slot)
     }
 
     fn sum(&self, topology: &Topology, parts: &[f64]) -> f64 {
@@ -473,6 +521,9 @@ impl Halo for Decomposition {
     }
     fn refresh_bytes(&self, data: &mut [u8], per_slot: usize) {
         self.layout.refresh_bytes(data, per_slot)
+    }
+    fn refresh_all_bytes(&self, data: &mut [u8], per_slot: usize) {
+        self.layout.refresh_all_bytes(data, per_slot)
     }
     fn sum(&self, topology: &Topology, parts: &[f64]) -> f64 {
         self.layout.sum(topology, parts)

@@ -35,9 +35,13 @@ pub trait Halo: Sync {
     /// made by [`Halo::level`], the tiles of its topology).
     fn owner(&self, t: Coord) -> usize;
 
-    /// Overwrites the ghost slots of a per-slot byte array (`per_slot` consecutive bytes per slot
-    /// of the topology) with their owners' bytes.
+    /// Overwrites the ghost slots next to this process's own (within one tile) of a per-slot
+    /// byte array (`per_slot` consecutive bytes per slot of the topology) with their owners'
+    /// bytes: what a stencil of up to a tile's reach reads.
     fn refresh_bytes(&self, data: &mut [u8], per_slot: usize);
+
+    /// As [`Halo::refresh_bytes`], for every ghost slot.
+    fn refresh_all_bytes(&self, data: &mut [u8], per_slot: usize);
 
     /// The sum of `parts` (one per slot of `topology`) over every owned slot of every process, added
     /// in the order of the tiles' coordinates: the order one process adds them in.
@@ -63,19 +67,35 @@ pub trait Halo: Sync {
     fn level(&self, topology: &Topology, owner: Owners) -> Box<dyn Halo>;
 }
 
+/// The bytes of a slice of plain values.
+fn bytes_of<T: Plain>(data: &mut [T]) -> &mut [u8] {
+    let len = std::mem::size_of_val(data);
+    // SAFETY: `T: Plain` has no padding and accepts any bytes; the view covers exactly the
+    // slice and borrows it.
+    unsafe { std::slice::from_raw_parts_mut(data.as_mut_ptr() as *mut u8, len) }
+}
+
 impl dyn Halo + '_ {
-    /// Overwrites the ghost tiles of `f` with their owners' values.
+    /// Overwrites the ghost tiles next to this process's own (within one tile) of `f` with
+    /// their owners' values.
     pub fn refresh<T: Plain>(&self, f: &mut Field<T>) {
         self.refresh_slice(f.tiles_mut().as_flattened_mut(), TILE_VOXELS);
     }
 
-    /// Overwrites the ghost slots of a per-slot array (`per_slot` values per slot).
+    /// Overwrites every ghost tile of `f` with its owner's values.
+    pub fn refresh_all<T: Plain>(&self, f: &mut Field<T>) {
+        let per = TILE_VOXELS * std::mem::size_of::<T>();
+        self.refresh_all_bytes(bytes_of(f.tiles_mut().as_flattened_mut()), per);
+    }
+
+    /// Overwrites the near ghost slots of a per-slot array (`per_slot` values per slot).
     pub fn refresh_slice<T: Plain>(&self, data: &mut [T], per_slot: usize) {
-        let len = std::mem::size_of_val(data);
-        // SAFETY: `T: Plain` has no padding and accepts any bytes; the view covers exactly the
-        // slice and lives only for this call.
-        let bytes = unsafe { std::slice::from_raw_parts_mut(data.as_mut_ptr() as *mut u8, len) };
-        self.refresh_bytes(bytes, per_slot * std::mem::size_of::<T>());
+        self.refresh_bytes(bytes_of(data), per_slot * std::mem::size_of::<T>());
+    }
+
+    /// Overwrites every ghost slot of a per-slot array (`per_slot` values per slot).
+    pub fn refresh_slice_all<T: Plain>(&self, data: &mut [T], per_slot: usize) {
+        self.refresh_all_bytes(bytes_of(data), per_slot * std::mem::size_of::<T>());
     }
 
     /// Whether every process's `local` is true.
@@ -86,6 +106,49 @@ impl dyn Halo + '_ {
     /// Whether this is a run of several processes.
     pub fn is_distributed(&self) -> bool {
         self.rank().1 > 1
+    }
+}
+
+/// A halo whose every refresh reaches all ghost tiles: for stages that read further than a tile
+/// from their own (back-traces longer than a tile).
+pub struct Deep<'a>(pub &'a dyn Halo);
+
+impl Halo for Deep<'_> {
+    fn owns(&self, slot: usize) -> bool {
+        self.0.owns(slot)
+    }
+    fn rank(&self) -> (usize, usize) {
+        self.0.rank()
+    }
+    fn owner(&self, t: Coord) -> usize {
+        self.0.owner(t)
+    }
+    fn refresh_bytes(&self, data: &mut [u8], per_slot: usize) {
+        self.0.refresh_all_bytes(data, per_slot)
+    }
+    fn refresh_all_bytes(&self, data: &mut [u8], per_slot: usize) {
+        self.0.refresh_all_bytes(data, per_slot)
+    }
+    fn sum(&self, topology: &Topology, parts: &[f64]) -> f64 {
+        self.0.sum(topology, parts)
+    }
+    fn max(&self, local: f64) -> f64 {
+        self.0.max(local)
+    }
+    fn any(&self, local: bool) -> bool {
+        self.0.any(local)
+    }
+    fn total(&self, local: u64) -> u64 {
+        self.0.total(local)
+    }
+    fn union(&self, mine: Vec<Coord>) -> Vec<Coord> {
+        self.0.union(mine)
+    }
+    fn all_gather(&self, mine: &[u8]) -> Vec<Vec<u8>> {
+        self.0.all_gather(mine)
+    }
+    fn level(&self, topology: &Topology, owner: Owners) -> Box<dyn Halo> {
+        self.0.level(topology, owner)
     }
 }
 
@@ -107,6 +170,8 @@ impl Halo for WholeGrid {
     }
 
     fn refresh_bytes(&self, _data: &mut [u8], _per_slot: usize) {}
+
+    fn refresh_all_bytes(&self, _data: &mut [u8], _per_slot: usize) {}
 
     fn sum(&self, _topology: &Topology, parts: &[f64]) -> f64 {
         parts.iter().sum()

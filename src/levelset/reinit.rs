@@ -98,6 +98,10 @@ pub fn reinitialize(
     let init: Vec<([f32; TILE_VOXELS], [bool; TILE_VOXELS])> = work
         .par_iter()
         .map(|&s| {
+            if !halo.owns(s) {
+                // Refreshed from its owner, and never swept here.
+                return (*phi.tile(s), [true; TILE_VOXELS]);
+            }
             let (v, f, _) =
                 interface_pass(topology, domain, phi, Some(&like), interface, s, band, h);
             (v, f)
@@ -127,7 +131,8 @@ pub fn reinitialize(
         }
         v
     };
-    let mut live: Vec<usize> = (0..work.len()).collect();
+    // Each process sweeps the tiles it owns.
+    let mut live: Vec<usize> = (0..work.len()).filter(|&i| halo.owns(work[i])).collect();
     for sweep in 0..max_sweeps {
         let dir = [
             if sweep & 1 == 0 { 1 } else { -1 },
@@ -164,9 +169,10 @@ pub fn reinitialize(
         }
         stats.sweeps = sweep + 1;
         stats.last_change = halo.max(change as f64) as f32;
-        live = (0..work.len()).filter(|&i| next[i]).collect();
-        let owned_live = live.iter().any(|&i| halo.owns(work[i]));
-        if !halo.any(owned_live) {
+        live = (0..work.len())
+            .filter(|&i| next[i] && halo.owns(work[i]))
+            .collect();
+        if !halo.any(!live.is_empty()) {
             break;
         }
     }

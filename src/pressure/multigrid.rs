@@ -322,7 +322,8 @@ fn residual_into(
                 rt[n] = bt[n] - rt[n];
             }
         });
-    halo.refresh(r);
+    // The restriction of a coarse tile reads its children's neighbours, two tiles out.
+    halo.refresh_all(r);
 }
 
 /// The coarsest level of every rank gathered: its operator on the run's tiles, factorised on
@@ -491,14 +492,14 @@ fn rbgs(
     order: [u32; 2],
     halo: &dyn Halo,
 ) {
-    let all: Vec<usize>;
-    let tiles = match only {
-        Some(t) => t,
-        None => {
-            all = (0..topo.len()).filter(|&s| op.in_system[s]).collect();
-            &all
-        }
+    // Each process updates the tiles it owns; the colour's refresh brings the ghosts.
+    let mine: Vec<usize> = match only {
+        Some(t) => t.iter().copied().filter(|&s| halo.owns(s)).collect(),
+        None => (0..topo.len())
+            .filter(|&s| op.in_system[s] && halo.owns(s))
+            .collect(),
     };
+    let tiles = &mine[..];
     for colour in order {
         let shared = ColourPass {
             base: x.tiles_mut().as_mut_ptr(),
@@ -782,9 +783,9 @@ fn coarsen_shared(
             weights[a].blocks_mut()[c] = w[a];
         }
     }
-    chalo.refresh(&mut diag);
+    chalo.refresh_all(&mut diag);
     for w in &mut weights {
-        chalo.refresh_slice(w.blocks_mut().as_flattened_mut(), TILE_VOXELS);
+        chalo.refresh_slice_all(w.blocks_mut().as_flattened_mut(), TILE_VOXELS);
     }
     let counts: Vec<usize> = diag
         .tiles()

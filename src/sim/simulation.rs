@@ -7,7 +7,7 @@ use super::stages;
 use super::state::FluidGrid;
 use super::stats::{RankStats, StepStats, Timings};
 use crate::dist::{Counted, Decomposition};
-use crate::grid::{Domain, Field, Halo, Topology, WholeGrid};
+use crate::grid::{Deep, Domain, Field, Halo, Topology, WholeGrid};
 use crate::levelset;
 use crate::particles::{Particles, ResampleStats};
 use crate::pressure::{Poisson, ProjectionStats};
@@ -136,6 +136,8 @@ pub struct Simulation {
     /// This rank's share of the tiles in a distributed run (`None` on one process, which holds
     /// every tile).
     dist: Option<Decomposition>,
+    /// Whether this step's back-traces reach further than a tile (every ghost is refreshed).
+    deep: bool,
 }
 
 /// A stage that left non-finite values, and the quantity that holds them.
@@ -155,15 +157,19 @@ impl FirstFault {
     }
 }
 
-fn finite(f: &Field<f32>) -> bool {
+/// Whether every process's owned tiles of `f` are finite.
+fn finite(f: &Field<f32>, halo: &dyn Halo) -> bool {
     use rayon::prelude::*;
-    f.tiles()
+    let local = f
+        .tiles()
         .par_iter()
-        .all(|t| t.iter().all(|v| v.is_finite()))
+        .enumerate()
+        .all(|(s, t)| !halo.owns(s) || t.iter().all(|v| v.is_finite()));
+    halo.all(local)
 }
 
-fn finite_vel(v: &[Field<f32>; 3]) -> bool {
-    v.iter().all(finite)
+fn finite_vel(v: &[Field<f32>; 3], halo: &dyn Halo) -> bool {
+    v.iter().all(|f| finite(f, halo))
 }
 
 impl Simulation {
@@ -253,6 +259,7 @@ impl Simulation {
             plan,
             fault: None,
             dist: None,
+            deep: false,
         };
         sim.initial_volume = sim.liquid_volume();
         if !sim.scene.liquids.is_empty() && sim.initial_volume <= 0.0 {
@@ -362,6 +369,7 @@ impl Simulation {
             plan: self.plan,
             fault: None,
             dist: None,
+            deep: false,
         }))
     }
 
@@ -453,12 +461,20 @@ impl Simulation {
         };
         let speed_before = velocity::max_speed_on(&grid.vel, halo);
         if let Some(d) = dist {
-            // Back-traces must stay inside the ghost ring.
+            // Back-traces must stay inside the ghost ring; past a tile they read all of it.
             let ring = ring_for_reach(speed_before * dt / domain.h());
             if ring > d.ring() {
                 let tiles = d.global_tiles().to_vec();
                 grid.relocate(d, tiles, ring, domain, solids);
             }
+            if ring > 1 {
+                let h: &dyn Halo = &*d;
+                h.refresh_all(&mut grid.phi);
+                for v in &mut grid.vel {
+                    h.refresh_all(v);
+                }
+            }
+            self.deep = ring > 1;
         }
         let sweeps = self.move_surface(dt, &mut fault, &mut t);
         if !kinematic {
@@ -489,6 +505,7 @@ impl Simulation {
             theta,
             plan,
             dist,
+            deep: long_traces,
             ..
         } = self;
         let plan = *plan;
@@ -517,13 +534,11 @@ impl Simulation {
         } else {
             "advect"
         };
-        stages::advect_grid(grid, domain, &scene.solver, dt, phase, halo, t);
-        fault.check(
-            "grid advection",
-            "the level set",
-            halo.all(finite(&grid.phi)),
-        );
-        let vel_ok = halo.all(finite_vel(&grid.vel));
+        let deep = Deep(halo);
+        let reach: &dyn Halo = if *long_traces { &deep } else { halo };
+        stages::advect_grid(grid, domain, &scene.solver, dt, phase, reach, t);
+        fault.check("grid advection", "the level set", finite(&grid.phi, halo));
+        let vel_ok = finite_vel(&grid.vel, halo);
         fault.check("grid advection", "the velocity", vel_ok);
         // Steps 5–6: particles to grid, the surface update, reinitialisation, the overwrite.
         let splats = particles
@@ -531,22 +546,22 @@ impl Simulation {
             .map(|p| stages::particles_to_grid(p, grid, pp.per_cell, t));
         if let Some(p) = particles.as_ref() {
             stages::update_surface(grid, p, theta.as_ref(), domain, pp, t);
-            fault.check("surface reconstruction", "the level set", finite(&grid.phi));
+            fault.check(
+                "surface reconstruction",
+                "the level set",
+                finite(&grid.phi, halo),
+            );
         }
         let rule = interface_rule(plan.has_particles(), theta.as_ref());
         let solver = &scene.solver;
         let sweeps = stages::reinitialize(grid, domain, solver, self.steps, rule, halo, t);
-        fault.check(
-            "reinitialisation",
-            "the level set",
-            halo.all(finite(&grid.phi)),
-        );
+        fault.check("reinitialisation", "the level set", finite(&grid.phi, halo));
         if let Some(splats) = &splats {
             stages::overwrite_velocity(grid, splats, t);
             fault.check(
                 "particle-to-grid transfer",
                 "the velocity",
-                finite_vel(&grid.vel),
+                finite_vel(&grid.vel, halo),
             );
         }
         // Algorithm 2, steps 3–5: seeding where γ* > 0, cooling, heat update. γ* lives on this
@@ -571,15 +586,11 @@ impl Simulation {
             Some(d) => d,
             None => &whole,
         };
-        fault.check(
-            "topology update",
-            "the level set",
-            halo.all(finite(&grid.phi)),
-        );
+        fault.check("topology update", "the level set", finite(&grid.phi, halo));
         // Algorithm 2, step 6: θ for the next step's blend.
         if let (true, Some(p)) = (plan.has_transition(), particles.as_ref()) {
             let th = stages::rasterize_theta(p, grid, t);
-            fault.check("transition", "the transition function θ", finite(&th));
+            fault.check("transition", "the transition function θ", finite(&th, halo));
             *theta = Some(th);
         }
         sweeps
@@ -619,9 +630,9 @@ impl Simulation {
             particles: plan.has_particles(),
         };
         let (stats, particle_vel) = stages::project(grid, &pr, dt, halo, t);
-        let vel_ok = halo.all(finite_vel(&grid.vel));
+        let vel_ok = finite_vel(&grid.vel, halo);
         fault.check("pressure projection", "the velocity", vel_ok);
-        let pressure_ok = halo.all(finite(&grid.pressure));
+        let pressure_ok = finite(&grid.pressure, halo);
         fault.check("pressure projection", "the pressure", pressure_ok);
         // The solve's share of `projection`, as sub-phases.
         t.add("cg_setup", stats.solve.setup_ms);
@@ -689,7 +700,7 @@ impl Simulation {
             &g.vel,
             self.scene.physics.density,
         );
-        let max_speed = velocity::max_liquid_speed(&g.topology, &g.phi, &g.vel);
+        let max_speed = velocity::max_liquid_speed_on(&g.topology, &g.phi, &g.vel, halo);
         let memory = g.memory_bytes() + pmem + self.last_projection.working_bytes;
         StepStats {
             frame: self.frame + 1,
@@ -702,7 +713,7 @@ impl Simulation {
             active_voxels: halo.total(voxels),
             liquid_volume: self.liquid_volume(),
             kinetic_energy: halo.sum(&g.topology, &energy),
-            max_speed: halo.max(max_speed),
+            max_speed,
             particles: (liquid + ballistic) as u64,
             ballistic_particles: ballistic as u64,
             // The state, plus what the projection held on top of it: the step's high-water mark on
@@ -779,16 +790,17 @@ impl Simulation {
     /// stage's outputs as it goes; this reads the whole state, for callers that inspect one).
     pub fn non_finite_field(&self) -> Option<&'static str> {
         let g = &self.grid;
-        if !finite(&g.phi) {
+        let halo = self.halo();
+        if !finite(&g.phi, halo) {
             return Some("the level set");
         }
-        if !finite_vel(&g.vel) {
+        if !finite_vel(&g.vel, halo) {
             return Some("the velocity");
         }
-        if !finite(&g.pressure) {
+        if !finite(&g.pressure, halo) {
             return Some("the pressure");
         }
-        if !self.theta.as_ref().is_none_or(finite) {
+        if !self.theta.as_ref().is_none_or(|t| finite(t, halo)) {
             return Some("the transition function θ");
         }
         if self.particles.as_ref().is_some_and(|p| !p.all_finite()) {

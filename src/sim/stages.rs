@@ -400,6 +400,8 @@ pub fn project(
 ) -> (ProjectionStats, Option<[Field<f32>; 3]>) {
     let domain = pr.domain;
     let g = grid;
+    // The coarse levels' operators read the level set two tiles out.
+    halo.refresh_all(&mut g.phi);
     let topo = &g.topology;
     let weights = t.time("projection", || {
         velocity::add_gravity(&mut g.vel, pr.gravity, dt);

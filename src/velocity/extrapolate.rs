@@ -31,9 +31,9 @@ pub fn extrapolate(
         for pass in 0..layers {
             let todo: Vec<usize> = (0..topology.len())
                 .into_par_iter()
-                .filter(|&s| ok.tile(s).contains(&0))
+                .filter(|&s| halo.owns(s) && ok.tile(s).contains(&0))
                 .collect();
-            if !halo.any(todo.iter().any(|&s| halo.owns(s))) {
+            if !halo.any(!todo.is_empty()) {
                 break;
             }
             let results: Vec<Option<([f32; TILE_VOXELS], [u8; TILE_VOXELS])>> = todo
@@ -45,7 +45,7 @@ pub fn extrapolate(
                 if let Some((vals, flags)) = r {
                     *u.tile_mut(s) = vals;
                     *ok.tile_mut(s) = flags;
-                    grew |= halo.owns(s);
+                    grew = true;
                 }
             }
             halo.refresh(u);

@@ -74,7 +74,8 @@ pub fn max_speed(vel: &[Field<f32>; 3]) -> f64 {
     max_speed_on(vel, &WholeGrid)
 }
 
-/// [`max_speed`] over every process's tiles (each component's maximum reduced before the norm).
+/// [`max_speed`] over every process's owned tiles (each component's maximum reduced before the
+/// norm).
 pub fn max_speed_on(vel: &[Field<f32>; 3], halo: &dyn Halo) -> f64 {
     let m: Vec<f64> = vel
         .iter()
@@ -82,7 +83,9 @@ pub fn max_speed_on(vel: &[Field<f32>; 3], halo: &dyn Halo) -> f64 {
             let local = f
                 .tiles()
                 .par_iter()
-                .map(|t| t.iter().fold(0.0f32, |m, v| m.max(v.abs())))
+                .enumerate()
+                .filter(|(s, _)| halo.owns(*s))
+                .map(|(_, t)| t.iter().fold(0.0f32, |m, v| m.max(v.abs())))
                 .reduce(|| 0.0, f32::max) as f64;
             halo.max(local)
         })
@@ -155,12 +158,24 @@ pub fn kinetic_energy_parts(
 
 /// Largest speed (m/s) at the centres of liquid cells, for stability tests and statistics.
 pub fn max_liquid_speed(topology: &Topology, phi: &Field<f32>, vel: &[Field<f32>; 3]) -> f64 {
-    (0..topology.len())
+    max_liquid_speed_on(topology, phi, vel, &WholeGrid)
+}
+
+/// [`max_liquid_speed`] over every process's owned tiles.
+pub fn max_liquid_speed_on(
+    topology: &Topology,
+    phi: &Field<f32>,
+    vel: &[Field<f32>; 3],
+    halo: &dyn Halo,
+) -> f64 {
+    let local = (0..topology.len())
         .into_par_iter()
+        .filter(|&s| halo.owns(s))
         .map(|s| {
             let mut m = 0.0f64;
             for_liquid_centre_speeds(topology, phi, vel, s, |sq| m = m.max(sq.sqrt()));
             m
         })
-        .reduce(|| 0.0, f64::max)
+        .reduce(|| 0.0, f64::max);
+    halo.max(local)
 }

@@ -32,6 +32,8 @@ pub trait Comm: Send + Sync {
 pub struct Traffic {
     bytes_sent: AtomicU64,
     wait_ns: AtomicU64,
+    calls: AtomicU64,
+    gathered: AtomicU64,
 }
 
 /// A snapshot of [`Traffic`].
@@ -41,6 +43,11 @@ pub struct TrafficTotals {
     pub bytes_sent: u64,
     /// Seconds spent inside collectives.
     pub wait_s: f64,
+    /// Collective calls.
+    pub calls: u64,
+    /// Bytes received by all-gathers (reductions in tile order, unions of tiles): what grows
+    /// with the whole run rather than with a rank's share.
+    pub gathered_bytes: u64,
 }
 
 impl Traffic {
@@ -49,6 +56,8 @@ impl Traffic {
         TrafficTotals {
             bytes_sent: self.bytes_sent.load(Ordering::Relaxed),
             wait_s: self.wait_ns.load(Ordering::Relaxed) as f64 * 1e-9,
+            calls: self.calls.load(Ordering::Relaxed),
+            gathered_bytes: self.gathered.load(Ordering::Relaxed),
         }
     }
 
@@ -56,6 +65,7 @@ impl Traffic {
         self.bytes_sent.fetch_add(bytes as u64, Ordering::Relaxed);
         self.wait_ns
             .fetch_add(since.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        self.calls.fetch_add(1, Ordering::Relaxed);
     }
 }
 
@@ -95,6 +105,10 @@ impl Counted {
         let t0 = Instant::now();
         let r = self.inner.all_gather(mine);
         self.traffic.add(mine.len() * (self.size() - 1), t0);
+        let got: usize = r.iter().map(|b| b.len()).sum();
+        self.traffic
+            .gathered
+            .fetch_add((got - mine.len()) as u64, Ordering::Relaxed);
         r
     }
 

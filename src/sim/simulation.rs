@@ -726,7 +726,7 @@ impl Simulation {
             cg_converged: self.last_projection.solve.converged,
             reinit_sweeps: 0,
             timings_ms: timings,
-            ranks: self.dist.as_ref().map(rank_stats),
+            ranks: self.dist.as_ref().map(|d| rank_stats(d, &g.topology)),
         }
     }
 
@@ -819,11 +819,19 @@ fn ring_for_reach(reach: f64) -> i32 {
 }
 
 /// Every rank's traffic so far, the balance and the ring. Collective.
-fn rank_stats(d: &Decomposition) -> RankStats {
+fn rank_stats(d: &Decomposition, local: &Topology) -> RankStats {
     let mine = d.comm().traffic();
-    let mut b = Vec::with_capacity(16);
+    let halo: &dyn Halo = d;
+    let owned: u64 = (0..local.len())
+        .filter(|&s| halo.owns(s))
+        .map(|s| local.active_mask(s).count() as u64)
+        .sum();
+    let ghosts = (0..local.len()).filter(|&s| !halo.owns(s)).count() as u64;
+    let mut b = Vec::with_capacity(32);
     b.extend_from_slice(&mine.bytes_sent.to_le_bytes());
     b.extend_from_slice(&mine.wait_s.to_le_bytes());
+    b.extend_from_slice(&owned.to_le_bytes());
+    b.extend_from_slice(&ghosts.to_le_bytes());
     let all = d.comm().all_gather(&b);
     let word = |r: &Vec<u8>, i: usize| -> [u8; 8] { r[8 * i..8 * i + 8].try_into().unwrap() };
     RankStats {
@@ -833,6 +841,10 @@ fn rank_stats(d: &Decomposition) -> RankStats {
         rebalances: d.rebalances(),
         bytes_sent: all.iter().map(|r| u64::from_le_bytes(word(r, 0))).collect(),
         wait_s: all.iter().map(|r| f64::from_le_bytes(word(r, 1))).collect(),
+        collectives: mine.calls,
+        gathered_bytes: mine.gathered_bytes,
+        owned_voxels: all.iter().map(|r| u64::from_le_bytes(word(r, 2))).collect(),
+        ghost_tiles: all.iter().map(|r| u64::from_le_bytes(word(r, 3))).collect(),
     }
 }
 

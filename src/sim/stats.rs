@@ -116,6 +116,15 @@ pub struct RankStats {
     pub bytes_sent: Vec<u64>,
     /// Per rank: seconds spent inside collectives since the run started.
     pub wait_s: Vec<f64>,
+    /// Collective calls since the run started (every rank makes the same).
+    pub collectives: u64,
+    /// Bytes rank 0 received by all-gathers since the run started (reductions in tile order and
+    /// unions of tiles: they grow with the whole run, not with a rank's share).
+    pub gathered_bytes: u64,
+    /// Per rank: active voxels it owns.
+    pub owned_voxels: Vec<u64>,
+    /// Per rank: ghost tiles it holds.
+    pub ghost_tiles: Vec<u64>,
 }
 
 impl StepStats {

@@ -144,7 +144,14 @@ pub fn run_ranks(
     // Everything that can refuse the scene runs before anything is written.
     crate::sim::footprint::check_fits(&scene, opts.max_memory)
         .map_err(|e| RunError::Scene(format!("{source}: {e}")))?;
-    let mut sim = Simulation::new(scene).map_err(|e| RunError::Scene(format!("{source}: {e}")))?;
+    // A fresh distributed run builds each rank's share only; a resumed one restores the whole
+    // state on every rank, then keeps its share.
+    let scene_error = |e: crate::sim::BuildError| RunError::Scene(format!("{source}: {e}"));
+    let mut sim = match &comm {
+        Some(c) if !opts.resume => Simulation::new_distributed(scene, c.clone()),
+        _ => Simulation::new(scene),
+    }
+    .map_err(scene_error)?;
     if opts.out.exists() && !opts.out.is_dir() {
         return Err(RunError::Io(format!(
             "--out {}: is a file, not a directory",
@@ -154,9 +161,8 @@ pub fn run_ranks(
     if opts.resume {
         resume(&mut sim, opts, root)?;
     }
-    if let Some(c) = &comm {
-        sim.distribute(c.clone())
-            .map_err(|e| RunError::Scene(format!("{source}: {e}")))?;
+    if let (Some(c), true) = (&comm, opts.resume) {
+        sim.distribute(c.clone()).map_err(scene_error)?;
     }
     // Ends every rank if rank 0 cannot write.
     let fail = |e: RunError| -> RunError {

@@ -176,7 +176,23 @@ impl Simulation {
     /// Builds the initial state of a scene: the liquid's tiles, its level set and velocity, and
     /// the particles of a particle method.
     pub fn new(scene: Scene) -> Result<Simulation, BuildError> {
+        Self::build(scene, None)
+    }
+
+    /// The initial state of `scene` as one rank of a distributed run over `comm`: each rank
+    /// builds only its own tiles and their ghosts (the whole run's tile list is coordinates only),
+    /// and the first reinitialisation and topology update run across the ranks. The same state
+    /// as [`Simulation::new`] followed by [`Simulation::distribute`], without the whole grid on
+    /// any rank. Collective.
+    pub fn new_distributed(scene: Scene, comm: Counted) -> Result<Simulation, BuildError> {
+        Self::build(scene, Some(comm))
+    }
+
+    fn build(scene: Scene, comm: Option<Counted>) -> Result<Simulation, BuildError> {
         let plan = MethodPlan::new(scene.solver.method);
+        if comm.is_some() {
+            distributable(&scene, plan)?;
+        }
         let domain = scene.domain.clone();
         let solids = Solids {
             obstacles: scene.obstacles.clone(),
@@ -187,7 +203,20 @@ impl Simulation {
         let band = (band_cells as f64 * domain.h()) as f32;
         let mut grid = FluidGrid::new(band, !solids.is_empty());
         let tiles = levelset::initial_tiles(&scene.liquids, &domain, band);
-        grid.set_tiles(tiles, &domain, &solids);
+        let mut dist = None;
+        match comm {
+            None => {
+                grid.set_tiles(tiles, &domain, &solids);
+            }
+            Some(comm) => {
+                let ring = ghost_ring(&scene);
+                let weight = |t| domain.cell_mask(t).count() as u64;
+                let mut d = Decomposition::new(comm, tiles, weight, ring);
+                grid.set_tiles(d.local_tiles(), &domain, &solids);
+                d.plan(&grid.topology);
+                dist = Some(d);
+            }
+        }
         let bodies = &scene.liquids;
         let phi_tiles: Vec<_> = (0..grid.topology.len())
             .map(|s| levelset::liquid_sdf_tile(bodies, &domain, grid.topology.coord(s), band))
@@ -208,20 +237,24 @@ impl Simulation {
         });
         let mut t = Timings::default();
         let redistance = levelset::Interface::Redistance;
-        let whole = &WholeGrid;
+        let halo: &dyn Halo = match &dist {
+            Some(d) => d,
+            None => &WholeGrid,
+        };
         stages::reinitialize(
             &mut grid,
             &domain,
             &scene.solver,
             0,
             redistance,
-            whole,
+            halo,
             &mut t,
         );
         let life = scene.particles.ballistic_lifetime;
         let p = particles.as_mut();
         let solver = &scene.solver;
-        stages::update_topology(&mut grid, p, &domain, &solids, solver, life, None, &mut t);
+        let d = dist.as_mut();
+        stages::update_topology(&mut grid, p, &domain, &solids, solver, life, d, &mut t);
         let mut theta = None;
         let mut last_resample = ResampleStats::default();
         if let Some(p) = &mut particles {
@@ -258,7 +291,7 @@ impl Simulation {
             theta,
             plan,
             fault: None,
-            dist: None,
+            dist,
             deep: false,
         };
         sim.initial_volume = sim.liquid_volume();
@@ -314,29 +347,9 @@ impl Simulation {
     /// for the scene's CFL number. Every rank calls it with the same state (built or restored in
     /// full). The level-set method runs distributed so far; the particle methods are refused.
     pub fn distribute(&mut self, comm: Counted) -> Result<(), BuildError> {
-        if self.plan.has_particles() {
-            return Err(BuildError(format!(
-                "runs over several MPI ranks support the level-set method so far \
-                 (`solver.method = \"levelset\"`), not `solver.method = \"{}\"`; run it as one \
-                 process (without mpirun)",
-                self.method().name()
-            )));
-        }
-        let solver = self.scene.pressure.solver;
-        if !self.is_kinematic() && !solver.spans_processes() {
-            return Err(BuildError(format!(
-                "`pressure.solver = \"{}\"` runs on one process only; use \"mgpcg\" or \
-                 \"jacobi\" over several MPI ranks, or run without mpirun",
-                serde_json::to_value(solver)
-                    .ok()
-                    .and_then(|v| v.as_str().map(String::from))
-                    .unwrap_or_default()
-            )));
-        }
+        distributable(&self.scene, self.plan)?;
         let domain = &self.domain;
-        // The projection's multigrid reads two tiles around a rank's own.
-        let least = if self.is_kinematic() { 1 } else { 2 };
-        let ring = ring_for_reach(self.scene.solver.cfl).max(least);
+        let ring = ghost_ring(&self.scene);
         let tiles = self.grid.topology.coords().to_vec();
         let mut d = Decomposition::new(comm, tiles, |t| domain.cell_mask(t).count() as u64, ring);
         self.grid = self.grid.localize(&mut d, domain);
@@ -808,6 +821,41 @@ impl Simulation {
         }
         None
     }
+}
+
+/// Whether `scene` can run over several ranks, and if not, why (naming the key and the fix).
+fn distributable(scene: &Scene, plan: MethodPlan) -> Result<(), BuildError> {
+    if plan.has_particles() {
+        return Err(BuildError(format!(
+            "runs over several MPI ranks support the level-set method so far \
+             (`solver.method = \"levelset\"`), not `solver.method = \"{}\"`; run it as one \
+             process (without mpirun)",
+            plan.method.name()
+        )));
+    }
+    let solver = scene.pressure.solver;
+    if scene.kinematic.flow == Flow::Dynamic && !solver.spans_processes() {
+        return Err(BuildError(format!(
+            "`pressure.solver = \"{}\"` runs on one process only; use \"mgpcg\" or \
+             \"jacobi\" over several MPI ranks, or run without mpirun",
+            serde_json::to_value(solver)
+                .ok()
+                .and_then(|v| v.as_str().map(String::from))
+                .unwrap_or_default()
+        )));
+    }
+    Ok(())
+}
+
+/// A distributed run's ghost ring in tiles: the scene's CFL reach, and two tiles for the
+/// projection's multigrid (which reads two tiles around a rank's own).
+fn ghost_ring(scene: &Scene) -> i32 {
+    let least = if scene.kinematic.flow == Flow::Dynamic {
+        2
+    } else {
+        1
+    };
+    ring_for_reach(scene.solver.cfl).max(least)
 }
 
 /// The ghost ring, in tiles, that holds back-traces of `reach` cells and the stencils around them.

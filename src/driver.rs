@@ -209,8 +209,14 @@ pub fn run_ranks(
         let checkpoint = every > 0 && sim.frame.is_multiple_of(every);
         let output = &sim.scene.output;
         let files = output.vdb || output.mesh || output.particles;
-        // The whole state, once per frame, on the rank that writes.
+        // The whole state, once per frame, on the rank that writes (the gather timed into the
+        // frame's last step as `gather` in a distributed run).
+        let t0 = Instant::now();
         let whole = (files || checkpoint).then(|| sim.gathered()).flatten();
+        if let (Some(last), Some(_)) = (steps.last_mut(), &comm) {
+            last.timings_ms
+                .add("gather", t0.elapsed().as_secs_f64() * 1e3);
+        }
         if let Some(whole) = &whole {
             // The frame's files, timed into its last step's `output` phase.
             let (ms, bytes) = write_frame_files(whole.as_ref(), &opts.out).map_err(fail)?;

@@ -547,3 +547,63 @@ impl Halo for Decomposition {
         Box::new(Layout::new(&self.comm, topology, owner))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dist::Alone;
+    use crate::grid::{WholeGrid, TILE_VOXELS};
+    use std::sync::Arc;
+
+    fn tiles(n: i32) -> Vec<Coord> {
+        let mut v: Vec<Coord> = (0..n)
+            .flat_map(|x| (0..n).flat_map(move |y| (0..2).map(move |z| [x, y, z])))
+            .filter(|t| (t[0] * 7 + t[1] * 3 + t[2]) % 5 != 0)
+            .collect();
+        v.sort_unstable();
+        v
+    }
+
+    /// On one rank every tile is owned and a decomposition behaves as the whole grid: the same
+    /// sums, a relocation that keeps kept tiles' values and gives new tiles the background, and
+    /// a gather that returns the fields in the run's order.
+    #[test]
+    fn one_rank_is_the_whole_grid() {
+        let comm = Counted::new(Arc::new(Alone));
+        let all = tiles(6);
+        let mut d = Decomposition::new(comm, all.clone(), |_| 512, 1);
+        assert_eq!(d.local_tiles(), all);
+        let mut topo = Topology::from_tiles(all.clone());
+        d.plan(&topo);
+        assert_eq!(d.owned_count(), all.len());
+        let parts: Vec<f64> = (0..topo.len()).map(|s| 0.1 * s as f64 + 1e-17).collect();
+        let whole: &dyn Halo = &WholeGrid;
+        assert_eq!(
+            d.sum(&topo, &parts).to_bits(),
+            whole.sum(&topo, &parts).to_bits()
+        );
+        let mut f = Field::new(&topo, -1.0f32);
+        for s in 0..topo.len() {
+            f.tile_mut(s)[7] = s as f32;
+        }
+        let before: Vec<(Coord, f32)> = (0..topo.len())
+            .map(|s| (topo.coord(s), f.tile(s)[7]))
+            .collect();
+        let mut next = all[3..].to_vec();
+        next.push([40, 40, 40]);
+        next.sort_unstable();
+        let r = d.relocate(&mut topo, &mut [&mut f], next.clone(), 1, |_| Mask::FULL);
+        assert_eq!(topo.coords(), &next[..]);
+        assert_eq!(r.fresh, vec![topo.slot([40, 40, 40]).unwrap()]);
+        for (t, v) in &before[3..] {
+            assert_eq!(f.tile(topo.slot(*t).unwrap())[7], *v);
+        }
+        assert_eq!(f.tile(r.fresh[0])[7], -1.0);
+        let g = d.gather(&topo, &[&f]).unwrap();
+        assert_eq!(g[0].len(), next.len() * TILE_VOXELS);
+        for (i, t) in next.iter().enumerate() {
+            let s = topo.slot(*t).unwrap();
+            assert_eq!(g[0][i * TILE_VOXELS + 7], f.tile(s)[7]);
+        }
+    }
+}

@@ -141,9 +141,46 @@ pub fn run_ranks(
     };
     let source = scene.source.clone();
     let frames = scene.time.frames;
-    // Everything that can refuse the scene runs before anything is written.
-    crate::sim::footprint::check_fits(&scene, opts.max_memory)
-        .map_err(|e| RunError::Scene(format!("{source}: {e}")))?;
+    // Ends every rank when one meets an error the others do not see (its files): they would
+    // wait for it forever.
+    let fail = |e: RunError| -> RunError {
+        if let Some(c) = &comm {
+            eprintln!(
+                "exnb: rank {}: {e}; ending all {} ranks",
+                c.rank(),
+                c.size()
+            );
+            c.abort(e.exit_code() as i32);
+        }
+        e
+    };
+    // A check each rank makes on its own (its memory, its view of the files) ends the run on
+    // every rank if it fails on any, so that none goes on alone.
+    let agree = |r: Result<(), RunError>| -> Result<(), RunError> {
+        let Some(c) = &comm else { return r };
+        let refused = c.max(if r.is_err() { 1.0 } else { 0.0 }) > 0.0;
+        match r {
+            Err(e) => Err(e),
+            Ok(()) if refused => Err(RunError::Scene(format!(
+                "{source}: another rank refused the run (its message says why)"
+            ))),
+            Ok(()) => Ok(()),
+        }
+    };
+    // Everything that can refuse the scene runs before anything is written. A distributed run
+    // spreads the state over its ranks, each within its own machine's memory.
+    let limit = match &comm {
+        Some(c) => opts
+            .max_memory
+            .or_else(crate::sim::footprint::machine_memory)
+            .map(|l| l * c.size() as f64),
+        None => opts.max_memory,
+    };
+    agree(
+        crate::sim::footprint::check_fits(&scene, limit)
+            .map(|_| ())
+            .map_err(|e| RunError::Scene(format!("{source}: {e}"))),
+    )?;
     // A fresh distributed run builds each rank's share only; a resumed one restores the whole
     // state on every rank, then keeps its share.
     let scene_error = |e: crate::sim::BuildError| RunError::Scene(format!("{source}: {e}"));
@@ -152,26 +189,23 @@ pub fn run_ranks(
         _ => Simulation::new(scene),
     }
     .map_err(scene_error)?;
-    if opts.out.exists() && !opts.out.is_dir() {
-        return Err(RunError::Io(format!(
+    agree(if opts.out.exists() && !opts.out.is_dir() {
+        Err(RunError::Io(format!(
             "--out {}: is a file, not a directory",
             opts.out.display()
-        )));
-    }
+        )))
+    } else {
+        Ok(())
+    })?;
     if opts.resume {
-        resume(&mut sim, opts, root)?;
+        agree(resume(&mut sim, opts))?;
+        if root {
+            trim_log(&sim, opts).map_err(fail)?;
+        }
     }
     if let (Some(c), true) = (&comm, opts.resume) {
         sim.distribute(c.clone()).map_err(scene_error)?;
     }
-    // Ends every rank if rank 0 cannot write.
-    let fail = |e: RunError| -> RunError {
-        if let Some(c) = &comm {
-            eprintln!("exnb: rank 0: {e}; ending all {} ranks", c.size());
-            c.abort(e.exit_code() as i32);
-        }
-        e
-    };
     let stats_path = opts.out.join("stats.jsonl");
     let stats_error = |e| io_error(&format!("cannot write {}", stats_path.display()), e);
     let mut log = None;
@@ -255,9 +289,8 @@ struct Tally {
     output_bytes: u64,
 }
 
-/// Restores `sim` from the checkpoint in `opts.out` and trims the statistics log to the frames
-/// it holds.
-fn resume(sim: &mut Simulation, opts: &RunOptions, root: bool) -> Result<(), RunError> {
+/// Restores `sim` from the checkpoint in `opts.out`.
+fn resume(sim: &mut Simulation, opts: &RunOptions) -> Result<(), RunError> {
     let ckpt = checkpoint_path(&opts.out);
     let data = std::fs::read(&ckpt).map_err(|e| {
         RunError::Scene(format!(
@@ -271,9 +304,12 @@ fn resume(sim: &mut Simulation, opts: &RunOptions, root: bool) -> Result<(), Run
             ckpt.display()
         ))
     })?;
-    if !root {
-        return Ok(());
-    }
+    Ok(())
+}
+
+/// Trims the statistics log of a resumed run to the frames its checkpoint holds, and says where
+/// it resumes.
+fn trim_log(sim: &Simulation, opts: &RunOptions) -> Result<(), RunError> {
     // The log keeps the steps of the frames the checkpoint holds (steps of frame k say k).
     let stats_path = opts.out.join("stats.jsonl");
     let old = std::fs::read_to_string(&stats_path).unwrap_or_default();

@@ -109,7 +109,13 @@ fn one_two_and_three_ranks_write_the_same_bytes() {
         let scene = scene.to_str().unwrap();
         let name = Path::new(scene).file_stem().unwrap().to_string_lossy();
         let mut dirs = Vec::new();
-        for ranks in 1..=3 {
+        // The three-level multigrid also on 5 ranks: some own no coarse tile on some level.
+        let counts: &[usize] = if res == "64" {
+            &[1, 2, 3, 5]
+        } else {
+            &[1, 2, 3]
+        };
+        for &ranks in counts {
             let out = scratch(&format!("mpi-{name}-{case}-{ranks}"));
             let o = out.to_str().unwrap();
             let mut args = vec![
@@ -142,8 +148,9 @@ fn one_two_and_three_ranks_write_the_same_bytes() {
             dirs.push(out);
         }
         let frames: usize = frames.parse().unwrap();
-        assert_same(&dirs[0], &dirs[1], frames);
-        assert_same(&dirs[0], &dirs[2], frames);
+        for d in &dirs[1..] {
+            assert_same(&dirs[0], d, frames);
+        }
     }
 }
 

@@ -2,7 +2,7 @@
 //! bytes sent and the time spent inside them (waiting for the slowest rank and moving the data).
 //!
 //! Collectives are called from the thread that started the run, between stages, never from rayon
-//! workers: MPI runs at its lowest threading level.
+//! workers: MPI runs at its "funneled" threading level (threads exist, only the main one calls).
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
@@ -196,16 +196,22 @@ mod mpi_comm {
         world: SimpleCommunicator,
     }
 
-    // SAFETY: MPI is initialised at its single-thread level and exnb calls it only from the
-    // thread that started the run (between stages, never from rayon workers); the communicator
-    // is shared only so that the simulation state that holds it can be `Send + Sync`.
+    // SAFETY: MPI is initialised at the funneled level and exnb calls it only from the thread
+    // that started the run (between stages, never from rayon workers, which only read which
+    // tiles a rank owns); the communicator is shared only so that the simulation state that
+    // holds it can be `Send + Sync`.
     unsafe impl Send for Mpi {}
     unsafe impl Sync for Mpi {}
 
     impl Mpi {
-        /// Initialises MPI; `None` if it was initialised already.
+        /// Initialises MPI at the funneled threading level; `None` if it was initialised
+        /// already or cannot give that level.
         pub fn init() -> Option<Mpi> {
-            let universe = mpi::initialize()?;
+            let (universe, level) =
+                mpi::initialize_with_threading(mpi::environment::Threading::Funneled)?;
+            if level < mpi::environment::Threading::Funneled {
+                return None;
+            }
             let world = universe.world();
             Some(Mpi {
                 _universe: universe,

@@ -440,7 +440,7 @@ impl Halo for Layout {
     }
 
     fn owner(&self, t: Coord) -> usize {
-        self.owners.get(&t).map_or(0, |&o| o as usize)
+        self.owners[&t] as usize
     }
 
     fn refresh_bytes(&self, data: &mut [u8], per_slot: usize) {
@@ -529,13 +529,13 @@ impl Halo for Decomposition {
         self.layout.sum(topology, parts)
     }
     fn max(&self, local: f64) -> f64 {
-        self.comm.max(local)
+        self.layout.max(local)
     }
     fn any(&self, local: bool) -> bool {
-        self.comm.max(if local { 1.0 } else { 0.0 }) > 0.0
+        self.layout.any(local)
     }
     fn total(&self, local: u64) -> u64 {
-        gather_u64(&self.comm, local)
+        self.layout.total(local)
     }
     fn union(&self, mine: Vec<Coord>) -> Vec<Coord> {
         self.layout.union(mine)

@@ -17,17 +17,13 @@ pub use partition::{imbalance, morton, Partition};
 
 use std::sync::Arc;
 
-/// The rank count a launcher (mpirun, srun) started this process with, read from the variables
-/// it sets; `None` when started on its own.
+/// The rank count a launcher started this process with, read from the variables it sets for
+/// each rank it starts (OpenMPI's mpirun, MPICH's mpiexec); `None` when started on its own (a
+/// batch script's own variables, such as Slurm's task count, do not count).
 pub fn launched_ranks() -> Option<usize> {
-    [
-        "OMPI_COMM_WORLD_SIZE",
-        "PMI_SIZE",
-        "PMIX_SIZE",
-        "SLURM_NTASKS",
-    ]
-    .iter()
-    .find_map(|k| std::env::var(k).ok()?.parse().ok())
+    ["OMPI_COMM_WORLD_SIZE", "PMI_SIZE"]
+        .iter()
+        .find_map(|k| std::env::var(k).ok()?.parse().ok())
 }
 
 /// Joins the run's other ranks when a launcher started this process with more than one.

@@ -3,8 +3,9 @@
 //! an order that does not depend on how the tiles are shared out.
 //!
 //! A stage that reads neighbours after writing (a sweep, a two-pass scheme) refreshes between its
-//! passes, and every stage leaves the ghost tiles of what it wrote fresh. On one process every slot
-//! is owned and nothing is exchanged ([`WholeGrid`]); the distributed share lives in `crate::dist`.
+//! passes, and every stage leaves the ghost tiles within a tile of the owned ones fresh in what it
+//! wrote; a stage that reads further refreshes all ghosts first. On one process every slot is
+//! owned and nothing is exchanged ([`WholeGrid`]); the distributed share lives in `crate::dist`.
 
 use super::coord::{Coord, TILE_VOXELS};
 use super::field::Field;

@@ -96,7 +96,6 @@ pub fn project(
             }
         });
     let solve = solve_on(topology, &op, &b, x, params, halo);
-    halo.refresh(x);
     let valid = apply_pressure(topology, &op, phi, vel, x);
     let to_pa = (density * h / dt) as f32;
     x.tiles_mut().par_iter_mut().for_each(|xt| {

@@ -253,7 +253,7 @@ impl<'a> Multigrid<'a> {
                     topology,
                     direct,
                     global_slot,
-                }) => solve_gathered(topo, op, halo, topology, direct, global_slot, b, x),
+                }) => solve_gathered(topo, halo, topology, direct, global_slot, b, x),
                 None => {
                     for _ in 0..20 {
                         rbgs(topo, op, b, x, None, [0, 1], halo);
@@ -285,6 +285,9 @@ impl<'a> Multigrid<'a> {
         let mut xc = std::mem::replace(&mut next.x, Field::new(&Topology::empty(), 0.0));
         let bc = std::mem::replace(&mut next.b, Field::new(&Topology::empty(), 0.0));
         self.vcycle(l + 1, &bc, &mut xc, below);
+        // The parents of this rank's fine tiles may lie further than a tile from its own coarse
+        // ones (or it may own none there).
+        c.halo.refresh_all(&mut xc);
         prolong_add(topo, op, c, &xc, x);
         halo.refresh(x);
         let next = &mut below[0];
@@ -398,10 +401,8 @@ fn gather_coarsest(topo: &Topology, op: &Poisson, halo: &dyn Halo) -> Option<Coa
 
 /// The coarsest solve over several processes: every rank's owned right-hand side gathered, the
 /// whole level solved on each, and each keeping its own tiles (ghosts included).
-#[allow(clippy::too_many_arguments)]
 fn solve_gathered(
     topo: &Topology,
-    op: &Poisson,
     halo: &dyn Halo,
     global: &Topology,
     direct: &Direct,
@@ -409,7 +410,6 @@ fn solve_gathered(
     b: &Field<f32>,
     x: &mut Field<f32>,
 ) {
-    let _ = op;
     let mut mine = Vec::new();
     for s in (0..topo.len()).filter(|&s| halo.owns(s)) {
         mine.extend_from_slice(&global_slot[s].to_le_bytes());

@@ -124,8 +124,8 @@ pub fn pcg(
 }
 
 /// [`pcg`] over this process's share `halo` of the tiles: reductions over every process, the
-/// preconditioned residual refreshed before it spreads (x and the search direction are then
-/// updated alike on every copy of a tile). x's ghosts may be stale on return. Collective.
+/// preconditioned residual refreshed before it spreads, so x and the search direction stay
+/// current within a tile of the owned tiles (further ghosts may go stale). Collective.
 #[allow(clippy::too_many_arguments)]
 fn pcg_on(
     topology: &Topology,

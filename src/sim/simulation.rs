@@ -3,7 +3,7 @@
 
 use super::params::{Flow, Method, SolverParams};
 use super::plan::MethodPlan;
-use super::stages;
+use super::stages::{self, share};
 use super::state::FluidGrid;
 use super::stats::{RankStats, StepStats, Timings};
 use crate::dist::{Counted, Decomposition};
@@ -237,10 +237,7 @@ impl Simulation {
         });
         let mut t = Timings::default();
         let redistance = levelset::Interface::Redistance;
-        let halo: &dyn Halo = match &dist {
-            Some(d) => d,
-            None => &WholeGrid,
-        };
+        let halo: &dyn Halo = share(dist.as_ref());
         stages::reinitialize(
             &mut grid,
             &domain,
@@ -331,10 +328,7 @@ impl Simulation {
 
     /// The tiles this process computes and how the rest are kept current.
     pub fn halo(&self) -> &dyn Halo {
-        match &self.dist {
-            Some(d) => d,
-            None => &WholeGrid,
-        }
+        share(self.dist.as_ref())
     }
 
     /// This rank's share of a distributed run, if it is one.
@@ -468,10 +462,7 @@ impl Simulation {
             // The midpoint velocity makes the surface's path second order in time.
             stages::prescribe_flow(grid, &scene.kinematic, domain, self.time + 0.5 * dt);
         }
-        let halo: &dyn Halo = match dist {
-            Some(d) => d,
-            None => &WholeGrid,
-        };
+        let halo: &dyn Halo = share(dist.as_ref());
         let speed_before = velocity::max_speed_on(&grid.vel, halo);
         if let Some(d) = dist {
             // Back-traces must stay inside the ghost ring; past a tile they read all of it.
@@ -523,11 +514,7 @@ impl Simulation {
         } = self;
         let plan = *plan;
         let pp = &scene.particles;
-        let whole = WholeGrid;
-        let halo: &dyn Halo = match dist.as_ref() {
-            Some(d) => d,
-            None => &whole,
-        };
+        let halo: &dyn Halo = share(dist.as_ref());
         // Algorithm 1, steps 1–2: move the particles, then spread them evenly.
         if let Some(p) = particles.as_mut() {
             stages::advect_particles(p, grid, domain, scene.physics.gravity, pp, dt, t);
@@ -595,10 +582,7 @@ impl Simulation {
         let life = pp.ballistic_lifetime;
         let p = particles.as_mut();
         stages::update_topology(grid, p, domain, solids, solver, life, dist.as_mut(), t);
-        let halo: &dyn Halo = match dist.as_ref() {
-            Some(d) => d,
-            None => &whole,
-        };
+        let halo: &dyn Halo = share(dist.as_ref());
         fault.check("topology update", "the level set", finite(&grid.phi, halo));
         // Algorithm 2, step 6: θ for the next step's blend.
         if let (true, Some(p)) = (plan.has_transition(), particles.as_ref()) {
@@ -621,10 +605,7 @@ impl Simulation {
             dist,
             ..
         } = self;
-        let halo: &dyn Halo = match dist.as_ref() {
-            Some(d) => d,
-            None => &WholeGrid,
-        };
+        let halo: &dyn Halo = share(dist.as_ref());
         let parts =
             levelset::liquid_volume_parts(&grid.topology, domain, &grid.phi, grid.solid.as_ref());
         let divergence = volume_controller(

@@ -20,6 +20,14 @@ use crate::transition::{self, ExnbParams};
 use crate::velocity;
 use std::time::Instant;
 
+/// The halo of a rank's share of a distributed run, or the whole grid on one process.
+pub fn share(dist: Option<&Decomposition>) -> &dyn Halo {
+    match dist {
+        Some(d) => d,
+        None => &WholeGrid,
+    }
+}
+
 /// Sets the velocity to the prescribed flow at time `t`.
 pub fn prescribe_flow(grid: &mut FluidGrid, k: &KinematicParams, domain: &Domain, t: f64) {
     kinematic::fill_faces(k, domain, &grid.topology, &mut grid.vel, t);
@@ -319,10 +327,7 @@ pub fn update_topology(
     let start = Instant::now();
     let life = ballistic_lifetime as f32;
     for _round in 0..4 {
-        let halo: &dyn Halo = match dist.as_deref() {
-            Some(d) => d,
-            None => &WholeGrid,
-        };
+        let halo: &dyn Halo = share(dist.as_deref());
         let tiles = levelset::band_tiles(&grid.topology, domain, &grid.phi, grid.band, halo);
         let now = match dist.as_deref() {
             Some(d) => d.global_tiles(),
@@ -346,10 +351,7 @@ pub fn update_topology(
         if let Some(p) = particles.as_deref_mut() {
             p.remap(&remap, life);
         }
-        let halo: &dyn Halo = match dist.as_deref() {
-            Some(d) => d,
-            None => &WholeGrid,
-        };
+        let halo: &dyn Halo = share(dist.as_deref());
         if !halo.any(!fresh.is_empty()) {
             break;
         }

@@ -117,22 +117,11 @@ fn one_two_and_three_ranks_write_the_same_bytes() {
         };
         for &ranks in counts {
             let out = scratch(&format!("mpi-{name}-{case}-{ranks}"));
-            let o = out.to_str().unwrap();
-            let mut args = vec![
-                "run",
-                scene,
-                "--method",
-                "levelset",
-                "--resolution",
-                res,
-                "--frames",
-                frames,
-                "--out",
-                o,
-            ];
+            let mut args = scene_args(scene, res, out.to_str().unwrap(), frames, false);
             if !set.is_empty() {
-                args.extend(["--set", set]);
+                args.extend(["--set".to_string(), set.to_string()]);
             }
+            let args = args_ref(&args);
             run_ok(ranks, &args);
             let r = ranks_record(&out);
             if ranks == 1 {

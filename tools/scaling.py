@@ -13,6 +13,7 @@ and its assumptions are printed as a markdown section (the README quotes it).
 """
 import argparse
 import json
+import math
 import os
 import subprocess
 import sys
@@ -58,6 +59,8 @@ def run(binary, size, ranks, threads):
             "bytes_per_step": [(b - a) / n for a, b in zip(first["bytes_sent"], last["bytes_sent"])],
             "wait_s_per_step": [(b - a) / n for a, b in zip(first["wait_s"], last["wait_s"])],
             "collectives_per_step": (last["collectives"] - first["collectives"]) / n,
+            "exchanges_per_step": (last["exchanges"] - first["exchanges"]) / n,
+            "peers": last["peers"],
             "gathered_bytes_per_step": (last["gathered_bytes"] - first["gathered_bytes"]) / n,
             "owned_voxels": last["owned_voxels"],
             "ghost_tiles": last["ghost_tiles"],
@@ -78,6 +81,11 @@ def model(rows, bandwidth=10e9, latency=2e-6):
     halo_4 = max(four["bytes_per_step"])
     k = halo_4 / (voxels / 4) ** (2 / 3)
     calls = four["collectives_per_step"]
+    exchanges = four["exchanges_per_step"]
+    # A halo exchange talks to a rank's neighbours only (at most 26 blocks touch a compact one;
+    # the measured 4-way split's count stands for small P); the other collectives (reductions,
+    # unions, plans) are trees of log2 P rounds.
+    peers = max(four["peers"])
     # Reductions in tile order gather a (tile, partial) record per tile of the whole run on every
     # rank: measured bytes per step, proportional to the run's active voxels.
     gathered_per_voxel = four["gathered_bytes_per_step"] / voxels
@@ -86,6 +94,8 @@ def model(rows, bandwidth=10e9, latency=2e-6):
         "compute_s_per_voxel_one_core": per_voxel,
         "halo_bytes_per_rank": f"{k:.3g} * (V/P)^(2/3)",
         "collectives_per_step": calls,
+        "halo_exchanges_per_step": exchanges,
+        "latency": "exchanges * 2 us * min(P - 1, 26) + other collectives * 2 us * log2 P",
         "gathered_bytes_per_active_voxel_per_step": gathered_per_voxel,
     }, "strong": [], "weak": []}
     for kind in ("strong", "weak"):
@@ -95,7 +105,9 @@ def model(rows, bandwidth=10e9, latency=2e-6):
             compute = per_voxel * per_rank
             halo = 0 if p == 1 else k * per_rank ** (2 / 3) / bandwidth
             gather = 0 if p == 1 else gathered_per_voxel * v / bandwidth
-            latency_s = 0 if p == 1 else calls * latency * p
+            neighbours = min(p - 1, max(26, peers))
+            latency_s = 0 if p == 1 else latency * (
+                exchanges * neighbours + (calls - exchanges) * math.log2(p))
             total = compute + halo + gather + latency_s
             out[kind].append({
                 "ranks": p, "active_voxels": v, "compute_s": compute, "halo_s": halo,

@@ -20,6 +20,20 @@ pub trait Comm: Send + Sync {
     fn all_to_all(&self, out: &[Vec<u8>]) -> Vec<Vec<u8>>;
     /// Every rank's `mine` on rank 0 (in rank order); `None` on the others.
     fn gather(&self, mine: &[u8]) -> Option<Vec<Vec<u8>>>;
+    /// Sends each `(rank, bytes)` of `to` and receives `len` bytes from each `(rank, len)` of
+    /// `from`, talking only to those ranks (a halo refresh's neighbours); returns what was
+    /// received, in `from`'s order. Both sides agree on every pair's length. The default goes
+    /// through [`Comm::all_to_all`].
+    fn exchange(&self, to: &[(usize, &[u8])], from: &[(usize, usize)]) -> Vec<Vec<u8>> {
+        let mut out = vec![Vec::new(); self.size()];
+        for &(p, b) in to {
+            out[p] = b.to_vec();
+        }
+        let mut got = self.all_to_all(&out);
+        from.iter()
+            .map(|&(p, _)| std::mem::take(&mut got[p]))
+            .collect()
+    }
     /// The largest of every rank's value.
     fn max(&self, v: f64) -> f64;
     /// Ends every rank of the run with exit status `code` (a rank that cannot go on must not leave
@@ -33,6 +47,7 @@ pub struct Traffic {
     bytes_sent: AtomicU64,
     wait_ns: AtomicU64,
     calls: AtomicU64,
+    exchanges: AtomicU64,
     gathered: AtomicU64,
 }
 
@@ -45,6 +60,8 @@ pub struct TrafficTotals {
     pub wait_s: f64,
     /// Collective calls.
     pub calls: u64,
+    /// Of those, halo exchanges (each talks only to neighbouring ranks).
+    pub exchanges: u64,
     /// Bytes received by all-gathers (reductions in tile order, unions of tiles): what grows
     /// with the whole run rather than with a rank's share.
     pub gathered_bytes: u64,
@@ -57,6 +74,7 @@ impl Traffic {
             bytes_sent: self.bytes_sent.load(Ordering::Relaxed),
             wait_s: self.wait_ns.load(Ordering::Relaxed) as f64 * 1e-9,
             calls: self.calls.load(Ordering::Relaxed),
+            exchanges: self.exchanges.load(Ordering::Relaxed),
             gathered_bytes: self.gathered.load(Ordering::Relaxed),
         }
     }
@@ -124,6 +142,21 @@ impl Counted {
             .map(|(_, b)| b.len())
             .sum();
         self.traffic.add(sent, t0);
+        r
+    }
+
+    /// See [`Comm::exchange`].
+    pub fn exchange(&self, to: &[(usize, &[u8])], from: &[(usize, usize)]) -> Vec<Vec<u8>> {
+        let t0 = Instant::now();
+        let r = self.inner.exchange(to, from);
+        let me = self.rank();
+        let sent = to
+            .iter()
+            .filter(|(p, _)| *p != me)
+            .map(|(_, b)| b.len())
+            .sum();
+        self.traffic.add(sent, t0);
+        self.traffic.exchanges.fetch_add(1, Ordering::Relaxed);
         r
     }
 
@@ -326,6 +359,35 @@ mod mpi_comm {
                 root.gather_varcount_into(&mine[..mine.len() - 1]);
                 None
             }
+        }
+
+        fn exchange(&self, to: &[(usize, &[u8])], from: &[(usize, usize)]) -> Vec<Vec<u8>> {
+            // Empty messages are skipped on both sides (their lengths agree), which also keeps
+            // an empty slice's dangling pointer away from MPI.
+            let mut got: Vec<Vec<u8>> = from.iter().map(|&(_, n)| vec![0u8; n]).collect();
+            mpi::request::scope(|scope| {
+                let mut pending = Vec::new();
+                for (buf, &(p, n)) in got.iter_mut().zip(from) {
+                    if n > 0 {
+                        let source = self.world.process_at_rank(p as i32);
+                        pending.push(source.immediate_receive_into(scope, &mut buf[..]));
+                    }
+                }
+                let mut sends = Vec::new();
+                for &(p, b) in to {
+                    if !b.is_empty() {
+                        let dest = self.world.process_at_rank(p as i32);
+                        sends.push(dest.immediate_send(scope, b));
+                    }
+                }
+                for r in pending {
+                    r.wait();
+                }
+                for r in sends {
+                    r.wait();
+                }
+            });
+            got
         }
 
         fn max(&self, v: f64) -> f64 {

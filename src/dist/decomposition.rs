@@ -121,6 +121,11 @@ impl Decomposition {
         self.rebalances
     }
 
+    /// Ranks this one exchanges ghost tiles with.
+    pub fn peers(&self) -> usize {
+        self.layout.all.peers()
+    }
+
     /// Owned tiles of this rank.
     pub fn owned_count(&self) -> usize {
         self.layout.owned.iter().filter(|&&o| o).count()
@@ -398,28 +403,46 @@ impl Plan {
         Plan { send, recv }
     }
 
-    /// Copies the owners' bytes into the ghost slots of `data`. Collective.
+    /// Copies the owners' bytes into the ghost slots of `data`, talking only to the ranks this
+    /// one sends to or receives from. Collective over those ranks.
     fn refresh(&self, comm: &Counted, data: &mut [u8], per_slot: usize) {
-        let out: Vec<Vec<u8>> = self
+        let out: Vec<(usize, Vec<u8>)> = self
             .send
             .iter()
-            .map(|slots| {
+            .enumerate()
+            .filter(|(_, slots)| !slots.is_empty())
+            .map(|(p, slots)| {
                 let mut b = Vec::with_capacity(per_slot * slots.len());
                 for &s in slots {
                     let s = s as usize;
                     b.extend_from_slice(&data[s * per_slot..(s + 1) * per_slot]);
                 }
-                b
+                (p, b)
             })
             .collect();
-        let got = comm.all_to_all(&out);
-        for (slots, b) in self.recv.iter().zip(&got) {
-            for (k, &s) in slots.iter().enumerate() {
+        let to: Vec<(usize, &[u8])> = out.iter().map(|(p, b)| (*p, &b[..])).collect();
+        let from: Vec<(usize, usize)> = self
+            .recv
+            .iter()
+            .enumerate()
+            .filter(|(_, slots)| !slots.is_empty())
+            .map(|(p, slots)| (p, per_slot * slots.len()))
+            .collect();
+        let got = comm.exchange(&to, &from);
+        for (&(p, _), b) in from.iter().zip(&got) {
+            for (k, &s) in self.recv[p].iter().enumerate() {
                 let s = s as usize;
                 data[s * per_slot..(s + 1) * per_slot]
                     .copy_from_slice(&b[per_slot * k..per_slot * (k + 1)]);
             }
         }
+    }
+
+    /// Ranks this plan talks to.
+    fn peers(&self) -> usize {
+        let to = self.send.iter().filter(|s| !s.is_empty()).count();
+        let from = self.recv.iter().filter(|s| !s.is_empty()).count();
+        to.max(from)
     }
 }
 

@@ -856,11 +856,12 @@ fn rank_stats(d: &Decomposition, local: &Topology) -> RankStats {
         .map(|s| local.active_mask(s).count() as u64)
         .sum();
     let ghosts = (0..local.len()).filter(|&s| !halo.owns(s)).count() as u64;
-    let mut b = Vec::with_capacity(32);
+    let mut b = Vec::with_capacity(40);
     b.extend_from_slice(&mine.bytes_sent.to_le_bytes());
     b.extend_from_slice(&mine.wait_s.to_le_bytes());
     b.extend_from_slice(&owned.to_le_bytes());
     b.extend_from_slice(&ghosts.to_le_bytes());
+    b.extend_from_slice(&(d.peers() as u64).to_le_bytes());
     let all = d.comm().all_gather(&b);
     let word = |r: &Vec<u8>, i: usize| -> [u8; 8] { r[8 * i..8 * i + 8].try_into().unwrap() };
     RankStats {
@@ -871,6 +872,8 @@ fn rank_stats(d: &Decomposition, local: &Topology) -> RankStats {
         bytes_sent: all.iter().map(|r| u64::from_le_bytes(word(r, 0))).collect(),
         wait_s: all.iter().map(|r| f64::from_le_bytes(word(r, 1))).collect(),
         collectives: mine.calls,
+        exchanges: mine.exchanges,
+        peers: all.iter().map(|r| u64::from_le_bytes(word(r, 4))).collect(),
         gathered_bytes: mine.gathered_bytes,
         owned_voxels: all.iter().map(|r| u64::from_le_bytes(word(r, 2))).collect(),
         ghost_tiles: all.iter().map(|r| u64::from_le_bytes(word(r, 3))).collect(),

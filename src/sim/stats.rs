@@ -118,6 +118,10 @@ pub struct RankStats {
     pub wait_s: Vec<f64>,
     /// Collective calls since the run started (every rank makes the same).
     pub collectives: u64,
+    /// Of those, halo exchanges (each with the neighbouring ranks only).
+    pub exchanges: u64,
+    /// Per rank: the ranks it exchanges ghost tiles with.
+    pub peers: Vec<u64>,
     /// Bytes rank 0 received by all-gathers since the run started (reductions in tile order and
     /// unions of tiles: they grow with the whole run, not with a rank's share).
     pub gathered_bytes: u64,

@@ -86,8 +86,9 @@ fn ranks_record(dir: &Path) -> serde_json::Value {
 
 /// Scene, resolution, frames, extra overrides: the prescribed flows, the paper's three scenes
 /// (whose projection spans the ranks), the drop at 64 (a multigrid of three levels, the coarsest
-/// gathered) and the Jacobi-preconditioned solve.
-const CASES: [(&str, &str, &str, &str); 7] = [
+/// gathered), the Jacobi-preconditioned solve, and steps of 17 cells (back-traces three tiles
+/// long: the ghost ring grows to hold them).
+const CASES: [(&str, &str, &str, &str); 8] = [
     ("scenes/validation/zalesak.toml", "40", "3", ""),
     ("scenes/validation/enright.toml", "32", "3", ""),
     ("scenes/dam_break.toml", "32", "3", ""),
@@ -100,6 +101,7 @@ const CASES: [(&str, &str, &str, &str); 7] = [
         "2",
         "pressure.solver=\"jacobi\"",
     ),
+    ("scenes/validation/zalesak.toml", "40", "3", "solver.cfl=20"),
 ];
 
 #[test]
@@ -133,6 +135,9 @@ fn one_two_and_three_ranks_write_the_same_bytes() {
                 assert_eq!(sent.len(), ranks);
                 assert!(sent.iter().all(|b| b.as_u64().unwrap() > 0), "{r}");
                 assert!(r["imbalance"].as_f64().unwrap() < 1.5, "{r}");
+                if set.contains("cfl") {
+                    assert!(r["ring"].as_i64().unwrap() >= 3, "{r}");
+                }
             }
             dirs.push(out);
         }

@@ -351,17 +351,6 @@ fn main() -> ExitCode {
                 }
             };
             let root = comm.as_ref().is_none_or(|c| c.rank() == 0);
-            if let Some(c) = comm.clone() {
-                // A rank that panics must end the run, not leave the others waiting for it.
-                std::panic::set_hook(Box::new(move |info| {
-                    eprintln!(
-                        "exnb: rank {}: {info}; ending all {} ranks",
-                        c.rank(),
-                        c.size()
-                    );
-                    c.abort(101);
-                }));
-            }
             let quiet = quiet || !root;
             if let Some(m) = max_memory.filter(|m| !(m.is_finite() && *m > 0.0)) {
                 eprintln!("error: --max-memory {m}: expected a number of GB > 0");
@@ -390,6 +379,17 @@ fn main() -> ExitCode {
                 resume,
                 max_memory: max_memory.map(|gb| gb * 1e9),
             };
+            if let Some(c) = comm.clone() {
+                // A rank that panics must end the run, not leave the others waiting for it.
+                std::panic::set_hook(Box::new(move |info| {
+                    eprintln!(
+                        "exnb: rank {}: {info}; ending all {} ranks",
+                        c.rank(),
+                        c.size()
+                    );
+                    c.abort(101);
+                }));
+            }
             let ran = driver::run_ranks(scene, &opts, comm);
             // The hook holds the communicator: dropping it lets MPI finalise.
             drop(std::panic::take_hook());

@@ -4,7 +4,7 @@
 //!
 //! Every rank knows the whole list of tiles (12 bytes a tile) and the partition. A [`Layout`] is
 //! the exchange over one topology: each rank tells every owner which of its tiles it holds as
-//! ghosts, once, and refreshes are then one all-to-all of tile blocks. Local slots follow the
+//! ghosts, once, and refreshes then send tile blocks to those ranks only. Local slots follow the
 //! tiles' coordinates like any topology's, so a send list and the matching receive list are in
 //! the same order on both sides.
 
@@ -72,9 +72,9 @@ fn read_f32s(b: &[u8], into: &mut [f32]) {
 }
 
 impl Decomposition {
-    /// The share of this rank over `global` (every tile of the run), split evenly by `weight`,
-    /// with ghost rings `ring` tiles wide; returns it with the local tiles to build a topology
-    /// from (then call [`Decomposition::plan`] on that topology).
+    /// The share of this rank over `global` (every tile of the run, sorted), split evenly by
+    /// `weight`, with ghost rings `ring` tiles wide. Build the local topology from
+    /// [`Decomposition::local_tiles`], then call [`Decomposition::plan`] on it.
     pub fn new(
         comm: Counted,
         global: Vec<Coord>,
@@ -167,9 +167,9 @@ impl Decomposition {
 
     /// Moves this rank onto a new set of run tiles `global` (sorted), a ring `ring` tiles wide,
     /// and the partition (kept while its imbalance stays below [`REBALANCE_ABOVE`]). `channels`
-    /// are the fields on `topology` that carry their values: tiles this rank held are copied,
-    /// tiles it did not are fetched from their old owners, tiles new to the run take each field's
-    /// background. Collective: every rank calls it with the same `global` and `ring`.
+    /// are the fields on `topology` that carry their values: tiles this rank owned are copied,
+    /// the others it now holds are fetched from their old owners, tiles new to the run take each
+    /// field's background. Collective: every rank calls it with the same `global` and `ring`.
     pub fn relocate(
         &mut self,
         topology: &mut Topology,
@@ -255,9 +255,16 @@ impl Decomposition {
         Relocation { remap, fresh }
     }
 
-    /// Every rank's owned tiles of `channels`, gathered on rank 0 in the run's tile order (`None`
-    /// on the other ranks): the whole run's fields, for writing.
-    pub fn gather(&self, topology: &Topology, channels: &[&Field<f32>]) -> Option<Vec<Vec<f32>>> {
+    /// Every rank's owned tiles of `channels` gathered into `into` on rank 0, fields on `whole`
+    /// (the run's tiles): the whole run's fields, for writing. The other ranks only send.
+    /// Collective.
+    pub fn gather(
+        &self,
+        topology: &Topology,
+        channels: &[&Field<f32>],
+        whole: &Topology,
+        into: &mut [&mut Field<f32>],
+    ) {
         let mut mine = Vec::new();
         for (s, &t) in topology.coords().iter().enumerate() {
             if !self.layout.owned[s] {
@@ -268,29 +275,20 @@ impl Decomposition {
                 f32_bytes(&c.tiles()[s], &mut mine);
             }
         }
-        let parts = self.comm.gather(&mine)?;
+        let Some(parts) = self.comm.gather(&mine) else {
+            return;
+        };
         let per = 12 + channels.len() * 4 * TILE_VOXELS;
-        let mut out = vec![vec![0.0f32; self.global.len() * TILE_VOXELS]; channels.len()];
-        let index: hashbrown::HashMap<Coord, usize> = self
-            .global
-            .iter()
-            .enumerate()
-            .map(|(i, &t)| (t, i))
-            .collect();
         for b in &parts {
             for rec in b.chunks_exact(per) {
                 let t = read_coords(&rec[..12])[0];
-                let i = index[&t];
-                for (ci, o) in out.iter_mut().enumerate() {
+                let s = whole.slot(t).expect("an owned tile is one of the run's");
+                for (ci, f) in into.iter_mut().enumerate() {
                     let at = 12 + ci * 4 * TILE_VOXELS;
-                    read_f32s(
-                        &rec[at..at + 4 * TILE_VOXELS],
-                        &mut o[i * TILE_VOXELS..(i + 1) * TILE_VOXELS],
-                    );
+                    read_f32s(&rec[at..at + 4 * TILE_VOXELS], f.tile_mut(s));
                 }
             }
         }
-        Some(out)
     }
 }
 
@@ -622,11 +620,13 @@ mod tests {
             assert_eq!(f.tile(topo.slot(*t).unwrap())[7], *v);
         }
         assert_eq!(f.tile(r.fresh[0])[7], -1.0);
-        let g = d.gather(&topo, &[&f]).unwrap();
-        assert_eq!(g[0].len(), next.len() * TILE_VOXELS);
+        let whole = Topology::from_tiles(next.clone());
+        let mut g = Field::new(&whole, 0.0f32);
+        d.gather(&topo, &[&f], &whole, &mut [&mut g]);
+        assert_eq!(g.tiles().len() * TILE_VOXELS, next.len() * TILE_VOXELS);
         for (i, t) in next.iter().enumerate() {
             let s = topo.slot(*t).unwrap();
-            assert_eq!(g[0][i * TILE_VOXELS + 7], f.tile(s)[7]);
+            assert_eq!(g.tile(i)[7], f.tile(s)[7]);
         }
     }
 }

@@ -136,8 +136,6 @@ pub struct Simulation {
     /// This rank's share of the tiles in a distributed run (`None` on one process, which holds
     /// every tile).
     dist: Option<Decomposition>,
-    /// Whether this step's back-traces reach further than a tile (every ghost is refreshed).
-    deep: bool,
 }
 
 /// A stage that left non-finite values, and the quantity that holds them.
@@ -209,9 +207,7 @@ impl Simulation {
                 grid.set_tiles(tiles, &domain, &solids);
             }
             Some(comm) => {
-                let ring = ghost_ring(&scene);
-                let weight = |t| domain.cell_mask(t).count() as u64;
-                let mut d = Decomposition::new(comm, tiles, weight, ring);
+                let mut d = decompose(comm, tiles, &scene);
                 grid.set_tiles(d.local_tiles(), &domain, &solids);
                 d.plan(&grid.topology);
                 dist = Some(d);
@@ -289,7 +285,6 @@ impl Simulation {
             plan,
             fault: None,
             dist,
-            deep: false,
         };
         sim.initial_volume = sim.liquid_volume();
         if !sim.scene.liquids.is_empty() && sim.initial_volume <= 0.0 {
@@ -331,22 +326,15 @@ impl Simulation {
         share(self.dist.as_ref())
     }
 
-    /// This rank's share of a distributed run, if it is one.
-    pub fn decomposition(&self) -> Option<&Decomposition> {
-        self.dist.as_ref()
-    }
-
     /// Makes this process one rank of a distributed run: it keeps the tiles the partition gives
     /// it (balanced by active voxels along the Morton curve) and a ring of ghost tiles wide enough
     /// for the scene's CFL number. Every rank calls it with the same state (built or restored in
     /// full). The level-set method runs distributed so far; the particle methods are refused.
     pub fn distribute(&mut self, comm: Counted) -> Result<(), BuildError> {
         distributable(&self.scene, self.plan)?;
-        let domain = &self.domain;
-        let ring = ghost_ring(&self.scene);
         let tiles = self.grid.topology.coords().to_vec();
-        let mut d = Decomposition::new(comm, tiles, |t| domain.cell_mask(t).count() as u64, ring);
-        self.grid = self.grid.localize(&mut d, domain);
+        let mut d = decompose(comm, tiles, &self.scene);
+        self.grid.localize(&mut d, &self.domain);
         self.dist = Some(d);
         Ok(())
     }
@@ -376,7 +364,6 @@ impl Simulation {
             plan: self.plan,
             fault: None,
             dist: None,
-            deep: false,
         }))
     }
 
@@ -464,23 +451,23 @@ impl Simulation {
         }
         let halo: &dyn Halo = share(dist.as_ref());
         let speed_before = velocity::max_speed_on(&grid.vel, halo);
+        // Back-traces must stay inside the ghost ring; past a tile they read all of it.
+        let ring = ring_for_reach(speed_before * dt / domain.h());
+        let long_traces = dist.is_some() && ring > 1;
         if let Some(d) = dist {
-            // Back-traces must stay inside the ghost ring; past a tile they read all of it.
-            let ring = ring_for_reach(speed_before * dt / domain.h());
             if ring > d.ring() {
                 let tiles = d.global_tiles().to_vec();
                 grid.relocate(d, tiles, ring, domain, solids);
             }
-            if ring > 1 {
+            if long_traces {
                 let h: &dyn Halo = &*d;
                 h.refresh_all(&mut grid.phi);
                 for v in &mut grid.vel {
                     h.refresh_all(v);
                 }
             }
-            self.deep = ring > 1;
         }
-        let sweeps = self.move_surface(dt, &mut fault, &mut t);
+        let sweeps = self.move_surface(dt, long_traces, &mut fault, &mut t);
         if !kinematic {
             self.project(dt, &mut fault, &mut t);
         } else if let Some(p) = self.particles.as_mut() {
@@ -498,8 +485,15 @@ impl Simulation {
 
     /// Algorithm 1, steps 1–6, with Algorithm 2: the particles and the grid advected, the
     /// surface rebuilt from both, the topology updated and θ rasterised for the next step.
-    /// Returns the reinitialisation's sweep count.
-    fn move_surface(&mut self, dt: f64, fault: &mut FirstFault, t: &mut Timings) -> u32 {
+    /// `long_traces`: back-traces reach further than a tile, so the advection refreshes every
+    /// ghost. Returns the reinitialisation's sweep count.
+    fn move_surface(
+        &mut self,
+        dt: f64,
+        long_traces: bool,
+        fault: &mut FirstFault,
+        t: &mut Timings,
+    ) -> u32 {
         let Simulation {
             scene,
             domain,
@@ -509,7 +503,6 @@ impl Simulation {
             theta,
             plan,
             dist,
-            deep: long_traces,
             ..
         } = self;
         let plan = *plan;
@@ -535,7 +528,7 @@ impl Simulation {
             "advect"
         };
         let deep = Deep(halo);
-        let reach: &dyn Halo = if *long_traces { &deep } else { halo };
+        let reach: &dyn Halo = if long_traces { &deep } else { halo };
         stages::advect_grid(grid, domain, &scene.solver, dt, phase, reach, t);
         fault.check("grid advection", "the level set", finite(&grid.phi, halo));
         let vel_ok = finite_vel(&grid.vel, halo);
@@ -596,6 +589,7 @@ impl Simulation {
     /// Algorithm 1, steps 7–9: the volume controller's divergence, forces and projection,
     /// extrapolation, and the grid's velocity back to the particles.
     fn project(&mut self, dt: f64, fault: &mut FirstFault, t: &mut Timings) {
+        let volume = self.liquid_volume();
         let Simulation {
             scene,
             domain,
@@ -606,11 +600,9 @@ impl Simulation {
             ..
         } = self;
         let halo: &dyn Halo = share(dist.as_ref());
-        let parts =
-            levelset::liquid_volume_parts(&grid.topology, domain, &grid.phi, grid.solid.as_ref());
         let divergence = volume_controller(
             &scene.solver,
-            halo.sum(&grid.topology, &parts),
+            volume,
             self.initial_volume,
             &mut self.volume_error_integral,
             dt,
@@ -720,7 +712,10 @@ impl Simulation {
             cg_converged: self.last_projection.solve.converged,
             reinit_sweeps: 0,
             timings_ms: timings,
-            ranks: self.dist.as_ref().map(|d| rank_stats(d, &g.topology)),
+            ranks: self
+                .dist
+                .as_ref()
+                .map(|d| rank_stats(d, &g.topology, voxels)),
         }
     }
 
@@ -828,6 +823,14 @@ fn distributable(scene: &Scene, plan: MethodPlan) -> Result<(), BuildError> {
     Ok(())
 }
 
+/// The run's `tiles` shared out among the ranks of `comm` by active voxels, with the ghost ring
+/// `scene` needs.
+fn decompose(comm: Counted, tiles: Vec<crate::grid::Coord>, scene: &Scene) -> Decomposition {
+    let domain = &scene.domain;
+    let weight = |t| domain.cell_mask(t).count() as u64;
+    Decomposition::new(comm, tiles, weight, ghost_ring(scene))
+}
+
 /// A distributed run's ghost ring in tiles: the scene's CFL reach, and two tiles for the
 /// projection's multigrid (which reads two tiles around a rank's own).
 fn ghost_ring(scene: &Scene) -> i32 {
@@ -847,14 +850,11 @@ fn ring_for_reach(reach: f64) -> i32 {
     (((reach.ceil() as i64 + 3 + 7) / 8).clamp(1, 64)) as i32
 }
 
-/// Every rank's traffic so far, the balance and the ring. Collective.
-fn rank_stats(d: &Decomposition, local: &Topology) -> RankStats {
+/// Every rank's traffic so far, the balance and the ring (`owned`: this rank's owned active
+/// voxels). Collective.
+fn rank_stats(d: &Decomposition, local: &Topology, owned: u64) -> RankStats {
     let mine = d.comm().traffic();
     let halo: &dyn Halo = d;
-    let owned: u64 = (0..local.len())
-        .filter(|&s| halo.owns(s))
-        .map(|s| local.active_mask(s).count() as u64)
-        .sum();
     let ghosts = (0..local.len()).filter(|&s| !halo.owns(s)).count() as u64;
     let mut b = Vec::with_capacity(40);
     b.extend_from_slice(&mine.bytes_sent.to_le_bytes());

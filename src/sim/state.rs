@@ -2,7 +2,7 @@
 
 use crate::dist::{Decomposition, Relocation};
 use crate::grid::Domain;
-use crate::grid::{Coord, Field, Remap, Topology, TILE_VOXELS};
+use crate::grid::{Coord, Field, Remap, Topology};
 use crate::solids::Solids;
 
 /// Every grid field of the liquid, all on one topology.
@@ -104,40 +104,33 @@ impl FluidGrid {
             &self.vel[2],
             &self.pressure,
         ];
-        let data = d.gather(&self.topology, &channels)?;
         let mut whole = FluidGrid::new(self.band, self.solid.is_some());
-        whole.set_tiles(d.global_tiles().to_vec(), domain, solids);
+        let root = d.comm().rank() == 0;
+        if root {
+            whole.set_tiles(d.global_tiles().to_vec(), domain, solids);
+        }
         let [u, v, w] = &mut whole.vel;
         let mut fields = [&mut whole.phi, u, v, w, &mut whole.pressure];
-        for (f, values) in fields.iter_mut().zip(data) {
-            for (tile, v) in f
-                .tiles_mut()
-                .iter_mut()
-                .zip(values.chunks_exact(TILE_VOXELS))
-            {
-                tile.copy_from_slice(v);
-            }
-        }
-        Some(whole)
+        d.gather(&self.topology, &channels, &whole.topology, &mut fields);
+        root.then_some(whole)
     }
 
-    /// This rank's share of a whole grid: the tiles `d` gives it, copied (no communication).
-    pub fn localize(&self, d: &mut Decomposition, domain: &Domain) -> FluidGrid {
+    /// Keeps this rank's share of a whole grid: the tiles `d` gives it (no communication but
+    /// the exchange plan's).
+    pub fn localize(&mut self, d: &mut Decomposition, domain: &Domain) {
         let (local, remap) = self
             .topology
             .rebuild(d.local_tiles(), |t| domain.cell_mask(t));
         d.plan(&local);
-        let mut g = self.clone();
-        g.phi.remap(&remap);
-        for v in &mut g.vel {
+        self.phi.remap(&remap);
+        for v in &mut self.vel {
             v.remap(&remap);
         }
-        g.pressure.remap(&remap);
-        if let Some(s) = &mut g.solid {
+        self.pressure.remap(&remap);
+        if let Some(s) = &mut self.solid {
             s.remap(&remap);
         }
-        g.topology = local;
-        g
+        self.topology = local;
     }
 
     /// Bytes held by the topology and every field.

@@ -10,7 +10,9 @@
 
 use super::comm::Counted;
 use super::partition::{imbalance, Partition};
-use crate::grid::{Coord, Field, Halo, Mask, Owners, Remap, Topology, NO_SLOT, TILE_VOXELS};
+use crate::grid::{
+    Coord, Decode, Encode, Field, Halo, Mask, Owners, Remap, Topology, NO_SLOT, TILE_VOXELS,
+};
 use crate::vec3::add;
 use hashbrown::{HashMap, HashSet};
 
@@ -41,6 +43,12 @@ pub struct Relocation {
     pub remap: Remap,
     /// New local slots of tiles that did not exist anywhere before.
     pub fresh: Vec<usize>,
+    /// The records (see [`Decomposition::relocate`]) of the tiles fetched from their old owners:
+    /// new local slot and record, in slot order.
+    pub records: Vec<(usize, Vec<u8>)>,
+    /// Old local slots and coordinates of the tiles this rank owned that left the run, in slot
+    /// order.
+    pub released: Vec<(usize, Coord)>,
 }
 
 fn coord_bytes(c: Coord, out: &mut Vec<u8>) {
@@ -169,11 +177,14 @@ impl Decomposition {
     /// and the partition (kept while its imbalance stays below [`REBALANCE_ABOVE`]). `channels`
     /// are the fields on `topology` that carry their values: tiles this rank owned are copied,
     /// the others it now holds are fetched from their old owners, tiles new to the run take each
-    /// field's background. Collective: every rank calls it with the same `global` and `ring`.
+    /// field's background. `records` encodes, per old local slot, a record of any length that
+    /// travels with the fetched tiles (a tile's particles). Collective: every rank calls it with
+    /// the same `global` and `ring`.
     pub fn relocate(
         &mut self,
         topology: &mut Topology,
         channels: &mut [&mut Field<f32>],
+        records: Option<Encode>,
         global: Vec<Coord>,
         ring: i32,
         mask: impl Fn(Coord) -> Mask + Sync,
@@ -227,32 +238,55 @@ impl Decomposition {
             .iter()
             .map(|b| {
                 let mut out = Vec::new();
+                let mut record = Vec::new();
                 for t in read_coords(b) {
                     let s = topology.slot(t).expect("the old owner of a tile holds it");
                     for c in channels.iter() {
                         f32_bytes(&c.tiles()[s], &mut out);
+                    }
+                    if let Some(encode) = records {
+                        record.clear();
+                        encode(s, &mut record);
+                        out.extend_from_slice(&(record.len() as u64).to_le_bytes());
+                        out.extend_from_slice(&record);
                     }
                 }
                 out
             })
             .collect();
         let got = self.comm.all_to_all(&replies);
+        let released: Vec<(usize, Coord)> = (0..topology.len())
+            .filter(|&s| self.layout.owned[s] && !self.global_set.contains(&topology.coord(s)))
+            .map(|s| (s, topology.coord(s)))
+            .collect();
         for c in channels.iter_mut() {
             c.remap(&remap);
         }
         let tile_bytes = 4 * TILE_VOXELS;
-        let per_tile = channels.len();
+        let mut fetched = Vec::new();
         for (w, b) in want.iter().zip(&got) {
-            for (k, &(s, _)) in w.iter().enumerate() {
-                for (ci, c) in channels.iter_mut().enumerate() {
-                    let at = (k * per_tile + ci) * tile_bytes;
+            let mut at = 0;
+            for &(s, _) in w {
+                for c in channels.iter_mut() {
                     read_f32s(&b[at..at + tile_bytes], &mut c.tiles_mut()[s]);
+                    at += tile_bytes;
+                }
+                if records.is_some() {
+                    let n = u64::from_le_bytes(b[at..at + 8].try_into().unwrap()) as usize;
+                    fetched.push((s, b[at + 8..at + 8 + n].to_vec()));
+                    at += 8 + n;
                 }
             }
         }
+        fetched.sort_unstable_by_key(|r| r.0);
         *topology = next;
         self.plan(topology);
-        Relocation { remap, fresh }
+        Relocation {
+            remap,
+            fresh,
+            records: fetched,
+            released,
+        }
     }
 
     /// Every rank's owned tiles of `channels` gathered into `into` on rank 0, fields on `whole`
@@ -436,12 +470,73 @@ impl Plan {
         }
     }
 
+    /// Refreshes variable-length records of the ghost slots (see [`Halo::refresh_records`]):
+    /// first every message's length, then the messages. Collective over this plan's peers.
+    fn refresh_records(&self, comm: &Counted, encode: Encode, decode: Decode) {
+        let mut record = Vec::new();
+        let out: Vec<(usize, Vec<u8>)> = self
+            .send
+            .iter()
+            .enumerate()
+            .filter(|(_, slots)| !slots.is_empty())
+            .map(|(p, slots)| {
+                let mut b = Vec::new();
+                for &s in slots {
+                    record.clear();
+                    encode(s as usize, &mut record);
+                    b.extend_from_slice(&(record.len() as u64).to_le_bytes());
+                    b.extend_from_slice(&record);
+                }
+                (p, b)
+            })
+            .collect();
+        let from: Vec<usize> = (0..self.recv.len())
+            .filter(|&p| !self.recv[p].is_empty())
+            .collect();
+        let got = exchange_sized(comm, out, &from);
+        for (&p, b) in from.iter().zip(&got) {
+            let mut at = 0;
+            for &s in &self.recv[p] {
+                let n = u64::from_le_bytes(b[at..at + 8].try_into().unwrap()) as usize;
+                decode(s as usize, &b[at + 8..at + 8 + n]);
+                at += 8 + n;
+            }
+        }
+    }
+
+    /// Ranks this plan sends to or receives from, ascending.
+    fn peer_ranks(&self) -> Vec<usize> {
+        (0..self.send.len())
+            .filter(|&p| !self.send[p].is_empty() || !self.recv[p].is_empty())
+            .collect()
+    }
+
     /// Ranks this plan talks to.
     fn peers(&self) -> usize {
         let to = self.send.iter().filter(|s| !s.is_empty()).count();
         let from = self.recv.iter().filter(|s| !s.is_empty()).count();
         to.max(from)
     }
+}
+
+/// Sends `out` (rank, bytes; possibly empty) and receives one message from each rank of `from`,
+/// lengths first: both sides need not know a message's size beforehand. Every rank of `out` must
+/// list this one in its `from`, and the other way round.
+fn exchange_sized(comm: &Counted, out: Vec<(usize, Vec<u8>)>, from: &[usize]) -> Vec<Vec<u8>> {
+    let lengths: Vec<(usize, [u8; 8])> = out
+        .iter()
+        .map(|(p, b)| (*p, (b.len() as u64).to_le_bytes()))
+        .collect();
+    let to: Vec<(usize, &[u8])> = lengths.iter().map(|(p, b)| (*p, &b[..])).collect();
+    let sizes: Vec<(usize, usize)> = from.iter().map(|&p| (p, 8)).collect();
+    let got = comm.exchange(&to, &sizes);
+    let sizes: Vec<(usize, usize)> = from
+        .iter()
+        .zip(&got)
+        .map(|(&p, b)| (p, u64::from_le_bytes(b[..8].try_into().unwrap()) as usize))
+        .collect();
+    let to: Vec<(usize, &[u8])> = out.iter().map(|(p, b)| (*p, &b[..])).collect();
+    comm.exchange(&to, &sizes)
 }
 
 fn gather_u64(comm: &Counted, v: u64) -> u64 {
@@ -528,6 +623,52 @@ impl Halo for Layout {
     fn level(&self, topology: &Topology, owner: Owners) -> Box<dyn Halo> {
         Box::new(Layout::new(self.comm(), topology, owner))
     }
+
+    fn refresh_records(&self, all: bool, encode: Encode, decode: Decode) {
+        let plan = if all { &self.all } else { &self.near };
+        plan.refresh_records(self.comm(), encode, decode)
+    }
+
+    fn route(&self, out: Vec<(usize, Vec<u8>)>) -> Vec<(usize, Vec<u8>)> {
+        let comm = self.comm();
+        let me = comm.rank();
+        let peers = self.all.peer_ranks();
+        let mut mine = Vec::new();
+        let mut by_rank: Vec<Vec<u8>> = vec![Vec::new(); comm.size()];
+        let mut far = false;
+        for (p, b) in out {
+            if p == me {
+                mine.extend_from_slice(&b);
+            } else {
+                far |= peers.binary_search(&p).is_err();
+                by_rank[p].extend_from_slice(&b);
+            }
+        }
+        let mut got: Vec<(usize, Vec<u8>)> = if self.any(far) {
+            // A message for a rank beyond the ghost ring's neighbours: every rank to every rank.
+            comm.all_to_all(&by_rank)
+                .into_iter()
+                .enumerate()
+                .filter(|(p, b)| *p != me && !b.is_empty())
+                .collect()
+        } else {
+            let out = peers
+                .iter()
+                .map(|&p| (p, std::mem::take(&mut by_rank[p])))
+                .collect();
+            peers
+                .iter()
+                .copied()
+                .zip(exchange_sized(comm, out, &peers))
+                .filter(|(_, b)| !b.is_empty())
+                .collect()
+        };
+        if !mine.is_empty() {
+            got.push((me, mine));
+            got.sort_by_key(|m| m.0);
+        }
+        got
+    }
 }
 
 impl Halo for Decomposition {
@@ -566,6 +707,12 @@ impl Halo for Decomposition {
     }
     fn level(&self, topology: &Topology, owner: Owners) -> Box<dyn Halo> {
         Box::new(Layout::new(&self.comm, topology, owner))
+    }
+    fn refresh_records(&self, all: bool, encode: Encode, decode: Decode) {
+        self.layout.refresh_records(all, encode, decode)
+    }
+    fn route(&self, out: Vec<(usize, Vec<u8>)>) -> Vec<(usize, Vec<u8>)> {
+        self.layout.route(out)
     }
 }
 
@@ -613,7 +760,9 @@ mod tests {
         let mut next = all[3..].to_vec();
         next.push([40, 40, 40]);
         next.sort_unstable();
-        let r = d.relocate(&mut topo, &mut [&mut f], next.clone(), 1, |_| Mask::FULL);
+        let r = d.relocate(&mut topo, &mut [&mut f], None, next.clone(), 1, |_| {
+            Mask::FULL
+        });
         assert_eq!(topo.coords(), &next[..]);
         assert_eq!(r.fresh, vec![topo.slot([40, 40, 40]).unwrap()]);
         for (t, v) in &before[3..] {

@@ -9,6 +9,7 @@
 
 use super::coord::{Coord, TILE_VOXELS};
 use super::field::Field;
+use super::subfield::SubField;
 use super::topology::Topology;
 
 /// Plain data a halo copies as bytes: no padding, every bit pattern valid.
@@ -66,7 +67,22 @@ pub trait Halo: Sync {
     /// The share of another topology (a coarser level) among the same processes: `topology` holds
     /// this process's tiles of it (owned and ghosts), `owner` says who owns each. Collective.
     fn level(&self, topology: &Topology, owner: Owners) -> Box<dyn Halo>;
+
+    /// Refreshes per-slot records of any length (a tile's particles): `encode(slot, out)` appends
+    /// an owned slot's record, `decode(slot, record)` takes a ghost slot's from its owner. The
+    /// ghosts within one tile of the owned ones, or every ghost with `all`.
+    fn refresh_records(&self, all: bool, encode: Encode, decode: Decode);
+
+    /// Delivers each message of `out` (destination rank, bytes) and returns the messages sent to
+    /// this process, by sender rank. Collective.
+    fn route(&self, out: Vec<(usize, Vec<u8>)>) -> Vec<(usize, Vec<u8>)>;
 }
+
+/// Appends the record of an owned slot (see [`Halo::refresh_records`]).
+pub type Encode<'a> = &'a (dyn Fn(usize, &mut Vec<u8>) + Sync);
+
+/// Takes the record of a ghost slot (see [`Halo::refresh_records`]).
+pub type Decode<'a> = &'a mut dyn FnMut(usize, &[u8]);
 
 /// The bytes of a slice of plain values.
 fn bytes_of<T: Plain>(data: &mut [T]) -> &mut [u8] {
@@ -97,6 +113,37 @@ impl dyn Halo + '_ {
     /// Overwrites every ghost slot of a per-slot array (`per_slot` values per slot).
     pub fn refresh_slice_all<T: Plain>(&self, data: &mut [T], per_slot: usize) {
         self.refresh_all_bytes(bytes_of(data), per_slot * std::mem::size_of::<T>());
+    }
+
+    /// Overwrites the near ghost blocks of `f` with their owners'. Both sides must agree on which
+    /// of those slots have blocks (a block set chosen from fresh data does); a block the owner
+    /// lacks reads as the fill value here too.
+    pub fn refresh_sub(&self, f: &mut SubField<f32>) {
+        if !self.is_distributed() {
+            return;
+        }
+        let fill = f.fill();
+        let encode = |s: usize, out: &mut Vec<u8>| {
+            if f.has(s) {
+                for v in f.tile(s) {
+                    out.extend_from_slice(&v.to_le_bytes());
+                }
+            }
+        };
+        let mut got = Vec::new();
+        let mut decode = |s: usize, b: &[u8]| got.push((s, b.to_vec()));
+        self.refresh_records(false, &encode, &mut decode);
+        for (s, b) in got {
+            if let Some(t) = f.tile_mut(s) {
+                if b.is_empty() {
+                    t.fill(fill);
+                } else {
+                    for (v, c) in t.iter_mut().zip(b.chunks_exact(4)) {
+                        *v = f32::from_le_bytes(c.try_into().unwrap());
+                    }
+                }
+            }
+        }
     }
 
     /// Whether every process's `local` is true.
@@ -151,6 +198,12 @@ impl Halo for Deep<'_> {
     fn level(&self, topology: &Topology, owner: Owners) -> Box<dyn Halo> {
         self.0.level(topology, owner)
     }
+    fn refresh_records(&self, _all: bool, encode: Encode, decode: Decode) {
+        self.0.refresh_records(true, encode, decode)
+    }
+    fn route(&self, out: Vec<(usize, Vec<u8>)>) -> Vec<(usize, Vec<u8>)> {
+        self.0.route(out)
+    }
 }
 
 /// One process holding every tile: all slots owned, nothing to exchange.
@@ -202,5 +255,11 @@ impl Halo for WholeGrid {
 
     fn level(&self, _topology: &Topology, _owner: Owners) -> Box<dyn Halo> {
         Box::new(WholeGrid)
+    }
+
+    fn refresh_records(&self, _all: bool, _encode: Encode, _decode: Decode) {}
+
+    fn route(&self, out: Vec<(usize, Vec<u8>)>) -> Vec<(usize, Vec<u8>)> {
+        out
     }
 }

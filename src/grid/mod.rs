@@ -27,7 +27,7 @@ pub use coord::{
 };
 pub use domain::{Boundary, Domain};
 pub use field::{Field, FieldMemory};
-pub use halo::{Deep, Halo, Owners, Plain, WholeGrid};
+pub use halo::{Decode, Deep, Encode, Halo, Owners, Plain, WholeGrid};
 pub use mask::Mask;
 pub use neighborhood::{neighbor_index, Neighborhood};
 pub use sample::{central_gradient, floor_i32, Sampler};

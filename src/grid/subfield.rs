@@ -126,6 +126,20 @@ impl<T: Copy + Send + Sync> SubField<T> {
         }
     }
 
+    /// The value of slots without a block.
+    pub fn fill(&self) -> T {
+        self.fill_tile[0]
+    }
+
+    /// The block of slot `s`, if it has one.
+    #[inline]
+    pub fn tile_mut(&mut self, s: usize) -> Option<&mut [T; TILE_VOXELS]> {
+        match self.block[s] {
+            NO_SLOT => None,
+            b => Some(&mut self.tiles[b as usize]),
+        }
+    }
+
     /// A tile's block (or fill) with its 26 neighbours, tiles outside the topology reading as
     /// the background.
     #[inline]

@@ -4,7 +4,7 @@
 use super::{Particles, Spray};
 use crate::advect::{trace_rk2, PositionClamp, VelocitySampler};
 use crate::grid::Domain;
-use crate::grid::{Field, Sampler, Topology};
+use crate::grid::{Field, Halo, Sampler, Topology};
 use crate::vec3::dot;
 use rayon::prelude::*;
 
@@ -36,7 +36,8 @@ pub(crate) fn push_out_of_solid(solid: &Sampler, p: [f32; 3]) -> [f32; 3] {
 }
 
 /// Advects every liquid particle through `vel` over `dt` and keeps it inside the domain and out
-/// of the obstacles (`solid`: their node distances). Buckets are not re-sorted here.
+/// of the obstacles (`solid`: their node distances). Buckets are not re-sorted here. Only the
+/// owned buckets of `halo` move (ghost buckets are copies).
 pub fn advect_liquid(
     topology: &Topology,
     domain: &Domain,
@@ -44,6 +45,7 @@ pub fn advect_liquid(
     vel: &[Field<f32>; 3],
     solid: Option<&Field<f32>>,
     dt: f64,
+    halo: &dyn Halo,
 ) {
     let clamp = PositionClamp::new(domain);
     let scale = (dt / domain.h()) as f32;
@@ -52,7 +54,7 @@ pub fn advect_liquid(
         .par_iter_mut()
         .enumerate()
         .for_each(|(s, b)| {
-            if b.is_empty() {
+            if b.is_empty() || !halo.owns(s) {
                 return;
             }
             let u = VelocitySampler::new(vel, topology, s);

@@ -10,7 +10,7 @@
 use super::Particles;
 use crate::advect::PositionClamp;
 use crate::grid::Domain;
-use crate::grid::{central_gradient, tile_origin, Field, Sampler, Topology};
+use crate::grid::{central_gradient, tile_origin, Field, Halo, Sampler, Topology};
 use crate::vec3::{add, dot};
 use rayon::prelude::*;
 
@@ -24,7 +24,8 @@ pub(crate) const CONTACT: f32 = 1.0;
 /// Pushes apart every pair of liquid particles closer than `CONTACT` mean spacings (equal
 /// masses: each moves half the overlap), then corrects their velocities. Displacements are all
 /// computed from the old positions and applied together (deterministic). Buckets must be sorted
-/// by cell. Returns the number of particles moved.
+/// by cell. Only `halo`'s owned particles move; they are pushed by their neighbours' copies in the
+/// ghost buckets, refreshed here. Returns the number of particles moved on this process.
 pub fn correct_positions(
     topology: &Topology,
     domain: &Domain,
@@ -32,7 +33,9 @@ pub fn correct_positions(
     vel: &[Field<f32>; 3],
     phi: &Field<f32>,
     solid: Option<&Field<f32>>,
+    halo: &dyn Halo,
 ) -> usize {
+    particles.refresh_ghosts(topology, halo, false);
     let h = domain.h() as f32;
     let r2 = 2.0 * particles.radius * CONTACT;
     let clamp = PositionClamp::new(domain);
@@ -41,7 +44,7 @@ pub fn correct_positions(
         .into_par_iter()
         .map(|s| {
             let b = &buckets[s];
-            if b.is_empty() {
+            if b.is_empty() || !halo.owns(s) {
                 return Vec::new();
             }
             let origin = tile_origin(topology.coord(s));

@@ -10,12 +10,13 @@ mod advect;
 mod correct;
 pub mod rng;
 mod seed;
+mod share;
 
 pub use advect::{advect_liquid, advect_spray};
 pub use correct::correct_positions;
 pub use seed::{resample, ResampleStats, SeedBand, SeedFilter};
 
-use crate::grid::{tile_of, Coord, Remap, Topology, NO_SLOT, TILE_VOXELS};
+use crate::grid::{tile_of, Coord, Halo, Remap, Topology, NO_SLOT, TILE_VOXELS};
 use nalgebra::Matrix3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -368,7 +369,10 @@ impl Particles {
     /// Moves every particle to the bucket of the tile it is now in. Particles whose tile is not
     /// active become ballistic. Order is deterministic: destination buckets receive arrivals in
     /// slot order of their origin.
-    pub fn migrate(&mut self, topology: &Topology, lifetime: f32) {
+    pub fn migrate(&mut self, topology: &Topology, lifetime: f32, halo: &dyn Halo) {
+        if halo.is_distributed() {
+            return self.migrate_shared(topology, lifetime, halo);
+        }
         let with_heat = self.with_heat;
         // Split each bucket into stayers and leavers, in parallel.
         let leavers: Vec<Bucket> = self
@@ -378,26 +382,7 @@ impl Particles {
             .map(|(s, b)| {
                 let home = topology.coord(s);
                 let mut out = Bucket::default();
-                let mut w = 0;
-                for i in 0..b.pos.len() {
-                    if tile_of(cell_of(b.pos[i])) == home {
-                        b.pos[w] = b.pos[i];
-                        b.vel[w] = b.vel[i];
-                        b.affine[w] = b.affine[i];
-                        if with_heat {
-                            b.heat[w] = b.heat[i];
-                        }
-                        w += 1;
-                    } else {
-                        out.push(
-                            b.pos[i],
-                            b.vel[i],
-                            b.affine[i],
-                            with_heat.then(|| b.heat[i]),
-                        );
-                    }
-                }
-                b.truncate(w);
+                b.retain_or_move(|p| tile_of(cell_of(p)) == home, &mut out, with_heat);
                 out
             })
             .collect();

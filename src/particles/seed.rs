@@ -5,10 +5,12 @@
 //! particle is within position correction's contact distance (except in cells joining the
 //! particle region, which are filled whole).
 
+use super::share::Spill;
 use super::{cell_of, rng, Particles};
 use crate::advect::{PositionClamp, VelocitySampler};
 use crate::grid::{
-    central_gradient, tile_of, tile_origin, voxel_coord, Field, Sampler, Topology, TILE_VOXELS,
+    central_gradient, tile_of, tile_origin, voxel_coord, Field, Halo, Sampler, Topology,
+    TILE_VOXELS,
 };
 use crate::vec3::{dot, norm};
 use nalgebra::Matrix3;
@@ -90,7 +92,9 @@ fn has_room(
 
 /// Updates the band: escapes, landings, removals and seeding. `phi` is the surface after this
 /// step's update, `vel` the velocity new particles start with, `solid` the obstacles' node
-/// distances, `h` the cell size in metres.
+/// distances, `h` the cell size in metres. `halo`'s owned tiles are resampled, reading their
+/// neighbours' particles from the ghost buckets (refreshed here, emptied after); the counts are
+/// every process's.
 #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
 pub fn resample(
     topology: &Topology,
@@ -102,11 +106,13 @@ pub fn resample(
     h: f32,
     lifetime: f32,
     filter: SeedFilter,
+    halo: &dyn Halo,
 ) -> ResampleStats {
     let mut stats = ResampleStats {
-        rejoined: rejoin(topology, particles, phi, &band.walls),
+        rejoined: rejoin(topology, particles, phi, &band.walls, halo),
         ..Default::default()
     };
+    particles.refresh_ghosts(topology, halo, false);
     let n_min = band.per_cell as usize;
     let ctx = Resampling {
         topology,
@@ -137,25 +143,33 @@ pub fn resample(
         .par_iter()
         .enumerate()
         .map(|(s, b)| {
+            if !halo.owns(s) {
+                return TilePlan::default();
+            }
             let (mut plan, count) = ctx.classify(s, b);
             ctx.refill(s, buckets, &count, &mut plan);
             plan
         })
         .collect();
     let results = apply(topology, particles, plans);
-    for (added, removed, escaped) in results {
-        stats.added += added;
-        stats.removed += removed;
-        stats.escaped += escaped.len();
-        for (p, v, heat) in escaped {
-            particles.spray.pos.push(p);
-            particles.spray.vel.push(v);
-            particles.spray.life.push(lifetime);
-            if ctx.with_heat {
-                particles.spray.heat.push(heat);
-            }
-        }
+    let mut spills = Vec::new();
+    let (mut added, mut removed) = (0, 0);
+    for (s, (a, r, escaped)) in results.into_iter().enumerate() {
+        added += a;
+        removed += r;
+        let from = topology.coord(s);
+        spills.extend(escaped.into_iter().map(|(pos, vel, heat)| Spill {
+            from,
+            pos,
+            vel,
+            heat,
+        }));
     }
+    stats.added = halo.total(added as u64) as usize;
+    stats.removed = halo.total(removed as u64) as usize;
+    stats.escaped = halo.total(spills.len() as u64) as usize;
+    particles.drop_ghosts(halo);
+    particles.spill(spills, lifetime, halo);
     stats
 }
 
@@ -390,6 +404,7 @@ fn rejoin(
     particles: &mut Particles,
     phi: &Field<f32>,
     walls: &PositionClamp,
+    halo: &dyn Halo,
 ) -> usize {
     let spray = &mut particles.spray;
     if spray.is_empty() {
@@ -406,7 +421,8 @@ fn rejoin(
         while j < order.len() && tiles[order[j]] == t {
             j += 1;
         }
-        if let Some(s) = topology.slot(t) {
+        // Every process holds the whole spray; a tile's owner decides what lands in it.
+        if let Some(s) = topology.slot(t).filter(|&s| halo.owns(s)) {
             let ph = Sampler::new(phi, topology, s);
             let mut landed = false;
             for &k in &order[i..j] {
@@ -423,6 +439,17 @@ fn rejoin(
             }
         }
         i = j;
+    }
+    if halo.is_distributed() {
+        let mut mine = Vec::new();
+        for (i, _) in back.iter().enumerate().filter(|(_, b)| **b) {
+            mine.extend_from_slice(&(i as u64).to_le_bytes());
+        }
+        for part in halo.all_gather(&mine) {
+            for c in part.chunks_exact(8) {
+                back[u64::from_le_bytes(c.try_into().unwrap()) as usize] = true;
+            }
+        }
     }
     let n = back.iter().filter(|&&b| b).count();
     if n > 0 {

@@ -189,7 +189,7 @@ impl Simulation {
     fn build(scene: Scene, comm: Option<Counted>) -> Result<Simulation, BuildError> {
         let plan = MethodPlan::new(scene.solver.method);
         if comm.is_some() {
-            distributable(&scene, plan)?;
+            distributable(&scene)?;
         }
         let domain = scene.domain.clone();
         let solids = Solids {
@@ -250,10 +250,12 @@ impl Simulation {
         stages::update_topology(&mut grid, p, &domain, &solids, solver, life, d, &mut t);
         let mut theta = None;
         let mut last_resample = ResampleStats::default();
+        let halo: &dyn Halo = share(dist.as_ref());
         if let Some(p) = &mut particles {
-            let heat = plan
-                .has_transition()
-                .then(|| stages::grid_heat(&grid, &domain, &scene.exnb, scene.particles.band));
+            let heat = plan.has_transition().then(|| {
+                stages::share_for_heat(&mut grid, halo);
+                stages::grid_heat(&grid, &domain, &scene.exnb, scene.particles.band, halo)
+            });
             let r = stages::Reseeding {
                 plan,
                 params: &scene.particles,
@@ -262,9 +264,9 @@ impl Simulation {
                 theta: None,
                 steps: 0,
             };
-            last_resample = stages::reseed(p, &grid, &domain, &r, 0.0, &mut t);
+            last_resample = stages::reseed(p, &grid, &domain, &r, 0.0, halo, &mut t);
             if plan.has_transition() {
-                theta = Some(stages::rasterize_theta(p, &grid, &mut t));
+                theta = Some(stages::rasterize_theta(p, &grid, halo, &mut t));
             }
             transfer::grid_to_particles(&grid.topology, p, &grid.vel);
         }
@@ -331,10 +333,16 @@ impl Simulation {
     /// for the scene's CFL number. Every rank calls it with the same state (built or restored in
     /// full). The level-set method runs distributed so far; the particle methods are refused.
     pub fn distribute(&mut self, comm: Counted) -> Result<(), BuildError> {
-        distributable(&self.scene, self.plan)?;
+        distributable(&self.scene)?;
         let tiles = self.grid.topology.coords().to_vec();
         let mut d = decompose(comm, tiles, &self.scene);
-        self.grid.localize(&mut d, &self.domain);
+        let remap = self.grid.localize(&mut d, &self.domain);
+        if let Some(p) = &mut self.particles {
+            p.relocate(&self.grid.topology, &remap, &[], Vec::new(), 0.0, &d);
+        }
+        if let Some(th) = &mut self.theta {
+            th.remap(&remap);
+        }
         self.dist = Some(d);
         Ok(())
     }
@@ -346,13 +354,41 @@ impl Simulation {
         let Some(d) = &self.dist else {
             return Some(std::borrow::Cow::Borrowed(self));
         };
+        let particles = self
+            .particles
+            .as_ref()
+            .map(|p| gather_particles(d, &self.grid.topology, p));
+        let theta = self.theta.as_ref().map(|th| {
+            let whole = if d.comm().rank() == 0 {
+                Topology::from_tiles(d.global_tiles().to_vec())
+            } else {
+                Topology::empty()
+            };
+            let mut out = Field::new(&whole, 0.0f32);
+            d.gather(&self.grid.topology, &[th], &whole, &mut [&mut out]);
+            out
+        });
         let grid = self.grid.gather(d, &self.domain, &self.solids)?;
+        let particles = particles.map(|parts| {
+            let p = self.particles.as_ref().expect("gathered from particles");
+            let mut whole =
+                Particles::new(&grid.topology, p.with_heat, self.scene.particles.per_cell);
+            whole.spray = p.spray.clone();
+            for (t, b) in parts.expect("rank 0 gathers") {
+                let s = grid
+                    .topology
+                    .slot(t)
+                    .expect("an owned tile is one of the run's");
+                whole.buckets[s] = b;
+            }
+            whole
+        });
         Some(std::borrow::Cow::Owned(Simulation {
             scene: self.scene.clone(),
             domain: self.domain.clone(),
             solids: self.solids.clone(),
             grid,
-            particles: None,
+            particles,
             time: self.time,
             steps: self.steps,
             frame: self.frame,
@@ -360,7 +396,7 @@ impl Simulation {
             last_projection: self.last_projection,
             last_resample: self.last_resample,
             volume_error_integral: self.volume_error_integral,
-            theta: None,
+            theta,
             plan: self.plan,
             fault: None,
             dist: None,
@@ -440,6 +476,8 @@ impl Simulation {
             domain,
             solids,
             grid,
+            particles,
+            theta,
             dist,
             ..
         } = self;
@@ -457,7 +495,13 @@ impl Simulation {
         if let Some(d) = dist {
             if ring > d.ring() {
                 let tiles = d.global_tiles().to_vec();
-                grid.relocate(d, tiles, ring, domain, solids);
+                let life = scene.particles.ballistic_lifetime as f32;
+                let p = particles.as_mut();
+                stages::relocate(grid, p, d, tiles, ring, domain, solids, life);
+                // θ lives on the tiles: rasterised again from the same particles.
+                if let (Some(th), Some(p)) = (theta.as_mut(), particles.as_ref()) {
+                    *th = crate::transition::rasterize(&grid.topology, p, &*d);
+                }
             }
             if long_traces {
                 let h: &dyn Halo = &*d;
@@ -472,7 +516,8 @@ impl Simulation {
             self.project(dt, &mut fault, &mut t);
         } else if let Some(p) = self.particles.as_mut() {
             stages::grid_to_particles(p, &self.grid, None, &mut t);
-            fault.check("grid-to-particle transfer", "the particles", p.all_finite());
+            let ok = p.all_finite_on(share(self.dist.as_ref()));
+            fault.check("grid-to-particle transfer", "the particles", ok);
         }
         self.fault = fault.0;
         self.time += dt;
@@ -510,15 +555,21 @@ impl Simulation {
         let halo: &dyn Halo = share(dist.as_ref());
         // Algorithm 1, steps 1–2: move the particles, then spread them evenly.
         if let Some(p) = particles.as_mut() {
-            stages::advect_particles(p, grid, domain, scene.physics.gravity, pp, dt, t);
-            fault.check("particle advection", "the particles", p.all_finite());
-            stages::correct_positions(p, grid, domain, pp, t);
-            fault.check("position correction", "the particles", p.all_finite());
+            let gravity = scene.physics.gravity;
+            stages::advect_particles(p, grid, domain, gravity, pp, dt, halo, t);
+            fault.check("particle advection", "the particles", p.all_finite_on(halo));
+            stages::correct_positions(p, grid, domain, pp, halo, t);
+            fault.check(
+                "position correction",
+                "the particles",
+                p.all_finite_on(halo),
+            );
         }
         // Step 3: the transition function's grid heat γ* (Algorithm 2, steps 1–2).
         let heat = plan.has_transition().then(|| {
             t.time("transition", || {
-                stages::grid_heat(grid, domain, &scene.exnb, pp.band)
+                stages::share_for_heat(grid, halo);
+                stages::grid_heat(grid, domain, &scene.exnb, pp.band, halo)
             })
         });
         // Step 4: the grid's own advection.
@@ -535,10 +586,10 @@ impl Simulation {
         fault.check("grid advection", "the velocity", vel_ok);
         // Steps 5–6: particles to grid, the surface update, reinitialisation, the overwrite.
         let splats = particles
-            .as_ref()
-            .map(|p| stages::particles_to_grid(p, grid, pp.per_cell, t));
-        if let Some(p) = particles.as_ref() {
-            stages::update_surface(grid, p, theta.as_ref(), domain, pp, t);
+            .as_mut()
+            .map(|p| stages::particles_to_grid(p, grid, pp.per_cell, halo, t));
+        if let Some(p) = particles.as_mut() {
+            stages::update_surface(grid, p, theta.as_ref(), domain, pp, halo, t);
             fault.check(
                 "surface reconstruction",
                 "the level set",
@@ -550,7 +601,7 @@ impl Simulation {
         let sweeps = stages::reinitialize(grid, domain, solver, self.steps, rule, halo, t);
         fault.check("reinitialisation", "the level set", finite(&grid.phi, halo));
         if let Some(splats) = &splats {
-            stages::overwrite_velocity(grid, splats, t);
+            stages::overwrite_velocity(grid, splats, halo, t);
             fault.check(
                 "particle-to-grid transfer",
                 "the velocity",
@@ -568,8 +619,8 @@ impl Simulation {
                 theta: theta.as_ref(),
                 steps: self.steps,
             };
-            self.last_resample = stages::reseed(p, grid, domain, &r, dt, t);
-            fault.check("reseeding", "the particles", p.all_finite());
+            self.last_resample = stages::reseed(p, grid, domain, &r, dt, halo, t);
+            fault.check("reseeding", "the particles", p.all_finite_on(halo));
         }
         drop(heat);
         let life = pp.ballistic_lifetime;
@@ -579,7 +630,7 @@ impl Simulation {
         fault.check("topology update", "the level set", finite(&grid.phi, halo));
         // Algorithm 2, step 6: θ for the next step's blend.
         if let (true, Some(p)) = (plan.has_transition(), particles.as_ref()) {
-            let th = stages::rasterize_theta(p, grid, t);
+            let th = stages::rasterize_theta(p, grid, halo, t);
             fault.check("transition", "the transition function θ", finite(&th, halo));
             *theta = Some(th);
         }
@@ -626,7 +677,11 @@ impl Simulation {
         self.last_projection = stats;
         if let Some(p) = particles.as_mut() {
             stages::grid_to_particles(p, grid, particle_vel.as_ref(), t);
-            fault.check("grid-to-particle transfer", "the particles", p.all_finite());
+            fault.check(
+                "grid-to-particle transfer",
+                "the particles",
+                p.all_finite_on(halo),
+            );
         }
     }
 
@@ -638,6 +693,7 @@ impl Simulation {
                 &self.domain,
                 &self.scene.exnb,
                 self.scene.particles.band,
+                &WholeGrid,
             )
             .to_field(&self.grid.topology)
         })
@@ -670,7 +726,12 @@ impl Simulation {
         let g = &self.grid;
         let halo = self.halo();
         let (liquid, ballistic, pmem) = match &self.particles {
-            Some(p) => (p.liquid_count(), p.ballistic_count(), p.memory_bytes()),
+            // Every process holds the whole spray.
+            Some(p) => (
+                p.liquid_count_on(halo) as usize,
+                p.ballistic_count(),
+                p.memory_bytes(),
+            ),
             None => (0, 0, 0),
         };
         let owned = |s: &usize| halo.owns(*s);
@@ -792,23 +853,58 @@ impl Simulation {
         if !self.theta.as_ref().is_none_or(|t| finite(t, halo)) {
             return Some("the transition function θ");
         }
-        if self.particles.as_ref().is_some_and(|p| !p.all_finite()) {
+        if self
+            .particles
+            .as_ref()
+            .is_some_and(|p| !p.all_finite_on(halo))
+        {
             return Some("the particles");
         }
         None
     }
 }
 
-/// Whether `scene` can run over several ranks, and if not, why (naming the key and the fix).
-fn distributable(scene: &Scene, plan: MethodPlan) -> Result<(), BuildError> {
-    if plan.has_particles() {
-        return Err(BuildError(format!(
-            "runs over several MPI ranks support the level-set method so far \
-             (`solver.method = \"levelset\"`), not `solver.method = \"{}\"`; run it as one \
-             process (without mpirun)",
-            plan.method.name()
-        )));
+/// Every rank's owned buckets (tile, particles) on rank 0, `None` on the others. Collective.
+fn gather_particles(
+    d: &Decomposition,
+    local: &Topology,
+    p: &Particles,
+) -> Option<Vec<(crate::grid::Coord, crate::particles::Bucket)>> {
+    let halo: &dyn Halo = d;
+    let mut mine = Vec::new();
+    for (s, b) in p.buckets.iter().enumerate() {
+        if halo.owns(s) {
+            for v in local.coord(s) {
+                mine.extend_from_slice(&v.to_le_bytes());
+            }
+            let at = mine.len();
+            mine.extend_from_slice(&[0; 8]);
+            b.encode(p.with_heat, &mut mine);
+            let n = (mine.len() - at - 8) as u64;
+            mine[at..at + 8].copy_from_slice(&n.to_le_bytes());
+        }
     }
+    let parts = d.comm().gather(&mine)?;
+    let mut out = Vec::new();
+    for part in &parts {
+        let mut at = 0;
+        while at < part.len() {
+            let v =
+                |k: usize| i32::from_le_bytes(part[at + 4 * k..at + 4 * k + 4].try_into().unwrap());
+            let t = [v(0), v(1), v(2)];
+            let n = u64::from_le_bytes(part[at + 12..at + 20].try_into().unwrap()) as usize;
+            let origin = crate::grid::tile_origin(t);
+            let b =
+                crate::particles::Bucket::decode(&part[at + 20..at + 20 + n], p.with_heat, origin);
+            out.push((t, b));
+            at += 20 + n;
+        }
+    }
+    Some(out)
+}
+
+/// Whether `scene` can run over several ranks, and if not, why (naming the key and the fix).
+fn distributable(scene: &Scene) -> Result<(), BuildError> {
     let solver = scene.pressure.solver;
     if scene.kinematic.flow == Flow::Dynamic && !solver.spans_processes() {
         return Err(BuildError(format!(
@@ -832,13 +928,11 @@ fn decompose(comm: Counted, tiles: Vec<crate::grid::Coord>, scene: &Scene) -> De
 }
 
 /// A distributed run's ghost ring in tiles: the scene's CFL reach, and two tiles for the
-/// projection's multigrid (which reads two tiles around a rank's own).
+/// projection's multigrid (which reads two tiles around a rank's own) and EXNB-FLIP's heat (whose
+/// blurs do).
 fn ghost_ring(scene: &Scene) -> i32 {
-    let least = if scene.kinematic.flow == Flow::Dynamic {
-        2
-    } else {
-        1
-    };
+    let two = scene.kinematic.flow == Flow::Dynamic || scene.solver.method == Method::Exnb;
+    let least = if two { 2 } else { 1 };
     ring_for_reach(scene.solver.cfl).max(least)
 }
 

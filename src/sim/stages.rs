@@ -9,7 +9,7 @@ use super::plan::MethodPlan;
 use super::state::FluidGrid;
 use super::stats::Timings;
 use crate::advect::{self, PositionClamp};
-use crate::dist::Decomposition;
+use crate::dist::{Decomposition, Relocation};
 use crate::grid::{Domain, Field, Halo, SubField, WholeGrid};
 use crate::levelset;
 use crate::particles::{self, ParticleParams, Particles, ResampleStats, SeedBand};
@@ -34,6 +34,7 @@ pub fn prescribe_flow(grid: &mut FluidGrid, k: &KinematicParams, domain: &Domain
 }
 
 /// Particles along the grid velocity (RK2), spray along parabolas, then into their buckets.
+#[allow(clippy::too_many_arguments)]
 pub fn advect_particles(
     p: &mut Particles,
     grid: &FluidGrid,
@@ -41,6 +42,7 @@ pub fn advect_particles(
     gravity: [f64; 3],
     params: &ParticleParams,
     dt: f64,
+    halo: &dyn Halo,
     t: &mut Timings,
 ) {
     let life = params.ballistic_lifetime as f32;
@@ -52,9 +54,10 @@ pub fn advect_particles(
             &grid.vel,
             grid.solid.as_ref(),
             dt,
+            halo,
         );
         particles::advect_spray(&mut p.spray, domain, gravity, dt);
-        p.migrate(&grid.topology, life);
+        p.migrate(&grid.topology, life, halo);
     });
 }
 
@@ -64,6 +67,7 @@ pub fn correct_positions(
     grid: &FluidGrid,
     domain: &Domain,
     params: &ParticleParams,
+    halo: &dyn Halo,
     t: &mut Timings,
 ) {
     if !params.position_correction {
@@ -78,14 +82,23 @@ pub fn correct_positions(
             &grid.vel,
             &grid.phi,
             grid.solid.as_ref(),
+            halo,
         );
-        p.migrate(&grid.topology, life);
+        p.migrate(&grid.topology, life, halo);
     });
 }
 
 /// Algorithm 2, steps 1–2: the grid heat γ from the high-passed velocity and level set one cell
-/// below the surface, propagated into the particle band (γ*), on the current topology.
-pub fn grid_heat(grid: &FluidGrid, domain: &Domain, e: &ExnbParams, band: u32) -> SubField<f32> {
+/// below the surface, propagated into the particle band (γ*), on the current topology. Exact on
+/// `halo`'s owned tiles when φ and the velocity are fresh on every ghost two tiles out (see
+/// [`share_for_heat`]).
+pub fn grid_heat(
+    grid: &FluidGrid,
+    domain: &Domain,
+    e: &ExnbParams,
+    band: u32,
+    halo: &dyn Halo,
+) -> SubField<f32> {
     let h = domain.h() as f32;
     let iterations = if e.propagation_iterations == 0 {
         band + 1
@@ -102,7 +115,20 @@ pub fn grid_heat(grid: &FluidGrid, domain: &Domain, e: &ExnbParams, band: u32) -
         (band + 1) as f32 * h,
         e.propagation_dtau as f32,
         iterations,
+        halo,
     )
+}
+
+/// Refreshes every ghost of φ and the velocity: the heat's blurs read two tiles out (their taps
+/// a tile, the cell velocities one face further).
+pub fn share_for_heat(grid: &mut FluidGrid, halo: &dyn Halo) {
+    if !halo.is_distributed() {
+        return;
+    }
+    halo.refresh_all(&mut grid.phi);
+    for v in &mut grid.vel {
+        halo.refresh_all(v);
+    }
 }
 
 /// Grid advection: φ semi-Lagrangian (or MacCormack), velocity MacCormack, the latter only near
@@ -144,16 +170,19 @@ pub fn advect_grid(
     grid.vel = vel;
 }
 
-/// APIC particle-to-grid splats of the three velocity components.
+/// APIC particle-to-grid splats of the three velocity components. The ghost buckets are
+/// refreshed first: the splats and the surface update after them read the neighbours' particles.
 pub fn particles_to_grid(
-    p: &Particles,
+    p: &mut Particles,
     grid: &FluidGrid,
     per_cell: u32,
+    halo: &dyn Halo,
     t: &mut Timings,
 ) -> [transfer::Splat; 3] {
     let topo = &grid.topology;
     let mass = 1.0 / per_cell as f32;
     t.time("grid_transfer", || {
+        p.refresh_ghosts(topo, halo, false);
         [
             transfer::particles_to_grid(topo, p, 0, mass),
             transfer::particles_to_grid(topo, p, 1, mass),
@@ -162,13 +191,16 @@ pub fn particles_to_grid(
     })
 }
 
-/// Step 6's surface: the erosion and union of NB-FLIP (blended with θ for EXNB-FLIP).
+/// Step 6's surface: the erosion and union of NB-FLIP (blended with θ for EXNB-FLIP), from the
+/// particles of the owned buckets and the ghosts [`particles_to_grid`] refreshed (emptied
+/// after).
 pub fn update_surface(
     grid: &mut FluidGrid,
-    p: &Particles,
+    p: &mut Particles,
     theta: Option<&Field<f32>>,
     domain: &Domain,
     params: &ParticleParams,
+    halo: &dyn Halo,
     t: &mut Timings,
 ) {
     let h = domain.h() as f32;
@@ -191,7 +223,9 @@ pub fn update_surface(
             h,
             grid.band,
         );
+        halo.refresh(&mut grid.phi);
     });
+    p.drop_ghosts(halo);
 }
 
 /// Reinitialisation of φ every `solver.reinit_every` steps (and at the start); returns the sweeps.
@@ -224,10 +258,16 @@ pub fn reinitialize(
 }
 
 /// Step 6's velocity: the mass-weighted overwrite with the particles' momentum.
-pub fn overwrite_velocity(grid: &mut FluidGrid, splats: &[transfer::Splat; 3], t: &mut Timings) {
+pub fn overwrite_velocity(
+    grid: &mut FluidGrid,
+    splats: &[transfer::Splat; 3],
+    halo: &dyn Halo,
+    t: &mut Timings,
+) {
     t.time("grid_transfer", || {
         for (a, s) in splats.iter().enumerate() {
             transfer::overwrite(&grid.topology, &grid.phi, &mut grid.vel[a], a, s);
+            halo.refresh(&mut grid.vel[a]);
         }
     });
 }
@@ -256,6 +296,7 @@ pub fn reseed(
     domain: &Domain,
     r: &Reseeding,
     dt: f64,
+    halo: &dyn Halo,
     t: &mut Timings,
 ) -> ResampleStats {
     let h = domain.h() as f32;
@@ -298,13 +339,15 @@ pub fn reseed(
             h,
             params.ballistic_lifetime as f32,
             &filter,
+            halo,
         )
     });
     if let Some(star) = star {
         let cool = (r.exnb.cooling * dt) as f32;
-        stats.removed += t.time("transition", || {
+        let removed = t.time("transition", || {
             transition::cool_and_heat(&grid.topology, p, star, cool)
         });
+        stats.removed += halo.total(removed as u64) as usize;
     }
     stats
 }
@@ -344,11 +387,20 @@ pub fn update_topology(
             }
             Some(d) => {
                 let ring = d.ring();
-                let r = grid.relocate(d, tiles, ring, domain, solids);
+                let r = relocate(
+                    grid,
+                    particles.as_deref_mut(),
+                    d,
+                    tiles,
+                    ring,
+                    domain,
+                    solids,
+                    life,
+                );
                 (r.remap, r.fresh)
             }
         };
-        if let Some(p) = particles.as_deref_mut() {
+        if let (None, Some(p)) = (dist.as_deref(), particles.as_deref_mut()) {
             p.remap(&remap, life);
         }
         let halo: &dyn Halo = share(dist.as_deref());
@@ -369,9 +421,49 @@ pub fn update_topology(
     t.add("topology", start.elapsed().as_secs_f64() * 1e3);
 }
 
+/// Moves a rank onto new run tiles `tiles` and ghost ring `ring`, its particles with their tiles
+/// (those of tiles leaving the run join the spray after `lifetime`). Collective.
+#[allow(clippy::too_many_arguments)]
+pub fn relocate(
+    grid: &mut FluidGrid,
+    particles: Option<&mut Particles>,
+    d: &mut Decomposition,
+    tiles: Vec<crate::grid::Coord>,
+    ring: i32,
+    domain: &Domain,
+    solids: &Solids,
+    lifetime: f32,
+) -> Relocation {
+    let Some(p) = particles else {
+        return grid.relocate(d, tiles, ring, domain, solids, None);
+    };
+    let mut r = {
+        let (buckets, heat) = (&p.buckets, p.with_heat);
+        let encode = |s: usize, out: &mut Vec<u8>| buckets[s].encode(heat, out);
+        grid.relocate(d, tiles, ring, domain, solids, Some(&encode))
+    };
+    let records = std::mem::take(&mut r.records);
+    p.relocate(
+        &grid.topology,
+        &r.remap,
+        &r.released,
+        records,
+        lifetime,
+        &*d,
+    );
+    r
+}
+
 /// Algorithm 2, step 6: θ = min(1, hottest particle per cell), for the next step's blend.
-pub fn rasterize_theta(p: &Particles, grid: &FluidGrid, t: &mut Timings) -> Field<f32> {
-    t.time("transition", || transition::rasterize(&grid.topology, p))
+pub fn rasterize_theta(
+    p: &Particles,
+    grid: &FluidGrid,
+    halo: &dyn Halo,
+    t: &mut Timings,
+) -> Field<f32> {
+    t.time("transition", || {
+        transition::rasterize(&grid.topology, p, halo)
+    })
 }
 
 /// What the projection needs besides the grid.
@@ -428,8 +520,13 @@ pub fn project(
     let particle_vel = t.time("extrapolate", || {
         velocity::extrapolate(topo, &mut g.vel, &mut proj.valid, layers, halo);
         velocity::enforce_solid(&mut g.vel, &proj.op.weights);
-        pr.particles
-            .then(|| velocity::continue_linearly(topo, &g.vel, &proj.valid, &proj.op.weights))
+        pr.particles.then(|| {
+            let mut v = velocity::continue_linearly(topo, &g.vel, &proj.valid, &proj.op.weights);
+            for c in &mut v {
+                halo.refresh(c);
+            }
+            v
+        })
     });
     (proj.stats, particle_vel)
 }

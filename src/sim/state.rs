@@ -2,7 +2,7 @@
 
 use crate::dist::{Decomposition, Relocation};
 use crate::grid::Domain;
-use crate::grid::{Coord, Field, Remap, Topology};
+use crate::grid::{Coord, Encode, Field, Remap, Topology};
 use crate::solids::Solids;
 
 /// Every grid field of the liquid, all on one topology.
@@ -73,6 +73,7 @@ impl FluidGrid {
         ring: i32,
         domain: &Domain,
         solids: &Solids,
+        records: Option<Encode>,
     ) -> Relocation {
         let FluidGrid {
             topology,
@@ -82,7 +83,7 @@ impl FluidGrid {
             ..
         } = self;
         let mut channels = [phi, u, v, w, pressure];
-        let r = d.relocate(topology, &mut channels, global, ring, |t| {
+        let r = d.relocate(topology, &mut channels, records, global, ring, |t| {
             domain.cell_mask(t)
         });
         let topology = &self.topology;
@@ -116,8 +117,8 @@ impl FluidGrid {
     }
 
     /// Keeps this rank's share of a whole grid: the tiles `d` gives it (no communication but
-    /// the exchange plan's).
-    pub fn localize(&mut self, d: &mut Decomposition, domain: &Domain) {
+    /// the exchange plan's). Returns the change of slots, for what else lives on the tiles.
+    pub fn localize(&mut self, d: &mut Decomposition, domain: &Domain) -> Remap {
         let (local, remap) = self
             .topology
             .rebuild(d.local_tiles(), |t| domain.cell_mask(t));
@@ -131,6 +132,7 @@ impl FluidGrid {
             s.remap(&remap);
         }
         self.topology = local;
+        remap
     }
 
     /// Bytes held by the topology and every field.

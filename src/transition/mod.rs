@@ -7,7 +7,7 @@
 
 use crate::grid::Domain;
 use crate::grid::{
-    local_coord, tile_origin, Field, Sampler, SubField, Topology, Voxels, TILE_VOXELS,
+    local_coord, tile_origin, Field, Halo, Sampler, SubField, Topology, Voxels, TILE_VOXELS,
 };
 use crate::particles::{local_cell, Particles};
 use crate::vec3::add;
@@ -315,6 +315,9 @@ pub fn heat(
 /// the liquid down to `depth` below the surface. Each cell moves towards its larger neighbours and
 /// never past the largest, so local maxima stay fixed and heat fades as it travels inwards. Held
 /// on the tiles that reach that deep only (γ's tiles are among them): elsewhere it stays zero.
+/// `halo`'s ghosts are refreshed from γ and after every step (γ must be exact on the owned tiles,
+/// φ fresh on the ghosts, so that both sides agree on which ghosts have blocks).
+#[allow(clippy::too_many_arguments)]
 pub fn propagate(
     topo: &Topology,
     domain: &Domain,
@@ -323,6 +326,7 @@ pub fn propagate(
     depth: f32,
     dtau: f32,
     iterations: u32,
+    halo: &dyn Halo,
 ) -> SubField<f32> {
     let within = |v: f32| v < 0.0 && v >= -depth;
     let mut g = SubField::new(topo, gamma.background(), |s| {
@@ -334,6 +338,7 @@ pub fn propagate(
     });
     g.par_tiles_mut().for_each(|(s, t)| *t = *gamma.tile(s));
     drop(gamma);
+    halo.refresh_sub(&mut g);
     for _ in 0..iterations {
         let mut next = g.clone();
         next.par_tiles_mut().for_each(|(s, t)| {
@@ -367,6 +372,7 @@ pub fn propagate(
                 }
             }
         });
+        halo.refresh_sub(&mut next);
         g = next;
     }
     g
@@ -403,7 +409,8 @@ pub fn cool_and_heat(
 }
 
 /// θ (section 3.3.4): per cell the hottest liquid particle's heat, clamped to 1; 0 without one.
-pub fn rasterize(topo: &Topology, particles: &Particles) -> Field<f32> {
+/// The owned tiles from their particles, the near ghosts refreshed from their owners.
+pub fn rasterize(topo: &Topology, particles: &Particles, halo: &dyn Halo) -> Field<f32> {
     let mut theta = Field::new(topo, 0.0f32);
     theta
         .tiles_mut()
@@ -417,6 +424,7 @@ pub fn rasterize(topo: &Topology, particles: &Particles) -> Field<f32> {
                 t[c] = t[c].max(b.heat[i].min(1.0));
             }
         });
+    halo.refresh(&mut theta);
     theta
 }
 

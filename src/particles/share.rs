@@ -1,0 +1,372 @@
+//! Particles over the processes of a distributed run. A process's owned buckets hold its
+//! particles; its ghost buckets hold copies of the owners' (refreshed before a stage reads its
+//! neighbours' particles, emptied when the stage is done). The spray is held whole by every
+//! process: it is small, away from the grid, and every process advances it alike; whatever joins
+//! it is gathered and appended in the order one process appends it (by the tile it came from).
+//! On one process ([`crate::grid::WholeGrid`]) nothing is copied and nothing travels.
+
+use super::{cell_of, Bucket, Particles};
+use crate::grid::{tile_of, tile_origin, Coord, Halo, Remap, Topology, NO_SLOT};
+use nalgebra::Matrix3;
+use rayon::prelude::*;
+
+fn put_f32s(out: &mut Vec<u8>, v: &[f32]) {
+    for x in v {
+        out.extend_from_slice(&x.to_le_bytes());
+    }
+}
+
+fn put_coord(out: &mut Vec<u8>, c: Coord) {
+    for v in c {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+}
+
+/// Reads little-endian values off the front of a byte slice.
+struct Reader<'a>(&'a [u8]);
+
+impl Reader<'_> {
+    fn f32(&mut self) -> f32 {
+        let (v, rest) = self.0.split_at(4);
+        self.0 = rest;
+        f32::from_le_bytes(v.try_into().unwrap())
+    }
+    fn i32(&mut self) -> i32 {
+        let (v, rest) = self.0.split_at(4);
+        self.0 = rest;
+        i32::from_le_bytes(v.try_into().unwrap())
+    }
+    fn u64(&mut self) -> u64 {
+        let (v, rest) = self.0.split_at(8);
+        self.0 = rest;
+        u64::from_le_bytes(v.try_into().unwrap())
+    }
+    fn vec3(&mut self) -> [f32; 3] {
+        [self.f32(), self.f32(), self.f32()]
+    }
+    fn coord(&mut self) -> Coord {
+        [self.i32(), self.i32(), self.i32()]
+    }
+    fn matrix(&mut self) -> Matrix3<f32> {
+        let mut m = Matrix3::zeros();
+        for v in m.iter_mut() {
+            *v = self.f32();
+        }
+        m
+    }
+    fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+}
+
+fn put_particle(out: &mut Vec<u8>, b: &Bucket, i: usize, with_heat: bool) {
+    put_f32s(out, &b.pos[i]);
+    put_f32s(out, &b.vel[i]);
+    put_f32s(out, b.affine[i].as_slice());
+    if with_heat {
+        out.extend_from_slice(&b.heat[i].to_le_bytes());
+    }
+}
+
+fn take_particle(r: &mut Reader, into: &mut Bucket, with_heat: bool) {
+    let (p, v, c) = (r.vec3(), r.vec3(), r.matrix());
+    let heat = with_heat.then(|| r.f32());
+    into.push(p, v, c, heat);
+}
+
+/// A particle joining the spray: the tile it left, position, velocity and heat.
+pub(crate) struct Spill {
+    pub from: Coord,
+    pub pos: [f32; 3],
+    pub vel: [f32; 3],
+    pub heat: f32,
+}
+
+impl Bucket {
+    /// The bucket as bytes: its particles in order, and whether it has a cell table (rebuilt on
+    /// arrival: a bucket without one is invisible to neighbour queries, here as there).
+    pub fn encode(&self, with_heat: bool, out: &mut Vec<u8>) {
+        out.push(!self.cell_start.is_empty() as u8);
+        out.extend_from_slice(&(self.len() as u64).to_le_bytes());
+        for i in 0..self.len() {
+            put_particle(out, self, i, with_heat);
+        }
+    }
+
+    /// A bucket from [`Bucket::encode`]'s bytes (`origin`: its tile's first cell).
+    pub fn decode(bytes: &[u8], with_heat: bool, origin: Coord) -> Bucket {
+        let (table, bytes) = bytes.split_first().expect("an encoded bucket");
+        let mut r = Reader(bytes);
+        let n = r.u64() as usize;
+        let mut b = Bucket::default();
+        b.pos.reserve_exact(n);
+        b.vel.reserve_exact(n);
+        b.affine.reserve_exact(n);
+        if with_heat {
+            b.heat.reserve_exact(n);
+        }
+        for _ in 0..n {
+            take_particle(&mut r, &mut b, with_heat);
+        }
+        if *table != 0 {
+            // Sorted already: this only rebuilds the table.
+            b.sort_by_cell(origin);
+        }
+        b
+    }
+}
+
+impl Particles {
+    /// Copies the owners' particles into the ghost buckets within a tile of the owned ones (every
+    /// ghost with `all`).
+    pub fn refresh_ghosts(&mut self, topology: &Topology, halo: &dyn Halo, all: bool) {
+        if !halo.is_distributed() {
+            return;
+        }
+        let with_heat = self.with_heat;
+        let buckets = &mut self.buckets;
+        let mut got: Vec<(usize, Bucket)> = Vec::new();
+        {
+            let view: &[Bucket] = buckets;
+            let encode = |s: usize, out: &mut Vec<u8>| view[s].encode(with_heat, out);
+            let mut decode = |s: usize, b: &[u8]| {
+                let origin = tile_origin(topology.coord(s));
+                got.push((s, Bucket::decode(b, with_heat, origin)));
+            };
+            halo.refresh_records(all, &encode, &mut decode);
+        }
+        for (s, b) in got {
+            buckets[s] = b;
+        }
+    }
+
+    /// Empties the ghost buckets (their copies are stale once the owners' particles move).
+    pub fn drop_ghosts(&mut self, halo: &dyn Halo) {
+        if !halo.is_distributed() {
+            return;
+        }
+        for (s, b) in self.buckets.iter_mut().enumerate() {
+            if !halo.owns(s) && !b.is_empty() {
+                *b = Bucket::default();
+            }
+        }
+    }
+
+    /// Liquid particles of every process.
+    pub fn liquid_count_on(&self, halo: &dyn Halo) -> u64 {
+        let mine: usize = (self.buckets.iter().enumerate())
+            .filter(|(s, _)| halo.owns(*s))
+            .map(|(_, b)| b.len())
+            .sum();
+        halo.total(mine as u64)
+    }
+
+    /// Whether every process's particles are finite.
+    pub fn all_finite_on(&self, halo: &dyn Halo) -> bool {
+        halo.all(self.all_finite())
+    }
+
+    /// Appends every process's `spills` (each in the order of the tiles they left) to the
+    /// spray, merged by tile: the order one process appends them in.
+    pub(crate) fn spill(&mut self, spills: Vec<Spill>, lifetime: f32, halo: &dyn Halo) {
+        let spills = if halo.is_distributed() {
+            let mut b = Vec::with_capacity(40 * spills.len());
+            for s in &spills {
+                put_coord(&mut b, s.from);
+                put_f32s(&mut b, &s.pos);
+                put_f32s(&mut b, &s.vel);
+                b.extend_from_slice(&s.heat.to_le_bytes());
+            }
+            let mut all = Vec::new();
+            for part in halo.all_gather(&b) {
+                let mut r = Reader(&part);
+                while !r.is_empty() {
+                    let (from, pos, vel, heat) = (r.coord(), r.vec3(), r.vec3(), r.f32());
+                    all.push(Spill {
+                        from,
+                        pos,
+                        vel,
+                        heat,
+                    });
+                }
+            }
+            all.sort_by_key(|s| s.from);
+            all
+        } else {
+            spills
+        };
+        let spray = &mut self.spray;
+        for s in spills {
+            spray.pos.push(s.pos);
+            spray.vel.push(s.vel);
+            spray.life.push(lifetime);
+            if self.with_heat {
+                spray.heat.push(s.heat);
+            }
+        }
+    }
+
+    /// [`Particles::migrate`] over the processes of a distributed run: particles that enter a
+    /// tile another process owns travel to it; arrivals join their bucket in the order of the
+    /// tiles they came from, as on one process.
+    pub(crate) fn migrate_shared(&mut self, topology: &Topology, lifetime: f32, halo: &dyn Halo) {
+        let with_heat = self.with_heat;
+        let leavers: Vec<Bucket> = self
+            .buckets
+            .par_iter_mut()
+            .enumerate()
+            .map(|(s, b)| {
+                if !halo.owns(s) {
+                    *b = Bucket::default();
+                    return Bucket::default();
+                }
+                let home = topology.coord(s);
+                let mut out = Bucket::default();
+                b.retain_or_move(|p| tile_of(cell_of(p)) == home, &mut out, with_heat);
+                out
+            })
+            .collect();
+        // Arrivals: destination slot, origin tile, index in `carried`.
+        let mut carried = Bucket::default();
+        let mut arrivals: Vec<(usize, Coord, u32)> = Vec::new();
+        let mut messages: Vec<(usize, Vec<u8>)> = Vec::new();
+        let mut spills = Vec::new();
+        for (from, b) in leavers.iter().enumerate() {
+            let home = topology.coord(from);
+            for i in 0..b.len() {
+                let t = tile_of(cell_of(b.pos[i]));
+                let d = [t[0] - home[0], t[1] - home[1], t[2] - home[2]];
+                let dest = if d.iter().all(|v| (-1..=1).contains(v)) {
+                    topology.neighbor(from, d)
+                } else {
+                    topology.slot(t)
+                };
+                match dest {
+                    Some(d) if halo.owns(d) => {
+                        arrivals.push((d, home, carried.len() as u32));
+                        let heat = with_heat.then(|| b.heat[i]);
+                        carried.push(b.pos[i], b.vel[i], b.affine[i], heat);
+                    }
+                    Some(_) => {
+                        let owner = halo.owner(t);
+                        let m = match messages.last_mut() {
+                            Some((p, m)) if *p == owner => m,
+                            _ => {
+                                messages.push((owner, Vec::new()));
+                                &mut messages.last_mut().unwrap().1
+                            }
+                        };
+                        put_coord(m, t);
+                        put_coord(m, home);
+                        put_particle(m, b, i, with_heat);
+                    }
+                    None => spills.push(Spill {
+                        from: home,
+                        pos: b.pos[i],
+                        vel: b.vel[i],
+                        heat: if with_heat { b.heat[i] } else { 0.0 },
+                    }),
+                }
+            }
+        }
+        for (_, m) in halo.route(messages) {
+            let mut r = Reader(&m);
+            while !r.is_empty() {
+                let (t, from) = (r.coord(), r.coord());
+                let d = topology
+                    .slot(t)
+                    .expect("a particle travels to its tile's owner");
+                arrivals.push((d, from, carried.len() as u32));
+                take_particle(&mut r, &mut carried, with_heat);
+            }
+        }
+        // Stable: arrivals from one tile keep their order.
+        arrivals.sort_by_key(|a| a.1);
+        for (d, _, k) in arrivals {
+            let k = k as usize;
+            let heat = with_heat.then(|| carried.heat[k]);
+            self.buckets[d].push(carried.pos[k], carried.vel[k], carried.affine[k], heat);
+        }
+        self.spill(spills, lifetime, halo);
+        self.sort_buckets(topology);
+    }
+
+    /// Follows a distributed run's change of tiles (the topology is already the new one):
+    /// buckets of tiles kept locally stay, buckets of tiles fetched from their old owners are
+    /// `records` (new slot, [`Bucket::encode`]d), particles of `released` tiles (old slot and
+    /// coordinate, tiles this process owned that left the run) join the spray, and ghosts are
+    /// emptied.
+    pub fn relocate(
+        &mut self,
+        topology: &Topology,
+        remap: &Remap,
+        released: &[(usize, Coord)],
+        records: Vec<(usize, Vec<u8>)>,
+        lifetime: f32,
+        halo: &dyn Halo,
+    ) {
+        let with_heat = self.with_heat;
+        let mut old = std::mem::take(&mut self.buckets);
+        let mut spills = Vec::new();
+        for &(s, from) in released {
+            let b = &old[s];
+            for i in 0..b.len() {
+                spills.push(Spill {
+                    from,
+                    pos: b.pos[i],
+                    vel: b.vel[i],
+                    heat: if with_heat { b.heat[i] } else { 0.0 },
+                });
+            }
+        }
+        self.buckets = remap
+            .old_slot
+            .iter()
+            .map(|&o| {
+                if o == NO_SLOT {
+                    Bucket::default()
+                } else {
+                    std::mem::take(&mut old[o as usize])
+                }
+            })
+            .collect();
+        for (s, r) in records {
+            let origin = tile_origin(topology.coord(s));
+            self.buckets[s] = Bucket::decode(&r, with_heat, origin);
+        }
+        self.drop_ghosts(halo);
+        self.spill(spills, lifetime, halo);
+    }
+}
+
+impl Bucket {
+    /// Keeps the particles whose position satisfies `stay`, in order, and appends the others to
+    /// `out`.
+    pub(super) fn retain_or_move(
+        &mut self,
+        stay: impl Fn([f32; 3]) -> bool,
+        out: &mut Bucket,
+        heat: bool,
+    ) {
+        let mut w = 0;
+        for i in 0..self.pos.len() {
+            if stay(self.pos[i]) {
+                self.pos[w] = self.pos[i];
+                self.vel[w] = self.vel[i];
+                self.affine[w] = self.affine[i];
+                if heat {
+                    self.heat[w] = self.heat[i];
+                }
+                w += 1;
+            } else {
+                out.push(
+                    self.pos[i],
+                    self.vel[i],
+                    self.affine[i],
+                    heat.then(|| self.heat[i]),
+                );
+            }
+        }
+        self.truncate(w);
+    }
+}

@@ -42,7 +42,7 @@ fn files(dir: &Path) -> Vec<String> {
     let mut v: Vec<String> = std::fs::read_dir(dir)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .filter(|n| n.ends_with(".vdb") || n == "checkpoint.bin")
+        .filter(|n| n.ends_with(".vdb") || n.ends_with(".ply") || n == "checkpoint.bin")
         .collect();
     v.sort();
     v
@@ -66,7 +66,8 @@ fn steps(dir: &Path) -> Vec<serde_json::Value> {
 
 fn assert_same(a: &Path, b: &Path, frames: usize) {
     let fa = files(a);
-    assert_eq!(fa.len(), frames + 1, "{fa:?}");
+    let vdbs = fa.iter().filter(|f| f.ends_with(".vdb")).count();
+    assert_eq!(vdbs, frames, "{fa:?}");
     assert_eq!(fa, files(b));
     for f in &fa {
         let same = std::fs::read(a.join(f)).unwrap() == std::fs::read(b.join(f)).unwrap();
@@ -153,12 +154,23 @@ fn zalesak_args(out: &str, frames: &str, resume: bool) -> Vec<String> {
 }
 
 fn scene_args(scene: &str, res: &str, out: &str, frames: &str, resume: bool) -> Vec<String> {
+    method_args(scene, "levelset", res, out, frames, resume)
+}
+
+fn method_args(
+    scene: &str,
+    method: &str,
+    res: &str,
+    out: &str,
+    frames: &str,
+    resume: bool,
+) -> Vec<String> {
     let scene = repo_path(scene);
     let mut a: Vec<String> = [
         "run",
         scene.to_str().unwrap(),
         "--method",
-        "levelset",
+        method,
         "--resolution",
         res,
         "--frames",
@@ -297,17 +309,95 @@ fn a_killed_rank_ends_the_run_and_resume_finishes_it() {
     assert_same(&whole, &killed, 12);
 }
 
+/// The particle methods on the paper's three scenes: the same frames, particle files (every
+/// particle's position and velocity, in order), checkpoints and statistics on 1, 2 and 3 ranks;
+/// particles did cross between ranks (for every method, in some scene), and the ranks' owned
+/// particles add up to the run's in every step (each particle is owned exactly once).
+#[test]
+fn particle_methods_write_the_same_bytes_on_one_two_and_three_ranks() {
+    let methods = ["nbflip", "exnb", "flip"];
+    let mut crossed = [0u64; 3];
+    for scene in [
+        "scenes/dam_break.toml",
+        "scenes/drop_pool.toml",
+        "scenes/obstacle_course.toml",
+    ] {
+        for (m, method) in methods.into_iter().enumerate() {
+            let name = Path::new(scene).file_stem().unwrap().to_string_lossy();
+            let mut dirs = Vec::new();
+            for ranks in [1, 2, 3] {
+                let out = scratch(&format!("mpi-p-{name}-{method}-{ranks}"));
+                let mut args = method_args(scene, method, "32", out.to_str().unwrap(), "3", false);
+                args.extend(["--set".into(), "output.particles=true".into()]);
+                run_ok(ranks, &args_ref(&args));
+                if ranks > 1 {
+                    let text = std::fs::read_to_string(out.join("stats.jsonl")).unwrap();
+                    for line in text.lines() {
+                        let v: serde_json::Value = serde_json::from_str(line).unwrap();
+                        let r = &v["ranks"];
+                        let owned: u64 = r["owned_particles"]
+                            .as_array()
+                            .unwrap()
+                            .iter()
+                            .map(|n| n.as_u64().unwrap())
+                            .sum();
+                        let liquid = v["particles"].as_u64().unwrap()
+                            - v["ballistic_particles"].as_u64().unwrap();
+                        assert_eq!(owned, liquid, "{name} {method} {ranks} ranks: {line}");
+                    }
+                    let r = ranks_record(&out);
+                    let sent: u64 = r["particles_sent"]
+                        .as_array()
+                        .unwrap()
+                        .iter()
+                        .map(|n| n.as_u64().unwrap())
+                        .sum();
+                    crossed[m] += sent;
+                }
+                dirs.push(out);
+            }
+            assert!(files(&dirs[0]).iter().any(|f| f.ends_with(".ply")));
+            for d in &dirs[1..] {
+                assert_same(&dirs[0], d, 3);
+            }
+        }
+    }
+    for (method, sent) in methods.iter().zip(crossed) {
+        assert!(sent > 0, "{method}: no particle crossed between ranks");
+    }
+}
+
+/// A particle run's checkpoint (buckets, spray, θ) resumes on another rank count.
+#[test]
+fn a_particle_checkpoint_resumes_with_another_rank_count() {
+    for method in ["nbflip", "exnb"] {
+        let args = |out: &Path, frames: &str, resume: bool| {
+            let o = out.to_str().unwrap();
+            method_args("scenes/dam_break.toml", method, "32", o, frames, resume)
+        };
+        let whole = scratch(&format!("mpi-presume-{method}-whole"));
+        run_ok(1, &args_ref(&args(&whole, "4", false)));
+        let parts = scratch(&format!("mpi-presume-{method}-parts"));
+        run_ok(3, &args_ref(&args(&parts, "2", false)));
+        run_ok(2, &args_ref(&args(&parts, "4", true)));
+        assert_same(&whole, &parts, 4);
+    }
+}
+
 #[test]
 fn what_cannot_run_distributed_is_refused_by_name() {
     let out = scratch("mpi-refused");
     let scene = repo_path("scenes/dam_break.toml");
     for (method, set, needle) in [
-        ("exnb", "time.frames=1", "solver.method = \"exnb\""),
-        ("nbflip", "time.frames=1", "solver.method = \"nbflip\""),
         (
             "levelset",
             "pressure.solver=\"mic0\"",
             "pressure.solver = \"mic0\"",
+        ),
+        (
+            "exnb",
+            "pressure.solver=\"direct\"",
+            "pressure.solver = \"direct\"",
         ),
     ] {
         let o = exnb(

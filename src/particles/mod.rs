@@ -287,6 +287,8 @@ pub struct Particles {
     pub with_heat: bool,
     /// Particle radius in cells (for position correction and the particle surface).
     pub radius: f32,
+    /// Particles this process sent to another since it started (a distributed run's migration).
+    pub sent: u64,
 }
 
 impl Particles {
@@ -297,6 +299,7 @@ impl Particles {
             spray: Spray::default(),
             with_heat,
             radius: 0.5 / (per_cell as f32).cbrt(),
+            sent: 0,
         }
     }
 

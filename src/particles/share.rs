@@ -231,6 +231,7 @@ impl Particles {
         let mut arrivals: Vec<(usize, Coord, u32)> = Vec::new();
         let mut messages: Vec<(usize, Vec<u8>)> = Vec::new();
         let mut spills = Vec::new();
+        let mut sent = 0;
         for (from, b) in leavers.iter().enumerate() {
             let home = topology.coord(from);
             for i in 0..b.len() {
@@ -259,6 +260,7 @@ impl Particles {
                         put_coord(m, t);
                         put_coord(m, home);
                         put_particle(m, b, i, with_heat);
+                        sent += 1;
                     }
                     None => spills.push(Spill {
                         from: home,
@@ -269,6 +271,7 @@ impl Particles {
                 }
             }
         }
+        self.sent += sent;
         for (_, m) in halo.route(messages) {
             let mut r = Reader(&m);
             while !r.is_empty() {

@@ -776,7 +776,7 @@ impl Simulation {
             ranks: self
                 .dist
                 .as_ref()
-                .map(|d| rank_stats(d, &g.topology, voxels)),
+                .map(|d| rank_stats(d, &g.topology, voxels, self.particles.as_ref())),
         }
     }
 
@@ -946,7 +946,12 @@ fn ring_for_reach(reach: f64) -> i32 {
 
 /// Every rank's traffic so far, the balance and the ring (`owned`: this rank's owned active
 /// voxels). Collective.
-fn rank_stats(d: &Decomposition, local: &Topology, owned: u64) -> RankStats {
+fn rank_stats(
+    d: &Decomposition,
+    local: &Topology,
+    owned: u64,
+    particles: Option<&Particles>,
+) -> RankStats {
     let mine = d.comm().traffic();
     let halo: &dyn Halo = d;
     let ghosts = (0..local.len()).filter(|&s| !halo.owns(s)).count() as u64;
@@ -956,6 +961,14 @@ fn rank_stats(d: &Decomposition, local: &Topology, owned: u64) -> RankStats {
     b.extend_from_slice(&owned.to_le_bytes());
     b.extend_from_slice(&ghosts.to_le_bytes());
     b.extend_from_slice(&(d.peers() as u64).to_le_bytes());
+    let (mut mine_p, mut sent) = (0u64, 0u64);
+    if let Some(p) = particles {
+        let owned = p.buckets.iter().enumerate().filter(|(s, _)| halo.owns(*s));
+        mine_p = owned.map(|(_, b)| b.len() as u64).sum();
+        sent = p.sent;
+    }
+    b.extend_from_slice(&mine_p.to_le_bytes());
+    b.extend_from_slice(&sent.to_le_bytes());
     let all = d.comm().all_gather(&b);
     let word = |r: &Vec<u8>, i: usize| -> [u8; 8] { r[8 * i..8 * i + 8].try_into().unwrap() };
     RankStats {
@@ -971,6 +984,8 @@ fn rank_stats(d: &Decomposition, local: &Topology, owned: u64) -> RankStats {
         gathered_bytes: mine.gathered_bytes,
         owned_voxels: all.iter().map(|r| u64::from_le_bytes(word(r, 2))).collect(),
         ghost_tiles: all.iter().map(|r| u64::from_le_bytes(word(r, 3))).collect(),
+        owned_particles: all.iter().map(|r| u64::from_le_bytes(word(r, 5))).collect(),
+        particles_sent: all.iter().map(|r| u64::from_le_bytes(word(r, 6))).collect(),
     }
 }
 

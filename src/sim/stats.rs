@@ -129,6 +129,10 @@ pub struct RankStats {
     pub owned_voxels: Vec<u64>,
     /// Per rank: ghost tiles it holds.
     pub ghost_tiles: Vec<u64>,
+    /// Per rank: liquid particles it owns (they add up to the run's).
+    pub owned_particles: Vec<u64>,
+    /// Per rank: particles it sent to another rank (migration) since the run started.
+    pub particles_sent: Vec<u64>,
 }
 
 impl StepStats {

@@ -1,11 +1,13 @@
 #!/usr/bin/env python3
-"""Distributed runs measured (a benchmark, not a test): the level-set dam break at each size on
-1 rank x 2 threads, 2 ranks x 1 thread and 4 ranks x 1 thread (oversubscribed on 2 cores: its
-times mean nothing, its halo and reduction volumes are what a 4-way split sends), then a model of
-strong and weak scaling to 64 and 512 ranks built from those volumes.
+"""Distributed runs measured (a benchmark, not a test): the dam break at each size and for each
+method on 1 rank x 2 threads, 2 ranks x 1 thread and 4 ranks x 1 thread (oversubscribed on 2
+cores: its times mean nothing, its halo, particle and reduction volumes are what a 4-way split
+sends), then per method a model of strong and weak scaling to 64 and 512 ranks built from those
+volumes.
 
     cargo build --release --features mpi
-    tools/scaling.py [--sizes 256,512] [--out results/scaling.json] [--bin target/release/exnb]
+    tools/scaling.py [--sizes 256,512] [--methods levelset,exnb,nbflip]
+                     [--out results/scaling.json] [--bin target/release/exnb]
 
 Per run and per rank: the mean step time (steps after the first), bytes sent and seconds inside
 collectives per step, collective calls per step, owned active voxels and ghost tiles. The model
@@ -25,11 +27,11 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FPS = {128: 25, 256: 40, 512: 40, 1024: 100}
 
 
-def run(binary, size, ranks, threads):
-    out = tempfile.mkdtemp(prefix=f"exnb-scaling-{size}-{ranks}-")
+def run(binary, method, size, ranks, threads):
+    out = tempfile.mkdtemp(prefix=f"exnb-scaling-{method}-{size}-{ranks}-")
     args = [
         binary, "run", os.path.join(ROOT, "scenes/dam_break.toml"),
-        "--method", "levelset", "--resolution", str(size), "--frames", "1",
+        "--method", method, "--resolution", str(size), "--frames", "1",
         "--set", f"time.fps={FPS.get(size, 100)}", "--set", "output.vdb=false",
         "--set", "output.checkpoint_every=0", "--quiet", "--threads", str(threads), "--out", out,
     ]
@@ -43,11 +45,13 @@ def run(binary, size, ranks, threads):
         sys.exit(f"size {size}: only {len(steps)} step(s); raise FPS for it")
     later = steps[1:]
     row = {
+        "method": method,
         "cells": size,
         "ranks": ranks,
         "threads": threads,
         "steps": len(steps),
         "active_voxels": steps[-1]["active_voxels"],
+        "particles": steps[-1]["particles"],
         "step_s": sum(s["timings_ms"]["total"] for s in later) / len(later) / 1e3,
     }
     first, last = steps[0].get("ranks"), steps[-1].get("ranks")
@@ -64,12 +68,16 @@ def run(binary, size, ranks, threads):
             "gathered_bytes_per_step": (last["gathered_bytes"] - first["gathered_bytes"]) / n,
             "owned_voxels": last["owned_voxels"],
             "ghost_tiles": last["ghost_tiles"],
+            "owned_particles": last.get("owned_particles"),
+            "particles_sent_per_step": [(b - a) / n for a, b in
+                                        zip(first["particles_sent"], last["particles_sent"])],
         })
     return row
 
 
 def model(rows, bandwidth=10e9, latency=2e-6):
-    """Strong and weak scaling from the largest size's runs (see the printed assumptions)."""
+    """Strong and weak scaling from the largest size's runs of one method (see the printed
+    assumptions)."""
     size = max(r["cells"] for r in rows)
     one = next(r for r in rows if r["cells"] == size and r["ranks"] == 1)
     two = next(r for r in rows if r["cells"] == size and r["ranks"] == 2)
@@ -120,41 +128,50 @@ def model(rows, bandwidth=10e9, latency=2e-6):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", default="256,512")
+    ap.add_argument("--methods", default="levelset,exnb,nbflip")
     ap.add_argument("--bin", default=os.path.join(ROOT, "target/release/exnb"))
     ap.add_argument("--out", default=os.path.join(ROOT, "results/scaling.json"))
     a = ap.parse_args()
     rows = []
-    for size in [int(s) for s in a.sizes.split(",")]:
-        for ranks, threads in ((1, 2), (2, 1), (4, 1)):
-            r = run(a.bin, size, ranks, threads)
-            rows.append(r)
-            print(json.dumps(r), file=sys.stderr)
-    m = model(rows)
-    result = {"runs": rows, "model": m}
+    methods = a.methods.split(",")
+    for method in methods:
+        for size in [int(s) for s in a.sizes.split(",")]:
+            for ranks, threads in ((1, 2), (2, 1), (4, 1)):
+                r = run(a.bin, method, size, ranks, threads)
+                rows.append(r)
+                print(json.dumps(r), file=sys.stderr)
+    models = {m: model([r for r in rows if r["method"] == m]) for m in methods}
+    result = {"runs": rows, "model": models}
     os.makedirs(os.path.dirname(a.out), exist_ok=True)
     tmp = a.out + ".tmp"
     with open(tmp, "w") as f:
         json.dump(result, f, indent=1)
     os.replace(tmp, a.out)
-    print("| cells | ranks × threads | step | vs 1 rank | bytes sent / rank / step | in collectives / step | collectives / step | ghost tiles / rank |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| method | cells | ranks × threads | step | vs 1 rank | bytes sent / rank / step | in collectives / step | collectives / step | ghost tiles / rank | particles sent / rank / step |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        base = next(x for x in rows if x["cells"] == r["cells"] and x["ranks"] == 1)
+        base = next(x for x in rows if x["cells"] == r["cells"] and x["ranks"] == 1
+                    and x["method"] == r["method"])
         mb = "–" if "bytes_per_step" not in r else f"{max(r['bytes_per_step'])/1e6:.1f} MB"
         wait = "–" if "wait_s_per_step" not in r else f"{max(r['wait_s_per_step'])*1e3:.0f} ms"
         calls = "–" if "collectives_per_step" not in r else f"{r['collectives_per_step']:.0f}"
         ghosts = "–" if "ghost_tiles" not in r else f"{max(r['ghost_tiles'])}"
         note = " (oversubscribed)" if r["ranks"] > 2 else ""
-        print(f"| {r['cells']} | {r['ranks']} × {r['threads']}{note} | {r['step_s']:.3f} s "
-              f"| {r['step_s']/base['step_s']:.2f} | {mb} | {wait} | {calls} | {ghosts} |")
+        sent = ("–" if not r.get("particles_sent_per_step") or r["method"] == "levelset"
+                else f"{max(r['particles_sent_per_step']):.0f}")
+        print(f"| {r['method']} | {r['cells']} | {r['ranks']} × {r['threads']}{note} "
+              f"| {r['step_s']:.3f} s | {r['step_s']/base['step_s']:.2f} | {mb} | {wait} "
+              f"| {calls} | {ghosts} | {sent} |")
     print()
-    print("| model | ranks | active voxels | compute | halo | reduction gathers | latency | step | efficiency |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    for kind in ("strong", "weak"):
-        for e in m[kind]:
-            print(f"| {kind} | {e['ranks']} | {e['active_voxels']/1e6:.0f} M | {e['compute_s']:.3f} s "
-                  f"| {e['halo_s']*1e3:.1f} ms | {e['reduction_gather_s']*1e3:.1f} ms "
-                  f"| {e['latency_s']*1e3:.1f} ms | {e['step_s']:.3f} s | {e['efficiency']:.0%} |")
+    print("| method | model | ranks | active voxels | compute | halo | reduction gathers | latency | step | efficiency |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for method, m in models.items():
+        for kind in ("strong", "weak"):
+            for e in m[kind]:
+                print(f"| {method} | {kind} | {e['ranks']} | {e['active_voxels']/1e6:.0f} M "
+                      f"| {e['compute_s']:.3f} s | {e['halo_s']*1e3:.1f} ms "
+                      f"| {e['reduction_gather_s']*1e3:.1f} ms | {e['latency_s']*1e3:.1f} ms "
+                      f"| {e['step_s']:.3f} s | {e['efficiency']:.0%} |")
 
 
 if __name__ == "__main__":

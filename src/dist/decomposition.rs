@@ -19,6 +19,20 @@ use hashbrown::{HashMap, HashSet};
 /// Rebalance when the heaviest rank carries this much more than the mean.
 pub const REBALANCE_ABOVE: f64 = 1.1;
 
+/// What a liquid particle weighs in the balance, in active voxels: about what a step spends on
+/// each (the NB-FLIP dam break at 256 on two threads: 1.5 µs of particle stages a particle, 1.2 µs
+/// of grid stages an active voxel).
+pub const PARTICLE_WEIGHT: u64 = 1;
+
+/// What a relocation carries besides the fields (see [`Decomposition::relocate`]).
+#[derive(Clone, Copy)]
+pub struct Carried<'a> {
+    /// Encodes the record of an old local slot.
+    pub records: Encode<'a>,
+    /// The particles of an old local slot (weighed into the balance).
+    pub count: &'a (dyn Fn(usize) -> u64 + Sync),
+}
+
 /// A rank's tiles, ghosts and exchange plan.
 #[derive(Clone)]
 pub struct Decomposition {
@@ -177,14 +191,14 @@ impl Decomposition {
     /// and the partition (kept while its imbalance stays below [`REBALANCE_ABOVE`]). `channels`
     /// are the fields on `topology` that carry their values: tiles this rank owned are copied,
     /// the others it now holds are fetched from their old owners, tiles new to the run take each
-    /// field's background. `records` encodes, per old local slot, a record of any length that
-    /// travels with the fetched tiles (a tile's particles). Collective: every rank calls it with
-    /// the same `global` and `ring`.
+    /// field's background. `carried` (a tile's particles) travels with the fetched tiles as a
+    /// record of any length and weighs in the balance with its count. Collective: every rank
+    /// calls it with the same `global` and `ring`.
     pub fn relocate(
         &mut self,
         topology: &mut Topology,
         channels: &mut [&mut Field<f32>],
-        records: Option<Encode>,
+        carried: Option<Carried>,
         global: Vec<Coord>,
         ring: i32,
         mask: impl Fn(Coord) -> Mask + Sync,
@@ -195,14 +209,49 @@ impl Decomposition {
         self.global_set = global.iter().copied().collect();
         self.global = global;
         self.ring = ring.max(1);
-        let weight = |t: Coord| mask(t).count() as u64;
-        let loads = self.partition.loads(&self.global, weight);
+        // Particles of the tiles this rank owned that stay in the run (the partition's owner of
+        // a tile does not change until it is rebalanced).
+        let staying: Vec<(usize, Coord)> = (0..topology.len())
+            .filter(|&s| self.layout.owned[s] && self.global_set.contains(&topology.coord(s)))
+            .map(|s| (s, topology.coord(s)))
+            .collect();
+        let mut particles: HashMap<Coord, u64> = HashMap::new();
+        let voxels = |t: Coord| mask(t).count() as u64;
+        let mut loads = self.partition.loads(&self.global, voxels);
+        if let Some(c) = carried {
+            let mine: u64 = staying.iter().map(|&(s, _)| (c.count)(s)).sum();
+            let all = self
+                .comm
+                .all_gather(&(mine * PARTICLE_WEIGHT).to_le_bytes());
+            for (l, b) in loads.iter_mut().zip(&all) {
+                *l += u64::from_le_bytes(b[..8].try_into().unwrap());
+            }
+        }
         self.imbalance = imbalance(&loads);
         if self.imbalance > REBALANCE_ABOVE {
+            if let Some(c) = carried {
+                let mut mine = Vec::new();
+                for &(s, t) in &staying {
+                    let k = (c.count)(s);
+                    if k > 0 {
+                        coord_bytes(t, &mut mine);
+                        mine.extend_from_slice(&k.to_le_bytes());
+                    }
+                }
+                for b in self.comm.all_gather(&mine) {
+                    for rec in b.chunks_exact(20) {
+                        let k = u64::from_le_bytes(rec[12..].try_into().unwrap());
+                        particles.insert(read_coords(&rec[..12])[0], k);
+                    }
+                }
+            }
+            let weight =
+                |t: Coord| voxels(t) + PARTICLE_WEIGHT * particles.get(&t).copied().unwrap_or(0);
             self.partition = Partition::balanced(&self.global, weight, n);
             self.imbalance = imbalance(&self.partition.loads(&self.global, weight));
             self.rebalances += 1;
         }
+        let records = carried.map(|c| c.records);
         let tiles = self.local_tiles();
         let (next, remap) = topology.rebuild(tiles, &mask);
         // Tiles this rank owned are copied; the others it holds now are fetched from their old

@@ -12,7 +12,9 @@ pub mod decomposition;
 pub mod partition;
 
 pub use comm::{Alone, Comm, Counted, TrafficTotals};
-pub use decomposition::{Decomposition, Layout, Relocation, REBALANCE_ABOVE};
+pub use decomposition::{
+    Carried, Decomposition, Layout, Relocation, PARTICLE_WEIGHT, REBALANCE_ABOVE,
+};
 pub use partition::{imbalance, morton, Partition};
 
 use std::sync::Arc;

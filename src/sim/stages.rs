@@ -9,7 +9,7 @@ use super::plan::MethodPlan;
 use super::state::FluidGrid;
 use super::stats::Timings;
 use crate::advect::{self, PositionClamp};
-use crate::dist::{Decomposition, Relocation};
+use crate::dist::{Carried, Decomposition, Relocation};
 use crate::grid::{Domain, Field, Halo, SubField, WholeGrid};
 use crate::levelset;
 use crate::particles::{self, ParticleParams, Particles, ResampleStats, SeedBand};
@@ -440,7 +440,12 @@ pub fn relocate(
     let mut r = {
         let (buckets, heat) = (&p.buckets, p.with_heat);
         let encode = |s: usize, out: &mut Vec<u8>| buckets[s].encode(heat, out);
-        grid.relocate(d, tiles, ring, domain, solids, Some(&encode))
+        let count = |s: usize| buckets[s].len() as u64;
+        let carried = Carried {
+            records: &encode,
+            count: &count,
+        };
+        grid.relocate(d, tiles, ring, domain, solids, Some(carried))
     };
     let records = std::mem::take(&mut r.records);
     p.relocate(

@@ -1,8 +1,8 @@
 //! The simulation state on the sparse grid: the topology and the fields that live on it.
 
-use crate::dist::{Decomposition, Relocation};
+use crate::dist::{Carried, Decomposition, Relocation};
 use crate::grid::Domain;
-use crate::grid::{Coord, Encode, Field, Remap, Topology};
+use crate::grid::{Coord, Field, Remap, Topology};
 use crate::solids::Solids;
 
 /// Every grid field of the liquid, all on one topology.
@@ -73,7 +73,7 @@ impl FluidGrid {
         ring: i32,
         domain: &Domain,
         solids: &Solids,
-        records: Option<Encode>,
+        carried: Option<Carried>,
     ) -> Relocation {
         let FluidGrid {
             topology,
@@ -83,7 +83,7 @@ impl FluidGrid {
             ..
         } = self;
         let mut channels = [phi, u, v, w, pressure];
-        let r = d.relocate(topology, &mut channels, records, global, ring, |t| {
+        let r = d.relocate(topology, &mut channels, carried, global, ring, |t| {
             domain.cell_mask(t)
         });
         let topology = &self.topology;

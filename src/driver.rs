@@ -243,11 +243,35 @@ pub fn run_ranks(
         let checkpoint = every > 0 && sim.frame.is_multiple_of(every);
         let output = &sim.scene.output;
         let files = output.vdb || output.mesh || output.particles;
-        // The whole state, once per frame, on the rank that writes (the gather timed into the
-        // frame's last step as `gather` in a distributed run).
+        // A distributed frame that writes only its OpenVDB file assembles it from the ranks'
+        // encoded leaves; anything else reads the whole state, gathered once per frame on the
+        // rank that writes (timed into the frame's last step as `gather`).
+        let shared = comm.is_some()
+            && output.vdb
+            && output.vdb_parts
+            && !(output.mesh || output.particles || checkpoint)
+            && crate::output::can_share_frame(&sim);
+        if shared {
+            let t0 = Instant::now();
+            let path = crate::output::frame_path(&opts.out, &sim.scene.name, sim.frame);
+            let written = match crate::output::encode_frame_shared(&sim) {
+                Some(bytes) => write_atomic(&path, &bytes)
+                    .map(|_| bytes.len() as u64)
+                    .map_err(|e| io_error(&format!("cannot write {}", path.display()), e)),
+                None => Ok(0),
+            };
+            let bytes = written.map_err(fail)?;
+            let ms = t0.elapsed().as_secs_f64() * 1e3;
+            tally.output_ms += ms;
+            tally.output_bytes += bytes;
+            if let Some(last) = steps.last_mut() {
+                last.timings_ms.add("output", ms);
+            }
+        }
         let t0 = Instant::now();
-        let whole = (files || checkpoint).then(|| sim.gathered()).flatten();
-        if let (Some(last), Some(_)) = (steps.last_mut(), &comm) {
+        let gather = (files && !shared) || checkpoint;
+        let whole = gather.then(|| sim.gathered()).flatten();
+        if let (Some(last), Some(_), true) = (steps.last_mut(), &comm, gather) {
             last.timings_ms
                 .add("gather", t0.elapsed().as_secs_f64() * 1e3);
         }

@@ -67,6 +67,97 @@ pub fn encode_frame(sim: &Simulation) -> Vec<u8> {
     vdb::encode_file(&frame_grids(sim), o.compression, o.half, seed)
 }
 
+/// Whether the frame's OpenVDB file can be assembled from the ranks' own encoded leaves (see
+/// [`encode_frame_shared`]): every grid but `heat` (whose blurs need the whole state).
+pub fn can_share_frame(sim: &Simulation) -> bool {
+    !sim.scene.output.grids.iter().any(|g| g == "heat")
+}
+
+/// The current state's OpenVDB file, on rank 0 of a distributed run (`None` on the others),
+/// without gathering the state: each rank encodes and deflates the leaves of its own tiles, and
+/// rank 0 receives them and assembles the file (the same bytes as [`encode_frame`] of the
+/// gathered state). Collective.
+pub fn encode_frame_shared(sim: &Simulation) -> Option<Vec<u8>> {
+    let o = &sim.scene.output;
+    let grids = frame_grids(sim);
+    let mut mine = Vec::new();
+    let put = |b: &mut Vec<u8>, v: &[u8]| b.extend_from_slice(v);
+    for g in &grids {
+        let leaves = vdb::encode_leaves(g, o.compression, o.half);
+        put(&mut mine, &(leaves.len() as u64).to_le_bytes());
+        for l in &leaves {
+            for c in l.origin {
+                put(&mut mine, &c.to_le_bytes());
+            }
+            for w in l.active {
+                put(&mut mine, &w.to_le_bytes());
+            }
+            put(&mut mine, &(l.buffer.len() as u64).to_le_bytes());
+            put(&mut mine, &l.buffer);
+        }
+        let tiles: &[(Coord, f32)] = match g {
+            AnyGrid::Float(g) => &g.tiles,
+            AnyGrid::Vec3(g) => {
+                assert!(g.tiles.is_empty(), "vector grids have no tiles");
+                &[]
+            }
+        };
+        put(&mut mine, &(tiles.len() as u64).to_le_bytes());
+        for (c, v) in tiles {
+            for x in c {
+                put(&mut mine, &x.to_le_bytes());
+            }
+            put(&mut mine, &v.to_le_bytes());
+        }
+    }
+    let parts = sim.gather_to_root(&mine)?;
+    let mut grids = grids;
+    let mut leaves: Vec<Vec<vdb::EncodedLeaf>> = vec![Vec::new(); grids.len()];
+    for g in &mut grids {
+        if let AnyGrid::Float(g) = g {
+            g.tiles.clear();
+        }
+    }
+    // A rank's part, as written above (this process's own data: a short part is a bug).
+    fn read<const N: usize>(r: &mut crate::io::bytes::ByteReader) -> [u8; N] {
+        let b = r.take(N, "a rank's frame part").expect("a whole part");
+        b.try_into().unwrap()
+    }
+    let u64_of = |r: &mut crate::io::bytes::ByteReader| u64::from_le_bytes(read(r));
+    let i32_of = |r: &mut crate::io::bytes::ByteReader| i32::from_le_bytes(read(r));
+    for part in &parts {
+        let mut r = crate::io::bytes::ByteReader::new(part);
+        for (g, into) in grids.iter_mut().zip(&mut leaves) {
+            for _ in 0..u64_of(&mut r) {
+                let origin = [i32_of(&mut r), i32_of(&mut r), i32_of(&mut r)];
+                let active = std::array::from_fn(|_| u64_of(&mut r));
+                let n = u64_of(&mut r) as usize;
+                let buffer = r.take(n, "a leaf").expect("a whole part").to_vec();
+                into.push(vdb::EncodedLeaf {
+                    origin,
+                    active,
+                    buffer,
+                });
+            }
+            for _ in 0..u64_of(&mut r) {
+                let c = [i32_of(&mut r), i32_of(&mut r), i32_of(&mut r)];
+                let v = f32::from_le_bytes(read(&mut r));
+                if let AnyGrid::Float(g) = g {
+                    g.tiles.push((c, v));
+                }
+            }
+        }
+    }
+    let parts: Vec<(&AnyGrid, Vec<vdb::EncodedLeaf>)> = grids.iter().zip(leaves).collect();
+    let seed = (sim.frame as u64) ^ hash(&sim.scene.name);
+    Some(vdb::encode_file_from_parts(
+        &parts,
+        o.compression,
+        o.half,
+        seed,
+    ))
+}
+
 /// Writes the current state as frame `sim.frame` (the frame just completed) and returns its size.
 pub fn write_frame(sim: &Simulation, out: &Path) -> std::io::Result<usize> {
     let bytes = encode_frame(sim);
@@ -193,10 +284,15 @@ fn level_set_grid(
     let g = &sim.grid;
     let bg = g.band;
     let topo = &g.topology;
-    // Per tile: a leaf, an interior tile (its origin), or nothing (all outside).
+    let halo = sim.halo();
+    // Per tile: a leaf, an interior tile (its origin), or nothing (all outside). A rank of a
+    // distributed run writes the tiles it owns.
     let parts: Vec<(Option<Leaf<f32>>, Option<Coord>)> = (0..topo.len())
         .into_par_iter()
         .map(|s| {
+            if !halo.owns(s) {
+                return (None, None);
+            }
             let phi = field.tile(s);
             let inside = topo.active_mask(s);
             let mut leaf = Leaf::new(tile_origin(topo.coord(s)), bg);
@@ -240,7 +336,7 @@ pub fn velocity_grid(sim: &Simulation) -> VdbGrid<[f32; 3]> {
     let topo = &g.topology;
     let mut grid = grid_frame(sim, "vel", GridClass::Unknown, [0.0; 3]);
     grid.vector_type = Some("contravariant relative");
-    grid.leaves = leaves(topo, [0.0; 3], |s, leaf| {
+    grid.leaves = leaves(sim, [0.0; 3], |s, leaf| {
         let u = [
             g.vel[0].neighborhood(topo, s),
             g.vel[1].neighborhood(topo, s),
@@ -297,7 +393,7 @@ fn masked_grid(
 ) -> VdbGrid<f32> {
     let topo = &sim.grid.topology;
     let mut grid = grid_frame(sim, name, class, 0.0);
-    grid.leaves = leaves(topo, 0.0, |s, leaf| {
+    grid.leaves = leaves(sim, 0.0, |s, leaf| {
         let f = field.tile(s);
         for n in topo.active_mask(s).iter_ones() {
             if keep(s, n) {
@@ -308,16 +404,21 @@ fn masked_grid(
     grid
 }
 
-/// One leaf per tile, `fill`ed in parallel from `background`; tiles left with no active voxel
-/// are dropped. Leaves come in tile order, so files do not depend on the thread count.
+/// One leaf per (owned) tile, `fill`ed in parallel from `background`; tiles left with no active
+/// voxel are dropped. Leaves come in tile order, so files do not depend on the thread count.
 fn leaves<T: Copy + Send + Sync>(
-    topo: &Topology,
+    sim: &Simulation,
     background: T,
     fill: impl Fn(usize, &mut Leaf<T>) + Sync,
 ) -> Vec<Leaf<T>> {
+    let topo = &sim.grid.topology;
+    let halo = sim.halo();
     let per_tile: Vec<Option<Leaf<T>>> = (0..topo.len())
         .into_par_iter()
         .map(|s| {
+            if !halo.owns(s) {
+                return None;
+            }
             let mut leaf = Leaf::new(tile_origin(topo.coord(s)), background);
             fill(s, &mut leaf);
             leaf.any_active().then_some(leaf)

@@ -367,6 +367,65 @@ fn particle_methods_write_the_same_bytes_on_one_two_and_three_ranks() {
     }
 }
 
+/// Frames with nothing else to write (no checkpoint, mesh or particles) are assembled from the
+/// leaves each rank encodes, without gathering the state: the same bytes as one process's, and
+/// as the gathered state's (`output.vdb_parts = false`).
+#[test]
+fn frames_assembled_from_the_ranks_leaves_are_the_same_bytes() {
+    for (scene, method) in [
+        ("scenes/obstacle_course.toml", "levelset"),
+        ("scenes/dam_break.toml", "exnb"),
+    ] {
+        let name = Path::new(scene).file_stem().unwrap().to_string_lossy();
+        let mut dirs = Vec::new();
+        for (ranks, parts) in [(1, true), (3, true), (2, false)] {
+            let out = scratch(&format!("mpi-parts-{name}-{ranks}-{parts}"));
+            let mut args = method_args(scene, method, "32", out.to_str().unwrap(), "3", false);
+            for set in [
+                "output.checkpoint_every=0".to_string(),
+                format!("output.vdb_parts={parts}"),
+                "output.grids=[\"surface\",\"vel\",\"theta\",\"pressure\",\"collision\"]"
+                    .to_string(),
+            ] {
+                args.extend(["--set".to_string(), set]);
+            }
+            run_ok(ranks, &args_ref(&args));
+            assert!(!out.join("checkpoint.bin").exists());
+            let last = steps_with_timings(&out).pop().unwrap();
+            let gathered = last["timings_ms"].get("gather").is_some();
+            assert_eq!(
+                gathered,
+                ranks > 1 && !parts,
+                "{name} {ranks} ranks: {last}"
+            );
+            dirs.push(out);
+        }
+        for d in &dirs[1..] {
+            let fa = files(&dirs[0]);
+            assert_eq!(fa.len(), 3);
+            assert_eq!(fa, files(d));
+            for f in &fa {
+                let same =
+                    std::fs::read(dirs[0].join(f)).unwrap() == std::fs::read(d.join(f)).unwrap();
+                assert!(
+                    same,
+                    "{f}: {} and {} differ",
+                    dirs[0].display(),
+                    d.display()
+                );
+            }
+        }
+    }
+}
+
+fn steps_with_timings(dir: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(dir.join("stats.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
 /// A particle run's checkpoint (buckets, spray, θ) resumes on another rank count.
 #[test]
 fn a_particle_checkpoint_resumes_with_another_rank_count() {

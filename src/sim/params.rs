@@ -196,6 +196,10 @@ pub struct OutputParams {
     pub particles: bool,
     /// Write a checkpoint every this many frames so `--resume` can continue (0 = never).
     pub checkpoint_every: u32,
+    /// Over several MPI ranks, assemble a frame's OpenVDB file from the leaves each rank encodes
+    /// (no gather of the state) when the frame writes nothing else; `false` gathers the state to
+    /// rank 0 and writes from it. The same bytes either way.
+    pub vdb_parts: bool,
 }
 
 impl Default for OutputParams {
@@ -209,6 +213,7 @@ impl Default for OutputParams {
             mesh_resolution: 1,
             particles: false,
             checkpoint_every: 1,
+            vdb_parts: true,
         }
     }
 }

@@ -403,6 +403,15 @@ impl Simulation {
         }))
     }
 
+    /// Every rank's `mine` on rank 0, in rank order (`Some` of this process's own on one
+    /// process); `None` on the other ranks. Collective.
+    pub fn gather_to_root(&self, mine: &[u8]) -> Option<Vec<Vec<u8>>> {
+        match &self.dist {
+            None => Some(vec![mine.to_vec()]),
+            Some(d) => d.comm().gather(mine),
+        }
+    }
+
     /// Time of the end of the frame in progress.
     pub fn frame_end_time(&self) -> f64 {
         (self.frame + 1) as f64 / self.scene.time.fps

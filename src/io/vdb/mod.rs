@@ -9,7 +9,7 @@ mod read;
 mod write;
 
 pub use read::{list_grids, read_float, FloatGrid, GridInfo};
-pub use write::{encode_file, Compression};
+pub use write::{encode_file, encode_file_from_parts, encode_leaves, Compression, EncodedLeaf};
 
 use crate::grid::Coord;
 

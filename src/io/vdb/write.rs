@@ -47,6 +47,58 @@ pub fn encode_file(
     half: bool,
     uuid_seed: u64,
 ) -> Vec<u8> {
+    let parts: Vec<(&AnyGrid, Vec<EncodedLeaf>)> = grids
+        .iter()
+        .map(|g| (g, encode_leaves(g, compression, half)))
+        .collect();
+    encode_file_from_parts(&parts, compression, half, uuid_seed)
+}
+
+/// A leaf as the file stores it: its origin, its active mask and its buffer (the mask again and
+/// the encoded, deflated values). Leaves can be encoded where their values are (each process of
+/// a distributed run its own) and assembled into a file elsewhere.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EncodedLeaf {
+    /// Index coordinates of the leaf's voxel (0,0,0).
+    pub origin: Coord,
+    /// Active bits, 8 words of 64.
+    pub active: [u64; 8],
+    /// The leaf's buffer as written.
+    pub buffer: Vec<u8>,
+}
+
+/// The leaves of `grid` encoded (in parallel), in the grid's order.
+pub fn encode_leaves(grid: &AnyGrid, compression: Compression, half: bool) -> Vec<EncodedLeaf> {
+    fn of<T: VdbValue>(g: &VdbGrid<T>, compression: Compression, half: bool) -> Vec<EncodedLeaf> {
+        let enc = Encoder {
+            zip: compression == Compression::Zip,
+            half,
+            bg: background(g, half),
+        };
+        g.leaves
+            .par_iter()
+            .map(|leaf| EncodedLeaf {
+                origin: leaf.origin,
+                active: leaf.active,
+                buffer: leaf_buffer(leaf, &enc),
+            })
+            .collect()
+    }
+    match grid {
+        AnyGrid::Float(g) => of(g, compression, half),
+        AnyGrid::Vec3(g) => of(g, compression, half),
+    }
+}
+
+/// One file holding grids whose leaves are encoded already: each grid's own `leaves` are ignored,
+/// its leaves are the parts (any order; the file orders them by the tree). The same bytes as
+/// [`encode_file`] for the same leaves.
+pub fn encode_file_from_parts(
+    grids: &[(&AnyGrid, Vec<EncodedLeaf>)],
+    compression: Compression,
+    half: bool,
+    uuid_seed: u64,
+) -> Vec<u8> {
     let mut out = Vec::new();
     out.put(0x5644_4220i64);
     out.put(FILE_VERSION);
@@ -56,13 +108,21 @@ pub fn encode_file(
     out.extend_from_slice(uuid(uuid_seed).as_bytes());
     out.put(0u32); // no file metadata
     out.put(grids.len() as i32);
-    for g in grids {
-        match g {
-            AnyGrid::Float(g) => append_grid(&mut out, g, compression, half),
-            AnyGrid::Vec3(g) => append_grid(&mut out, g, compression, half),
+    for (g, leaves) in grids {
+        match *g {
+            AnyGrid::Float(g) => append_grid(&mut out, g, leaves, compression, half),
+            AnyGrid::Vec3(g) => append_grid(&mut out, g, leaves, compression, half),
         }
     }
     out
+}
+
+fn background<T: VdbValue>(g: &VdbGrid<T>, half: bool) -> T {
+    if half {
+        g.background.rounded_to_half()
+    } else {
+        g.background
+    }
 }
 
 /// A well-formed version-4-style UUID string from a seed (splitmix64).
@@ -131,15 +191,12 @@ fn root_key(c: Coord) -> Coord {
 fn append_grid<T: VdbValue>(
     out: &mut Vec<u8>,
     g: &VdbGrid<T>,
+    leaves: &[EncodedLeaf],
     compression: Compression,
     half: bool,
 ) {
-    let tree = build_tree(g);
-    let bg = if half {
-        g.background.rounded_to_half()
-    } else {
-        g.background
-    };
+    let tree = build_tree(g, leaves);
+    let bg = background(g, half);
     let enc = Encoder {
         zip: compression == Compression::Zip,
         half,
@@ -148,16 +205,16 @@ fn append_grid<T: VdbValue>(
     // Grid data up to the topology.
     let mut data = Vec::new();
     data.put(compression.flags());
-    put_meta(&mut data, &grid_metadata(g, compression, half));
+    put_meta(&mut data, &grid_metadata(g, leaves, compression, half));
     put_transform(&mut data, g);
     data.put(1i32); // buffer count
     put_value(&mut data, &bg);
     data.put(0u32); // root tiles
     data.put(tree.len() as u32);
-    let order = put_topology(&mut data, &tree, g, &enc);
+    let order = put_topology(&mut data, &tree, g, leaves, &enc);
     let topology_len = data.len();
-    for b in &leaf_buffers(g, &order, &enc) {
-        data.extend_from_slice(b);
+    for &l in &order {
+        data.extend_from_slice(&leaves[l].buffer);
     }
     // Descriptor with absolute offsets, then the data.
     let tree_name = if half {
@@ -179,9 +236,9 @@ fn append_grid<T: VdbValue>(
 
 /// The tree: root children in ascending (x, y, z) order (OpenVDB hands buffers out in that
 /// order), N4 children and leaves by increasing index.
-fn build_tree<T: VdbValue>(g: &VdbGrid<T>) -> BTreeMap<Coord, N5> {
+fn build_tree<T: VdbValue>(g: &VdbGrid<T>, leaves: &[EncodedLeaf]) -> BTreeMap<Coord, N5> {
     let mut tree: BTreeMap<Coord, N5> = BTreeMap::new();
-    for (i, l) in g.leaves.iter().enumerate() {
+    for (i, l) in leaves.iter().enumerate() {
         let o = l.origin;
         tree.entry(root_key(o))
             .or_default()
@@ -224,10 +281,11 @@ fn put_topology<T: VdbValue>(
     data: &mut Vec<u8>,
     tree: &BTreeMap<Coord, N5>,
     g: &VdbGrid<T>,
+    leaves: &[EncodedLeaf],
     enc: &Encoder<T>,
 ) -> Vec<usize> {
     let (bg, half) = (enc.bg, enc.half);
-    let mut order = Vec::with_capacity(g.leaves.len());
+    let mut order = Vec::with_capacity(leaves.len());
     for (origin, n5) in tree {
         for c in origin {
             data.put(*c);
@@ -266,7 +324,7 @@ fn put_topology<T: VdbValue>(
             enc.values(data, &values, &vec![0u64; N4_SLOTS / 64], Some(&child));
             for (_, slot) in n4.iter().filter(|(_, s)| matches!(s, Slot::Leaf(_))) {
                 if let Slot::Leaf(l) = *slot {
-                    put_mask(data, &g.leaves[l].active);
+                    put_mask(data, &leaves[l].active);
                 }
             }
         }
@@ -274,27 +332,22 @@ fn put_topology<T: VdbValue>(
     order
 }
 
-/// The leaves' buffers (mask again, then values), encoded and deflated in parallel, in `order`.
-fn leaf_buffers<T: VdbValue>(g: &VdbGrid<T>, order: &[usize], enc: &Encoder<T>) -> Vec<Vec<u8>> {
-    order
-        .par_iter()
-        .map(|&l| {
-            let leaf = &g.leaves[l];
-            let mut buf = Vec::with_capacity(64 + 512 * 4 * T::COMPONENTS);
-            put_mask(&mut buf, &leaf.active);
-            let values: Vec<T> = if enc.half {
-                leaf.values.iter().map(|v| v.rounded_to_half()).collect()
-            } else {
-                leaf.values.to_vec()
-            };
-            enc.values(&mut buf, &values, &leaf.active, None);
-            buf
-        })
-        .collect()
+/// A leaf's buffer (mask again, then values), encoded and deflated.
+fn leaf_buffer<T: VdbValue>(leaf: &super::Leaf<T>, enc: &Encoder<T>) -> Vec<u8> {
+    let mut buf = Vec::with_capacity(64 + 512 * 4 * T::COMPONENTS);
+    put_mask(&mut buf, &leaf.active);
+    let values: Vec<T> = if enc.half {
+        leaf.values.iter().map(|v| v.rounded_to_half()).collect()
+    } else {
+        leaf.values.to_vec()
+    };
+    enc.values(&mut buf, &values, &leaf.active, None);
+    buf
 }
 
 fn grid_metadata<T: VdbValue>(
     g: &VdbGrid<T>,
+    leaves: &[EncodedLeaf],
     compression: Compression,
     half: bool,
 ) -> BTreeMap<String, Meta> {
@@ -320,7 +373,7 @@ fn grid_metadata<T: VdbValue>(
     let mut lo = [i32::MAX; 3];
     let mut hi = [i32::MIN; 3];
     let mut count = 0i64;
-    for l in &g.leaves {
+    for l in leaves {
         for (w, &word) in l.active.iter().enumerate() {
             let mut bits = word;
             while bits != 0 {
@@ -346,7 +399,7 @@ fn grid_metadata<T: VdbValue>(
     m.insert("file_bbox_min".into(), Meta::Vec3i(lo));
     m.insert("file_bbox_max".into(), Meta::Vec3i(hi));
     m.insert("file_voxel_count".into(), Meta::Long(count));
-    let bytes = g.leaves.len() * (512 * 4 * T::COMPONENTS + 64 + 16);
+    let bytes = leaves.len() * (512 * 4 * T::COMPONENTS + 64 + 16);
     m.insert("file_mem_bytes".into(), Meta::Long(bytes as i64));
     m
 }

@@ -181,12 +181,11 @@ pub fn run_ranks(
             .map(|_| ())
             .map_err(|e| RunError::Scene(format!("{source}: {e}"))),
     )?;
-    // A fresh distributed run builds each rank's share only; a resumed one restores the whole
-    // state on every rank, then keeps its share.
+    // A distributed run builds, and restores, each rank's share only.
     let scene_error = |e: crate::sim::BuildError| RunError::Scene(format!("{source}: {e}"));
     let mut sim = match &comm {
-        Some(c) if !opts.resume => Simulation::new_distributed(scene, c.clone()),
-        _ => Simulation::new(scene),
+        Some(c) => Simulation::new_distributed(scene, c.clone()),
+        None => Simulation::new(scene),
     }
     .map_err(scene_error)?;
     agree(if opts.out.exists() && !opts.out.is_dir() {
@@ -198,13 +197,22 @@ pub fn run_ranks(
         Ok(())
     })?;
     if opts.resume {
-        agree(resume(&mut sim, opts))?;
+        // Every rank reads the file before any decodes it: the decoding's refusals are then the
+        // same on every rank, and its collective part runs on all or none.
+        let data = match read_checkpoint(opts) {
+            Ok(data) => {
+                agree(Ok(()))?;
+                data
+            }
+            Err(e) => {
+                agree(Err(e))?;
+                unreachable!("agree passes an error on")
+            }
+        };
+        agree(resume(&mut sim, opts, &data, comm.as_ref()))?;
         if root {
             trim_log(&sim, opts).map_err(fail)?;
         }
-    }
-    if let (Some(c), true) = (&comm, opts.resume) {
-        sim.distribute(c.clone()).map_err(scene_error)?;
     }
     let stats_path = opts.out.join("stats.jsonl");
     let stats_error = |e| io_error(&format!("cannot write {}", stats_path.display()), e);
@@ -313,16 +321,31 @@ struct Tally {
     output_bytes: u64,
 }
 
-/// Restores `sim` from the checkpoint in `opts.out`.
-fn resume(sim: &mut Simulation, opts: &RunOptions) -> Result<(), RunError> {
+/// The checkpoint in `opts.out`, as bytes.
+fn read_checkpoint(opts: &RunOptions) -> Result<Vec<u8>, RunError> {
     let ckpt = checkpoint_path(&opts.out);
-    let data = std::fs::read(&ckpt).map_err(|e| {
+    std::fs::read(&ckpt).map_err(|e| {
         RunError::Scene(format!(
             "{}: nothing to resume ({e}); run without --resume to start afresh",
             ckpt.display()
         ))
-    })?;
-    crate::sim::checkpoint::restore(sim, &data).map_err(|e| {
+    })
+}
+
+/// Restores `sim` from the checkpoint `data` read from `opts.out` (a rank of a distributed run
+/// over `comm`: its share).
+fn resume(
+    sim: &mut Simulation,
+    opts: &RunOptions,
+    data: &[u8],
+    comm: Option<&Counted>,
+) -> Result<(), RunError> {
+    let ckpt = checkpoint_path(&opts.out);
+    let restored = match comm {
+        Some(c) => crate::sim::checkpoint::restore_share(sim, data, c.clone()),
+        None => crate::sim::checkpoint::restore(sim, data),
+    };
+    restored.map_err(|e| {
         RunError::Scene(format!(
             "{}: {e}; run without --resume to start afresh",
             ckpt.display()

@@ -6,7 +6,7 @@
 //! (little-endian: counters, the tile list in slot order, every field's tiles, the particles).
 
 use super::simulation::Simulation;
-use crate::grid::{tile_origin, Field, TILE_VOXELS};
+use crate::grid::{tile_origin, Coord, Field, TILE_VOXELS};
 use crate::io::bytes::{ByteReader, ByteWriter};
 use crate::io::FormatError;
 use crate::particles::{Bucket, Particles};
@@ -134,11 +134,29 @@ impl In<'_> {
             .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
             .collect())
     }
-    fn field(&mut self, f: &mut Field<f32>) -> Result<(), CheckpointError> {
-        for t in f.tiles_mut() {
+    /// A field stored over the checkpoint's tiles (`slots`: each one's slot in `f`, `None` for
+    /// a tile kept elsewhere, whose values are checked and skipped).
+    fn field(
+        &mut self,
+        f: &mut Field<f32>,
+        slots: &[Option<usize>],
+    ) -> Result<(), CheckpointError> {
+        for &s in slots {
             let b = self.0.take(TILE_VOXELS * 4, "the checkpoint's fields")?;
-            for (x, c) in t.iter_mut().zip(b.chunks_exact(4)) {
-                *x = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+            let values = b
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]));
+            match s {
+                Some(s) => {
+                    for (x, v) in f.tile_mut(s).iter_mut().zip(values) {
+                        *x = v;
+                    }
+                }
+                None => {
+                    if !values.into_iter().all(|v| v.is_finite()) {
+                        return Err(CheckpointError::Corrupt("holds non-finite field values"));
+                    }
+                }
             }
         }
         Ok(())
@@ -229,6 +247,26 @@ fn unflat3(v: Vec<f32>) -> Result<Vec<[f32; 3]>, CheckpointError> {
 /// checked, not only the checksum: every tile inside the domain and listed once, every value
 /// finite, every particle in its own tile, the time consistent with the frame count.
 pub fn restore(sim: &mut Simulation, data: &[u8]) -> Result<(), CheckpointError> {
+    restore_in(sim, data, None)
+}
+
+/// [`restore`] as one rank of a distributed run over `comm`: the checkpoint's tiles are shared
+/// out as a fresh run's would be, and this rank decodes only its own tiles and their ghosts (and
+/// the spray, which every rank holds); the other tiles are checked and skipped, so every rank
+/// accepts or refuses the same file. Collective once the file is accepted.
+pub fn restore_share(
+    sim: &mut Simulation,
+    data: &[u8],
+    comm: crate::dist::Counted,
+) -> Result<(), CheckpointError> {
+    restore_in(sim, data, Some(comm))
+}
+
+fn restore_in(
+    sim: &mut Simulation,
+    data: &[u8],
+    comm: Option<crate::dist::Counted>,
+) -> Result<(), CheckpointError> {
     let payload = checked_payload(sim, data)?;
     let mut p = In(ByteReader::new(payload));
     let time = p.f64()?;
@@ -246,10 +284,14 @@ pub fn restore(sim: &mut Simulation, data: &[u8]) -> Result<(), CheckpointError>
             "has a volume record that is not finite",
         ));
     }
-    read_grid(&mut p, sim, payload.len())?;
-    read_particles(&mut p, sim)?;
+    let (tiles, slots, share) = read_grid(&mut p, sim, payload.len(), comm)?;
+    read_particles(&mut p, sim, &tiles, &slots, share.as_ref())?;
     if p.0.remaining() != 0 {
         return Err(CheckpointError::Corrupt("has trailing data"));
+    }
+    if let Some(mut d) = share {
+        d.plan(&sim.grid.topology);
+        sim.dist = Some(d);
     }
     sim.time = time;
     sim.steps = steps;
@@ -288,8 +330,21 @@ fn checked_payload<'a>(sim: &Simulation, data: &'a [u8]) -> Result<&'a [u8], Che
     Ok(payload)
 }
 
-/// The tiles, their fields and θ, onto `sim`'s grid.
-fn read_grid(p: &mut In, sim: &mut Simulation, payload_len: usize) -> Result<(), CheckpointError> {
+/// What [`read_grid`] found: the stored tiles, each one's local slot (`None`: kept by other
+/// ranks only) and, in a distributed run, the decomposition (still to be planned).
+type GridRead = (
+    Vec<Coord>,
+    Vec<Option<usize>>,
+    Option<crate::dist::Decomposition>,
+);
+
+/// The tiles, their fields and θ, onto `sim`'s grid (with `comm`, this rank's share of them).
+fn read_grid(
+    p: &mut In,
+    sim: &mut Simulation,
+    payload_len: usize,
+    comm: Option<crate::dist::Counted>,
+) -> Result<GridRead, CheckpointError> {
     let n = p.u64()?;
     // Each tile carries five fields of 512 floats: a count the payload cannot hold is refused
     // before anything is allocated for it.
@@ -308,18 +363,24 @@ fn read_grid(p: &mut In, sim: &mut Simulation, payload_len: usize) -> Result<(),
         }
         tiles.push(t);
     }
+    let share = comm.map(|c| super::simulation::decompose(c, tiles.clone(), &sim.scene));
     let g = &mut sim.grid;
-    // Onto the checkpoint's tiles (the fields are overwritten below; solid distances are a
-    // function of the tile, evaluated from the obstacles).
-    g.set_tiles(tiles, &sim.domain, &sim.solids);
-    p.field(&mut g.phi)?;
+    // Onto the checkpoint's tiles, or this rank's share of them (the fields are overwritten
+    // below; solid distances are a function of the tile, evaluated from the obstacles).
+    let local = match &share {
+        Some(d) => d.local_tiles(),
+        None => tiles.clone(),
+    };
+    g.set_tiles(local, &sim.domain, &sim.solids);
+    let slots: Vec<Option<usize>> = tiles.iter().map(|&t| g.topology.slot(t)).collect();
+    p.field(&mut g.phi, &slots)?;
     for v in &mut g.vel {
-        p.field(v)?;
+        p.field(v, &slots)?;
     }
-    p.field(&mut g.pressure)?;
+    p.field(&mut g.pressure, &slots)?;
     sim.theta = if p.u32()? == 1 {
         let mut t = Field::new(&g.topology, 0.0f32);
-        p.field(&mut t)?;
+        p.field(&mut t, &slots)?;
         Some(t)
     } else {
         None
@@ -332,11 +393,19 @@ fn read_grid(p: &mut In, sim: &mut Simulation, payload_len: usize) -> Result<(),
     {
         return Err(CheckpointError::Corrupt("holds non-finite field values"));
     }
-    Ok(())
+    Ok((tiles, slots, share))
 }
 
 /// The particles (liquid buckets, one per tile, and the spray), or a fresh empty set.
-fn read_particles(p: &mut In, sim: &mut Simulation) -> Result<(), CheckpointError> {
+/// `tiles` and `slots`: the stored tiles and their local slots; with `share`, only the owned
+/// tiles' buckets are kept.
+fn read_particles(
+    p: &mut In,
+    sim: &mut Simulation,
+    tiles: &[Coord],
+    slots: &[Option<usize>],
+    share: Option<&crate::dist::Decomposition>,
+) -> Result<(), CheckpointError> {
     let g = &sim.grid;
     if p.u32()? == 1 {
         let Some(parts) = &mut sim.particles else {
@@ -344,11 +413,16 @@ fn read_particles(p: &mut In, sim: &mut Simulation) -> Result<(), CheckpointErro
                 "has particles where the scene's method has none",
             ));
         };
-        let mut buckets = Vec::with_capacity(g.topology.len());
-        for s in 0..g.topology.len() {
+        let mut buckets = vec![Bucket::default(); g.topology.len()];
+        // The partition names each tile's owner (the exchange plan is made after).
+        let halo = crate::sim::stages::share(share);
+        let me = halo.rank().0;
+        for (&s, &t) in slots.iter().zip(tiles) {
             let b = read_bucket(p, parts.with_heat)?;
-            check_bucket(&b, tile_origin(g.topology.coord(s)))?;
-            buckets.push(b);
+            check_bucket(&b, tile_origin(t))?;
+            if let Some(s) = s.filter(|_| halo.owner(t) == me) {
+                buckets[s] = b;
+            }
         }
         parts.buckets = buckets;
         let s = &mut parts.spray;

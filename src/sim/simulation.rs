@@ -135,7 +135,7 @@ pub struct Simulation {
     fault: Option<Fault>,
     /// This rank's share of the tiles in a distributed run (`None` on one process, which holds
     /// every tile).
-    dist: Option<Decomposition>,
+    pub(super) dist: Option<Decomposition>,
 }
 
 /// A stage that left non-finite values, and the quantity that holds them.
@@ -179,9 +179,8 @@ impl Simulation {
 
     /// The initial state of `scene` as one rank of a distributed run over `comm`: each rank
     /// builds only its own tiles and their ghosts (the whole run's tile list is coordinates only),
-    /// and the first reinitialisation and topology update run across the ranks. The same state
-    /// as [`Simulation::new`] followed by [`Simulation::distribute`], without the whole grid on
-    /// any rank. Collective.
+    /// and the first reinitialisation and topology update run across the ranks: the state of
+    /// [`Simulation::new`], shared out, without the whole grid on any rank. Collective.
     pub fn new_distributed(scene: Scene, comm: Counted) -> Result<Simulation, BuildError> {
         Self::build(scene, Some(comm))
     }
@@ -326,25 +325,6 @@ impl Simulation {
     /// The tiles this process computes and how the rest are kept current.
     pub fn halo(&self) -> &dyn Halo {
         share(self.dist.as_ref())
-    }
-
-    /// Makes this process one rank of a distributed run: it keeps the tiles the partition gives
-    /// it (balanced by active voxels along the Morton curve) and a ring of ghost tiles wide enough
-    /// for the scene's CFL number. Every rank calls it with the same state (built or restored in
-    /// full). The level-set method runs distributed so far; the particle methods are refused.
-    pub fn distribute(&mut self, comm: Counted) -> Result<(), BuildError> {
-        distributable(&self.scene)?;
-        let tiles = self.grid.topology.coords().to_vec();
-        let mut d = decompose(comm, tiles, &self.scene);
-        let remap = self.grid.localize(&mut d, &self.domain);
-        if let Some(p) = &mut self.particles {
-            p.relocate(&self.grid.topology, &remap, &[], Vec::new(), 0.0, &d);
-        }
-        if let Some(th) = &mut self.theta {
-            th.remap(&remap);
-        }
-        self.dist = Some(d);
-        Ok(())
     }
 
     /// The whole run's state, for writing frames and checkpoints: this simulation itself on one
@@ -930,7 +910,11 @@ fn distributable(scene: &Scene) -> Result<(), BuildError> {
 
 /// The run's `tiles` shared out among the ranks of `comm` by active voxels, with the ghost ring
 /// `scene` needs.
-fn decompose(comm: Counted, tiles: Vec<crate::grid::Coord>, scene: &Scene) -> Decomposition {
+pub(super) fn decompose(
+    comm: Counted,
+    tiles: Vec<crate::grid::Coord>,
+    scene: &Scene,
+) -> Decomposition {
     let domain = &scene.domain;
     let weight = |t| domain.cell_mask(t).count() as u64;
     Decomposition::new(comm, tiles, weight, ghost_ring(scene))

@@ -116,25 +116,6 @@ impl FluidGrid {
         root.then_some(whole)
     }
 
-    /// Keeps this rank's share of a whole grid: the tiles `d` gives it (no communication but
-    /// the exchange plan's). Returns the change of slots, for what else lives on the tiles.
-    pub fn localize(&mut self, d: &mut Decomposition, domain: &Domain) -> Remap {
-        let (local, remap) = self
-            .topology
-            .rebuild(d.local_tiles(), |t| domain.cell_mask(t));
-        d.plan(&local);
-        self.phi.remap(&remap);
-        for v in &mut self.vel {
-            v.remap(&remap);
-        }
-        self.pressure.remap(&remap);
-        if let Some(s) = &mut self.solid {
-            s.remap(&remap);
-        }
-        self.topology = local;
-        remap
-    }
-
     /// Bytes held by the topology and every field.
     pub fn memory_bytes(&self) -> usize {
         let mut b = self.topology.memory().total() + self.phi.memory().bytes;

@@ -251,13 +251,14 @@ pub fn run_ranks(
         let checkpoint = every > 0 && sim.frame.is_multiple_of(every);
         let output = &sim.scene.output;
         let files = output.vdb || output.mesh || output.particles;
-        // A distributed frame that writes only its OpenVDB file assembles it from the ranks'
-        // encoded leaves; anything else reads the whole state, gathered once per frame on the
-        // rank that writes (timed into the frame's last step as `gather`).
+        // A distributed frame assembles its OpenVDB file from the ranks' encoded leaves and its
+        // checkpoint from their encoded tiles; meshes and particle files read the whole state,
+        // gathered once per frame on the rank that writes (timed into the frame's last step as
+        // `gather`).
         let shared = comm.is_some()
             && output.vdb
             && output.vdb_parts
-            && !(output.mesh || output.particles || checkpoint)
+            && !(output.mesh || output.particles)
             && crate::output::can_share_frame(&sim);
         if shared {
             let t0 = Instant::now();
@@ -277,7 +278,11 @@ pub fn run_ranks(
             }
         }
         let t0 = Instant::now();
-        let gather = (files && !shared) || checkpoint;
+        let gather = if comm.is_some() {
+            files && !shared
+        } else {
+            files || checkpoint
+        };
         let whole = gather.then(|| sim.gathered()).flatten();
         if let (Some(last), Some(_), true) = (steps.last_mut(), &comm, gather) {
             last.timings_ms
@@ -294,10 +299,16 @@ pub fn run_ranks(
         }
         write_log(&steps)?;
         // Last: a checkpoint never runs ahead of the frames and statistics on disk.
-        if let (true, Some(whole)) = (checkpoint, &whole) {
-            let ckpt = checkpoint_path(&opts.out);
-            write_atomic(&ckpt, &crate::sim::checkpoint::encode(whole.as_ref()))
-                .map_err(|e| fail(io_error(&format!("cannot write {}", ckpt.display()), e)))?;
+        if checkpoint {
+            let bytes = match &whole {
+                Some(whole) if comm.is_none() => Some(crate::sim::checkpoint::encode(whole)),
+                _ => crate::sim::checkpoint::encode_shared(&sim),
+            };
+            if let Some(bytes) = bytes {
+                let ckpt = checkpoint_path(&opts.out);
+                write_atomic(&ckpt, &bytes)
+                    .map_err(|e| fail(io_error(&format!("cannot write {}", ckpt.display()), e)))?;
+            }
         }
         bar.frame_done(sim.frame);
     }

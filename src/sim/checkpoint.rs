@@ -190,27 +190,121 @@ pub fn encode(sim: &Simulation) -> Vec<u8> {
     p.u32(sim.particles.is_some() as u32);
     if let Some(parts) = &sim.particles {
         for b in &parts.buckets {
-            p.f32s(&flat3(&b.pos));
-            p.f32s(&flat3(&b.vel));
-            p.f32s(
-                &b.affine
-                    .iter()
-                    .flat_map(|m| m.as_slice().to_vec())
-                    .collect::<Vec<_>>(),
-            );
-            p.f32s(&b.heat);
-            p.u64(b.cell_start.len() as u64);
-            for c in &b.cell_start {
-                p.u32(*c);
-            }
+            put_bucket(&mut p, b);
         }
-        let s = &parts.spray;
-        p.f32s(&flat3(&s.pos));
-        p.f32s(&flat3(&s.vel));
-        p.f32s(&s.life);
-        p.f32s(&s.heat);
+        put_spray(&mut p, &parts.spray);
     }
     with_header(sim, &p.0)
+}
+
+fn put_bucket(p: &mut Out, b: &Bucket) {
+    p.f32s(&flat3(&b.pos));
+    p.f32s(&flat3(&b.vel));
+    p.f32s(
+        &b.affine
+            .iter()
+            .flat_map(|m| m.as_slice().to_vec())
+            .collect::<Vec<_>>(),
+    );
+    p.f32s(&b.heat);
+    p.u64(b.cell_start.len() as u64);
+    for c in &b.cell_start {
+        p.u32(*c);
+    }
+}
+
+fn put_spray(p: &mut Out, s: &crate::particles::Spray) {
+    p.f32s(&flat3(&s.pos));
+    p.f32s(&flat3(&s.vel));
+    p.f32s(&s.life);
+    p.f32s(&s.heat);
+}
+
+/// The checkpoint of a distributed run's state on rank 0 (`None` on the others; on one process,
+/// [`encode`]), without gathering the state: each rank encodes the field values and particles of
+/// the tiles it owns, and rank 0 orders the parts by tile and writes the bytes [`encode`] would
+/// write for the whole state (the spray is every rank's). Collective.
+pub fn encode_shared(sim: &Simulation) -> Option<Vec<u8>> {
+    let halo = sim.halo();
+    if !halo.is_distributed() {
+        return Some(encode(sim));
+    }
+    let g = &sim.grid;
+    let mut fields: Vec<&Field<f32>> = vec![&g.phi, &g.vel[0], &g.vel[1], &g.vel[2], &g.pressure];
+    fields.extend(sim.theta.as_ref());
+    let mut mine = Out(Vec::new());
+    let mut bucket = Out(Vec::new());
+    for s in (0..g.topology.len()).filter(|&s| halo.owns(s)) {
+        for v in g.topology.coord(s) {
+            mine.u32(v as u32);
+        }
+        for f in &fields {
+            for x in f.tile(s) {
+                mine.0.put(*x);
+            }
+        }
+        if let Some(parts) = &sim.particles {
+            bucket.0.clear();
+            put_bucket(&mut bucket, &parts.buckets[s]);
+            mine.u64(bucket.0.len() as u64);
+            mine.0.extend_from_slice(&bucket.0);
+        }
+    }
+    let parts = sim.gather_to_root(&mine.0)?;
+    // Every owned tile's record: coordinates, field values, bucket; in tile order.
+    let tile_bytes = TILE_VOXELS * 4;
+    let mut records: Vec<(Coord, &[u8], &[u8])> = Vec::new();
+    for part in &parts {
+        let mut at = 0;
+        while at < part.len() {
+            let word =
+                |k: usize| u32::from_le_bytes(part[at + 4 * k..at + 4 * k + 4].try_into().unwrap());
+            let t = [word(0) as i32, word(1) as i32, word(2) as i32];
+            let values = &part[at + 12..at + 12 + fields.len() * tile_bytes];
+            at += 12 + values.len();
+            let mut b: &[u8] = &[];
+            if sim.particles.is_some() {
+                let n = u64::from_le_bytes(part[at..at + 8].try_into().unwrap()) as usize;
+                b = &part[at + 8..at + 8 + n];
+                at += 8 + n;
+            }
+            records.push((t, values, b));
+        }
+    }
+    records.sort_unstable_by_key(|r| r.0);
+    let mut p = Out(Vec::with_capacity(
+        parts.iter().map(|b| b.len()).sum::<usize>() + 64,
+    ));
+    p.f64(sim.time);
+    p.u64(sim.steps);
+    p.u32(sim.frame);
+    p.f64(sim.initial_volume);
+    p.f64(sim.volume_error_integral);
+    p.u64(records.len() as u64);
+    for (t, _, _) in &records {
+        for v in t {
+            p.u32(*v as u32);
+        }
+    }
+    for k in 0..fields.len() {
+        if k == 5 {
+            p.u32(1); // θ follows
+        }
+        for (_, values, _) in &records {
+            p.0.extend_from_slice(&values[k * tile_bytes..(k + 1) * tile_bytes]);
+        }
+    }
+    if fields.len() == 5 {
+        p.u32(0);
+    }
+    p.u32(sim.particles.is_some() as u32);
+    if let Some(parts) = &sim.particles {
+        for (_, _, b) in &records {
+            p.0.extend_from_slice(b);
+        }
+        put_spray(&mut p, &parts.spray);
+    }
+    Some(with_header(sim, &p.0))
 }
 
 /// A checkpoint file around `payload`: magic, version, `sim`'s scene identity, length, checksum.

@@ -165,7 +165,7 @@ impl In<'_> {
 
 /// The checkpoint of the current state.
 pub fn encode(sim: &Simulation) -> Vec<u8> {
-    let mut p = Out(Vec::new());
+    let mut p = Out(vec![0; HEADER]);
     p.f64(sim.time);
     p.u64(sim.steps);
     p.u32(sim.frame);
@@ -194,7 +194,7 @@ pub fn encode(sim: &Simulation) -> Vec<u8> {
         }
         put_spray(&mut p, &parts.spray);
     }
-    with_header(sim, &p.0)
+    finish(sim, p.0)
 }
 
 fn put_bucket(p: &mut Out, b: &Bucket) {
@@ -273,8 +273,9 @@ pub fn encode_shared(sim: &Simulation) -> Option<Vec<u8>> {
     }
     records.sort_unstable_by_key(|r| r.0);
     let mut p = Out(Vec::with_capacity(
-        parts.iter().map(|b| b.len()).sum::<usize>() + 64,
+        parts.iter().map(|b| b.len()).sum::<usize>() + HEADER + 64,
     ));
+    p.0.resize(HEADER, 0);
     p.f64(sim.time);
     p.u64(sim.steps);
     p.u32(sim.frame);
@@ -304,24 +305,38 @@ pub fn encode_shared(sim: &Simulation) -> Option<Vec<u8>> {
         }
         put_spray(&mut p, &parts.spray);
     }
-    Some(with_header(sim, &p.0))
+    Some(finish(sim, p.0))
+}
+
+/// Bytes of a checkpoint's header (see [`with_header`]).
+const HEADER: usize = 32;
+
+/// A checkpoint file from `buf`: its first [`HEADER`] bytes are room for the header, the rest
+/// the payload (written in place: no second copy of the payload).
+fn finish(sim: &Simulation, mut buf: Vec<u8>) -> Vec<u8> {
+    let payload = &buf[HEADER..];
+    let mut head = Vec::with_capacity(HEADER);
+    head.extend_from_slice(MAGIC);
+    head.put(VERSION);
+    head.put(scene_identity(sim));
+    head.put(payload.len() as u64);
+    head.put(crc32fast::hash(payload));
+    debug_assert_eq!(head.len(), HEADER);
+    buf[..HEADER].copy_from_slice(&head);
+    buf
 }
 
 /// A checkpoint file around `payload`: magic, version, `sim`'s scene identity, length, checksum.
 pub fn with_header(sim: &Simulation, payload: &[u8]) -> Vec<u8> {
-    let mut out = Vec::with_capacity(payload.len() + 32);
-    out.extend_from_slice(MAGIC);
-    out.put(VERSION);
-    out.put(scene_identity(sim));
-    out.put(payload.len() as u64);
-    out.put(crc32fast::hash(payload));
-    out.extend_from_slice(payload);
-    out
+    let mut buf = Vec::with_capacity(payload.len() + HEADER);
+    buf.resize(HEADER, 0);
+    buf.extend_from_slice(payload);
+    finish(sim, buf)
 }
 
 /// The payload of a checkpoint file (after its 32-byte header), for tools that edit state.
 pub fn payload(data: &[u8]) -> Option<&[u8]> {
-    data.get(32..)
+    data.get(HEADER..)
 }
 
 fn flat3(v: &[[f32; 3]]) -> Vec<f32> {

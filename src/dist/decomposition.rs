@@ -487,20 +487,13 @@ impl Plan {
     /// Copies the owners' bytes into the ghost slots of `data`, talking only to the ranks this
     /// one sends to or receives from. Collective over those ranks.
     fn refresh(&self, comm: &Counted, data: &mut [u8], per_slot: usize) {
-        let out: Vec<(usize, Vec<u8>)> = self
-            .send
-            .iter()
-            .enumerate()
-            .filter(|(_, slots)| !slots.is_empty())
-            .map(|(p, slots)| {
-                let mut b = Vec::with_capacity(per_slot * slots.len());
-                for &s in slots {
-                    let s = s as usize;
-                    b.extend_from_slice(&data[s * per_slot..(s + 1) * per_slot]);
-                }
-                (p, b)
-            })
-            .collect();
+        let out = self.messages(|slots, b| {
+            b.reserve(per_slot * slots.len());
+            for &s in slots {
+                let s = s as usize;
+                b.extend_from_slice(&data[s * per_slot..(s + 1) * per_slot]);
+            }
+        });
         let to: Vec<(usize, &[u8])> = out.iter().map(|(p, b)| (*p, &b[..])).collect();
         let from: Vec<(usize, usize)> = self
             .recv
@@ -523,22 +516,14 @@ impl Plan {
     /// first every message's length, then the messages. Collective over this plan's peers.
     fn refresh_records(&self, comm: &Counted, encode: Encode, decode: Decode) {
         let mut record = Vec::new();
-        let out: Vec<(usize, Vec<u8>)> = self
-            .send
-            .iter()
-            .enumerate()
-            .filter(|(_, slots)| !slots.is_empty())
-            .map(|(p, slots)| {
-                let mut b = Vec::new();
-                for &s in slots {
-                    record.clear();
-                    encode(s as usize, &mut record);
-                    b.extend_from_slice(&(record.len() as u64).to_le_bytes());
-                    b.extend_from_slice(&record);
-                }
-                (p, b)
-            })
-            .collect();
+        let out = self.messages(|slots, b| {
+            for &s in slots {
+                record.clear();
+                encode(s as usize, &mut record);
+                b.extend_from_slice(&(record.len() as u64).to_le_bytes());
+                b.extend_from_slice(&record);
+            }
+        });
         let from: Vec<usize> = (0..self.recv.len())
             .filter(|&p| !self.recv[p].is_empty())
             .collect();
@@ -551,6 +536,19 @@ impl Plan {
                 at += 8 + n;
             }
         }
+    }
+
+    /// Per rank this plan sends to, the message `fill` writes from the slots it sends.
+    fn messages(&self, mut fill: impl FnMut(&[u32], &mut Vec<u8>)) -> Vec<(usize, Vec<u8>)> {
+        let mut out = Vec::new();
+        for (p, slots) in self.send.iter().enumerate() {
+            if !slots.is_empty() {
+                let mut b = Vec::new();
+                fill(slots, &mut b);
+                out.push((p, b));
+            }
+        }
+        out
     }
 
     /// Ranks this plan sends to or receives from, ascending.

@@ -209,6 +209,21 @@ pub(crate) fn visit_near(
     true
 }
 
+/// The tile a particle of slot `from` at `p` is in, and its slot (`None`: not an active tile).
+/// Most particles that leave a tile enter a neighbour: the table answers without hashing.
+#[inline]
+fn destination(topology: &Topology, from: usize, p: [f32; 3]) -> (Coord, Option<usize>) {
+    let t = tile_of(cell_of(p));
+    let home = topology.coord(from);
+    let d = [t[0] - home[0], t[1] - home[1], t[2] - home[2]];
+    let slot = if d.iter().all(|v| (-1..=1).contains(v)) {
+        topology.neighbor(from, d)
+    } else {
+        topology.slot(t)
+    };
+    (t, slot)
+}
+
 /// Offset of a position's cell inside the tile whose first cell is `origin`, clamped into it.
 #[inline]
 pub fn local_cell(p: [f32; 3], origin: Coord) -> usize {
@@ -390,18 +405,9 @@ impl Particles {
             })
             .collect();
         for (from, b) in leavers.into_iter().enumerate() {
-            let home = topology.coord(from);
             for i in 0..b.len() {
-                let t = tile_of(cell_of(b.pos[i]));
                 let heat = with_heat.then(|| b.heat[i]);
-                // Most arrivals come from a neighbour tile: the table answers without hashing.
-                let d = [t[0] - home[0], t[1] - home[1], t[2] - home[2]];
-                let dest = if d.iter().all(|v| (-1..=1).contains(v)) {
-                    topology.neighbor(from, d)
-                } else {
-                    topology.slot(t)
-                };
-                match dest {
+                match destination(topology, from, b.pos[i]).1 {
                     Some(d) => self.buckets[d].push(b.pos[i], b.vel[i], b.affine[i], heat),
                     None => {
                         self.spray.pos.push(b.pos[i]);

@@ -235,13 +235,7 @@ impl Particles {
         for (from, b) in leavers.iter().enumerate() {
             let home = topology.coord(from);
             for i in 0..b.len() {
-                let t = tile_of(cell_of(b.pos[i]));
-                let d = [t[0] - home[0], t[1] - home[1], t[2] - home[2]];
-                let dest = if d.iter().all(|v| (-1..=1).contains(v)) {
-                    topology.neighbor(from, d)
-                } else {
-                    topology.slot(t)
-                };
+                let (t, dest) = super::destination(topology, from, b.pos[i]);
                 match dest {
                     Some(d) if halo.owns(d) => {
                         arrivals.push((d, home, carried.len() as u32));

@@ -57,8 +57,8 @@ pub struct Relocation {
     pub remap: Remap,
     /// New local slots of tiles that did not exist anywhere before.
     pub fresh: Vec<usize>,
-    /// The records (see [`Decomposition::relocate`]) of the tiles fetched from their old owners:
-    /// new local slot and record, in slot order.
+    /// The records (see [`Decomposition::relocate`]) of the tiles this rank now owns that it
+    /// fetched from their old owners: new local slot and record, in slot order.
     pub records: Vec<(usize, Vec<u8>)>,
     /// Old local slots and coordinates of the tiles this rank owned that left the run, in slot
     /// order.
@@ -191,9 +191,9 @@ impl Decomposition {
     /// and the partition (kept while its imbalance stays below [`REBALANCE_ABOVE`]). `channels`
     /// are the fields on `topology` that carry their values: tiles this rank owned are copied,
     /// the others it now holds are fetched from their old owners, tiles new to the run take each
-    /// field's background. `carried` (a tile's particles) travels with the fetched tiles as a
+    /// field's background. `carried` (a tile's particles) travels to a tile's new owner as a
     /// record of any length and weighs in the balance with its count. Collective: every rank
-    /// calls it with the same `global` and `ring`.
+    /// calls it with the same `global` and `ring`, and with `carried` on all ranks or none.
     pub fn relocate(
         &mut self,
         topology: &mut Topology,
@@ -283,21 +283,27 @@ impl Decomposition {
             .collect();
         let asked = self.comm.all_to_all(&requests);
         // Answered from the old layout, which owned every tile asked for.
+        // Records go only to a tile's new owner (a ghost's would be emptied on arrival); the
+        // others get an empty one.
+        let partition = &self.partition;
         let replies: Vec<Vec<u8>> = asked
             .iter()
-            .map(|b| {
+            .enumerate()
+            .map(|(requester, b)| {
                 let mut out = Vec::new();
-                let mut record = Vec::new();
                 for t in read_coords(b) {
                     let s = topology.slot(t).expect("the old owner of a tile holds it");
                     for c in channels.iter() {
                         f32_bytes(&c.tiles()[s], &mut out);
                     }
                     if let Some(encode) = records {
-                        record.clear();
-                        encode(s, &mut record);
-                        out.extend_from_slice(&(record.len() as u64).to_le_bytes());
-                        out.extend_from_slice(&record);
+                        let at = out.len();
+                        out.extend_from_slice(&[0; 8]);
+                        if partition.owner(t) == requester {
+                            encode(s, &mut out);
+                        }
+                        let n = (out.len() - at - 8) as u64;
+                        out[at..at + 8].copy_from_slice(&n.to_le_bytes());
                     }
                 }
                 out
@@ -322,7 +328,9 @@ impl Decomposition {
                 }
                 if records.is_some() {
                     let n = u64::from_le_bytes(b[at..at + 8].try_into().unwrap()) as usize;
-                    fetched.push((s, b[at + 8..at + 8 + n].to_vec()));
+                    if n > 0 {
+                        fetched.push((s, b[at + 8..at + 8 + n].to_vec()));
+                    }
                     at += 8 + n;
                 }
             }
@@ -682,34 +690,27 @@ impl Halo for Layout {
         let peers = self.all.peer_ranks();
         let mut mine = Vec::new();
         let mut by_rank: Vec<Vec<u8>> = vec![Vec::new(); comm.size()];
-        let mut far = false;
         for (p, b) in out {
             if p == me {
                 mine.extend_from_slice(&b);
             } else {
-                far |= peers.binary_search(&p).is_err();
+                assert!(
+                    peers.binary_search(&p).is_ok(),
+                    "a message for rank {p}, which holds none of this rank's tiles as ghosts"
+                );
                 by_rank[p].extend_from_slice(&b);
             }
         }
-        let mut got: Vec<(usize, Vec<u8>)> = if self.any(far) {
-            // A message for a rank beyond the ghost ring's neighbours: every rank to every rank.
-            comm.all_to_all(&by_rank)
-                .into_iter()
-                .enumerate()
-                .filter(|(p, b)| *p != me && !b.is_empty())
-                .collect()
-        } else {
-            let out = peers
-                .iter()
-                .map(|&p| (p, std::mem::take(&mut by_rank[p])))
-                .collect();
-            peers
-                .iter()
-                .copied()
-                .zip(exchange_sized(comm, out, &peers))
-                .filter(|(_, b)| !b.is_empty())
-                .collect()
-        };
+        let out = peers
+            .iter()
+            .map(|&p| (p, std::mem::take(&mut by_rank[p])))
+            .collect();
+        let mut got: Vec<(usize, Vec<u8>)> = peers
+            .iter()
+            .copied()
+            .zip(exchange_sized(comm, out, &peers))
+            .filter(|(_, b)| !b.is_empty())
+            .collect();
         if !mine.is_empty() {
             got.push((me, mine));
             got.sort_by_key(|m| m.0);

@@ -70,11 +70,12 @@ pub trait Halo: Sync {
 
     /// Refreshes per-slot records of any length (a tile's particles): `encode(slot, out)` appends
     /// an owned slot's record, `decode(slot, record)` takes a ghost slot's from its owner. The
-    /// ghosts within one tile of the owned ones, or every ghost with `all`.
+    /// ghosts within one tile of the owned ones, or every ghost with `all`. Collective.
     fn refresh_records(&self, all: bool, encode: Encode, decode: Decode);
 
     /// Delivers each message of `out` (destination rank, bytes) and returns the messages sent to
-    /// this process, by sender rank. Collective.
+    /// this process, by sender rank. A destination must own a tile this process holds (a ghost's
+    /// owner: the ranks a refresh talks to). Collective.
     fn route(&self, out: Vec<(usize, Vec<u8>)>) -> Vec<(usize, Vec<u8>)>;
 }
 
@@ -116,8 +117,9 @@ impl dyn Halo + '_ {
     }
 
     /// Overwrites the near ghost blocks of `f` with their owners'. Both sides must agree on which
-    /// of those slots have blocks (a block set chosen from fresh data does); a block the owner
-    /// lacks reads as the fill value here too.
+    /// of those slots have blocks (a block set chosen from fresh data does): a block the owner
+    /// has and this process lacks is dropped here; one the owner lacks is set to the fill value.
+    /// Collective.
     pub fn refresh_sub(&self, f: &mut SubField<f32>) {
         if !self.is_distributed() {
             return;

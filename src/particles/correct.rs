@@ -25,7 +25,8 @@ pub(crate) const CONTACT: f32 = 1.0;
 /// masses: each moves half the overlap), then corrects their velocities. Displacements are all
 /// computed from the old positions and applied together (deterministic). Buckets must be sorted
 /// by cell. Only `halo`'s owned particles move; they are pushed by their neighbours' copies in the
-/// ghost buckets, refreshed here. Returns the number of particles moved on this process.
+/// ghost buckets, refreshed here and left filled for the migration that follows (which empties
+/// them). Returns the number of particles moved on this process.
 pub fn correct_positions(
     topology: &Topology,
     domain: &Domain,
@@ -35,7 +36,7 @@ pub fn correct_positions(
     solid: Option<&Field<f32>>,
     halo: &dyn Halo,
 ) -> usize {
-    particles.refresh_ghosts(topology, halo, false);
+    particles.refresh_ghosts(topology, halo);
     let h = domain.h() as f32;
     let r2 = 2.0 * particles.radius * CONTACT;
     let clamp = PositionClamp::new(domain);

@@ -112,7 +112,7 @@ pub fn resample(
         rejoined: rejoin(topology, particles, phi, &band.walls, halo),
         ..Default::default()
     };
-    particles.refresh_ghosts(topology, halo, false);
+    particles.refresh_ghosts(topology, halo);
     let n_min = band.per_cell as usize;
     let ctx = Resampling {
         topology,

@@ -117,9 +117,9 @@ impl Bucket {
 }
 
 impl Particles {
-    /// Copies the owners' particles into the ghost buckets within a tile of the owned ones (every
-    /// ghost with `all`).
-    pub fn refresh_ghosts(&mut self, topology: &Topology, halo: &dyn Halo, all: bool) {
+    /// Copies the owners' particles into the ghost buckets within a tile of the owned ones (what
+    /// neighbour queries and the splats of up to a tile's reach read). Collective.
+    pub fn refresh_ghosts(&mut self, topology: &Topology, halo: &dyn Halo) {
         if !halo.is_distributed() {
             return;
         }
@@ -133,7 +133,7 @@ impl Particles {
                 let origin = tile_origin(topology.coord(s));
                 got.push((s, Bucket::decode(b, with_heat, origin)));
             };
-            halo.refresh_records(all, &encode, &mut decode);
+            halo.refresh_records(false, &encode, &mut decode);
         }
         for (s, b) in got {
             buckets[s] = b;

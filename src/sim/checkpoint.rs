@@ -65,13 +65,17 @@ pub enum CheckpointError {
 const VERSION: u32 = 1;
 
 /// The scene identity a checkpoint must match: its resolved description, frame count excluded
-/// (a resumed run may go further).
+/// (a resumed run may go further), and how distributed frames are assembled (which changes no
+/// byte of the state).
 pub fn scene_identity(sim: &Simulation) -> u64 {
     let text: String = sim
         .scene
         .resolved_toml
         .lines()
-        .filter(|l| !l.trim_start().starts_with("frames ="))
+        .filter(|l| {
+            let l = l.trim_start();
+            !(l.starts_with("frames =") || l.starts_with("vdb_parts ="))
+        })
         .collect::<Vec<_>>()
         .join("\n");
     text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
@@ -203,7 +207,7 @@ fn put_bucket(p: &mut Out, b: &Bucket) {
     p.f32s(
         &b.affine
             .iter()
-            .flat_map(|m| m.as_slice().to_vec())
+            .flat_map(|m| m.iter().copied())
             .collect::<Vec<_>>(),
     );
     p.f32s(&b.heat);

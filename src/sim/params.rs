@@ -197,8 +197,8 @@ pub struct OutputParams {
     /// Write a checkpoint every this many frames so `--resume` can continue (0 = never).
     pub checkpoint_every: u32,
     /// Over several MPI ranks, assemble a frame's OpenVDB file from the leaves each rank encodes
-    /// (no gather of the state) when the frame writes nothing else; `false` gathers the state to
-    /// rank 0 and writes from it. The same bytes either way.
+    /// (no gather of the state) unless the frame also writes a mesh or particles (or the `heat`
+    /// grid); `false` gathers the state to rank 0 and writes from it. The same bytes either way.
     pub vdb_parts: bool,
 }
 

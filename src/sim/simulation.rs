@@ -327,9 +327,9 @@ impl Simulation {
         share(self.dist.as_ref())
     }
 
-    /// The whole run's state, for writing frames and checkpoints: this simulation itself on one
-    /// process; on rank 0 of a distributed run, every rank's owned tiles gathered; `None` on the
-    /// other ranks. Collective.
+    /// The whole run's state, for what reads all of it at once (meshes, particle files, a frame
+    /// assembled without parts): this simulation itself on one process; on rank 0 of a
+    /// distributed run, every rank's owned tiles gathered; `None` on the other ranks. Collective.
     pub fn gathered(&self) -> Option<std::borrow::Cow<'_, Simulation>> {
         let Some(d) = &self.dist else {
             return Some(std::borrow::Cow::Borrowed(self));
@@ -557,7 +557,10 @@ impl Simulation {
         // Step 3: the transition function's grid heat γ* (Algorithm 2, steps 1–2).
         let heat = plan.has_transition().then(|| {
             t.time("transition", || {
-                stages::share_for_heat(grid, halo);
+                // Long back-traces refreshed every ghost already.
+                if !long_traces {
+                    stages::share_for_heat(grid, halo);
+                }
                 stages::grid_heat(grid, domain, &scene.exnb, pp.band, halo)
             })
         });
@@ -674,8 +677,13 @@ impl Simulation {
         }
     }
 
-    /// The propagated grid heat γ* of the current state (EXNB-FLIP), on the current topology.
+    /// The propagated grid heat γ* of the current state (EXNB-FLIP), on the current topology: a
+    /// whole state's (one process, or a gathered one).
     pub fn grid_heat(&self) -> Option<Field<f32>> {
+        debug_assert!(
+            self.dist.is_none(),
+            "the heat of a rank's share needs its ghosts"
+        );
         self.plan.has_transition().then(|| {
             stages::grid_heat(
                 &self.grid,

@@ -131,7 +131,8 @@ pub struct RankStats {
     pub ghost_tiles: Vec<u64>,
     /// Per rank: liquid particles it owns (they add up to the run's).
     pub owned_particles: Vec<u64>,
-    /// Per rank: particles it sent to another rank (migration) since the run started.
+    /// Per rank: particles it sent to another rank (migration) since this process started (a
+    /// resumed run counts from its resume).
     pub particles_sent: Vec<u64>,
 }
 

@@ -523,13 +523,14 @@ impl Plan {
     /// Refreshes variable-length records of the ghost slots (see [`Halo::refresh_records`]):
     /// first every message's length, then the messages. Collective over this plan's peers.
     fn refresh_records(&self, comm: &Counted, encode: Encode, decode: Decode) {
-        let mut record = Vec::new();
         let out = self.messages(|slots, b| {
             for &s in slots {
-                record.clear();
-                encode(s as usize, &mut record);
-                b.extend_from_slice(&(record.len() as u64).to_le_bytes());
-                b.extend_from_slice(&record);
+                // Each record in place after room for its length.
+                let at = b.len();
+                b.extend_from_slice(&[0; 8]);
+                encode(s as usize, b);
+                let n = (b.len() - at - 8) as u64;
+                b[at..at + 8].copy_from_slice(&n.to_le_bytes());
             }
         });
         let from: Vec<usize> = (0..self.recv.len())

@@ -338,17 +338,10 @@ impl Simulation {
             .particles
             .as_ref()
             .map(|p| gather_particles(d, &self.grid.topology, p));
-        let theta = self.theta.as_ref().map(|th| {
-            let whole = if d.comm().rank() == 0 {
-                Topology::from_tiles(d.global_tiles().to_vec())
-            } else {
-                Topology::empty()
-            };
-            let mut out = Field::new(&whole, 0.0f32);
-            d.gather(&self.grid.topology, &[th], &whole, &mut [&mut out]);
-            out
-        });
-        let grid = self.grid.gather(d, &self.domain, &self.solids)?;
+        let gathered = self
+            .grid
+            .gather(d, &self.domain, &self.solids, self.theta.as_ref());
+        let (grid, theta) = gathered?;
         let particles = particles.map(|parts| {
             let p = self.particles.as_ref().expect("gathered from particles");
             let mut whole =

@@ -95,25 +95,34 @@ impl FluidGrid {
         r
     }
 
-    /// The fields of a rank's owned tiles in the run's layout (on rank 0; `None` elsewhere).
-    /// Collective.
-    pub fn gather(&self, d: &Decomposition, domain: &Domain, solids: &Solids) -> Option<FluidGrid> {
-        let channels = [
+    /// The fields of a rank's owned tiles in the run's layout, with `extra` (another field on
+    /// the tiles, background 0: θ) alongside (on rank 0; `None` elsewhere). Collective.
+    pub fn gather(
+        &self,
+        d: &Decomposition,
+        domain: &Domain,
+        solids: &Solids,
+        extra: Option<&Field<f32>>,
+    ) -> Option<(FluidGrid, Option<Field<f32>>)> {
+        let mut channels = vec![
             &self.phi,
             &self.vel[0],
             &self.vel[1],
             &self.vel[2],
             &self.pressure,
         ];
+        channels.extend(extra);
         let mut whole = FluidGrid::new(self.band, self.solid.is_some());
         let root = d.comm().rank() == 0;
         if root {
             whole.set_tiles(d.global_tiles().to_vec(), domain, solids);
         }
+        let mut extra_whole = extra.map(|_| Field::new(&whole.topology, 0.0f32));
         let [u, v, w] = &mut whole.vel;
-        let mut fields = [&mut whole.phi, u, v, w, &mut whole.pressure];
+        let mut fields = vec![&mut whole.phi, u, v, w, &mut whole.pressure];
+        fields.extend(extra_whole.as_mut());
         d.gather(&self.topology, &channels, &whole.topology, &mut fields);
-        root.then_some(whole)
+        root.then_some((whole, extra_whole))
     }
 
     /// Bytes held by the topology and every field.

@@ -209,6 +209,16 @@ pub(crate) fn visit_near(
     true
 }
 
+/// The buckets of the new slots of `remap`, taken from `old` (empty for new tiles).
+fn follow(remap: &Remap, old: &mut [Bucket]) -> Vec<Bucket> {
+    (remap.old_slot.iter())
+        .map(|&o| match o {
+            NO_SLOT => Bucket::default(),
+            o => std::mem::take(&mut old[o as usize]),
+        })
+        .collect()
+}
+
 /// The tile a particle of slot `from` at `p` is in, and its slot (`None`: not an active tile).
 /// Most particles that leave a tile enter a neighbour: the table answers without hashing.
 #[inline]
@@ -354,18 +364,10 @@ impl Particles {
     pub fn remap(&mut self, remap: &Remap, lifetime: f32) {
         let mut old = std::mem::take(&mut self.buckets);
         let mut kept = vec![false; old.len()];
-        self.buckets = remap
-            .old_slot
-            .iter()
-            .map(|&o| {
-                if o == NO_SLOT {
-                    Bucket::default()
-                } else {
-                    kept[o as usize] = true;
-                    std::mem::take(&mut old[o as usize])
-                }
-            })
-            .collect();
+        for &o in remap.old_slot.iter().filter(|&&o| o != NO_SLOT) {
+            kept[o as usize] = true;
+        }
+        self.buckets = follow(remap, &mut old);
         for (s, b) in old.into_iter().enumerate() {
             if !kept[s] {
                 self.spill_to_spray(b, lifetime);

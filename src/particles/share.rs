@@ -6,7 +6,7 @@
 //! On one process ([`crate::grid::WholeGrid`]) nothing is copied and nothing travels.
 
 use super::{cell_of, Bucket, Particles};
-use crate::grid::{tile_of, tile_origin, Coord, Halo, Remap, Topology, NO_SLOT};
+use crate::grid::{tile_of, tile_origin, Coord, Halo, Remap, Topology};
 use nalgebra::Matrix3;
 use rayon::prelude::*;
 
@@ -316,17 +316,7 @@ impl Particles {
                 });
             }
         }
-        self.buckets = remap
-            .old_slot
-            .iter()
-            .map(|&o| {
-                if o == NO_SLOT {
-                    Bucket::default()
-                } else {
-                    std::mem::take(&mut old[o as usize])
-                }
-            })
-            .collect();
+        self.buckets = super::follow(remap, &mut old);
         for (s, r) in records {
             let origin = tile_origin(topology.coord(s));
             self.buckets[s] = Bucket::decode(&r, with_heat, origin);

@@ -335,25 +335,11 @@ impl Bucket {
         out: &mut Bucket,
         heat: bool,
     ) {
-        let mut w = 0;
-        for i in 0..self.pos.len() {
-            if stay(self.pos[i]) {
-                self.pos[w] = self.pos[i];
-                self.vel[w] = self.vel[i];
-                self.affine[w] = self.affine[i];
-                if heat {
-                    self.heat[w] = self.heat[i];
-                }
-                w += 1;
-            } else {
-                out.push(
-                    self.pos[i],
-                    self.vel[i],
-                    self.affine[i],
-                    heat.then(|| self.heat[i]),
-                );
-            }
+        let keep: Vec<bool> = self.pos.iter().map(|&p| stay(p)).collect();
+        for (i, _) in keep.iter().enumerate().filter(|(_, k)| !**k) {
+            let h = heat.then(|| self.heat[i]);
+            out.push(self.pos[i], self.vel[i], self.affine[i], h);
         }
-        self.truncate(w);
+        self.retain_indices(|i| keep[i]);
     }
 }

@@ -82,6 +82,18 @@ pub(crate) struct Spill {
     pub heat: f32,
 }
 
+impl Spill {
+    /// Particle `i` of bucket `b`, leaving tile `from`.
+    fn of(from: Coord, b: &Bucket, i: usize) -> Spill {
+        Spill {
+            from,
+            pos: b.pos[i],
+            vel: b.vel[i],
+            heat: b.heat.get(i).copied().unwrap_or(0.0),
+        }
+    }
+}
+
 impl Bucket {
     /// The bucket as bytes: its particles in order, and whether it has a cell table (rebuilt on
     /// arrival: a bucket without one is invisible to neighbour queries, here as there).
@@ -208,7 +220,8 @@ impl Particles {
 
     /// [`Particles::migrate`] over the processes of a distributed run: particles that enter a
     /// tile another process owns travel to it; arrivals join their bucket in the order of the
-    /// tiles they came from, as on one process.
+    /// tiles they came from, as on one process (which pushes them straight from the leavers,
+    /// without this path's copy of every arrival).
     pub(crate) fn migrate_shared(&mut self, topology: &Topology, lifetime: f32, halo: &dyn Halo) {
         let with_heat = self.with_heat;
         let leavers: Vec<Bucket> = self
@@ -256,12 +269,7 @@ impl Particles {
                         put_particle(m, b, i, with_heat);
                         sent += 1;
                     }
-                    None => spills.push(Spill {
-                        from: home,
-                        pos: b.pos[i],
-                        vel: b.vel[i],
-                        heat: if with_heat { b.heat[i] } else { 0.0 },
-                    }),
+                    None => spills.push(Spill::of(home, b, i)),
                 }
             }
         }
@@ -307,14 +315,7 @@ impl Particles {
         let mut spills = Vec::new();
         for &(s, from) in released {
             let b = &old[s];
-            for i in 0..b.len() {
-                spills.push(Spill {
-                    from,
-                    pos: b.pos[i],
-                    vel: b.vel[i],
-                    heat: if with_heat { b.heat[i] } else { 0.0 },
-                });
-            }
+            spills.extend((0..b.len()).map(|i| Spill::of(from, b, i)));
         }
         self.buckets = super::follow(remap, &mut old);
         for (s, r) in records {

@@ -10,13 +10,14 @@ import sys
 
 def main(path):
     rows = [r for r in json.load(open(path)) if "error" not in r]
-    print("| cells | active voxels | particles | step | ns/voxel | effective CFL | CG iter | s/iter (× floor) | MG setup | memory_bytes | peak RSS | RSS/memory (less the program's own) | RSS B/voxel |")
+    print("| cells | active voxels | particles | step | ns/voxel | effective CFL (steps / ideal) | CG iter | s/iter (× floor) | MG setup | memory_bytes | peak RSS | RSS/memory (less the program's own) | RSS B/voxel |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         c = r["cells"]
         print(
             f"| {c[0]}×{c[1]}×{c[2]} | {r['active_voxels']/1e6:.2f} M | {r['particles']/1e6:.2f} M "
-            f"| {r['step_s']:.3f} s | {r['ns_per_active_voxel']:.0f} | {r['effective_cfl']:.2f} / {r['cfl']:g} "
+            f"| {r['step_s']:.3f} s | {r['ns_per_active_voxel']:.0f} | {r['effective_cfl']:.2f} / {r['cfl']:g}"
+            f"{' (%.2f)' % r['steps_over_ideal'] if 'steps_over_ideal' in r else ''} "
             f"| {r['cg_iterations']:.1f} | {r['cg_iteration_s']*1e3:.1f} ms ({r['cg_iteration_over_floor']:.1f}×) "
             f"| {r.get('cg_setup_s', float('nan'))*1e3:.0f} ms "
             f"| {r['memory_bytes']/1e6:.0f} MB | {r['peak_rss_bytes']/1e6:.0f} MB | {r['rss_over_memory']:.2f}"

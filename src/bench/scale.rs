@@ -103,6 +103,9 @@ pub struct ScaleCase {
     pub effective_cfl: f64,
     /// `solver.cfl`.
     pub cfl: f64,
+    /// Steps taken over the steps the CFL number alone would need for the same simulated time
+    /// ([`ideal_steps`]): 1 when every step travels the CFL number of cells (or is `time.max_dt`).
+    pub steps_over_ideal: f64,
     /// Mean CG iterations per step.
     pub cg_iterations: f64,
     /// Seconds per CG iteration: the time iterating over the iterations (the preconditioner's
@@ -183,7 +186,7 @@ pub fn run_case(
     rayon::current_num_threads();
     let baseline_rss_bytes = super::memory::current_rss();
     let scene = scene(resolution, method)?;
-    let cfl = scene.solver.cfl;
+    let (cfl, max_dt) = (scene.solver.cfl, scene.time.max_dt);
     let mut sim = Simulation::new(scene)?;
     let with_particles = sim.plan.has_particles();
     let mut log: Vec<StepStats> = Vec::new();
@@ -215,13 +218,26 @@ pub fn run_case(
         baseline_rss_bytes,
         copy_bandwidth: copy_bandwidth(),
     };
-    Ok(reduce(resolution, method, cfl, with_particles, &m))
+    Ok(reduce(
+        resolution,
+        method,
+        (cfl, max_dt),
+        with_particles,
+        &m,
+    ))
+}
+
+/// How many steps of the plain CFL limit (`cfl` cells at the step's own largest speed, capped
+/// at `max_dt`) would cover the time `log`'s steps covered: per step, its length over that
+/// limit's. Steps shortened by gravity's look-ahead or by a frame's end count as fractions.
+pub fn ideal_steps(log: &[StepStats], cfl: f64, max_dt: f64) -> f64 {
+    log.iter().map(|s| (s.cfl / cfl).max(s.dt / max_dt)).sum()
 }
 
 fn reduce(
     resolution: u32,
     method: &str,
-    cfl: f64,
+    (cfl, max_dt): (f64, f64),
     with_particles: bool,
     m: &Measured,
 ) -> ScaleCase {
@@ -272,6 +288,7 @@ fn reduce(
         ns_per_active_voxel: step_s * 1e9 / voxels.max(1.0),
         effective_cfl: mean(&|s| s.cfl),
         cfl,
+        steps_over_ideal: log.len() as f64 / ideal_steps(log, cfl, max_dt).max(1e-30),
         cg_iterations,
         cg_iteration_s,
         cg_setup_s: mean(&|s| sub(s, "cg_setup")),

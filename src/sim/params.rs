@@ -47,6 +47,32 @@ pub struct TimeParams {
     /// A frame whose time step would need more steps than this stops the run with a message
     /// (a speed or setting that would otherwise run for ever).
     pub max_steps_per_frame: u32,
+    /// How the CFL limit allows for gravity's acceleration over the step. Left out of the
+    /// resolved scene when it is the default, so scenes (and checkpoints) from before it existed
+    /// stay the same scene.
+    #[serde(skip_serializing_if = "LookAhead::is_default")]
+    pub look_ahead: LookAhead,
+}
+
+/// How a step's CFL limit looks ahead to gravity.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LookAhead {
+    /// Bridson's: the speed is taken as max |u| + √(5h|g|). Its margin (a sixth of the step at
+    /// 3 m/s in 1/128 m cells) also absorbs what gravity does not explain, such as the pressure
+    /// impulse of an impact: the paper's dam break at CFL 2 keeps its splash off the cylinders
+    /// at 5.6 m/s, against 11.8 m/s with `gravity`.
+    #[default]
+    Bridson,
+    /// Gravity over the whole step: the longest Δt with (max |u| + |g|·Δt)·Δt ≤ cfl·h. The same
+    /// step from rest; once the flow moves, steps that travel close to the CFL number.
+    Gravity,
+}
+
+impl LookAhead {
+    fn is_default(&self) -> bool {
+        *self == LookAhead::default()
+    }
 }
 
 impl Default for TimeParams {
@@ -56,6 +82,7 @@ impl Default for TimeParams {
             frames: 30,
             max_dt: 1.0 / 120.0,
             max_steps_per_frame: 10_000,
+            look_ahead: LookAhead::default(),
         }
     }
 }

@@ -1,7 +1,7 @@
 //! A simulation: the state, and the step as a readable list of stages. For the particle methods
 //! the step is the paper's Algorithm 1; the level-set method runs its grid-only subset.
 
-use super::params::{Flow, Method, SolverParams};
+use super::params::{Flow, LookAhead, Method, SolverParams};
 use super::plan::MethodPlan;
 use super::stages::{self, share};
 use super::state::FluidGrid;
@@ -395,32 +395,34 @@ impl Simulation {
         self.scene.kinematic.flow != Flow::Dynamic
     }
 
-    /// The next time step: the CFL limit (with a look-ahead for gravity, as in Bridson's book),
+    /// The next time step: the CFL limit (looking ahead to gravity as `time.look_ahead` says),
     /// capped by `time.max_dt`, and shaped so the frame ends exactly on its time.
     pub fn choose_dt(&self) -> f64 {
         self.shape_dt(self.stable_dt().0)
     }
 
-    /// The longest step the rules allow (the CFL limit with the gravity look-ahead, capped by
-    /// `time.max_dt`), and which rule set it.
+    /// The longest step the rules allow (the CFL limit with `time.look_ahead`, capped by
+    /// `time.max_dt`), and which rule set it. NaN when the velocity is not finite.
     fn stable_dt(&self) -> (f64, String) {
         let h = self.domain.h();
-        let g = self.scene.physics.gravity;
-        let g = norm(g);
-        let look_ahead = if self.is_kinematic() {
+        let g = if self.is_kinematic() {
             0.0
         } else {
-            (5.0 * h * g).sqrt()
+            norm(self.scene.physics.gravity)
         };
-        let speed = velocity::max_speed_on(&self.grid.vel, self.halo()) + look_ahead;
+        let speed = velocity::max_speed_on(&self.grid.vel, self.halo());
+        let cfl = self.scene.solver.cfl;
         let cap = self.scene.time.max_dt;
-        if speed > 0.0 && self.scene.solver.cfl * h / speed < cap {
-            let dt = self.scene.solver.cfl * h / speed;
+        let dt = match self.scene.time.look_ahead {
+            LookAhead::Bridson => cfl * h / (speed + (5.0 * h * g).sqrt()),
+            LookAhead::Gravity => cfl_step(cfl * h, speed, g),
+        };
+        if dt < cap {
             (
                 dt,
                 format!(
-                    "CFL {} at {speed:.3e} m/s in {h:.3e} m cells",
-                    self.scene.solver.cfl
+                    "CFL {cfl} at {speed:.3e} m/s (with {:?} look-ahead) in {h:.3e} m cells",
+                    self.scene.time.look_ahead
                 ),
             )
         } else if speed.is_finite() {
@@ -930,6 +932,20 @@ fn ghost_ring(scene: &Scene) -> i32 {
     ring_for_reach(scene.solver.cfl).max(least)
 }
 
+/// [`LookAhead::Gravity`]'s step: the longest over which the fastest liquid, accelerated by
+/// gravity `g` for the whole step, travels at most `reach` (the CFL number's cells), the
+/// positive root of (speed + g·dt)·dt = reach. From rest it is √(reach/g), the step in which
+/// gravity alone reaches the CFL number (Bridson's look-ahead gives the same at CFL 5); at speed
+/// the margin shrinks to what gravity adds within the step. Infinite when nothing moves or
+/// accelerates, NaN when the speed is not finite.
+fn cfl_step(reach: f64, speed: f64, g: f64) -> f64 {
+    if !speed.is_finite() {
+        return f64::NAN;
+    }
+    // 2r / (u + √(u² + 4gr)): the root without cancellation when g·r ≪ u².
+    2.0 * reach / (speed + (speed * speed + 4.0 * g * reach).sqrt())
+}
+
 /// The ghost ring, in tiles, that holds back-traces of `reach` cells and the stencils around them.
 fn ring_for_reach(reach: f64) -> i32 {
     if !reach.is_finite() {
@@ -1010,4 +1026,35 @@ fn volume_controller(
     let kp = 1.0 / solver.volume_correction_time;
     let ki = kp * kp / 16.0;
     -(kp * error + ki * *integral)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::cfl_step;
+
+    #[test]
+    fn the_cfl_step_travels_the_cfl_number_with_gravity_over_the_step() {
+        let (reach, g) = (5.0 / 128.0, 9.81);
+        // From rest, gravity alone covers the reach: g·dt² = reach.
+        let rest = cfl_step(reach, 0.0, g);
+        assert!((rest - (reach / g).sqrt()).abs() < 1e-12 * rest);
+        // Bridson's look-ahead gives the same step from rest at CFL 5.
+        let h = 1.0 / 128.0;
+        assert!((rest - 5.0 * h / (5.0 * h * g).sqrt()).abs() < 1e-12);
+        for u in [0.1, 1.0, 3.0, 30.0, 3e4] {
+            let dt = cfl_step(reach, u, g);
+            let travel = (u + g * dt) * dt;
+            assert!((travel - reach).abs() < 1e-9 * reach, "{u}: {travel}");
+            // Closer to the CFL number than the look-ahead √(5hg), and never past it.
+            assert!(
+                u * dt <= reach && dt > 5.0 * h / (u + (5.0 * h * g).sqrt()),
+                "{u}"
+            );
+        }
+        // Without gravity the plain CFL limit; nothing moving: no limit; non-finite: no step.
+        assert!((cfl_step(reach, 2.0, 0.0) - reach / 2.0).abs() < 1e-15);
+        assert_eq!(cfl_step(reach, 0.0, 0.0), f64::INFINITY);
+        assert!(cfl_step(reach, f64::NAN, g).is_nan());
+        assert!(cfl_step(reach, f64::INFINITY, g).is_nan());
+    }
 }

@@ -5,7 +5,8 @@
 //!
 //! - [`grid`], [`vec3`]: the sparse tiled block grid (data only, knows nothing of fluids) and the
 //!   three-vector arithmetic everything shares;
-//! - [`shapes`], [`solids`]: signed-distance primitives and static obstacles;
+//! - [`shapes`], [`solids`], [`sources`]: signed-distance primitives, static obstacles, and the
+//!   sources and drains liquid enters and leaves by;
 //! - [`advect`], [`levelset`], [`pressure`], [`velocity`]: solver stages as functions over the grid;
 //! - [`sim`]: parameters, state, the time step, statistics;
 //! - [`scene`]: the TOML scene description and its validation;
@@ -32,6 +33,7 @@ pub mod scene;
 pub mod shapes;
 pub mod sim;
 pub mod solids;
+pub mod sources;
 pub mod transfer;
 pub mod transition;
 pub mod validation;

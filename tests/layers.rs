@@ -20,6 +20,7 @@ const FLOORS: &[&[&str]] = &[
         "levelset",
         "transition",
         "mesh",
+        "sources",
     ],
     &["sim"],
     &["scene", "output"],

@@ -17,7 +17,7 @@ pub use pcg::{
     dot, max_abs, pcg, pcg_refined, pcg_refined_on, residual_f64, Preconditioner, SolveInfo,
 };
 
-use crate::grid::{local_coord, Field, Halo, SubField, Topology, WholeGrid};
+use crate::grid::{local_coord, Field, Halo, SubField, Topology, WholeGrid, TILE_VOXELS};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
@@ -47,7 +47,7 @@ pub struct Projection {
 }
 
 /// Makes `vel` divergence-free on the liquid (or of divergence `divergence` per second everywhere
-/// in it, for volume control). `pressure` (Pa) is the warm start and receives the new pressure.
+/// in it, for volume control, plus what `local` adds per cell of a slot: sources). `pressure` (Pa) is the warm start and receives the new pressure.
 /// `weights` are the faces' open fractions. Over several processes (`halo`) the solve spans them
 /// all and the pressure's and velocity's ghost tiles are current on return. Collective.
 #[allow(clippy::too_many_arguments)]
@@ -61,11 +61,27 @@ pub fn project(
     density: f64,
     h: f64,
     divergence: f64,
+    local: Option<LocalDivergence>,
     params: &PressureParams,
     halo: &dyn Halo,
 ) -> Projection {
     let op = Poisson::assemble_on(topology, phi, weights, halo);
     let mut b = op.divergence_rhs(topology, vel);
+    if let Some(local) = local {
+        b.tiles_mut()
+            .par_iter_mut()
+            .zip(op.diag.tiles().par_iter())
+            .enumerate()
+            .for_each(|(s, (bt, d))| {
+                let mut add = [0.0f32; TILE_VOXELS];
+                local(s, &mut add);
+                for n in 0..TILE_VOXELS {
+                    if d[n] > 0.0 {
+                        bt[n] += add[n] * h as f32;
+                    }
+                }
+            });
+    }
     if !op.has_dirichlet {
         // A closed body of liquid: its volume cannot change (no controller source), and the
         // right-hand side loses its mean so the singular system has a solution.
@@ -117,6 +133,9 @@ pub fn project(
         valid,
     }
 }
+
+/// Per slot, divergence (1/s) to add to its cells on top of the uniform one.
+pub type LocalDivergence<'a> = &'a (dyn Fn(usize, &mut [f32; TILE_VOXELS]) + Sync);
 
 /// Subtracts the mean of `b` over the unknowns (summed in slot order, in f64).
 fn remove_mean(topology: &Topology, op: &Poisson, b: &mut Field<f32>, halo: &dyn Halo) {

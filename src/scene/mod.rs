@@ -131,6 +131,12 @@ pub struct SceneFile {
     /// `[[obstacle]]`: static solids, united.
     #[serde(default)]
     pub obstacle: Vec<ShapeSpec>,
+    /// `[[source]]`: where liquid enters while they act.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub source: Vec<ShapeSpec>,
+    /// `[[drain]]`: where liquid leaves while they act.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub drain: Vec<ShapeSpec>,
 }
 
 impl Scene {
@@ -300,6 +306,7 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
         let (shape, invert) = spec.to_obstacle(&key, base, src)?;
         obstacles.push(Obstacle { shape, invert });
     }
+    let (sources, drains) = validate_flows(&f.source, &f.drain, &domain, src, base)?;
     Ok(Scene {
         name: f.name,
         source: src.to_string(),
@@ -314,6 +321,8 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
         kinematic: f.kinematic,
         liquids,
         obstacles,
+        sources,
+        drains,
         resolved_toml,
         warnings,
     })
@@ -599,6 +608,55 @@ fn validate_liquids(
         "every liquid entry has `subtract = true`: add at least one body to carve from",
     )?;
     Ok(liquids)
+}
+
+/// `[[source]]` and `[[drain]]`: each must reach into the domain.
+fn validate_flows(
+    sources: &[ShapeSpec],
+    drains: &[ShapeSpec],
+    domain: &Domain,
+    src: &str,
+    base: &Path,
+) -> Result<(Vec<crate::sources::Source>, Vec<crate::sources::Drain>), SceneError> {
+    let lo = domain.transform.origin;
+    let size = domain.size();
+    let reaches = |shape: &Shape| {
+        shape
+            .bounds()
+            .is_none_or(|(blo, bhi)| (0..3).all(|a| bhi[a] > lo[a] && blo[a] < lo[a] + size[a]))
+            && shape_reaches_domain(shape, domain)
+    };
+    let mut out = (Vec::new(), Vec::new());
+    for (list, drain) in [(sources, false), (drains, true)] {
+        let table = if drain { "drain" } else { "source" };
+        for (i, spec) in list.iter().enumerate() {
+            let key = format!("{table}[{i}]");
+            let f = spec.to_flow(&key, drain, base, src)?;
+            check(
+                reaches(&f.shape),
+                src,
+                &key,
+                &format!("this {table} lies entirely outside the domain: move it inside `domain.min`..`domain.max`"),
+            )?;
+            if drain {
+                out.1.push(crate::sources::Drain {
+                    shape: f.shape,
+                    start: f.start,
+                    end: f.end,
+                    rate: f.rate,
+                });
+            } else {
+                out.0.push(crate::sources::Source {
+                    shape: f.shape,
+                    velocity: f.velocity,
+                    start: f.start,
+                    end: f.end,
+                    rate: f.rate,
+                });
+            }
+        }
+    }
+    Ok(out)
 }
 
 /// Whether some point of the domain is inside the shape (a coarse check on the box's corners and

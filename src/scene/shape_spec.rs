@@ -1,10 +1,11 @@
-//! `[[liquid]]` and `[[obstacle]]` entries: a `shape` name and the keys that shape takes.
+//! `[[liquid]]`, `[[obstacle]]`, `[[source]]` and `[[drain]]` entries: a `shape` name and the
+//! keys that shape takes.
 
 use super::SceneError;
 use crate::shapes::Shape;
 use serde::{Deserialize, Serialize};
 
-/// One entry of `[[liquid]]` or `[[obstacle]]`.
+/// One entry of `[[liquid]]`, `[[obstacle]]`, `[[source]]` or `[[drain]]`.
 ///
 /// `shape` is `box` (`min`, `max`), `sphere` (`center`, `radius`), `cylinder` or `capsule` (`from`,
 /// `to`, `radius`), `plane` (`point`, `normal`: solid on the side opposite the normal) or `wave`
@@ -12,7 +13,9 @@ use serde::{Deserialize, Serialize};
 /// takes an initial `velocity`, or `subtract = true` to carve the shape out of the liquid (a
 /// slotted sphere); obstacles may be `invert`ed (solid outside the shape). Instead of a
 /// shape, `vdb = "file.vdb"` (relative to the scene file) takes a level set from an OpenVDB file,
-/// with `grid` naming the grid when the file has several.
+/// with `grid` naming the grid when the file has several. Sources and drains act from `start` to
+/// `end` (s); a source fills its shape with liquid at `velocity`, or emits `rate` m³/s through it;
+/// a drain empties its shape, or takes `rate` m³/s from the liquid inside it.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ShapeSpec {
@@ -49,6 +52,13 @@ pub struct ShapeSpec {
     pub velocity: Option<[f64; 3]>,
     /// Obstacle only: solid outside the shape instead of inside.
     pub invert: Option<bool>,
+    /// Source and drain only: when it starts acting (s).
+    pub start: Option<f64>,
+    /// Source and drain only: when it stops acting (s).
+    pub end: Option<f64>,
+    /// Source and drain only: the volume it emits or takes per second (m³/s), instead of filling
+    /// or emptying its shape.
+    pub rate: Option<f64>,
 }
 
 impl ShapeSpec {
@@ -73,8 +83,16 @@ impl ShapeSpec {
                 k.push(name);
             }
         }
-        if self.invert.is_some() {
-            k.push("invert");
+        let more = [
+            ("invert", self.invert.is_some()),
+            ("start", self.start.is_some()),
+            ("end", self.end.is_some()),
+            ("rate", self.rate.is_some()),
+        ];
+        for (name, on) in more {
+            if on {
+                k.push(name);
+            }
         }
         k
     }
@@ -249,6 +267,80 @@ impl ShapeSpec {
         }
         let shape = self.to_shape(key, &["invert"], base, src)?;
         Ok((shape, self.invert.unwrap_or(false)))
+    }
+}
+
+/// A source or drain as written: its shape, velocity (m/s, sources), active window (s) and rate
+/// (m³/s, sources that emit a volume).
+pub struct FlowSpec {
+    /// Where it acts.
+    pub shape: Shape,
+    /// The liquid's velocity inside a source.
+    pub velocity: [f64; 3],
+    /// When it starts acting.
+    pub start: f64,
+    /// When it stops.
+    pub end: f64,
+    /// The volume per second a source emits or a drain takes, if given.
+    pub rate: Option<f64>,
+}
+
+impl ShapeSpec {
+    /// A source (`drain` false) or drain entry: the shape, checking its keys, and a window with
+    /// `start` < `end`.
+    pub fn to_flow(
+        &self,
+        key: &str,
+        drain: bool,
+        base: &std::path::Path,
+        src: &str,
+    ) -> Result<FlowSpec, SceneError> {
+        let extra: &[&str] = if drain {
+            &["start", "end", "rate"]
+        } else {
+            &["velocity", "start", "end", "rate"]
+        };
+        let shape = self.to_shape(key, extra, base, src)?;
+        let velocity = self.velocity.unwrap_or([0.0; 3]);
+        let speed = velocity.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if !(velocity.iter().all(|x| x.is_finite()) && speed <= crate::scene::MAX_SPEED) {
+            return Err(SceneError::new(
+                src,
+                format!(
+                    "`{key}.velocity`: expected a finite velocity of at most {} m/s, got {velocity:?}",
+                    crate::scene::MAX_SPEED
+                ),
+            ));
+        }
+        let start = self.start.unwrap_or(0.0);
+        let end = self.end.unwrap_or(f64::INFINITY);
+        if !(start.is_finite() && (0.0..=1e9).contains(&start)) {
+            return Err(SceneError::new(
+                src,
+                format!("`{key}.start`: expected a time of 0 to 1e9 s, got {start}"),
+            ));
+        }
+        if end.partial_cmp(&start) != Some(std::cmp::Ordering::Greater) {
+            return Err(SceneError::new(
+                src,
+                format!("`{key}.end`: must come after `start` ({start} s), got {end} s"),
+            ));
+        }
+        if let Some(q) = self.rate {
+            if !(q.is_finite() && q > 0.0 && q <= 1e6) {
+                return Err(SceneError::new(
+                    src,
+                    format!("`{key}.rate`: expected a volume per second above 0 and at most 1e6 m³/s, got {q}"),
+                ));
+            }
+        }
+        Ok(FlowSpec {
+            shape,
+            velocity,
+            start,
+            end,
+            rate: self.rate,
+        })
     }
 }
 

@@ -175,6 +175,9 @@ pub fn encode(sim: &Simulation) -> Vec<u8> {
     p.u32(sim.frame);
     p.f64(sim.initial_volume);
     p.f64(sim.volume_error_integral);
+    if has_flows(sim) {
+        p.f64(sim.flowed_volume);
+    }
     let g = &sim.grid;
     p.u64(g.topology.len() as u64);
     for c in g.topology.coords() {
@@ -285,6 +288,9 @@ pub fn encode_shared(sim: &Simulation) -> Option<Vec<u8>> {
     p.u32(sim.frame);
     p.f64(sim.initial_volume);
     p.f64(sim.volume_error_integral);
+    if has_flows(sim) {
+        p.f64(sim.flowed_volume);
+    }
     p.u64(records.len() as u64);
     for (t, _, _) in &records {
         for v in t {
@@ -387,12 +393,17 @@ fn restore_in(
     let frame = p.u32()?;
     let initial_volume = p.f64()?;
     let integral = p.f64()?;
+    let flowed = if has_flows(sim) { p.f64()? } else { 0.0 };
     let frame_time = frame as f64 / sim.scene.time.fps;
     if !(time.is_finite() && time >= 0.0 && (time - frame_time).abs() <= 1e-9 * frame_time.max(1.0))
     {
         return Err(CheckpointError::Time { time, frame });
     }
-    if !(initial_volume.is_finite() && initial_volume >= 0.0 && integral.is_finite()) {
+    if !(initial_volume.is_finite()
+        && initial_volume >= 0.0
+        && integral.is_finite()
+        && flowed.is_finite())
+    {
         return Err(CheckpointError::Corrupt(
             "has a volume record that is not finite",
         ));
@@ -411,7 +422,14 @@ fn restore_in(
     sim.frame = frame;
     sim.initial_volume = initial_volume;
     sim.volume_error_integral = integral;
+    sim.flowed_volume = flowed;
     Ok(())
+}
+
+/// Whether the scene has sources or drains: only then does a checkpoint hold the volume they
+/// moved (the scene is part of the checkpoint's identity, so writer and reader agree).
+fn has_flows(sim: &Simulation) -> bool {
+    !(sim.scene.sources.is_empty() && sim.scene.drains.is_empty())
 }
 
 /// The payload of `data` after checking its header (magic, version, scene, length, checksum).

@@ -40,6 +40,10 @@ pub struct Scene {
     pub liquids: Vec<LiquidBody>,
     /// Static solids.
     pub obstacles: Vec<Obstacle>,
+    /// Where liquid enters (`[[source]]`).
+    pub sources: Vec<crate::sources::Source>,
+    /// Where liquid leaves (`[[drain]]`).
+    pub drains: Vec<crate::sources::Drain>,
     /// Every setting as finally applied (after overrides, defaults filled in), for checkpoints.
     pub resolved_toml: String,
     /// What the scene will do that its author may not expect (printed before a run).

@@ -5,14 +5,15 @@ use super::params::{Flow, LookAhead, Method, SolverParams};
 use super::plan::MethodPlan;
 use super::stages::{self, share};
 use super::state::FluidGrid;
-use super::stats::{RankStats, StepStats, Timings};
+use super::stats::{FlowStats, RankStats, StepStats, Timings};
 use crate::dist::{Counted, Decomposition};
-use crate::grid::{Deep, Domain, Field, Halo, Topology, WholeGrid};
+use crate::grid::{Coord, Deep, Domain, Field, Halo, Topology, WholeGrid};
 use crate::levelset;
 use crate::particles::{Particles, ResampleStats};
 use crate::pressure::{Poisson, ProjectionStats};
 use crate::sim::Scene;
 use crate::solids::{face_weights, Solids};
+use crate::sources;
 use crate::transfer;
 use crate::vec3::norm;
 use crate::velocity;
@@ -126,6 +127,14 @@ pub struct Simulation {
     pub last_resample: ResampleStats,
     /// The volume controller's integral of the relative volume error (s).
     pub volume_error_integral: f64,
+    /// What sources added less what drains removed since the start (m³): the volume controller
+    /// aims at `initial_volume + flowed_volume`.
+    pub flowed_volume: f64,
+    /// Per source and per drain of the scene, the tiles its shape covers (sorted).
+    flow_tiles: (Vec<Vec<Coord>>, Vec<Vec<Coord>>),
+    /// What the sources and drains did in the last step, and the divergence (1/s) each rate
+    /// source or drain asks of its liquid cells in the projection.
+    last_flows: Option<(FlowStats, Vec<(Flowing, f32)>)>,
     /// EXNB-FLIP's transition function θ per cell (rasterised particle heat), on the current
     /// topology.
     pub theta: Option<Field<f32>>,
@@ -136,6 +145,13 @@ pub struct Simulation {
     /// This rank's share of the tiles in a distributed run (`None` on one process, which holds
     /// every tile).
     pub(super) dist: Option<Decomposition>,
+}
+
+/// A source or drain of the scene, by its index.
+#[derive(Clone, Copy, Debug)]
+enum Flowing {
+    Source(usize),
+    Drain(usize),
 }
 
 /// A stage that left non-finite values, and the quantity that holds them.
@@ -246,7 +262,7 @@ impl Simulation {
         let p = particles.as_mut();
         let solver = &scene.solver;
         let d = dist.as_mut();
-        stages::update_topology(&mut grid, p, &domain, &solids, solver, life, d, &mut t);
+        stages::update_topology(&mut grid, p, &domain, &solids, solver, life, d, &[], &mut t);
         let mut theta = None;
         let mut last_resample = ResampleStats::default();
         let halo: &dyn Halo = share(dist.as_ref());
@@ -269,6 +285,18 @@ impl Simulation {
             }
             transfer::grid_to_particles(&grid.topology, p, &grid.vel);
         }
+        let flow_tiles = (
+            scene
+                .sources
+                .iter()
+                .map(|s| sources::shape_tiles(&s.shape, &domain, band))
+                .collect(),
+            scene
+                .drains
+                .iter()
+                .map(|d| sources::shape_tiles(&d.shape, &domain, band))
+                .collect(),
+        );
         let mut sim = Simulation {
             initial_volume: 0.0,
             scene,
@@ -282,6 +310,9 @@ impl Simulation {
             last_projection: ProjectionStats::default(),
             last_resample,
             volume_error_integral: 0.0,
+            flowed_volume: 0.0,
+            flow_tiles,
+            last_flows: None,
             theta,
             plan,
             fault: None,
@@ -369,6 +400,9 @@ impl Simulation {
             last_projection: self.last_projection,
             last_resample: self.last_resample,
             volume_error_integral: self.volume_error_integral,
+            flowed_volume: self.flowed_volume,
+            flow_tiles: self.flow_tiles.clone(),
+            last_flows: self.last_flows.clone(),
             theta,
             plan: self.plan,
             fault: None,
@@ -410,7 +444,23 @@ impl Simulation {
         } else {
             norm(self.scene.physics.gravity)
         };
-        let speed = velocity::max_speed_on(&self.grid.vel, self.halo());
+        // A source acting now sets its velocity in its shape at the start of the step.
+        let speed = self
+            .scene
+            .sources
+            .iter()
+            .filter(|s| sources::acts(s.start, s.end, self.time))
+            .map(|s| norm(s.velocity))
+            .fold(
+                velocity::max_speed_on(&self.grid.vel, self.halo()),
+                |a, b| {
+                    if a.is_nan() {
+                        a
+                    } else {
+                        a.max(b)
+                    }
+                },
+            );
         let cfl = self.scene.solver.cfl;
         let cap = self.scene.time.max_dt;
         let dt = match self.scene.time.look_ahead {
@@ -455,6 +505,7 @@ impl Simulation {
             t.add("total", start.elapsed().as_secs_f64() * 1e3);
             return self.stats(0.0, 0.0, t);
         }
+        self.apply_flows(dt, &mut t);
         let Simulation {
             scene,
             domain,
@@ -510,6 +561,146 @@ impl Simulation {
         let mut stats = self.stats(dt, speed_before * dt / self.domain.h(), t);
         stats.reinit_sweeps = sweeps;
         stats
+    }
+
+    /// The sources and drains acting at the start of a step of length `dt`: a source's tiles
+    /// join the topology if missing, then it fills its shape (a rate source only while its shape
+    /// is less than half full, and it asks the projection for the rest of its volume as a
+    /// divergence of its liquid cells); a drain opens its shape and deletes the particles there.
+    /// What they add and remove moves the volume controller's target. Collective.
+    fn apply_flows(&mut self, dt: f64, t: &mut Timings) {
+        if self.scene.sources.is_empty() && self.scene.drains.is_empty() {
+            return;
+        }
+        let start = Instant::now();
+        let time = self.time;
+        let acting = |s: f64, e: f64| sources::acts(s, e, time);
+        let src: Vec<usize> = (0..self.scene.sources.len())
+            .filter(|&i| acting(self.scene.sources[i].start, self.scene.sources[i].end))
+            .collect();
+        let mut extra: Vec<Coord> = src
+            .iter()
+            .flat_map(|&i| self.flow_tiles.0[i].iter().copied())
+            .collect();
+        extra.sort_unstable();
+        extra.dedup();
+        let now = match &self.dist {
+            Some(d) => d.global_tiles(),
+            None => self.grid.topology.coords(),
+        };
+        if extra.iter().any(|c| now.binary_search(c).is_err()) {
+            let Simulation {
+                scene,
+                domain,
+                solids,
+                grid,
+                particles,
+                theta,
+                dist,
+                ..
+            } = self;
+            let life = scene.particles.ballistic_lifetime;
+            let p = particles.as_mut();
+            let d = dist.as_mut();
+            stages::update_topology(grid, p, domain, solids, &scene.solver, life, d, &extra, t);
+            if let (Some(th), Some(p)) = (theta.as_mut(), particles.as_ref()) {
+                *th = crate::transition::rasterize(&grid.topology, p, share(dist.as_ref()));
+            }
+        }
+        let Simulation {
+            scene,
+            domain,
+            grid,
+            particles,
+            dist,
+            flow_tiles,
+            ..
+        } = self;
+        let halo: &dyn Halo = share(dist.as_ref());
+        let topo = &grid.topology;
+        let mut stats = FlowStats::default();
+        let mut divergence = Vec::new();
+        let (mut filled, mut opened) = (false, false);
+        for &i in &src {
+            let s = &scene.sources[i];
+            let flags = sources::slot_flags(topo, &flow_tiles.0[i], |n| halo.owns(n));
+            let solid = grid.solid.as_ref();
+            let (inside, room) = sources::measure(topo, domain, &grid.phi, solid, &s.shape, &flags);
+            let (inside, room) = (halo.sum(topo, &inside), halo.sum(topo, &room));
+            let stamp = s.rate.is_none() || inside < 0.5 * room;
+            let fields = (&mut grid.phi, &mut grid.vel);
+            let f = sources::fill(
+                topo,
+                domain,
+                fields,
+                grid.solid.as_ref(),
+                s,
+                &flags,
+                grid.band,
+                stamp,
+            );
+            filled = true;
+            let added = halo.sum(topo, &f.added);
+            stats.added += match s.rate {
+                None => added,
+                Some(q) => {
+                    let held = halo.sum(topo, &f.inside);
+                    if held > 0.0 {
+                        let div = ((q * dt - added) / (dt * held)).max(0.0) as f32;
+                        divergence.push((Flowing::Source(i), div));
+                        added.max(q * dt)
+                    } else {
+                        added
+                    }
+                }
+            };
+            if let Some(p) = particles.as_mut() {
+                sources::set_particle_velocity(p, domain, &s.shape, s.velocity, &flags);
+                let pp = &scene.particles;
+                let stream = (pp.per_cell, pp.seed, self.steps);
+                sources::seed_particles(p, topo, domain, s, &flags, stream);
+            }
+        }
+        for (j, d) in scene.drains.iter().enumerate() {
+            if !acting(d.start, d.end) {
+                continue;
+            }
+            let flags = sources::slot_flags(topo, &flow_tiles.1[j], |n| halo.owns(n));
+            let solid = grid.solid.as_ref();
+            if let Some(q) = d.rate {
+                // A sink in the projection, never taking more than half of what it holds in one
+                // step.
+                let (held, _) = sources::measure(topo, domain, &grid.phi, solid, &d.shape, &flags);
+                let held = halo.sum(topo, &held);
+                if held > 0.0 {
+                    let take = (q * dt).min(0.5 * held);
+                    divergence.push((Flowing::Drain(j), (-take / (dt * held)) as f32));
+                    stats.removed += take;
+                }
+                continue;
+            }
+            let removed = sources::open(topo, domain, &mut grid.phi, solid, d, &flags, grid.band);
+            stats.removed += halo.sum(topo, &removed);
+            opened = true;
+            if let Some(p) = particles.as_mut() {
+                // A cell: beyond the particle surface's ball (half a cell's diagonal).
+                let near = sources::delete_particles(p, topo, domain, &d.shape, domain.h(), &flags);
+                let each = domain.h().powi(3) / scene.particles.per_cell as f64;
+                stats.removed += halo.total(near) as f64 * each;
+            }
+        }
+        if filled || opened {
+            halo.refresh(&mut grid.phi);
+        }
+        if filled {
+            for v in &mut grid.vel {
+                halo.refresh(v);
+            }
+        }
+        self.flowed_volume += stats.added - stats.removed;
+        stats.net = self.flowed_volume;
+        self.last_flows = Some((stats, divergence));
+        t.add("flows", start.elapsed().as_secs_f64() * 1e3);
     }
 
     /// Algorithm 1, steps 1–6, with Algorithm 2: the particles and the grid advected, the
@@ -612,7 +803,8 @@ impl Simulation {
         drop(heat);
         let life = pp.ballistic_lifetime;
         let p = particles.as_mut();
-        stages::update_topology(grid, p, domain, solids, solver, life, dist.as_mut(), t);
+        let d = dist.as_mut();
+        stages::update_topology(grid, p, domain, solids, solver, life, d, &[], t);
         let halo: &dyn Halo = share(dist.as_ref());
         fault.check("topology update", "the level set", finite(&grid.phi, halo));
         // Algorithm 2, step 6: θ for the next step's blend.
@@ -635,13 +827,39 @@ impl Simulation {
             particles,
             plan,
             dist,
+            flow_tiles,
+            last_flows,
             ..
         } = self;
         let halo: &dyn Halo = share(dist.as_ref());
+        // Rate sources' divergence, on the slots of their tiles in the topology of now.
+        let topo = &grid.topology;
+        let rated: Vec<(Vec<Option<Coord>>, &crate::shapes::Shape, f32)> = last_flows
+            .iter()
+            .flat_map(|f| f.1.iter())
+            .map(|&(what, div)| {
+                let (tiles, shape) = match what {
+                    Flowing::Source(i) => (&flow_tiles.0[i], &scene.sources[i].shape),
+                    Flowing::Drain(j) => (&flow_tiles.1[j], &scene.drains[j].shape),
+                };
+                let flags = sources::slot_flags(topo, tiles, |n| halo.owns(n));
+                let origins = (0..topo.len())
+                    .map(|s| flags[s].then(|| crate::grid::tile_origin(topo.coord(s))))
+                    .collect();
+                (origins, shape, div)
+            })
+            .collect();
+        let local = |s: usize, out: &mut [f32; crate::grid::TILE_VOXELS]| {
+            for (origins, shape, div) in &rated {
+                if let Some(o) = origins[s] {
+                    sources::add_divergence(domain, shape, o, *div, out);
+                }
+            }
+        };
         let divergence = volume_controller(
             &scene.solver,
             volume,
-            self.initial_volume,
+            self.initial_volume + self.flowed_volume,
             &mut self.volume_error_integral,
             dt,
         );
@@ -651,6 +869,7 @@ impl Simulation {
             density: scene.physics.density,
             params: &scene.pressure,
             divergence,
+            local: (!rated.is_empty()).then_some(&local as _),
             particles: plan.has_particles(),
         };
         let (stats, particle_vel) = stages::project(grid, &pr, dt, halo, t);
@@ -706,7 +925,17 @@ impl Simulation {
         );
         let life = self.scene.particles.ballistic_lifetime;
         let solids = &self.solids;
-        stages::update_topology(&mut g, None, domain, solids, solver, life, None, &mut t);
+        stages::update_topology(
+            &mut g,
+            None,
+            domain,
+            solids,
+            solver,
+            life,
+            None,
+            &[],
+            &mut t,
+        );
         velocity::add_gravity(&mut g.vel, self.scene.physics.gravity, dt);
         let w = face_weights(domain, &g.topology, g.solid.as_ref());
         let op = Poisson::assemble(&g.topology, &g.phi, w);
@@ -751,6 +980,7 @@ impl Simulation {
             active_tiles: halo.total(tiles) as usize,
             active_voxels: halo.total(voxels),
             liquid_volume: self.liquid_volume(),
+            flows: self.last_flows.as_ref().map(|f| f.0),
             kinetic_energy: halo.sum(&g.topology, &energy),
             max_speed,
             particles: (liquid + ballistic) as u64,

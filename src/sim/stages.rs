@@ -10,7 +10,7 @@ use super::state::FluidGrid;
 use super::stats::Timings;
 use crate::advect::{self, PositionClamp};
 use crate::dist::{Carried, Decomposition, Relocation};
-use crate::grid::{Domain, Field, Halo, SubField, WholeGrid};
+use crate::grid::{Coord, Domain, Field, Halo, SubField, WholeGrid};
 use crate::levelset;
 use crate::particles::{self, ParticleParams, Particles, ResampleStats, SeedBand};
 use crate::pressure::{self, PressureParams, ProjectionStats};
@@ -352,8 +352,9 @@ pub fn reseed(
     stats
 }
 
-/// Grows and shrinks the active tiles to cover the band; new tiles get their distances from
-/// their neighbours, and particle buckets follow their tiles. With `dist` (a rank of a
+/// Grows and shrinks the active tiles to cover the band, and the `extra` tiles (sorted: a
+/// source's, before it fills them); new tiles get their distances from their neighbours, and
+/// particle buckets follow their tiles. With `dist` (a rank of a
 /// distributed run) the run's tiles are the union of every rank's proposal, and the rank moves
 /// onto its share of them.
 #[allow(clippy::too_many_arguments)]
@@ -365,13 +366,19 @@ pub fn update_topology(
     solver: &SolverParams,
     ballistic_lifetime: f64,
     mut dist: Option<&mut Decomposition>,
+    extra: &[Coord],
     t: &mut Timings,
 ) {
     let start = Instant::now();
     let life = ballistic_lifetime as f32;
     for _round in 0..4 {
         let halo: &dyn Halo = share(dist.as_deref());
-        let tiles = levelset::band_tiles(&grid.topology, domain, &grid.phi, grid.band, halo);
+        let mut tiles = levelset::band_tiles(&grid.topology, domain, &grid.phi, grid.band, halo);
+        if !extra.is_empty() {
+            tiles.extend_from_slice(extra);
+            tiles.sort_unstable();
+            tiles.dedup();
+        }
         let now = match dist.as_deref() {
             Some(d) => d.global_tiles(),
             None => grid.topology.coords(),
@@ -483,6 +490,8 @@ pub struct Projection<'a> {
     pub params: &'a PressureParams,
     /// The uniform divergence the volume controller asks for (1/s).
     pub divergence: f64,
+    /// What sources add to it per cell of a slot.
+    pub local: Option<pressure::LocalDivergence<'a>>,
     /// Whether particles will read the velocity afterwards.
     pub particles: bool,
 }
@@ -517,6 +526,7 @@ pub fn project(
             pr.density,
             domain.h(),
             pr.divergence,
+            pr.local,
             pr.params,
             halo,
         )

@@ -73,6 +73,9 @@ pub struct StepStats {
     pub active_voxels: u64,
     /// Liquid volume (m³).
     pub liquid_volume: f64,
+    /// What sources and drains did (absent from scenes without them).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub flows: Option<FlowStats>,
     /// Kinetic energy of the liquid (J, at the scene's density).
     pub kinetic_energy: f64,
     /// Largest liquid speed at cell centres (m/s).
@@ -99,6 +102,18 @@ pub struct StepStats {
     /// A distributed run's ranks: load balance and traffic (absent on one process).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub ranks: Option<RankStats>,
+}
+
+/// The liquid sources added and drains removed in a step, and since the start (m³). The volume
+/// controller's target is the starting volume plus `net`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct FlowStats {
+    /// Volume the sources added in the step.
+    pub added: f64,
+    /// Volume the drains removed in the step.
+    pub removed: f64,
+    /// Everything added less everything removed since the start.
+    pub net: f64,
 }
 
 /// What the ranks of a distributed run did up to a step.

@@ -1,0 +1,260 @@
+//! Sources and drains: liquid entering and leaving at the rates a scene asks for, the volume
+//! controller following them, and bad entries refused with the key named.
+
+mod common;
+
+use common::*;
+use exnb::sim::stats::StepStats;
+use exnb::sim::Simulation;
+
+/// A closed 0.5 m box with a 0.15 m pool; `flows` adds `[[source]]` / `[[drain]]` entries.
+fn tank(flows: &str) -> String {
+    format!(
+        r#"
+        name = "tank"
+        [domain]
+        max = [0.5, 0.5, 0.5]
+        resolution = 32
+        ceiling = true
+        [[liquid]]
+        shape = "box"
+        min = [-0.1, -0.1, -0.1]
+        max = [0.6, 0.15, 0.6]
+        {flows}
+        "#
+    )
+}
+
+/// A submerged source emitting `RATE` from 0.1 s.
+const SOURCE: &str = r#"
+        [[source]]
+        shape = "box"
+        min = [0.2, 0.02, 0.2]
+        max = [0.3, 0.08, 0.3]
+        rate = 0.004
+        start = 0.1
+"#;
+
+const RATE: f64 = 0.004;
+
+/// A submerged drain taking `RATE` from 0.1 s, at the other end of the tank.
+const DRAIN: &str = r#"
+        [[drain]]
+        shape = "box"
+        min = [0.38, 0.0, 0.2]
+        max = [0.46, 0.06, 0.3]
+        rate = 0.004
+        start = 0.1
+"#;
+
+fn run(toml: &str, method: &str, controller: bool, t: f64) -> (Simulation, Vec<StepStats>) {
+    let sc = scene(
+        toml,
+        &[
+            &format!("solver.method={method}"),
+            &format!("solver.volume_correction={controller}"),
+        ],
+    );
+    let mut sim = Simulation::new(sc).unwrap();
+    let stats = run_until(&mut sim, t);
+    (sim, stats)
+}
+
+#[test]
+fn a_rate_source_fills_a_closed_box_at_its_rate() {
+    // The level set and exnb (no particles in this calm pool) to 2 %. The particle methods'
+    // surface gains and loses volume with the shape of the mound over the source (±10 % of
+    // what was added, swinging with the mound's sloshing), so over a longer run, to 5 %.
+    for (method, tol, t) in [
+        ("levelset", 0.02, 0.6),
+        ("exnb", 0.02, 0.6),
+        ("nbflip", 0.05, 1.0),
+        ("flip", 0.05, 1.0),
+    ] {
+        for controller in [true, false] {
+            let (sim, stats) = run(&tank(SOURCE), method, controller, t);
+            let v0 = stats[0].liquid_volume;
+            let grown = stats.last().unwrap().liquid_volume - v0;
+            let asked = RATE * (t - 0.1);
+            assert!(
+                (grown / asked - 1.0).abs() < tol,
+                "{method}, controller {controller}: grew {grown:.6} m³ for {asked:.6}"
+            );
+            // What the source reports is what it was asked for, and the controller's target
+            // moved by it.
+            let added: f64 = stats.iter().filter_map(|s| s.flows).map(|f| f.added).sum();
+            assert!(
+                (added / asked - 1.0).abs() < 1e-9,
+                "{method}: reported {added}"
+            );
+            assert!((sim.flowed_volume / asked - 1.0).abs() < 1e-9);
+            // Nothing before it starts.
+            assert!(stats
+                .iter()
+                .filter(|s| s.time <= 0.1)
+                .all(|s| s.flows.unwrap().added == 0.0));
+            assert!(all_finite(&sim));
+        }
+    }
+}
+
+#[test]
+fn a_source_and_a_drain_of_one_rate_hold_the_volume() {
+    let toml = tank(&format!("{SOURCE}{DRAIN}"));
+    for method in ["levelset", "exnb", "nbflip", "flip"] {
+        for controller in [true, false] {
+            let (_, stats) = run(&toml, method, controller, 1.0);
+            let v0 = stats[0].liquid_volume;
+            let after = stats.iter().filter(|s| s.time > 0.3);
+            for s in after {
+                let err = s.liquid_volume / v0 - 1.0;
+                assert!(
+                    err.abs() < 0.02,
+                    "{method}, controller {controller}: volume {err:+.4} at t = {}",
+                    s.time
+                );
+            }
+            let f = stats.last().unwrap().flows.unwrap();
+            assert!(f.net.abs() < 1e-9, "{method}: net {}", f.net);
+            assert!((f.removed - RATE * stats.last().unwrap().dt).abs() < 1e-12);
+        }
+    }
+}
+
+#[test]
+fn a_filling_source_keeps_a_tap_running_into_an_empty_box() {
+    // No initial liquid and no gravity: the tap alone makes the liquid, a jet of 5 cells'
+    // radius at 1 m/s, and stops at `end`.
+    let toml = r#"
+        name = "tap"
+        [domain]
+        max = [0.5, 0.5, 0.5]
+        resolution = 64
+        [physics]
+        gravity = [0.0, 0.0, 0.0]
+        [[source]]
+        shape = "cylinder"
+        from = [0.25, 0.35, 0.25]
+        to = [0.25, 0.42, 0.25]
+        radius = 0.04
+        velocity = [0.0, -1.0, 0.0]
+        end = 0.2
+    "#;
+    let flux = 1.0 * std::f64::consts::PI * 0.04f64.powi(2);
+    // What the fill adds per second once the jet runs, over its speed times its section: the
+    // level set's jet matches it (1.05 measured); the particle methods' surface holds on to
+    // the top of the column, so their fill adds less (0.4 to 0.8 measured).
+    for (method, lo, hi) in [
+        ("levelset", 0.95, 1.1),
+        ("exnb", 0.3, 1.1),
+        ("nbflip", 0.3, 1.1),
+    ] {
+        let (sim, stats) = run(toml, method, true, 0.3);
+        let running: Vec<&StepStats> = stats.iter().skip(3).filter(|s| s.time <= 0.2).collect();
+        let added: f64 = running.iter().map(|s| s.flows.unwrap().added).sum();
+        let seconds: f64 = running.iter().map(|s| s.dt).sum();
+        let ratio = added / seconds / flux;
+        assert!(
+            ratio > lo && ratio < hi,
+            "{method}: fill adds {ratio:.3} of the tap's flux"
+        );
+        // The first step fills the tap itself.
+        let first = stats[0].flows.unwrap().added;
+        let tap = flux * 0.07;
+        assert!(
+            (first / tap - 1.0).abs() < 0.1,
+            "{method}: first fill {first} of {tap}"
+        );
+        // The liquid is there, and the source stopped at `end`.
+        let net = stats.last().unwrap().flows.unwrap().net;
+        assert!(sim.liquid_volume() > 0.5 * net, "{method}");
+        assert!(stats
+            .iter()
+            .filter(|s| s.time > 0.2 + 1e-9)
+            .all(|s| s.flows.unwrap().added == 0.0));
+        if method != "levelset" {
+            assert!(
+                stats.last().unwrap().particles > 0,
+                "{method} seeded nothing"
+            );
+        }
+        assert!(all_finite(&sim));
+    }
+}
+
+#[test]
+fn an_open_drain_empties_what_reaches_it() {
+    let toml = tank(
+        r#"
+        [[drain]]
+        shape = "box"
+        min = [0.2, -0.1, 0.2]
+        max = [0.3, 0.03, 0.3]
+    "#,
+    );
+    for method in ["levelset", "nbflip"] {
+        let (sim, stats) = run(&toml, method, true, 0.5);
+        let v0 = stats[0].liquid_volume + stats[0].flows.unwrap().removed;
+        let removed: f64 = stats.iter().map(|s| s.flows.unwrap().removed).sum();
+        let v = sim.liquid_volume();
+        // The tank loses what the drain reports (within the level set's own drift), and
+        // liquid keeps flowing into the hole.
+        assert!(
+            ((v0 - v) / removed - 1.0).abs() < 0.1,
+            "{method}: lost {} m³, drain reports {removed}",
+            v0 - v
+        );
+        assert!(removed > 0.05 * v0, "{method}: drained only {removed}");
+    }
+}
+
+#[test]
+fn bad_sources_and_drains_are_refused_with_the_key_named() {
+    let cases = [
+        (
+            "[[source]]\nshape = \"sphere\"\ncenter = [5.0, 5.0, 5.0]\nradius = 0.1\n",
+            "`source[0]`",
+            "outside the domain",
+        ),
+        (
+            "[[source]]\nshape = \"sphere\"\ncenter = [0.2, 0.3, 0.2]\nradius = 0.05\nstart = 0.5\nend = 0.2\n",
+            "`source[0].end`",
+            "after `start`",
+        ),
+        (
+            "[[source]]\nshape = \"sphere\"\ncenter = [0.2, 0.3, 0.2]\nradius = 0.05\nrate = -1.0\n",
+            "`source[0].rate`",
+            "above 0",
+        ),
+        (
+            "[[drain]]\nshape = \"box\"\nmin = [0.1, 0.0, 0.1]\nmax = [0.2, 0.05, 0.2]\nvelocity = [1.0, 0.0, 0.0]\n",
+            "`drain[0].velocity`",
+            "does not apply",
+        ),
+        (
+            "[[drain]]\nshape = \"box\"\nmin = [0.1, 0.0, 0.1]\nmax = [0.2, 0.05, 0.2]\nstart = -1.0\n",
+            "`drain[0].start`",
+            "0 to 1e9 s",
+        ),
+    ];
+    let dir = scratch("bad-flows");
+    for (entry, key, what) in cases {
+        let path = write_file(&dir, "bad.toml", &tank(entry));
+        let out = exnb_run(&["run", &path, "--frames", "1", "--quiet"]);
+        assert_eq!(out.code, 2, "{entry}: {}", out.stderr);
+        assert!(
+            out.stderr.contains(&path) && out.stderr.contains(key) && out.stderr.contains(what),
+            "{entry}: {}",
+            out.stderr
+        );
+    }
+}
+
+#[test]
+fn a_scene_without_sources_reports_no_flows() {
+    let (sim, stats) = run(&tank(""), "levelset", true, 0.1);
+    assert!(stats.iter().all(|s| s.flows.is_none()));
+    assert_eq!(sim.flowed_volume, 0.0);
+    let line = serde_json::to_string(&stats[0]).unwrap();
+    assert!(!line.contains("flows"), "{line}");
+}

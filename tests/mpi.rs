@@ -487,3 +487,34 @@ fn what_cannot_run_distributed_is_refused_by_name() {
         assert!(!out.join("stats.jsonl").exists(), "nothing is written");
     }
 }
+
+/// Sources and drains over ranks: the faucet (a filling tap, an open drain) with the level set
+/// and both particle methods writes the same frames, checkpoints and statistics on 1 and 2 ranks,
+/// with liquid both added and removed.
+#[test]
+fn sources_and_drains_write_the_same_bytes_on_one_and_two_ranks() {
+    for method in ["levelset", "exnb", "nbflip"] {
+        let mut dirs = Vec::new();
+        for ranks in [1, 2] {
+            let out = scratch(&format!("mpi-faucet-{method}-{ranks}"));
+            let args = method_args(
+                "scenes/faucet.toml",
+                method,
+                "32",
+                out.to_str().unwrap(),
+                "5",
+                false,
+            );
+            run_ok(ranks, &args_ref(&args));
+            dirs.push(out);
+        }
+        assert_same(&dirs[0], &dirs[1], 5);
+        let last = steps(&dirs[0]).pop().unwrap();
+        let flows = &last["flows"];
+        assert!(flows["added"].as_f64().unwrap() > 0.0, "{method}: {flows}");
+        assert!(
+            flows["removed"].as_f64().unwrap() > 0.0,
+            "{method}: {flows}"
+        );
+    }
+}

@@ -183,7 +183,10 @@ fn a_filling_source_keeps_a_tap_running_into_an_empty_box() {
 }
 
 #[test]
-fn an_open_drain_empties_what_reaches_it() {
+fn an_open_drain_takes_what_flows_into_it() {
+    // A 10 cm hole in the floor of the tank. The drain reports the flux into its shape; the tank
+    // loses about that (the level set's own drift aside), and at about Torricelli's rate for its
+    // depth, √(2gH) over the hole (no contraction modelled: the outflow's own pressure is air's).
     let toml = tank(
         r#"
         [[drain]]
@@ -192,19 +195,24 @@ fn an_open_drain_empties_what_reaches_it() {
         max = [0.3, 0.03, 0.3]
     "#,
     );
-    for method in ["levelset", "nbflip"] {
-        let (sim, stats) = run(&toml, method, true, 0.5);
-        let v0 = stats[0].liquid_volume + stats[0].flows.unwrap().removed;
-        let removed: f64 = stats.iter().map(|s| s.flows.unwrap().removed).sum();
-        let v = sim.liquid_volume();
-        // The tank loses what the drain reports (within the level set's own drift), and
-        // liquid keeps flowing into the hole.
-        assert!(
-            ((v0 - v) / removed - 1.0).abs() < 0.1,
-            "{method}: lost {} m³, drain reports {removed}",
-            v0 - v
-        );
-        assert!(removed > 0.05 * v0, "{method}: drained only {removed}");
+    for method in ["levelset", "exnb"] {
+        for controller in [true, false] {
+            let (sim, stats) = run(&toml, method, controller, 0.2);
+            let v0 = stats[0].liquid_volume;
+            let removed: f64 = stats[1..].iter().map(|s| s.flows.unwrap().removed).sum();
+            let lost = v0 - sim.liquid_volume();
+            assert!(
+                (lost / removed - 1.0).abs() < 0.2,
+                "{method}, controller {controller}: lost {lost} m³, the drain reports {removed}"
+            );
+            let seconds = stats.last().unwrap().time - stats[0].time;
+            let torricelli = (2.0 * 9.8 * 0.12f64).sqrt() * 0.1 * 0.1;
+            let rate = removed / seconds;
+            assert!(
+                rate > 0.5 * torricelli && rate < 1.5 * torricelli,
+                "{method}: {rate} m³/s against Torricelli's {torricelli}"
+            );
+        }
     }
 }
 
@@ -257,4 +265,42 @@ fn a_scene_without_sources_reports_no_flows() {
     assert_eq!(sim.flowed_volume, 0.0);
     let line = serde_json::to_string(&stats[0]).unwrap();
     assert!(!line.contains("flows"), "{line}");
+}
+
+#[test]
+fn a_run_with_sources_resumes_to_the_same_bytes() {
+    // The faucet's tap starts at 0.1 s: the checkpoint at frame 4 holds what it and the drain
+    // have moved, which the controller's target needs.
+    let scene = repo_path("scenes/faucet.toml");
+    let scene = scene.to_str().unwrap();
+    let (straight, resumed) = (scratch("flows-straight"), scratch("flows-resumed"));
+    let run = |out: &std::path::Path, frames: &str, resume: bool| {
+        let o = out.to_str().unwrap();
+        let mut args = vec![
+            "run",
+            scene,
+            "--method",
+            "nbflip",
+            "--resolution",
+            "32",
+            "--frames",
+            frames,
+            "--quiet",
+            "--out",
+            o,
+        ];
+        if resume {
+            args.push("--resume");
+        }
+        let r = exnb_run(&args);
+        assert_eq!(r.code, 0, "{}", r.stderr);
+    };
+    run(&straight, "6", false);
+    run(&resumed, "4", false);
+    run(&resumed, "6", true);
+    for f in ["faucet.0006.vdb", "checkpoint.bin"] {
+        let same =
+            std::fs::read(straight.join(f)).unwrap() == std::fs::read(resumed.join(f)).unwrap();
+        assert!(same, "{f} differs after resuming");
+    }
 }

@@ -679,14 +679,12 @@ impl Simulation {
                 }
                 continue;
             }
-            let removed = sources::open(topo, domain, &mut grid.phi, solid, d, &flags, grid.band);
-            stats.removed += halo.sum(topo, &removed);
+            let f = sources::inflow(topo, domain, &grid.phi, &grid.vel, &d.shape, &flags, dt);
+            stats.removed += halo.sum(topo, &f);
+            sources::open(topo, domain, &mut grid.phi, d, &flags, grid.band);
             opened = true;
             if let Some(p) = particles.as_mut() {
-                // A cell: beyond the particle surface's ball (half a cell's diagonal).
-                let near = sources::delete_particles(p, topo, domain, &d.shape, domain.h(), &flags);
-                let each = domain.h().powi(3) / scene.particles.per_cell as f64;
-                stats.removed += halo.total(near) as f64 * each;
+                sources::delete_particles(p, topo, domain, &d.shape, &flags);
             }
         }
         if filled || opened {

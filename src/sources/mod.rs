@@ -178,46 +178,91 @@ pub fn fill(
     Filled { added, inside }
 }
 
-/// Opens `drain`'s shape on the flagged slots: φ = max(φ, −d), d its signed distance. Returns the
-/// volume removed per slot (m³).
-pub fn open(
+/// The liquid flowing into `shape` over `dt` through the faces of the flagged slots' cells
+/// (m³ per slot): per face between a cell inside and one outside, the velocity into the shape
+/// (never out of it) times the face's area, the outside cell's liquid fraction and `dt`. An
+/// open drain reports this: the volume its opening takes is not a measure of what left, since a
+/// particle surface rebuilds its skin into the opening every step.
+pub fn inflow(
     topology: &Topology,
     domain: &Domain,
-    phi: &mut Field<f32>,
-    solid: Option<&Field<f32>>,
-    drain: &Drain,
+    phi: &Field<f32>,
+    vel: &[Field<f32>; 3],
+    shape: &Shape,
     flags: &[bool],
-    band: f32,
+    dt: f64,
 ) -> Vec<f64> {
     let h = domain.h();
-    let cell = h.powi(3);
-    phi.tiles_mut()
-        .par_iter_mut()
-        .enumerate()
-        .map(|(s, pt)| {
+    let per_face = h * h * dt;
+    (0..topology.len())
+        .into_par_iter()
+        .map(|s| {
             if !flags[s] {
                 return 0.0;
             }
             let o = tile_origin(topology.coord(s));
             let mask = topology.active_mask(s);
-            let nb = solid.map(|f| f.neighborhood(topology, s));
-            let mut removed = 0.0f64;
+            let nb = phi.neighborhood(topology, s);
+            let mut sum = 0.0f64;
             for (n, c) in tile_voxels(o) {
                 if !mask.get(n) {
                     continue;
                 }
-                let d = drain.shape.sdf(domain.transform.voxel_center(c)) as f32;
-                if -d > pt[n] {
-                    let before = cell_fraction(pt[n], h as f32);
-                    pt[n] = (-d).clamp(-band, band);
-                    if !nb.as_ref().is_some_and(|nb| cell_in_solid(nb, n)) {
-                        removed += (before - cell_fraction(pt[n], h as f32)) as f64;
+                let here = domain.transform.voxel_center(c);
+                let inside = shape.sdf(here) < 0.0;
+                let l = crate::grid::local_coord(n);
+                for (a, comp) in vel.iter().enumerate() {
+                    let mut b = c;
+                    b[a] -= 1;
+                    if !domain.contains(b) {
+                        continue;
+                    }
+                    let behind = shape.sdf(domain.transform.voxel_center(b)) < 0.0;
+                    if inside == behind {
+                        continue;
+                    }
+                    // The face at v − ½e_a; positive velocity points from b into v.
+                    let u = comp.tile(s)[n] as f64;
+                    let mut lb = l;
+                    lb[a] -= 1;
+                    let (into, outside_phi) = if inside {
+                        (u, nb.at(lb[0], lb[1], lb[2]))
+                    } else {
+                        (-u, nb.home()[n])
+                    };
+                    if into > 0.0 {
+                        sum += into * cell_fraction(outside_phi, h as f32) as f64;
                     }
                 }
             }
-            removed * cell
+            sum * per_face
         })
         .collect()
+}
+
+/// Opens `drain`'s shape on the flagged slots: φ = max(φ, −d), d its signed distance (clamped
+/// to ±`band`).
+pub fn open(
+    topology: &Topology,
+    domain: &Domain,
+    phi: &mut Field<f32>,
+    drain: &Drain,
+    flags: &[bool],
+    band: f32,
+) {
+    phi.tiles_mut()
+        .par_iter_mut()
+        .enumerate()
+        .filter(|(s, _)| flags[*s])
+        .for_each(|(s, pt)| {
+            let mask = topology.active_mask(s);
+            for (n, c) in tile_voxels(tile_origin(topology.coord(s))) {
+                if mask.get(n) {
+                    let d = drain.shape.sdf(domain.transform.voxel_center(c)) as f32;
+                    pt[n] = pt[n].max((-d).clamp(-band, band));
+                }
+            }
+        });
 }
 
 /// World position of a particle (cell-centred index space).
@@ -307,50 +352,36 @@ pub fn seed_particles(
         });
 }
 
-/// Deletes the particles inside `shape` or within `reach` (m) of it: those of the flagged slots'
-/// buckets, and every ballistic one (each process holds the whole spray and deletes the same
-/// ones). A reach of the particle surface's ball keeps the particles next to a drain from
-/// rebuilding liquid inside it every step, which the drain would count as removed again.
-/// Returns how many of the buckets' particles it deleted outside the shape (their liquid is
-/// gone too, and the level set's opening did not count it).
+/// Deletes the particles inside `shape`: those of the flagged slots' buckets, and every
+/// ballistic one (each process holds the whole spray and deletes the same ones).
 pub fn delete_particles(
     particles: &mut Particles,
     topology: &Topology,
     domain: &Domain,
     shape: &Shape,
-    reach: f64,
     flags: &[bool],
-) -> u64 {
-    let near: u64 = particles
+) {
+    let inside = |p: [f32; 3]| shape.sdf(world(domain, p)) < 0.0;
+    particles
         .buckets
         .par_iter_mut()
         .enumerate()
         .filter(|(s, _)| flags[*s])
-        .map(|(s, b)| {
-            let d: Vec<f64> = b.pos.iter().map(|&p| shape.sdf(world(domain, p))).collect();
-            let inside: Vec<bool> = d.iter().map(|&d| d < reach).collect();
-            let gone = inside.iter().filter(|&&x| x).count();
-            let outside = d.iter().filter(|&&d| (0.0..reach).contains(&d)).count();
-            if gone > 0 {
+        .for_each(|(s, b)| {
+            let gone: Vec<bool> = b.pos.iter().map(|&p| inside(p)).collect();
+            if gone.iter().any(|&g| g) {
                 let sorted = !b.cell_start.is_empty();
-                b.retain_indices(|i| !inside[i]);
+                b.retain_indices(|i| !gone[i]);
                 if sorted {
                     b.sort_by_cell(tile_origin(topology.coord(s)));
                 }
             }
-            outside as u64
-        })
-        .sum();
+        });
     let spray = &mut particles.spray;
-    let inside: Vec<bool> = spray
-        .pos
-        .iter()
-        .map(|&p| shape.sdf(world(domain, p)) < reach)
-        .collect();
-    if inside.iter().any(|&x| x) {
-        spray.retain_indices(|i| !inside[i]);
+    let gone: Vec<bool> = spray.pos.iter().map(|&p| inside(p)).collect();
+    if gone.iter().any(|&g| g) {
+        spray.retain_indices(|i| !gone[i]);
     }
-    near
 }
 
 /// Adds `divergence` (1/s, what a rate source or drain asks of its liquid cells) to the cells of the tile

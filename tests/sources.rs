@@ -141,22 +141,31 @@ fn a_filling_source_keeps_a_tap_running_into_an_empty_box() {
         end = 0.2
     "#;
     let flux = 1.0 * std::f64::consts::PI * 0.04f64.powi(2);
-    // What the fill adds per second once the jet runs, over its speed times its section: the
-    // level set's jet matches it (1.05 measured); the particle methods' surface holds on to
-    // the top of the column, so their fill adds less (0.4 to 0.8 measured).
-    for (method, lo, hi) in [
-        ("levelset", 0.95, 1.1),
-        ("exnb", 0.3, 1.1),
-        ("nbflip", 0.3, 1.1),
+    // What the tap reports per second once the jet runs, over its speed times its section, and
+    // what the liquid really gained over what it reports (the controller's target follows the
+    // report). The particle surface's skin, a quarter to half a cell around the particles, adds
+    // about a fifth to a jet of 5 cells' radius (1.27 measured for nbflip and flip, 1.09 for
+    // exnb, 0.93 for the level set): the surface's own volume error on thin liquid (issue #25),
+    // which the controller corrects.
+    for (method, gain) in [
+        ("levelset", 0.1),
+        ("exnb", 0.15),
+        ("nbflip", 0.35),
+        ("flip", 0.35),
     ] {
-        let (sim, stats) = run(toml, method, true, 0.3);
+        let (sim, stats) = run(toml, method, false, 0.3);
         let running: Vec<&StepStats> = stats.iter().skip(3).filter(|s| s.time <= 0.2).collect();
         let added: f64 = running.iter().map(|s| s.flows.unwrap().added).sum();
         let seconds: f64 = running.iter().map(|s| s.dt).sum();
         let ratio = added / seconds / flux;
         assert!(
-            ratio > lo && ratio < hi,
-            "{method}: fill adds {ratio:.3} of the tap's flux"
+            ratio > 0.9 && ratio < 1.15,
+            "{method}: the tap reports {ratio:.3} of its flux"
+        );
+        let gained = running.last().unwrap().liquid_volume - stats[2].liquid_volume;
+        assert!(
+            (gained / added - 1.0).abs() < gain,
+            "{method}: the liquid gained {gained:.3e} m³ where the tap reports {added:.3e}"
         );
         // The first step fills the tap itself.
         let first = stats[0].flows.unwrap().added;

@@ -13,7 +13,7 @@ use crate::particles::{Particles, ResampleStats};
 use crate::pressure::{Poisson, ProjectionStats};
 use crate::sim::Scene;
 use crate::solids::{face_weights, Solids};
-use crate::sources;
+use crate::sources::{self, Way};
 use crate::transfer;
 use crate::vec3::norm;
 use crate::velocity;
@@ -642,7 +642,15 @@ impl Simulation {
             filled = true;
             let added = halo.sum(topo, &f.added);
             stats.added += match s.rate {
-                None => added,
+                // What appeared in the shape or what leaves it, whichever is more: in a steady
+                // jet they are one, but where particles carry the liquid their surface keeps the
+                // shape full and the fill sees little of what they take out.
+                None => {
+                    let fields = (&grid.phi, &grid.vel);
+                    let out =
+                        sources::crossing(topo, domain, fields, &s.shape, &flags, dt, Way::Out);
+                    added.max(halo.sum(topo, &out))
+                }
                 Some(q) => {
                     let held = halo.sum(topo, &f.inside);
                     if held > 0.0 {
@@ -679,7 +687,8 @@ impl Simulation {
                 }
                 continue;
             }
-            let f = sources::inflow(topo, domain, &grid.phi, &grid.vel, &d.shape, &flags, dt);
+            let fields = (&grid.phi, &grid.vel);
+            let f = sources::crossing(topo, domain, fields, &d.shape, &flags, dt, Way::In);
             stats.removed += halo.sum(topo, &f);
             sources::open(topo, domain, &mut grid.phi, d, &flags, grid.band);
             opened = true;

@@ -178,19 +178,28 @@ pub fn fill(
     Filled { added, inside }
 }
 
-/// The liquid flowing into `shape` over `dt` through the faces of the flagged slots' cells
-/// (m³ per slot): per face between a cell inside and one outside, the velocity into the shape
-/// (never out of it) times the face's area, the outside cell's liquid fraction and `dt`. An
-/// open drain reports this: the volume its opening takes is not a measure of what left, since a
-/// particle surface rebuilds its skin into the opening every step.
-pub fn inflow(
+/// Which way [`crossing`] counts.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub enum Way {
+    /// Into the shape (a drain's intake).
+    In,
+    /// Out of it (a source's output).
+    Out,
+}
+
+/// The liquid crossing `shape`'s boundary `way` over `dt`, through the faces of the flagged
+/// slots' cells (m³ per slot): per face between a cell inside and one outside, the velocity that
+/// way (never the other) times the face's area, the liquid fraction of the cell it comes from
+/// and `dt`. An open drain reports its intake so: the volume its opening takes is no measure of
+/// what left, since a particle surface rebuilds its skin into the opening every step.
+pub fn crossing(
     topology: &Topology,
     domain: &Domain,
-    phi: &Field<f32>,
-    vel: &[Field<f32>; 3],
+    (phi, vel): (&Field<f32>, &[Field<f32>; 3]),
     shape: &Shape,
     flags: &[bool],
     dt: f64,
+    way: Way,
 ) -> Vec<f64> {
     let h = domain.h();
     let per_face = h * h * dt;
@@ -225,13 +234,18 @@ pub fn inflow(
                     let u = comp.tile(s)[n] as f64;
                     let mut lb = l;
                     lb[a] -= 1;
-                    let (into, outside_phi) = if inside {
-                        (u, nb.at(lb[0], lb[1], lb[2]))
+                    // Velocity into the shape, and the φ of the cells outside and inside.
+                    let (into, out_phi, in_phi) = if inside {
+                        (u, nb.at(lb[0], lb[1], lb[2]), nb.home()[n])
                     } else {
-                        (-u, nb.home()[n])
+                        (-u, nb.home()[n], nb.at(lb[0], lb[1], lb[2]))
                     };
-                    if into > 0.0 {
-                        sum += into * cell_fraction(outside_phi, h as f32) as f64;
+                    let (speed, from) = match way {
+                        Way::In => (into, out_phi),
+                        Way::Out => (-into, in_phi),
+                    };
+                    if speed > 0.0 {
+                        sum += speed * cell_fraction(from, h as f32) as f64;
                     }
                 }
             }

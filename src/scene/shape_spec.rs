@@ -64,7 +64,7 @@ pub struct ShapeSpec {
 impl ShapeSpec {
     fn keys_present(&self) -> Vec<&'static str> {
         let mut k = Vec::new();
-        let opts: [(&'static str, bool); 12] = [
+        let opts: [(&'static str, bool); 16] = [
             ("min", self.min.is_some()),
             ("max", self.max.is_some()),
             ("center", self.center.is_some()),
@@ -77,19 +77,12 @@ impl ShapeSpec {
             ("amplitude", self.amplitude.is_some()),
             ("wavelength", self.wavelength.is_some()),
             ("subtract", self.subtract.is_some()),
-        ];
-        for (name, on) in opts {
-            if on {
-                k.push(name);
-            }
-        }
-        let more = [
             ("invert", self.invert.is_some()),
             ("start", self.start.is_some()),
             ("end", self.end.is_some()),
             ("rate", self.rate.is_some()),
         ];
-        for (name, on) in more {
+        for (name, on) in opts {
             if on {
                 k.push(name);
             }
@@ -221,6 +214,22 @@ impl ShapeSpec {
         Ok(shape.normalized())
     }
 
+    /// `velocity` (at rest if absent), finite and within the speeds a scene may give.
+    fn checked_velocity(&self, key: &str, src: &str) -> Result<[f64; 3], SceneError> {
+        let v = self.velocity.unwrap_or([0.0; 3]);
+        let speed = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if v.iter().all(|x| x.is_finite()) && speed <= crate::scene::MAX_SPEED {
+            return Ok(v);
+        }
+        Err(SceneError::new(
+            src,
+            format!(
+                "`{key}.velocity`: expected a finite velocity of at most {} m/s, got {v:?}",
+                crate::scene::MAX_SPEED
+            ),
+        ))
+    }
+
     /// A liquid body: its shape, initial velocity and whether it is carved out.
     pub fn to_liquid(
         &self,
@@ -229,17 +238,7 @@ impl ShapeSpec {
         src: &str,
     ) -> Result<(Shape, [f64; 3], bool), SceneError> {
         let shape = self.to_shape(key, &["velocity", "subtract"], base, src)?;
-        let v = self.velocity.unwrap_or([0.0; 3]);
-        let speed = v.iter().map(|x| x * x).sum::<f64>().sqrt();
-        if !(v.iter().all(|x| x.is_finite()) && speed <= crate::scene::MAX_SPEED) {
-            return Err(SceneError::new(
-                src,
-                format!(
-                    "`{key}.velocity`: expected a finite velocity of at most {} m/s, got {v:?}",
-                    crate::scene::MAX_SPEED
-                ),
-            ));
-        }
+        let v = self.checked_velocity(key, src)?;
         let subtract = self.subtract.unwrap_or(false);
         if subtract && self.velocity.is_some() {
             return Err(SceneError::new(
@@ -301,17 +300,7 @@ impl ShapeSpec {
             &["velocity", "start", "end", "rate"]
         };
         let shape = self.to_shape(key, extra, base, src)?;
-        let velocity = self.velocity.unwrap_or([0.0; 3]);
-        let speed = velocity.iter().map(|x| x * x).sum::<f64>().sqrt();
-        if !(velocity.iter().all(|x| x.is_finite()) && speed <= crate::scene::MAX_SPEED) {
-            return Err(SceneError::new(
-                src,
-                format!(
-                    "`{key}.velocity`: expected a finite velocity of at most {} m/s, got {velocity:?}",
-                    crate::scene::MAX_SPEED
-                ),
-            ));
-        }
+        let velocity = self.checked_velocity(key, src)?;
         let start = self.start.unwrap_or(0.0);
         let end = self.end.unwrap_or(f64::INFINITY);
         if !(start.is_finite() && (0.0..=1e9).contains(&start)) {

@@ -279,6 +279,18 @@ pub fn open(
         });
 }
 
+/// The buckets of the flagged slots, with their slots, in parallel.
+fn flagged<'a>(
+    particles: &'a mut Particles,
+    flags: &'a [bool],
+) -> impl ParallelIterator<Item = (usize, &'a mut crate::particles::Bucket)> + 'a {
+    particles
+        .buckets
+        .par_iter_mut()
+        .enumerate()
+        .filter(|(s, _)| flags[*s])
+}
+
 /// World position of a particle (cell-centred index space).
 fn world(domain: &Domain, p: [f32; 3]) -> [f64; 3] {
     let t = &domain.transform;
@@ -295,19 +307,14 @@ pub fn set_particle_velocity(
     flags: &[bool],
 ) {
     let v = velocity.map(|c| c as f32);
-    particles
-        .buckets
-        .par_iter_mut()
-        .enumerate()
-        .filter(|(s, _)| flags[*s])
-        .for_each(|(_, b)| {
-            for i in 0..b.len() {
-                if shape.sdf(world(domain, b.pos[i])) < 0.0 {
-                    b.vel[i] = v;
-                    b.affine[i] = nalgebra::Matrix3::zeros();
-                }
+    flagged(particles, flags).for_each(|(_, b)| {
+        for i in 0..b.len() {
+            if shape.sdf(world(domain, b.pos[i])) < 0.0 {
+                b.vel[i] = v;
+                b.affine[i] = nalgebra::Matrix3::zeros();
             }
-        });
+        }
+    });
 }
 
 /// Fills the cells of the flagged slots whose centres lie inside `source`'s shape up to
@@ -326,44 +333,38 @@ pub fn seed_particles(
     use crate::particles::{local_cell, rng};
     let v = source.velocity.map(|c| c as f32);
     let with_heat = particles.with_heat;
-    particles
-        .buckets
-        .par_iter_mut()
-        .enumerate()
-        .filter(|(s, _)| flags[*s])
-        .for_each(|(s, b)| {
-            let o = tile_origin(topology.coord(s));
-            let mut count = [0u32; TILE_VOXELS];
-            for &p in &b.pos {
-                count[local_cell(p, o)] += 1;
+    flagged(particles, flags).for_each(|(s, b)| {
+        let o = tile_origin(topology.coord(s));
+        let mut count = [0u32; TILE_VOXELS];
+        for &p in &b.pos {
+            count[local_cell(p, o)] += 1;
+        }
+        let before = b.len();
+        for (n, c) in tile_voxels(o) {
+            if count[n] >= per_cell || source.shape.sdf(domain.transform.voxel_center(c)) >= 0.0 {
+                continue;
             }
-            let before = b.len();
-            for (n, c) in tile_voxels(o) {
-                if count[n] >= per_cell || source.shape.sdf(domain.transform.voxel_center(c)) >= 0.0
-                {
-                    continue;
+            // A salt keeps these streams apart from the band's reseeding.
+            let key = rng::cell_key(seed ^ 0x5eed_50c3, step, c);
+            let mut made = count[n];
+            for k in 0..4 * per_cell as u64 {
+                if made >= per_cell {
+                    break;
                 }
-                // A salt keeps these streams apart from the band's reseeding.
-                let key = rng::cell_key(seed ^ 0x5eed_50c3, step, c);
-                let mut made = count[n];
-                for k in 0..4 * per_cell as u64 {
-                    if made >= per_cell {
-                        break;
-                    }
-                    let p: [f32; 3] = std::array::from_fn(|a| {
-                        c[a] as f32 + rng::uniform(key, 3 * k + a as u64) - 0.5
-                    });
-                    if source.shape.sdf(world(domain, p)) < 0.0 {
-                        let heat = with_heat.then_some(1.0);
-                        b.push(p, v, nalgebra::Matrix3::zeros(), heat);
-                        made += 1;
-                    }
+                let p: [f32; 3] = std::array::from_fn(|a| {
+                    c[a] as f32 + rng::uniform(key, 3 * k + a as u64) - 0.5
+                });
+                if source.shape.sdf(world(domain, p)) < 0.0 {
+                    let heat = with_heat.then_some(1.0);
+                    b.push(p, v, nalgebra::Matrix3::zeros(), heat);
+                    made += 1;
                 }
             }
-            if b.len() > before && !b.cell_start.is_empty() {
-                b.sort_by_cell(o);
-            }
-        });
+        }
+        if b.len() > before && !b.cell_start.is_empty() {
+            b.sort_by_cell(o);
+        }
+    });
 }
 
 /// Deletes the particles inside `shape`: those of the flagged slots' buckets, and every
@@ -376,21 +377,16 @@ pub fn delete_particles(
     flags: &[bool],
 ) {
     let inside = |p: [f32; 3]| shape.sdf(world(domain, p)) < 0.0;
-    particles
-        .buckets
-        .par_iter_mut()
-        .enumerate()
-        .filter(|(s, _)| flags[*s])
-        .for_each(|(s, b)| {
-            let gone: Vec<bool> = b.pos.iter().map(|&p| inside(p)).collect();
-            if gone.iter().any(|&g| g) {
-                let sorted = !b.cell_start.is_empty();
-                b.retain_indices(|i| !gone[i]);
-                if sorted {
-                    b.sort_by_cell(tile_origin(topology.coord(s)));
-                }
+    flagged(particles, flags).for_each(|(s, b)| {
+        let gone: Vec<bool> = b.pos.iter().map(|&p| inside(p)).collect();
+        if gone.iter().any(|&g| g) {
+            let sorted = !b.cell_start.is_empty();
+            b.retain_indices(|i| !gone[i]);
+            if sorted {
+                b.sort_by_cell(tile_origin(topology.coord(s)));
             }
-        });
+        }
+    });
     let spray = &mut particles.spray;
     let gone: Vec<bool> = spray.pos.iter().map(|&p| inside(p)).collect();
     if gone.iter().any(|&g| g) {

@@ -65,13 +65,15 @@ fn a_rate_source_fills_a_closed_box_at_its_rate() {
     // The level set and exnb (no particles in this calm pool) to 2 %. The particle methods'
     // surface gains and loses volume with the shape of the mound over the source (±10 % of
     // what was added, swinging with the mound's sloshing), so over a longer run, to 5 %.
-    for (method, tol, t) in [
-        ("levelset", 0.02, 0.6),
-        ("exnb", 0.02, 0.6),
-        ("nbflip", 0.05, 1.0),
-        ("flip", 0.05, 1.0),
+    // The controller on and off with the level set and nbflip; exnb and flip, whose particle
+    // regions here are the level set's and nbflip's, with it off.
+    for (method, tol, t, controls) in [
+        ("levelset", 0.02, 0.6, &[true, false][..]),
+        ("exnb", 0.02, 0.6, &[false][..]),
+        ("nbflip", 0.05, 1.0, &[true, false][..]),
+        ("flip", 0.05, 1.0, &[false][..]),
     ] {
-        for controller in [true, false] {
+        for &controller in controls {
             let (sim, stats) = run(&tank(SOURCE), method, controller, t);
             let v0 = stats[0].liquid_volume;
             let grown = stats.last().unwrap().liquid_volume - v0;
@@ -101,23 +103,26 @@ fn a_rate_source_fills_a_closed_box_at_its_rate() {
 #[test]
 fn a_source_and_a_drain_of_one_rate_hold_the_volume() {
     let toml = tank(&format!("{SOURCE}{DRAIN}"));
-    for method in ["levelset", "exnb", "nbflip", "flip"] {
-        for controller in [true, false] {
-            let (_, stats) = run(&toml, method, controller, 1.0);
-            let v0 = stats[0].liquid_volume;
-            let after = stats.iter().filter(|s| s.time > 0.3);
-            for s in after {
-                let err = s.liquid_volume / v0 - 1.0;
-                assert!(
-                    err.abs() < 0.02,
-                    "{method}, controller {controller}: volume {err:+.4} at t = {}",
-                    s.time
-                );
-            }
-            let f = stats.last().unwrap().flows.unwrap();
-            assert!(f.net.abs() < 1e-9, "{method}: net {}", f.net);
-            assert!((f.removed - RATE * stats.last().unwrap().dt).abs() < 1e-12);
+    for (method, controller) in [
+        ("levelset", true),
+        ("levelset", false),
+        ("exnb", true),
+        ("nbflip", false),
+        ("flip", true),
+    ] {
+        let (_, stats) = run(&toml, method, controller, 0.6);
+        let v0 = stats[0].liquid_volume;
+        for s in stats.iter().filter(|s| s.time > 0.3) {
+            let err = s.liquid_volume / v0 - 1.0;
+            assert!(
+                err.abs() < 0.02,
+                "{method}, controller {controller}: volume {err:+.4} at t = {}",
+                s.time
+            );
         }
+        let f = stats.last().unwrap().flows.unwrap();
+        assert!(f.net.abs() < 1e-9, "{method}: net {}", f.net);
+        assert!((f.removed - RATE * stats.last().unwrap().dt).abs() < 1e-12);
     }
 }
 

@@ -185,9 +185,8 @@ pub fn surface_mesh(sim: &Simulation) -> crate::mesh::Mesh {
         sim.scene.output.mesh_resolution,
     );
     let t = &sim.domain.transform;
-    let h = t.voxel_size;
     for v in &mut m.vertices {
-        *v = std::array::from_fn(|a| (t.origin[a] + (v[a] as f64 + 0.5) * h) as f32);
+        *v = t.index_to_world(v.map(f64::from)).map(|x| x as f32);
     }
     m
 }
@@ -204,10 +203,7 @@ pub fn write_extras(sim: &Simulation, out: &Path) -> std::io::Result<usize> {
     }
     if let (true, Some(p)) = (o.particles, &sim.particles) {
         let t = &sim.domain.transform;
-        let h = t.voxel_size;
-        let world = |q: &[f32; 3]| -> [f32; 3] {
-            std::array::from_fn(|a| (t.origin[a] + (q[a] as f64 + 0.5) * h) as f32)
-        };
+        let world = |q: &[f32; 3]| t.index_to_world(q.map(f64::from)).map(|x| x as f32);
         let mut pos = Vec::with_capacity(p.liquid_count() + p.spray.len());
         let mut vel = Vec::with_capacity(pos.capacity());
         let mut ballistic = Vec::with_capacity(pos.capacity());
@@ -219,7 +215,8 @@ pub fn write_extras(sim: &Simulation, out: &Path) -> std::io::Result<usize> {
         pos.extend(p.spray.pos.iter().map(world));
         vel.extend_from_slice(&p.spray.vel);
         ballistic.extend(std::iter::repeat_n(true, p.spray.len()));
-        let data = crate::io::ply::particles(&pos, &vel, p.radius * h as f32, &ballistic);
+        let data =
+            crate::io::ply::particles(&pos, &vel, p.radius * t.voxel_size as f32, &ballistic);
         write_atomic(&particles_path(out, &sim.scene.name, sim.frame), &data)?;
         bytes += data.len();
     }

@@ -33,6 +33,12 @@ impl Transform {
         ]
     }
 
+    /// World position of continuous index coordinates `p` (voxel centres at integers): the
+    /// inverse of [`Transform::world_to_index`], for particles and mesh vertices.
+    pub fn index_to_world(&self, p: [f64; 3]) -> [f64; 3] {
+        std::array::from_fn(|a| self.origin[a] + (p[a] + 0.5) * self.voxel_size)
+    }
+
     /// The translation OpenVDB needs for this map (the world position of voxel (0,0,0)'s centre).
     pub fn vdb_translation(&self) -> [f64; 3] {
         self.voxel_center([0, 0, 0])

@@ -47,8 +47,8 @@ pub struct Projection {
 }
 
 /// Makes `vel` divergence-free on the liquid (or of divergence `divergence` per second everywhere
-/// in it, for volume control, plus what `local` adds per cell of a slot: sources). `pressure` (Pa) is the warm start and receives the new pressure.
-/// `weights` are the faces' open fractions. Over several processes (`halo`) the solve spans them
+/// in it, for volume control, plus what `local` adds per cell of a slot: sources and drains).
+/// `pressure` (Pa) is the warm start and receives the new pressure. `weights` are the faces' open fractions. Over several processes (`halo`) the solve spans them
 /// all and the pressure's and velocity's ghost tiles are current on return. Collective.
 #[allow(clippy::too_many_arguments)]
 pub fn project(

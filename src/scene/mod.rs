@@ -572,17 +572,11 @@ fn validate_liquids(
     base: &Path,
     warnings: &mut Vec<String>,
 ) -> Result<Vec<LiquidBody>, SceneError> {
-    let lo = domain.transform.origin;
-    let size = domain.size();
     let mut liquids = Vec::new();
     for (i, spec) in specs.iter().enumerate() {
         let key = format!("liquid[{i}]");
         let (shape, velocity, subtract) = spec.to_liquid(&key, base, src)?;
-        let inside = match shape.bounds() {
-            Some((blo, bhi)) => (0..3).all(|a| bhi[a] > lo[a] && blo[a] < lo[a] + size[a]),
-            None => true,
-        } && shape_reaches_domain(&shape, domain)
-            || subtract;
+        let inside = overlaps_domain(&shape, domain) || subtract;
         check(
             inside,
             src,
@@ -618,14 +612,6 @@ fn validate_flows(
     src: &str,
     base: &Path,
 ) -> Result<(Vec<crate::sources::Source>, Vec<crate::sources::Drain>), SceneError> {
-    let lo = domain.transform.origin;
-    let size = domain.size();
-    let reaches = |shape: &Shape| {
-        shape
-            .bounds()
-            .is_none_or(|(blo, bhi)| (0..3).all(|a| bhi[a] > lo[a] && blo[a] < lo[a] + size[a]))
-            && shape_reaches_domain(shape, domain)
-    };
     let mut out = (Vec::new(), Vec::new());
     for (list, drain) in [(sources, false), (drains, true)] {
         let table = if drain { "drain" } else { "source" };
@@ -633,7 +619,7 @@ fn validate_flows(
             let key = format!("{table}[{i}]");
             let f = spec.to_flow(&key, drain, base, src)?;
             check(
-                reaches(&f.shape),
+                overlaps_domain(&f.shape, domain),
                 src,
                 &key,
                 &format!("this {table} lies entirely outside the domain: move it inside `domain.min`..`domain.max`"),
@@ -657,6 +643,15 @@ fn validate_flows(
         }
     }
     Ok(out)
+}
+
+/// Whether the shape's bounds overlap the domain and some point of the domain is inside it.
+fn overlaps_domain(shape: &Shape, domain: &Domain) -> bool {
+    let (lo, size) = (domain.transform.origin, domain.size());
+    shape
+        .bounds()
+        .is_none_or(|(blo, bhi)| (0..3).all(|a| bhi[a] > lo[a] && blo[a] < lo[a] + size[a]))
+        && shape_reaches_domain(shape, domain)
 }
 
 /// Whether some point of the domain is inside the shape (a coarse check on the box's corners and

@@ -86,6 +86,18 @@ pub fn scene_identity(sim: &Simulation) -> u64 {
 struct Out(Vec<u8>);
 
 impl Out {
+    /// Where the run is and what the volume controller holds: time, steps, frame, the volume it
+    /// aims at and its integral (and what sources and drains moved, in scenes with them).
+    fn clock(&mut self, sim: &Simulation) {
+        self.f64(sim.time);
+        self.u64(sim.steps);
+        self.u32(sim.frame);
+        self.f64(sim.initial_volume);
+        self.f64(sim.volume_error_integral);
+        if has_flows(sim) {
+            self.f64(sim.flowed_volume);
+        }
+    }
     fn u32(&mut self, v: u32) {
         self.0.put(v);
     }
@@ -170,14 +182,7 @@ impl In<'_> {
 /// The checkpoint of the current state.
 pub fn encode(sim: &Simulation) -> Vec<u8> {
     let mut p = Out(vec![0; HEADER]);
-    p.f64(sim.time);
-    p.u64(sim.steps);
-    p.u32(sim.frame);
-    p.f64(sim.initial_volume);
-    p.f64(sim.volume_error_integral);
-    if has_flows(sim) {
-        p.f64(sim.flowed_volume);
-    }
+    p.clock(sim);
     let g = &sim.grid;
     p.u64(g.topology.len() as u64);
     for c in g.topology.coords() {
@@ -283,14 +288,7 @@ pub fn encode_shared(sim: &Simulation) -> Option<Vec<u8>> {
         parts.iter().map(|b| b.len()).sum::<usize>() + HEADER + 64,
     ));
     p.0.resize(HEADER, 0);
-    p.f64(sim.time);
-    p.u64(sim.steps);
-    p.u32(sim.frame);
-    p.f64(sim.initial_volume);
-    p.f64(sim.volume_error_integral);
-    if has_flows(sim) {
-        p.f64(sim.flowed_volume);
-    }
+    p.clock(sim);
     p.u64(records.len() as u64);
     for (t, _, _) in &records {
         for v in t {

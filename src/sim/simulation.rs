@@ -444,23 +444,21 @@ impl Simulation {
         } else {
             norm(self.scene.physics.gravity)
         };
-        // A source acting now sets its velocity in its shape at the start of the step.
-        let speed = self
+        // A source acting now sets its velocity in its shape at the start of the step. The
+        // grid's speed stays NaN if it is (f64::max would drop it).
+        let fastest_source = self
             .scene
             .sources
             .iter()
             .filter(|s| sources::acts(s.start, s.end, self.time))
             .map(|s| norm(s.velocity))
-            .fold(
-                velocity::max_speed_on(&self.grid.vel, self.halo()),
-                |a, b| {
-                    if a.is_nan() {
-                        a
-                    } else {
-                        a.max(b)
-                    }
-                },
-            );
+            .fold(0.0, f64::max);
+        let grid_speed = velocity::max_speed_on(&self.grid.vel, self.halo());
+        let speed = if grid_speed.is_nan() {
+            grid_speed
+        } else {
+            grid_speed.max(fastest_source)
+        };
         let cfl = self.scene.solver.cfl;
         let cap = self.scene.time.max_dt;
         let dt = match self.scene.time.look_ahead {
@@ -620,14 +618,17 @@ impl Simulation {
         let topo = &grid.topology;
         let mut stats = FlowStats::default();
         let mut divergence = Vec::new();
-        let (mut filled, mut opened) = (false, false);
+        let mut opened = false;
         for &i in &src {
             let s = &scene.sources[i];
             let flags = sources::slot_flags(topo, &flow_tiles.0[i], |n| halo.owns(n));
             let solid = grid.solid.as_ref();
-            let (inside, room) = sources::measure(topo, domain, &grid.phi, solid, &s.shape, &flags);
-            let (inside, room) = (halo.sum(topo, &inside), halo.sum(topo, &room));
-            let stamp = s.rate.is_none() || inside < 0.5 * room;
+            // A rate source fills its shape only while it is less than half full.
+            let stamp = s.rate.is_none() || {
+                let (inside, room) =
+                    sources::measure(topo, domain, &grid.phi, solid, &s.shape, &flags);
+                halo.sum(topo, &inside) < 0.5 * halo.sum(topo, &room)
+            };
             let fields = (&mut grid.phi, &mut grid.vel);
             let f = sources::fill(
                 topo,
@@ -639,7 +640,6 @@ impl Simulation {
                 grid.band,
                 stamp,
             );
-            filled = true;
             let added = halo.sum(topo, &f.added);
             stats.added += match s.rate {
                 // What appeared in the shape or what leaves it, whichever is more: in a steady
@@ -696,6 +696,7 @@ impl Simulation {
                 sources::delete_particles(p, topo, domain, &d.shape, &flags);
             }
         }
+        let filled = !src.is_empty();
         if filled || opened {
             halo.refresh(&mut grid.phi);
         }

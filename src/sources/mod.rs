@@ -293,8 +293,7 @@ fn flagged<'a>(
 
 /// World position of a particle (cell-centred index space).
 fn world(domain: &Domain, p: [f32; 3]) -> [f64; 3] {
-    let t = &domain.transform;
-    std::array::from_fn(|a| t.origin[a] + (p[a] as f64 + 0.5) * t.voxel_size)
+    domain.transform.index_to_world(p.map(f64::from))
 }
 
 /// Particles of the flagged slots inside `shape` take `velocity` (and no velocity gradient), so
@@ -394,8 +393,9 @@ pub fn delete_particles(
     }
 }
 
-/// Adds `divergence` (1/s, what a rate source or drain asks of its liquid cells) to the cells of the tile
-/// at `origin` whose centres lie inside `shape`; the projection applies it to the liquid ones.
+/// Adds `divergence` (1/s, what a rate source or drain asks of its liquid cells) to the cells of
+/// the tile at `origin` whose centres lie inside `shape`; the projection applies it to the
+/// liquid ones.
 pub fn add_divergence(
     domain: &Domain,
     shape: &Shape,

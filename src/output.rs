@@ -49,8 +49,8 @@ pub fn frame_grids(sim: &Simulation) -> Vec<AnyGrid> {
             )));
         }
     }
-    // Static obstacles: written once, in the first frame.
-    if want("collision") && sim.frame <= 1 {
+    // Static obstacles: written once, in the first frame; moving ones in every frame.
+    if want("collision") && (sim.frame <= 1 || sim.solids.any_moving()) {
         if let Some(solid) = &sim.grid.solid {
             // Node (i,j,k) sits at the cell corner origin + (i,j,k)·h.
             let t = sim.domain.transform.origin;

@@ -142,6 +142,32 @@ impl SampledSdf {
         self.leaves.len()
     }
 
+    /// A box holding the band's voxel centres.
+    pub fn bounds(&self) -> (Vec3, Vec3) {
+        self.bounds
+    }
+
+    /// Edge of a voxel (m).
+    pub fn voxel_size(&self) -> f64 {
+        self.voxel_size
+    }
+
+    /// The band's voxels: world position of each centre and its value.
+    pub fn band_points(&self) -> impl Iterator<Item = (Vec3, f32)> + '_ {
+        self.leaves.iter().flat_map(move |(t, leaf)| {
+            leaf.iter()
+                .enumerate()
+                .filter(|e| !e.1.is_nan())
+                .map(move |(n, &v)| {
+                    let l = crate::grid::local_coord(n);
+                    let p = std::array::from_fn(|a| {
+                        self.translation[a] + (t[a] * 8 + l[a]) as f64 * self.voxel_size
+                    });
+                    (p, v)
+                })
+        })
+    }
+
     fn voxel(&self, c: [i32; 3]) -> f32 {
         if let Some(l) = self.leaves.get(&[c[0] >> 3, c[1] >> 3, c[2] >> 3]) {
             let v = l[crate::grid::voxel_offset(c)];

@@ -50,6 +50,7 @@ impl<'a> VelocitySampler<'a> {
 pub struct PositionClamp {
     lo: [f32; 3],
     hi: [f32; 3],
+    node_hi: [f32; 3],
 }
 
 impl PositionClamp {
@@ -57,12 +58,29 @@ impl PositionClamp {
     pub fn new(domain: &Domain) -> Self {
         let mut lo = [0.0; 3];
         let mut hi = [0.0; 3];
+        let mut node_hi = [f32::INFINITY; 3];
         for a in 0..3 {
             lo[a] = if domain.is_open(a, 0) { -1.0 } else { 0.0 };
             let n = domain.cells[a] as f32;
             hi[a] = if domain.is_open(a, 1) { n } else { n - 1.0 };
+            if !domain.is_open(a, 1) {
+                node_hi[a] = n - 1.0;
+            }
         }
-        PositionClamp { lo, hi }
+        PositionClamp { lo, hi, node_hi }
+    }
+
+    /// A position in node index space (where the obstacles' node distances are sampled) held
+    /// below the node plane on a closed high wall: that plane lies in a tile beyond the domain,
+    /// never active, whose background reads as no solid (an obstacle meeting the wall then let
+    /// particles through its last half cell).
+    #[inline(always)]
+    pub fn solid_nodes(&self, q: [f32; 3]) -> [f32; 3] {
+        [
+            q[0].min(self.node_hi[0]),
+            q[1].min(self.node_hi[1]),
+            q[2].min(self.node_hi[2]),
+        ]
     }
 
     /// `p` moved inside the limits.

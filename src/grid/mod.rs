@@ -11,6 +11,7 @@
 
 mod coord;
 mod domain;
+mod extend;
 mod field;
 mod halo;
 mod mask;
@@ -26,6 +27,7 @@ pub use coord::{
     Coord, TILE_DIM, TILE_LOG2, TILE_VOXELS,
 };
 pub use domain::{Boundary, Domain};
+pub use extend::{extend, BLOCKED};
 pub use field::{Field, FieldMemory};
 pub use halo::{Decode, Deep, Encode, Halo, Owners, Plain, WholeGrid};
 pub use mask::Mask;

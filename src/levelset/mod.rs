@@ -28,17 +28,23 @@ pub fn liquid_volume(
     phi: &Field<f32>,
     solid: Option<&Field<f32>>,
 ) -> f64 {
-    liquid_volume_parts(topology, domain, phi, solid)
+    liquid_volume_parts(topology, domain, phi, solid, false)
         .into_iter()
         .sum()
 }
 
-/// The liquid volume of each tile (m³), in slot order.
+/// The liquid volume of each tile (m³), in slot order. A cell whose centre lies in an obstacle
+/// counts nothing; with `partial`, a cell the solid cuts counts at most its open part,
+/// (0.5 + d/h) from the solid's distance d at its centre. Moving obstacles need that: the
+/// all-or-nothing rule makes the count jump by a layer of cells each time a wall passes a cell
+/// centre (±3 % in a sealed moving box at 32 cells), where for a still obstacle it is a fixed
+/// offset the volume controller's target shares.
 pub fn liquid_volume_parts(
     topology: &Topology,
     domain: &Domain,
     phi: &Field<f32>,
     solid: Option<&Field<f32>>,
+    partial: bool,
 ) -> Vec<f64> {
     let h = domain.h() as f32;
     let cell = domain.h().powi(3);
@@ -50,12 +56,15 @@ pub fn liquid_volume_parts(
             let nb = solid.map(|f| f.neighborhood(topology, s));
             let mut sum = 0.0f64;
             for n in mask.iter_ones() {
+                let mut open = 1.0f32;
                 if let Some(nb) = &nb {
-                    if cell_in_solid(nb, n) {
+                    if partial {
+                        open = (0.5 + cell_solid_distance(nb, n) / h).clamp(0.0, 1.0);
+                    } else if cell_in_solid(nb, n) {
                         continue;
                     }
                 }
-                sum += cell_fraction(t[n], h) as f64;
+                sum += cell_fraction(t[n], h).min(open) as f64;
             }
             sum * cell
         })

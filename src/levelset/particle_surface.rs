@@ -180,6 +180,7 @@ fn obstacle_images(
     topology: &Topology,
     particles: &Particles,
     solid: &Field<f32>,
+    walls: &crate::advect::PositionClamp,
     h: f32,
 ) -> Vec<Vec<Image>> {
     particles
@@ -195,7 +196,7 @@ fn obstacle_images(
             for &p in &b.pos {
                 // Node distances sit at cell corners: cell-centred position + ½.
                 let q = [p[0] + 0.5, p[1] + 0.5, p[2] + 0.5];
-                let d = sd.trilinear(q) / h;
+                let d = sd.trilinear(walls.solid_nodes(q)) / h;
                 if !(0.0..KERNEL_RADIUS).contains(&d) {
                     continue;
                 }
@@ -204,6 +205,7 @@ fn obstacle_images(
                     let (mut hi, mut lo) = (q, q);
                     hi[a] += 0.25;
                     lo[a] -= 0.25;
+                    let (hi, lo) = (walls.solid_nodes(hi), walls.solid_nodes(lo));
                     g[a] = (sd.trilinear(hi) - sd.trilinear(lo)) / (0.5 * h);
                 }
                 let n = norm(g);
@@ -259,7 +261,8 @@ fn kernel_moments(
 ) -> (SubField<f32>, SubField<[f32; 3]>) {
     let h = domain.h() as f32;
     let buckets = &particles.buckets;
-    let images = solid.map(|f| obstacle_images(topology, particles, f, h));
+    let walls = crate::advect::PositionClamp::new(domain);
+    let images = solid.map(|f| obstacle_images(topology, particles, f, &walls, h));
     // Mirror planes of the walls, in cell-centred coordinates (−½ and n − ½).
     let walls: [[Option<f32>; 2]; 3] = std::array::from_fn(|a| {
         [

@@ -10,10 +10,10 @@ use rayon::prelude::*;
 
 /// Pushes a position out of the obstacles (node distances `solid`) along their gradient.
 #[inline]
-pub(crate) fn push_out_of_solid(solid: &Sampler, p: [f32; 3]) -> [f32; 3] {
+pub(crate) fn push_out_of_solid(solid: &Sampler, walls: &PositionClamp, p: [f32; 3]) -> [f32; 3] {
     // Node (i,j,k) sits at cell-centred position (i − ½, j − ½, k − ½).
     let q = [p[0] + 0.5, p[1] + 0.5, p[2] + 0.5];
-    let d = solid.trilinear(q);
+    let d = solid.trilinear(walls.solid_nodes(q));
     if d >= 0.0 {
         return p;
     }
@@ -24,6 +24,7 @@ pub(crate) fn push_out_of_solid(solid: &Sampler, p: [f32; 3]) -> [f32; 3] {
         let mut lo = q;
         hi[a] += e;
         lo[a] -= e;
+        let (hi, lo) = (walls.solid_nodes(hi), walls.solid_nodes(lo));
         g[a] = (solid.trilinear(hi) - solid.trilinear(lo)) / (2.0 * e);
     }
     // g is in metres per cell, so −d·g/|g|² is the way out in cells, whatever the cell size.
@@ -62,7 +63,7 @@ pub fn advect_liquid(
             for p in b.pos.iter_mut() {
                 let mut q = trace_rk2(&u, &clamp, *p, -scale);
                 if let Some(sd) = &solid {
-                    q = clamp.apply(push_out_of_solid(sd, q));
+                    q = clamp.apply(push_out_of_solid(sd, &clamp, q));
                 }
                 *p = q;
             }

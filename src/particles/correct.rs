@@ -123,7 +123,7 @@ pub fn correct_positions(
                 }
                 let mut q = clamp.apply(add(p, d));
                 if let Some(sd) = &sd {
-                    q = clamp.apply(super::advect::push_out_of_solid(sd, q));
+                    q = clamp.apply(super::advect::push_out_of_solid(sd, &clamp, q));
                 }
                 let dp = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
                 // u ← u + J_u Δp, the Jacobian from central differences of the grid velocity

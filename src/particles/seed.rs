@@ -270,8 +270,10 @@ impl Resampling<'_> {
                 if d >= -margin.max(below) || d < -band.depth {
                     return false;
                 }
-                sd.as_ref()
-                    .is_none_or(|sd| sd.trilinear([p[0] + 0.5, p[1] + 0.5, p[2] + 0.5]) >= 0.0)
+                sd.as_ref().is_none_or(|sd| {
+                    let q = band.walls.solid_nodes([p[0] + 0.5, p[1] + 0.5, p[2] + 0.5]);
+                    sd.trilinear(q) >= 0.0
+                })
             };
             let share_key = rng::cell_key(band.seed, u64::MAX, c);
             let share = (0..n_min)
@@ -378,7 +380,9 @@ fn snap_to_layer(
         }
     }
     let inside = phi_at(q) < 0.0 && phi_at(q) >= -band.depth;
-    let clear = solid.is_none_or(|sd| sd.trilinear([q[0] + 0.5, q[1] + 0.5, q[2] + 0.5]) >= 0.0);
+    let clear = solid.is_none_or(|sd| {
+        sd.trilinear(band.walls.solid_nodes([q[0] + 0.5, q[1] + 0.5, q[2] + 0.5])) >= 0.0
+    });
     if inside && clear {
         q
     } else {

@@ -48,7 +48,9 @@ pub struct Projection {
 
 /// Makes `vel` divergence-free on the liquid (or of divergence `divergence` per second everywhere
 /// in it, for volume control, plus what `local` adds per cell of a slot: sources and drains).
-/// `pressure` (Pa) is the warm start and receives the new pressure. `weights` are the faces' open fractions. Over several processes (`halo`) the solve spans them
+/// `pressure` (Pa) is the warm start and receives the new pressure. `weights` are the faces'
+/// open fractions; `solid_velocity`, where obstacles move, the solid's velocity on the faces
+/// (the closed part of a face carries it: Batty et al.'s ∇·(w u + (1 − w) u_solid) = 0). Over several processes (`halo`) the solve spans them
 /// all and the pressure's and velocity's ghost tiles are current on return. Collective.
 #[allow(clippy::too_many_arguments)]
 pub fn project(
@@ -62,11 +64,15 @@ pub fn project(
     h: f64,
     divergence: f64,
     local: Option<LocalDivergence>,
+    solid_velocity: Option<&[SubField<f32>; 3]>,
     params: &PressureParams,
     halo: &dyn Halo,
 ) -> Projection {
     let op = Poisson::assemble_on(topology, phi, weights, halo);
     let mut b = op.divergence_rhs(topology, vel);
+    if let Some(us) = solid_velocity {
+        op.add_solid_divergence(topology, us, &mut b);
+    }
     if let Some(local) = local {
         b.tiles_mut()
             .par_iter_mut()

@@ -172,6 +172,53 @@ impl Poisson {
         b
     }
 
+    /// Subtracts from `b` the divergence of the solid's velocity `us` over the closed part of
+    /// each unknown's faces, Σ ±(1 − w)·u_solid: a moving wall pushes the liquid it closes on.
+    pub fn add_solid_divergence(
+        &self,
+        topology: &Topology,
+        us: &[SubField<f32>; 3],
+        b: &mut Field<f32>,
+    ) {
+        b.tiles_mut()
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(s, out)| {
+                if !self.in_system[s] {
+                    return;
+                }
+                let moving = (0..3).any(|a| {
+                    us[a].has(s) || {
+                        let mut up = [0; 3];
+                        up[a] = 1;
+                        topology.neighbor(s, up).is_some_and(|m| us[a].has(m))
+                    }
+                });
+                if !moving {
+                    return;
+                }
+                let d = self.diag.tile(s);
+                let u: [Neighborhood<f32>; 3] =
+                    std::array::from_fn(|a| us[a].neighborhood(topology, s));
+                let w: [Neighborhood<f32>; 3] =
+                    std::array::from_fn(|a| self.weights[a].neighborhood(topology, s));
+                for n in 0..TILE_VOXELS {
+                    if d[n] <= 0.0 {
+                        continue;
+                    }
+                    let l = crate::grid::local_coord(n);
+                    let mut div = 0.0f32;
+                    for a in 0..3 {
+                        let mut hi = l;
+                        hi[a] += 1;
+                        div += (1.0 - w[a].at(hi[0], hi[1], hi[2])) * u[a].at(hi[0], hi[1], hi[2])
+                            - (1.0 - w[a].home()[n]) * u[a].home()[n];
+                    }
+                    out[n] -= div;
+                }
+            });
+    }
+
     /// y = A x on the unknowns (y is zero elsewhere).
     pub fn apply(&self, topology: &Topology, x: &Field<f32>, y: &mut Field<f32>) {
         y.tiles_mut()

@@ -16,7 +16,6 @@ use crate::pressure::PressureParams;
 use crate::shapes::Shape;
 use crate::sim::params::*;
 use crate::sim::plan::MethodPlan;
-use crate::solids::Obstacle;
 use crate::transition::ExnbParams;
 
 pub use crate::sim::Scene;
@@ -303,8 +302,7 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
     let mut obstacles = Vec::new();
     for (i, spec) in f.obstacle.iter().enumerate() {
         let key = format!("obstacle[{i}]");
-        let (shape, invert) = spec.to_obstacle(&key, base, src)?;
-        obstacles.push(Obstacle { shape, invert });
+        obstacles.push(spec.to_obstacle(&key, &f.time, base, src)?);
     }
     let (sources, drains) = validate_flows(&f.source, &f.drain, &domain, src, base)?;
     Ok(Scene {

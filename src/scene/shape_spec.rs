@@ -3,6 +3,8 @@
 
 use super::SceneError;
 use crate::shapes::Shape;
+use crate::sim::params::TimeParams;
+use crate::solids::{normal_speed, Interpolation, Key, Keyframes, Motion, Obstacle, Sequence};
 use serde::{Deserialize, Serialize};
 
 /// One entry of `[[liquid]]`, `[[obstacle]]`, `[[source]]` or `[[drain]]`.
@@ -59,12 +61,36 @@ pub struct ShapeSpec {
     /// Source and drain only: the volume it emits or takes per second (m³/s), instead of filling
     /// or emptying its shape.
     pub rate: Option<f64>,
+    /// Moving obstacle only: the point of the shape that rotations turn about (default the
+    /// centre of its bounds).
+    pub pivot: Option<[f64; 3]>,
+    /// Moving obstacle only: `linear` (default) or `catmull-rom` between keys.
+    pub interpolation: Option<String>,
+    /// VDB sequence only: the number of the file that holds the solid at t = 0 (default 1).
+    pub first_frame: Option<u32>,
+    /// VDB sequence only: files per second (default `time.fps`).
+    pub fps: Option<f64>,
+    /// Moving obstacle only: `[[obstacle.key]]` keyframes (`time`, `translate`, `rotate`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub key: Vec<KeySpec>,
+}
+
+/// One `[[obstacle.key]]`: where the obstacle is at `time`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KeySpec {
+    /// Seconds.
+    pub time: f64,
+    /// Offset from where the shape is written (m; default none).
+    pub translate: Option<[f64; 3]>,
+    /// Euler angles about x, y then z, in degrees, about the pivot (default none).
+    pub rotate: Option<[f64; 3]>,
 }
 
 impl ShapeSpec {
     fn keys_present(&self) -> Vec<&'static str> {
         let mut k = Vec::new();
-        let opts: [(&'static str, bool); 16] = [
+        let opts: [(&'static str, bool); 21] = [
             ("min", self.min.is_some()),
             ("max", self.max.is_some()),
             ("center", self.center.is_some()),
@@ -81,6 +107,11 @@ impl ShapeSpec {
             ("start", self.start.is_some()),
             ("end", self.end.is_some()),
             ("rate", self.rate.is_some()),
+            ("pivot", self.pivot.is_some()),
+            ("interpolation", self.interpolation.is_some()),
+            ("first_frame", self.first_frame.is_some()),
+            ("fps", self.fps.is_some()),
+            ("key", !self.key.is_empty()),
         ];
         for (name, on) in opts {
             if on {
@@ -251,21 +282,201 @@ impl ShapeSpec {
         Ok((shape, v, subtract))
     }
 
-    /// An obstacle: its shape and whether it is inverted.
+    /// An obstacle: its shape, whether it is inverted, and how it moves. A `vdb` path with a
+    /// run of `#` is a sequence, one file per frame, which must hold every frame the run's
+    /// `time` reaches.
     pub fn to_obstacle(
         &self,
         key: &str,
+        time: &TimeParams,
         base: &std::path::Path,
         src: &str,
-    ) -> Result<(Shape, bool), SceneError> {
+    ) -> Result<Obstacle, SceneError> {
+        let err = |m: String| SceneError::new(src, m);
         if self.subtract.is_some() {
-            return Err(SceneError::new(
-                src,
-                format!("`{key}.subtract` applies to liquid only; carve obstacles with `invert`"),
-            ));
+            return Err(err(format!(
+                "`{key}.subtract` applies to liquid only; carve obstacles with `invert`"
+            )));
         }
-        let shape = self.to_shape(key, &["invert"], base, src)?;
-        Ok((shape, self.invert.unwrap_or(false)))
+        let invert = self.invert.unwrap_or(false);
+        let sequence = self.vdb.as_deref().filter(|f| f.contains('#'));
+        if let Some(pattern) = sequence {
+            for k in ["key", "pivot", "interpolation"] {
+                if self.keys_present().contains(&k) {
+                    return Err(err(format!(
+                        "`{key}.{k}` applies to keyframes; a VDB sequence moves by its frames"
+                    )));
+                }
+            }
+            let seq = self.to_sequence(key, pattern, time, base, src)?;
+            let shape = Shape::Sampled(seq.frames[0].clone());
+            return Ok(Obstacle {
+                shape,
+                invert,
+                motion: Some(Motion::Sequence(seq)),
+            });
+        }
+        for k in ["first_frame", "fps"] {
+            if self.keys_present().contains(&k) {
+                return Err(err(format!(
+                    "`{key}.{k}` applies to a VDB sequence (`vdb = \"name.####.vdb\"`)"
+                )));
+            }
+        }
+        if self.key.is_empty() {
+            for k in ["pivot", "interpolation"] {
+                if self.keys_present().contains(&k) {
+                    return Err(err(format!(
+                        "`{key}.{k}` applies to a moving obstacle: add `[[obstacle.key]]` keyframes"
+                    )));
+                }
+            }
+        }
+        let extra = ["invert", "key", "pivot", "interpolation"];
+        let shape = self.to_shape(key, &extra, base, src)?;
+        let motion = if self.key.is_empty() {
+            None
+        } else {
+            Some(Motion::Keys(self.to_keyframes(key, &shape, src)?))
+        };
+        Ok(Obstacle {
+            shape,
+            invert,
+            motion,
+        })
+    }
+
+    /// `[[obstacle.key]]` in time order, with finite offsets and angles.
+    fn to_keyframes(&self, key: &str, shape: &Shape, src: &str) -> Result<Keyframes, SceneError> {
+        let err = |m: String| SceneError::new(src, m);
+        let mut keys: Vec<Key> = Vec::with_capacity(self.key.len());
+        for (j, k) in self.key.iter().enumerate() {
+            let name = format!("{key}.key[{j}]");
+            if !(k.time.is_finite() && (0.0..=1e9).contains(&k.time)) {
+                return Err(err(format!(
+                    "`{name}.time`: expected a time of 0 to 1e9 s, got {}",
+                    k.time
+                )));
+            }
+            if let Some(prev) = keys.last() {
+                if k.time <= prev.time {
+                    return Err(err(format!(
+                        "`{name}.time`: keyframes must be in increasing time order, but {} s \
+                         follows {} s (`{key}.key[{}]`); sort the keys",
+                        k.time,
+                        prev.time,
+                        j - 1
+                    )));
+                }
+            }
+            let translate = k.translate.unwrap_or([0.0; 3]);
+            if !point_ok(&translate) {
+                return Err(err(format!(
+                    "`{name}.translate`: expected a finite offset within ±{} m, got {translate:?}",
+                    crate::scene::MAX_COORDINATE
+                )));
+            }
+            let rotate = k.rotate.unwrap_or([0.0; 3]);
+            if !rotate.iter().all(|a| a.is_finite() && a.abs() <= 1e6) {
+                return Err(err(format!(
+                    "`{name}.rotate`: expected finite angles in degrees within ±1e6, got {rotate:?}"
+                )));
+            }
+            keys.push(Key {
+                time: k.time,
+                translate,
+                rotate,
+            });
+        }
+        let interpolation = match self.interpolation.as_deref() {
+            None | Some("linear") => Interpolation::Linear,
+            Some("catmull-rom") => Interpolation::CatmullRom,
+            Some(other) => {
+                return Err(err(format!(
+                    "`{key}.interpolation`: expected \"linear\" or \"catmull-rom\", got \"{other}\""
+                )))
+            }
+        };
+        let pivot = match self.pivot {
+            Some(p) if point_ok(&p) => p,
+            Some(p) => {
+                return Err(err(format!(
+                    "`{key}.pivot`: expected a finite point within ±{} m, got {p:?}",
+                    crate::scene::MAX_COORDINATE
+                )))
+            }
+            None => shape.bounds().map_or([0.0; 3], |(lo, hi)| {
+                std::array::from_fn(|a| 0.5 * (lo[a] + hi[a]))
+            }),
+        };
+        Ok(Keyframes {
+            keys,
+            interpolation,
+            pivot,
+        })
+    }
+
+    /// The frames of a VDB sequence the run reaches, each read and checked, and how fast the
+    /// surface moves between them.
+    fn to_sequence(
+        &self,
+        key: &str,
+        pattern: &str,
+        time: &TimeParams,
+        base: &std::path::Path,
+        src: &str,
+    ) -> Result<Sequence, SceneError> {
+        let err = |m: String| SceneError::new(src, m);
+        let runs = pattern
+            .as_bytes()
+            .windows(2)
+            .filter(|w| w[0] != b'#' && w[1] == b'#')
+            .count()
+            + usize::from(pattern.starts_with('#'));
+        if runs != 1 {
+            return Err(err(format!(
+                "`{key}.vdb`: a sequence's name holds one run of `#` for the frame number, got \"{pattern}\""
+            )));
+        }
+        let fps = self.fps.unwrap_or(time.fps);
+        if !(fps.is_finite() && fps > 0.0 && fps <= 1e6) {
+            return Err(err(format!(
+                "`{key}.fps`: expected frames per second above 0 and at most 1e6, got {fps}"
+            )));
+        }
+        let first = self.first_frame.unwrap_or(1);
+        let run_end = time.frames as f64 / time.fps;
+        let count = (run_end * fps - 1e-9).ceil().max(0.0) as u32 + 1;
+        let width = pattern.matches('#').count();
+        let mut frames = Vec::with_capacity(count as usize);
+        for k in 0..count {
+            let n = first.saturating_add(k);
+            let name = pattern.replacen(&"#".repeat(width), &format!("{n:0width$}"), 1);
+            let path = base.join(&name);
+            if !path.exists() {
+                return Err(err(format!(
+                    "`{key}.vdb`: frame {n} of the sequence is missing: {} (the run's {} frames \
+                     at {} fps need files {first} to {} at {fps} fps)",
+                    path.display(),
+                    time.frames,
+                    time.fps,
+                    first.saturating_add(count - 1)
+                )));
+            }
+            let g = crate::shapes::read_level_set(&path, self.grid.as_deref())
+                .map_err(|e| err(format!("`{key}.vdb`: {e}")))?;
+            frames.push(std::sync::Arc::new(g));
+        }
+        let interval = 1.0 / fps;
+        let speeds = frames
+            .windows(2)
+            .map(|w| normal_speed(&w[0], &w[1], interval))
+            .collect();
+        Ok(Sequence {
+            frames,
+            interval,
+            speeds,
+        })
     }
 }
 

@@ -406,6 +406,8 @@ fn restore_in(
             "has a volume record that is not finite",
         ));
     }
+    // Moving obstacles' solid is evaluated at the checkpoint's moment.
+    sim.solids.time = time;
     let (tiles, slots, share) = read_grid(&mut p, sim, payload.len(), comm)?;
     read_particles(&mut p, sim, &tiles, &slots, share.as_ref())?;
     if p.0.remaining() != 0 {

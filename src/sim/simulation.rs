@@ -12,7 +12,7 @@ use crate::levelset;
 use crate::particles::{Particles, ResampleStats};
 use crate::pressure::{Poisson, ProjectionStats};
 use crate::sim::Scene;
-use crate::solids::{face_weights, Solids};
+use crate::solids::{face_velocities, face_weights, intact_cells, tile_changed, Changed, Solids};
 use crate::sources::{self, Way};
 use crate::transfer;
 use crate::vec3::norm;
@@ -207,9 +207,7 @@ impl Simulation {
             distributable(&scene)?;
         }
         let domain = scene.domain.clone();
-        let solids = Solids {
-            obstacles: scene.obstacles.clone(),
-        };
+        let solids = Solids::new(scene.obstacles.clone(), domain.h());
         let band_cells = scene
             .solver
             .band_cells(plan.particle_band(scene.particles.band));
@@ -348,8 +346,9 @@ impl Simulation {
     /// Current liquid volume (m³), over every rank.
     pub fn liquid_volume(&self) -> f64 {
         let g = &self.grid;
-        let parts =
-            levelset::liquid_volume_parts(&g.topology, &self.domain, &g.phi, g.solid.as_ref());
+        let moving = self.solids.any_moving();
+        let solid = g.solid.as_ref();
+        let parts = levelset::liquid_volume_parts(&g.topology, &self.domain, &g.phi, solid, moving);
         self.halo().sum(&g.topology, &parts)
     }
 
@@ -460,7 +459,23 @@ impl Simulation {
             grid_speed.max(fastest_source)
         };
         let cfl = self.scene.solver.cfl;
-        let cap = self.scene.time.max_dt;
+        let mut cap = self.scene.time.max_dt;
+        let mut capped_by = "`time.max_dt`".to_string();
+        // A moving obstacle passes at most one cell per step, so a thin wall never steps over
+        // liquid (and the level set extended into what it uncovers stays within reach).
+        if self.solids.any_moving() {
+            let look = cap.min(1.0 / self.scene.time.fps);
+            let fastest = (0..4)
+                .map(|i| {
+                    let a = self.time + look * i as f64 / 4.0;
+                    self.solids.max_speed(a, a + look / 4.0, &self.domain)
+                })
+                .fold(0.0, f64::max);
+            if fastest > 0.0 && h / fastest < cap {
+                cap = h / fastest;
+                capped_by = format!("a moving obstacle at {fastest:.3e} m/s (one cell per step)");
+            }
+        }
         let dt = match self.scene.time.look_ahead {
             LookAhead::Bridson => cfl * h / (speed + (5.0 * h * g).sqrt()),
             LookAhead::Gravity => cfl_step(cfl * h, speed, g),
@@ -474,7 +489,7 @@ impl Simulation {
                 ),
             )
         } else if speed.is_finite() {
-            (cap, "`time.max_dt`".into())
+            (cap, capped_by)
         } else {
             (f64::NAN, "the velocity is not finite".into())
         }
@@ -544,7 +559,8 @@ impl Simulation {
                 }
             }
         }
-        let sweeps = self.move_surface(dt, long_traces, &mut fault, &mut t);
+        let intact = self.move_solids(dt, &mut t);
+        let sweeps = self.move_surface(dt, long_traces, intact, &mut fault, &mut t);
         if !kinematic {
             self.project(dt, &mut fault, &mut t);
         } else if let Some(p) = self.particles.as_mut() {
@@ -711,14 +727,51 @@ impl Simulation {
         t.add("flows", start.elapsed().as_secs_f64() * 1e3);
     }
 
+    /// Moving obstacles to the end of a step of length `dt`: the solid field evaluated again on
+    /// the tiles near their paths. Returns, when something moved, which cells' level set came
+    /// through the step intact (outside the solid at both ends of it); the rest are covered or
+    /// uncovered, and the surface update extends the liquid's level set into them.
+    fn move_solids(&mut self, dt: f64, t: &mut Timings) -> Option<Field<u8>> {
+        if !self.solids.any_moving() {
+            return None;
+        }
+        let start = Instant::now();
+        let (t0, t1) = (self.time, self.time + dt);
+        self.solids.time = t1;
+        let changed = self.solids.changed(t0, t1);
+        if matches!(changed, Changed::Nowhere) {
+            return None;
+        }
+        let (solids, domain, g) = (&self.solids, &self.domain, &mut self.grid);
+        let topo = &g.topology;
+        if let Some(field) = &mut g.solid {
+            use rayon::prelude::*;
+            field
+                .tiles_mut()
+                .par_iter_mut()
+                .enumerate()
+                .for_each(|(s, tile)| {
+                    let c = topo.coord(s);
+                    if tile_changed(domain, &changed, c) {
+                        *tile = solids.node_tile(domain, c);
+                    }
+                });
+        }
+        let intact = intact_cells(domain, topo, solids, t0, t1);
+        t.add("solids", start.elapsed().as_secs_f64() * 1e3);
+        Some(intact)
+    }
+
     /// Algorithm 1, steps 1–6, with Algorithm 2: the particles and the grid advected, the
     /// surface rebuilt from both, the topology updated and θ rasterised for the next step.
     /// `long_traces`: back-traces reach further than a tile, so the advection refreshes every
-    /// ghost. Returns the reinitialisation's sweep count.
+    /// ghost. `intact`: where obstacles moved, the cells whose level set survived the step (see
+    /// [`Simulation::move_solids`]). Returns the reinitialisation's sweep count.
     fn move_surface(
         &mut self,
         dt: f64,
         long_traces: bool,
+        intact: Option<Field<u8>>,
         fault: &mut FirstFault,
         t: &mut Timings,
     ) -> u32 {
@@ -782,6 +835,14 @@ impl Simulation {
                 finite(&grid.phi, halo),
             );
         }
+        if let Some(mut ok) = intact {
+            // Covered and uncovered cells take the level set of the liquid beside them: a cell a
+            // moving wall uncovers would otherwise keep what advection brought out of the solid.
+            let layers = (grid.band / domain.h() as f32).ceil() as u32 + 2;
+            t.time("solids", || {
+                crate::grid::extend(&grid.topology, &mut grid.phi, &mut ok, layers, halo)
+            });
+        }
         let rule = interface_rule(plan.has_particles(), theta.as_ref());
         let solver = &scene.solver;
         let sweeps = stages::reinitialize(grid, domain, solver, self.steps, rule, halo, t);
@@ -831,6 +892,7 @@ impl Simulation {
         let Simulation {
             scene,
             domain,
+            solids,
             grid,
             particles,
             plan,
@@ -839,6 +901,12 @@ impl Simulation {
             last_flows,
             ..
         } = self;
+        let (t0, t1) = (self.time, self.time + dt);
+        let solid_velocity = solids.any_moving().then(|| {
+            t.time("solids", || {
+                face_velocities(domain, &grid.topology, solids, t0, t1)
+            })
+        });
         let halo: &dyn Halo = share(dist.as_ref());
         // Rate sources' divergence, on the slots of their tiles in the topology of now.
         let topo = &grid.topology;
@@ -878,6 +946,7 @@ impl Simulation {
             params: &scene.pressure,
             divergence,
             local: (!rated.is_empty()).then_some(&local as _),
+            solid_velocity: solid_velocity.as_ref(),
             particles: plan.has_particles(),
         };
         let (stats, particle_vel) = stages::project(grid, &pr, dt, halo, t);

@@ -492,6 +492,8 @@ pub struct Projection<'a> {
     pub divergence: f64,
     /// What sources add to it per cell of a slot.
     pub local: Option<pressure::LocalDivergence<'a>>,
+    /// Where obstacles move, the solid's velocity on the faces near them.
+    pub solid_velocity: Option<&'a [SubField<f32>; 3]>,
     /// Whether particles will read the velocity afterwards.
     pub particles: bool,
 }
@@ -527,14 +529,21 @@ pub fn project(
             domain.h(),
             pr.divergence,
             pr.local,
+            pr.solid_velocity,
             pr.params,
             halo,
         )
     });
     let layers = (g.band / domain.h() as f32).ceil() as u32 + 1;
     let particle_vel = t.time("extrapolate", || {
-        velocity::extrapolate(topo, &mut g.vel, &mut proj.valid, layers, halo);
-        velocity::enforce_solid(&mut g.vel, &proj.op.weights);
+        let w = &proj.op.weights;
+        let barriers = g
+            .solid
+            .is_some()
+            .then(|| crate::solids::barriers(domain, topo, w));
+        let b = barriers.as_ref();
+        velocity::extrapolate(topo, &mut g.vel, &mut proj.valid, b, layers, halo);
+        velocity::enforce_solid(&mut g.vel, &proj.op.weights, pr.solid_velocity);
         pr.particles.then(|| {
             let mut v = velocity::continue_linearly(topo, &g.vel, &proj.valid, &proj.op.weights);
             for c in &mut v {

@@ -1,11 +1,14 @@
-//! Static obstacles: their signed distance sampled at cell corners on active tiles, and the open
+//! Obstacles: their signed distance sampled at cell corners on active tiles, and the open
 //! fraction of each MAC face that the variational pressure solve (Batty, Bertails, Bridson 2007)
 //! weights with. A scene without obstacles has no solid field at all: only the domain walls close
-//! faces then.
+//! faces then. An obstacle may move ([`Motion`]): the solid is then a function of time, and the
+//! tiles it passes are evaluated again every step.
 
 mod fraction;
+mod motion;
 
 pub use fraction::{fraction_inside_quad, fraction_inside_segment};
+pub use motion::{normal_speed, Interpolation, Key, Keyframes, Motion, Placement, Pose, Sequence};
 
 use crate::grid::{
     local_coord, tile_origin, tile_voxels, Domain, Field, SubField, Topology, TILE_VOXELS,
@@ -14,19 +17,24 @@ use crate::shapes::Shape;
 use crate::vec3::add;
 use rayon::prelude::*;
 
-/// A static solid.
+/// A solid, still or moving.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Obstacle {
-    /// Its shape.
+    /// Its shape (where keyframes start from; a sequence's first frame).
     pub shape: Shape,
     /// Solid outside the shape instead of inside (a container).
     pub invert: bool,
+    /// How it moves; `None` for a static obstacle.
+    pub motion: Option<Motion>,
 }
 
 impl Obstacle {
-    /// Signed distance to the solid, negative inside it.
-    pub fn sdf(&self, p: [f64; 3]) -> f64 {
-        let d = self.shape.sdf(p);
+    /// Signed distance to the solid at `time`, negative inside it.
+    pub fn sdf(&self, p: [f64; 3], time: f64) -> f64 {
+        let d = match &self.motion {
+            None => self.shape.sdf(p),
+            Some(m) => m.sdf(&self.shape, p, time),
+        };
         if self.invert {
             -d
         } else {
@@ -35,30 +43,165 @@ impl Obstacle {
     }
 }
 
-/// The union of a scene's static obstacles.
+/// Cells (of the grid's spacing) a moving obstacle's distance reaches before it is clamped: far
+/// from it the solid field is then the same at every moment, so only the tiles near its path
+/// need evaluating again. Four cells cover the particles' push-out, the obstacle images of the
+/// particle surface and the blend's ramp near solids.
+pub const MOVING_REACH_CELLS: f64 = 4.0;
+
+/// The union of a scene's obstacles at one moment.
 #[derive(Clone, Debug, Default)]
 pub struct Solids {
     /// The obstacles, united.
     pub obstacles: Vec<Obstacle>,
+    /// The moment the solid is evaluated at (s).
+    pub time: f64,
+    /// How far a moving obstacle's distance reaches (m), [`MOVING_REACH_CELLS`] cells.
+    pub reach: f64,
+}
+
+/// The obstacles placed at one moment, for evaluating many points.
+pub struct Snapshot<'a> {
+    solids: &'a Solids,
+    places: Vec<Option<Placement>>,
+}
+
+impl Snapshot<'_> {
+    /// One obstacle's distance (a moving one's clamped to ±reach).
+    fn distance(&self, i: usize, p: [f64; 3]) -> f64 {
+        let o = &self.solids.obstacles[i];
+        let d = match (&o.motion, &self.places[i]) {
+            (Some(m), Some(at)) => m
+                .sdf_placed(&o.shape, at, p)
+                .clamp(-self.solids.reach, self.solids.reach),
+            _ => o.shape.sdf(p),
+        };
+        if o.invert {
+            -d
+        } else {
+            d
+        }
+    }
+
+    /// Signed distance to the nearest obstacle, negative inside.
+    pub fn sdf(&self, p: [f64; 3]) -> f64 {
+        (0..self.places.len())
+            .map(|i| self.distance(i, p))
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// The solid's velocity at a world point over a step of `dt` from `before` to this
+    /// moment: that of the obstacle nearest the point if it moves, else zero.
+    pub fn velocity(&self, before: &Snapshot, p: [f64; 3], dt: f64) -> [f64; 3] {
+        let mut best = (f64::INFINITY, None);
+        for i in 0..self.places.len() {
+            let d = self.distance(i, p);
+            if d < best.0 {
+                best = (d, Some(i));
+            }
+        }
+        let Some(i) = best.1 else { return [0.0; 3] };
+        let o = &self.solids.obstacles[i];
+        match (&o.motion, &before.places[i], &self.places[i]) {
+            (Some(m), Some(a), Some(b)) => m.velocity_placed(&o.shape, (a, b), p, dt),
+            _ => [0.0; 3],
+        }
+    }
+}
+
+/// Where the solid changed over a step.
+pub enum Changed {
+    /// Nowhere: no obstacle moved.
+    Nowhere,
+    /// Within these world boxes.
+    Within(Vec<([f64; 3], [f64; 3])>),
+    /// Anywhere (an unbounded shape moved).
+    Anywhere,
 }
 
 impl Solids {
+    /// The obstacles of a scene with cells of `h`, at time 0.
+    pub fn new(obstacles: Vec<Obstacle>, h: f64) -> Solids {
+        Solids {
+            obstacles,
+            time: 0.0,
+            reach: MOVING_REACH_CELLS * h,
+        }
+    }
+
     /// Whether there is anything solid besides the domain walls.
     pub fn is_empty(&self) -> bool {
         self.obstacles.is_empty()
     }
 
-    /// Signed distance to the nearest obstacle at a world point, negative inside.
+    /// Whether some obstacle moves.
+    pub fn any_moving(&self) -> bool {
+        self.obstacles.iter().any(|o| o.motion.is_some())
+    }
+
+    /// Where every obstacle is at `time`.
+    pub fn at(&self, time: f64) -> Snapshot<'_> {
+        Snapshot {
+            solids: self,
+            places: self
+                .obstacles
+                .iter()
+                .map(|o| o.motion.as_ref().map(|m| m.place(time)))
+                .collect(),
+        }
+    }
+
+    /// Signed distance to the nearest obstacle at a world point at `time`, negative inside
+    /// (moving obstacles' distances clamped to ±`reach`).
+    pub fn sdf_at(&self, p: [f64; 3], time: f64) -> f64 {
+        self.at(time).sdf(p)
+    }
+
+    /// Signed distance to the nearest obstacle at a world point now, negative inside.
     pub fn sdf(&self, p: [f64; 3]) -> f64 {
+        self.sdf_at(p, self.time)
+    }
+
+    /// The fastest any obstacle's surface moves between `t0` and `t1` (m/s).
+    pub fn max_speed(&self, t0: f64, t1: f64, domain: &Domain) -> f64 {
+        let size = domain.size();
+        let o = domain.transform.origin;
+        let bounds = (o, std::array::from_fn(|a| o[a] + size[a]));
         self.obstacles
             .iter()
-            .map(|o| o.sdf(p))
-            .fold(f64::INFINITY, f64::min)
+            .filter_map(|ob| ob.motion.as_ref().map(|m| (m, &ob.shape)))
+            .filter(|(m, _)| m.moves_between(t0, t1))
+            .map(|(m, shape)| m.max_speed(shape, t0, t1, bounds))
+            .fold(0.0, f64::max)
+    }
+
+    /// Where the solid field differs between `t0` and `t1`: the moving obstacles' surfaces at
+    /// both times, widened by their reach.
+    pub fn changed(&self, t0: f64, t1: f64) -> Changed {
+        let mut boxes = Vec::new();
+        for o in &self.obstacles {
+            let Some(m) = &o.motion else { continue };
+            if !m.moves_between(t0, t1) {
+                continue;
+            }
+            match m.swept_bounds(&o.shape, t0, t1) {
+                Some((lo, hi)) => {
+                    boxes.push((lo.map(|v| v - self.reach), hi.map(|v| v + self.reach)))
+                }
+                None => return Changed::Anywhere,
+            }
+        }
+        if boxes.is_empty() {
+            Changed::Nowhere
+        } else {
+            Changed::Within(boxes)
+        }
     }
 
     /// The node signed distances of one tile: voxel (i,j,k) holds the value at the cell's lowest
     /// corner, world `origin + (i,j,k)·h`.
     pub fn node_tile(&self, domain: &Domain, tile: [i32; 3]) -> [f32; TILE_VOXELS] {
+        let now = self.at(self.time);
         let o = tile_origin(tile);
         let h = domain.h();
         let w = domain.transform.origin;
@@ -69,7 +212,7 @@ impl Solids {
                 w[1] + c[1] as f64 * h,
                 w[2] + c[2] as f64 * h,
             ];
-            *v = self.sdf(p) as f32;
+            *v = now.sdf(p) as f32;
         }
         out
     }
@@ -83,6 +226,115 @@ impl Solids {
             .for_each(|(s, t)| *t = self.node_tile(domain, topology.coord(s)));
         f
     }
+}
+
+/// Whether tile `tile`'s cells and nodes (and the faces between) meet the region `changed`.
+pub fn tile_changed(domain: &Domain, changed: &Changed, tile: [i32; 3]) -> bool {
+    match changed {
+        Changed::Nowhere => false,
+        Changed::Anywhere => true,
+        Changed::Within(boxes) => {
+            let h = domain.h();
+            let o = domain.transform.origin;
+            let t0 = tile_origin(tile);
+            let lo: [f64; 3] = std::array::from_fn(|a| o[a] + t0[a] as f64 * h);
+            let hi: [f64; 3] = std::array::from_fn(|a| lo[a] + 8.0 * h);
+            boxes
+                .iter()
+                .any(|(bl, bh)| (0..3).all(|a| lo[a] <= bh[a] && hi[a] >= bl[a]))
+        }
+    }
+}
+
+/// The solid's velocity on the faces of the tiles where it changed over the step `t0`..`t1`
+/// (face `a` of voxel v at its centre), zero on faces the domain's walls close and on faces
+/// more than a cell from the solid (no weight there reads it). Blocks only where some face
+/// moves.
+pub fn face_velocities(
+    domain: &Domain,
+    topology: &Topology,
+    solids: &Solids,
+    t0: f64,
+    t1: f64,
+) -> [SubField<f32>; 3] {
+    let changed = solids.changed(t0, t1);
+    let h = domain.h();
+    std::array::from_fn(|axis| {
+        SubField::from_blocks(topology, 0.0f32, 0.0, |s, out| {
+            let tile = topology.coord(s);
+            if !tile_changed(domain, &changed, tile) {
+                return;
+            }
+            let (before, after) = (solids.at(t0), solids.at(t1));
+            for ((_, c), v) in tile_voxels(tile_origin(tile)).zip(out.iter_mut()) {
+                if face_open_in_domain(domain, c, axis) == 0.0 {
+                    continue;
+                }
+                let mut p = domain.transform.voxel_center(c);
+                p[axis] -= 0.5 * h;
+                if after.sdf(p) > h {
+                    continue;
+                }
+                *v = after.velocity(&before, p, t1 - t0)[axis] as f32;
+            }
+        })
+    })
+}
+
+/// Per slot, 1 for a cell whose centre lies outside the solid both at `t0` and at `t1` (its
+/// level set came through the step intact), 0 for one inside at either: covered by a moving
+/// solid, or uncovered by it (advected from inside the solid). Only tiles where the solid
+/// changed can hold zeros.
+pub fn intact_cells(
+    domain: &Domain,
+    topology: &Topology,
+    solids: &Solids,
+    t0: f64,
+    t1: f64,
+) -> Field<u8> {
+    let changed = solids.changed(t0, t1);
+    let mut f = Field::new(topology, 1u8);
+    f.tiles_mut()
+        .par_iter_mut()
+        .enumerate()
+        .for_each(|(s, out)| {
+            let tile = topology.coord(s);
+            if !tile_changed(domain, &changed, tile) {
+                return;
+            }
+            let (before, after) = (solids.at(t0), solids.at(t1));
+            for ((_, c), v) in tile_voxels(tile_origin(tile)).zip(out.iter_mut()) {
+                let p = domain.transform.voxel_center(c);
+                if before.sdf(p) < 0.0 || after.sdf(p) < 0.0 {
+                    *v = 0;
+                }
+            }
+        });
+    f
+}
+
+/// Per axis, 1 on the faces obstacles close (weight 0 inside the domain): barriers that the
+/// velocity's extrapolation does not cross. The domain's walls are not marked: nothing lies
+/// beyond them.
+pub fn barriers(
+    domain: &Domain,
+    topology: &Topology,
+    weights: &[SubField<f32>; 3],
+) -> [SubField<u8>; 3] {
+    std::array::from_fn(|axis| {
+        let w = &weights[axis];
+        SubField::from_blocks(topology, 0u8, 0, |s, out| {
+            if !w.has(s) {
+                return;
+            }
+            let o = tile_origin(topology.coord(s));
+            for (n, (b, &wn)) in out.iter_mut().zip(w.tile(s).iter()).enumerate() {
+                if wn <= 0.0 && face_open_in_domain(domain, add(o, local_coord(n)), axis) > 0.0 {
+                    *b = 1;
+                }
+            }
+        })
+    })
 }
 
 /// Open fractions below this count as closed.
@@ -122,11 +374,18 @@ fn tile_face_weights(
         let mut open = face_open_in_domain(domain, g, axis);
         if open > 0.0 {
             if let Some(nb) = &nb {
-                // The face's four corners: nodes v, v+e_b, v+e_c, v+e_b+e_c (cyclic order).
+                // The face's four corners: nodes v, v+e_b, v+e_c, v+e_b+e_c (cyclic order). A
+                // corner on a closed high wall lies in a tile beyond the domain, which is never
+                // active (it would read as no solid, opening the last row of faces through any
+                // obstacle that meets the wall): it takes the node a cell inside.
                 let at = |db: i32, dc: i32| {
                     let mut q = l;
-                    q[b] += db;
-                    q[c] += dc;
+                    for (axis, d) in [(b, db), (c, dc)] {
+                        let inside = d == 0 || g[axis] + 1 < domain.cells[axis];
+                        if inside || domain.is_open(axis, 1) {
+                            q[axis] += d;
+                        }
+                    }
                     nb.at(q[0], q[1], q[2])
                 };
                 let inside = fraction_inside_quad(at(0, 0), at(1, 0), at(1, 1), at(0, 1));

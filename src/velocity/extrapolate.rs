@@ -10,50 +10,40 @@
 //! there a rotating field held constant is slower by ωΔx. [`continue_linearly`] gives them a copy
 //! whose first air layer continues the field linearly.
 
-use crate::grid::{local_coord, Field, Halo, SubField, Topology, TILE_VOXELS};
+use crate::grid::{extend, local_coord, Field, Halo, SubField, Topology, BLOCKED, TILE_VOXELS};
 use rayon::prelude::*;
 
 /// Extends each component outwards from its valid faces by up to `layers` faces; faces still
 /// without a value afterwards are set to zero. `valid` comes in as 1 on the faces the projection
-/// set and leaves marked with the layer each face was filled in (2 for the first, …). Ghost
-/// tiles are refreshed before each pass and on return; the passes stop when no process's tiles
-/// grow. Collective.
+/// set and leaves marked with the layer each face was filled in (2 for the first, …). Faces
+/// `barriers` marks (non-zero: those obstacles close) are neither filled nor read: velocity
+/// carried through a closed face reached the far side of a thin wall, and a back-trace there
+/// brought the liquid through it (a 2-cell wall passed 0.9 % of the liquid it held back in
+/// 0.1 s of sloshing). Ghost tiles are refreshed before each pass and on return; the passes
+/// stop when no process's tiles grow. Collective.
 pub fn extrapolate(
     topology: &Topology,
     vel: &mut [Field<f32>; 3],
     valid: &mut [Field<u8>; 3],
+    barriers: Option<&[SubField<u8>; 3]>,
     layers: u32,
     halo: &dyn Halo,
 ) {
-    for (u, ok) in vel.iter_mut().zip(valid.iter_mut()) {
-        halo.refresh(u);
-        halo.refresh(ok);
-        for pass in 0..layers {
-            let todo: Vec<usize> = (0..topology.len())
-                .into_par_iter()
-                .filter(|&s| halo.owns(s) && ok.tile(s).contains(&0))
-                .collect();
-            if !halo.any(!todo.is_empty()) {
-                break;
-            }
-            let results: Vec<Option<([f32; TILE_VOXELS], [u8; TILE_VOXELS])>> = todo
-                .par_iter()
-                .map(|&s| layer(topology, u, ok, s, (pass + 2).min(255) as u8))
-                .collect();
-            let mut grew = false;
-            for (&s, r) in todo.iter().zip(results) {
-                if let Some((vals, flags)) = r {
-                    *u.tile_mut(s) = vals;
-                    *ok.tile_mut(s) = flags;
-                    grew = true;
-                }
-            }
-            halo.refresh(u);
-            halo.refresh(ok);
-            if !halo.any(grew) {
-                break;
-            }
+    for (a, (u, ok)) in vel.iter_mut().zip(valid.iter_mut()).enumerate() {
+        if let Some(b) = barriers.map(|b| &b[a]) {
+            ok.tiles_mut()
+                .par_iter_mut()
+                .enumerate()
+                .filter(|(s, _)| b.has(*s))
+                .for_each(|(s, f)| {
+                    for (flag, &closed) in f.iter_mut().zip(b.tile(s).iter()) {
+                        if closed != 0 {
+                            *flag = BLOCKED;
+                        }
+                    }
+                });
         }
+        extend(topology, u, ok, layers, halo);
         u.tiles_mut()
             .par_iter_mut()
             .zip(ok.tiles().par_iter())
@@ -65,45 +55,6 @@ pub fn extrapolate(
                 }
             });
     }
-}
-
-/// One layer on tile `s`, its new faces marked `mark`; `None` when nothing in the tile changed.
-fn layer(
-    topology: &Topology,
-    u: &Field<f32>,
-    ok: &Field<u8>,
-    s: usize,
-    mark: u8,
-) -> Option<([f32; TILE_VOXELS], [u8; TILE_VOXELS])> {
-    let un = u.neighborhood(topology, s);
-    let on = ok.neighborhood(topology, s);
-    let mut vals = *un.home();
-    let mut flags = *on.home();
-    let mut changed = false;
-    for n in 0..TILE_VOXELS {
-        if flags[n] != 0 {
-            continue;
-        }
-        let l = local_coord(n);
-        let mut sum = 0.0f32;
-        let mut count = 0u32;
-        for a in 0..3 {
-            for d in [-1, 1] {
-                let mut q = l;
-                q[a] += d;
-                if on.at(q[0], q[1], q[2]) != 0 {
-                    sum += un.at(q[0], q[1], q[2]);
-                    count += 1;
-                }
-            }
-        }
-        if count > 0 {
-            vals[n] = sum / count as f32;
-            flags[n] = mark;
-            changed = true;
-        }
-    }
-    changed.then_some((vals, flags))
 }
 
 /// A copy of the extrapolated `vel` whose first layer of air faces (marked 2 by [`extrapolate`])

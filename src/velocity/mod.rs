@@ -26,18 +26,25 @@ pub fn add_gravity(vel: &mut [Field<f32>; 3], gravity: [f64; 3], dt: f64) {
     }
 }
 
-/// Zero velocity on closed faces (weight 0): walls and faces buried in static obstacles.
-pub fn enforce_solid(vel: &mut [Field<f32>; 3], weights: &[SubField<f32>; 3]) {
-    for (f, w) in vel.iter_mut().zip(weights.iter()) {
+/// The solid's velocity on closed faces (weight 0): zero on walls and faces buried in static
+/// obstacles, `solid`'s on faces a moving obstacle closes.
+pub fn enforce_solid(
+    vel: &mut [Field<f32>; 3],
+    weights: &[SubField<f32>; 3],
+    solid: Option<&[SubField<f32>; 3]>,
+) {
+    for (a, (f, w)) in vel.iter_mut().zip(weights.iter()).enumerate() {
+        let us = solid.map(|u| &u[a]);
         f.tiles_mut()
             .par_iter_mut()
             .enumerate()
             .filter(|(s, _)| w.has(*s))
             .for_each(|(s, t)| {
                 let wt = w.tile(s);
+                let moving = us.filter(|u| u.has(s)).map(|u| u.tile(s));
                 for n in 0..512 {
                     if wt[n] <= 0.0 {
-                        t[n] = 0.0;
+                        t[n] = moving.map_or(0.0, |u| u[n]);
                     }
                 }
             });

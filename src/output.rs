@@ -49,8 +49,10 @@ pub fn frame_grids(sim: &Simulation) -> Vec<AnyGrid> {
             )));
         }
     }
-    // Static obstacles: written once, in the first frame; moving ones in every frame.
-    if want("collision") && (sim.frame <= 1 || sim.solids.any_moving()) {
+    // Static obstacles on request, once, in the first frame; a moving obstacle in every frame,
+    // asked for or not: it is the animated geometry a renderer needs beside the liquid.
+    let moving = sim.solids.any_moving();
+    if (want("collision") && sim.frame <= 1) || moving {
         if let Some(solid) = &sim.grid.solid {
             // Node (i,j,k) sits at the cell corner origin + (i,j,k)·h.
             let t = sim.domain.transform.origin;

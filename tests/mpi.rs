@@ -488,6 +488,42 @@ fn what_cannot_run_distributed_is_refused_by_name() {
     }
 }
 
+/// Moving obstacles over ranks: the paddle (a rotating box on keyframes) writes the same frames,
+/// checkpoints and statistics on 1 and 2 ranks, its `collision` grid in every frame.
+#[test]
+fn moving_obstacles_write_the_same_bytes_on_one_and_two_ranks() {
+    for method in ["levelset", "exnb"] {
+        let mut dirs = Vec::new();
+        for ranks in [1, 2] {
+            let out = scratch(&format!("mpi-paddle-{method}-{ranks}"));
+            let args = method_args(
+                "scenes/paddle.toml",
+                method,
+                "32",
+                out.to_str().unwrap(),
+                "8",
+                false,
+            );
+            run_ok(ranks, &args_ref(&args));
+            dirs.push(out);
+        }
+        assert_same(&dirs[0], &dirs[1], 8);
+        // The paddle moved between frames 3 and 8 (it starts at 0.1 s): its grid changed.
+        let collision = |frame: u32| {
+            let file = dirs[0].join(format!("paddle.{frame:04}.vdb"));
+            let data = std::fs::read(&file).unwrap();
+            exnb::io::vdb::read_float(&data, Some("collision"))
+                .unwrap()
+                .voxels
+        };
+        assert_ne!(
+            collision(3),
+            collision(8),
+            "{method}: the paddle stood still"
+        );
+    }
+}
+
 /// Sources and drains over ranks: the faucet (a filling tap, an open drain) with the level set
 /// and both particle methods writes the same frames, checkpoints and statistics on 1 and 2 ranks,
 /// with liquid both added and removed.

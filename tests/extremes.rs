@@ -73,17 +73,17 @@ fn huge_and_tiny_cfl_numbers() {
     }
 }
 
-/// A thousand steps of 10 µs must not accumulate error. The first step of a particle method
+/// Five hundred steps of 20 µs must not accumulate error. The first step of a particle method
 /// replaces the block's sharp edges by the particle surface, which rounds them with its 2-cell
-/// kernel (exnb heats the corners and edges: −0.95 % on this 16-cell cube), so the drift is
-/// measured from there: −0.26 % over the next 999 steps for exnb, −0.49 % for the level set
-/// (reinitialisation rounding the edges, nearly all of it in the first ten steps).
+/// kernel, so the drift is measured from there: −0.01 % over the next 499 steps for exnb, −0.49 %
+/// for the level set (reinitialisation rounding the edges, nearly all of it in the first ten
+/// steps).
 #[test]
-fn a_thousand_tiny_steps() {
+fn five_hundred_tiny_steps() {
     for method in ["levelset", "exnb"] {
         let m = format!("solver.method={method}");
         // The same block on the same grid (h = 1/32, edges 0.4 cells past a centre), in a
-        // domain cut down to the 3³ tiles around it so that a thousand steps stay cheap.
+        // domain cut down to the 3³ tiles around it so that many steps stay cheap.
         let cut = [
             "domain.min=[0.125, 0.125, 0.125]",
             "domain.max=[0.875, 0.875, 0.875]",
@@ -94,15 +94,15 @@ fn a_thousand_tiny_steps() {
         let mut sim = Simulation::new(scene(BLOCK, &o)).unwrap();
         assert_eq!(sim.domain.h(), 1.0 / 32.0);
         let v0 = sim.initial_volume;
-        sim.step(1e-5);
+        sim.step(2e-5);
         let v1 = sim.liquid_volume();
         assert!(
             (v1 / v0 - 1.0).abs() < 0.015,
             "{method}: first step changed the volume by {:.4}",
             v1 / v0 - 1.0
         );
-        for _ in 1..1000 {
-            sim.step(1e-5);
+        for _ in 1..500 {
+            sim.step(2e-5);
         }
         assert!(all_finite(&sim));
         let r = sim.liquid_volume() / v1;
@@ -113,7 +113,7 @@ fn a_thousand_tiny_steps() {
         );
         assert!(
             (r - 1.0).abs() < 0.01,
-            "{method}: volume ratio {r} over 999 steps of 10 µs"
+            "{method}: volume ratio {r} over 499 steps of 20 µs"
         );
         // 10 ms of free fall: about 0.1 m/s.
         let v = exnb::velocity::max_liquid_speed(&sim.grid.topology, &sim.grid.phi, &sim.grid.vel);

@@ -54,14 +54,15 @@ const PLUNGE: &str = r#"
     translate = [0.0, -0.2, 0.0]
 "#;
 
-/// The mean liquid level over the columns two cells clear of the plunging box's footprint.
+/// The mean liquid level over the columns whose centres lie outside the plunging box's
+/// footprint.
 fn free_level(sim: &Simulation) -> f64 {
     let h = sim.domain.h();
     let (mut sum, mut n) = (0.0, 0);
     for i in 0..32 {
         for k in 0..32 {
             let (x, z) = ((i as f64 + 0.5) * h, (k as f64 + 0.5) * h);
-            let clear = |c: f64| !(0.15 - 2.0 * h..=0.35 + 2.0 * h).contains(&c);
+            let clear = |c: f64| !(0.15..=0.35).contains(&c);
             if clear(x) || clear(z) {
                 sum += column_level(sim, i, k);
                 n += 1;
@@ -75,7 +76,8 @@ fn free_level(sim: &Simulation) -> f64 {
 fn a_plunged_box_raises_the_pool_by_its_submerged_volume() {
     // By 0.8 s the box has been held 0.1 m deep for 0.4 s. The pool's rise over the whole tank
     // is the volume the box displaces: its 0.04 m² footprint times its depth below the
-    // surface. The level is read from φ over the columns clear of the box.
+    // surface, plus what the liquid's own volume changed by. The level is read from φ over the
+    // columns outside the box. Measured: 0.993 (levelset), 0.992 (exnb), 0.990 (flip).
     // nbflip's band is flip's surface; the thin-wall test runs it.
     let (tank, foot, bottom) = (0.25, 0.04, 0.1);
     for method in ["levelset", "exnb", "flip"] {
@@ -88,12 +90,15 @@ fn a_plunged_box_raises_the_pool_by_its_submerged_volume() {
             .map(|s| (s.liquid_volume / v0 - 1.0).abs())
             .fold(0.0, f64::max);
         assert!(drift < 0.01, "{method}: volume drifted by {drift:.4}");
+        // The rise is the submerged volume plus what the liquid's own volume changed by.
         let level = free_level(&sim);
-        let displaced = (level - level0) * tank;
+        let gained = stats.last().unwrap().liquid_volume - v0;
+        let displaced = (level - level0) * tank - gained;
         let submerged = foot * (level - bottom);
         let ratio = displaced / submerged;
+        eprintln!("{method}: displaced / submerged {ratio:.4}, gained {gained:.2e}");
         assert!(
-            (ratio - 1.0).abs() < 0.1,
+            (ratio - 1.0).abs() < 0.03,
             "{method}: the pool rose {:.4} m, displacing {displaced:.3e} m³ for a submerged \
              {submerged:.3e} m³ (ratio {ratio:.3})",
             level - level0

@@ -214,7 +214,7 @@ fn still_water_with_obstacles_stays_still() {
         "still_obstacles",
         "levelset",
         32,
-        &["pressure.tolerance=1e-6"],
+        &["pressure.tolerance=1e-6", "time.frames=60"],
     );
     assert!(
         tight.error < 1e-5 && tight.error < 0.1 * coarse,

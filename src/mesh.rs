@@ -51,7 +51,7 @@ pub fn extract(topo: &Topology, domain: &Domain, phi: &Field<f32>, sub: u32) -> 
         .map(|slot| tile_triangles(topo, phi, hi, s, slot))
         .collect();
     let (vertices, triangles) = weld(&parts);
-    let normals = gradient_normals(topo, phi, &vertices);
+    let normals = normals(topo, phi, hi, domain.h() as f32, &vertices);
     Mesh {
         vertices,
         normals,
@@ -183,24 +183,64 @@ fn weld(parts: &[Vec<[Corner; 3]>]) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
     (vertices, triangles)
 }
 
-/// Unit normals from φ's central differences at each vertex.
-fn gradient_normals(topo: &Topology, phi: &Field<f32>, vertices: &[[f32; 3]]) -> Vec<[f32; 3]> {
+/// Unit normals: φ's central differences at each vertex (read within the domain's last cells
+/// `hi`, one-sided at a wall), except on the caps that close the liquid on the wall planes
+/// (index −½ and `hi` + ½), which take the wall's outward normal: a cap is flat, and φ's
+/// gradient there says nothing about it (it shaded as stripes). A cap's vertices lie past the
+/// last cell centres (on the plane, or off it on the lattice's diagonals near the free
+/// surface). The wall normal gives way to
+/// the gradient over the cell next to the free surface (where φ inside rises to 0 from −h), so
+/// the seam between cap and free surface shades smoothly.
+fn normals(
+    topo: &Topology,
+    phi: &Field<f32>,
+    hi: [f32; 3],
+    h: f32,
+    vertices: &[[f32; 3]],
+) -> Vec<[f32; 3]> {
+    let unit = |g: [f32; 3]| {
+        let len = norm(g).max(1e-20);
+        [g[0] / len, g[1] / len, g[2] / len]
+    };
+    let inside = |p: [f32; 3]| -> [f32; 3] { std::array::from_fn(|a| p[a].clamp(0.0, hi[a])) };
     vertices
         .par_iter()
         .map(|&p| {
             let slot = topo
-                .slot(tile_of(crate::particles::cell_of(p)))
+                .slot(tile_of(crate::particles::cell_of(inside(p))))
                 .unwrap_or(0);
             let sm = Sampler::new(phi, topo, slot);
             let d = 0.5f32;
-            let g: [f32; 3] = std::array::from_fn(|a| {
+            let gradient = unit(std::array::from_fn(|a| {
                 let (mut lo, mut up) = (p, p);
                 lo[a] -= d;
                 up[a] += d;
-                sm.trilinear(up) - sm.trilinear(lo)
+                let (lo, up) = (inside(lo), inside(up));
+                let span = up[a] - lo[a];
+                if span > 0.0 {
+                    (sm.trilinear(up) - sm.trilinear(lo)) / span
+                } else {
+                    0.0
+                }
+            }));
+            // Past the last cell centre lies only the closing layer: a cap.
+            let wall: [f32; 3] = std::array::from_fn(|a| {
+                if p[a] < 0.0 {
+                    -1.0
+                } else if p[a] > hi[a] {
+                    1.0
+                } else {
+                    0.0
+                }
             });
-            let len = norm(g).max(1e-20);
-            [g[0] / len, g[1] / len, g[2] / len]
+            if wall == [0.0; 3] {
+                return gradient;
+            }
+            let w = (-sm.trilinear(inside(p)) / h).clamp(0.0, 1.0);
+            let wall = unit(wall);
+            unit(std::array::from_fn(|a| {
+                w * wall[a] + (1.0 - w) * gradient[a]
+            }))
         })
         .collect()
 }

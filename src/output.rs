@@ -4,6 +4,7 @@
 use crate::grid::{local_coord, tile_origin, Coord, Field, Topology};
 use crate::io::vdb::{self, AnyGrid, GridClass, Leaf, Meta, VdbGrid};
 use crate::io::write_atomic;
+use crate::sim::params::SurfaceWalls;
 use crate::sim::Simulation;
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
@@ -56,7 +57,8 @@ pub fn frame_grids(sim: &Simulation) -> Vec<AnyGrid> {
         if let Some(solid) = &sim.grid.solid {
             // Node (i,j,k) sits at the cell corner origin + (i,j,k)·h.
             let t = sim.domain.transform.origin;
-            grids.push(AnyGrid::Float(level_set_grid(sim, "collision", solid, t)));
+            let g = level_set_grid(sim, "collision", solid, t, false);
+            grids.push(AnyGrid::Float(g));
         }
     }
     grids
@@ -269,58 +271,134 @@ fn grid_frame<T: vdb::VdbValue>(
 /// simulation keeps), inactive values exactly ±background, interior tiles as −background tiles.
 pub fn surface_grid(sim: &Simulation) -> VdbGrid<f32> {
     let t = sim.domain.transform.voxel_center([0, 0, 0]);
-    level_set_grid(sim, "surface", &sim.grid.phi, t)
+    match sim.scene.output.surface_walls {
+        SurfaceWalls::Clip => level_set_grid(sim, "surface", &sim.grid.phi, t, false),
+        SurfaceWalls::Extend => {
+            let phi = extended_into_obstacles(sim);
+            level_set_grid(sim, "surface", &phi, t, true)
+        }
+    }
+}
+
+/// The liquid's level set with the cells inside obstacles taken from the liquid beside them
+/// (extended a cell per layer across the band's width), so that a mesher closes the liquid
+/// against an obstacle's surface rather than along whatever the solid's cells held. Collective.
+fn extended_into_obstacles(sim: &Simulation) -> Field<f32> {
+    let g = &sim.grid;
+    let mut phi = g.phi.clone();
+    if let Some(solid) = &g.solid {
+        let topo = &g.topology;
+        let mut ok = Field::new(topo, 1u8);
+        ok.tiles_mut()
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(s, t)| {
+                let nodes = solid.neighborhood(topo, s);
+                for (n, v) in t.iter_mut().enumerate() {
+                    if crate::levelset::cell_in_solid(&nodes, n) {
+                        *v = 0;
+                    }
+                }
+            });
+        let layers = (g.band / sim.domain.h() as f32).ceil() as u32 + 1;
+        crate::grid::extend(topo, &mut phi, &mut ok, layers, sim.halo());
+    }
+    phi
 }
 
 /// A level set on the tiles (signed distance in metres), active within the band, translated so
-/// that voxel (0,0,0) sits at `translation`.
+/// that voxel (0,0,0) sits at `translation`. With `beyond_walls`, the band continues a tile past
+/// each closed wall, every voxel there taking the value of the nearest cell inside (constant
+/// along the wall's normal).
 fn level_set_grid(
     sim: &Simulation,
     name: &str,
     field: &Field<f32>,
     translation: [f64; 3],
+    beyond_walls: bool,
 ) -> VdbGrid<f32> {
     let g = &sim.grid;
     let bg = g.band;
     let topo = &g.topology;
     let halo = sim.halo();
-    // Per tile: a leaf, an interior tile (its origin), or nothing (all outside). A rank of a
+    let domain = &sim.domain;
+    // A block of values as a leaf, an interior tile (its origin), or nothing (all outside).
+    let encode = |origin: Coord, values: &[f32; 512], live: &dyn Fn(usize) -> bool| {
+        let mut leaf = Leaf::new(origin, bg);
+        let mut all_in = true;
+        for (n, &v) in values.iter().enumerate() {
+            let active = live(n) && v.abs() < bg;
+            if active {
+                leaf.set_active(n, v);
+            } else if v < 0.0 {
+                leaf.values[n] = -bg;
+            }
+            all_in &= !active && v < 0.0;
+        }
+        if all_in {
+            (None, Some(leaf.origin))
+        } else if !leaf.any_active() && leaf.values.iter().all(|&v| v == bg) {
+            (None, None)
+        } else {
+            (Some(leaf), None)
+        }
+    };
+    // Per tile, its block and (beyond walls) the blocks past the walls it meets. A rank of a
     // distributed run writes the tiles it owns.
-    let parts: Vec<(Option<Leaf<f32>>, Option<Coord>)> = (0..topo.len())
+    let parts: Vec<Vec<(Option<Leaf<f32>>, Option<Coord>)>> = (0..topo.len())
         .into_par_iter()
         .map(|s| {
             if !halo.owns(s) {
-                return (None, None);
+                return Vec::new();
             }
+            let tile = topo.coord(s);
             let phi = field.tile(s);
-            let inside = topo.active_mask(s);
-            let mut leaf = Leaf::new(tile_origin(topo.coord(s)), bg);
-            let mut all_in = true;
-            for (n, &v) in phi.iter().enumerate() {
-                let live = inside.get(n) && v.abs() < bg;
-                if live {
-                    leaf.set_active(n, v);
-                } else if v < 0.0 {
-                    leaf.values[n] = -bg;
+            if !beyond_walls {
+                let inside = topo.active_mask(s);
+                return vec![encode(tile_origin(tile), phi, &|n| inside.get(n))];
+            }
+            // Every voxel of a block past a wall reads the cell its coordinates clamp to, which
+            // lies in this tile for exactly the blocks counted here.
+            let o = tile_origin(tile);
+            let clamped = |origin: Coord| -> [f32; 512] {
+                std::array::from_fn(|n| {
+                    let l = local_coord(n);
+                    let c =
+                        domain.clamp_walls([origin[0] + l[0], origin[1] + l[1], origin[2] + l[2]]);
+                    phi[crate::grid::voxel_offset(c)]
+                })
+            };
+            let (lo, hi) = domain.tile_bounds();
+            let mut out = vec![encode(o, &clamped(o), &|_| true)];
+            for d in neighbour_offsets() {
+                let t = [tile[0] + d[0], tile[1] + d[1], tile[2] + d[2]];
+                let past = (0..3).all(|a| match d[a] {
+                    1 => t[a] > hi[a] && !domain.is_open(a, 1),
+                    -1 => t[a] < lo[a] && !domain.is_open(a, 0),
+                    _ => true,
+                });
+                if past {
+                    let origin = tile_origin(t);
+                    out.push(encode(origin, &clamped(origin), &|_| true));
                 }
-                all_in &= !live && v < 0.0;
             }
-            if all_in {
-                (None, Some(leaf.origin))
-            } else if !leaf.any_active() && leaf.values.iter().all(|&v| v == bg) {
-                (None, None)
-            } else {
-                (Some(leaf), None)
-            }
+            out
         })
         .collect();
     let mut grid = grid_frame(sim, name, GridClass::LevelSet, bg);
     grid.translation = translation;
-    for (leaf, tile) in parts {
+    for (leaf, tile) in parts.into_iter().flatten() {
         grid.leaves.extend(leaf);
         grid.tiles.extend(tile.map(|o| (o, -bg)));
     }
     grid
+}
+
+/// The 26 offsets to a tile's neighbours.
+fn neighbour_offsets() -> impl Iterator<Item = Coord> {
+    (0..27)
+        .map(|k| [k / 9 - 1, (k / 3) % 3 - 1, k % 3 - 1])
+        .filter(|d| *d != [0, 0, 0])
 }
 
 /// Whether a voxel is in the liquid or its band (where velocities mean something).

@@ -131,6 +131,37 @@ fn a_ball_meshes_closed_outward_and_with_its_volume() {
             let dot = (r[0] * p[3] as f64 + r[1] * p[4] as f64 + r[2] * p[5] as f64) / len;
             assert!(dot > 0.9, "normal · radial = {dot}");
         }
+        // Vertex normals against the mesh's own shape: the area-weighted mean of the normals
+        // of the triangles around each vertex, within 10°.
+        let mut faces = vec![[0.0f64; 3]; verts.len()];
+        for t in &tris {
+            let p = t.map(|i| verts[i as usize]);
+            let e1 = [0, 1, 2].map(|a| (p[1][a] - p[0][a]) as f64);
+            let e2 = [0, 1, 2].map(|a| (p[2][a] - p[0][a]) as f64);
+            let n = [
+                e1[1] * e2[2] - e1[2] * e2[1],
+                e1[2] * e2[0] - e1[0] * e2[2],
+                e1[0] * e2[1] - e1[1] * e2[0],
+            ];
+            for &i in t {
+                for a in 0..3 {
+                    faces[i as usize][a] += n[a];
+                }
+            }
+        }
+        let worst = verts
+            .iter()
+            .zip(&faces)
+            .map(|(p, f)| {
+                let len = (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt();
+                let cos = (f[0] * p[3] as f64 + f[1] * p[4] as f64 + f[2] * p[5] as f64) / len;
+                cos.clamp(-1.0, 1.0).acos().to_degrees()
+            })
+            .fold(0.0, f64::max);
+        assert!(
+            worst < 10.0,
+            "sub {sub}: a normal {worst:.1}° off its faces'"
+        );
     }
 }
 
@@ -152,6 +183,45 @@ fn a_pool_against_the_walls_is_closed_on_the_walls() {
     assert!(
         (v / want - 1.0).abs() < 0.02,
         "mesh volume {v} vs liquid {want}"
+    );
+    // The caps that close the pool on the walls shade flat: a cap vertex more than a cell
+    // below the free surface has the wall's outward normal; the free surface's normals point
+    // up, and so do the seam's, where cap and free surface meet.
+    let (lo, h) = (sim.domain.transform.origin, sim.domain.h());
+    let size = sim.domain.size();
+    let hi: [f64; 3] = std::array::from_fn(|a| lo[a] + size[a]);
+    let top = verts.iter().map(|p| p[1] as f64).fold(f64::MIN, f64::max);
+    let (mut caps, mut seams) = (0, 0);
+    for p in &verts {
+        // Past the last cell centre (half a cell from the wall): the closing cap.
+        let on = |a: usize| {
+            if (p[a] as f64) < lo[a] + 0.5 * h - 1e-6 {
+                -1.0
+            } else if (p[a] as f64) > hi[a] - 0.5 * h + 1e-6 {
+                1.0
+            } else {
+                0.0
+            }
+        };
+        let wall = [on(0), on(1), on(2)];
+        let n = [p[3] as f64, p[4] as f64, p[5] as f64];
+        let count = wall.iter().filter(|w| **w != 0.0).count();
+        if count == 1 && (p[1] as f64) < top - 1.5 * h {
+            caps += 1;
+            for a in 0..3 {
+                assert!(
+                    (n[a] - wall[a]).abs() < 1e-3,
+                    "cap normal {n:?} on wall {wall:?} at {p:?}, top {top}"
+                );
+            }
+        } else if wall[1] == 0.0 && (p[1] as f64 - top).abs() < 0.1 * h {
+            seams += usize::from(count > 0);
+            assert!(n[1] > 0.99, "free-surface normal {n:?} at {p:?}");
+        }
+    }
+    assert!(
+        caps > 100 && seams > 10,
+        "{caps} cap and {seams} seam vertices"
     );
 }
 

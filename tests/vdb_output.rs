@@ -440,3 +440,77 @@ fn collision_and_heat_grids() {
         .iter()
         .all(|g| g.name() != "collision"));
 }
+
+/// Where OpenVDB's own mesher (`volumeToMesh`, pyopenvdb's `convertToQuads`) puts the vertices
+/// of `file`'s `surface` within `reach` m of the walls x = 0 and x = `size` (inside the domain,
+/// whose z also runs from 0 to `size`) and above `above` m: the largest distance of their
+/// heights from `level`.
+fn wall_vertex_deviation(file: &Path, size: f64, reach: f64, above: f64, level: f64) -> f64 {
+    let script = r#"
+import sys, json
+import pyopenvdb as vdb
+f, size, reach, above, level = sys.argv[1], *map(float, sys.argv[2:6])
+g = vdb.read(f, "surface")
+points, quads = g.convertToQuads(0.0)
+near = [p for p in points if (0.0 <= p[0] <= reach or size - reach <= p[0] <= size)
+        and 0.0 <= p[2] <= size and p[1] > above]
+print(json.dumps({"count": len(near), "worst": max((abs(p[1] - level) for p in near), default=-1.0)}))
+"#;
+    let out = Command::new(PYTHON)
+        .arg("-c")
+        .arg(script)
+        .arg(file)
+        .args([size, reach, above, level].map(|v| v.to_string()))
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {PYTHON}: {e}"));
+    let text = String::from_utf8_lossy(&out.stdout);
+    let v: Value = serde_json::from_str(&text).unwrap_or_else(|e| {
+        panic!(
+            "no JSON ({e}): {text}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        )
+    });
+    assert!(
+        v["count"].as_u64().unwrap() > 0,
+        "no vertices near the walls"
+    );
+    v["worst"].as_f64().unwrap()
+}
+
+#[test]
+fn a_pool_meets_the_walls_flat_in_openvdbs_mesh_of_its_surface() {
+    // A pool at rest 0.3 m deep in a 1 m box at 32 cells. The surface grid carries its band a
+    // tile past the walls, so OpenVDB's mesher continues the free surface to the wall instead
+    // of closing the liquid along the last active voxels (a staircase of voxel faces down the
+    // wall); `surface_walls = "clip"` keeps that for users who want the liquid cut at the wall.
+    let pool = "name = \"pool\"\n[domain]\nresolution = 32\n[solver]\nmethod = \"levelset\"\n\
+                [[liquid]]\nshape = \"box\"\nmin = [-0.1, -0.1, -0.1]\nmax = [1.1, 0.3, 1.1]\n";
+    let h = 1.0 / 32.0;
+    let dir = scratch("surface-walls");
+    let mut worst = HashMap::new();
+    for walls in ["extend", "clip"] {
+        let set = format!("output.surface_walls=\"{walls}\"");
+        let mut sim = Simulation::new(scene(pool, &[&set])).unwrap();
+        sim.frame = 1;
+        let out = dir.join(walls);
+        std::fs::create_dir_all(&out).unwrap();
+        output::write_frame(&sim, &out).unwrap();
+        let file = output::frame_path(&out, "pool", 1);
+        worst.insert(walls, wall_vertex_deviation(&file, 1.0, h, 0.05, 0.3));
+    }
+    eprintln!(
+        "near the walls: extended {:.4} cells, clipped {:.3} cells",
+        worst["extend"] / h,
+        worst["clip"] / h
+    );
+    assert!(
+        worst["extend"] < 0.1 * h,
+        "extended: a vertex near the wall {:.3} cells off the free surface",
+        worst["extend"] / h
+    );
+    assert!(
+        worst["clip"] > 0.5 * h,
+        "clipped: the mesh should close down the wall ({:.3} cells)",
+        worst["clip"] / h
+    );
+}

@@ -227,6 +227,30 @@ pub struct OutputParams {
     /// (no gather of the state) unless the frame also writes a mesh or particles (or the `heat`
     /// grid); `false` gathers the state to rank 0 and writes from it. The same bytes either way.
     pub vdb_parts: bool,
+    /// What the `surface` grid holds at walls and obstacles. Left out of the resolved scene
+    /// when it is the default, so older checkpoints still resume.
+    #[serde(skip_serializing_if = "SurfaceWalls::is_default")]
+    pub surface_walls: SurfaceWalls,
+}
+
+/// The `surface` grid at the domain's walls and inside obstacles.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SurfaceWalls {
+    /// The band continues a tile past every closed wall (each voxel the value of the nearest
+    /// cell inside) and into obstacles (extended from the liquid beside them), so a mesher of
+    /// the file alone meets walls with the free surface, not a staircase of voxel faces.
+    #[default]
+    Extend,
+    /// As simulated: the band stops at the walls, and inside obstacles holds whatever the
+    /// liquid's level set had there.
+    Clip,
+}
+
+impl SurfaceWalls {
+    fn is_default(&self) -> bool {
+        *self == SurfaceWalls::default()
+    }
 }
 
 impl Default for OutputParams {
@@ -241,6 +265,7 @@ impl Default for OutputParams {
             particles: false,
             checkpoint_every: 1,
             vdb_parts: true,
+            surface_walls: SurfaceWalls::default(),
         }
     }
 }

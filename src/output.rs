@@ -345,7 +345,7 @@ fn level_set_grid(
     };
     // Per tile, its block and (beyond walls) the blocks past the walls it meets. A rank of a
     // distributed run writes the tiles it owns.
-    let parts: Vec<Vec<(Option<Leaf<f32>>, Option<Coord>)>> = (0..topo.len())
+    let parts: Vec<Vec<Block>> = (0..topo.len())
         .into_par_iter()
         .map(|s| {
             if !halo.owns(s) {
@@ -393,6 +393,9 @@ fn level_set_grid(
     }
     grid
 }
+
+/// One block of a level-set grid: a leaf, an interior tile (its origin), or neither.
+type Block = (Option<Leaf<f32>>, Option<Coord>);
 
 /// The 26 offsets to a tile's neighbours.
 fn neighbour_offsets() -> impl Iterator<Item = Coord> {

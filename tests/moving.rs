@@ -435,36 +435,6 @@ fn bad_keyframes_and_sequences_are_refused_with_the_key_named() {
 fn a_run_with_a_moving_obstacle_resumes_to_the_same_bytes() {
     // The paddle swings from 0.1 s: the checkpoint at frame 5 is mid-swing. Its solid is a
     // function of time alone, evaluated again on resuming.
-    let scene = repo_path("scenes/paddle.toml");
-    let scene = scene.to_str().unwrap();
-    let (straight, resumed) = (scratch("paddle-straight"), scratch("paddle-resumed"));
-    let run = |out: &std::path::Path, frames: &str, resume: bool| {
-        let o = out.to_str().unwrap();
-        let mut args = vec![
-            "run",
-            scene,
-            "--method",
-            "flip",
-            "--resolution",
-            "32",
-            "--frames",
-            frames,
-            "--quiet",
-            "--out",
-            o,
-        ];
-        if resume {
-            args.push("--resume");
-        }
-        let r = exnb_run(&args);
-        assert_eq!(r.code, 0, "{}", r.stderr);
-    };
-    run(&straight, "8", false);
-    run(&resumed, "5", false);
-    run(&resumed, "8", true);
-    for f in ["paddle.0008.vdb", "checkpoint.bin"] {
-        let same =
-            std::fs::read(straight.join(f)).unwrap() == std::fs::read(resumed.join(f)).unwrap();
-        assert!(same, "{f} differs after resuming");
-    }
+    let files = ["paddle.0008.vdb", "checkpoint.bin"];
+    assert_resumes_to_the_same_bytes("scenes/paddle.toml", "flip", 5, 8, &files);
 }

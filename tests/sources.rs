@@ -285,36 +285,6 @@ fn a_scene_without_sources_reports_no_flows() {
 fn a_run_with_sources_resumes_to_the_same_bytes() {
     // The faucet's tap starts at 0.1 s: the checkpoint at frame 4 holds what it and the drain
     // have moved, which the controller's target needs.
-    let scene = repo_path("scenes/faucet.toml");
-    let scene = scene.to_str().unwrap();
-    let (straight, resumed) = (scratch("flows-straight"), scratch("flows-resumed"));
-    let run = |out: &std::path::Path, frames: &str, resume: bool| {
-        let o = out.to_str().unwrap();
-        let mut args = vec![
-            "run",
-            scene,
-            "--method",
-            "nbflip",
-            "--resolution",
-            "32",
-            "--frames",
-            frames,
-            "--quiet",
-            "--out",
-            o,
-        ];
-        if resume {
-            args.push("--resume");
-        }
-        let r = exnb_run(&args);
-        assert_eq!(r.code, 0, "{}", r.stderr);
-    };
-    run(&straight, "6", false);
-    run(&resumed, "4", false);
-    run(&resumed, "6", true);
-    for f in ["faucet.0006.vdb", "checkpoint.bin"] {
-        let same =
-            std::fs::read(straight.join(f)).unwrap() == std::fs::read(resumed.join(f)).unwrap();
-        assert!(same, "{f} differs after resuming");
-    }
+    let files = ["faucet.0006.vdb", "checkpoint.bin"];
+    assert_resumes_to_the_same_bytes("scenes/faucet.toml", "nbflip", 4, 6, &files);
 }

@@ -28,21 +28,6 @@ pub struct Obstacle {
     pub motion: Option<Motion>,
 }
 
-impl Obstacle {
-    /// Signed distance to the solid at `time`, negative inside it.
-    pub fn sdf(&self, p: [f64; 3], time: f64) -> f64 {
-        let d = match &self.motion {
-            None => self.shape.sdf(p),
-            Some(m) => m.sdf(&self.shape, p, time),
-        };
-        if self.invert {
-            -d
-        } else {
-            d
-        }
-    }
-}
-
 /// Cells (of the grid's spacing) a moving obstacle's distance reaches before it is clamped: far
 /// from it the solid field is then the same at every moment, so only the tiles near its path
 /// need evaluating again. Four cells cover the particles' push-out, the obstacle images of the
@@ -151,15 +136,10 @@ impl Solids {
         }
     }
 
-    /// Signed distance to the nearest obstacle at a world point at `time`, negative inside
-    /// (moving obstacles' distances clamped to ±`reach`).
-    pub fn sdf_at(&self, p: [f64; 3], time: f64) -> f64 {
-        self.at(time).sdf(p)
-    }
-
-    /// Signed distance to the nearest obstacle at a world point now, negative inside.
+    /// Signed distance to the nearest obstacle at a world point now, negative inside (moving
+    /// obstacles' distances clamped to ±`reach`).
     pub fn sdf(&self, p: [f64; 3]) -> f64 {
-        self.sdf_at(p, self.time)
+        self.at(self.time).sdf(p)
     }
 
     /// The fastest any obstacle's surface moves between `t0` and `t1` (m/s).

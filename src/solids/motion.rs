@@ -242,11 +242,6 @@ impl Motion {
         }
     }
 
-    /// The moving shape's own signed distance at world `p` and `time`.
-    pub fn sdf(&self, shape: &Shape, p: Vec3, time: f64) -> f64 {
-        self.sdf_placed(shape, &self.place(time), p)
-    }
-
     /// The velocity of the solid at world `p` over a step of `dt` from placement `a` to `b`:
     /// for keyframes, the path of the body point at `p` at the step's end (so the faces sweep
     /// exactly the body's volume over the step); for a sequence, the surface's normal speed

@@ -122,3 +122,54 @@ pub fn write_file(dir: &std::path::Path, name: &str, text: &str) -> String {
     std::fs::write(&p, text).unwrap();
     p.display().to_string()
 }
+
+/// Runs the repository scene `scene` with `method` at 32 cells for `frames` frames straight, and
+/// again killed after `first` frames then resumed; asserts that `files` of both runs' outputs
+/// hold the same bytes.
+pub fn assert_resumes_to_the_same_bytes(
+    scene: &str,
+    method: &str,
+    first: u32,
+    frames: u32,
+    files: &[&str],
+) {
+    let path = repo_path(scene);
+    let path = path.to_str().unwrap();
+    let tag = std::path::Path::new(scene)
+        .file_stem()
+        .unwrap()
+        .to_string_lossy();
+    let (straight, resumed) = (
+        scratch(&format!("{tag}-straight")),
+        scratch(&format!("{tag}-resumed")),
+    );
+    let run = |out: &std::path::Path, frames: u32, resume: bool| {
+        let (o, f) = (out.to_str().unwrap(), frames.to_string());
+        let mut args = vec![
+            "run",
+            path,
+            "--method",
+            method,
+            "--resolution",
+            "32",
+            "--frames",
+            &f,
+            "--quiet",
+            "--out",
+            o,
+        ];
+        if resume {
+            args.push("--resume");
+        }
+        let r = exnb_run(&args);
+        assert_eq!(r.code, 0, "{}", r.stderr);
+    };
+    run(&straight, frames, false);
+    run(&resumed, first, false);
+    run(&resumed, frames, true);
+    for f in files {
+        let same =
+            std::fs::read(straight.join(f)).unwrap() == std::fs::read(resumed.join(f)).unwrap();
+        assert!(same, "{f} differs after resuming");
+    }
+}

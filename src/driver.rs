@@ -233,22 +233,27 @@ pub fn run_ranks(
     let started = Instant::now();
     let mut tally = Tally::default();
     let mut bar = ProgressBar::new(opts.progress, frames);
-    for _ in sim.frame..frames {
+    // A fresh run first writes frame 0, the initial state, so that a sequence starts where the
+    // simulation does (frame k is the state at k/fps); it has no steps and no checkpoint.
+    let mut initial = sim.frame == 0;
+    while initial || sim.frame < frames {
         let mut steps: Vec<StepStats> = Vec::new();
-        let ran = sim.run_frame(|s: &StepStats| {
-            tally.peak = tally.peak.max(s.memory_bytes);
-            tally.step_ms += s.timings_ms.get("total").unwrap_or(0.0);
-            steps.push(s.clone());
-            bar.step(s);
-        });
-        if let Err(why) = ran {
-            bar.finish();
-            // The good steps of the frame are kept, so the statistics show the run up to it.
-            write_log(&steps)?;
-            return Err(RunError::Numerical(format!("{source}: {why}")));
+        if !initial {
+            let ran = sim.run_frame(|s: &StepStats| {
+                tally.peak = tally.peak.max(s.memory_bytes);
+                tally.step_ms += s.timings_ms.get("total").unwrap_or(0.0);
+                steps.push(s.clone());
+                bar.step(s);
+            });
+            if let Err(why) = ran {
+                bar.finish();
+                // The good steps of the frame are kept, so the statistics show the run up to it.
+                write_log(&steps)?;
+                return Err(RunError::Numerical(format!("{source}: {why}")));
+            }
         }
         let every = sim.scene.output.checkpoint_every;
-        let checkpoint = every > 0 && sim.frame.is_multiple_of(every);
+        let checkpoint = !initial && every > 0 && sim.frame.is_multiple_of(every);
         let output = &sim.scene.output;
         let files = output.vdb || output.mesh || output.particles;
         // A distributed frame assembles its OpenVDB file from the ranks' encoded leaves and its
@@ -310,7 +315,10 @@ pub fn run_ranks(
                     .map_err(|e| fail(io_error(&format!("cannot write {}", ckpt.display()), e)))?;
             }
         }
-        bar.frame_done(sim.frame);
+        if !initial {
+            bar.frame_done(sim.frame);
+        }
+        initial = false;
     }
     bar.finish();
     let summary = summarise(&sim, frames, started.elapsed().as_secs_f64(), &tally);

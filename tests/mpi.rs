@@ -66,8 +66,9 @@ fn steps(dir: &Path) -> Vec<serde_json::Value> {
 
 fn assert_same(a: &Path, b: &Path, frames: usize) {
     let fa = files(a);
+    // Frame 0, the initial state, and one file per frame run.
     let vdbs = fa.iter().filter(|f| f.ends_with(".vdb")).count();
-    assert_eq!(vdbs, frames, "{fa:?}");
+    assert_eq!(vdbs, frames + 1, "{fa:?}");
     assert_eq!(fa, files(b));
     for f in &fa {
         let same = std::fs::read(a.join(f)).unwrap() == std::fs::read(b.join(f)).unwrap();

@@ -321,6 +321,7 @@ fn frames_are_written_atomically_by_the_run() {
         names,
         [
             "checkpoint.bin",
+            "dam_break.0000.vdb",
             "dam_break.0001.vdb",
             "dam_break.0002.vdb",
             "stats.jsonl",

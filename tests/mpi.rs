@@ -402,8 +402,9 @@ fn frames_assembled_from_the_ranks_leaves_are_the_same_bytes() {
             dirs.push(out);
         }
         for d in &dirs[1..] {
+            // Frames 0 to 3 (no checkpoint).
             let fa = files(&dirs[0]);
-            assert_eq!(fa.len(), 3);
+            assert_eq!(fa.len(), 4, "{fa:?}");
             assert_eq!(fa, files(d));
             for f in &fa {
                 let same =

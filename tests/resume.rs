@@ -57,8 +57,9 @@ fn steps(dir: &Path) -> Vec<String> {
 }
 
 fn assert_same_run(a: &Path, b: &Path) {
+    // Frames 0 to 6, each a VDB and a particle file.
     let files = frame_files(a);
-    assert_eq!(files.len(), 12, "{files:?}");
+    assert_eq!(files.len(), 14, "{files:?}");
     assert_eq!(files, frame_files(b));
     for f in &files {
         assert!(

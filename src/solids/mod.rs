@@ -75,9 +75,8 @@ impl Snapshot<'_> {
             .fold(f64::INFINITY, f64::min)
     }
 
-    /// The solid's velocity at a world point over a step of `dt` from `before` to this
-    /// moment: that of the obstacle nearest the point if it moves, else zero.
-    pub fn velocity(&self, before: &Snapshot, p: [f64; 3], dt: f64) -> [f64; 3] {
+    /// The signed distance to the nearest obstacle and which one it is.
+    pub fn nearest(&self, p: [f64; 3]) -> (f64, Option<usize>) {
         let mut best = (f64::INFINITY, None);
         for i in 0..self.places.len() {
             let d = self.distance(i, p);
@@ -85,7 +84,12 @@ impl Snapshot<'_> {
                 best = (d, Some(i));
             }
         }
-        let Some(i) = best.1 else { return [0.0; 3] };
+        best
+    }
+
+    /// The velocity at a world point of obstacle `i` (zero if it stands still) over a step of
+    /// `dt` from `before` to this moment.
+    pub fn velocity(&self, before: &Snapshot, i: usize, p: [f64; 3], dt: f64) -> [f64; 3] {
         let o = &self.solids.obstacles[i];
         match (&o.motion, &before.places[i], &self.places[i]) {
             (Some(m), Some(a), Some(b)) => m.velocity_placed(&o.shape, (a, b), p, dt),
@@ -252,10 +256,13 @@ pub fn face_velocities(
                 }
                 let mut p = domain.transform.voxel_center(c);
                 p[axis] -= 0.5 * h;
-                if after.sdf(p) > h {
-                    continue;
+                // The nearest obstacle's, if the face lies within a cell of the solid.
+                match after.nearest(p) {
+                    (d, Some(i)) if d <= h => {
+                        *v = after.velocity(&before, i, p, t1 - t0)[axis] as f32;
+                    }
+                    _ => {}
                 }
-                *v = after.velocity(&before, p, t1 - t0)[axis] as f32;
             }
         })
     })

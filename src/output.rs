@@ -185,7 +185,7 @@ pub fn surface_mesh(sim: &Simulation) -> crate::mesh::Mesh {
     let mut m = crate::mesh::extract(
         &g.topology,
         &sim.domain,
-        &g.phi,
+        &written_level_set(sim),
         sim.scene.output.mesh_resolution,
     );
     let t = &sim.domain.transform;
@@ -201,7 +201,7 @@ pub fn write_extras(sim: &Simulation, out: &Path) -> std::io::Result<usize> {
     let mut bytes = 0;
     if o.mesh {
         let m = surface_mesh(sim);
-        let data = crate::io::ply::mesh(&m.vertices, &m.normals, &m.triangles);
+        let data = crate::io::ply::mesh(domain_box(sim), &m.vertices, &m.normals, &m.triangles);
         write_atomic(&mesh_path(out, &sim.scene.name, sim.frame), &data)?;
         bytes += data.len();
     }
@@ -211,20 +211,31 @@ pub fn write_extras(sim: &Simulation, out: &Path) -> std::io::Result<usize> {
         let mut pos = Vec::with_capacity(p.liquid_count() + p.spray.len());
         let mut vel = Vec::with_capacity(pos.capacity());
         let mut ballistic = Vec::with_capacity(pos.capacity());
+        let mut ids = Vec::with_capacity(if p.with_ids { pos.capacity() } else { 0 });
         for b in &p.buckets {
             pos.extend(b.pos.iter().map(world));
             vel.extend_from_slice(&b.vel);
             ballistic.extend(std::iter::repeat_n(false, b.len()));
+            ids.extend_from_slice(&b.id);
         }
         pos.extend(p.spray.pos.iter().map(world));
         vel.extend_from_slice(&p.spray.vel);
         ballistic.extend(std::iter::repeat_n(true, p.spray.len()));
-        let data =
-            crate::io::ply::particles(&pos, &vel, p.radius * t.voxel_size as f32, &ballistic);
+        ids.extend_from_slice(&p.spray.id);
+        let radius = p.radius * t.voxel_size as f32;
+        let ids = p.with_ids.then_some(&ids[..]);
+        let data = crate::io::ply::particles(domain_box(sim), &pos, &vel, radius, &ballistic, ids);
         write_atomic(&particles_path(out, &sim.scene.name, sim.frame), &data)?;
         bytes += data.len();
     }
     Ok(bytes)
+}
+
+/// The domain's world-space corners (m).
+fn domain_box(sim: &Simulation) -> ([f64; 3], [f64; 3]) {
+    let lo = sim.domain.transform.origin;
+    let size = sim.domain.size();
+    (lo, std::array::from_fn(|a| lo[a] + size[a]))
 }
 
 fn hash(s: &str) -> u64 {
@@ -234,6 +245,7 @@ fn hash(s: &str) -> u64 {
 }
 
 fn metadata(sim: &Simulation) -> Vec<(String, Meta)> {
+    let (lo, hi) = domain_box(sim);
     vec![
         (
             "creator".into(),
@@ -243,6 +255,9 @@ fn metadata(sim: &Simulation) -> Vec<(String, Meta)> {
         ("time".into(), Meta::Double(sim.time)),
         ("method".into(), Meta::Str(sim.method().name().into())),
         ("scene".into(), Meta::Str(sim.scene.name.clone())),
+        // The simulation box's corners in metres: a renderer frames the domain from them.
+        ("domain_min".into(), Meta::Vec3d(lo)),
+        ("domain_max".into(), Meta::Vec3d(hi)),
     ]
 }
 
@@ -271,13 +286,35 @@ fn grid_frame<T: vdb::VdbValue>(
 /// simulation keeps), inactive values exactly ±background, interior tiles as −background tiles.
 pub fn surface_grid(sim: &Simulation) -> VdbGrid<f32> {
     let t = sim.domain.transform.voxel_center([0, 0, 0]);
-    match sim.scene.output.surface_walls {
-        SurfaceWalls::Clip => level_set_grid(sim, "surface", &sim.grid.phi, t, false),
-        SurfaceWalls::Extend => {
-            let phi = extended_into_obstacles(sim);
-            level_set_grid(sim, "surface", &phi, t, true)
+    let beyond_walls = sim.scene.output.surface_walls == SurfaceWalls::Extend;
+    level_set_grid(sim, "surface", &written_level_set(sim), t, beyond_walls)
+}
+
+/// The liquid's level set as frames write it (the `surface` grid and the mesh): extended into
+/// obstacles with `surface_walls = "extend"`, then smoothed by `output.smooth` steps of
+/// mean-curvature flow with its volume restored. The simulation's own φ is never changed.
+/// Collective.
+pub fn written_level_set(sim: &Simulation) -> std::borrow::Cow<'_, Field<f32>> {
+    let o = &sim.scene.output;
+    let mut phi = match o.surface_walls {
+        SurfaceWalls::Extend if sim.grid.solid.is_some() => {
+            std::borrow::Cow::Owned(extended_into_obstacles(sim))
         }
+        _ => std::borrow::Cow::Borrowed(&sim.grid.phi),
+    };
+    if o.smooth > 0 {
+        let g = &sim.grid;
+        crate::levelset::smooth(
+            &g.topology,
+            &sim.domain,
+            phi.to_mut(),
+            g.band,
+            g.solid.as_ref(),
+            o.smooth,
+            sim.halo(),
+        );
     }
+    phi
 }
 
 /// The liquid's level set with the cells inside obstacles taken from the liquid beside them

@@ -225,8 +225,32 @@ fn a_pool_against_the_walls_is_closed_on_the_walls() {
     );
 }
 
+/// A particle file's records: world position, velocity and id, and the number flagged ballistic.
+fn read_particles(data: &[u8]) -> (Vec<([f32; 3], [f32; 3], u32)>, usize) {
+    let (h, body) = split_ply(data);
+    let n = count(&h, "vertex");
+    assert_eq!(body.len(), n * RECORD);
+    let f = |o: usize| f32::from_le_bytes(body[o..o + 4].try_into().unwrap());
+    let records = (0..n)
+        .map(|i| {
+            let o = i * RECORD;
+            let id = u32::from_le_bytes(body[o + 29..o + 33].try_into().unwrap());
+            (
+                [f(o), f(o + 4), f(o + 8)],
+                [f(o + 12), f(o + 16), f(o + 20)],
+                id,
+            )
+        })
+        .collect();
+    let flagged = (0..n).filter(|i| body[i * RECORD + 28] == 1).count();
+    (records, flagged)
+}
+
+/// Bytes per particle: seven floats, the ballistic flag and the id.
+const RECORD: usize = 33;
+
 #[test]
-fn particle_files_hold_every_particle_with_its_flag() {
+fn particle_files_hold_every_particle_with_its_flag_and_a_stable_id() {
     let mut sim = Simulation::new(repo_scene(
         "dam_break.toml",
         &[
@@ -237,29 +261,67 @@ fn particle_files_hold_every_particle_with_its_flag() {
         ],
     ))
     .unwrap();
-    run_frames(&mut sim, 8);
+    run_frames(&mut sim, 7);
     let dir = scratch("particles-ply");
+    output::write_extras(&sim, &dir).unwrap();
+    let before = std::fs::read(output::particles_path(&dir, "dam_break", sim.frame)).unwrap();
+    run_frames(&mut sim, 1);
     output::write_extras(&sim, &dir).unwrap();
     let data = std::fs::read(output::particles_path(&dir, "dam_break", sim.frame)).unwrap();
     let (h, body) = split_ply(&data);
+    assert!(h.iter().any(|l| l == "property uint id"), "{h:?}");
+    assert!(
+        h.iter().any(|l| l == "comment domain 0 0 0 1 0.5 0.25"),
+        "{h:?}"
+    );
     let p = sim.particles.as_ref().unwrap();
-    let n = count(&h, "vertex");
-    assert_eq!(n, p.liquid_count() + p.spray.len());
-    assert_eq!(body.len(), n * 29);
-    let flags = (0..n).filter(|i| body[i * 29 + 28] == 1).count();
-    assert_eq!(flags, p.spray.len());
+    let (records, flagged) = read_particles(&data);
+    assert_eq!(records.len(), p.liquid_count() + p.spray.len());
+    assert_eq!(flagged, p.spray.len());
     // Positions inside the tank, the radius in metres.
-    let f = |o: usize| f32::from_le_bytes(body[o..o + 4].try_into().unwrap());
-    for i in 0..n {
-        let (x, y, z) = (f(i * 29), f(i * 29 + 4), f(i * 29 + 8));
+    for (x, _, _) in &records {
         assert!(
-            (-0.01..=1.01).contains(&x)
-                && (-0.01..=0.51).contains(&y)
-                && (-0.01..=0.26).contains(&z)
+            (-0.01..=1.01).contains(&x[0])
+                && (-0.01..=0.51).contains(&x[1])
+                && (-0.01..=0.26).contains(&x[2])
         );
     }
-    let radius = f(24);
+    let radius = f32::from_le_bytes(body[24..28].try_into().unwrap());
     assert!((radius - p.radius * sim.domain.h() as f32).abs() < 1e-7);
+
+    // Ids are unique in each frame; a particle in both frames is where its velocity took it
+    // (numbering the particles afresh each frame would pair far-apart points).
+    let (old, _) = read_particles(&before);
+    let unique = |r: &[([f32; 3], [f32; 3], u32)]| {
+        let mut ids: Vec<u32> = r.iter().map(|p| p.2).collect();
+        ids.sort_unstable();
+        ids.windows(2).all(|w| w[0] != w[1])
+    };
+    assert!(unique(&old) && unique(&records));
+    let then: std::collections::HashMap<u32, ([f32; 3], [f32; 3])> =
+        old.iter().map(|(x, v, id)| (*id, (*x, *v))).collect();
+    let frame = 1.0 / sim.scene.time.fps as f32;
+    let h = sim.domain.h() as f32;
+    let mut kept = 0;
+    for (x, v, id) in &records {
+        if let Some((x0, v0)) = then.get(id) {
+            kept += 1;
+            let moved = (0..3).map(|a| (x[a] - x0[a]).powi(2)).sum::<f32>().sqrt();
+            let speed = (0..3)
+                .map(|a| v[a].powi(2).max(v0[a].powi(2)))
+                .sum::<f32>()
+                .sqrt();
+            assert!(
+                moved <= 1.5 * speed * frame + 2.0 * h,
+                "id {id} moved {moved} m in a frame at {speed} m/s"
+            );
+        }
+    }
+    assert!(
+        kept as f64 > 0.8 * old.len() as f64,
+        "{kept} of {} particles kept their ids",
+        old.len()
+    );
 }
 
 #[test]
@@ -281,4 +343,78 @@ fn the_run_writes_meshes_and_particles_per_frame() {
     ] {
         assert!(dir.join(f).exists(), "{f} missing");
     }
+}
+
+/// Mean angle (degrees) between the normals of triangles sharing an edge: how faceted a mesh is.
+fn mean_dihedral(verts: &[[f32; 3]], tris: &[[u32; 3]]) -> f64 {
+    let normal = |t: &[u32; 3]| {
+        let p = t.map(|i| verts[i as usize].map(f64::from));
+        let e1 = [0, 1, 2].map(|a| p[1][a] - p[0][a]);
+        let e2 = [0, 1, 2].map(|a| p[2][a] - p[0][a]);
+        let n = [
+            e1[1] * e2[2] - e1[2] * e2[1],
+            e1[2] * e2[0] - e1[0] * e2[2],
+            e1[0] * e2[1] - e1[1] * e2[0],
+        ];
+        let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt().max(1e-30);
+        n.map(|c| c / len)
+    };
+    let mut by_edge: HashMap<(u32, u32), Vec<usize>> = HashMap::new();
+    for (f, t) in tris.iter().enumerate() {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            by_edge.entry((a.min(b), a.max(b))).or_default().push(f);
+        }
+    }
+    let (mut sum, mut n) = (0.0, 0usize);
+    for faces in by_edge.values().filter(|f| f.len() == 2) {
+        let (a, b) = (normal(&tris[faces[0]]), normal(&tris[faces[1]]));
+        let cos = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+        sum += cos.clamp(-1.0, 1.0).acos().to_degrees();
+        n += 1;
+    }
+    sum / n as f64
+}
+
+#[test]
+fn smoothing_what_is_written_evens_the_surface_and_keeps_its_volume() {
+    // The dam break (EXNB-FLIP, obstacles) a few frames in: its crest is the particle surface.
+    let mut sim = Simulation::new(repo_scene(
+        "dam_break",
+        &["domain.resolution=48", "output.mesh=true"],
+    ))
+    .unwrap();
+    run_frames(&mut sim, 4);
+    let phi_before = sim.grid.phi.clone();
+    let mut measured = Vec::new();
+    for steps in [0, 3] {
+        sim.scene.output.smooth = steps;
+        let m = output::surface_mesh(&sim);
+        let tris = m.triangles.clone();
+        let verts: Vec<[f32; 6]> = m
+            .vertices
+            .iter()
+            .zip(&m.normals)
+            .map(|(p, n)| [p[0], p[1], p[2], n[0], n[1], n[2]])
+            .collect();
+        assert_closed(&tris);
+        measured.push((
+            enclosed_volume(&verts, &tris),
+            mean_dihedral(&m.vertices, &tris),
+        ));
+    }
+    let [(v0, rough0), (v3, rough3)] = measured[..] else {
+        unreachable!()
+    };
+    eprintln!(
+        "mesh volume {v0:.6} -> {v3:.6} m³ ({:+.3} %), mean dihedral {rough0:.2}° -> {rough3:.2}°",
+        100.0 * (v3 / v0 - 1.0)
+    );
+    assert!((v3 / v0 - 1.0).abs() < 1e-3, "volume {v0} -> {v3}");
+    assert!(
+        rough3 < 0.8 * rough0,
+        "mean dihedral {rough0}° -> {rough3}°"
+    );
+    // Output only: the simulation's level set is untouched.
+    assert!(sim.grid.phi.tiles() == phi_before.tiles());
 }

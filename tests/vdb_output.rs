@@ -442,26 +442,28 @@ fn collision_and_heat_grids() {
         .all(|g| g.name() != "collision"));
 }
 
-/// Where OpenVDB's own mesher (`volumeToMesh`, pyopenvdb's `convertToQuads`) puts the vertices
-/// of `file`'s `surface` within `reach` m of the walls x = 0 and x = `size` (inside the domain,
-/// whose z also runs from 0 to `size`) and above `above` m: the largest distance of their
+/// The heights of the vertices OpenVDB's own mesher (`volumeToMesh`, pyopenvdb's
+/// `convertToQuads`) puts on `file`'s `surface` above `above` m whose (x, z) lies in one of
+/// `regions` (`[x0, x1, z0, z1]`, m): how many there are and the largest distance of their
 /// heights from `level`.
-fn wall_vertex_deviation(file: &Path, size: f64, reach: f64, above: f64, level: f64) -> f64 {
+fn vertex_deviation(file: &Path, regions: &[[f64; 4]], above: f64, level: f64) -> f64 {
     let script = r#"
 import sys, json
 import pyopenvdb as vdb
-f, size, reach, above, level = sys.argv[1], *map(float, sys.argv[2:6])
+f, above, level = sys.argv[1], float(sys.argv[2]), float(sys.argv[3])
+regions = json.loads(sys.argv[4])
 g = vdb.read(f, "surface")
 points, quads = g.convertToQuads(0.0)
-near = [p for p in points if (0.0 <= p[0] <= reach or size - reach <= p[0] <= size)
-        and 0.0 <= p[2] <= size and p[1] > above]
+near = [p for p in points if p[1] > above and
+        any(r[0] <= p[0] <= r[1] and r[2] <= p[2] <= r[3] for r in regions)]
 print(json.dumps({"count": len(near), "worst": max((abs(p[1] - level) for p in near), default=-1.0)}))
 "#;
     let out = Command::new(PYTHON)
         .arg("-c")
         .arg(script)
         .arg(file)
-        .args([size, reach, above, level].map(|v| v.to_string()))
+        .args([above, level].map(|v| v.to_string()))
+        .arg(serde_json::to_string(regions).unwrap())
         .output()
         .unwrap_or_else(|e| panic!("cannot run {PYTHON}: {e}"));
     let text = String::from_utf8_lossy(&out.stdout);
@@ -473,9 +475,15 @@ print(json.dumps({"count": len(near), "worst": max((abs(p[1] - level) for p in n
     });
     assert!(
         v["count"].as_u64().unwrap() > 0,
-        "no vertices near the walls"
+        "no vertices in {regions:?}"
     );
     v["worst"].as_f64().unwrap()
+}
+
+/// [`vertex_deviation`] within `reach` m of the walls x = 0 and x = `size` (z in 0..`size`).
+fn wall_vertex_deviation(file: &Path, size: f64, reach: f64, above: f64, level: f64) -> f64 {
+    let regions = [[0.0, reach, 0.0, size], [size - reach, size, 0.0, size]];
+    vertex_deviation(file, &regions, above, level)
 }
 
 #[test]
@@ -513,5 +521,33 @@ fn a_pool_meets_the_walls_flat_in_openvdbs_mesh_of_its_surface() {
         worst["clip"] > 0.5 * h,
         "clipped: the mesh should close down the wall ({:.3} cells)",
         worst["clip"] / h
+    );
+}
+
+#[test]
+fn a_pool_around_a_pillar_stays_flat_through_it() {
+    // A still pool 0.3 m deep with a square pillar standing out of it. With `"extend"`, the
+    // surface grid inside the pillar holds the liquid's level set extended from beside it, so
+    // OpenVDB's mesher continues the flat free surface through the pillar (hidden by it in a
+    // render) instead of closing the liquid in steps around it.
+    let pool = "name = \"pillar\"\n[domain]\nresolution = 32\n[solver]\nmethod = \"levelset\"\n\
+                [[liquid]]\nshape = \"box\"\nmin = [-0.1, -0.1, -0.1]\nmax = [1.1, 0.3, 1.1]\n\
+                [[obstacle]]\nshape = \"box\"\nmin = [0.4, -0.1, 0.4]\nmax = [0.6, 0.7, 0.6]\n";
+    let h = 1.0 / 32.0;
+    let mut sim = Simulation::new(scene(pool, &[])).unwrap();
+    sim.frame = 1;
+    let out = scratch("surface-pillar");
+    output::write_frame(&sim, &out).unwrap();
+    let file = output::frame_path(&out, "pillar", 1);
+    // Inside the pillar's footprint and the cell around it.
+    let worst = vertex_deviation(&file, &[[0.4 - h, 0.6 + h, 0.4 - h, 0.6 + h]], 0.05, 0.3);
+    eprintln!(
+        "in and around the pillar: {:.4} cells off the free surface",
+        worst / h
+    );
+    assert!(
+        worst < 0.1 * h,
+        "a vertex in the pillar {:.3} cells off the free surface",
+        worst / h
     );
 }

@@ -1,9 +1,24 @@
 //! Binary little-endian PLY files: particle clouds and triangle meshes, for renderers that take
 //! points or meshes rather than volumes.
 
+/// The simulation box a file's geometry lies in (world corners, m), written as the header
+/// comment `comment domain x0 y0 z0 x1 y1 z1` so a renderer can frame the domain.
+pub type DomainBox = ([f64; 3], [f64; 3]);
+
 /// A PLY header for `vertices` vertices with `props` float properties, optional extra lines.
-fn header(vertices: usize, props: &[&str], extra_vertex: &[&str], faces: Option<usize>) -> Vec<u8> {
+fn header(
+    domain: DomainBox,
+    vertices: usize,
+    props: &[&str],
+    extra_vertex: &[&str],
+    faces: Option<usize>,
+) -> Vec<u8> {
     let mut h = String::from("ply\nformat binary_little_endian 1.0\ncomment written by exnb\n");
+    let (lo, hi) = domain;
+    h += &format!(
+        "comment domain {} {} {} {} {} {}\n",
+        lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]
+    );
     h += &format!("element vertex {vertices}\n");
     for p in props {
         h += &format!("property float {p}\n");
@@ -18,27 +33,49 @@ fn header(vertices: usize, props: &[&str], extra_vertex: &[&str], faces: Option<
     h.into_bytes()
 }
 
-/// Particles: world position (m), velocity (m/s), radius (m) and a ballistic flag per particle.
-pub fn particles(pos: &[[f32; 3]], vel: &[[f32; 3]], radius: f32, ballistic: &[bool]) -> Vec<u8> {
+/// Particles: world position (m), velocity (m/s), radius (m), a ballistic flag and, where
+/// given, an id per particle (`uint`: the low 32 bits of exnb's 64-bit id).
+pub fn particles(
+    domain: DomainBox,
+    pos: &[[f32; 3]],
+    vel: &[[f32; 3]],
+    radius: f32,
+    ballistic: &[bool],
+    ids: Option<&[u64]>,
+) -> Vec<u8> {
+    let extra: &[&str] = match ids {
+        Some(_) => &["property uchar ballistic", "property uint id"],
+        None => &["property uchar ballistic"],
+    };
     let mut out = header(
+        domain,
         pos.len(),
         &["x", "y", "z", "vx", "vy", "vz", "radius"],
-        &["property uchar ballistic"],
+        extra,
         None,
     );
-    out.reserve(pos.len() * 29);
+    out.reserve(pos.len() * 33);
     for i in 0..pos.len() {
         for v in pos[i].iter().chain(&vel[i]).chain(std::iter::once(&radius)) {
             out.extend_from_slice(&v.to_le_bytes());
         }
         out.push(ballistic[i] as u8);
+        if let Some(ids) = ids {
+            out.extend_from_slice(&(ids[i] as u32).to_le_bytes());
+        }
     }
     out
 }
 
 /// A triangle mesh with per-vertex normals.
-pub fn mesh(vertices: &[[f32; 3]], normals: &[[f32; 3]], triangles: &[[u32; 3]]) -> Vec<u8> {
+pub fn mesh(
+    domain: DomainBox,
+    vertices: &[[f32; 3]],
+    normals: &[[f32; 3]],
+    triangles: &[[u32; 3]],
+) -> Vec<u8> {
     let mut out = header(
+        domain,
         vertices.len(),
         &["x", "y", "z", "nx", "ny", "nz"],
         &[],

@@ -5,11 +5,13 @@ mod band;
 mod init;
 mod particle_surface;
 mod reinit;
+mod smooth;
 
 pub use band::band_tiles;
 pub use init::{initial_tiles, initial_velocity, liquid_sdf_tile, LiquidBody};
 pub use particle_surface::particle_level_set;
 pub use reinit::{reinitialize, Interface, ReinitStats};
+pub use smooth::{smooth, Smoothed};
 
 use crate::grid::{local_coord, Domain, Field, SubField, Topology};
 use rayon::prelude::*;

@@ -458,7 +458,7 @@ mod tests {
         let topology = Topology::from_tiles(
             (0..n).flat_map(|x| (0..n).flat_map(move |y| (0..n).map(move |z| [x, y, z]))),
         );
-        let mut particles = Particles::new(&topology, false, 8);
+        let mut particles = Particles::new(&topology, Default::default(), 8);
         let layers = ((hi - lo) / 0.5).round() as i32;
         for i in 0..64 {
             for k in 0..64 {
@@ -471,7 +471,7 @@ mod tests {
                     ];
                     let c = crate::particles::cell_of(p);
                     let s = topology.slot(tile_of(c)).unwrap();
-                    particles.buckets[s].push(p, [0.0; 3], Matrix3::zeros(), None);
+                    particles.buckets[s].push(p, [0.0; 3], Matrix3::zeros(), None, None);
                 }
             }
         }

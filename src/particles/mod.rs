@@ -32,6 +32,9 @@ pub struct Bucket {
     pub affine: Vec<Matrix3<f32>>,
     /// Heat γ_p (EXNB-FLIP only; empty otherwise).
     pub heat: Vec<f32>,
+    /// Ids (when frames write particles; empty otherwise). [`NEW_ID`] until
+    /// [`Particles::assign_ids`] numbers the particles made in a step.
+    pub id: Vec<u64>,
     /// Start of each cell's run of particles after `sort_by_cell` (513 entries, or empty).
     pub cell_start: Vec<u32>,
 }
@@ -47,19 +50,36 @@ impl Bucket {
         self.pos.is_empty()
     }
 
-    /// Appends a particle.
-    pub fn push(&mut self, pos: [f32; 3], vel: [f32; 3], affine: Matrix3<f32>, heat: Option<f32>) {
+    /// Appends a particle; `heat` and `id` where the run carries them.
+    pub fn push(
+        &mut self,
+        pos: [f32; 3],
+        vel: [f32; 3],
+        affine: Matrix3<f32>,
+        heat: Option<f32>,
+        id: Option<u64>,
+    ) {
         self.pos.push(pos);
         self.vel.push(vel);
         self.affine.push(affine);
         if let Some(h) = heat {
             self.heat.push(h);
         }
+        if let Some(i) = id {
+            self.id.push(i);
+        }
+    }
+
+    /// Appends a copy of particle `i` of `from`, with whatever it carries.
+    pub fn push_from(&mut self, from: &Bucket, i: usize) {
+        let (heat, id) = (from.heat.get(i).copied(), from.id.get(i).copied());
+        self.push(from.pos[i], from.vel[i], from.affine[i], heat, id);
     }
 
     /// Keeps the particles for which `keep(i)` holds, in order.
     pub fn retain_indices(&mut self, keep: impl Fn(usize) -> bool) {
         let with_heat = !self.heat.is_empty();
+        let with_ids = !self.id.is_empty();
         let mut w = 0;
         for i in 0..self.pos.len() {
             if keep(i) {
@@ -68,6 +88,9 @@ impl Bucket {
                 self.affine[w] = self.affine[i];
                 if with_heat {
                     self.heat[w] = self.heat[i];
+                }
+                if with_ids {
+                    self.id[w] = self.id[i];
                 }
                 w += 1;
             }
@@ -79,9 +102,8 @@ impl Bucket {
         self.pos.truncate(n);
         self.vel.truncate(n);
         self.affine.truncate(n);
-        if !self.heat.is_empty() {
-            self.heat.truncate(n);
-        }
+        self.heat.truncate(n.min(self.heat.len()));
+        self.id.truncate(n.min(self.id.len()));
         self.cell_start.clear();
     }
 
@@ -113,6 +135,7 @@ impl Bucket {
                 self.vel.shrink_to_fit();
                 self.affine.shrink_to_fit();
                 self.heat.shrink_to_fit();
+                self.id.shrink_to_fit();
             }
             return;
         }
@@ -134,6 +157,10 @@ impl Bucket {
             let old = std::mem::take(&mut self.heat);
             self.heat.extend(order.iter().map(|&i| old[i as usize]));
         }
+        if !self.id.is_empty() {
+            let old = std::mem::take(&mut self.id);
+            self.id.extend(order.iter().map(|&i| old[i as usize]));
+        }
     }
 
     /// The particles of local cell `n` (after `sort_by_cell`).
@@ -151,8 +178,22 @@ impl Bucket {
             + self.vel.capacity() * 12
             + self.affine.capacity() * 36
             + self.heat.capacity() * 4
+            + self.id.capacity() * 8
             + self.cell_start.capacity() * 4
     }
+}
+
+/// The id of a particle made in the current step, until [`Particles::assign_ids`] numbers it.
+pub const NEW_ID: u64 = u64::MAX;
+
+/// What particles carry beside position, velocity and C.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Attributes {
+    /// Heat γ_p (EXNB-FLIP).
+    pub heat: bool,
+    /// An id, the same in every frame a particle lives (when frames write particles, so a
+    /// renderer can follow points across frames for motion blur and retiming).
+    pub ids: bool,
 }
 
 /// The cell containing a position.
@@ -257,6 +298,8 @@ pub struct Spray {
     pub life: Vec<f32>,
     /// Heat (EXNB-FLIP only; ballistic particles do not cool).
     pub heat: Vec<f32>,
+    /// Ids (as [`Bucket::id`]).
+    pub id: Vec<u64>,
 }
 
 impl Spray {
@@ -273,6 +316,7 @@ impl Spray {
     /// Keeps the particles for which `keep(i)` holds, in order (as [`Bucket::retain_indices`]).
     pub fn retain_indices(&mut self, keep: impl Fn(usize) -> bool) {
         let with_heat = !self.heat.is_empty();
+        let with_ids = !self.id.is_empty();
         let mut w = 0;
         for i in 0..self.pos.len() {
             if keep(i) {
@@ -282,15 +326,43 @@ impl Spray {
                 if with_heat {
                     self.heat[w] = self.heat[i];
                 }
+                if with_ids {
+                    self.id[w] = self.id[i];
+                }
                 w += 1;
             }
         }
         self.pos.truncate(w);
         self.vel.truncate(w);
         self.life.truncate(w);
-        if with_heat {
-            self.heat.truncate(w);
+        self.heat.truncate(w.min(self.heat.len()));
+        self.id.truncate(w.min(self.id.len()));
+    }
+
+    /// Appends a ballistic particle; `heat` and `id` where the run carries them.
+    pub fn push(
+        &mut self,
+        pos: [f32; 3],
+        vel: [f32; 3],
+        life: f32,
+        heat: Option<f32>,
+        id: Option<u64>,
+    ) {
+        self.pos.push(pos);
+        self.vel.push(vel);
+        self.life.push(life);
+        if let Some(h) = heat {
+            self.heat.push(h);
         }
+        if let Some(i) = id {
+            self.id.push(i);
+        }
+    }
+
+    /// Appends particle `i` of bucket `b` with `life` seconds to live.
+    pub fn push_from(&mut self, b: &Bucket, i: usize, life: f32) {
+        let (heat, id) = (b.heat.get(i).copied(), b.id.get(i).copied());
+        self.push(b.pos[i], b.vel[i], life, heat, id);
     }
 
     /// Allocated bytes.
@@ -298,6 +370,7 @@ impl Spray {
         self.pos.capacity() * 12
             + self.vel.capacity() * 12
             + (self.life.capacity() + self.heat.capacity()) * 4
+            + self.id.capacity() * 8
     }
 }
 
@@ -310,6 +383,10 @@ pub struct Particles {
     pub spray: Spray,
     /// Whether particles carry heat (EXNB-FLIP).
     pub with_heat: bool,
+    /// Whether particles carry ids.
+    pub with_ids: bool,
+    /// The id the next particle made gets (the same on every process).
+    pub next_id: u64,
     /// Particle radius in cells (for position correction and the particle surface).
     pub radius: f32,
     /// Particles this process sent to another since it started (a distributed run's migration).
@@ -318,14 +395,78 @@ pub struct Particles {
 
 impl Particles {
     /// No particles, with buckets for every tile of `topology`.
-    pub fn new(topology: &Topology, with_heat: bool, per_cell: u32) -> Self {
+    pub fn new(topology: &Topology, carry: Attributes, per_cell: u32) -> Self {
         Particles {
             buckets: vec![Bucket::default(); topology.len()],
             spray: Spray::default(),
-            with_heat,
+            with_heat: carry.heat,
+            with_ids: carry.ids,
+            next_id: 0,
             radius: 0.5 / (per_cell as f32).cbrt(),
             sent: 0,
         }
+    }
+
+    /// What these particles carry.
+    pub fn attributes(&self) -> Attributes {
+        Attributes {
+            heat: self.with_heat,
+            ids: self.with_ids,
+        }
+    }
+
+    /// The id a particle made now gets until [`Particles::assign_ids`] (`None` without ids).
+    pub fn new_id(&self) -> Option<u64> {
+        self.with_ids.then_some(NEW_ID)
+    }
+
+    /// Numbers the particles made since the last call ([`NEW_ID`]): consecutive ids from
+    /// `next_id`, tile by tile in the order of the tiles' coordinates and in bucket order within
+    /// a tile, so the ids do not depend on the thread count or on how tiles are shared among
+    /// processes. Collective.
+    pub fn assign_ids(&mut self, topology: &Topology, halo: &dyn Halo) {
+        if !self.with_ids {
+            return;
+        }
+        let fresh = |b: &Bucket| b.id.iter().filter(|&&i| i == NEW_ID).count() as u64;
+        let mut mine: Vec<(Coord, u64)> = (self.buckets.iter().enumerate())
+            .filter(|(s, b)| halo.owns(*s) && !b.is_empty())
+            .map(|(s, b)| (topology.coord(s), fresh(b)))
+            .filter(|(_, n)| *n > 0)
+            .collect();
+        let mut all = if halo.is_distributed() {
+            let mut bytes = Vec::with_capacity(20 * mine.len());
+            for (c, n) in &mine {
+                for v in c {
+                    bytes.extend_from_slice(&v.to_le_bytes());
+                }
+                bytes.extend_from_slice(&n.to_le_bytes());
+            }
+            let mut all = Vec::new();
+            for part in halo.all_gather(&bytes) {
+                for r in part.chunks_exact(20) {
+                    let i = |k: usize| i32::from_le_bytes(r[4 * k..4 * k + 4].try_into().unwrap());
+                    let n = u64::from_le_bytes(r[12..20].try_into().unwrap());
+                    all.push(([i(0), i(1), i(2)], n));
+                }
+            }
+            all
+        } else {
+            std::mem::take(&mut mine)
+        };
+        all.sort_unstable_by_key(|r| r.0);
+        let mut next = self.next_id;
+        for (c, n) in all {
+            if let Some(s) = topology.slot(c).filter(|&s| halo.owns(s)) {
+                for id in self.buckets[s].id.iter_mut().filter(|i| **i == NEW_ID) {
+                    *id = next;
+                    next += 1;
+                }
+            } else {
+                next += n;
+            }
+        }
+        self.next_id = next;
     }
 
     /// Particles per cell the seeding aims at (from the radius, r = ½ n^(−⅓)).
@@ -377,12 +518,7 @@ impl Particles {
 
     fn spill_to_spray(&mut self, b: Bucket, lifetime: f32) {
         for i in 0..b.len() {
-            self.spray.pos.push(b.pos[i]);
-            self.spray.vel.push(b.vel[i]);
-            self.spray.life.push(lifetime);
-            if self.with_heat {
-                self.spray.heat.push(b.heat.get(i).copied().unwrap_or(0.0));
-            }
+            self.spray.push_from(&b, i, lifetime);
         }
     }
 
@@ -393,7 +529,6 @@ impl Particles {
         if halo.is_distributed() {
             return self.migrate_shared(topology, lifetime, halo);
         }
-        let with_heat = self.with_heat;
         // Split each bucket into stayers and leavers, in parallel.
         let leavers: Vec<Bucket> = self
             .buckets
@@ -402,23 +537,15 @@ impl Particles {
             .map(|(s, b)| {
                 let home = topology.coord(s);
                 let mut out = Bucket::default();
-                b.retain_or_move(|p| tile_of(cell_of(p)) == home, &mut out, with_heat);
+                b.retain_or_move(|p| tile_of(cell_of(p)) == home, &mut out);
                 out
             })
             .collect();
         for (from, b) in leavers.into_iter().enumerate() {
             for i in 0..b.len() {
-                let heat = with_heat.then(|| b.heat[i]);
                 match destination(topology, from, b.pos[i]).1 {
-                    Some(d) => self.buckets[d].push(b.pos[i], b.vel[i], b.affine[i], heat),
-                    None => {
-                        self.spray.pos.push(b.pos[i]);
-                        self.spray.vel.push(b.vel[i]);
-                        self.spray.life.push(lifetime);
-                        if with_heat {
-                            self.spray.heat.push(heat.unwrap_or(0.0));
-                        }
-                    }
+                    Some(d) => self.buckets[d].push_from(&b, i),
+                    None => self.spray.push_from(&b, i, lifetime),
                 }
             }
         }
@@ -448,12 +575,12 @@ mod tests {
         let topo = Topology::from_tiles(
             (0..2).flat_map(|x| (0..2).flat_map(move |y| (0..2).map(move |z| [x, y, z]))),
         );
-        let mut particles = Particles::new(&topo, false, 8);
+        let mut particles = Particles::new(&topo, Attributes::default(), 8);
         let draw = |k: u64| rng::uniform(rng::mix(7), k) * 16.0 - 0.5;
         for i in 0..20_000u64 {
             let p = [draw(3 * i), draw(3 * i + 1), draw(3 * i + 2)];
             let s = topo.slot(tile_of(cell_of(p))).unwrap();
-            particles.buckets[s].push(p, [0.0; 3], Matrix3::zeros(), None);
+            particles.buckets[s].push(p, [0.0; 3], Matrix3::zeros(), None, None);
         }
         particles.sort_buckets(&topo);
         let b = &particles.buckets;

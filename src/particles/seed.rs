@@ -62,8 +62,8 @@ pub struct ResampleStats {
 /// instead of leaving the surface layer to advected particles).
 pub type SeedFilter<'a> = &'a (dyn Fn(usize, usize) -> Option<(f32, bool)> + Sync);
 
-/// An escaping particle: position, velocity, heat.
-type Escape = ([f32; 3], [f32; 3], f32);
+/// An escaping particle: position, velocity, heat and id (where carried).
+type Escape = ([f32; 3], [f32; 3], Option<f32>, Option<u64>);
 
 /// What resampling does to one tile: which particles stay, the escapes, the removals and the
 /// seeds to add (position, velocity, heat).
@@ -122,7 +122,6 @@ pub fn resample(
         band,
         h,
         filter,
-        with_heat: particles.with_heat,
         // A particle escapes once it is a cell outside the surface (spray is farther within a
         // step or two, while a particle at a convex corner sits up to a fraction of a cell
         // outside the smoothed particle surface and must keep supporting it). First seeds and
@@ -158,11 +157,12 @@ pub fn resample(
         added += a;
         removed += r;
         let from = topology.coord(s);
-        spills.extend(escaped.into_iter().map(|(pos, vel, heat)| Spill {
+        spills.extend(escaped.into_iter().map(|(pos, vel, heat, id)| Spill {
             from,
             pos,
             vel,
             heat,
+            id,
         }));
     }
     stats.added = halo.total(added as u64) as usize;
@@ -182,7 +182,6 @@ struct Resampling<'a> {
     band: SeedBand,
     h: f32,
     filter: SeedFilter<'a>,
-    with_heat: bool,
     escape: f32,
     n_min: usize,
     n_max: usize,
@@ -206,8 +205,8 @@ impl Resampling<'_> {
             let d = ph.trilinear(band.walls.apply(b.pos[i]));
             if d > self.escape {
                 plan.keep[i] = false;
-                let heat = if self.with_heat { b.heat[i] } else { 0.0 };
-                plan.escaped.push((b.pos[i], b.vel[i], heat));
+                let (heat, id) = (b.heat.get(i).copied(), b.id.get(i).copied());
+                plan.escaped.push((b.pos[i], b.vel[i], heat, id));
             } else if d < -band.depth {
                 plan.keep[i] = false;
                 plan.removed += 1;
@@ -318,6 +317,7 @@ fn apply(
     plans: Vec<TilePlan>,
 ) -> Vec<(usize, usize, Vec<Escape>)> {
     let with_heat = particles.with_heat;
+    let id = particles.new_id();
     particles
         .buckets
         .par_iter_mut()
@@ -329,7 +329,7 @@ fn apply(
                 b.retain_indices(|i| plan.keep[i]);
             }
             for (p, v, heat) in plan.seeds {
-                b.push(p, v, Matrix3::zeros(), with_heat.then_some(heat));
+                b.push(p, v, Matrix3::zeros(), with_heat.then_some(heat), id);
             }
             if added > 0 || plan.removed > 0 || !plan.escaped.is_empty() {
                 b.sort_by_cell(tile_origin(topology.coord(s)));
@@ -433,8 +433,9 @@ fn rejoin(
                 if ph.trilinear(walls.apply(spray.pos[k])) < 0.0 {
                     back[k] = true;
                     landed = true;
-                    let heat = particles.with_heat.then(|| spray.heat[k]);
-                    particles.buckets[s].push(spray.pos[k], spray.vel[k], Matrix3::zeros(), heat);
+                    let (heat, id) = (spray.heat.get(k).copied(), spray.id.get(k).copied());
+                    let (p, v) = (spray.pos[k], spray.vel[k]);
+                    particles.buckets[s].push(p, v, Matrix3::zeros(), heat, id);
                 }
             }
             // Keep the cell runs whole: seeding looks for room among them.

@@ -5,7 +5,7 @@
 //! it is gathered and appended in the order one process appends it (by the tile it came from).
 //! On one process ([`crate::grid::WholeGrid`]) nothing is copied and nothing travels.
 
-use super::{cell_of, Bucket, Particles};
+use super::{cell_of, Attributes, Bucket, Particles};
 use crate::grid::{tile_of, tile_origin, Coord, Halo, Remap, Topology};
 use nalgebra::Matrix3;
 use rayon::prelude::*;
@@ -59,27 +59,32 @@ impl Reader<'_> {
     }
 }
 
-fn put_particle(out: &mut Vec<u8>, b: &Bucket, i: usize, with_heat: bool) {
+fn put_particle(out: &mut Vec<u8>, b: &Bucket, i: usize, carry: Attributes) {
     put_f32s(out, &b.pos[i]);
     put_f32s(out, &b.vel[i]);
     put_f32s(out, b.affine[i].as_slice());
-    if with_heat {
+    if carry.heat {
         out.extend_from_slice(&b.heat[i].to_le_bytes());
+    }
+    if carry.ids {
+        out.extend_from_slice(&b.id[i].to_le_bytes());
     }
 }
 
-fn take_particle(r: &mut Reader, into: &mut Bucket, with_heat: bool) {
+fn take_particle(r: &mut Reader, into: &mut Bucket, carry: Attributes) {
     let (p, v, c) = (r.vec3(), r.vec3(), r.matrix());
-    let heat = with_heat.then(|| r.f32());
-    into.push(p, v, c, heat);
+    let heat = carry.heat.then(|| r.f32());
+    let id = carry.ids.then(|| r.u64());
+    into.push(p, v, c, heat, id);
 }
 
-/// A particle joining the spray: the tile it left, position, velocity and heat.
+/// A particle joining the spray: the tile it left, position, velocity, heat and id.
 pub(crate) struct Spill {
     pub from: Coord,
     pub pos: [f32; 3],
     pub vel: [f32; 3],
-    pub heat: f32,
+    pub heat: Option<f32>,
+    pub id: Option<u64>,
 }
 
 impl Spill {
@@ -89,7 +94,8 @@ impl Spill {
             from,
             pos: b.pos[i],
             vel: b.vel[i],
-            heat: b.heat.get(i).copied().unwrap_or(0.0),
+            heat: b.heat.get(i).copied(),
+            id: b.id.get(i).copied(),
         }
     }
 }
@@ -97,16 +103,16 @@ impl Spill {
 impl Bucket {
     /// The bucket as bytes: its particles in order, and whether it has a cell table (rebuilt on
     /// arrival: a bucket without one is invisible to neighbour queries, here as there).
-    pub fn encode(&self, with_heat: bool, out: &mut Vec<u8>) {
+    pub fn encode(&self, carry: Attributes, out: &mut Vec<u8>) {
         out.push(!self.cell_start.is_empty() as u8);
         out.extend_from_slice(&(self.len() as u64).to_le_bytes());
         for i in 0..self.len() {
-            put_particle(out, self, i, with_heat);
+            put_particle(out, self, i, carry);
         }
     }
 
     /// A bucket from [`Bucket::encode`]'s bytes (`origin`: its tile's first cell).
-    pub fn decode(bytes: &[u8], with_heat: bool, origin: Coord) -> Bucket {
+    pub fn decode(bytes: &[u8], carry: Attributes, origin: Coord) -> Bucket {
         let (table, bytes) = bytes.split_first().expect("an encoded bucket");
         let mut r = Reader(bytes);
         let n = r.u64() as usize;
@@ -114,11 +120,14 @@ impl Bucket {
         b.pos.reserve_exact(n);
         b.vel.reserve_exact(n);
         b.affine.reserve_exact(n);
-        if with_heat {
+        if carry.heat {
             b.heat.reserve_exact(n);
         }
+        if carry.ids {
+            b.id.reserve_exact(n);
+        }
         for _ in 0..n {
-            take_particle(&mut r, &mut b, with_heat);
+            take_particle(&mut r, &mut b, carry);
         }
         if *table != 0 {
             // Sorted already: this only rebuilds the table.
@@ -135,15 +144,15 @@ impl Particles {
         if !halo.is_distributed() {
             return;
         }
-        let with_heat = self.with_heat;
+        let carry = self.attributes();
         let buckets = &mut self.buckets;
         let mut got: Vec<(usize, Bucket)> = Vec::new();
         {
             let view: &[Bucket] = buckets;
-            let encode = |s: usize, out: &mut Vec<u8>| view[s].encode(with_heat, out);
+            let encode = |s: usize, out: &mut Vec<u8>| view[s].encode(carry, out);
             let mut decode = |s: usize, b: &[u8]| {
                 let origin = tile_origin(topology.coord(s));
-                got.push((s, Bucket::decode(b, with_heat, origin)));
+                got.push((s, Bucket::decode(b, carry, origin)));
             };
             halo.refresh_records(false, &encode, &mut decode);
         }
@@ -181,24 +190,33 @@ impl Particles {
     /// Appends every process's `spills` (each in the order of the tiles they left) to the
     /// spray, merged by tile: the order one process appends them in.
     pub(crate) fn spill(&mut self, spills: Vec<Spill>, lifetime: f32, halo: &dyn Halo) {
+        let carry = self.attributes();
         let spills = if halo.is_distributed() {
-            let mut b = Vec::with_capacity(40 * spills.len());
+            let mut b = Vec::with_capacity(48 * spills.len());
             for s in &spills {
                 put_coord(&mut b, s.from);
                 put_f32s(&mut b, &s.pos);
                 put_f32s(&mut b, &s.vel);
-                b.extend_from_slice(&s.heat.to_le_bytes());
+                if let Some(h) = s.heat.filter(|_| carry.heat) {
+                    b.extend_from_slice(&h.to_le_bytes());
+                }
+                if let Some(i) = s.id.filter(|_| carry.ids) {
+                    b.extend_from_slice(&i.to_le_bytes());
+                }
             }
             let mut all = Vec::new();
             for part in halo.all_gather(&b) {
                 let mut r = Reader(&part);
                 while !r.is_empty() {
-                    let (from, pos, vel, heat) = (r.coord(), r.vec3(), r.vec3(), r.f32());
+                    let (from, pos, vel) = (r.coord(), r.vec3(), r.vec3());
+                    let heat = carry.heat.then(|| r.f32());
+                    let id = carry.ids.then(|| r.u64());
                     all.push(Spill {
                         from,
                         pos,
                         vel,
                         heat,
+                        id,
                     });
                 }
             }
@@ -207,14 +225,8 @@ impl Particles {
         } else {
             spills
         };
-        let spray = &mut self.spray;
         for s in spills {
-            spray.pos.push(s.pos);
-            spray.vel.push(s.vel);
-            spray.life.push(lifetime);
-            if self.with_heat {
-                spray.heat.push(s.heat);
-            }
+            self.spray.push(s.pos, s.vel, lifetime, s.heat, s.id);
         }
     }
 
@@ -223,7 +235,7 @@ impl Particles {
     /// tiles they came from, as on one process (which pushes them straight from the leavers,
     /// without this path's copy of every arrival).
     pub(crate) fn migrate_shared(&mut self, topology: &Topology, lifetime: f32, halo: &dyn Halo) {
-        let with_heat = self.with_heat;
+        let carry = self.attributes();
         let leavers: Vec<Bucket> = self
             .buckets
             .par_iter_mut()
@@ -235,7 +247,7 @@ impl Particles {
                 }
                 let home = topology.coord(s);
                 let mut out = Bucket::default();
-                b.retain_or_move(|p| tile_of(cell_of(p)) == home, &mut out, with_heat);
+                b.retain_or_move(|p| tile_of(cell_of(p)) == home, &mut out);
                 out
             })
             .collect();
@@ -252,8 +264,7 @@ impl Particles {
                 match dest {
                     Some(d) if halo.owns(d) => {
                         arrivals.push((d, home, carried.len() as u32));
-                        let heat = with_heat.then(|| b.heat[i]);
-                        carried.push(b.pos[i], b.vel[i], b.affine[i], heat);
+                        carried.push_from(b, i);
                     }
                     Some(_) => {
                         let owner = halo.owner(t);
@@ -266,7 +277,7 @@ impl Particles {
                         };
                         put_coord(m, t);
                         put_coord(m, home);
-                        put_particle(m, b, i, with_heat);
+                        put_particle(m, b, i, carry);
                         sent += 1;
                     }
                     None => spills.push(Spill::of(home, b, i)),
@@ -282,15 +293,13 @@ impl Particles {
                     .slot(t)
                     .expect("a particle travels to its tile's owner");
                 arrivals.push((d, from, carried.len() as u32));
-                take_particle(&mut r, &mut carried, with_heat);
+                take_particle(&mut r, &mut carried, carry);
             }
         }
         // Stable: arrivals from one tile keep their order.
         arrivals.sort_by_key(|a| a.1);
         for (d, _, k) in arrivals {
-            let k = k as usize;
-            let heat = with_heat.then(|| carried.heat[k]);
-            self.buckets[d].push(carried.pos[k], carried.vel[k], carried.affine[k], heat);
+            self.buckets[d].push_from(&carried, k as usize);
         }
         self.spill(spills, lifetime, halo);
         self.sort_buckets(topology);
@@ -310,7 +319,7 @@ impl Particles {
         lifetime: f32,
         halo: &dyn Halo,
     ) {
-        let with_heat = self.with_heat;
+        let carry = self.attributes();
         let mut old = std::mem::take(&mut self.buckets);
         let mut spills = Vec::new();
         for &(s, from) in released {
@@ -320,7 +329,7 @@ impl Particles {
         self.buckets = super::follow(remap, &mut old);
         for (s, r) in records {
             let origin = tile_origin(topology.coord(s));
-            self.buckets[s] = Bucket::decode(&r, with_heat, origin);
+            self.buckets[s] = Bucket::decode(&r, carry, origin);
         }
         self.drop_ghosts(halo);
         self.spill(spills, lifetime, halo);
@@ -330,16 +339,10 @@ impl Particles {
 impl Bucket {
     /// Keeps the particles whose position satisfies `stay`, in order, and appends the others to
     /// `out`.
-    pub(super) fn retain_or_move(
-        &mut self,
-        stay: impl Fn([f32; 3]) -> bool,
-        out: &mut Bucket,
-        heat: bool,
-    ) {
+    pub(super) fn retain_or_move(&mut self, stay: impl Fn([f32; 3]) -> bool, out: &mut Bucket) {
         let keep: Vec<bool> = self.pos.iter().map(|&p| stay(p)).collect();
         for (i, _) in keep.iter().enumerate().filter(|(_, k)| !**k) {
-            let h = heat.then(|| self.heat[i]);
-            out.push(self.pos[i], self.vel[i], self.affine[i], h);
+            out.push_from(self, i);
         }
         self.retain_indices(|i| keep[i]);
     }

@@ -537,8 +537,17 @@ fn validate_output(o: &OutputParams, src: &str) -> Result<(), SceneError> {
         src,
         "output.mesh_resolution",
         "expected 1 or 2",
+    )?;
+    check(
+        o.smooth <= MAX_SMOOTH,
+        src,
+        "output.smooth",
+        &format!("expected 0 to {MAX_SMOOTH} steps of smoothing (0 = off)"),
     )
 }
+
+/// Most smoothing steps a scene may ask for: past it, drops a few cells across are gone.
+const MAX_SMOOTH: u32 = 20;
 
 fn validate_kinematic(k: &KinematicParams, src: &str) -> Result<(), SceneError> {
     within(src, "kinematic.period", k.period, 1e-6, 1e6, " s")?;

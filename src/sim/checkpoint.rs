@@ -9,7 +9,7 @@ use super::simulation::Simulation;
 use crate::grid::{tile_origin, Coord, Field, TILE_VOXELS};
 use crate::io::bytes::{ByteReader, ByteWriter};
 use crate::io::FormatError;
-use crate::particles::{Bucket, Particles};
+use crate::particles::{Attributes, Bucket, Particles};
 use nalgebra::Matrix3;
 use thiserror::Error;
 
@@ -62,7 +62,7 @@ pub enum CheckpointError {
     #[error("the checkpoint {0} (corrupt)")]
     Corrupt(&'static str),
 }
-const VERSION: u32 = 1;
+const VERSION: u32 = 2;
 
 /// The scene identity a checkpoint must match: its resolved description, frame count excluded
 /// (a resumed run may go further), and how distributed frames are assembled (which changes no
@@ -113,6 +113,12 @@ impl Out {
             self.0.put(*x);
         }
     }
+    fn u64s(&mut self, v: &[u64]) {
+        self.u64(v.len() as u64);
+        for x in v {
+            self.0.put(*x);
+        }
+    }
     fn field(&mut self, f: &Field<f32>) {
         for t in f.tiles() {
             for x in t.iter() {
@@ -137,18 +143,29 @@ impl In<'_> {
     }
     /// A length-prefixed run of floats, refused unless that many bytes are left.
     fn f32s(&mut self) -> Result<Vec<f32>, CheckpointError> {
+        let b = self.run(4)?;
+        Ok(b.chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect())
+    }
+    /// A length-prefixed run of 64-bit integers, as [`In::f32s`].
+    fn u64s(&mut self) -> Result<Vec<u64>, CheckpointError> {
+        let b = self.run(8)?;
+        Ok(b.chunks_exact(8)
+            .map(|c| u64::from_le_bytes(c.try_into().unwrap()))
+            .collect())
+    }
+    /// The bytes of a length-prefixed run of `size`-byte values.
+    fn run(&mut self, size: usize) -> Result<&[u8], CheckpointError> {
         let n = self.u64()?;
         let bytes = usize::try_from(n)
             .ok()
-            .and_then(|n| n.checked_mul(4))
+            .and_then(|n| n.checked_mul(size))
             .filter(|&b| b <= self.0.remaining())
             .ok_or(CheckpointError::Corrupt(
                 "has a length that runs past its end",
             ))?;
-        let b = self.0.take(bytes, "the checkpoint")?;
-        Ok(b.chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect())
+        Ok(self.0.take(bytes, "the checkpoint")?)
     }
     /// A field stored over the checkpoint's tiles (`slots`: each one's slot in `f`, `None` for
     /// a tile kept elsewhere, whose values are checked and skipped).
@@ -205,6 +222,7 @@ pub fn encode(sim: &Simulation) -> Vec<u8> {
             put_bucket(&mut p, b);
         }
         put_spray(&mut p, &parts.spray);
+        p.u64(parts.next_id);
     }
     finish(sim, p.0)
 }
@@ -219,6 +237,7 @@ fn put_bucket(p: &mut Out, b: &Bucket) {
             .collect::<Vec<_>>(),
     );
     p.f32s(&b.heat);
+    p.u64s(&b.id);
     p.u64(b.cell_start.len() as u64);
     for c in &b.cell_start {
         p.u32(*c);
@@ -230,6 +249,7 @@ fn put_spray(p: &mut Out, s: &crate::particles::Spray) {
     p.f32s(&flat3(&s.vel));
     p.f32s(&s.life);
     p.f32s(&s.heat);
+    p.u64s(&s.id);
 }
 
 /// The checkpoint of a distributed run's state on rank 0 (`None` on the others; on one process,
@@ -312,6 +332,7 @@ pub fn encode_shared(sim: &Simulation) -> Option<Vec<u8>> {
             p.0.extend_from_slice(b);
         }
         put_spray(&mut p, &parts.spray);
+        p.u64(parts.next_id);
     }
     Some(finish(sim, p.0))
 }
@@ -549,7 +570,7 @@ fn read_particles(
         let halo = crate::sim::stages::share(share);
         let me = halo.rank().0;
         for (&s, &t) in slots.iter().zip(tiles) {
-            let b = read_bucket(p, parts.with_heat)?;
+            let b = read_bucket(p, parts.attributes())?;
             check_bucket(&b, tile_origin(t))?;
             if let Some(s) = s.filter(|_| halo.owner(t) == me) {
                 buckets[s] = b;
@@ -561,9 +582,12 @@ fn read_particles(
         s.vel = unflat3(p.f32s()?)?;
         s.life = p.f32s()?;
         s.heat = p.f32s()?;
+        s.id = p.u64s()?;
         let n = s.pos.len();
         let heat_len = if parts.with_heat { n } else { 0 };
-        if s.vel.len() != n || s.life.len() != n || s.heat.len() != heat_len {
+        let id_len = if parts.with_ids { n } else { 0 };
+        if s.vel.len() != n || s.life.len() != n || s.heat.len() != heat_len || s.id.len() != id_len
+        {
             return Err(CheckpointError::Corrupt(
                 "has inconsistent ballistic particle arrays",
             ));
@@ -578,18 +602,34 @@ fn read_particles(
                 "holds non-finite ballistic particles",
             ));
         }
+        parts.next_id = p.u64()?;
+        let ids = parts
+            .buckets
+            .iter()
+            .flat_map(|b| &b.id)
+            .chain(&parts.spray.id);
+        if ids.into_iter().any(|&i| i >= parts.next_id) {
+            return Err(CheckpointError::Corrupt(
+                "holds a particle id past the next one to give",
+            ));
+        }
     } else if let Some(parts) = &mut sim.particles {
-        *parts = Particles::new(&g.topology, parts.with_heat, sim.scene.particles.per_cell);
+        *parts = Particles::new(
+            &g.topology,
+            parts.attributes(),
+            sim.scene.particles.per_cell,
+        );
     }
     Ok(())
 }
 
 /// One tile's particles as stored.
-fn read_bucket(p: &mut In, with_heat: bool) -> Result<Bucket, CheckpointError> {
+fn read_bucket(p: &mut In, carry: Attributes) -> Result<Bucket, CheckpointError> {
     let pos = unflat3(p.f32s()?)?;
     let vel = unflat3(p.f32s()?)?;
     let aff = p.f32s()?;
     let heat = p.f32s()?;
+    let id = p.u64s()?;
     let nc = p.u64()?;
     if nc != 0 && nc != TILE_VOXELS as u64 + 1 {
         return Err(CheckpointError::Corrupt(
@@ -601,8 +641,13 @@ fn read_bucket(p: &mut In, with_heat: bool) -> Result<Bucket, CheckpointError> {
     for _ in 0..nc {
         cell_start.push(p.u32()?);
     }
-    let heat_len = if with_heat { pos.len() } else { 0 };
-    if vel.len() != pos.len() || aff.len() != 9 * pos.len() || heat.len() != heat_len {
+    let heat_len = if carry.heat { pos.len() } else { 0 };
+    let id_len = if carry.ids { pos.len() } else { 0 };
+    if vel.len() != pos.len()
+        || aff.len() != 9 * pos.len()
+        || heat.len() != heat_len
+        || id.len() != id_len
+    {
         return Err(CheckpointError::Corrupt("has inconsistent particle arrays"));
     }
     let affine = aff
@@ -614,6 +659,7 @@ fn read_bucket(p: &mut In, with_heat: bool) -> Result<Bucket, CheckpointError> {
         vel,
         affine,
         heat,
+        id,
         cell_start,
     })
 }

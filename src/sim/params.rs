@@ -231,6 +231,18 @@ pub struct OutputParams {
     /// when it is the default, so older checkpoints still resume.
     #[serde(skip_serializing_if = "SurfaceWalls::is_default")]
     pub surface_walls: SurfaceWalls,
+    /// Steps of mean-curvature flow applied to the written surface (the `surface` grid and the
+    /// mesh), its volume restored; 0 writes the simulated surface. Never changes the
+    /// simulation. Left out of the resolved scene when it is the default.
+    #[serde(skip_serializing_if = "is_default_smooth")]
+    pub smooth: u32,
+}
+
+/// `output.smooth` unless a scene says otherwise.
+pub const DEFAULT_SMOOTH: u32 = 2;
+
+fn is_default_smooth(v: &u32) -> bool {
+    *v == DEFAULT_SMOOTH
 }
 
 /// The `surface` grid at the domain's walls and inside obstacles.
@@ -266,6 +278,7 @@ impl Default for OutputParams {
             checkpoint_every: 1,
             vdb_parts: true,
             surface_walls: SurfaceWalls::default(),
+            smooth: DEFAULT_SMOOTH,
         }
     }
 }

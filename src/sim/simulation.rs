@@ -238,11 +238,11 @@ impl Simulation {
             stages::prescribe_flow(&mut grid, &scene.kinematic, &domain, 0.0);
         }
         let mut particles = plan.has_particles().then(|| {
-            Particles::new(
-                &grid.topology,
-                plan.has_transition(),
-                scene.particles.per_cell,
-            )
+            let carry = crate::particles::Attributes {
+                heat: plan.has_transition(),
+                ids: scene.output.particles,
+            };
+            Particles::new(&grid.topology, carry, scene.particles.per_cell)
         });
         let mut t = Timings::default();
         let redistance = levelset::Interface::Redistance;
@@ -282,6 +282,7 @@ impl Simulation {
                 theta = Some(stages::rasterize_theta(p, &grid, halo, &mut t));
             }
             transfer::grid_to_particles(&grid.topology, p, &grid.vel);
+            p.assign_ids(&grid.topology, halo);
         }
         let flow_tiles = (
             scene
@@ -374,9 +375,13 @@ impl Simulation {
         let (grid, theta) = gathered?;
         let particles = particles.map(|parts| {
             let p = self.particles.as_ref().expect("gathered from particles");
-            let mut whole =
-                Particles::new(&grid.topology, p.with_heat, self.scene.particles.per_cell);
+            let mut whole = Particles::new(
+                &grid.topology,
+                p.attributes(),
+                self.scene.particles.per_cell,
+            );
             whole.spray = p.spray.clone();
+            whole.next_id = p.next_id;
             for (t, b) in parts.expect("rank 0 gathers") {
                 let s = grid
                     .topology
@@ -567,6 +572,9 @@ impl Simulation {
             stages::grid_to_particles(p, &self.grid, None, &mut t);
             let ok = p.all_finite_on(share(self.dist.as_ref()));
             fault.check("grid-to-particle transfer", "the particles", ok);
+        }
+        if let Some(p) = self.particles.as_mut() {
+            p.assign_ids(&self.grid.topology, share(self.dist.as_ref()));
         }
         self.fault = fault.0;
         self.time += dt;
@@ -1178,7 +1186,7 @@ fn gather_particles(
             }
             let at = mine.len();
             mine.extend_from_slice(&[0; 8]);
-            b.encode(p.with_heat, &mut mine);
+            b.encode(p.attributes(), &mut mine);
             let n = (mine.len() - at - 8) as u64;
             mine[at..at + 8].copy_from_slice(&n.to_le_bytes());
         }
@@ -1193,8 +1201,11 @@ fn gather_particles(
             let t = [v(0), v(1), v(2)];
             let n = u64::from_le_bytes(part[at + 12..at + 20].try_into().unwrap()) as usize;
             let origin = crate::grid::tile_origin(t);
-            let b =
-                crate::particles::Bucket::decode(&part[at + 20..at + 20 + n], p.with_heat, origin);
+            let b = crate::particles::Bucket::decode(
+                &part[at + 20..at + 20 + n],
+                p.attributes(),
+                origin,
+            );
             out.push((t, b));
             at += 20 + n;
         }

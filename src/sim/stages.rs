@@ -445,8 +445,8 @@ pub fn relocate(
         return grid.relocate(d, tiles, ring, domain, solids, None);
     };
     let mut r = {
-        let (buckets, heat) = (&p.buckets, p.with_heat);
-        let encode = |s: usize, out: &mut Vec<u8>| buckets[s].encode(heat, out);
+        let (buckets, carry) = (&p.buckets, p.attributes());
+        let encode = |s: usize, out: &mut Vec<u8>| buckets[s].encode(carry, out);
         let count = |s: usize| buckets[s].len() as u64;
         let carried = Carried {
             records: &encode,

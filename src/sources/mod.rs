@@ -332,6 +332,7 @@ pub fn seed_particles(
     use crate::particles::{local_cell, rng};
     let v = source.velocity.map(|c| c as f32);
     let with_heat = particles.with_heat;
+    let id = particles.new_id();
     flagged(particles, flags).for_each(|(s, b)| {
         let o = tile_origin(topology.coord(s));
         let mut count = [0u32; TILE_VOXELS];
@@ -355,7 +356,7 @@ pub fn seed_particles(
                 });
                 if source.shape.sdf(world(domain, p)) < 0.0 {
                     let heat = with_heat.then_some(1.0);
-                    b.push(p, v, nalgebra::Matrix3::zeros(), heat);
+                    b.push(p, v, nalgebra::Matrix3::zeros(), heat, id);
                     made += 1;
                 }
             }

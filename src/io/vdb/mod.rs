@@ -127,6 +127,8 @@ pub enum Meta {
     Bool(bool),
     /// `vec3i`.
     Vec3i([i32; 3]),
+    /// `vec3d`.
+    Vec3d([f64; 3]),
 }
 
 /// A grid ready to be written.

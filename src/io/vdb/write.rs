@@ -159,6 +159,7 @@ fn put_meta(out: &mut Vec<u8>, entries: &BTreeMap<String, Meta>) {
             Meta::Double(v) => ("double", v.to_le_bytes().to_vec()),
             Meta::Bool(v) => ("bool", vec![*v as u8]),
             Meta::Vec3i(v) => ("vec3i", v.iter().flat_map(|c| c.to_le_bytes()).collect()),
+            Meta::Vec3d(v) => ("vec3d", v.iter().flat_map(|c| c.to_le_bytes()).collect()),
         };
         out.put_str(ty);
         out.put(bytes.len() as u32);

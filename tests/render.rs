@@ -1,0 +1,187 @@
+//! `tools/render.py`: a written frame (the VDB's `surface` grid, the PLY mesh, the particles)
+//! rendered by Blender shows the liquid. Skipped, with a message, where Blender is absent
+//! (`tools/install-test-deps.sh` installs it).
+
+mod common;
+
+use common::*;
+use std::io::Read;
+use std::path::Path;
+use std::process::Command;
+
+/// Width, height and RGB bytes of an 8-bit RGB or RGBA PNG (the kinds Blender writes).
+fn decode_png(data: &[u8]) -> (usize, usize, Vec<[u8; 3]>) {
+    assert_eq!(&data[..8], b"\x89PNG\r\n\x1a\n", "not a PNG");
+    let (mut at, mut w, mut h, mut channels) = (8, 0, 0, 0);
+    let mut idat = Vec::new();
+    while at + 8 <= data.len() {
+        let len = u32::from_be_bytes(data[at..at + 4].try_into().unwrap()) as usize;
+        let kind = &data[at + 4..at + 8];
+        let body = &data[at + 8..at + 8 + len];
+        match kind {
+            b"IHDR" => {
+                w = u32::from_be_bytes(body[0..4].try_into().unwrap()) as usize;
+                h = u32::from_be_bytes(body[4..8].try_into().unwrap()) as usize;
+                assert_eq!(body[8], 8, "8-bit samples");
+                channels = match body[9] {
+                    2 => 3,
+                    6 => 4,
+                    c => panic!("colour type {c}"),
+                };
+                assert_eq!(body[12], 0, "not interlaced");
+            }
+            b"IDAT" => idat.extend_from_slice(body),
+            _ => {}
+        }
+        at += 12 + len;
+    }
+    let mut raw = Vec::new();
+    flate2::read::ZlibDecoder::new(&idat[..])
+        .read_to_end(&mut raw)
+        .unwrap();
+    let stride = w * channels;
+    assert_eq!(raw.len(), h * (stride + 1));
+    let mut img = vec![0u8; h * stride];
+    for y in 0..h {
+        let filter = raw[y * (stride + 1)];
+        for x in 0..stride {
+            let v = raw[y * (stride + 1) + 1 + x];
+            let a = if x >= channels {
+                img[y * stride + x - channels]
+            } else {
+                0
+            } as i32;
+            let b = if y > 0 { img[(y - 1) * stride + x] } else { 0 } as i32;
+            let c = if x >= channels && y > 0 {
+                img[(y - 1) * stride + x - channels]
+            } else {
+                0
+            } as i32;
+            let pred = match filter {
+                0 => 0,
+                1 => a,
+                2 => b,
+                3 => (a + b) / 2,
+                4 => {
+                    let p = a + b - c;
+                    let (pa, pb, pc) = ((p - a).abs(), (p - b).abs(), (p - c).abs());
+                    if pa <= pb && pa <= pc {
+                        a
+                    } else if pb <= pc {
+                        b
+                    } else {
+                        c
+                    }
+                }
+                f => panic!("filter {f}"),
+            };
+            img[y * stride + x] = (v as i32 + pred) as u8;
+        }
+    }
+    let pixels = img
+        .chunks_exact(channels)
+        .map(|p| [p[0], p[1], p[2]])
+        .collect();
+    (w, h, pixels)
+}
+
+fn blender_present() -> bool {
+    Command::new("blender")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success())
+}
+
+/// Runs `tools/render.py` with `args`; its exit code and standard error.
+fn render(args: &[&str]) -> (i32, String) {
+    let out = Command::new("python3")
+        .arg(repo_path("tools/render.py"))
+        .args(args)
+        .output()
+        .expect("python3 runs");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// The share of pixels the liquid's blue dominates.
+fn liquid_share(png: &Path) -> f64 {
+    let (w, h, px) = decode_png(&std::fs::read(png).unwrap());
+    assert_eq!((w, h), (96, 54));
+    let blue = px
+        .iter()
+        .filter(|p| p[2] as i32 > p[0] as i32 + 40 && p[2] as i32 > p[1] as i32 + 15)
+        .count();
+    blue as f64 / px.len() as f64
+}
+
+#[test]
+fn a_written_frame_renders_to_a_picture_of_the_liquid() {
+    if !blender_present() {
+        eprintln!(
+            "skipped: Blender is not installed (tools/install-test-deps.sh installs Debian's \
+             `blender` package)"
+        );
+        return;
+    }
+    let dir = scratch("render");
+    let d = dir.display().to_string();
+    let out = exnb_run(&[
+        "run",
+        "--frames",
+        "2",
+        "--resolution",
+        "32",
+        "--quiet",
+        "--set",
+        "output.mesh=true",
+        "--set",
+        "output.particles=true",
+        "--set",
+        "output.grids=[\"surface\",\"collision\"]",
+        "--out",
+        &d,
+    ]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    let mut shares = Vec::new();
+    for f in [
+        "dam_break.0002.vdb",
+        "dam_break.0002.ply",
+        "dam_break.0002.particles.ply",
+    ] {
+        let png = dir.join(format!("{f}.png"));
+        let (code, err) = render(&[
+            &dir.join(f).display().to_string(),
+            "-o",
+            &png.display().to_string(),
+            "--size",
+            "96x54",
+            "--samples",
+            "4",
+        ]);
+        assert_eq!(code, 0, "{f}: {err}");
+        let share = liquid_share(&png);
+        // The dam break's liquid fills a good part of the frame, but not all of it: a blank or
+        // uniform picture fails both ways.
+        assert!(
+            (0.03..0.8).contains(&share),
+            "{f}: liquid in {share:.3} of the picture"
+        );
+        shares.push(share);
+    }
+    eprintln!("liquid share of the picture (vdb, mesh, particles): {shares:.3?}");
+    // The VDB's surface and exnb's own mesh are the same liquid from the same camera.
+    assert!((shares[0] - shares[1]).abs() < 0.05, "{shares:?}");
+
+    // Bad input: a message naming the file, no picture.
+    let bogus = write_file(&dir, "bogus.vdb", "not a volume");
+    let png = dir.join("bogus.png");
+    let (code, err) = render(&[&bogus, "-o", &png.display().to_string()]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("bogus.vdb") && err.contains("not an OpenVDB file"),
+        "{err}"
+    );
+    assert!(!png.exists());
+}

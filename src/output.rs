@@ -325,7 +325,10 @@ fn extended_into_obstacles(sim: &Simulation) -> Field<f32> {
     let mut phi = g.phi.clone();
     if let Some(solid) = &g.solid {
         let topo = &g.topology;
-        let mut ok = Field::new(topo, 1u8);
+        // Known everywhere on the tiles but in the solid; nothing beyond them is a source (past
+        // a wall it would be the background's air, a pocket of air under an obstacle's foot).
+        let mut ok = Field::new(topo, crate::grid::BLOCKED);
+        ok.fill(1);
         ok.tiles_mut()
             .par_iter_mut()
             .enumerate()
@@ -359,6 +362,7 @@ fn level_set_grid(
     let topo = &g.topology;
     let halo = sim.halo();
     let domain = &sim.domain;
+    let h = domain.h() as f32;
     // A block of values as a leaf, an interior tile (its origin), or nothing (all outside).
     let encode = |origin: Coord, values: &[f32; 512], live: &dyn Fn(usize) -> bool| {
         let mut leaf = Leaf::new(origin, bg);
@@ -395,14 +399,26 @@ fn level_set_grid(
                 return vec![encode(tile_origin(tile), phi, &|n| inside.get(n))];
             }
             // Every voxel of a block past a wall reads the cell its coordinates clamp to, which
-            // lies in this tile for exactly the blocks counted here.
+            // lies in this tile for exactly the blocks counted here, intersected with the
+            // half-spaces `CLOSE` voxels past each wall: the liquid closes there, in a band of
+            // active voxels, so a mesher of the file alone (which closes surfaces between band
+            // voxels, not between an interior tile and the background) makes a closed mesh a
+            // renderer clips to the domain. Up to CLOSE − 1 voxels past a wall, the voxels within
+            // a cell of the free surface keep their values, and the free surface its mesh.
+            const CLOSE: f32 = 6.0;
             let o = tile_origin(tile);
             let clamped = |origin: Coord| -> [f32; 512] {
                 std::array::from_fn(|n| {
                     let l = local_coord(n);
-                    let c =
-                        domain.clamp_walls([origin[0] + l[0], origin[1] + l[1], origin[2] + l[2]]);
-                    phi[crate::grid::voxel_offset(c)]
+                    let v = [origin[0] + l[0], origin[1] + l[1], origin[2] + l[2]];
+                    let c = domain.clamp_walls(v);
+                    let past = (0..3).map(|a| (v[a] - c[a]).abs()).max().unwrap_or(0);
+                    let value = phi[crate::grid::voxel_offset(c)];
+                    if past == 0 {
+                        value
+                    } else {
+                        value.max(h * (past as f32 - CLOSE))
+                    }
                 })
             };
             let (lo, hi) = domain.tile_bounds();

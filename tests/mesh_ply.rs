@@ -345,8 +345,27 @@ fn the_run_writes_meshes_and_particles_per_frame() {
     }
 }
 
-/// Mean angle (degrees) between the normals of triangles sharing an edge: how faceted a mesh is.
-fn mean_dihedral(verts: &[[f32; 3]], tris: &[[u32; 3]]) -> f64 {
+/// Mean angle (degrees) between the normals of triangles sharing an edge, over the free surface
+/// (triangles farther than `margin` from the walls of the mesh's bounding box): how faceted the
+/// surface is.
+fn mean_dihedral(verts: &[[f32; 3]], tris: &[[u32; 3]], margin: f32) -> f64 {
+    let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
+    for p in verts {
+        for a in 0..3 {
+            lo[a] = lo[a].min(p[a]);
+            hi[a] = hi[a].max(p[a]);
+        }
+    }
+    let on_wall = |i: u32| {
+        let p = verts[i as usize];
+        (0..3).any(|a| p[a] - lo[a] < margin || hi[a] - p[a] < margin)
+    };
+    let tris: Vec<[u32; 3]> = tris
+        .iter()
+        .filter(|t| !t.iter().any(|&i| on_wall(i)))
+        .copied()
+        .collect();
+    let tris = &tris[..];
     let normal = |t: &[u32; 3]| {
         let p = t.map(|i| verts[i as usize].map(f64::from));
         let e1 = [0, 1, 2].map(|a| p[1][a] - p[0][a]);
@@ -366,28 +385,31 @@ fn mean_dihedral(verts: &[[f32; 3]], tris: &[[u32; 3]]) -> f64 {
             by_edge.entry((a.min(b), a.max(b))).or_default().push(f);
         }
     }
-    let (mut sum, mut n) = (0.0, 0usize);
-    for faces in by_edge.values().filter(|f| f.len() == 2) {
-        let (a, b) = (normal(&tris[faces[0]]), normal(&tris[faces[1]]));
-        let cos = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
-        sum += cos.clamp(-1.0, 1.0).acos().to_degrees();
-        n += 1;
-    }
-    sum / n as f64
+    let angles: Vec<f64> = by_edge
+        .values()
+        .filter(|f| f.len() == 2)
+        .map(|faces| {
+            let (a, b) = (normal(&tris[faces[0]]), normal(&tris[faces[1]]));
+            let cos = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+            cos.clamp(-1.0, 1.0).acos().to_degrees()
+        })
+        .collect();
+    angles.iter().sum::<f64>() / angles.len() as f64
 }
 
 #[test]
 fn smoothing_what_is_written_evens_the_surface_and_keeps_its_volume() {
-    // The dam break (EXNB-FLIP, obstacles) a few frames in: its crest is the particle surface.
+    // The dam break (EXNB-FLIP, obstacles) at 48 cells, 8 frames in: its crest is the particle
+    // surface. Two steps, the default, off the simulated surface.
     let mut sim = Simulation::new(repo_scene(
-        "dam_break",
+        "dam_break.toml",
         &["domain.resolution=48", "output.mesh=true"],
     ))
     .unwrap();
-    run_frames(&mut sim, 4);
+    run_frames(&mut sim, 8);
     let phi_before = sim.grid.phi.clone();
     let mut measured = Vec::new();
-    for steps in [0, 3] {
+    for steps in [0, 2] {
         sim.scene.output.smooth = steps;
         let m = output::surface_mesh(&sim);
         let tris = m.triangles.clone();
@@ -400,20 +422,21 @@ fn smoothing_what_is_written_evens_the_surface_and_keeps_its_volume() {
         assert_closed(&tris);
         measured.push((
             enclosed_volume(&verts, &tris),
-            mean_dihedral(&m.vertices, &tris),
+            mean_dihedral(&m.vertices, &tris, 1.5 * sim.domain.h() as f32),
         ));
     }
-    let [(v0, rough0), (v3, rough3)] = measured[..] else {
+    let [(v0, rough0), (v2, rough2)] = measured[..] else {
         unreachable!()
     };
     eprintln!(
-        "mesh volume {v0:.6} -> {v3:.6} m³ ({:+.3} %), mean dihedral {rough0:.2}° -> {rough3:.2}°",
-        100.0 * (v3 / v0 - 1.0)
+        "mesh volume {v0:.6} -> {v2:.6} m³ ({:+.3} %), mean dihedral {rough0:.2}° -> {rough2:.2}°",
+        100.0 * (v2 / v0 - 1.0)
     );
-    assert!((v3 / v0 - 1.0).abs() < 1e-3, "volume {v0} -> {v3}");
+    // Measured: −0.015 %, 1.33° -> 0.87°.
+    assert!((v2 / v0 - 1.0).abs() < 1e-3, "volume {v0} -> {v2}");
     assert!(
-        rough3 < 0.8 * rough0,
-        "mean dihedral {rough0}° -> {rough3}°"
+        rough2 < 0.75 * rough0,
+        "mean dihedral {rough0}° -> {rough2}°"
     );
     // Output only: the simulation's level set is untouched.
     assert!(sim.grid.phi.tiles() == phi_before.tiles());

@@ -98,6 +98,19 @@ fn dam_collapse_front_against_martin_and_moyce() {
     assert!(exnb.error < 0.13, "exnb front RMS {:.3}", exnb.error);
     let nb = case("dam_collapse", "nbflip", 64, &[]);
     assert!(nb.error < 0.15, "nbflip front RMS {:.3}", nb.error);
+    // The lead is a delay: the best-fitting start offset (the gate's lifting, which the
+    // simulation lacks) is the same for every method and resolution, T ≈ 0.2 (about 11 ms of
+    // the experiment's), and leaves the front within 5 % of the measurements at every point up
+    // to T = 3.3 (measured: 1–3 % at worst at 64 and 128).
+    for r in [&coarse, &fine, &exnb, &nb] {
+        let (offset, worst) = (m(r, "gate_offset_T"), m(r, "front_max_rel_after_offset"));
+        assert!(
+            (0.15..0.3).contains(&offset) && worst < 0.05,
+            "{} at {}: gate offset T = {offset:.3}, front within {worst:.3} after it",
+            r.method,
+            r.resolution
+        );
+    }
     for r in [&coarse, &fine, &exnb, &nb] {
         let (rms, worst) = (m(r, "height_rms_rel"), m(r, "height_max_rel"));
         assert!(

@@ -524,23 +524,51 @@ fn a_pool_meets_the_walls_flat_in_openvdbs_mesh_of_its_surface() {
     );
 }
 
+/// How many edges of OpenVDB's quad mesh of `file`'s `surface` are not shared by exactly two
+/// quads (0: the mesh is closed), and how many quads it has.
+fn open_edges(file: &Path) -> (u64, u64) {
+    let script = r#"
+import sys, json, collections
+import pyopenvdb as vdb
+points, quads = vdb.read(sys.argv[1], "surface").convertToQuads(0.0)
+uses = collections.Counter()
+for q in quads:
+    for k in range(4):
+        a, b = int(q[k]), int(q[(k + 1) % 4])
+        uses[(min(a, b), max(a, b))] += 1
+print(json.dumps({"open": sum(1 for n in uses.values() if n != 2), "quads": len(quads)}))
+"#;
+    let out = Command::new(PYTHON)
+        .arg("-c")
+        .arg(script)
+        .arg(file)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {PYTHON}: {e}"));
+    let v: Value = serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("no JSON ({e}): {}", String::from_utf8_lossy(&out.stderr)));
+    (v["open"].as_u64().unwrap(), v["quads"].as_u64().unwrap())
+}
+
 #[test]
-fn a_pool_around_a_pillar_stays_flat_through_it() {
-    // A still pool 0.3 m deep with a square pillar standing out of it. With `"extend"`, the
-    // surface grid inside the pillar holds the liquid's level set extended from beside it, so
-    // OpenVDB's mesher continues the flat free surface through the pillar (hidden by it in a
-    // render) instead of closing the liquid in steps around it.
+fn a_deep_pool_around_a_pillar_meshes_closed_and_flat_through_it() {
+    // A still pool 0.7 m deep (a tile and more of interior under its band) with a square pillar
+    // standing out of it. With `"extend"`, the surface grid inside the pillar holds the liquid's
+    // level set extended from beside it, so OpenVDB's mesher continues the flat free surface
+    // through the pillar (hidden by it in a render) instead of closing the liquid in steps
+    // around it, down to the pillar's foot; and the liquid carried past the walls closes a
+    // tile beyond them, interior included, so the mesh of the file alone is closed (a renderer
+    // clips it to the domain).
     let pool = "name = \"pillar\"\n[domain]\nresolution = 32\n[solver]\nmethod = \"levelset\"\n\
-                [[liquid]]\nshape = \"box\"\nmin = [-0.1, -0.1, -0.1]\nmax = [1.1, 0.3, 1.1]\n\
-                [[obstacle]]\nshape = \"box\"\nmin = [0.4, -0.1, 0.4]\nmax = [0.6, 0.7, 0.6]\n";
+                [[liquid]]\nshape = \"box\"\nmin = [-0.1, -0.1, -0.1]\nmax = [1.1, 0.7, 1.1]\n\
+                [[obstacle]]\nshape = \"box\"\nmin = [0.4, -0.1, 0.4]\nmax = [0.6, 0.9, 0.6]\n";
     let h = 1.0 / 32.0;
     let mut sim = Simulation::new(scene(pool, &[])).unwrap();
     sim.frame = 1;
     let out = scratch("surface-pillar");
     output::write_frame(&sim, &out).unwrap();
     let file = output::frame_path(&out, "pillar", 1);
-    // Inside the pillar's footprint and the cell around it.
-    let worst = vertex_deviation(&file, &[[0.4 - h, 0.6 + h, 0.4 - h, 0.6 + h]], 0.05, 0.3);
+    // Inside the pillar's footprint and the cell around it, everywhere above the floor.
+    let worst = vertex_deviation(&file, &[[0.4 - h, 0.6 + h, 0.4 - h, 0.6 + h]], 0.0, 0.7);
     eprintln!(
         "in and around the pillar: {:.4} cells off the free surface",
         worst / h
@@ -549,5 +577,11 @@ fn a_pool_around_a_pillar_stays_flat_through_it() {
         worst < 0.1 * h,
         "a vertex in the pillar {:.3} cells off the free surface",
         worst / h
+    );
+    let (open, quads) = open_edges(&file);
+    assert!(quads > 1000, "{quads} quads");
+    assert_eq!(
+        open, 0,
+        "{open} open edges in OpenVDB's mesh of the surface"
     );
 }

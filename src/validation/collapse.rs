@@ -100,7 +100,16 @@ pub(super) fn measure(
         .ok_or_else(|| CaseError::NotMeasurable("the front was never found".into()))?;
     let (height_rms, height_max) = rel(&residual, &heights)
         .ok_or_else(|| CaseError::NotMeasurable("the residual column was never found".into()))?;
+    let (offset, offset_rms, offset_max) = gate_offset(&front);
     let mut m = BTreeMap::new();
+    m.insert("gate_offset_T".into(), offset);
+    // In the experiment's seconds: T = t·sqrt(2g/a) for a = 2¼ in.
+    m.insert(
+        "gate_offset_s_experiment".into(),
+        offset / (2.0 * 9.81 / (2.25 * 0.0254f64)).sqrt(),
+    );
+    m.insert("front_rms_rel_after_offset".into(), offset_rms);
+    m.insert("front_max_rel_after_offset".into(), offset_max);
     for &(t, _) in &FRONT {
         m.insert(
             format!("front_Z_at_T{t}"),
@@ -126,4 +135,30 @@ pub(super) fn measure(
         "Martin & Moyce 1952, Phil. Trans. R. Soc. A 244:312, n^2 = 2",
         m,
     ))
+}
+
+/// The delay (in T) that best fits the simulated front to the measured one, Z_sim(T − delay)
+/// against Z(T), with the RMS and largest relative error left after it. The experiment's gate
+/// took time to lift, which a simulation that starts with the column free does not have: the
+/// usual reading of the early lead of every inviscid simulation. Searched from 0 to the first
+/// measured time in steps of 0.001.
+fn gate_offset(front: &[(f64, f64)]) -> (f64, f64, f64) {
+    let fit = |delay: f64| -> Option<(f64, f64)> {
+        let mut sq = 0.0;
+        let mut worst: f64 = 0.0;
+        for &(t, z) in &FRONT {
+            let e = interpolate(front, t - delay)? / z - 1.0;
+            sq += e * e;
+            worst = worst.max(e.abs());
+        }
+        Some(((sq / FRONT.len() as f64).sqrt(), worst))
+    };
+    let steps = (FRONT[0].0 / 0.001) as usize;
+    (0..=steps)
+        .filter_map(|k| {
+            let delay = k as f64 * 0.001;
+            fit(delay).map(|(rms, worst)| (delay, rms, worst))
+        })
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .unwrap_or((0.0, f64::NAN, f64::NAN))
 }

@@ -225,8 +225,11 @@ fn a_pool_against_the_walls_is_closed_on_the_walls() {
     );
 }
 
-/// A particle file's records: world position, velocity and id, and the number flagged ballistic.
-fn read_particles(data: &[u8]) -> (Vec<([f32; 3], [f32; 3], u32)>, usize) {
+/// One particle of a particle file: world position, velocity and id.
+type ParticleRecord = ([f32; 3], [f32; 3], u32);
+
+/// A particle file's records and the number flagged ballistic.
+fn read_particles(data: &[u8]) -> (Vec<ParticleRecord>, usize) {
     let (h, body) = split_ply(data);
     let n = count(&h, "vertex");
     assert_eq!(body.len(), n * RECORD);

@@ -62,9 +62,10 @@ fn a_falling_block_makes_no_motion_heat() {
         .iter()
         .map(|&(s, n, _)| q.tile(s)[n])
         .fold(0.0f32, f32::max);
-    // Motion heat needs A_u |q| > T_u, i.e. |q| > 0.04 m/s; measured 0.002 m/s (0.2 % of the
-    // speed, from the projection at the free surface).
-    assert!(worst < 0.004, "|q| = {worst} m/s on a translating block");
+    // Motion heat needs A_u |q| > T_u, i.e. |q| > 0.04 m/s; measured 0.006 m/s (0.6 % of the
+    // speed, from the projection at the free surface and the volume controller's divergence,
+    // which restores the block's discretised volume within a few steps).
+    assert!(worst < 0.01, "|q| = {worst} m/s on a translating block");
     let speed = exnb::velocity::max_liquid_speed(&g.topology, &g.phi, &g.vel);
     assert!(speed > 1.0, "the block is not moving: {speed}");
     assert_eq!(sim.particles.as_ref().unwrap().liquid_count(), 0);

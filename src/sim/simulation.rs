@@ -1329,6 +1329,11 @@ fn interface_rule(particles: bool, theta: Option<&Field<f32>>) -> levelset::Inte
 
 /// The divergence (1/s) the volume controller asks of the liquid this step: proportional and
 /// integral in the relative volume error, as Kim et al. 2007 (zero when the controller is off).
+/// Its time constant is at least two steps: a step never removes more than half the error, so a
+/// step longer than the time constant does not overshoot. Errors within [`VOLUME_DEADBAND`] are
+/// left alone: a still pool's reinitialisation drifts by a few parts in a million, and a
+/// controller fast enough for splashes would stir it into currents of 0.4 mm/s for nothing a
+/// render shows.
 fn volume_controller(
     solver: &SolverParams,
     volume: f64,
@@ -1339,12 +1344,16 @@ fn volume_controller(
     if !solver.volume_correction || initial <= 0.0 {
         return 0.0;
     }
-    let error = volume / initial - 1.0;
+    let raw = volume / initial - 1.0;
+    let error = raw.signum() * (raw.abs() - VOLUME_DEADBAND).max(0.0);
     *integral += error * dt;
-    let kp = 1.0 / solver.volume_correction_time;
+    let kp = 1.0 / solver.volume_correction_time.max(2.0 * dt);
     let ki = kp * kp / 16.0;
     -(kp * error + ki * *integral)
 }
+
+/// The relative volume error the controller ignores (0.01 %).
+const VOLUME_DEADBAND: f64 = 1e-4;
 
 #[cfg(test)]
 mod tests {

@@ -273,14 +273,13 @@ fn economy(scene_file: &str, method: &str, seconds: f64) -> (f64, f64) {
 
 /// The paper scenes at their default resolutions (drop 64×32×64 for 0.6 s, past the splash's
 /// particle peak; dam break 128×64×32 for 0.5 s, past the surge's impact on the far wall), with
-/// the volume controller on (the default, as in the authors' framework): every method within 3 %
-/// (drop 0.12 / 0.24 / 0.67 % for levelset / nbflip / exnb, dam break nbflip 2.1 %, exnb 2.9 %,
-/// measured from the first step on; exnb's seed snapping adds about 0.3–0.5 %: with
-/// `exnb.snap_distance=0` and contact 0.9, 0.19 % and 2.1 %; the level set's dam break at this
-/// resolution is bounded over 2 s in tests/dam_break.rs), and exnb uses fewer particles than
-/// nbflip (mean over the run: drop 32K vs 82K, dam break 33K vs 84K; the paper reports 6.5× and
-/// 1.7× fewer). One set of runs serves both the volume (issue #7)
-/// and the particle economy (#6).
+/// the volume controller on (the default, as in the authors' framework): every method within 1 %
+/// (measured with the controller's τ = 0.025 s: drop 0.05 / 0.14 / 0.10 % for levelset / nbflip
+/// / exnb, dam break nbflip 0.43 %, exnb 0.58 %, from the first step on; with τ = 0.1 s the dam
+/// break reached 2.1 % and 2.9 %; the level set's dam break at this resolution is bounded over
+/// 2 s in tests/dam_break.rs), and exnb uses fewer particles than nbflip (mean over the run:
+/// drop 32K vs 82K, dam break 33K vs 84K; the paper reports 6.5× and 1.7× fewer). One set of
+/// runs serves both the volume (issue #7) and the particle economy (#6).
 #[test]
 fn paper_scenes_volume_and_particle_economy() {
     for (file, seconds, methods) in [
@@ -292,7 +291,7 @@ fn paper_scenes_volume_and_particle_economy() {
             let (n, worst) = economy(file, method, seconds);
             eprintln!("{file} {method}: mean {n:.0} particles, worst volume error {worst:.4}");
             assert!(
-                worst < 0.03,
+                worst < 0.01,
                 "{file} {method}: worst volume error {worst:.4}"
             );
             mean.insert(method, n);

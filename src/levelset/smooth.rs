@@ -188,8 +188,8 @@ fn volume_and_slope(
                 if nodes.as_ref().is_some_and(|nb| super::cell_in_solid(nb, n)) {
                     continue;
                 }
-                let f = 0.5 - (t[n] + shift) / h;
-                volume += f.clamp(0.0, 1.0) as f64;
+                let f = super::cell_fraction(t[n] + shift, h);
+                volume += f as f64;
                 linear += (f > 0.0 && f < 1.0) as u32;
             }
             (volume * cell, linear as f64 * cell / h as f64)

@@ -102,8 +102,8 @@ impl Bucket {
         self.pos.truncate(n);
         self.vel.truncate(n);
         self.affine.truncate(n);
-        self.heat.truncate(n.min(self.heat.len()));
-        self.id.truncate(n.min(self.id.len()));
+        self.heat.truncate(n);
+        self.id.truncate(n);
         self.cell_start.clear();
     }
 
@@ -335,8 +335,8 @@ impl Spray {
         self.pos.truncate(w);
         self.vel.truncate(w);
         self.life.truncate(w);
-        self.heat.truncate(w.min(self.heat.len()));
-        self.id.truncate(w.min(self.id.len()));
+        self.heat.truncate(w);
+        self.id.truncate(w);
     }
 
     /// Appends a ballistic particle; `heat` and `id` where the run carries them.
@@ -429,7 +429,7 @@ impl Particles {
             return;
         }
         let fresh = |b: &Bucket| b.id.iter().filter(|&&i| i == NEW_ID).count() as u64;
-        let mut mine: Vec<(Coord, u64)> = (self.buckets.iter().enumerate())
+        let mine: Vec<(Coord, u64)> = (self.buckets.iter().enumerate())
             .filter(|(s, b)| halo.owns(*s) && !b.is_empty())
             .map(|(s, b)| (topology.coord(s), fresh(b)))
             .filter(|(_, n)| *n > 0)
@@ -452,7 +452,7 @@ impl Particles {
             }
             all
         } else {
-            std::mem::take(&mut mine)
+            mine
         };
         all.sort_unstable_by_key(|r| r.0);
         let mut next = self.next_id;

@@ -197,11 +197,11 @@ impl Particles {
                 put_coord(&mut b, s.from);
                 put_f32s(&mut b, &s.pos);
                 put_f32s(&mut b, &s.vel);
-                if let Some(h) = s.heat.filter(|_| carry.heat) {
-                    b.extend_from_slice(&h.to_le_bytes());
+                if carry.heat {
+                    b.extend_from_slice(&s.heat.unwrap_or(0.0).to_le_bytes());
                 }
-                if let Some(i) = s.id.filter(|_| carry.ids) {
-                    b.extend_from_slice(&i.to_le_bytes());
+                if carry.ids {
+                    b.extend_from_slice(&s.id.unwrap_or(super::NEW_ID).to_le_bytes());
                 }
             }
             let mut all = Vec::new();

@@ -200,29 +200,7 @@ impl Poisson {
                 }
             });
     }
-}
 
-/// Σ ±share(w_f)·u_f over the six faces of cell `n`: what flows out of it through the part of
-/// each face that `share` takes of its open fraction.
-#[inline]
-fn face_divergence(
-    u: &[Neighborhood<f32>; 3],
-    w: &[Neighborhood<f32>; 3],
-    n: usize,
-    share: impl Fn(f32) -> f32,
-) -> f32 {
-    let l = crate::grid::local_coord(n);
-    let mut div = 0.0f32;
-    for a in 0..3 {
-        let mut hi = l;
-        hi[a] += 1;
-        div += share(w[a].at(hi[0], hi[1], hi[2])) * u[a].at(hi[0], hi[1], hi[2])
-            - share(w[a].home()[n]) * u[a].home()[n];
-    }
-    div
-}
-
-impl Poisson {
     /// y = A x on the unknowns (y is zero elsewhere).
     pub fn apply(&self, topology: &Topology, x: &Field<f32>, y: &mut Field<f32>) {
         y.tiles_mut()
@@ -285,4 +263,24 @@ impl Poisson {
             }
         }
     }
+}
+
+/// Σ ±share(w_f)·u_f over the six faces of cell `n`: what flows out of it through the part of
+/// each face that `share` takes of its open fraction.
+#[inline]
+fn face_divergence(
+    u: &[Neighborhood<f32>; 3],
+    w: &[Neighborhood<f32>; 3],
+    n: usize,
+    share: impl Fn(f32) -> f32,
+) -> f32 {
+    let l = crate::grid::local_coord(n);
+    let mut div = 0.0f32;
+    for a in 0..3 {
+        let mut hi = l;
+        hi[a] += 1;
+        div += share(w[a].at(hi[0], hi[1], hi[2])) * u[a].at(hi[0], hi[1], hi[2])
+            - share(w[a].home()[n]) * u[a].home()[n];
+    }
+    div
 }

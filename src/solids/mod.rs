@@ -70,9 +70,7 @@ impl Snapshot<'_> {
 
     /// Signed distance to the nearest obstacle, negative inside.
     pub fn sdf(&self, p: [f64; 3]) -> f64 {
-        (0..self.places.len())
-            .map(|i| self.distance(i, p))
-            .fold(f64::INFINITY, f64::min)
+        self.nearest(p).0
     }
 
     /// The signed distance to the nearest obstacle and which one it is.

@@ -152,6 +152,90 @@ fn a_sheet_one_voxel_thick_falls_without_blowing_up() {
     }
 }
 
+/// Liquid a cell or so across, falling freely for 0.5 s (1.23 m) in a tall domain (h = 1/32 m),
+/// in every particle method with the defaults (the volume controller on).
+///
+/// A sheet exactly one cell thick: the start seeds it (thin cells get their share spread across
+/// the cell, `particles::seed`), so its level set holds it: the volume stays near what it was and
+/// its top falls as ½gt² says.
+///
+/// A drop 1.5 cells across: once its centre nears a cell corner its exact distance is positive at
+/// every cell centre, so no level set on this grid can hold it. It lives on as its particles
+/// (ballistic, the paper's treatment of particles the level set overlooks): none is lost, and
+/// their mean falls as ½gt² says (to 1.5 cells: while the level set still reads part of it, the
+/// volume controller pushes against its fall).
+#[test]
+fn thin_liquid_survives_half_a_second_of_free_fall_in_every_particle_method() {
+    let h = 1.0 / 32.0;
+    let sheet = r#"
+        name = "thin_sheet"
+        [domain]
+        max = [1.0, 2.0, 1.0]
+        resolution = 64   # along y: h = 1/32 m
+        [[liquid]]
+        shape = "box"
+        min = [0.2, 1.78125, 0.2]
+        max = [0.8, 1.8125, 0.8]
+    "#;
+    let drop = r#"
+        name = "thin_drop"
+        [domain]
+        max = [1.0, 2.0, 1.0]
+        resolution = 64
+        [[liquid]]
+        shape = "sphere"
+        center = [0.515625, 1.796875, 0.515625]
+        radius = 0.0234375
+    "#;
+    for method in ["nbflip", "exnb", "flip"] {
+        let m = format!("solver.method={method}");
+        let mut sim = Simulation::new(scene(sheet, &[&m])).unwrap();
+        let v0 = sim.initial_volume;
+        let stats = run_until(&mut sim, 0.5);
+        for s in &stats {
+            let r = s.liquid_volume / v0;
+            assert!(
+                (0.75..=1.35).contains(&r),
+                "{method} sheet: volume ratio {r:.3} at t = {:.3}",
+                s.time
+            );
+        }
+        let t = stats.last().unwrap().time;
+        let g = sim.scene.physics.gravity[1].abs();
+        let expected = 1.8125 - 0.5 * g * t * t;
+        // Measured 1.3 cells behind ½gt² with nbflip and flip, 2.2 with exnb: the steps'
+        // first-order fall (½gΔt·t, 0.65 cells here), the surface's offset over its particles,
+        // and for exnb the grid's own level set in the cold cells beside the sheet.
+        let got = exnb::validation::probe::surface_height(&sim, 16, 16);
+        assert!(
+            got.is_some_and(|y| (y - expected).abs() < 3.0 * h),
+            "{method} sheet: top at {got:?}, free fall puts it at {expected:.4} (t = {t:.3})"
+        );
+
+        let mut sim = Simulation::new(scene(drop, &[&m])).unwrap();
+        let stats = run_until(&mut sim, 0.5);
+        let (first, last) = (stats[0].particles, stats.last().unwrap().particles);
+        assert!(
+            first >= 4 && last >= first,
+            "{method} drop: {first} particles after the first step, {last} at 0.5 s"
+        );
+        let p = sim.particles.as_ref().unwrap();
+        let ys: Vec<f32> = p
+            .buckets
+            .iter()
+            .flat_map(|b| b.pos.iter().map(|q| q[1]))
+            .chain(p.spray.pos.iter().map(|q| q[1]))
+            .collect();
+        let mean = ys.iter().map(|&y| y as f64).sum::<f64>() / ys.len() as f64;
+        let y = sim.domain.transform.index_to_world([0.0, mean, 0.0])[1];
+        let expected = 1.796875 - 0.5 * g * t * t;
+        assert!(
+            (y - expected).abs() < 1.5 * h,
+            "{method} drop: particles' mean at y = {y:.4}, free fall puts it at {expected:.4}"
+        );
+    }
+}
+
 #[test]
 fn a_drop_hitting_a_pool_at_50_metres_per_second() {
     let fast = r#"

@@ -162,15 +162,15 @@ fn zalesak_slotted_sphere_per_method() {
 
 /// Enright's deformation at 32³: the level set loses the sheet and nearly all its volume (shape
 /// error 0.97 with MacCormack); nbflip brings the sphere back with a shape error of 0.08 (volume
-/// +4.7 %), exnb 0.14 (−13 %: it tracks with particles only where it is heated). Before the
-/// particle surface read the thickness of sheets, exnb's stretched sheet was 2r̄ thick whatever
-/// its particles held: 0.48, +40 %.
+/// +4.7 %), exnb 0.12 (+3.3 %). Before the particle surface read the thickness of sheets, exnb's
+/// stretched sheet was 2r̄ thick whatever its particles held: 0.48, +40 %.
 ///
-/// At 64³ nbflip converges (0.026, +2.1 %), but exnb does worse (0.29, −26 %): its geometric heat
-/// reads curvature in cells (c/h, section 3.3.1), so the same sheet, twice as many cells thick,
-/// heats only once it is thin in cells, and the semi-Lagrangian level set has lost its rims by
-/// then. It is the cold level set's loss: with MacCormack for the level set exnb keeps 0.11
-/// (−3.5 %).
+/// At 64³ nbflip converges (0.026, +2.1 %). exnb's geometric heat reads curvature in cells (c/h,
+/// section 3.3.1), so the same sheet, twice as many cells thick, heats only once it is thin in
+/// cells, and until then the grid's level set carries it alone: with the paper's semi-Lagrangian
+/// advection there it has lost its rims by then (0.23, −16 %). MacCormack where θ = 0, the
+/// default (`exnb.cold_advection`), keeps them: 0.14, −3.1 % (0.12 / 0.14 / 0.12 at 32 / 64 /
+/// 96).
 #[test]
 fn enright_deformation_per_method() {
     let mc = "solver.levelset_advection=\"maccormack\"";
@@ -189,13 +189,24 @@ fn enright_deformation_per_method() {
         m(&nb64, "volume_loss")
     );
     let ex64 = case("enright", "exnb", 64, &[]);
-    let ex64_mc = case("enright", "exnb", 64, &[mc]);
-    assert!(ex64.error < 0.4, "exnb at 64: {:.3}", ex64.error);
+    let ex64_sl = case(
+        "enright",
+        "exnb",
+        64,
+        &["exnb.cold_advection=\"semi-lagrangian\""],
+    );
+    let (loss, loss_sl) = (m(&ex64, "volume_loss"), m(&ex64_sl, "volume_loss"));
     assert!(
-        ex64_mc.error < 0.5 * ex64.error && m(&ex64_mc, "volume_loss").abs() < 0.1,
-        "exnb at 64 with MacCormack: {:.3}, volume loss {:.3}",
-        ex64_mc.error,
-        m(&ex64_mc, "volume_loss")
+        ex64.error < 0.2 && loss.abs() <= 0.05,
+        "exnb at 64: {:.3}, volume loss {loss:.3}",
+        ex64.error
+    );
+    assert!(
+        ex64.error < 0.75 * ex64_sl.error && loss.abs() < 0.5 * loss_sl.abs(),
+        "exnb at 64: {:.3} (loss {loss:.3}); with the semi-Lagrangian cold level set {:.3} \
+         (loss {loss_sl:.3})",
+        ex64.error,
+        ex64_sl.error
     );
 }
 

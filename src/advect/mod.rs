@@ -257,8 +257,9 @@ fn selected(sel: &[bool; TILE_VOXELS]) -> ([u16; TILE_VOXELS], usize) {
     (idx, len)
 }
 
-/// Advects `src` by `vel` over `dt` with `scheme`; samples not selected keep their values. The
-/// result's ghost tiles are fresh (and MacCormack's forward result is refreshed before its
+/// Advects `src` by `vel` over `dt` with `scheme`; samples not selected keep their values. With
+/// MacCormack, samples where `first_order` is positive keep the forward semi-Lagrangian value.
+/// The result's ghost tiles are fresh (and MacCormack's forward result is refreshed before its
 /// backward pass reads it), so a back-trace may reach as far as the ghost ring is wide.
 #[allow(clippy::too_many_arguments)]
 pub fn advect_field(
@@ -270,6 +271,7 @@ pub fn advect_field(
     dt: f64,
     scheme: Scheme,
     select: Selection,
+    first_order: Option<&Field<f32>>,
     halo: &dyn Halo,
 ) -> Field<f32> {
     let clamp = PositionClamp::new(domain);
@@ -342,11 +344,16 @@ pub fn advect_field(
             let o = tile_origin(topology.coord(s));
             let (old, fwd) = (src.tile(s), hat.tile(s));
             let (lo_t, hi_t) = (lo.tile(s), hi.tile(s));
+            let keep = first_order.map(|f| f.tile(s));
             let (idx, len) = selected(&sel);
             for batch in idx[..len].chunks(BATCH) {
                 let ahead = trace_batch(&u, &clamp, stagger, o, batch, -scale);
                 for (k, &n) in batch.iter().enumerate() {
                     let n = n as usize;
+                    if keep.is_some_and(|f| f[n] > 0.0) {
+                        dst[n] = fwd[n];
+                        continue;
+                    }
                     let again = back.trilinear(ahead[k]);
                     let corrected = fwd[n] + 0.5 * (old[n] - again);
                     dst[n] = if corrected >= lo_t[n] && corrected <= hi_t[n] {
@@ -362,7 +369,9 @@ pub fn advect_field(
 }
 
 /// Advects the level set over the domain's cells. Tiles deep inside (or far outside) the band,
-/// uniform together with their neighbours, have nothing to move and are skipped.
+/// uniform together with their neighbours, have nothing to move and are skipped. `first_order`:
+/// see [`advect_field`].
+#[allow(clippy::too_many_arguments)]
 pub fn advect_level_set(
     topology: &Topology,
     domain: &Domain,
@@ -370,6 +379,7 @@ pub fn advect_level_set(
     vel: &[Field<f32>; 3],
     dt: f64,
     scheme: Scheme,
+    first_order: Option<&Field<f32>>,
     halo: &dyn Halo,
 ) -> Field<f32> {
     let select = |s: usize| -> Option<[bool; TILE_VOXELS]> {
@@ -392,6 +402,7 @@ pub fn advect_level_set(
         dt,
         scheme,
         &select,
+        first_order,
         halo,
     )
 }
@@ -450,6 +461,7 @@ pub fn advect_velocity(
             dt,
             scheme,
             &select,
+            None,
             halo,
         )
     };

@@ -41,7 +41,18 @@ pub struct SeedBand {
     /// Depth below the surface (m) above which no particle is seeded at the start or in cells
     /// joining the particle region: where the particle surface puts the surface back.
     pub margin: f32,
+    /// Liquid about a cell across (a liquid cell that is a ridge of the distance, see
+    /// `Resampling::thin_axes`), for which `margin` would leave no seed: `Some(skin)` seeds it,
+    /// drawn in by the particle surface's sheet skin (m) along its thin axes; `None` leaves it
+    /// without particles. Only the initial seeding sets it.
+    pub thin: Option<f32>,
 }
+
+/// The fraction of n a thin cell full of liquid is seeded with at the start. `BallRule` reads a
+/// sheet as its particles' count over n plus the sheet skin a side, so a full cell of n would read
+/// a one-cell sheet 1.5 to 1.8 cells thick; five of eight read it 1.0 to 1.3 (nbflip: 1.05–1.28,
+/// exnb 1.00–1.09 over 0.5 s of free fall), a half 0.7 to 1.0 and thinning.
+const THIN_SHARE: f32 = 0.625;
 
 /// What a resampling did.
 #[derive(Clone, Copy, Debug, Default)]
@@ -264,32 +275,67 @@ impl Resampling<'_> {
             // lifts the particle surface. The share is drawn from a stream keyed by the cell
             // alone, so it does not fluctuate from step to step (filling up to a fluctuating share
             // would ratchet up to its largest draw).
-            let valid = |p: [f32; 3]| -> bool {
-                let d = ph.trilinear(band.walls.apply(p));
-                if d >= -margin.max(below) || d < -band.depth {
-                    return false;
-                }
+            let clear_of_solid = |p: [f32; 3]| {
                 sd.as_ref().is_none_or(|sd| {
                     let q = band.walls.solid_nodes([p[0] + 0.5, p[1] + 0.5, p[2] + 0.5]);
                     sd.trilinear(q) >= 0.0
                 })
             };
+            let top = -margin.max(below);
+            let within = |p: [f32; 3]| -> bool {
+                let d = ph.trilinear(band.walls.apply(p));
+                d < top && d >= -band.depth && clear_of_solid(p)
+            };
             let share_key = rng::cell_key(band.seed, u64::MAX, c);
-            let share = (0..n_min)
-                .filter(|&k| valid(stratified(share_key, k, c, self.strata)))
-                .count();
+            let key = rng::cell_key(band.seed, band.step, c);
+            // Thin liquid at the start: the margin would leave it without particles, and the
+            // particle surface (the grid eroded under it) would lose it in the first step. Its
+            // cell gets the share its centre's level set gives it, spread over the cell drawn in
+            // by the sheet skin along the thin axes, which `BallRule`'s sheet reading adds back.
+            let thin = band
+                .thin
+                .filter(|_| centre < 0.0)
+                .map(|skin| (1.0 - skin / h, self.thin_axes(&ph, c)))
+                .filter(|(_, axes)| axes.iter().any(|&a| a));
+            let share = match thin {
+                Some(_) => (THIN_SHARE * n_min as f32 * (0.5 - centre / h).clamp(0.0, 1.0)).round()
+                    as usize,
+                None => (0..n_min)
+                    .filter(|&k| within(stratified(share_key, k, c, self.strata)))
+                    .count(),
+            };
+            let candidate = |k: usize| {
+                let p = stratified(key, k, c, self.strata);
+                match thin {
+                    Some((squeeze, axes)) => std::array::from_fn(|a| {
+                        let o = c[a] as f32;
+                        if axes[a] {
+                            o + (p[a] - o) * squeeze
+                        } else {
+                            p[a]
+                        }
+                    }),
+                    None => p,
+                }
+            };
+            let valid = |p: [f32; 3]| match thin {
+                Some(_) => clear_of_solid(p),
+                None => within(p),
+            };
             // New particles from this step's stream, a few tries per missing one. A cell short of
             // its share only because particles drifted to a neighbour has no hole for a seed;
             // filling it anyway while the neighbour keeps its surplus (up to 2n) would raise the
             // density step after step (a `flip` pool at rest: +10 % particles in 0.6 s).
-            let key = rng::cell_key(band.seed, band.step, c);
             let mut made = have;
             let mut k = 0;
             while made < share && k < 4 * n_min {
-                let p = stratified(key, k, c, self.strata);
+                let p = candidate(k);
                 k += 1;
                 if valid(p) {
-                    let p = snap_to_layer(&ph, sd.as_ref(), band, p, origin, margin, h);
+                    let p = match thin {
+                        Some(_) => p,
+                        None => snap_to_layer(&ph, sd.as_ref(), band, p, origin, margin, h),
+                    };
                     // Particles never enter the outer half of a wall cell (the position clamp),
                     // so a seed drawn there is placed where advection would put it, and must find
                     // room there: unclamped, wall cells would lose their seeds to the clamp plane
@@ -306,6 +352,24 @@ impl Resampling<'_> {
                 }
             }
         }
+    }
+
+    /// The axes across which cell `c` is a ridge of the distance: air on both sides, and φ
+    /// bending by a cell or more across it (2Δx across a sheet a cell or less thick, about zero
+    /// where a smooth surface's top cell merely dips under it). There the liquid is no more than
+    /// about a cell across: a sheet across one axis, a drop across all three.
+    fn thin_axes(&self, ph: &Sampler, c: [i32; 3]) -> [bool; 3] {
+        let at = |q: [f32; 3]| ph.trilinear(self.band.walls.apply(q));
+        let centre = at(c.map(|v| v as f32));
+        std::array::from_fn(|a| {
+            let side = |d: f32| {
+                let mut q = c.map(|v| v as f32);
+                q[a] += d;
+                at(q)
+            };
+            let (lo, hi) = (side(-1.0), side(1.0));
+            lo >= 0.0 && hi >= 0.0 && lo + hi - 2.0 * centre >= self.h
+        })
     }
 }
 

@@ -276,6 +276,7 @@ impl Simulation {
                 heat: heat.as_ref(),
                 theta: None,
                 steps: 0,
+                start: true,
             };
             last_resample = stages::reseed(p, &grid, &domain, &r, 0.0, halo, &mut t);
             if plan.has_transition() {
@@ -808,6 +809,12 @@ impl Simulation {
                 "the particles",
                 p.all_finite_on(halo),
             );
+            // Algorithm 1, step 3 (Algorithm 2, step 6): θ from the particles where they now
+            // are, so the blend below follows them (the last step's θ trails by a step's travel,
+            // and a thin sheet falling half a cell a step leaves it behind).
+            if plan.has_transition() {
+                *theta = Some(stages::rasterize_theta(p, grid, halo, t));
+            }
         }
         // Step 3: the transition function's grid heat γ* (Algorithm 2, steps 1–2).
         let heat = plan.has_transition().then(|| {
@@ -827,7 +834,8 @@ impl Simulation {
         };
         let deep = Deep(halo);
         let reach: &dyn Halo = if long_traces { &deep } else { halo };
-        stages::advect_grid(grid, domain, &scene.solver, dt, phase, reach, t);
+        let cold = theta.as_ref().map(|th| (th, scene.exnb.cold_advection));
+        stages::advect_grid(grid, domain, &scene.solver, cold, dt, phase, reach, t);
         fault.check("grid advection", "the level set", finite(&grid.phi, halo));
         let vel_ok = finite_vel(&grid.vel, halo);
         fault.check("grid advection", "the velocity", vel_ok);
@@ -873,6 +881,7 @@ impl Simulation {
                 heat: heat.as_ref(),
                 theta: theta.as_ref(),
                 steps: self.steps,
+                start: false,
             };
             self.last_resample = stages::reseed(p, grid, domain, &r, dt, halo, t);
             fault.check("reseeding", "the particles", p.all_finite_on(halo));
@@ -884,7 +893,8 @@ impl Simulation {
         stages::update_topology(grid, p, domain, solids, solver, life, d, &[], t);
         let halo: &dyn Halo = share(dist.as_ref());
         fault.check("topology update", "the level set", finite(&grid.phi, halo));
-        // Algorithm 2, step 6: θ for the next step's blend.
+        // θ of the state the step ends in (what a frame writes; the next step's blend takes it
+        // again from its advected particles).
         if let (true, Some(p)) = (plan.has_transition(), particles.as_ref()) {
             let th = stages::rasterize_theta(p, grid, halo, t);
             fault.check("transition", "the transition function θ", finite(&th, halo));
@@ -1003,7 +1013,7 @@ impl Simulation {
         let (domain, solver) = (&self.domain, &self.scene.solver);
         let mut t = Timings::default();
         let whole = &WholeGrid;
-        stages::advect_grid(&mut g, domain, solver, dt, "advect", whole, &mut t);
+        stages::advect_grid(&mut g, domain, solver, None, dt, "advect", whole, &mut t);
         let redistance = levelset::Interface::Redistance;
         stages::reinitialize(
             &mut g, domain, solver, self.steps, redistance, whole, &mut t,

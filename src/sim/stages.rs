@@ -132,11 +132,14 @@ pub fn share_for_heat(grid: &mut FluidGrid, halo: &dyn Halo) {
 }
 
 /// Grid advection: φ semi-Lagrangian (or MacCormack), velocity MacCormack, the latter only near
-/// the liquid (the rest is extrapolated after the projection). `phase` names it in the timings.
+/// the liquid (the rest is extrapolated after the projection). `cold`: EXNB-FLIP's θ and the
+/// scheme for φ where θ = 0 (`[exnb] cold_advection`). `phase` names it in the timings.
+#[allow(clippy::too_many_arguments)]
 pub fn advect_grid(
     grid: &mut FluidGrid,
     domain: &Domain,
     solver: &SolverParams,
+    cold: Option<(&Field<f32>, advect::Scheme)>,
     dt: f64,
     phase: &'static str,
     halo: &dyn Halo,
@@ -144,6 +147,19 @@ pub fn advect_grid(
 ) {
     let topo = &grid.topology;
     let near = 2.0 * domain.h() as f32;
+    // MacCormack only a cell away from θ > 0: where particles take part, the union
+    // min(φ_g + Δx, φ_p) needs the grid's own surface to fade (semi-Lagrangian diffusion), or it
+    // ratchets outwards; next to them, the cold cells' φ_g is what the blend keeps beside the
+    // particles' surface (a sheet falling with the controller on trails 2.7 cells behind ½gt²
+    // when only θ's own cells are semi-Lagrangian).
+    let (scheme, first_order) = match cold {
+        Some((theta, advect::Scheme::MacCormack))
+            if solver.levelset_advection == advect::Scheme::SemiLagrangian =>
+        {
+            (advect::Scheme::MacCormack, Some(theta))
+        }
+        _ => (solver.levelset_advection, None),
+    };
     let (phi, vel) = t.time(phase, || {
         let phi = advect::advect_level_set(
             topo,
@@ -151,7 +167,8 @@ pub fn advect_grid(
             &grid.phi,
             &grid.vel,
             dt,
-            solver.levelset_advection,
+            scheme,
+            first_order,
             halo,
         );
         let vel = advect::advect_velocity(
@@ -282,10 +299,13 @@ pub struct Reseeding<'a> {
     pub exnb: &'a ExnbParams,
     /// This step's propagated grid heat γ* (EXNB-FLIP).
     pub heat: Option<&'a SubField<f32>>,
-    /// The transition function θ of the step before (EXNB-FLIP).
+    /// The transition function θ of this step's advected particles (EXNB-FLIP).
     pub theta: Option<&'a Field<f32>>,
     /// Steps taken so far (0 at the start).
     pub steps: u64,
+    /// Whether this is the initial seeding, before the first step (thin liquid is seeded only
+    /// then: see `SeedBand::thin`).
+    pub start: bool,
 }
 
 /// Keeps the band populated: escapes, landings, removals, seeding; for EXNB-FLIP also the
@@ -316,6 +336,9 @@ pub fn reseed(
             0.0
         },
         margin: params.surface.seed_margin() * h,
+        // (A surface without a skin seeds up to the surface, thin liquid included.)
+        thin: (r.start && params.surface.sheet_skin() > 0.0)
+            .then(|| params.surface.sheet_skin() * h),
     };
     let (star, theta) = (r.heat, r.theta);
     // EXNB-FLIP seeds only where γ* > 0; a cell with no hot particle yet (θ = 0) is joining.
@@ -344,8 +367,9 @@ pub fn reseed(
     });
     if let Some(star) = star {
         let cool = (r.exnb.cooling * dt) as f32;
+        let back = (dt / domain.h()) as f32;
         let removed = t.time("transition", || {
-            transition::cool_and_heat(&grid.topology, p, star, cool)
+            transition::cool_and_heat(&grid.topology, p, star, cool, back)
         });
         stats.removed += halo.total(removed as u64) as usize;
     }
@@ -466,7 +490,7 @@ pub fn relocate(
     r
 }
 
-/// Algorithm 2, step 6: θ = min(1, hottest particle per cell), for the next step's blend.
+/// Algorithm 2, step 6: θ = min(1, hottest particle per cell).
 pub fn rasterize_theta(
     p: &Particles,
     grid: &FluidGrid,

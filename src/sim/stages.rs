@@ -147,11 +147,10 @@ pub fn advect_grid(
 ) {
     let topo = &grid.topology;
     let near = 2.0 * domain.h() as f32;
-    // MacCormack only a cell away from θ > 0: where particles take part, the union
-    // min(φ_g + Δx, φ_p) needs the grid's own surface to fade (semi-Lagrangian diffusion), or it
-    // ratchets outwards; next to them, the cold cells' φ_g is what the blend keeps beside the
-    // particles' surface (a sheet falling with the controller on trails 2.7 cells behind ½gt²
-    // when only θ's own cells are semi-Lagrangian).
+    // MacCormack only where θ = 0: where particles take part, the union min(φ_g + Δx, φ_p)
+    // needs the grid's own surface to fade (semi-Lagrangian diffusion), or it ratchets outwards.
+    // The cold cells right beside them stay MacCormack: keeping those semi-Lagrangian too costs
+    // Enright at 64 its shape (0.19 instead of 0.14).
     let (scheme, first_order) = match cold {
         Some((theta, advect::Scheme::MacCormack))
             if solver.levelset_advection == advect::Scheme::SemiLagrangian =>

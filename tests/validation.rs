@@ -288,10 +288,10 @@ fn economy(scene_file: &str, method: &str, seconds: f64) -> (f64, f64) {
 /// (measured over 2 s with the controller's τ = 0.005 s, `results/volume-controller/`: drop 0.04 /
 /// 0.14 / 0.08 % for levelset / nbflip / exnb, dam break nbflip 0.16 %, exnb 0.17 %; with
 /// τ = 0.025 s the dam break reached 0.55 % and 0.64 %, with τ = 0.1 s 2.1 % and 2.9 %; the level
-/// set's dam break at this resolution is bounded over
-/// 2 s in tests/dam_break.rs), and exnb uses fewer particles than nbflip (mean over the run:
-/// drop 29K vs 82K, dam break 32K vs 85K; the paper reports 6.5× and 1.7× fewer). One set of
-/// runs serves both the volume (issue #7) and the particle economy (#6).
+/// set's dam break at this resolution is bounded over 2 s in tests/dam_break.rs), and exnb uses
+/// fewer particles than nbflip (mean over the run: drop 29K vs 82K, dam break 32K vs 85K; the
+/// paper reports 6.5× and 1.7× fewer). One set of runs serves both the volume (issue #7) and the
+/// particle economy (#6).
 #[test]
 fn paper_scenes_volume_and_particle_economy() {
     for (file, seconds, methods) in [

@@ -338,22 +338,26 @@ pub fn advect_field(
             if !halo.owns(s) {
                 return;
             }
-            let Some(sel) = select(s) else { return };
+            let Some(mut sel) = select(s) else { return };
             let u = VelocitySampler::new(vel, topology, s);
             let back = Sampler::new(&hat, topology, s);
             let o = tile_origin(topology.coord(s));
             let (old, fwd) = (src.tile(s), hat.tile(s));
             let (lo_t, hi_t) = (lo.tile(s), hi.tile(s));
-            let keep = first_order.map(|f| f.tile(s));
+            // First-order samples take the forward value and need no backward trace.
+            if let Some(keep) = first_order.map(|f| f.tile(s)) {
+                for n in 0..TILE_VOXELS {
+                    if sel[n] && keep[n] > 0.0 {
+                        dst[n] = fwd[n];
+                        sel[n] = false;
+                    }
+                }
+            }
             let (idx, len) = selected(&sel);
             for batch in idx[..len].chunks(BATCH) {
                 let ahead = trace_batch(&u, &clamp, stagger, o, batch, -scale);
                 for (k, &n) in batch.iter().enumerate() {
                     let n = n as usize;
-                    if keep.is_some_and(|f| f[n] > 0.0) {
-                        dst[n] = fwd[n];
-                        continue;
-                    }
                     let again = back.trilinear(ahead[k]);
                     let corrected = fwd[n] + 0.5 * (old[n] - again);
                     dst[n] = if corrected >= lo_t[n] && corrected <= hi_t[n] {

@@ -150,4 +150,10 @@ fn bad_overrides_and_options() {
         &d,
         &["`particles.surface`", "nbflip and flip only", "half_cell"],
     );
+    // The heat's filters reach 3σ, at most a tile: a wider σ would be silently truncated.
+    assert_refused(
+        &["--set", "exnb.sigma=3"],
+        &d,
+        &["`exnb.sigma`", "2.667", "got 3"],
+    );
 }

@@ -483,11 +483,16 @@ fn validate_particles(pa: &ParticleParams, method: Method, src: &str) -> Result<
 }
 
 fn validate_exnb(e: &ExnbParams, src: &str) -> Result<(), SceneError> {
+    // The filters' taps reach 3σ, at most one tile.
+    let widest = crate::grid::TILE_DIM as f64 / 3.0;
     check(
-        e.sigma > 0.0 && e.sigma <= 8.0,
+        e.sigma > 0.0 && e.sigma <= widest,
         src,
         "exnb.sigma",
-        &format!("expected a Gaussian width in (0, 8] cells, got {}", e.sigma),
+        &format!(
+            "expected a Gaussian width in (0, {widest:.3}] cells (the filters reach 3σ, at most a tile), got {}",
+            e.sigma
+        ),
     )?;
     for (key, v) in [
         ("exnb.amp_velocity", e.amp_velocity),

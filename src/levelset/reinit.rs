@@ -292,8 +292,13 @@ fn interface_pass(
     (vals, fix, flags)
 }
 
+/// Side of a tile with a one-cell halo: the sweep's working copy of |φ|.
+const PADDED: usize = 10;
+
 /// One Gauss–Seidel sweep over tile `s` in direction `dir`; returns the new block and its largest
-/// change.
+/// change. The sweep runs on a padded copy of |φ| (the tile and its face neighbours' cells from
+/// the last sweep, infinity beyond a closed wall: a cell mirrored onto itself brings no
+/// information), so every read is a fixed offset.
 #[allow(clippy::too_many_arguments)]
 fn sweep_tile(
     topology: &Topology,
@@ -305,12 +310,30 @@ fn sweep_tile(
     band: f32,
     h: f32,
 ) -> ([f32; TILE_VOXELS], f32) {
+    const X: usize = PADDED * PADDED;
+    const Y: usize = PADDED;
     let nb = phi.neighborhood(topology, s);
     let o = tile_origin(topology.coord(s));
     let interior = domain.tile_is_interior(topology.coord(s));
     let mut cur = *nb.home();
+    let mut mag = [0.0f32; PADDED * PADDED * PADDED];
+    for x in -1..9 {
+        for y in -1..9 {
+            let row = (x + 1) as usize * X + (y + 1) as usize * Y;
+            for z in -1..9 {
+                let q = [x, y, z];
+                let g = add(o, q);
+                let beyond_wall = !interior && domain.clamp_walls(g) != g;
+                mag[row + (z + 1) as usize] = if beyond_wall {
+                    f32::INFINITY
+                } else {
+                    nb.at(x, y, z).abs()
+                };
+            }
+        }
+    }
     let mut change = 0.0f32;
-    let range = |d: i32| -> [i32; 8] {
+    let range = |d: i32| -> [usize; 8] {
         if d > 0 {
             [0, 1, 2, 3, 4, 5, 6, 7]
         } else {
@@ -320,46 +343,22 @@ fn sweep_tile(
     for x in range(dir[0]) {
         for y in range(dir[1]) {
             for z in range(dir[2]) {
-                let n = ((x << 6) | (y << 3) | z) as usize;
+                let n = (x << 6) | (y << 3) | z;
                 if fix[n] {
                     continue;
                 }
-                let old = cur[n];
-                // |φ| of a neighbour: from this tile's working copy, else from the last sweep.
-                let read = |q: [i32; 3]| -> f32 {
-                    let q = if interior {
-                        q
-                    } else {
-                        let g = domain.clamp_walls(add(o, q));
-                        if g == [o[0] + x, o[1] + y, o[2] + z] {
-                            return f32::INFINITY; // mirrored onto itself: no information
-                        }
-                        [g[0] - o[0], g[1] - o[1], g[2] - o[2]]
-                    };
-                    let v = if (0..8).contains(&q[0])
-                        && (0..8).contains(&q[1])
-                        && (0..8).contains(&q[2])
-                    {
-                        cur[((q[0] << 6) | (q[1] << 3) | q[2]) as usize]
-                    } else {
-                        nb.at(q[0], q[1], q[2])
-                    };
-                    v.abs()
-                };
-                let mut a = [0.0f32; 3];
-                for (axis, av) in a.iter_mut().enumerate() {
-                    let mut lo = [x, y, z];
-                    let mut hi = [x, y, z];
-                    lo[axis] -= 1;
-                    hi[axis] += 1;
-                    *av = read(lo).min(read(hi));
-                }
+                let i = (x + 1) * X + (y + 1) * Y + z + 1;
+                let a = [
+                    mag[i - X].min(mag[i + X]),
+                    mag[i - Y].min(mag[i + Y]),
+                    mag[i - 1].min(mag[i + 1]),
+                ];
                 let d = eikonal_update(a, h).min(band);
-                let mag = old.abs();
-                if d < mag {
-                    let v = if old < 0.0 { -d } else { d };
-                    change = change.max(mag - d);
-                    cur[n] = v;
+                let m = mag[i];
+                if d < m {
+                    change = change.max(m - d);
+                    mag[i] = d;
+                    cur[n] = if cur[n] < 0.0 { -d } else { d };
                 }
             }
         }
@@ -370,8 +369,10 @@ fn sweep_tile(
 /// The Godunov upwind solution of |∇φ| = 1 at a cell whose smallest neighbour distance along each
 /// axis is `a` (Zhao 2005).
 #[inline]
-fn eikonal_update(mut a: [f32; 3], h: f32) -> f32 {
-    a.sort_by(|x, y| x.partial_cmp(y).unwrap_or(std::cmp::Ordering::Equal));
+fn eikonal_update(a: [f32; 3], h: f32) -> f32 {
+    // Sorted ascending by a min/max network (no NaN reaches here).
+    let (lo, hi) = (a[0].min(a[1]), a[0].max(a[1]));
+    let a = [lo.min(a[2]), lo.max(a[2]).min(hi), hi.max(a[2])];
     let mut d = a[0] + h;
     if d > a[1] {
         let diff = a[0] - a[1];

@@ -179,6 +179,15 @@ pub fn reinitialize(
     stats
 }
 
+/// Side of a tile with a one-cell halo: the passes' working copies.
+const PADDED: usize = 10;
+
+/// Index in a padded working copy of the cell at tile-local (x, y, z), each in -1..=8.
+#[inline(always)]
+fn padded_index(x: i32, y: i32, z: i32) -> usize {
+    ((x + 1) as usize * PADDED + (y + 1) as usize) * PADDED + (z + 1) as usize
+}
+
 /// Distances of the cells next to a sign change (fixed) and ±band for the others of tile `s`,
 /// and per cell whether it is an interface cell whose value is distance-like. With `like` (the
 /// flags of a first pass), a value is kept only if every cell it shares a crossing with is
@@ -205,6 +214,27 @@ fn interface_pass(
     let o = tile_origin(topology.coord(s));
     let mask = topology.active_mask(s);
     let interior = domain.tile_is_interior(topology.coord(s));
+    // φ and the first pass's flags on the tile and a one-cell halo, mirrored at closed walls
+    // (a cell beyond one reads its mirror, the cell itself), so every read is a fixed offset.
+    let mut val = [0.0f32; PADDED * PADDED * PADDED];
+    let mut lk = [0u8; PADDED * PADDED * PADDED];
+    for x in -1..9 {
+        for y in -1..9 {
+            for z in -1..9 {
+                let q = if interior {
+                    [x, y, z]
+                } else {
+                    let g = domain.clamp_walls(add(o, [x, y, z]));
+                    [g[0] - o[0], g[1] - o[1], g[2] - o[2]]
+                };
+                let i = padded_index(x, y, z);
+                val[i] = nb.at(q[0], q[1], q[2]);
+                if let Some(ln) = &ln {
+                    lk[i] = ln.at(q[0], q[1], q[2]);
+                }
+            }
+        }
+    }
     let mut vals = [band; TILE_VOXELS];
     let mut fix = [true; TILE_VOXELS];
     for n in 0..TILE_VOXELS {
@@ -212,21 +242,10 @@ fn interface_pass(
             continue; // outside the domain: air, held fixed
         }
         let l = local_coord(n);
-        let p = nb.home()[n];
+        let c = padded_index(l[0], l[1], l[2]);
+        let p = val[c];
         let inside = p < 0.0;
-        let at = |d: [i32; 3]| -> [i32; 3] {
-            let q = add(l, d);
-            if interior {
-                q
-            } else {
-                let g = domain.clamp_walls(add(o, q));
-                [g[0] - o[0], g[1] - o[1], g[2] - o[2]]
-            }
-        };
-        let read = |d: [i32; 3]| -> f32 {
-            let q = at(d);
-            nb.at(q[0], q[1], q[2])
-        };
+        let stride = |a: usize| [PADDED * PADDED, PADDED, 1][a];
         let mut partners_like = true;
         let mut crossing = false;
         let mut two_sided = false;
@@ -234,24 +253,18 @@ fn interface_pass(
         let mut inv_sq = 0.0f32;
         let mut on_surface = false;
         for a in 0..3 {
-            let mut d = [0; 3];
-            d[a] = -1;
-            let qm = read(d);
-            d[a] = 1;
-            let qp = read(d);
+            let (m, pl) = (c - stride(a), c + stride(a));
+            let (qm, qp) = (val[m], val[pl]);
             let (fwd, bwd) = (qp - p, p - qm);
             two_sided |= ((qm < 0.0) != inside) && ((qp < 0.0) != inside);
             grad_sq += 0.25 * (fwd + bwd) * (fwd + bwd);
             // Distance along this axis to the nearer linear zero crossing.
             let mut best = f32::INFINITY;
-            for (q, side) in [(qm, -1), (qp, 1)] {
+            for (q, at) in [(qm, m), (qp, pl)] {
                 if (q < 0.0) != inside {
                     best = best.min(p / (p - q) * h);
-                    if let Some(ln) = &ln {
-                        let mut dd = [0; 3];
-                        dd[a] = side;
-                        let c = at(dd);
-                        partners_like &= ln.at(c[0], c[1], c[2]) != 0;
+                    if ln.is_some() {
+                        partners_like &= lk[at] != 0;
                     }
                 }
             }
@@ -292,9 +305,6 @@ fn interface_pass(
     (vals, fix, flags)
 }
 
-/// Side of a tile with a one-cell halo: the sweep's working copy of |φ|.
-const PADDED: usize = 10;
-
 /// One Gauss–Seidel sweep over tile `s` in direction `dir`; returns the new block and its largest
 /// change. The sweep runs on a padded copy of |φ| (the tile and its face neighbours' cells from
 /// the last sweep, infinity beyond a closed wall: a cell mirrored onto itself brings no
@@ -319,12 +329,10 @@ fn sweep_tile(
     let mut mag = [0.0f32; PADDED * PADDED * PADDED];
     for x in -1..9 {
         for y in -1..9 {
-            let row = (x + 1) as usize * X + (y + 1) as usize * Y;
             for z in -1..9 {
-                let q = [x, y, z];
-                let g = add(o, q);
+                let g = add(o, [x, y, z]);
                 let beyond_wall = !interior && domain.clamp_walls(g) != g;
-                mag[row + (z + 1) as usize] = if beyond_wall {
+                mag[padded_index(x, y, z)] = if beyond_wall {
                     f32::INFINITY
                 } else {
                     nb.at(x, y, z).abs()
@@ -347,7 +355,7 @@ fn sweep_tile(
                 if fix[n] {
                     continue;
                 }
-                let i = (x + 1) * X + (y + 1) * Y + z + 1;
+                let i = padded_index(x as i32, y as i32, z as i32);
                 let a = [
                     mag[i - X].min(mag[i + X]),
                     mag[i - Y].min(mag[i + Y]),

@@ -181,11 +181,42 @@ pub fn reinitialize(
 
 /// Side of a tile with a one-cell halo: the passes' working copies.
 const PADDED: usize = 10;
+/// Cells in a padded working copy.
+const PADDED_CELLS: usize = PADDED * PADDED * PADDED;
+/// Index steps along x, y and z in a padded working copy.
+const STRIDE: [usize; 3] = [PADDED * PADDED, PADDED, 1];
 
 /// Index in a padded working copy of the cell at tile-local (x, y, z), each in -1..=8.
 #[inline(always)]
 fn padded_index(x: i32, y: i32, z: i32) -> usize {
     ((x + 1) as usize * PADDED + (y + 1) as usize) * PADDED + (z + 1) as usize
+}
+
+/// A padded working copy of the tile at origin `o` and its one-cell halo: `read(q, beyond)` gives
+/// each cell's value from tile-local `q`, the cell mirrored back inside at closed walls, and
+/// whether it lay beyond one.
+fn padded<T: Copy + Default>(
+    domain: &Domain,
+    o: [i32; 3],
+    interior: bool,
+    mut read: impl FnMut([i32; 3], bool) -> T,
+) -> [T; PADDED_CELLS] {
+    let mut out = [T::default(); PADDED_CELLS];
+    for x in -1..9 {
+        for y in -1..9 {
+            for z in -1..9 {
+                let (q, beyond) = if interior {
+                    ([x, y, z], false)
+                } else {
+                    let g = add(o, [x, y, z]);
+                    let m = domain.clamp_walls(g);
+                    ([m[0] - o[0], m[1] - o[1], m[2] - o[2]], m != g)
+                };
+                out[padded_index(x, y, z)] = read(q, beyond);
+            }
+        }
+    }
+    out
 }
 
 /// Distances of the cells next to a sign change (fixed) and ±band for the others of tile `s`,
@@ -216,25 +247,10 @@ fn interface_pass(
     let interior = domain.tile_is_interior(topology.coord(s));
     // φ and the first pass's flags on the tile and a one-cell halo, mirrored at closed walls
     // (a cell beyond one reads its mirror, the cell itself), so every read is a fixed offset.
-    let mut val = [0.0f32; PADDED * PADDED * PADDED];
-    let mut lk = [0u8; PADDED * PADDED * PADDED];
-    for x in -1..9 {
-        for y in -1..9 {
-            for z in -1..9 {
-                let q = if interior {
-                    [x, y, z]
-                } else {
-                    let g = domain.clamp_walls(add(o, [x, y, z]));
-                    [g[0] - o[0], g[1] - o[1], g[2] - o[2]]
-                };
-                let i = padded_index(x, y, z);
-                val[i] = nb.at(q[0], q[1], q[2]);
-                if let Some(ln) = &ln {
-                    lk[i] = ln.at(q[0], q[1], q[2]);
-                }
-            }
-        }
-    }
+    let cells = padded(domain, o, interior, |q, _| {
+        let like = ln.as_ref().map_or(0, |ln| ln.at(q[0], q[1], q[2]));
+        (nb.at(q[0], q[1], q[2]), like)
+    });
     let mut vals = [band; TILE_VOXELS];
     let mut fix = [true; TILE_VOXELS];
     for n in 0..TILE_VOXELS {
@@ -243,18 +259,17 @@ fn interface_pass(
         }
         let l = local_coord(n);
         let c = padded_index(l[0], l[1], l[2]);
-        let p = val[c];
+        let p = cells[c].0;
         let inside = p < 0.0;
-        let stride = |a: usize| [PADDED * PADDED, PADDED, 1][a];
         let mut partners_like = true;
         let mut crossing = false;
         let mut two_sided = false;
         let mut grad_sq = 0.0f32;
         let mut inv_sq = 0.0f32;
         let mut on_surface = false;
-        for a in 0..3 {
-            let (m, pl) = (c - stride(a), c + stride(a));
-            let (qm, qp) = (val[m], val[pl]);
+        for k in STRIDE {
+            let (m, pl) = (c - k, c + k);
+            let (qm, qp) = (cells[m].0, cells[pl].0);
             let (fwd, bwd) = (qp - p, p - qm);
             two_sided |= ((qm < 0.0) != inside) && ((qp < 0.0) != inside);
             grad_sq += 0.25 * (fwd + bwd) * (fwd + bwd);
@@ -264,7 +279,7 @@ fn interface_pass(
                 if (q < 0.0) != inside {
                     best = best.min(p / (p - q) * h);
                     if ln.is_some() {
-                        partners_like &= lk[at] != 0;
+                        partners_like &= cells[at].1 != 0;
                     }
                 }
             }
@@ -320,26 +335,17 @@ fn sweep_tile(
     band: f32,
     h: f32,
 ) -> ([f32; TILE_VOXELS], f32) {
-    const X: usize = PADDED * PADDED;
-    const Y: usize = PADDED;
     let nb = phi.neighborhood(topology, s);
     let o = tile_origin(topology.coord(s));
     let interior = domain.tile_is_interior(topology.coord(s));
     let mut cur = *nb.home();
-    let mut mag = [0.0f32; PADDED * PADDED * PADDED];
-    for x in -1..9 {
-        for y in -1..9 {
-            for z in -1..9 {
-                let g = add(o, [x, y, z]);
-                let beyond_wall = !interior && domain.clamp_walls(g) != g;
-                mag[padded_index(x, y, z)] = if beyond_wall {
-                    f32::INFINITY
-                } else {
-                    nb.at(x, y, z).abs()
-                };
-            }
+    let mut mag = padded(domain, o, interior, |q, beyond| {
+        if beyond {
+            f32::INFINITY
+        } else {
+            nb.at(q[0], q[1], q[2]).abs()
         }
-    }
+    });
     let mut change = 0.0f32;
     let range = |d: i32| -> [usize; 8] {
         if d > 0 {
@@ -356,11 +362,7 @@ fn sweep_tile(
                     continue;
                 }
                 let i = padded_index(x as i32, y as i32, z as i32);
-                let a = [
-                    mag[i - X].min(mag[i + X]),
-                    mag[i - Y].min(mag[i + Y]),
-                    mag[i - 1].min(mag[i + 1]),
-                ];
+                let a = STRIDE.map(|k| mag[i - k].min(mag[i + k]));
                 let d = eikonal_update(a, h).min(band);
                 let m = mag[i];
                 if d < m {

@@ -168,9 +168,10 @@ fn zalesak_slotted_sphere_per_method() {
 /// At 64³ nbflip converges (0.026, +2.1 %). exnb's geometric heat reads curvature in cells (c/h,
 /// section 3.3.1), so the same sheet, twice as many cells thick, heats only once it is thin in
 /// cells, and until then the grid's level set carries it alone: with the paper's semi-Lagrangian
-/// advection there it has lost its rims by then (0.23, −16 %). MacCormack where θ = 0, the
-/// default (`exnb.cold_advection`), keeps them: 0.14, −3.1 % (0.12 / 0.14 / 0.12 at 32 / 64 /
-/// 96).
+/// advection there it has lost its rims by then (0.23, −16 %). MacCormack wherever θ < 1, the
+/// default (`exnb.cold_advection`), keeps them, and exnb's error falls with resolution: 0.124 /
+/// 0.099 / 0.093 at 32 / 64 / 96, +1.9 % at 64 (`tools/study.py --case enright`; MacCormack only
+/// where θ = 0 gave 0.122 / 0.138 / 0.116).
 #[test]
 fn enright_deformation_per_method() {
     let mc = "solver.levelset_advection=\"maccormack\"";
@@ -197,9 +198,10 @@ fn enright_deformation_per_method() {
     );
     let (loss, loss_sl) = (m(&ex64, "volume_loss"), m(&ex64_sl, "volume_loss"));
     assert!(
-        ex64.error < 0.2 && loss.abs() <= 0.05,
-        "exnb at 64: {:.3}, volume loss {loss:.3}",
-        ex64.error
+        ex64.error < 0.9 * ex.error && loss.abs() <= 0.05,
+        "exnb at 64: {:.3} (at 32: {:.3}), volume loss {loss:.3}",
+        ex64.error,
+        ex.error
     );
     assert!(
         ex64.error < 0.75 * ex64_sl.error && loss.abs() < 0.5 * loss_sl.abs(),

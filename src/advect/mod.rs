@@ -258,7 +258,7 @@ fn selected(sel: &[bool; TILE_VOXELS]) -> ([u16; TILE_VOXELS], usize) {
 }
 
 /// Advects `src` by `vel` over `dt` with `scheme`; samples not selected keep their values. With
-/// MacCormack, samples where `first_order` is positive keep the forward semi-Lagrangian value.
+/// MacCormack, samples where `first_order` is 1 or more keep the forward semi-Lagrangian value.
 /// The result's ghost tiles are fresh (and MacCormack's forward result is refreshed before its
 /// backward pass reads it), so a back-trace may reach as far as the ghost ring is wide.
 #[allow(clippy::too_many_arguments)]
@@ -347,7 +347,7 @@ pub fn advect_field(
             // First-order samples take the forward value and need no backward trace.
             if let Some(keep) = first_order.map(|f| f.tile(s)) {
                 for n in 0..TILE_VOXELS {
-                    if sel[n] && keep[n] > 0.0 {
+                    if sel[n] && keep[n] >= 1.0 {
                         dst[n] = fwd[n];
                         sel[n] = false;
                     }

@@ -133,7 +133,7 @@ pub fn share_for_heat(grid: &mut FluidGrid, halo: &dyn Halo) {
 
 /// Grid advection: φ semi-Lagrangian (or MacCormack), velocity MacCormack, the latter only near
 /// the liquid (the rest is extrapolated after the projection). `cold`: EXNB-FLIP's θ and the
-/// scheme for φ where θ = 0 (`[exnb] cold_advection`). `phase` names it in the timings.
+/// scheme for φ where θ < 1 (`[exnb] cold_advection`). `phase` names it in the timings.
 #[allow(clippy::too_many_arguments)]
 pub fn advect_grid(
     grid: &mut FluidGrid,
@@ -147,10 +147,12 @@ pub fn advect_grid(
 ) {
     let topo = &grid.topology;
     let near = 2.0 * domain.h() as f32;
-    // MacCormack only where θ = 0: where particles take part, the union min(φ_g + Δx, φ_p)
-    // needs the grid's own surface to fade (semi-Lagrangian diffusion), or it ratchets outwards.
-    // The cold cells right beside them stay MacCormack: keeping those semi-Lagrangian too costs
-    // Enright at 64 its shape (0.19 instead of 0.14).
+    // Semi-Lagrangian only where θ = 1: where the particles alone make the surface, the union
+    // min(φ_g + Δx, φ_p) needs the grid's own surface to fade (semi-Lagrangian diffusion), or it
+    // ratchets outwards. Wherever θ < 1 the grid's φ enters the blend with weight 1 − θ and
+    // stays MacCormack: semi-Lagrangian there too wore the rims of the hot region, and exnb's
+    // Enright error did not fall with resolution (0.122 / 0.138 / 0.116 at 32 / 64 / 96
+    // instead of 0.124 / 0.099 / 0.093).
     let (scheme, first_order) = match cold {
         Some((theta, advect::Scheme::MacCormack))
             if solver.levelset_advection == advect::Scheme::SemiLagrangian =>

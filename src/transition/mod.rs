@@ -37,10 +37,10 @@ pub struct ExnbParams {
     /// Seeds this close to the surface (in cells) are snapped along the normal onto the
     /// particles' own surface layer (0: no snapping).
     pub snap_distance: f64,
-    /// Advection of the grid level set where θ = 0, where it carries the surface alone:
-    /// `maccormack` (the default: Enright at 64 loses 3 % instead of 16 %, shape error 0.14
-    /// instead of 0.23, the paper scenes' volume unchanged) or `semi-lagrangian` (the paper's).
-    /// Where θ > 0 it is advected as `solver.levelset_advection` says.
+    /// Advection of the grid level set where θ < 1, where it enters the blend:
+    /// `maccormack` (the default: Enright at 64 shape error 0.099 instead of 0.23, volume
+    /// +1.9 % instead of −16 %) or `semi-lagrangian` (the paper's). Where θ = 1 (the particles
+    /// alone make the surface) it is advected as `solver.levelset_advection` says.
     pub cold_advection: crate::advect::Scheme,
 }
 

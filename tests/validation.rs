@@ -124,8 +124,8 @@ fn dam_collapse_front_against_martin_and_moyce() {
 
 /// Zalesak's slotted sphere, one turn: shape error (symmetric difference / volume) for the level
 /// set with MacCormack 0.66 at 32, 0.41 at 64; semi-Lagrangian 0.82 at 64 (volume −72 %); nbflip
-/// 0.13 (volume +0.8 %) and exnb 0.39 (−4.7 %: its cold parts are the semi-Lagrangian level set,
-/// as in the paper) at 64. Before cut cells were seeded to their share, nbflip gained 15 % and
+/// 0.13 (volume +0.8 %) and exnb 0.14 (−2.5 %; 0.22 with the paper's semi-Lagrangian level set
+/// in its cold parts) at 64. Before cut cells were seeded to their share, nbflip gained 15 % and
 /// exnb's grid loss was hidden by that gain (+0.7 %).
 #[test]
 fn zalesak_slotted_sphere_per_method() {

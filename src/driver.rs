@@ -3,7 +3,7 @@
 
 use crate::dist::{Comm, Counted};
 use crate::io::{write_atomic, StatsLog};
-use crate::sim::stats::StepStats;
+use crate::sim::stats::{StepRule, StepStats};
 use crate::sim::Scene;
 use crate::sim::Simulation;
 use std::io::{IsTerminal, Write};
@@ -485,6 +485,9 @@ struct ProgressBar {
     frames: u32,
     started: Instant,
     last: Option<StepStats>,
+    /// Steps of the frame in progress that the floor on the step set, and the largest local CFL
+    /// number among them.
+    floor: (u32, f64),
 }
 
 impl ProgressBar {
@@ -494,6 +497,7 @@ impl ProgressBar {
             frames,
             started: Instant::now(),
             last: None,
+            floor: (0, 0.0),
         }
     }
 
@@ -506,13 +510,24 @@ impl ProgressBar {
         format!("{}m{:02}s", left / 60, left % 60)
     }
 
+    /// What the floor on the step did in the frame so far, for the progress line.
+    fn floor_note(&self) -> String {
+        match self.floor {
+            (0, _) => String::new(),
+            (n, cfl) => format!("  floor held {n} steps (local CFL up to {cfl:.1})"),
+        }
+    }
+
     fn step(&mut self, s: &StepStats) {
+        if s.limited_by == StepRule::Floor {
+            self.floor = (self.floor.0 + 1, self.floor.1.max(s.max_local_cfl));
+        }
         if self.mode == Progress::Bar {
             let done = s.frame as f64 - 1.0;
             let width = 24usize;
             let filled = ((done / self.frames.max(1) as f64) * width as f64) as usize;
             eprint!(
-                "\r[{}{}] frame {}/{} step {} dt {:.2} ms  {:.0} ms/step  ETA {}   ",
+                "\r[{}{}] frame {}/{} step {} dt {:.2} ms  {:.0} ms/step  ETA {}{}   ",
                 "#".repeat(filled.min(width)),
                 " ".repeat(width - filled.min(width)),
                 s.frame,
@@ -520,7 +535,8 @@ impl ProgressBar {
                 s.step,
                 s.dt * 1e3,
                 s.timings_ms.get("total").unwrap_or(0.0),
-                self.eta(done)
+                self.eta(done),
+                self.floor_note()
             );
             let _ = std::io::stderr().flush();
         }
@@ -531,17 +547,19 @@ impl ProgressBar {
         if self.mode == Progress::Lines {
             if let Some(s) = &self.last {
                 eprintln!(
-                    "frame {frame}/{} step {} t {:.4} s dt {:.3} ms volume {:.6} m3 cg {} ETA {}",
+                    "frame {frame}/{} step {} t {:.4} s dt {:.3} ms volume {:.6} m3 cg {} ETA {}{}",
                     self.frames,
                     s.step,
                     s.time,
                     s.dt * 1e3,
                     s.liquid_volume,
                     s.cg_iterations,
-                    self.eta(frame as f64)
+                    self.eta(frame as f64),
+                    self.floor_note()
                 );
             }
         }
+        self.floor = (0, 0.0);
     }
 
     fn finish(&self) {

@@ -71,7 +71,7 @@ fn wrong_type_says_what_is_expected() {
 #[test]
 fn impossible_values_name_their_key() {
     let d = scratch("values");
-    let cases: [(&str, &[&str]); 5] = [
+    let cases: [(&str, &[&str]); 7] = [
         (
             "name = \"x\"\n[domain]\nresolution = 0\n",
             &["`domain.resolution`", "got 0"],
@@ -82,6 +82,14 @@ fn impossible_values_name_their_key() {
         ),
         ("name = \"x\"\n[solver]\ncfl = 0.0\n", &["`solver.cfl`"]),
         ("name = \"x\"\n[solver]\ncfl = -1.0\n", &["`solver.cfl`"]),
+        (
+            "name = \"x\"\n[time]\nmax_substeps = 200000000\n",
+            &["`time.max_substeps`"],
+        ),
+        (
+            "name = \"x\"\n[particles]\nsubstep_cells = 0.0\n",
+            &["`particles.substep_cells`", "0.05 to 64"],
+        ),
         (
             "name = \"x\"\n[domain]\nmin = [0.0, 0.0, 0.0]\nmax = [1.0, 0.0, 1.0]\n",
             &["`domain.max`", "zero"],

@@ -98,7 +98,18 @@ impl PositionClamp {
 /// forward in time).
 #[inline]
 pub fn trace_rk2(u: &VelocitySampler, clamp: &PositionClamp, p: [f32; 3], scale: f32) -> [f32; 3] {
-    let v0 = u.at(p);
+    trace_rk2_from(u, clamp, p, u.at(p), scale)
+}
+
+/// [`trace_rk2`] with the velocity at `p` already sampled (`v0`).
+#[inline]
+pub fn trace_rk2_from(
+    u: &VelocitySampler,
+    clamp: &PositionClamp,
+    p: [f32; 3],
+    v0: [f32; 3],
+    scale: f32,
+) -> [f32; 3] {
     let mid = clamp.apply([
         p[0] - 0.5 * scale * v0[0],
         p[1] - 0.5 * scale * v0[1],

@@ -72,3 +72,51 @@ pub fn band_tiles(
         .collect();
     halo.union(per_tile.into_iter().flatten().collect())
 }
+
+/// The most rings of tiles [`reach_tiles`] adds around a tile: liquid that travels further past
+/// the band in one step (a local CFL number above about 20) is not followed by the grid, and its
+/// particles fly on as spray. It bounds what a non-physical speed can add.
+pub const MAX_REACH_RINGS: i32 = 2;
+
+/// The tiles liquid may travel into over the coming step that [`band_tiles`] does not already
+/// give: around each tile holding the surface whose `reach` (cells, per slot: see
+/// `velocity::tile_max_speeds`) is further than the band's own growth covers, every tile within that reach.
+/// Each process proposes from the tiles it owns; the answer is the union, sorted.
+pub fn reach_tiles(
+    topology: &Topology,
+    domain: &Domain,
+    phi: &Field<f32>,
+    band: f32,
+    reach: &[f32],
+    halo: &dyn Halo,
+) -> Vec<Coord> {
+    let h = domain.h() as f32;
+    // How far past the surface `band_tiles` covers, in cells.
+    let covered = band / h - 1.75;
+    let per_tile: Vec<Vec<Coord>> = (0..topology.len())
+        .into_par_iter()
+        .map(|s| {
+            let mut out = Vec::new();
+            let r = reach[s];
+            if !halo.owns(s) || r <= covered || !phi.tile(s).iter().any(|v| v.abs() < h) {
+                return out;
+            }
+            let c = topology.coord(s);
+            let rings = (r / crate::grid::TILE_DIM as f32)
+                .ceil()
+                .min(MAX_REACH_RINGS as f32) as i32;
+            for dx in -rings..=rings {
+                for dy in -rings..=rings {
+                    for dz in -rings..=rings {
+                        let nc = add(c, [dx, dy, dz]);
+                        if (dx, dy, dz) != (0, 0, 0) && domain.allows_tile(nc) {
+                            out.push(nc);
+                        }
+                    }
+                }
+            }
+            out
+        })
+        .collect();
+    halo.union(per_tile.into_iter().flatten().collect())
+}

@@ -7,7 +7,7 @@ mod particle_surface;
 mod reinit;
 mod smooth;
 
-pub use band::band_tiles;
+pub use band::{band_tiles, reach_tiles, MAX_REACH_RINGS};
 pub use init::{initial_tiles, initial_velocity, liquid_sdf_tile, LiquidBody};
 pub use particle_surface::particle_level_set;
 pub use reinit::{reinitialize, Interface, ReinitStats};

@@ -57,16 +57,16 @@ impl Halo {
         let x = crate::grid::index_position(crate::grid::voxel_coord(origin, n));
         let mut wsum = 0.0f32;
         let mut sum = [0.0f32; 3];
+        // Branch-free: a particle beyond R weighs (max(0, 1 − s²))³ = 0, so every particle of a
+        // column runs the same arithmetic and the loop pipelines (60 % of them are in reach).
         let mut add = |p: [f32; 3]| {
             let e = [p[0] - x[0], p[1] - x[1], p[2] - x[2]];
-            let s2 = (dot(e, e)) * inv_r2;
-            if s2 < 1.0 {
-                let k = (1.0 - s2) * (1.0 - s2) * (1.0 - s2);
-                wsum += k;
-                sum[0] += k * p[0];
-                sum[1] += k * p[1];
-                sum[2] += k * p[2];
-            }
+            let t = (1.0 - dot(e, e) * inv_r2).max(0.0);
+            let k = t * t * t;
+            wsum += k;
+            sum[0] += k * p[0];
+            sum[1] += k * p[1];
+            sum[2] += k * p[2];
         };
         for dx in -REACH..=REACH {
             for dy in -REACH..=REACH {

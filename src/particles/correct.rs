@@ -23,7 +23,8 @@ pub(crate) const CONTACT: f32 = 1.0;
 
 /// Pushes apart every pair of liquid particles closer than `CONTACT` mean spacings (equal
 /// masses: each moves half the overlap), then corrects their velocities. Displacements are all
-/// computed from the old positions and applied together (deterministic). Buckets must be sorted
+/// computed from the old positions and applied together (deterministic). Velocities are
+/// corrected with each particle's APIC matrix (see below). Buckets must be sorted
 /// by cell. Only `halo`'s owned particles move; they are pushed by their neighbours' copies in the
 /// ghost buckets, refreshed here and left filled for the migration that follows (which empties
 /// them). Returns the number of particles moved on this process.
@@ -31,7 +32,6 @@ pub fn correct_positions(
     topology: &Topology,
     domain: &Domain,
     particles: &mut Particles,
-    vel: &[Field<f32>; 3],
     phi: &Field<f32>,
     solid: Option<&Field<f32>>,
     halo: &dyn Halo,
@@ -96,11 +96,6 @@ pub fn correct_positions(
             if m.is_empty() {
                 return;
             }
-            let u = [
-                Sampler::new(&vel[0], topology, s),
-                Sampler::new(&vel[1], topology, s),
-                Sampler::new(&vel[2], topology, s),
-            ];
             let sd = solid.map(|f| Sampler::new(f, topology, s));
             let ph = Sampler::new(phi, topology, s);
             for (i, d) in m.iter().enumerate() {
@@ -126,17 +121,14 @@ pub fn correct_positions(
                     q = clamp.apply(super::advect::push_out_of_solid(sd, &clamp, q));
                 }
                 let dp = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
-                // u ← u + J_u Δp, the Jacobian from central differences of the grid velocity
-                // (index-space displacement, so J is per cell).
-                for (a, ua) in u.iter().enumerate() {
-                    let mut own = p;
-                    own[a] += 0.5;
-                    let j = central_gradient(own, |q| ua.trilinear(q));
-                    let mut du = 0.0;
-                    for (jk, dk) in j.iter().zip(dp) {
-                        du += jk * dk;
-                    }
-                    b.vel[i][a] += du;
+                // u ← u + J_u Δp. J_u is the particle's APIC matrix C: the gradient of the grid
+                // velocity (per cell) the last grid-to-particle transfer interpolated, from the
+                // same grid velocity the step moves the particles through. Seeds carry C = 0
+                // until their first transfer, as do a source's particles, whose velocity is
+                // uniform.
+                let c = &b.affine[i];
+                for a in 0..3 {
+                    b.vel[i][a] += c[(a, 0)] * dp[0] + c[(a, 1)] * dp[1] + c[(a, 2)] * dp[2];
                 }
                 b.pos[i] = q;
             }

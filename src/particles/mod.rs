@@ -693,6 +693,9 @@ pub struct ParticleParams {
     pub position_correction: bool,
     /// Seed of the deterministic random stream used for jittered seeding.
     pub seed: u64,
+    /// The longest RK2 substep of a particle's path through a step's velocity, in cells: a
+    /// particle that travels further takes as many equal substeps as keep each this short.
+    pub substep_cells: f64,
     /// Where the particle surface sits: `half_cell` beyond the outermost particles, or `none`,
     /// on them (sheets hold exactly their particles, convex edges are rounded more; not for
     /// `exnb`).
@@ -707,6 +710,7 @@ impl Default for ParticleParams {
             ballistic_lifetime: 0.5,
             position_correction: true,
             seed: 1,
+            substep_cells: 1.0,
             surface: SurfaceOffset::HalfCell,
         }
     }

@@ -396,6 +396,12 @@ fn validate_time(t: &TimeParams, src: &str) -> Result<(), SceneError> {
         src,
         "time.max_steps_per_frame",
         "expected 1 to 100000000 steps",
+    )?;
+    check(
+        t.max_substeps <= 100_000_000,
+        src,
+        "time.max_substeps",
+        "expected 0 (no floor on the step) to 100000000 steps per frame",
     )
 }
 
@@ -463,6 +469,14 @@ fn validate_particles(pa: &ParticleParams, method: Method, src: &str) -> Result<
         src,
         "particles.band",
         "expected a band of 1 to 32 cells",
+    )?;
+    within(
+        src,
+        "particles.substep_cells",
+        pa.substep_cells,
+        0.05,
+        64.0,
+        " cells",
     )?;
     within(
         src,

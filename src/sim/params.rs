@@ -47,6 +47,13 @@ pub struct TimeParams {
     /// A frame whose time step would need more steps than this stops the run with a message
     /// (a speed or setting that would otherwise run for ever).
     pub max_steps_per_frame: u32,
+    /// The floor on the step, as steps per frame (Houdini's name): the step never falls below
+    /// 1/(fps · max_substeps) for the CFL number's sake, so one outlier (a jet, an impact's
+    /// spike) cannot set the whole shot's step. Liquid faster than the CFL number allows then
+    /// travels further per step, and says so in `stats.jsonl` (`max_local_cfl`, `over_cfl`);
+    /// particles and back-traces take substeps. `max_dt` and a moving obstacle's one cell per
+    /// step still shorten it. 0: no floor.
+    pub max_substeps: u32,
     /// How the CFL limit allows for gravity's acceleration over the step. Left out of the
     /// resolved scene when it is the default, so scenes (and checkpoints) from before it existed
     /// stay the same scene.
@@ -82,6 +89,7 @@ impl Default for TimeParams {
             frames: 30,
             max_dt: 1.0 / 120.0,
             max_steps_per_frame: 10_000,
+            max_substeps: 100,
             look_ahead: LookAhead::default(),
         }
     }
@@ -114,7 +122,7 @@ pub struct SolverParams {
     pub method: Method,
     /// CFL number: the largest distance, in cells, that the liquid may travel in one step.
     pub cfl: f64,
-    /// Extra cells of level-set band beyond what the CFL number needs (reinitialisation and
+    /// Extra cells of level-set band beyond two cells' travel (reinitialisation and
     /// extrapolation margin).
     pub band_margin: u32,
     /// Velocity advection: `maccormack` (with the Selle et al. 2008 clamp, the paper's choice) or
@@ -155,9 +163,14 @@ impl Default for SolverParams {
 }
 
 impl SolverParams {
-    /// Half-width of the level-set band in cells: what one step can move plus the margin.
+    /// Half-width of the level-set band in cells: up to two cells' travel plus the margin, and
+    /// the particle band's depth plus two. It does not grow with larger CFL numbers: a back-trace
+    /// that crosses more cells lands near the old surface, where φ is a distance anyway, and what
+    /// a fast front needs beyond the band (tiles to move into, velocity to move along) is given
+    /// per step where the liquid is fast (`levelset::band_tiles`' reach, the extrapolation's
+    /// layers), not to the whole surface.
     pub fn band_cells(&self, particle_band: u32) -> u32 {
-        let advect = self.cfl.ceil().max(1.0) as u32 + self.band_margin;
+        let advect = self.cfl.ceil().clamp(1.0, 2.0) as u32 + self.band_margin;
         advect.max(particle_band + 2).max(3)
     }
 }

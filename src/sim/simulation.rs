@@ -5,7 +5,7 @@ use super::params::{Flow, LookAhead, Method, SolverParams};
 use super::plan::MethodPlan;
 use super::stages::{self, share};
 use super::state::FluidGrid;
-use super::stats::{FlowStats, RankStats, StepStats, Timings};
+use super::stats::{FlowStats, RankStats, StepRule, StepStats, Timings};
 use crate::dist::{Counted, Decomposition};
 use crate::grid::{Coord, Deep, Domain, Field, Halo, Topology, WholeGrid};
 use crate::levelset;
@@ -142,6 +142,11 @@ pub struct Simulation {
     pub plan: MethodPlan,
     /// The first stage of the last step that left non-finite values, and in what.
     fault: Option<Fault>,
+    /// The rule that set the length of the step about to run (`None`: the caller chose it).
+    step_rule: Option<StepRule>,
+    /// How far in cells the fastest liquid may travel in the next step (estimated at the end of
+    /// this one's advection): how many layers the velocity is extrapolated into the air.
+    reach_cells: f32,
     /// This rank's share of the tiles in a distributed run (`None` on one process, which holds
     /// every tile).
     pub(super) dist: Option<Decomposition>,
@@ -316,6 +321,8 @@ impl Simulation {
             theta,
             plan,
             fault: None,
+            step_rule: None,
+            reach_cells: 0.0,
             dist,
         };
         sim.initial_volume = sim.liquid_volume();
@@ -411,6 +418,8 @@ impl Simulation {
             theta,
             plan: self.plan,
             fault: None,
+            step_rule: None,
+            reach_cells: self.reach_cells,
             dist: None,
         }))
     }
@@ -442,7 +451,7 @@ impl Simulation {
 
     /// The longest step the rules allow (the CFL limit with `time.look_ahead`, capped by
     /// `time.max_dt`), and which rule set it. NaN when the velocity is not finite.
-    fn stable_dt(&self) -> (f64, String) {
+    fn stable_dt(&self) -> (f64, String, StepRule) {
         let h = self.domain.h();
         let g = if self.is_kinematic() {
             0.0
@@ -467,6 +476,7 @@ impl Simulation {
         let cfl = self.scene.solver.cfl;
         let mut cap = self.scene.time.max_dt;
         let mut capped_by = "`time.max_dt`".to_string();
+        let mut cap_rule = StepRule::MaxDt;
         // A moving obstacle passes at most one cell per step, so a thin wall never steps over
         // liquid (and the level set extended into what it uncovers stays within reach).
         if self.solids.any_moving() {
@@ -480,24 +490,45 @@ impl Simulation {
             if fastest > 0.0 && h / fastest < cap {
                 cap = h / fastest;
                 capped_by = format!("a moving obstacle at {fastest:.3e} m/s (one cell per step)");
+                cap_rule = StepRule::Obstacle;
             }
         }
         let dt = match self.scene.time.look_ahead {
             LookAhead::Bridson => cfl * h / (speed + (5.0 * h * g).sqrt()),
             LookAhead::Gravity => cfl_step(cfl * h, speed, g),
         };
-        if dt < cap {
+        let floor = self.step_floor();
+        if speed.is_finite() && dt < floor && floor < cap {
+            (
+                floor,
+                format!(
+                    "the floor `time.max_substeps` = {} (CFL {cfl} at {speed:.3e} m/s asked for {dt:.3e} s)",
+                    self.scene.time.max_substeps
+                ),
+                StepRule::Floor,
+            )
+        } else if dt < cap && dt >= floor {
             (
                 dt,
                 format!(
                     "CFL {cfl} at {speed:.3e} m/s (with {:?} look-ahead) in {h:.3e} m cells",
                     self.scene.time.look_ahead
                 ),
+                StepRule::Cfl,
             )
         } else if speed.is_finite() {
-            (cap, capped_by)
+            (cap, capped_by, cap_rule)
         } else {
-            (f64::NAN, "the velocity is not finite".into())
+            (f64::NAN, "the velocity is not finite".into(), StepRule::Cfl)
+        }
+    }
+
+    /// The shortest step the CFL rule may ask for: a frame over `time.max_substeps` (0 when
+    /// there is no floor).
+    fn step_floor(&self) -> f64 {
+        match self.scene.time.max_substeps {
+            0 => 0.0,
+            n => 1.0 / (self.scene.time.fps * n as f64),
         }
     }
 
@@ -543,6 +574,12 @@ impl Simulation {
         }
         let halo: &dyn Halo = share(dist.as_ref());
         let speed_before = velocity::max_speed_on(&grid.vel, halo);
+        // How far the liquid travels in cells, against the CFL number (more where the floor on
+        // the step held).
+        let cells_per_speed = dt / domain.h();
+        let limit = scene.solver.cfl / cells_per_speed;
+        let (fastest, over, liquid) =
+            velocity::liquid_speed_census(&grid.topology, &grid.phi, &grid.vel, limit, halo);
         // Back-traces must stay inside the ghost ring; past a tile they read all of it.
         let ring = ring_for_reach(speed_before * dt / domain.h());
         let long_traces = dist.is_some() && ring > 1;
@@ -566,7 +603,7 @@ impl Simulation {
             }
         }
         let intact = self.move_solids(dt, &mut t);
-        let sweeps = self.move_surface(dt, long_traces, intact, &mut fault, &mut t);
+        let (sweeps, substeps) = self.move_surface(dt, long_traces, intact, &mut fault, &mut t);
         if !kinematic {
             self.project(dt, &mut fault, &mut t);
         } else if let Some(p) = self.particles.as_mut() {
@@ -581,8 +618,16 @@ impl Simulation {
         self.time += dt;
         self.steps += 1;
         t.add("total", start.elapsed().as_secs_f64() * 1e3);
-        let mut stats = self.stats(dt, speed_before * dt / self.domain.h(), t);
+        let mut stats = self.stats(dt, speed_before * cells_per_speed, t);
         stats.reinit_sweeps = sweeps;
+        stats.limited_by = self.step_rule.take().unwrap_or(StepRule::Given);
+        stats.max_local_cfl = fastest * cells_per_speed;
+        stats.over_cfl = if liquid > 0 {
+            over as f64 / liquid as f64
+        } else {
+            0.0
+        };
+        stats.particle_substeps = substeps;
         stats
     }
 
@@ -775,7 +820,8 @@ impl Simulation {
     /// surface rebuilt from both, the topology updated and θ rasterised for the next step.
     /// `long_traces`: back-traces reach further than a tile, so the advection refreshes every
     /// ghost. `intact`: where obstacles moved, the cells whose level set survived the step (see
-    /// [`Simulation::move_solids`]). Returns the reinitialisation's sweep count.
+    /// [`Simulation::move_solids`]). Returns the reinitialisation's sweep count and the most
+    /// substeps a particle took.
     fn move_surface(
         &mut self,
         dt: f64,
@@ -783,7 +829,9 @@ impl Simulation {
         intact: Option<Field<u8>>,
         fault: &mut FirstFault,
         t: &mut Timings,
-    ) -> u32 {
+    ) -> (u32, u32) {
+        // The next step's bounds, for how far its liquid can reach.
+        let next = (self.step_floor(), self.scene.time.max_dt);
         let Simulation {
             scene,
             domain,
@@ -793,15 +841,17 @@ impl Simulation {
             theta,
             plan,
             dist,
+            reach_cells,
             ..
         } = self;
         let plan = *plan;
         let pp = &scene.particles;
         let halo: &dyn Halo = share(dist.as_ref());
         // Algorithm 1, steps 1–2: move the particles, then spread them evenly.
+        let mut substeps = 0;
         if let Some(p) = particles.as_mut() {
             let gravity = scene.physics.gravity;
-            stages::advect_particles(p, grid, domain, gravity, pp, dt, halo, t);
+            substeps = stages::advect_particles(p, grid, domain, gravity, pp, dt, halo, t);
             fault.check("particle advection", "the particles", p.all_finite_on(halo));
             stages::correct_positions(p, grid, domain, pp, halo, t);
             fault.check(
@@ -887,10 +937,15 @@ impl Simulation {
             fault.check("reseeding", "the particles", p.all_finite_on(halo));
         }
         drop(heat);
+        // Where fast liquid may travel in the next step, past what the band covers.
+        let (ahead, reach) = t.time("topology", || {
+            stages::reach(grid, domain, solver, next, halo)
+        });
+        *reach_cells = reach;
         let life = pp.ballistic_lifetime;
         let p = particles.as_mut();
         let d = dist.as_mut();
-        stages::update_topology(grid, p, domain, solids, solver, life, d, &[], t);
+        stages::update_topology(grid, p, domain, solids, solver, life, d, &ahead, t);
         let halo: &dyn Halo = share(dist.as_ref());
         fault.check("topology update", "the level set", finite(&grid.phi, halo));
         // θ of the state the step ends in (what a frame writes; the next step's blend takes it
@@ -900,7 +955,7 @@ impl Simulation {
             fault.check("transition", "the transition function θ", finite(&th, halo));
             *theta = Some(th);
         }
-        sweeps
+        (sweeps, substeps)
     }
 
     /// Algorithm 1, steps 7–9: the volume controller's divergence, forces and projection,
@@ -915,6 +970,7 @@ impl Simulation {
             particles,
             plan,
             dist,
+            reach_cells,
             flow_tiles,
             last_flows,
             ..
@@ -966,6 +1022,7 @@ impl Simulation {
             local: (!rated.is_empty()).then_some(&local as _),
             solid_velocity: solid_velocity.as_ref(),
             particles: plan.has_particles(),
+            reach_cells: *reach_cells,
         };
         let (stats, particle_vel) = stages::project(grid, &pr, dt, halo, t);
         let vel_ok = finite_vel(&grid.vel, halo);
@@ -1089,6 +1146,10 @@ impl Simulation {
             cg_residual: self.last_projection.solve.residual,
             cg_converged: self.last_projection.solve.converged,
             reinit_sweeps: 0,
+            limited_by: StepRule::Given,
+            max_local_cfl: 0.0,
+            over_cfl: 0.0,
+            particle_substeps: 0,
             timings_ms: timings,
             ranks: self
                 .dist
@@ -1114,7 +1175,7 @@ impl Simulation {
         let limit = self.scene.time.max_steps_per_frame;
         let mut taken = 0u32;
         while self.time < end - 1e-12f64.min(1e-6 * frame_length) {
-            let (stable, cause) = self.stable_dt();
+            let (stable, cause, rule) = self.stable_dt();
             let dt = self.shape_dt(stable);
             if !(dt.is_finite() && dt > 0.0) {
                 return Err(StepError::TimeStep {
@@ -1135,6 +1196,11 @@ impl Simulation {
                 });
             }
             let time = self.time;
+            self.step_rule = Some(if dt < stable * (1.0 - 1e-9) {
+                StepRule::FrameEnd
+            } else {
+                rule
+            });
             let s = self.step(dt);
             let fault = self.fault.take();
             if let Some(what) = fault.map(|f| f.1).or_else(|| s.non_finite()) {

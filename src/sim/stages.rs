@@ -33,7 +33,8 @@ pub fn prescribe_flow(grid: &mut FluidGrid, k: &KinematicParams, domain: &Domain
     kinematic::fill_faces(k, domain, &grid.topology, &mut grid.vel, t);
 }
 
-/// Particles along the grid velocity (RK2), spray along parabolas, then into their buckets.
+/// Particles along the grid velocity (RK2 substeps of at most `particles.substep_cells`), spray
+/// along parabolas, then into their buckets. Returns the most substeps a particle took.
 #[allow(clippy::too_many_arguments)]
 pub fn advect_particles(
     p: &mut Particles,
@@ -44,21 +45,23 @@ pub fn advect_particles(
     dt: f64,
     halo: &dyn Halo,
     t: &mut Timings,
-) {
+) -> u32 {
     let life = params.ballistic_lifetime as f32;
     t.time("advect", || {
-        particles::advect_liquid(
+        let substeps = particles::advect_liquid(
             &grid.topology,
             domain,
             p,
             &grid.vel,
             grid.solid.as_ref(),
             dt,
+            params.substep_cells as f32,
             halo,
         );
         particles::advect_spray(&mut p.spray, domain, gravity, dt);
         p.migrate(&grid.topology, life, halo);
-    });
+        halo.max(substeps as f64) as u32
+    })
 }
 
 /// Position correction (section 3.2.2).
@@ -79,7 +82,6 @@ pub fn correct_positions(
             &grid.topology,
             domain,
             p,
-            &grid.vel,
             &grid.phi,
             grid.solid.as_ref(),
             halo,
@@ -377,6 +379,34 @@ pub fn reseed(
     stats
 }
 
+/// Where the liquid may travel in the next step: the tiles it may reach past what the band
+/// covers (around the surface of tiles whose fastest face would carry it further), and the
+/// farthest any of it travels, in cells. The next step is taken as the CFL number's at the
+/// fastest face now, within `next` = (the floor on the step, `time.max_dt`); each tile's reach is
+/// its own fastest face's travel over it, plus a cell for what the projection may add.
+pub fn reach(
+    grid: &FluidGrid,
+    domain: &Domain,
+    solver: &SolverParams,
+    next: (f64, f64),
+    halo: &dyn Halo,
+) -> (Vec<Coord>, f32) {
+    let speeds = velocity::tile_max_speeds(&grid.vel, halo);
+    let fastest = halo.max(speeds.iter().copied().fold(0.0f32, f32::max) as f64);
+    let h = domain.h();
+    let dt = if fastest > 0.0 {
+        (solver.cfl * h / fastest).max(next.0).min(next.1)
+    } else {
+        next.1
+    };
+    let cells_per_speed = (dt / h) as f32;
+    let reach: Vec<f32> = speeds.iter().map(|v| v * cells_per_speed + 1.0).collect();
+    let farthest = (fastest * dt / h) as f32 + 1.0;
+    let topo = &grid.topology;
+    let tiles = levelset::reach_tiles(topo, domain, &grid.phi, grid.band, &reach, halo);
+    (tiles, farthest)
+}
+
 /// Grows and shrinks the active tiles to cover the band, and the `extra` tiles (sorted: a
 /// source's, before it fills them); new tiles get their distances from their neighbours, and
 /// particle buckets follow their tiles. With `dist` (a rank of a
@@ -521,6 +551,9 @@ pub struct Projection<'a> {
     pub solid_velocity: Option<&'a [SubField<f32>; 3]>,
     /// Whether particles will read the velocity afterwards.
     pub particles: bool,
+    /// How far (cells) the fastest liquid may travel in the next step: the velocity is
+    /// extrapolated at least that far into the air.
+    pub reach_cells: f32,
 }
 
 /// Gravity, pressure projection, extrapolation and solid conditions. Returns the projection's
@@ -559,7 +592,10 @@ pub fn project(
             halo,
         )
     });
-    let layers = (g.band / domain.h() as f32).ceil() as u32 + 1;
+    let band_layers = (g.band / domain.h() as f32).ceil() as u32 + 1;
+    // Never further than the tiles `levelset::reach_tiles` can add.
+    let most = band_layers + (levelset::MAX_REACH_RINGS * crate::grid::TILE_DIM) as u32;
+    let layers = band_layers.max(pr.reach_cells.ceil().min(most as f32) as u32);
     let particle_vel = t.time("extrapolate", || {
         let w = &proj.op.weights;
         let barriers = g

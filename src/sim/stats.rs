@@ -97,11 +97,39 @@ pub struct StepStats {
     pub cg_converged: bool,
     /// Reinitialisation sweeps.
     pub reinit_sweeps: u32,
+    /// The rule that set the step's length.
+    pub limited_by: StepRule,
+    /// The largest distance in cells a liquid cell's centre velocity carries it over the step.
+    pub max_local_cfl: f64,
+    /// Fraction of the liquid cells that travel more than `solver.cfl` cells in the step: liquid
+    /// the floor on the step (`time.max_substeps`) let run faster than the CFL number.
+    pub over_cfl: f64,
+    /// The most RK2 substeps a particle took (0 without particles).
+    pub particle_substeps: u32,
     /// Milliseconds per phase, and `total`.
     pub timings_ms: Timings,
     /// A distributed run's ranks: load balance and traffic (absent on one process).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub ranks: Option<RankStats>,
+}
+
+/// What set a step's length.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StepRule {
+    /// The CFL number with its look-ahead.
+    #[default]
+    Cfl,
+    /// The floor, `time.max_substeps` steps per frame, over the CFL number.
+    Floor,
+    /// `time.max_dt`.
+    MaxDt,
+    /// A moving obstacle's one cell per step.
+    Obstacle,
+    /// Shortened so that the frame ends on its time.
+    FrameEnd,
+    /// Given by the caller of `Simulation::step`.
+    Given,
 }
 
 /// The liquid sources added and drains removed in a step, and since the start (m³). The volume

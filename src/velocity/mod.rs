@@ -186,3 +186,45 @@ pub fn max_liquid_speed_on(
         .reduce(|| 0.0, f64::max);
     halo.max(local)
 }
+
+/// Over the liquid cells of every process's owned tiles: the largest centre speed (m/s), how many
+/// cells are faster than `limit` (m/s), and how many liquid cells there are.
+pub fn liquid_speed_census(
+    topology: &Topology,
+    phi: &Field<f32>,
+    vel: &[Field<f32>; 3],
+    limit: f64,
+    halo: &dyn Halo,
+) -> (f64, u64, u64) {
+    let limit2 = limit * limit;
+    let (max, over, all) = (0..topology.len())
+        .into_par_iter()
+        .filter(|&s| halo.owns(s))
+        .map(|s| {
+            let (mut m, mut over, mut all) = (0.0f64, 0u64, 0u64);
+            for_liquid_centre_speeds(topology, phi, vel, s, |sq| {
+                m = m.max(sq);
+                over += (sq > limit2) as u64;
+                all += 1;
+            });
+            (m, over, all)
+        })
+        .reduce(|| (0.0, 0, 0), |a, b| (a.0.max(b.0), a.1 + b.1, a.2 + b.2));
+    (halo.max(max).sqrt(), halo.total(over), halo.total(all))
+}
+
+/// Per slot, the largest speed (m/s) the tile's faces hold (each component's largest magnitude,
+/// combined); zero on the tiles `halo` does not own.
+pub fn tile_max_speeds(vel: &[Field<f32>; 3], halo: &dyn Halo) -> Vec<f32> {
+    (0..vel[0].len())
+        .into_par_iter()
+        .map(|s| {
+            if !halo.owns(s) {
+                return 0.0;
+            }
+            let m: [f32; 3] =
+                std::array::from_fn(|a| vel[a].tile(s).iter().fold(0.0f32, |m, v| m.max(v.abs())));
+            (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt()
+        })
+        .collect()
+}

@@ -47,6 +47,9 @@ pub struct RunOptions {
     /// Refuse a scene whose initial state is estimated to need more bytes than this (default:
     /// the machine's memory).
     pub max_memory: Option<f64>,
+    /// Set (by a signal handler) when the run is asked to stop: it ends the step in progress,
+    /// writes a checkpoint of that state and returns [`RunError::Interrupted`].
+    pub stop: Option<Arc<std::sync::atomic::AtomicBool>>,
 }
 
 /// Path of a run's checkpoint.
@@ -95,6 +98,9 @@ pub enum RunError {
     /// The simulation reached a state it cannot advance (a zero or non-finite time step, too
     /// many steps for a frame, non-finite values): exit status 3. What was written before stays.
     Numerical(String),
+    /// The run was asked to stop (SIGTERM, SIGINT, SIGHUP) and wrote a checkpoint of the step it
+    /// ended on: exit status 4; `--resume` continues it.
+    Interrupted(String),
 }
 
 impl RunError {
@@ -104,6 +110,7 @@ impl RunError {
             RunError::Io(_) => 1,
             RunError::Scene(_) => 2,
             RunError::Numerical(_) => 3,
+            RunError::Interrupted(_) => 4,
         }
     }
 }
@@ -111,7 +118,10 @@ impl RunError {
 impl std::fmt::Display for RunError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            RunError::Scene(m) | RunError::Io(m) | RunError::Numerical(m) => f.write_str(m),
+            RunError::Scene(m)
+            | RunError::Io(m)
+            | RunError::Numerical(m)
+            | RunError::Interrupted(m) => f.write_str(m),
         }
     }
 }
@@ -196,6 +206,23 @@ pub fn run_ranks(
     } else {
         Ok(())
     })?;
+    // One run writes into a directory at a time: the lock is taken before anything is read
+    // from it or written to it, and held (by rank 0) until the run ends.
+    let _lock = if root {
+        match take_directory_lock(opts) {
+            Ok(l) => {
+                agree(Ok(()))?;
+                Some(l)
+            }
+            Err(e) => {
+                agree(Err(e))?;
+                unreachable!("agree passes an error on")
+            }
+        }
+    } else {
+        agree(Ok(()))?;
+        None
+    };
     if opts.resume {
         // Every rank reads the file before any decodes it: the decoding's refusals are then the
         // same on every rank, and its collective part runs on all or none.
@@ -210,9 +237,38 @@ pub fn run_ranks(
             }
         };
         agree(resume(&mut sim, opts, &data, comm.as_ref()))?;
+        agree(if sim.frame > frames {
+            Err(RunError::Scene(format!(
+                "{}: the checkpoint is at frame {}, past the {frames} frames asked for; ask for {} \
+                 or more (`--frames`), or run without --resume to start afresh",
+                checkpoint_path(&opts.out).display(),
+                sim.frame,
+                sim.frame
+            )))
+        } else {
+            Ok(())
+        })?;
         if root {
             trim_log(&sim, opts).map_err(fail)?;
         }
+    } else if root {
+        // What a later `--resume` compares its scene with, to name a setting that differs.
+        std::fs::create_dir_all(&opts.out)
+            .and_then(|_| {
+                write_atomic(
+                    &resolved_scene_path(&opts.out),
+                    sim.scene.resolved_toml.as_bytes(),
+                )
+            })
+            .map_err(|e| {
+                fail(io_error(
+                    &format!(
+                        "--out {}: cannot write the resolved scene",
+                        opts.out.display()
+                    ),
+                    e,
+                ))
+            })?;
     }
     let stats_path = opts.out.join("stats.jsonl");
     let stats_error = |e| io_error(&format!("cannot write {}", stats_path.display()), e);
@@ -239,17 +295,57 @@ pub fn run_ranks(
     while initial || sim.frame < frames {
         let mut steps: Vec<StepStats> = Vec::new();
         if !initial {
-            let ran = sim.run_frame(|s: &StepStats| {
-                tally.peak = tally.peak.max(s.memory_bytes);
-                tally.step_ms += s.timings_ms.get("total").unwrap_or(0.0);
-                steps.push(s.clone());
-                bar.step(s);
-            });
-            if let Err(why) = ran {
-                bar.finish();
-                // The good steps of the frame are kept, so the statistics show the run up to it.
-                write_log(&steps)?;
-                return Err(RunError::Numerical(format!("{source}: {why}")));
+            // A stop is decided by every rank together, so all end on the same step.
+            let stop_asked = || {
+                let mine = opts
+                    .stop
+                    .as_ref()
+                    .is_some_and(|f| f.load(std::sync::atomic::Ordering::SeqCst));
+                match &comm {
+                    Some(c) => c.max(mine as u8 as f64) > 0.0,
+                    None => mine,
+                }
+            };
+            let ran = sim.run_frame_until(
+                |s: &StepStats| {
+                    tally.peak = tally.peak.max(s.memory_bytes);
+                    tally.step_ms += s.timings_ms.get("total").unwrap_or(0.0);
+                    steps.push(s.clone());
+                    bar.step(s);
+                },
+                stop_asked,
+            );
+            match ran {
+                Err(why) => {
+                    bar.finish();
+                    // The good steps of the frame are kept, so the statistics show the run up to
+                    // it.
+                    write_log(&steps)?;
+                    return Err(RunError::Numerical(format!("{source}: {why}")));
+                }
+                Ok(crate::sim::FrameEnd::Stopped) => {
+                    bar.finish();
+                    write_log(&steps)?;
+                    let bytes = match &comm {
+                        None => Some(crate::sim::checkpoint::encode(&sim)),
+                        Some(_) => crate::sim::checkpoint::encode_shared(&sim),
+                    };
+                    let ckpt = checkpoint_path(&opts.out);
+                    if let Some(bytes) = bytes {
+                        write_atomic(&ckpt, &bytes).map_err(|e| {
+                            fail(io_error(&format!("cannot write {}", ckpt.display()), e))
+                        })?;
+                    }
+                    return Err(RunError::Interrupted(format!(
+                        "{source}: stopped by a signal after step {} (t = {:.6} s, in frame {} of {frames}); \
+                         the checkpoint {} holds that state: `--resume` continues the run",
+                        sim.steps,
+                        sim.time,
+                        sim.frame + 1,
+                        ckpt.display()
+                    )));
+                }
+                Ok(crate::sim::FrameEnd::Done) => {}
             }
         }
         let every = sim.scene.output.checkpoint_every;
@@ -340,10 +436,32 @@ struct Tally {
     output_bytes: u64,
 }
 
+/// Where a run keeps the resolved description of its scene.
+pub fn resolved_scene_path(out: &std::path::Path) -> PathBuf {
+    out.join("scene.resolved.toml")
+}
+
+/// The output directory's lock (the directory is made if it does not exist).
+fn take_directory_lock(opts: &RunOptions) -> Result<crate::io::DirectoryLock, RunError> {
+    if opts.out.exists() && !opts.out.is_dir() {
+        return Err(RunError::Io(format!(
+            "--out {}: is a file, not a directory",
+            opts.out.display()
+        )));
+    }
+    std::fs::create_dir_all(&opts.out).map_err(|e| {
+        io_error(
+            &format!("--out {}: cannot create the directory", opts.out.display()),
+            e,
+        )
+    })?;
+    crate::io::DirectoryLock::take(&opts.out).map_err(RunError::Scene)
+}
+
 /// The checkpoint in `opts.out`, as bytes.
 fn read_checkpoint(opts: &RunOptions) -> Result<Vec<u8>, RunError> {
     let ckpt = checkpoint_path(&opts.out);
-    std::fs::read(&ckpt).map_err(|e| {
+    crate::io::read_regular(&ckpt, u64::MAX).map_err(|e| {
         RunError::Scene(format!(
             "{}: nothing to resume ({e}); run without --resume to start afresh",
             ckpt.display()
@@ -365,27 +483,85 @@ fn resume(
         None => crate::sim::checkpoint::restore(sim, data),
     };
     restored.map_err(|e| {
+        let what = match e {
+            crate::sim::checkpoint::CheckpointError::OtherScene => {
+                match first_difference(&resolved_scene_path(&opts.out), &sim.scene.resolved_toml) {
+                    Some(d) => format!("{e}: {d}"),
+                    None => e.to_string(),
+                }
+            }
+            _ => e.to_string(),
+        };
         RunError::Scene(format!(
-            "{}: {e}; run without --resume to start afresh",
+            "{}: {what}; run without --resume to start afresh",
             ckpt.display()
         ))
     })?;
     Ok(())
 }
 
+/// The first setting in which the resolved scene a run wrote at `path` differs from `now`
+/// (frame counts aside), as "`key`: was A, now B".
+fn first_difference(path: &std::path::Path, now: &str) -> Option<String> {
+    let then = String::from_utf8(crate::io::read_regular(path, 64 << 20).ok()?).ok()?;
+    let parse = |t: &str| t.parse::<toml::Table>().ok();
+    let (a, b) = (parse(&then)?, parse(now)?);
+    fn walk(prefix: &str, a: &toml::Value, b: &toml::Value) -> Option<String> {
+        use toml::Value;
+        match (a, b) {
+            (Value::Table(x), Value::Table(y)) => {
+                let mut keys: Vec<&String> = x.keys().chain(y.keys()).collect();
+                keys.sort();
+                keys.dedup();
+                for k in keys {
+                    let key = if prefix.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{prefix}.{k}")
+                    };
+                    if key == "time.frames" || key == "output.vdb_parts" {
+                        continue;
+                    }
+                    match (x.get(k), y.get(k)) {
+                        (Some(p), Some(q)) => {
+                            if let Some(d) = walk(&key, p, q) {
+                                return Some(d);
+                            }
+                        }
+                        (p, q) => {
+                            let show = |v: Option<&Value>| {
+                                v.map_or("(not set)".to_string(), |v| v.to_string())
+                            };
+                            return Some(format!("`{key}` was {}, now {}", show(p), show(q)));
+                        }
+                    }
+                }
+                None
+            }
+            (x, y) if x != y => Some(format!("`{prefix}` was {x}, now {y}")),
+            _ => None,
+        }
+    }
+    walk("", &toml::Value::Table(a), &toml::Value::Table(b))
+}
+
 /// Trims the statistics log of a resumed run to the frames its checkpoint holds, and says where
 /// it resumes.
 fn trim_log(sim: &Simulation, opts: &RunOptions) -> Result<(), RunError> {
-    // The log keeps the steps of the frames the checkpoint holds (steps of frame k say k).
+    // The log keeps the steps the checkpoint holds: those up to its step count (a checkpoint
+    // written when a signal stopped the run falls inside a frame).
     let stats_path = opts.out.join("stats.jsonl");
-    let old = std::fs::read_to_string(&stats_path).unwrap_or_default();
+    let old = crate::io::read_regular(&stats_path, u64::MAX)
+        .ok()
+        .and_then(|b| String::from_utf8(b).ok())
+        .unwrap_or_default();
     let kept: String = old
         .lines()
         .filter(|l| {
             serde_json::from_str::<serde_json::Value>(l)
                 .ok()
-                .and_then(|v| v["frame"].as_u64())
-                .is_some_and(|f| f <= sim.frame as u64)
+                .and_then(|v| v["step"].as_u64())
+                .is_some_and(|n| n <= sim.steps)
         })
         .map(|l| format!("{l}\n"))
         .collect();
@@ -394,10 +570,17 @@ fn trim_log(sim: &Simulation, opts: &RunOptions) -> Result<(), RunError> {
     if opts.progress != Progress::Quiet {
         let frames = sim.scene.time.frames;
         let finished = opts.out.join("summary.json").exists();
+        let inside = sim.time > sim.frame as f64 / sim.scene.time.fps * (1.0 + 1e-9) + 1e-12;
         eprintln!(
-            "resuming {} at frame {} of {frames}{}",
+            "resuming {} at {} {} of {frames} (step {}){}",
             opts.out.display(),
-            sim.frame,
+            if inside {
+                "a step inside frame"
+            } else {
+                "the end of frame"
+            },
+            if inside { sim.frame + 1 } else { sim.frame },
+            sim.steps,
             if finished && frames > sim.frame {
                 " (the run had finished: this extends it)"
             } else {

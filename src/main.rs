@@ -1,12 +1,16 @@
 //! The `exnb` command line. Everything it does is a library call; it only parses arguments and maps
 //! errors to exit codes: 1 for output that cannot be written, 2 for bad input, 3 for a run that
-//! reached a state it cannot advance (the frames written before it stay).
+//! reached a state it cannot advance (the frames written before it stay), 4 for a run stopped by
+//! a signal (a checkpoint holds the step it stopped at).
 
 use clap::{Parser, Subcommand};
 use exnb::driver::{self, Progress, RunOptions};
 use exnb::scene::load_scene;
+use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
 
 /// Counts heap bytes for the benchmarks' measured memory (`exnb::heap`).
 #[global_allocator]
@@ -373,11 +377,24 @@ fn main() -> ExitCode {
                 }
             }
             let out = out.unwrap_or_else(|| PathBuf::from("out").join(&scene.name));
+            // SIGTERM, SIGINT and SIGHUP (a farm's pre-emption, Ctrl-C, a closed terminal) end
+            // the run after the step in progress, with a checkpoint of it; a second one ends the
+            // process at once.
+            let stop = Arc::new(AtomicBool::new(false));
+            for sig in [SIGTERM, SIGINT, SIGHUP] {
+                let registered =
+                    signal_hook::flag::register_conditional_shutdown(sig, 130, stop.clone())
+                        .and_then(|_| signal_hook::flag::register(sig, stop.clone()));
+                if let Err(e) = registered {
+                    eprintln!("warning: cannot catch signal {sig}: {e}; it will end the run without a checkpoint");
+                }
+            }
             let opts = RunOptions {
                 out,
                 progress: Progress::detect(quiet),
                 resume,
                 max_memory: max_memory.map(|gb| gb * 1e9),
+                stop: Some(stop),
             };
             if let Some(c) = comm.clone() {
                 // A rank that panics must end the run, not leave the others waiting for it.

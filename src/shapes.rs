@@ -348,10 +348,11 @@ pub fn read_level_set(
     grid: Option<&str>,
 ) -> Result<SampledSdf, LevelSetFileError> {
     let file = path.display().to_string();
-    let data = std::fs::read(path).map_err(|error| LevelSetFileError::Read {
-        file: file.clone(),
-        error,
-    })?;
+    let data =
+        crate::io::read_regular(path, u64::MAX).map_err(|error| LevelSetFileError::Read {
+            file: file.clone(),
+            error,
+        })?;
     let g = crate::io::vdb::read_float(&data, grid).map_err(|error| LevelSetFileError::Format {
         file: file.clone(),
         error,

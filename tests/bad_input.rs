@@ -152,6 +152,18 @@ fn bad_overrides_and_options() {
         &["unknown variant `magic`", "levelset"],
     );
     assert_refused(&["--threads", "0"], &d, &["--threads"]);
+    // A choice of the wrong type names the choices; an entry of a list the scene lacks says
+    // how to add one.
+    assert_refused(
+        &["--set", "exnb.cold_advection=1"],
+        &d,
+        &["`exnb.cold_advection`", "expected a string", "`maccormack`"],
+    );
+    assert_refused(
+        &["--set", "source.0.rate=1"],
+        &d,
+        &["no `source` entries", "[[source]]"],
+    );
     // The particle surface on its particles rounds EXNB-FLIP's particle region away.
     assert_refused(
         &["--method", "exnb", "--set", "particles.surface=\"none\""],

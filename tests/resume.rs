@@ -181,8 +181,11 @@ fn resume_compares_settings_cleans_up_and_checks_the_state() {
     };
     assert_eq!(run("2", &["--quiet"]).code, 0);
     // The default method, spelt out, is the same scene.
-    let stale = out.join(".ball.0003.vdb.999999999.tmp");
+    let stale = out.join(".ball.0003.vdb.exnb-999999999.tmp");
     std::fs::write(&stale, b"half a frame").unwrap();
+    // A file of another program's that only looks like a temporary stays.
+    let foreign = out.join(".notes.txt.999999999.tmp");
+    std::fs::write(&foreign, b"not exnb's").unwrap();
     let o = run("3", &["--resume", "--method", "exnb"]);
     assert_eq!(o.code, 0, "{}", o.stderr);
     assert!(
@@ -194,6 +197,7 @@ fn resume_compares_settings_cleans_up_and_checks_the_state() {
         "{}",
         o.stderr
     );
+    assert!(foreign.exists(), "a file exnb did not write was removed");
     // Going past a finished run's last frame is allowed, and said.
     let o = run("4", &["--resume"]);
     assert_eq!(o.code, 0, "{}", o.stderr);

@@ -142,8 +142,17 @@ impl Scene {
     /// Reads and validates a scene file, applying `--set` overrides (`dotted.key=value`).
     pub fn load(path: &Path, overrides: &[String]) -> Result<Scene, SceneError> {
         let source = path.display().to_string();
-        let text = std::fs::read_to_string(path)
+        let bytes = crate::io::read_regular(path, MAX_SCENE_BYTES)
             .map_err(|e| SceneError::new(&source, format!("cannot read the scene file: {e}")))?;
+        let text = String::from_utf8(bytes).map_err(|e| {
+            SceneError::new(
+                &source,
+                format!(
+                    "the scene file is not UTF-8 text (byte {})",
+                    e.utf8_error().valid_up_to()
+                ),
+            )
+        })?;
         Scene::parse(&text, &source, overrides)
     }
 
@@ -194,9 +203,16 @@ impl Scene {
 
 /// The scene file from a TOML document; an error names the key at fault in the user's terms.
 fn deserialize_keyed(doc: toml::Value, source: &str) -> Result<SceneFile, SceneError> {
-    serde_path_to_error::deserialize::<_, SceneFile>(doc).map_err(|e| {
+    serde_path_to_error::deserialize::<_, SceneFile>(doc.clone()).map_err(|e| {
         let path = e.path().to_string();
-        let message = user_terms(e.inner().message());
+        let mut message = user_terms(e.inner().message());
+        // A choice given as something other than a string: name the choices, which serde only
+        // lists for a string it does not know.
+        if message.contains("expected string only") {
+            if let Some(choices) = choices_at(&doc, &path) {
+                message = format!("expected a string, one of {choices}");
+            }
+        }
         if path.is_empty() || path == "." {
             SceneError::new(source, message)
         } else {
@@ -233,6 +249,22 @@ pub(crate) fn user_terms(message: &str) -> String {
     out.replace('\n', " ")
 }
 
+/// The values a choice at dotted `path` takes, as serde lists them when given a string it does
+/// not know (`None` if the path cannot be set or the error is of another kind).
+fn choices_at(doc: &toml::Value, path: &str) -> Option<String> {
+    let mut probe = doc.clone();
+    overrides::apply(&mut probe, &format!("{path}=\"\u{1}\"")).ok()?;
+    let e = serde_path_to_error::deserialize::<_, SceneFile>(probe).err()?;
+    let m = e.inner().message().to_string();
+    // "unknown variant `…`, expected one of `a`, `b`" or "… expected `a` or `b`".
+    let list = m
+        .strip_prefix("unknown variant")?
+        .split_once(", expected ")?
+        .1;
+    let list = list.strip_prefix("one of ").unwrap_or(list);
+    Some(list.trim().to_string())
+}
+
 /// A number as a message shows it: plain unless very large or very small.
 pub(crate) fn number(v: f64) -> String {
     if v != 0.0 && v.is_finite() && !(1e-4..1e7).contains(&v.abs()) {
@@ -266,6 +298,9 @@ fn within(src: &str, key: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<
     )
 }
 
+/// The largest scene file read (a scene is a page of text; shapes from files are OpenVDB inputs).
+const MAX_SCENE_BYTES: u64 = 64 << 20;
+
 /// Coordinates of points and sizes in a scene stay within this many metres of the origin.
 pub const MAX_COORDINATE: f64 = 1e6;
 /// Speeds a scene may give (initial liquid, prescribed flows), in m/s.
@@ -278,8 +313,11 @@ fn finite3(v: [f64; 3]) -> bool {
 fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, SceneError> {
     // Files a scene names (OpenVDB inputs) are relative to the scene file.
     let base = Path::new(src).parent().unwrap_or(Path::new("."));
+    // A plain file name: it names the output files and the default output directory, so `..`
+    // (the working directory) and hidden names are refused.
     let name_ok = !f.name.is_empty()
         && f.name.len() <= 128
+        && !f.name.starts_with('.')
         && f.name
             .chars()
             .all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c));
@@ -287,7 +325,7 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
         name_ok,
         src,
         "name",
-        "expected 1 to 128 letters, digits, `_`, `-` or `.` (it names output files)",
+        "expected 1 to 128 letters, digits, `_`, `-` or `.`, not starting with `.` (it names output files and the default output directory)",
     )?;
     let domain = validate_domain(&f.domain, src)?;
     validate_time(&f.time, src)?;

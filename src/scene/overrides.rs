@@ -30,6 +30,14 @@ pub enum OverrideError {
         /// The index given.
         index: usize,
     },
+    /// An index into a list of tables (`source.0.rate`) the scene does not have.
+    #[error("--set {key}: the scene has no `{list}` entries; add a `[[{list}]]` table to the file (--set changes an entry, it cannot make one)")]
+    NoSuchList {
+        /// The key given.
+        key: String,
+        /// The list's key.
+        list: String,
+    },
     /// A key that goes below a plain value.
     #[error("--set {key}: {here} is a value, not a table")]
     NotATable {
@@ -66,6 +74,14 @@ pub fn apply(root: &mut toml::Value, assignment: &str) -> Result<(), OverrideErr
                 if last {
                     t.insert(part.to_string(), value);
                     return Ok(());
+                }
+                // A number next names an entry of a list the scene must already have.
+                let indexes = parts[n + 1].parse::<usize>().is_ok();
+                if indexes && !t.contains_key(*part) {
+                    return Err(OverrideError::NoSuchList {
+                        key: key.to_string(),
+                        list: parts[..=n].join("."),
+                    });
                 }
                 t.entry(part.to_string())
                     .or_insert_with(|| toml::Value::Table(toml::Table::new()))

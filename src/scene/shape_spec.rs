@@ -145,6 +145,15 @@ impl ShapeSpec {
                     ),
                 ));
             }
+            if file.contains('#') {
+                return Err(SceneError::new(
+                    src,
+                    format!(
+                        "`{key}.vdb`: \"{file}\" is a sequence (a run of `#`), and sequences are for obstacles; \
+                         this shape reads one file"
+                    ),
+                ));
+            }
             let g = crate::shapes::read_level_set(&base.join(file), self.grid.as_deref())
                 .map_err(|e| SceneError::new(src, format!("`{key}.vdb`: {e}")))?;
             return Ok(Shape::Sampled(std::sync::Arc::new(g)));
@@ -447,14 +456,30 @@ impl ShapeSpec {
         let first = self.first_frame.unwrap_or(1);
         let run_end = time.frames as f64 / time.fps;
         let count = (run_end * fps - 1e-9).ceil().max(0.0) as u32 + 1;
+        if first.checked_add(count - 1).is_none() {
+            return Err(err(format!(
+                "`{key}.first_frame`: {first} plus the run's {count} sequence frames passes the largest \
+                 frame number ({}); number the files from a smaller first frame",
+                u32::MAX
+            )));
+        }
         let width = pattern.matches('#').count();
         let mut frames = Vec::with_capacity(count as usize);
         for k in 0..count {
             let n = first.saturating_add(k);
             let name = pattern.replacen(&"#".repeat(width), &format!("{n:0width$}"), 1);
             let path = base.join(&name);
-            if !path.exists() {
-                return Err(err(format!(
+            match std::fs::metadata(&path) {
+                Ok(_) => {}
+                // There is an entry, but it cannot be followed (a symlink loop, no permission).
+                Err(e) if path.symlink_metadata().is_ok() => {
+                    return Err(err(format!(
+                        "`{key}.vdb`: frame {n} of the sequence, {}, cannot be read: {e}",
+                        path.display()
+                    )));
+                }
+                Err(_) => {
+                    return Err(err(format!(
                     "`{key}.vdb`: frame {n} of the sequence is missing: {} (the run's {} frames \
                      at {} fps need files {first} to {} at {fps} fps)",
                     path.display(),
@@ -462,6 +487,7 @@ impl ShapeSpec {
                     time.fps,
                     first.saturating_add(count - 1)
                 )));
+                }
             }
             let g = crate::shapes::read_level_set(&path, self.grid.as_deref())
                 .map_err(|e| err(format!("`{key}.vdb`: {e}")))?;

@@ -44,7 +44,7 @@ pub enum CheckpointError {
     /// The payload's CRC-32 does not match.
     #[error("the checkpoint is corrupt (checksum mismatch)")]
     Checksum,
-    /// The recorded time is not its frame's.
+    /// The recorded time is neither its frame's end nor inside the next frame.
     #[error("the checkpoint's time {time} s does not belong to its frame {frame} (corrupt)")]
     Time {
         /// The recorded time (s).
@@ -413,9 +413,11 @@ fn restore_in(
     let initial_volume = p.f64()?;
     let integral = p.f64()?;
     let flowed = if has_flows(sim) { p.f64()? } else { 0.0 };
+    // At the end of its frame count, or inside the next frame (a run stopped by a signal).
     let frame_time = frame as f64 / sim.scene.time.fps;
-    if !(time.is_finite() && time >= 0.0 && (time - frame_time).abs() <= 1e-9 * frame_time.max(1.0))
-    {
+    let next = (frame as f64 + 1.0) / sim.scene.time.fps;
+    let slack = 1e-9 * frame_time.max(1.0);
+    if !(time.is_finite() && time >= 0.0 && time >= frame_time - slack && time < next - slack) {
         return Err(CheckpointError::Time { time, frame });
     }
     if !(initial_volume.is_finite()

@@ -12,4 +12,4 @@ pub mod state;
 pub mod stats;
 
 pub use setup::Scene;
-pub use simulation::{BuildError, Simulation, StepError};
+pub use simulation::{BuildError, FrameEnd, Simulation, StepError};

@@ -152,6 +152,15 @@ pub struct Simulation {
     pub(super) dist: Option<Decomposition>,
 }
 
+/// How [`Simulation::run_frame_until`] ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FrameEnd {
+    /// The frame is complete.
+    Done,
+    /// Asked to stop before it was.
+    Stopped,
+}
+
 /// A source or drain of the scene, by its index.
 #[derive(Clone, Copy, Debug)]
 enum Flowing {
@@ -1168,13 +1177,35 @@ impl Simulation {
     /// As [`Simulation::run_frame`], with the state after each step for observers that probe it.
     pub fn run_frame_observed(
         &mut self,
-        mut on_step: impl FnMut(&Simulation, &StepStats),
+        on_step: impl FnMut(&Simulation, &StepStats),
     ) -> Result<(), StepError> {
+        self.run_frame_stoppable(on_step, || false).map(|_| ())
+    }
+
+    /// As [`Simulation::run_frame`], asking `stop` before each step whether to end here: then the
+    /// state is that of the last step taken (inside the frame, or at its start), which a
+    /// checkpoint can hold and a resumed run continues from as if it had not stopped.
+    pub fn run_frame_until(
+        &mut self,
+        mut on_step: impl FnMut(&StepStats),
+        stop: impl FnMut() -> bool,
+    ) -> Result<FrameEnd, StepError> {
+        self.run_frame_stoppable(|_, s| on_step(s), stop)
+    }
+
+    fn run_frame_stoppable(
+        &mut self,
+        mut on_step: impl FnMut(&Simulation, &StepStats),
+        mut stop: impl FnMut() -> bool,
+    ) -> Result<FrameEnd, StepError> {
         let end = self.frame_end_time();
         let frame_length = 1.0 / self.scene.time.fps;
         let limit = self.scene.time.max_steps_per_frame;
         let mut taken = 0u32;
         while self.time < end - 1e-12f64.min(1e-6 * frame_length) {
+            if stop() {
+                return Ok(FrameEnd::Stopped);
+            }
             let (stable, cause, rule) = self.stable_dt();
             let dt = self.shape_dt(stable);
             if !(dt.is_finite() && dt > 0.0) {
@@ -1216,7 +1247,7 @@ impl Simulation {
         }
         self.time = end;
         self.frame += 1;
-        Ok(())
+        Ok(FrameEnd::Done)
     }
 
     /// The first state field holding a non-finite value, if any (the step itself checks each

@@ -6,7 +6,7 @@
 use clap::{Parser, Subcommand};
 use exnb::driver::{self, Progress, RunOptions};
 use exnb::scene::load_scene;
-use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
+use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM, SIGUSR1};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
@@ -377,11 +377,12 @@ fn main() -> ExitCode {
                 }
             }
             let out = out.unwrap_or_else(|| PathBuf::from("out").join(&scene.name));
-            // SIGTERM, SIGINT and SIGHUP (a farm's pre-emption, Ctrl-C, a closed terminal) end
+            // SIGTERM, SIGINT, SIGHUP and SIGUSR1 (a farm's pre-emption or time limit, Ctrl-C, a
+            // closed terminal; mpirun forwards SIGUSR1 to every rank) end
             // the run after the step in progress, with a checkpoint of it; a second one ends the
             // process at once.
             let stop = Arc::new(AtomicBool::new(false));
-            for sig in [SIGTERM, SIGINT, SIGHUP] {
+            for sig in [SIGTERM, SIGINT, SIGHUP, SIGUSR1] {
                 let registered =
                     signal_hook::flag::register_conditional_shutdown(sig, 130, stop.clone())
                         .and_then(|_| signal_hook::flag::register(sig, stop.clone()));

@@ -89,7 +89,7 @@ fn steps(dir: &Path) -> Vec<String> {
         .collect()
 }
 
-/// SIGTERM, SIGINT and SIGHUP each stop a run after its step in progress with exit status 4 and a
+/// SIGTERM, SIGINT, SIGHUP and SIGUSR1 each stop a run after its step in progress with exit status 4 and a
 /// checkpoint of that step (inside a frame); `--resume` then writes every frame and statistic an
 /// uninterrupted run writes, byte for byte.
 #[test]
@@ -103,7 +103,7 @@ fn a_signal_stops_the_run_with_a_checkpoint_that_resumes_to_the_same_bytes() {
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let total = steps(&whole).len();
-    for (k, sig) in ["-TERM", "-INT", "-HUP"].iter().enumerate() {
+    for (k, sig) in ["-TERM", "-INT", "-HUP", "-USR1"].iter().enumerate() {
         let out = dir.join(format!("stopped{k}"));
         let s = out.to_str().unwrap();
         let mut child = exnb(&["run", &scene, "--quiet", "--frames", "6", "--out", s])

@@ -556,3 +556,75 @@ fn sources_and_drains_write_the_same_bytes_on_one_and_two_ranks() {
         );
     }
 }
+
+/// SIGUSR1 to `mpirun` (which forwards it to every rank, as it does not SIGTERM: that one it
+/// answers by killing the ranks) stops the distributed run after one and the same step on every
+/// rank, with exit status 4 and a checkpoint of it; resumed, the run writes the frames an
+/// uninterrupted one writes.
+#[test]
+fn a_forwarded_signal_stops_every_rank_with_a_checkpoint() {
+    let dir = scratch("mpi-signal");
+    let scene = repo_path("scenes/drop_pool.toml");
+    let scene = scene.to_str().unwrap();
+    let whole = dir.join("whole");
+    let stopped = dir.join("stopped");
+    let args = |out: &Path| -> Vec<String> {
+        [
+            "run",
+            scene,
+            "--resolution",
+            "40",
+            "--frames",
+            "30",
+            "--out",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([out.display().to_string()])
+        .collect()
+    };
+    let w = args(&whole);
+    run_ok(2, &w.iter().map(|s| s.as_str()).collect::<Vec<_>>());
+    let s = args(&stopped);
+    let sv: Vec<&str> = s.iter().map(|s| s.as_str()).collect();
+    let mut child = exnb(2, &sv)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while std::fs::read_to_string(stopped.join("stats.jsonl"))
+        .map(|t| t.lines().count())
+        .unwrap_or(0)
+        < 10
+    {
+        assert!(start.elapsed() < Duration::from_secs(120), "no progress");
+        assert!(child.try_wait().unwrap().is_none(), "ended too soon");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let sent = Command::new("kill")
+        .args(["-USR1", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success());
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(4), "{err}");
+    assert!(err.contains("stopped by a signal after step"), "{err}");
+    assert!(!stopped.join("summary.json").exists());
+    let mut r = sv.clone();
+    r.push("--resume");
+    run_ok(2, &r);
+    let frames: Vec<String> = files(&whole)
+        .into_iter()
+        .filter(|f| f.ends_with(".vdb"))
+        .collect();
+    assert_eq!(frames.len(), 31);
+    for f in &frames {
+        assert!(
+            std::fs::read(whole.join(f)).unwrap() == std::fs::read(stopped.join(f)).unwrap(),
+            "{f} differs after the resume"
+        );
+    }
+    assert_eq!(steps(&whole), steps(&stopped), "stats.jsonl differs");
+}

@@ -320,14 +320,16 @@ fn frames_are_written_atomically_by_the_run() {
     assert_eq!(
         names,
         [
+            ".exnb.lock",
             "checkpoint.bin",
             "dam_break.0000.vdb",
             "dam_break.0001.vdb",
             "dam_break.0002.vdb",
+            "scene.resolved.toml",
             "stats.jsonl",
             "summary.json"
         ],
-        "no temporary files may remain"
+        "no temporary files may remain (the run's lock and resolved scene stay)"
     );
     let (report, ok) = vdb_check(
         &dir.join("dam_break.0002.vdb"),

@@ -2,7 +2,10 @@
 """The speed-accuracy trade of the CFL number: each validation case and scene at several CFL
 numbers, with the validation scenes' `time.max_dt` cap lifted so that the CFL number sets the
 step, and the largest CFL number whose errors all stay within `--tolerance` (default 1.2) times
-those at CFL 2 (or at most --floor points above them, for errors that are near zero at CFL 2).
+those at CFL 2 (or at most --floor above them, for errors that are near zero at CFL 2). A
+validation case's error is its headline error (its other measures are kept in the JSON); flip05,
+whose only reference is its own CFL 2 run, passes where its kinetic energy is within 3 % of that
+run's and its worst volume error within 0.5 points.
 
 Cases (each `exnb validate CASE` or `exnb run`, method exnb unless the case says):
     sloshing       period error (exact: linear theory)
@@ -49,8 +52,6 @@ def validate(exe, case, cfl):
         errors = {"front_rms_rel_after_offset": abs(m["front_rms_rel_after_offset"])}
     else:
         errors = {d["error_name"]: abs(d["error"])}
-    if "volume_loss" in m:
-        errors["volume_loss"] = abs(m["volume_loss"])
     return {"steps": d["steps"], "wall_s": wall, "errors": errors, "measures": m,
             "command": " ".join(["exnb"] + cmd[1:])}
 
@@ -90,12 +91,19 @@ def main():
                     help="an error within this of CFL 2's also passes (near-zero errors)")
     ap.add_argument("--out", default="results/cfl-sweep")
     ap.add_argument("--exnb", default=os.path.join(ROOT, "target", "release", "exnb"))
+    ap.add_argument("--from", dest="reuse", help="apply the rule to an earlier cfl_sweep.json")
     a = ap.parse_args()
     cfls = [float(c) for c in a.cfl.split(",")]
     if 2.0 not in cfls:
         sys.exit("tools/cfl_sweep.py: --cfl must include 2 (the reference the rule compares with)")
     rows = []
-    for case in a.cases.split(","):
+    if a.reuse:
+        rows = json.load(open(a.reuse))["rows"]
+        for r in rows:
+            if r["case"] in VALIDATION:
+                r["errors"] = {k: v for k, v in r["errors"].items() if k != "volume_loss"}
+        cfls = sorted({r["cfl"] for r in rows if not r.get("reference")})
+    for case in ([] if a.reuse else a.cases.split(",")):
         if case in VALIDATION:
             for c in cfls:
                 r = validate(a.exnb, case, c)
@@ -136,8 +144,12 @@ def main():
         base = next(r for r in sub if r["cfl"] == 2.0)
         ok = []
         for r in sub:
-            good = all(v <= max(a.tolerance * base["errors"][k], base["errors"][k] + a.floor)
-                       for k, v in r["errors"].items())
+            def passes(k, v):
+                if key[0] == "flip05":
+                    # Its own CFL 2 run is the reference: the issue's 3 % and 0.5 points.
+                    return v <= (0.03 if k.startswith("kinetic") else base["errors"][k] + 0.005)
+                return v <= max(a.tolerance * base["errors"][k], base["errors"][k] + a.floor)
+            good = all(passes(k, v) for k, v in r["errors"].items())
             r["within_rule"] = good
             if good:
                 ok.append(r["cfl"])

@@ -77,19 +77,20 @@ fn a_rate_source_fills_a_closed_box_at_its_rate() {
             let (sim, stats) = run(&tank(SOURCE), method, controller, t);
             let v0 = stats[0].liquid_volume;
             let grown = stats.last().unwrap().liquid_volume - v0;
-            let asked = RATE * (t - 0.1);
+            // What the source reports is what it asked of the projections, each step's booked
+            // in the next step, whose advection moves it (the last step's is still to come),
+            // and the controller's target moved by it.
+            let asked = RATE * (t - 0.1 - stats.last().unwrap().dt);
+            let added: f64 = stats.iter().filter_map(|s| s.flows).map(|f| f.added).sum();
+            assert!(
+                (added / asked - 1.0).abs() < 1e-9,
+                "{method}: reported {added} for {asked}"
+            );
+            assert!((sim.flowed_volume / asked - 1.0).abs() < 1e-9);
             assert!(
                 (grown / asked - 1.0).abs() < tol,
                 "{method}, controller {controller}: grew {grown:.6} m³ for {asked:.6}"
             );
-            // What the source reports is what it was asked for, and the controller's target
-            // moved by it.
-            let added: f64 = stats.iter().filter_map(|s| s.flows).map(|f| f.added).sum();
-            assert!(
-                (added / asked - 1.0).abs() < 1e-9,
-                "{method}: reported {added}"
-            );
-            assert!((sim.flowed_volume / asked - 1.0).abs() < 1e-9);
             // Nothing before it starts.
             assert!(stats
                 .iter()
@@ -172,9 +173,9 @@ fn a_filling_source_keeps_a_tap_running_into_an_empty_box() {
             (gained / added - 1.0).abs() < gain,
             "{method}: the liquid gained {gained:.3e} m³ where the tap reports {added:.3e}"
         );
-        // The first step fills the tap itself.
+        // The first step fills the tap itself, and what leaves it in that step.
         let first = stats[0].flows.unwrap().added;
-        let tap = flux * 0.07;
+        let tap = flux * 0.07 + flux * stats[0].dt;
         assert!(
             (first / tap - 1.0).abs() < 0.1,
             "{method}: first fill {first} of {tap}"

@@ -32,6 +32,9 @@ pub struct ProjectionStats {
     /// Bytes the projection held at its peak besides the state: the operator, the right-hand
     /// side, the faces it set, and the solve's scratch (the solution is the pressure field).
     pub working_bytes: usize,
+    /// Whether no liquid cell borders air: the liquid cannot change its volume, and a
+    /// divergence asked of it (the controller's, a rate source's or drain's) is not applied.
+    pub closed: bool,
 }
 
 /// The result of a projection besides the new velocity: the operator (whose weights later stages
@@ -134,6 +137,7 @@ pub fn project(
             unknowns: op.unknowns,
             solve,
             working_bytes,
+            closed: !op.has_dirichlet,
         },
         op,
         valid,

@@ -97,6 +97,15 @@ impl Out {
         if has_flows(sim) {
             self.f64(sim.flowed_volume);
         }
+        if !(sim.scene.sources.is_empty() && sim.scene.drains.is_empty()) {
+            self.f64(sim.carried_rates.0);
+            self.f64(sim.carried_rates.1);
+        }
+        // Which sources and drains acted in the last step.
+        let (a, b) = &sim.flows_started;
+        for &on in a.iter().chain(b) {
+            self.0.put(on as u8);
+        }
     }
     fn u32(&mut self, v: u32) {
         self.0.put(v);
@@ -413,6 +422,31 @@ fn restore_in(
     let initial_volume = p.f64()?;
     let integral = p.f64()?;
     let flowed = if has_flows(sim) { p.f64()? } else { 0.0 };
+    let carried = if sim.scene.sources.is_empty() && sim.scene.drains.is_empty() {
+        (0.0, 0.0)
+    } else {
+        (p.f64()?, p.f64()?)
+    };
+    if !(carried.0.is_finite() && carried.1.is_finite() && carried.0 >= 0.0 && carried.1 >= 0.0) {
+        return Err(CheckpointError::Corrupt(
+            "has a rate flow that is not a finite volume",
+        ));
+    }
+    let mut started = (
+        vec![false; sim.scene.sources.len()],
+        vec![false; sim.scene.drains.len()],
+    );
+    for on in started.0.iter_mut().chain(started.1.iter_mut()) {
+        *on = match p.0.take(1, "whether a source or drain acted")?[0] {
+            0 => false,
+            1 => true,
+            _ => {
+                return Err(CheckpointError::Corrupt(
+                    "has a source or drain flag that is not 0 or 1",
+                ))
+            }
+        };
+    }
     // At the end of its frame count, or inside the next frame (a run stopped by a signal).
     let frame_time = frame as f64 / sim.scene.time.fps;
     let next = (frame as f64 + 1.0) / sim.scene.time.fps;
@@ -446,6 +480,8 @@ fn restore_in(
     sim.initial_volume = initial_volume;
     sim.volume_error_integral = integral;
     sim.flowed_volume = flowed;
+    sim.flows_started = started;
+    sim.carried_rates = carried;
     Ok(())
 }
 

@@ -3,6 +3,7 @@
 pub mod checkpoint;
 pub mod footprint;
 pub mod kinematic;
+pub mod ledger;
 pub mod params;
 pub mod plan;
 mod setup;

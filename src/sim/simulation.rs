@@ -1,6 +1,7 @@
 //! A simulation: the state, and the step as a readable list of stages. For the particle methods
 //! the step is the paper's Algorithm 1; the level-set method runs its grid-only subset.
 
+use super::ledger::Ledger;
 use super::params::{Flow, LookAhead, Method, SolverParams};
 use super::plan::MethodPlan;
 use super::stages::{self, share};
@@ -147,6 +148,14 @@ pub struct Simulation {
     /// How far in cells the fastest liquid may travel in the next step (estimated at the end of
     /// this one's advection): how many layers the velocity is extrapolated into the air.
     reach_cells: f32,
+    /// Per source and per drain of the scene, whether it acted in the last step: the step it
+    /// starts, a source's first fill and the liquid standing in a drain are booked.
+    pub flows_started: (Vec<bool>, Vec<bool>),
+    /// What rate sources and drains ask of this step's projection (added, taken; m³).
+    pending_rates: (f64, f64),
+    /// What they asked of the last step's projection, if it could apply it (liquid that
+    /// borders air): the liquid moves by it in this step, which books it.
+    pub carried_rates: (f64, f64),
     /// This rank's share of the tiles in a distributed run (`None` on one process, which holds
     /// every tile).
     pub(super) dist: Option<Decomposition>,
@@ -311,6 +320,7 @@ impl Simulation {
                 .map(|d| sources::shape_tiles(&d.shape, &domain, band))
                 .collect(),
         );
+        let (n_sources, n_drains) = (scene.sources.len(), scene.drains.len());
         let mut sim = Simulation {
             initial_volume: 0.0,
             scene,
@@ -332,6 +342,9 @@ impl Simulation {
             fault: None,
             step_rule: None,
             reach_cells: 0.0,
+            flows_started: (vec![false; n_sources], vec![false; n_drains]),
+            pending_rates: (0.0, 0.0),
+            carried_rates: (0.0, 0.0),
             dist,
         };
         sim.initial_volume = sim.liquid_volume();
@@ -429,6 +442,9 @@ impl Simulation {
             fault: None,
             step_rule: None,
             reach_cells: self.reach_cells,
+            flows_started: self.flows_started.clone(),
+            pending_rates: self.pending_rates,
+            carried_rates: self.carried_rates,
             dist: None,
         }))
     }
@@ -564,7 +580,23 @@ impl Simulation {
             t.add("total", start.elapsed().as_secs_f64() * 1e3);
             return self.stats(0.0, 0.0, t);
         }
+        let mut book = Ledger {
+            start: self.liquid_volume(),
+            ..Ledger::default()
+        };
         self.apply_flows(dt, &mut t);
+        // What the rate sources and drains asked of the last step's projection moves the
+        // liquid in this step's advection: booked now, so the book and the controller's target
+        // move with the liquid.
+        let (added, taken) = std::mem::take(&mut self.carried_rates);
+        self.flowed_volume += added - taken;
+        if let Some((f, _)) = self.last_flows.as_mut() {
+            f.added += added;
+            f.removed += taken;
+            f.net = self.flowed_volume;
+            book.sources = f.added;
+            book.drains = -f.removed;
+        }
         let Simulation {
             scene,
             domain,
@@ -614,7 +646,15 @@ impl Simulation {
         let intact = self.move_solids(dt, &mut t);
         let (sweeps, substeps) = self.move_surface(dt, long_traces, intact, &mut fault, &mut t);
         if !kinematic {
-            self.project(dt, &mut fault, &mut t);
+            book.controller = self.project(dt, &mut fault, &mut t);
+            // The rate flows' divergence moves the liquid only where it borders air: then it is
+            // booked in the next step, whose advection moves it.
+            let asked = std::mem::take(&mut self.pending_rates);
+            if self.last_projection.closed {
+                book.controller = 0.0;
+            } else {
+                self.carried_rates = asked;
+            }
         } else if let Some(p) = self.particles.as_mut() {
             stages::grid_to_particles(p, &self.grid, None, &mut t);
             let ok = p.all_finite_on(share(self.dist.as_ref()));
@@ -628,6 +668,9 @@ impl Simulation {
         self.steps += 1;
         t.add("total", start.elapsed().as_secs_f64() * 1e3);
         let mut stats = self.stats(dt, speed_before * cells_per_speed, t);
+        book.net = self.flowed_volume;
+        book.close(stats.liquid_volume);
+        stats.ledger = book;
         stats.reinit_sweeps = sweeps;
         stats.limited_by = self.step_rule.take().unwrap_or(StepRule::Given);
         stats.max_local_cfl = fastest * cells_per_speed;
@@ -697,6 +740,10 @@ impl Simulation {
         let topo = &grid.topology;
         let mut stats = FlowStats::default();
         let mut divergence = Vec::new();
+        // What rate sources and drains ask of the projection (added, taken).
+        let mut rates = (0.0f64, 0.0f64);
+        // Whether each source and drain acted in the last step (its contents are then not new).
+        let started = self.flows_started.clone();
         let mut opened = false;
         for &i in &src {
             let s = &scene.sources[i];
@@ -724,21 +771,28 @@ impl Simulation {
                 // What appeared in the shape or what leaves it, whichever is more: in a steady
                 // jet they are one, but where particles carry the liquid their surface keeps the
                 // shape full and the fill sees little of what they take out.
+                // What leaves its shape, out less in (liquid going round a full tank leaves and
+                // comes back), and in the step it starts, what its first fill puts in the
+                // shape. Afterwards the fill only replaces what left, and a particle surface
+                // refilling the shape is not counted again.
                 None => {
                     let fields = (&grid.phi, &grid.vel);
                     let out =
                         sources::crossing(topo, domain, fields, &s.shape, &flags, dt, Way::Out);
-                    added.max(halo.sum(topo, &out))
+                    let back =
+                        sources::crossing(topo, domain, fields, &s.shape, &flags, dt, Way::In);
+                    let first = if started.0[i] { 0.0 } else { added };
+                    halo.sum(topo, &out) - halo.sum(topo, &back) + first
                 }
                 Some(q) => {
                     let held = halo.sum(topo, &f.inside);
                     if held > 0.0 {
                         let div = ((q * dt - added) / (dt * held)).max(0.0) as f32;
                         divergence.push((Flowing::Source(i), div));
-                        added.max(q * dt)
-                    } else {
-                        added
+                        // Booked once the projection has applied it (`Simulation::step`).
+                        rates.0 += (q * dt - added).max(0.0);
                     }
+                    added
                 }
             };
             if let Some(p) = particles.as_mut() {
@@ -762,13 +816,21 @@ impl Simulation {
                 if held > 0.0 {
                     let take = (q * dt).min(0.5 * held);
                     divergence.push((Flowing::Drain(j), (-take / (dt * held)) as f32));
-                    stats.removed += take;
+                    rates.1 += take;
                 }
                 continue;
             }
+            // What flows into its shape over the step, and in the step it opens, the liquid
+            // standing in it. Afterwards the opening deletes what flowed in, and a particle
+            // surface's skin regrown into the opening (deleted again every step) is not taken.
             let fields = (&grid.phi, &grid.vel);
             let f = sources::crossing(topo, domain, fields, &d.shape, &flags, dt, Way::In);
             stats.removed += halo.sum(topo, &f);
+            if !started.1[j] {
+                let solid = grid.solid.as_ref();
+                let (held, _) = sources::measure(topo, domain, &grid.phi, solid, &d.shape, &flags);
+                stats.removed += halo.sum(topo, &held);
+            }
             sources::open(topo, domain, &mut grid.phi, d, &flags, grid.band);
             opened = true;
             if let Some(p) = particles.as_mut() {
@@ -787,6 +849,19 @@ impl Simulation {
         self.flowed_volume += stats.added - stats.removed;
         stats.net = self.flowed_volume;
         self.last_flows = Some((stats, divergence));
+        self.pending_rates = rates;
+        let time = self.time;
+        let sc = &self.scene;
+        self.flows_started = (
+            sc.sources
+                .iter()
+                .map(|s| sources::acts(s.start, s.end, time))
+                .collect(),
+            sc.drains
+                .iter()
+                .map(|d| sources::acts(d.start, d.end, time))
+                .collect(),
+        );
         t.add("flows", start.elapsed().as_secs_f64() * 1e3);
     }
 
@@ -968,8 +1043,9 @@ impl Simulation {
     }
 
     /// Algorithm 1, steps 7–9: the volume controller's divergence, forces and projection,
-    /// extrapolation, and the grid's velocity back to the particles.
-    fn project(&mut self, dt: f64, fault: &mut FirstFault, t: &mut Timings) {
+    /// extrapolation, and the grid's velocity back to the particles. Returns the volume the
+    /// controller's divergence asks for over the step (m³).
+    fn project(&mut self, dt: f64, fault: &mut FirstFault, t: &mut Timings) -> f64 {
         let volume = self.liquid_volume();
         let Simulation {
             scene,
@@ -1050,6 +1126,7 @@ impl Simulation {
                 p.all_finite_on(halo),
             );
         }
+        divergence * volume * dt
     }
 
     /// The propagated grid heat γ* of the current state (EXNB-FLIP), on the current topology: a
@@ -1142,6 +1219,7 @@ impl Simulation {
             active_voxels: halo.total(voxels),
             liquid_volume: self.liquid_volume(),
             flows: self.last_flows.as_ref().map(|f| f.0),
+            ledger: Ledger::default(),
             kinetic_energy: halo.sum(&g.topology, &energy),
             max_speed,
             particles: (liquid + ballistic) as u64,

@@ -76,6 +76,8 @@ pub struct StepStats {
     /// What sources and drains did (absent from scenes without them).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub flows: Option<FlowStats>,
+    /// The step's volume changes by cause (`sim::ledger`).
+    pub ledger: crate::sim::ledger::Ledger,
     /// Kinetic energy of the liquid (J, at the scene's density).
     pub kinetic_energy: f64,
     /// Largest liquid speed at cell centres (m/s).

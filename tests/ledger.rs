@@ -1,0 +1,162 @@
+//! The volume book (`stats.jsonl`'s `ledger`): every path by which liquid leaves a shot is booked
+//! to its cause, in every method, so that it stays gone: the volume controller aims at the
+//! initial volume plus what the causes moved and corrects only the drift left over.
+
+mod common;
+
+use common::*;
+use exnb::sim::stats::StepStats;
+use exnb::sim::Simulation;
+
+const METHODS: [&str; 4] = ["levelset", "nbflip", "exnb", "flip"];
+
+/// A 1 × 0.5 × 0.5 m closed box at 32 cells with a 0.15 m pool over its floor (0.0375 m³) and
+/// `extra` entries.
+fn pool(extra: &str) -> String {
+    format!(
+        r#"
+        name = "pool"
+        [domain]
+        max = [1.0, 0.5, 0.5]
+        resolution = 32
+        ceiling = true
+        [[liquid]]
+        shape = "box"
+        min = [-0.1, -0.1, -0.1]
+        max = [1.1, 0.15, 0.6]
+        {extra}
+        "#
+    )
+}
+
+fn run(toml: &str, method: &str, frames: u32) -> (Simulation, Vec<StepStats>) {
+    let mut sim = Simulation::new(scene(toml, &[&format!("solver.method={method}")])).unwrap();
+    let stats = run_frames(&mut sim, frames);
+    assert!(all_finite(&sim), "{method}");
+    (sim, stats)
+}
+
+/// The sum of one entry of the book over the steps.
+fn total(stats: &[StepStats], entry: impl Fn(&exnb::sim::ledger::Ledger) -> f64) -> f64 {
+    stats.iter().map(|s| entry(&s.ledger)).sum()
+}
+
+/// Every step's book closes on the volume the step measured, and chains to the next.
+fn assert_closes(stats: &[StepStats], what: &str) {
+    for w in stats.windows(2) {
+        assert_eq!(w[0].ledger.end, w[0].liquid_volume, "{what}");
+        assert!(
+            (w[1].ledger.start - w[0].ledger.end).abs() <= 1e-12 * w[0].ledger.end.max(1e-9),
+            "{what}: step {} starts at {} after {}",
+            w[1].step,
+            w[1].ledger.start,
+            w[0].ledger.end
+        );
+    }
+}
+
+/// A drain over half the pool deletes that half in its first step and books it; what flows in
+/// afterwards is booked as it goes, and the controller does not grow the pool back.
+#[test]
+fn a_drain_over_half_a_pool_takes_that_half_and_keeps_it_gone() {
+    let toml = pool(
+        r#"
+        [[drain]]
+        shape = "box"
+        min = [-0.1, -0.1, -0.1]
+        max = [0.5, 0.6, 0.6]
+        "#,
+    );
+    for method in METHODS {
+        let (sim, stats) = run(&toml, method, 10);
+        assert_closes(&stats, method);
+        let v0 = sim.initial_volume;
+        let first = stats[0].ledger.drains;
+        assert!(
+            (first / (-0.5 * v0) - 1.0).abs() < 0.05,
+            "{method}: first step books {first} of {}",
+            -0.5 * v0
+        );
+        let drains = total(&stats, |l| l.drains);
+        let drift = total(&stats, |l| l.drift + l.controller);
+        let end = sim.liquid_volume();
+        // The rest of the pool runs into the hole: at most half is left, and what is left is
+        // what the book says (its drift a few per cent of the pool).
+        assert!(end < 0.5 * v0 + 0.02 * v0, "{method}: {end} of {v0} left");
+        assert!(
+            (end - (v0 + drains)).abs() < 0.05 * v0,
+            "{method}: left {end}, the book says {}",
+            v0 + drains
+        );
+        assert!(drift.abs() < 0.05 * v0, "{method}: drift {drift}");
+    }
+}
+
+/// A drain over the whole domain takes everything, and says so.
+#[test]
+fn a_drain_over_the_domain_books_everything() {
+    let toml = pool(
+        r#"
+        [[drain]]
+        shape = "box"
+        min = [-0.1, -0.1, -0.1]
+        max = [1.1, 0.6, 0.6]
+        "#,
+    );
+    for method in METHODS {
+        let (sim, stats) = run(&toml, method, 2);
+        let v0 = sim.initial_volume;
+        let drains = total(&stats, |l| l.drains);
+        assert!(sim.liquid_volume() < 1e-3 * v0, "{method}");
+        assert!(
+            (drains / -v0 - 1.0).abs() < 0.01,
+            "{method}: books {drains} of {v0}"
+        );
+    }
+}
+
+/// In a closed tank full to the lid nothing can leave or enter: a rate drain takes nothing and
+/// a filling source adds nothing, however long they act.
+#[test]
+fn a_full_closed_tank_neither_drains_nor_fills() {
+    let full = |extra: &str| {
+        format!(
+            r#"
+            name = "full"
+            [domain]
+            max = [0.5, 0.5, 0.5]
+            resolution = 16
+            ceiling = true
+            [time]
+            frames = 10
+            [[liquid]]
+            shape = "box"
+            min = [-0.1, -0.1, -0.1]
+            max = [0.6, 0.6, 0.6]
+            {extra}
+            "#
+        )
+    };
+    let drain = full(
+        "[[drain]]\nshape = \"box\"\nmin = [0.1, 0.0, 0.1]\nmax = [0.2, 0.1, 0.2]\nrate = 0.01\n",
+    );
+    let source = full(
+        "[[source]]\nshape = \"box\"\nmin = [0.2, 0.2, 0.2]\nmax = [0.3, 0.3, 0.3]\nvelocity = [0.0, -1.0, 0.0]\n",
+    );
+    for method in ["levelset", "nbflip"] {
+        for (what, toml) in [("rate drain", &drain), ("filling source", &source)] {
+            let (sim, stats) = run(toml, method, 10);
+            let v0 = sim.initial_volume;
+            let moved = total(&stats, |l| l.sources + l.drains);
+            assert!(
+                moved.abs() < 0.01 * v0,
+                "{method}, {what}: books {moved} in a full closed tank of {v0}"
+            );
+            let end = sim.liquid_volume();
+            assert!(
+                (end / v0 - 1.0).abs() < 0.01,
+                "{method}, {what}: {end} of {v0}"
+            );
+        }
+    }
+}

@@ -76,19 +76,6 @@ fn frame_files(dir: &Path) -> Vec<String> {
     v
 }
 
-/// The per-step records without wall-clock timings.
-fn steps(dir: &Path) -> Vec<String> {
-    std::fs::read_to_string(dir.join("stats.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
-            v.as_object_mut().unwrap().remove("timings_ms");
-            v.to_string()
-        })
-        .collect()
-}
-
 /// SIGTERM, SIGINT, SIGHUP and SIGUSR1 each stop a run after its step in progress with exit status 4 and a
 /// checkpoint of that step (inside a frame); `--resume` then writes every frame and statistic an
 /// uninterrupted run writes, byte for byte.
@@ -102,7 +89,7 @@ fn a_signal_stops_the_run_with_a_checkpoint_that_resumes_to_the_same_bytes() {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let total = steps(&whole).len();
+    let total = step_records(&whole).len();
     for (k, sig) in ["-TERM", "-INT", "-HUP", "-USR1"].iter().enumerate() {
         let out = dir.join(format!("stopped{k}"));
         let s = out.to_str().unwrap();
@@ -127,7 +114,7 @@ fn a_signal_stops_the_run_with_a_checkpoint_that_resumes_to_the_same_bytes() {
             !out.join("summary.json").exists(),
             "{sig}: claims it finished"
         );
-        let done = steps(&out).len();
+        let done = step_records(&out).len();
         assert!(done < total, "{sig}: the run finished before the signal");
         let o = exnb(&["run", &scene, "--frames", "6", "--out", s, "--resume"])
             .output()
@@ -142,7 +129,11 @@ fn a_signal_stops_the_run_with_a_checkpoint_that_resumes_to_the_same_bytes() {
                 "{sig}: {f} differs after the resume"
             );
         }
-        assert_eq!(steps(&whole), steps(&out), "{sig}: stats.jsonl differs");
+        assert_eq!(
+            step_records(&whole),
+            step_records(&out),
+            "{sig}: stats.jsonl differs"
+        );
     }
 }
 

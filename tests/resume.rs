@@ -43,19 +43,6 @@ fn frame_files(dir: &Path) -> Vec<String> {
     v
 }
 
-/// The per-step records without wall-clock timings.
-fn steps(dir: &Path) -> Vec<String> {
-    std::fs::read_to_string(dir.join("stats.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
-            v.as_object_mut().unwrap().remove("timings_ms");
-            v.to_string()
-        })
-        .collect()
-}
-
 fn assert_same_run(a: &Path, b: &Path) {
     // Frames 0 to 6, each a VDB and a particle file.
     let files = frame_files(a);
@@ -67,7 +54,7 @@ fn assert_same_run(a: &Path, b: &Path) {
             "{f} differs"
         );
     }
-    let (sa, sb) = (steps(a), steps(b));
+    let (sa, sb) = (step_records(a), step_records(b));
     assert_eq!(
         sa.len(),
         sb.len(),

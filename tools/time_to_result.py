@@ -30,6 +30,8 @@ import sys
 import tempfile
 import time
 
+from volume import fps  # the scene's frame rate, read as tools/volume.py reads it
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CASES = {
     "flip05-nbflip": ("flip05", "nbflip", None),
@@ -38,19 +40,6 @@ CASES = {
     "dam256-nbflip": ("dam_break", "nbflip", 256),
 }
 PARTICLE_PHASES = ["advect", "position_correct", "grid_transfer", "surface_reconstruct", "reseed"]
-
-
-def fps(scene_file):
-    """The scene's frame rate (`[time] fps`), 30 if it does not say."""
-    section = None
-    with open(scene_file) as f:
-        for line in f:
-            line = line.split("#", 1)[0].strip()
-            if line.startswith("["):
-                section = line.strip("[]").strip()
-            elif section == "time" and line.startswith("fps"):
-                return float(line.split("=", 1)[1])
-    return 30.0
 
 
 def run(binary, scenes, case, seconds, sets):

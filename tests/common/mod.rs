@@ -173,3 +173,17 @@ pub fn assert_resumes_to_the_same_bytes(
         assert!(same, "{f} differs after resuming");
     }
 }
+
+/// A run's per-step records (`OUT/stats.jsonl`) without their wall-clock timings: what two runs
+/// that should match are compared by.
+pub fn step_records(dir: &std::path::Path) -> Vec<String> {
+    std::fs::read_to_string(dir.join("stats.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v.as_object_mut().unwrap().remove("timings_ms");
+            v.to_string()
+        })
+        .collect()
+}

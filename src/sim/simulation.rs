@@ -772,17 +772,22 @@ impl Simulation {
                 // jet they are one, but where particles carry the liquid their surface keeps the
                 // shape full and the fill sees little of what they take out.
                 // What leaves its shape, out less in (liquid going round a full tank leaves and
-                // comes back), and in the step it starts, what its first fill puts in the
-                // shape. Afterwards the fill only replaces what left, and a particle surface
-                // refilling the shape is not counted again.
+                // comes back) or what its fill replaced, whichever is more, and in the step it
+                // starts, what its first fill puts in the shape.
                 None => {
                     let fields = (&grid.phi, &grid.vel);
                     let out =
                         sources::crossing(topo, domain, fields, &s.shape, &flags, dt, Way::Out);
                     let back =
                         sources::crossing(topo, domain, fields, &s.shape, &flags, dt, Way::In);
-                    let first = if started.0[i] { 0.0 } else { added };
-                    halo.sum(topo, &out) - halo.sum(topo, &back) + first
+                    // The net flux misses what a coarse jet's refill brings (a particle skin
+                    // flowing back in at its sides reads as inflow): the fill, where larger.
+                    let flux = halo.sum(topo, &out) - halo.sum(topo, &back);
+                    if started.0[i] {
+                        flux.max(added)
+                    } else {
+                        flux + added
+                    }
                 }
                 Some(q) => {
                     let held = halo.sum(topo, &f.inside);

@@ -208,67 +208,14 @@ pub fn run_ranks(
     })?;
     // One run writes into a directory at a time: the lock is taken before anything is read
     // from it or written to it, and held (by rank 0) until the run ends.
-    let _lock = if root {
-        match take_directory_lock(opts) {
-            Ok(l) => {
-                agree(Ok(()))?;
-                Some(l)
-            }
-            Err(e) => {
-                agree(Err(e))?;
-                unreachable!("agree passes an error on")
-            }
-        }
-    } else {
-        agree(Ok(()))?;
-        None
-    };
+    let _lock = agreed(&agree, root.then(|| take_directory_lock(opts)).transpose())?;
     if opts.resume {
-        // Every rank reads the file before any decodes it: the decoding's refusals are then the
-        // same on every rank, and its collective part runs on all or none.
-        let data = match read_checkpoint(opts) {
-            Ok(data) => {
-                agree(Ok(()))?;
-                data
-            }
-            Err(e) => {
-                agree(Err(e))?;
-                unreachable!("agree passes an error on")
-            }
-        };
-        agree(resume(&mut sim, opts, &data, comm.as_ref()))?;
-        agree(if sim.frame > frames {
-            Err(RunError::Scene(format!(
-                "{}: the checkpoint is at frame {}, past the {frames} frames asked for; ask for {} \
-                 or more (`--frames`), or run without --resume to start afresh",
-                checkpoint_path(&opts.out).display(),
-                sim.frame,
-                sim.frame
-            )))
-        } else {
-            Ok(())
-        })?;
+        resume_run(&mut sim, opts, comm.as_ref(), &agree)?;
         if root {
             trim_log(&sim, opts).map_err(fail)?;
         }
     } else if root {
-        // What a later `--resume` compares its scene with, to name a setting that differs.
-        std::fs::create_dir_all(&opts.out)
-            .and_then(|_| {
-                write_atomic(
-                    &resolved_scene_path(&opts.out),
-                    sim.scene.resolved_toml.as_bytes(),
-                )
-            })
-            .map_err(|e| {
-                fail(io_error(
-                    &format!(
-                        "--out {}: cannot write the resolved scene",
-                        opts.out.display()
-                    ),
-                    e,
-                ))
-            })?;
+        write_resolved_scene(&sim, opts).map_err(fail)?;
     }
     let stats_path = opts.out.join("stats.jsonl");
     let stats_error = |e| io_error(&format!("cannot write {}", stats_path.display()), e);
@@ -295,17 +242,6 @@ pub fn run_ranks(
     while initial || sim.frame < frames {
         let mut steps: Vec<StepStats> = Vec::new();
         if !initial {
-            // A stop is decided by every rank together, so all end on the same step.
-            let stop_asked = || {
-                let mine = opts
-                    .stop
-                    .as_ref()
-                    .is_some_and(|f| f.load(std::sync::atomic::Ordering::SeqCst));
-                match &comm {
-                    Some(c) => c.max(mine as u8 as f64) > 0.0,
-                    None => mine,
-                }
-            };
             let ran = sim.run_frame_until(
                 |s: &StepStats| {
                     tally.peak = tally.peak.max(s.memory_bytes);
@@ -313,7 +249,7 @@ pub fn run_ranks(
                     steps.push(s.clone());
                     bar.step(s);
                 },
-                stop_asked,
+                || stop_asked(opts, comm.as_ref()),
             );
             match ran {
                 Err(why) => {
@@ -326,24 +262,7 @@ pub fn run_ranks(
                 Ok(crate::sim::FrameEnd::Stopped) => {
                     bar.finish();
                     write_log(&steps)?;
-                    let bytes = match &comm {
-                        None => Some(crate::sim::checkpoint::encode(&sim)),
-                        Some(_) => crate::sim::checkpoint::encode_shared(&sim),
-                    };
-                    let ckpt = checkpoint_path(&opts.out);
-                    if let Some(bytes) = bytes {
-                        write_atomic(&ckpt, &bytes).map_err(|e| {
-                            fail(io_error(&format!("cannot write {}", ckpt.display()), e))
-                        })?;
-                    }
-                    return Err(RunError::Interrupted(format!(
-                        "{source}: stopped by a signal after step {} (t = {:.6} s, in frame {} of {frames}); \
-                         the checkpoint {} holds that state: `--resume` continues the run",
-                        sim.steps,
-                        sim.time,
-                        sim.frame + 1,
-                        ckpt.display()
-                    )));
+                    return Err(checkpoint_stopped(&sim, opts, comm.is_some()).map_err(fail)?);
                 }
                 Ok(crate::sim::FrameEnd::Done) => {}
             }
@@ -362,16 +281,7 @@ pub fn run_ranks(
             && !(output.mesh || output.particles)
             && crate::output::can_share_frame(&sim);
         if shared {
-            let t0 = Instant::now();
-            let path = crate::output::frame_path(&opts.out, &sim.scene.name, sim.frame);
-            let written = match crate::output::encode_frame_shared(&sim) {
-                Some(bytes) => write_atomic(&path, &bytes)
-                    .map(|_| bytes.len() as u64)
-                    .map_err(|e| io_error(&format!("cannot write {}", path.display()), e)),
-                None => Ok(0),
-            };
-            let bytes = written.map_err(fail)?;
-            let ms = t0.elapsed().as_secs_f64() * 1e3;
+            let (ms, bytes) = write_shared_frame(&sim, opts).map_err(fail)?;
             tally.output_ms += ms;
             tally.output_bytes += bytes;
             if let Some(last) = steps.last_mut() {
@@ -379,11 +289,7 @@ pub fn run_ranks(
             }
         }
         let t0 = Instant::now();
-        let gather = if comm.is_some() {
-            files && !shared
-        } else {
-            files || checkpoint
-        };
+        let gather = files && !shared;
         let whole = gather.then(|| sim.gathered()).flatten();
         if let (Some(last), Some(_), true) = (steps.last_mut(), &comm, gather) {
             last.timings_ms
@@ -401,15 +307,7 @@ pub fn run_ranks(
         write_log(&steps)?;
         // Last: a checkpoint never runs ahead of the frames and statistics on disk.
         if checkpoint {
-            let bytes = match &whole {
-                Some(whole) if comm.is_none() => Some(crate::sim::checkpoint::encode(whole)),
-                _ => crate::sim::checkpoint::encode_shared(&sim),
-            };
-            if let Some(bytes) = bytes {
-                let ckpt = checkpoint_path(&opts.out);
-                write_atomic(&ckpt, &bytes)
-                    .map_err(|e| fail(io_error(&format!("cannot write {}", ckpt.display()), e)))?;
-            }
+            write_checkpoint(&sim, opts, comm.is_some()).map_err(fail)?;
         }
         if !initial {
             bar.frame_done(sim.frame);
@@ -434,6 +332,127 @@ struct Tally {
     step_ms: f64,
     output_ms: f64,
     output_bytes: u64,
+}
+
+/// Whether a signal asked the run to stop. Decided by every rank together (collective), so that
+/// all end on the same step.
+fn stop_asked(opts: &RunOptions, comm: Option<&Counted>) -> bool {
+    let mine = opts
+        .stop
+        .as_ref()
+        .is_some_and(|f| f.load(std::sync::atomic::Ordering::SeqCst));
+    match comm {
+        Some(c) => c.max(mine as u8 as f64) > 0.0,
+        None => mine,
+    }
+}
+
+/// `r` once every rank has agreed (`agree`, the collective check) that none failed.
+fn agreed<T>(
+    agree: &impl Fn(Result<(), RunError>) -> Result<(), RunError>,
+    r: Result<T, RunError>,
+) -> Result<T, RunError> {
+    match r {
+        Ok(v) => agree(Ok(())).map(|_| v),
+        Err(e) => Err(agree(Err(e)).expect_err("agree passes an error on")),
+    }
+}
+
+/// Restores `sim` from the checkpoint in `opts.out` on every rank, refusing one past the frames
+/// asked for. Every rank reads the file before any decodes it: the decoding's refusals are then
+/// the same on every rank, and its collective part runs on all or none.
+fn resume_run(
+    sim: &mut Simulation,
+    opts: &RunOptions,
+    comm: Option<&Counted>,
+    agree: &impl Fn(Result<(), RunError>) -> Result<(), RunError>,
+) -> Result<(), RunError> {
+    let data = agreed(agree, read_checkpoint(opts))?;
+    agree(resume(sim, opts, &data, comm))?;
+    let frames = sim.scene.time.frames;
+    agree(if sim.frame > frames {
+        Err(RunError::Scene(format!(
+            "{}: the checkpoint is at frame {}, past the {frames} frames asked for; ask for {} \
+             or more (`--frames`), or run without --resume to start afresh",
+            checkpoint_path(&opts.out).display(),
+            sim.frame,
+            sim.frame
+        )))
+    } else {
+        Ok(())
+    })
+}
+
+/// Writes the resolved scene a later `--resume` compares its own with, to name a setting that
+/// differs.
+fn write_resolved_scene(sim: &Simulation, opts: &RunOptions) -> Result<(), RunError> {
+    std::fs::create_dir_all(&opts.out)
+        .and_then(|_| {
+            write_atomic(
+                &resolved_scene_path(&opts.out),
+                sim.scene.resolved_toml.as_bytes(),
+            )
+        })
+        .map_err(|e| {
+            io_error(
+                &format!(
+                    "--out {}: cannot write the resolved scene",
+                    opts.out.display()
+                ),
+                e,
+            )
+        })
+}
+
+/// Writes the checkpoint of the step a signal stopped the run at (`shared`: assembled from every
+/// rank's tiles) and returns the error that says so.
+fn checkpoint_stopped(
+    sim: &Simulation,
+    opts: &RunOptions,
+    shared: bool,
+) -> Result<RunError, RunError> {
+    write_checkpoint(sim, opts, shared)?;
+    let ckpt = checkpoint_path(&opts.out);
+    Ok(RunError::Interrupted(format!(
+        "{}: stopped by a signal after step {} (t = {:.6} s, in frame {} of {}); the checkpoint \
+         {} holds that state: `--resume` continues the run",
+        sim.scene.source,
+        sim.steps,
+        sim.time,
+        sim.frame + 1,
+        sim.scene.time.frames,
+        ckpt.display()
+    )))
+}
+
+/// Writes the checkpoint of `sim`'s state (`shared`: a rank of a distributed run, assembled on
+/// rank 0 from every rank's tiles). Collective when shared.
+fn write_checkpoint(sim: &Simulation, opts: &RunOptions, shared: bool) -> Result<(), RunError> {
+    let bytes = if shared {
+        crate::sim::checkpoint::encode_shared(sim)
+    } else {
+        Some(crate::sim::checkpoint::encode(sim))
+    };
+    let ckpt = checkpoint_path(&opts.out);
+    match bytes {
+        Some(bytes) => write_atomic(&ckpt, &bytes)
+            .map_err(|e| io_error(&format!("cannot write {}", ckpt.display()), e)),
+        None => Ok(()),
+    }
+}
+
+/// Writes a distributed frame's OpenVDB file, assembled on rank 0 from every rank's encoded
+/// leaves; returns the milliseconds and bytes it took. Collective.
+fn write_shared_frame(sim: &Simulation, opts: &RunOptions) -> Result<(f64, u64), RunError> {
+    let t0 = Instant::now();
+    let path = crate::output::frame_path(&opts.out, &sim.scene.name, sim.frame);
+    let bytes = match crate::output::encode_frame_shared(sim) {
+        Some(bytes) => write_atomic(&path, &bytes)
+            .map(|_| bytes.len() as u64)
+            .map_err(|e| io_error(&format!("cannot write {}", path.display()), e))?,
+        None => 0,
+    };
+    Ok((t0.elapsed().as_secs_f64() * 1e3, bytes))
 }
 
 /// Where a run keeps the resolved description of its scene.

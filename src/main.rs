@@ -309,6 +309,23 @@ fn validate(case: &str, set: &[String], out: Option<PathBuf>, quiet: bool) -> Ex
     emit_json(&json, out)
 }
 
+/// A flag that SIGTERM, SIGINT, SIGHUP and SIGUSR1 (a farm's pre-emption or time limit, Ctrl-C,
+/// a closed terminal; mpirun forwards SIGUSR1 to every rank) set: the run ends after the step in
+/// progress, with a checkpoint of it. A second signal ends the process at once (status 130).
+fn catch_stop_signals() -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [SIGTERM, SIGINT, SIGHUP, SIGUSR1] {
+        let registered = signal_hook::flag::register_conditional_shutdown(sig, 130, stop.clone())
+            .and_then(|_| signal_hook::flag::register(sig, stop.clone()));
+        if let Err(e) = registered {
+            eprintln!(
+                "warning: cannot catch signal {sig}: {e}; it will end the run without a checkpoint"
+            );
+        }
+    }
+    stop
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
@@ -377,19 +394,7 @@ fn main() -> ExitCode {
                 }
             }
             let out = out.unwrap_or_else(|| PathBuf::from("out").join(&scene.name));
-            // SIGTERM, SIGINT, SIGHUP and SIGUSR1 (a farm's pre-emption or time limit, Ctrl-C, a
-            // closed terminal; mpirun forwards SIGUSR1 to every rank) end
-            // the run after the step in progress, with a checkpoint of it; a second one ends the
-            // process at once.
-            let stop = Arc::new(AtomicBool::new(false));
-            for sig in [SIGTERM, SIGINT, SIGHUP, SIGUSR1] {
-                let registered =
-                    signal_hook::flag::register_conditional_shutdown(sig, 130, stop.clone())
-                        .and_then(|_| signal_hook::flag::register(sig, stop.clone()));
-                if let Err(e) = registered {
-                    eprintln!("warning: cannot catch signal {sig}: {e}; it will end the run without a checkpoint");
-                }
-            }
+            let stop = catch_stop_signals();
             let opts = RunOptions {
                 out,
                 progress: Progress::detect(quiet),

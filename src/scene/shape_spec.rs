@@ -145,15 +145,7 @@ impl ShapeSpec {
                     ),
                 ));
             }
-            if file.contains('#') {
-                return Err(SceneError::new(
-                    src,
-                    format!(
-                        "`{key}.vdb`: \"{file}\" is a sequence (a run of `#`), and sequences are for obstacles; \
-                         this shape reads one file"
-                    ),
-                ));
-            }
+            refuse_sequence(key, file, src)?;
             let g = crate::shapes::read_level_set(&base.join(file), self.grid.as_deref())
                 .map_err(|e| SceneError::new(src, format!("`{key}.vdb`: {e}")))?;
             return Ok(Shape::Sampled(std::sync::Arc::new(g)));
@@ -660,4 +652,18 @@ fn check_shape(shape: &Shape, key: &str, src: &str) -> Result<(), SceneError> {
         Shape::Sampled(_) => {}
     }
     Ok(())
+}
+
+/// A `vdb` name with a run of `#` is a sequence, which only obstacles read.
+fn refuse_sequence(key: &str, file: &str, src: &str) -> Result<(), SceneError> {
+    if !file.contains('#') {
+        return Ok(());
+    }
+    Err(SceneError::new(
+        src,
+        format!(
+            "`{key}.vdb`: \"{file}\" is a sequence (a run of `#`), and sequences are for \
+             obstacles; this shape reads one file"
+        ),
+    ))
 }

@@ -96,8 +96,6 @@ impl Out {
         self.f64(sim.volume_error_integral);
         if has_flows(sim) {
             self.f64(sim.flowed_volume);
-        }
-        if !(sim.scene.sources.is_empty() && sim.scene.drains.is_empty()) {
             self.f64(sim.carried_rates.0);
             self.f64(sim.carried_rates.1);
         }
@@ -422,10 +420,10 @@ fn restore_in(
     let initial_volume = p.f64()?;
     let integral = p.f64()?;
     let flowed = if has_flows(sim) { p.f64()? } else { 0.0 };
-    let carried = if sim.scene.sources.is_empty() && sim.scene.drains.is_empty() {
-        (0.0, 0.0)
-    } else {
+    let carried = if has_flows(sim) {
         (p.f64()?, p.f64()?)
+    } else {
+        (0.0, 0.0)
     };
     if !(carried.0.is_finite() && carried.1.is_finite() && carried.0 >= 0.0 && carried.1 >= 0.0) {
         return Err(CheckpointError::Corrupt(

@@ -145,20 +145,189 @@ pub struct Simulation {
     fault: Option<Fault>,
     /// The rule that set the length of the step about to run (`None`: the caller chose it).
     step_rule: Option<StepRule>,
-    /// How far in cells the fastest liquid may travel in the next step (estimated at the end of
-    /// this one's advection): how many layers the velocity is extrapolated into the air.
-    reach_cells: f32,
     /// Per source and per drain of the scene, whether it acted in the last step: the step it
     /// starts, a source's first fill and the liquid standing in a drain are booked.
     pub flows_started: (Vec<bool>, Vec<bool>),
-    /// What rate sources and drains ask of this step's projection (added, taken; m³).
-    pending_rates: (f64, f64),
     /// What they asked of the last step's projection, if it could apply it (liquid that
     /// borders air): the liquid moves by it in this step, which books it.
     pub carried_rates: (f64, f64),
     /// This rank's share of the tiles in a distributed run (`None` on one process, which holds
     /// every tile).
     pub(super) dist: Option<Decomposition>,
+}
+
+/// How far a step carries its liquid, against the CFL number (further where the floor on the
+/// step held): the largest liquid cell speed, and how many of the liquid cells are faster than
+/// the CFL number allows.
+struct Travel {
+    /// Cells travelled per m/s over the step.
+    cells_per_speed: f64,
+    /// The largest liquid cell speed (m/s).
+    fastest: f64,
+    /// Liquid cells over the CFL number, and all of them.
+    over: (u64, u64),
+}
+
+impl Travel {
+    fn census(grid: &FluidGrid, domain: &Domain, cfl: f64, dt: f64, halo: &dyn Halo) -> Travel {
+        let cells_per_speed = dt / domain.h();
+        let limit = cfl / cells_per_speed;
+        let (fastest, over, liquid) =
+            velocity::liquid_speed_census(&grid.topology, &grid.phi, &grid.vel, limit, halo);
+        Travel {
+            cells_per_speed,
+            fastest,
+            over: (over, liquid),
+        }
+    }
+
+    fn over_fraction(&self) -> f64 {
+        match self.over {
+            (_, 0) => 0.0,
+            (n, all) => n as f64 / all as f64,
+        }
+    }
+}
+
+/// What moving the surface (Algorithm 1, steps 1–6) reports to the rest of the step.
+struct Moved {
+    /// The reinitialisation's sweeps.
+    sweeps: u32,
+    /// The most substeps a particle took.
+    substeps: u32,
+    /// How far in cells the fastest liquid may travel in the next step: how many layers the
+    /// projection's extrapolation carries the velocity into the air.
+    reach_cells: f32,
+}
+
+/// Where a step's sources and drains act, and for how long.
+struct FlowSite<'a> {
+    domain: &'a Domain,
+    halo: &'a dyn Halo,
+    dt: f64,
+}
+
+/// What one source or drain did in a step.
+struct FlowEffect {
+    /// The volume booked now (added by a source, taken by a drain; m³).
+    booked: f64,
+    /// What it asks of the projection, booked once the projection applied it (m³).
+    rate: f64,
+    /// The divergence (1/s) it asks of the liquid cells in its shape.
+    divergence: Option<f32>,
+}
+
+/// A source acting over a step on the tiles `tiles` of its shape: it fills its shape (a rate
+/// source only while its shape is less than half full, asking the projection for the rest of
+/// its volume as a divergence of its liquid cells), sets its particles' velocity and seeds it
+/// (`seeds`: the particle parameters and the step). `started`: it acted in the last step.
+fn act_source(
+    site: &FlowSite,
+    grid: &mut FluidGrid,
+    particles: Option<&mut Particles>,
+    s: &sources::Source,
+    tiles: &[Coord],
+    started: bool,
+    seeds: (&crate::particles::ParticleParams, u64),
+) -> FlowEffect {
+    let FlowSite { domain, halo, dt } = *site;
+    let topo = &grid.topology;
+    let flags = sources::slot_flags(topo, tiles, |n| halo.owns(n));
+    let solid = grid.solid.as_ref();
+    let stamp = s.rate.is_none() || {
+        let (inside, room) = sources::measure(topo, domain, &grid.phi, solid, &s.shape, &flags);
+        halo.sum(topo, &inside) < 0.5 * halo.sum(topo, &room)
+    };
+    let fields = (&mut grid.phi, &mut grid.vel);
+    let f = sources::fill(topo, domain, fields, solid, s, &flags, grid.band, stamp);
+    let added = halo.sum(topo, &f.added);
+    let mut e = FlowEffect {
+        booked: added,
+        rate: 0.0,
+        divergence: None,
+    };
+    match s.rate {
+        // What leaves its shape, out less in (liquid going round a full tank leaves and comes
+        // back) or what its fill replaced, whichever is more (the net flux misses what a coarse
+        // jet's refill brings: a particle skin flowing back in at its sides reads as inflow),
+        // and in the step it starts, what its first fill puts in the shape.
+        None => {
+            let fields = (&grid.phi, &grid.vel);
+            let out = sources::crossing(topo, domain, fields, &s.shape, &flags, dt, Way::Out);
+            let back = sources::crossing(topo, domain, fields, &s.shape, &flags, dt, Way::In);
+            let flux = halo.sum(topo, &out) - halo.sum(topo, &back);
+            e.booked = if started {
+                flux.max(added)
+            } else {
+                flux + added
+            };
+        }
+        Some(q) => {
+            let held = halo.sum(topo, &f.inside);
+            if held > 0.0 {
+                e.divergence = Some(((q * dt - added) / (dt * held)).max(0.0) as f32);
+                e.rate = (q * dt - added).max(0.0);
+            }
+        }
+    }
+    if let Some(p) = particles {
+        sources::set_particle_velocity(p, domain, &s.shape, s.velocity, &flags);
+        let (pp, step) = seeds;
+        sources::seed_particles(p, topo, domain, s, &flags, (pp.per_cell, pp.seed, step));
+    }
+    e
+}
+
+/// A drain acting over a step on the tiles `tiles` of its shape: a rate drain is a sink in the
+/// projection, never taking more than half of what it holds in one step; an open drain opens its
+/// shape and deletes its particles. `started`: it acted in the last step.
+fn act_drain(
+    site: &FlowSite,
+    grid: &mut FluidGrid,
+    particles: Option<&mut Particles>,
+    d: &sources::Drain,
+    tiles: &[Coord],
+    started: bool,
+) -> FlowEffect {
+    let FlowSite { domain, halo, dt } = *site;
+    let topo = &grid.topology;
+    let flags = sources::slot_flags(topo, tiles, |n| halo.owns(n));
+    let solid = grid.solid.as_ref();
+    let held = || {
+        let (held, _) = sources::measure(topo, domain, &grid.phi, solid, &d.shape, &flags);
+        halo.sum(topo, &held)
+    };
+    if let Some(q) = d.rate {
+        let held = held();
+        let take = if held > 0.0 {
+            (q * dt).min(0.5 * held)
+        } else {
+            0.0
+        };
+        return FlowEffect {
+            booked: 0.0,
+            rate: take,
+            divergence: (held > 0.0).then(|| (-take / (dt * held)) as f32),
+        };
+    }
+    // What flows into its shape over the step, and in the step it opens, the liquid standing
+    // in it. Afterwards the opening deletes what flowed in, and a particle surface's skin
+    // regrown into the opening (deleted again every step) is not taken.
+    let fields = (&grid.phi, &grid.vel);
+    let f = sources::crossing(topo, domain, fields, &d.shape, &flags, dt, Way::In);
+    let mut booked = halo.sum(topo, &f);
+    if !started {
+        booked += held();
+    }
+    sources::open(topo, domain, &mut grid.phi, d, &flags, grid.band);
+    if let Some(p) = particles {
+        sources::delete_particles(p, topo, domain, &d.shape, &flags);
+    }
+    FlowEffect {
+        booked,
+        rate: 0.0,
+        divergence: None,
+    }
 }
 
 /// How [`Simulation::run_frame_until`] ended.
@@ -341,9 +510,7 @@ impl Simulation {
             plan,
             fault: None,
             step_rule: None,
-            reach_cells: 0.0,
             flows_started: (vec![false; n_sources], vec![false; n_drains]),
-            pending_rates: (0.0, 0.0),
             carried_rates: (0.0, 0.0),
             dist,
         };
@@ -441,9 +608,7 @@ impl Simulation {
             plan: self.plan,
             fault: None,
             step_rule: None,
-            reach_cells: self.reach_cells,
             flows_started: self.flows_started.clone(),
-            pending_rates: self.pending_rates,
             carried_rates: self.carried_rates,
             dist: None,
         }))
@@ -580,23 +745,7 @@ impl Simulation {
             t.add("total", start.elapsed().as_secs_f64() * 1e3);
             return self.stats(0.0, 0.0, t);
         }
-        let mut book = Ledger {
-            start: self.liquid_volume(),
-            ..Ledger::default()
-        };
-        self.apply_flows(dt, &mut t);
-        // What the rate sources and drains asked of the last step's projection moves the
-        // liquid in this step's advection: booked now, so the book and the controller's target
-        // move with the liquid.
-        let (added, taken) = std::mem::take(&mut self.carried_rates);
-        self.flowed_volume += added - taken;
-        if let Some((f, _)) = self.last_flows.as_mut() {
-            f.added += added;
-            f.removed += taken;
-            f.net = self.flowed_volume;
-            book.sources = f.added;
-            book.drains = -f.removed;
-        }
+        let (mut book, asked) = self.book_flows(dt, &mut t);
         let Simulation {
             scene,
             domain,
@@ -615,12 +764,7 @@ impl Simulation {
         }
         let halo: &dyn Halo = share(dist.as_ref());
         let speed_before = velocity::max_speed_on(&grid.vel, halo);
-        // How far the liquid travels in cells, against the CFL number (more where the floor on
-        // the step held).
-        let cells_per_speed = dt / domain.h();
-        let limit = scene.solver.cfl / cells_per_speed;
-        let (fastest, over, liquid) =
-            velocity::liquid_speed_census(&grid.topology, &grid.phi, &grid.vel, limit, halo);
+        let travel = Travel::census(grid, domain, scene.solver.cfl, dt, halo);
         // Back-traces must stay inside the ghost ring; past a tile they read all of it.
         let ring = ring_for_reach(speed_before * dt / domain.h());
         let long_traces = dist.is_some() && ring > 1;
@@ -644,12 +788,11 @@ impl Simulation {
             }
         }
         let intact = self.move_solids(dt, &mut t);
-        let (sweeps, substeps) = self.move_surface(dt, long_traces, intact, &mut fault, &mut t);
+        let moved = self.move_surface(dt, long_traces, intact, &mut fault, &mut t);
         if !kinematic {
-            book.controller = self.project(dt, &mut fault, &mut t);
+            book.controller = self.project(dt, moved.reach_cells, &mut fault, &mut t);
             // The rate flows' divergence moves the liquid only where it borders air: then it is
             // booked in the next step, whose advection moves it.
-            let asked = std::mem::take(&mut self.pending_rates);
             if self.last_projection.closed {
                 book.controller = 0.0;
             } else {
@@ -667,37 +810,43 @@ impl Simulation {
         self.time += dt;
         self.steps += 1;
         t.add("total", start.elapsed().as_secs_f64() * 1e3);
-        let mut stats = self.stats(dt, speed_before * cells_per_speed, t);
+        let mut stats = self.stats(dt, speed_before * travel.cells_per_speed, t);
         book.net = self.flowed_volume;
         book.close(stats.liquid_volume);
         stats.ledger = book;
-        stats.reinit_sweeps = sweeps;
+        stats.reinit_sweeps = moved.sweeps;
         stats.limited_by = self.step_rule.take().unwrap_or(StepRule::Given);
-        stats.max_local_cfl = fastest * cells_per_speed;
-        stats.over_cfl = if liquid > 0 {
-            over as f64 / liquid as f64
-        } else {
-            0.0
-        };
-        stats.particle_substeps = substeps;
+        stats.max_local_cfl = travel.fastest * travel.cells_per_speed;
+        stats.over_cfl = travel.over_fraction();
+        stats.particle_substeps = moved.substeps;
         stats
     }
 
-    /// The sources and drains acting at the start of a step of length `dt`: a source's tiles
-    /// join the topology if missing, then it fills its shape (a rate source only while its shape
-    /// is less than half full, and it asks the projection for the rest of its volume as a
-    /// divergence of its liquid cells); a drain opens its shape and deletes the particles there.
-    /// What they add and remove moves the volume controller's target. Collective.
-    fn apply_flows(&mut self, dt: f64, t: &mut Timings) {
-        if self.scene.sources.is_empty() && self.scene.drains.is_empty() {
-            return;
+    /// The step's book opened (the volume it starts from) and the sources and drains applied:
+    /// what they book now, with what the rate flows asked of the last step's projection, which
+    /// moves the liquid in this step's advection (so the book and the controller's target move
+    /// with the liquid). Returns the book and what the rate flows ask of this step's projection.
+    fn book_flows(&mut self, dt: f64, t: &mut Timings) -> (Ledger, (f64, f64)) {
+        let mut book = Ledger {
+            start: self.liquid_volume(),
+            ..Ledger::default()
+        };
+        let asked = self.apply_flows(dt, t);
+        let (added, taken) = std::mem::take(&mut self.carried_rates);
+        self.flowed_volume += added - taken;
+        if let Some((f, _)) = self.last_flows.as_mut() {
+            f.added += added;
+            f.removed += taken;
+            f.net = self.flowed_volume;
+            book.sources = f.added;
+            book.drains = -f.removed;
         }
-        let start = Instant::now();
-        let time = self.time;
-        let acting = |s: f64, e: f64| sources::acts(s, e, time);
-        let src: Vec<usize> = (0..self.scene.sources.len())
-            .filter(|&i| acting(self.scene.sources[i].start, self.scene.sources[i].end))
-            .collect();
+        (book, asked)
+    }
+
+    /// The tiles of the acting sources `src` join the topology where missing, before the
+    /// sources fill them. Collective.
+    fn admit_source_tiles(&mut self, src: &[usize], t: &mut Timings) {
         let mut extra: Vec<Coord> = src
             .iter()
             .flat_map(|&i| self.flow_tiles.0[i].iter().copied())
@@ -727,6 +876,25 @@ impl Simulation {
                 *th = crate::transition::rasterize(&grid.topology, p, share(dist.as_ref()));
             }
         }
+    }
+
+    /// The sources and drains acting at the start of a step of length `dt` ([`act_source`],
+    /// [`act_drain`]), a source's tiles joining the topology first if missing. What they book
+    /// moves the volume controller's target; returns what the rate sources and drains ask of
+    /// the projection (added, taken; m³), booked once it has applied it. Collective.
+    fn apply_flows(&mut self, dt: f64, t: &mut Timings) -> (f64, f64) {
+        if self.scene.sources.is_empty() && self.scene.drains.is_empty() {
+            return (0.0, 0.0);
+        }
+        let start = Instant::now();
+        let time = self.time;
+        let acting = |s: f64, e: f64| sources::acts(s, e, time);
+        let src: Vec<usize> = (0..self.scene.sources.len())
+            .filter(|&i| acting(self.scene.sources[i].start, self.scene.sources[i].end))
+            .collect();
+        self.admit_source_tiles(&src, t);
+        // Whether each source and drain acted in the last step (its contents are then not new).
+        let started = std::mem::take(&mut self.flows_started);
         let Simulation {
             scene,
             domain,
@@ -734,113 +902,42 @@ impl Simulation {
             particles,
             dist,
             flow_tiles,
+            steps,
             ..
         } = self;
         let halo: &dyn Halo = share(dist.as_ref());
-        let topo = &grid.topology;
+        let site = FlowSite { domain, halo, dt };
         let mut stats = FlowStats::default();
         let mut divergence = Vec::new();
         // What rate sources and drains ask of the projection (added, taken).
         let mut rates = (0.0f64, 0.0f64);
-        // Whether each source and drain acted in the last step (its contents are then not new).
-        let started = self.flows_started.clone();
         let mut opened = false;
         for &i in &src {
-            let s = &scene.sources[i];
-            let flags = sources::slot_flags(topo, &flow_tiles.0[i], |n| halo.owns(n));
-            let solid = grid.solid.as_ref();
-            // A rate source fills its shape only while it is less than half full.
-            let stamp = s.rate.is_none() || {
-                let (inside, room) =
-                    sources::measure(topo, domain, &grid.phi, solid, &s.shape, &flags);
-                halo.sum(topo, &inside) < 0.5 * halo.sum(topo, &room)
-            };
-            let fields = (&mut grid.phi, &mut grid.vel);
-            let f = sources::fill(
-                topo,
-                domain,
-                fields,
-                grid.solid.as_ref(),
-                s,
-                &flags,
-                grid.band,
-                stamp,
+            let seeds = (&scene.particles, *steps);
+            let p = particles.as_mut();
+            let e = act_source(
+                &site,
+                grid,
+                p,
+                &scene.sources[i],
+                &flow_tiles.0[i],
+                started.0[i],
+                seeds,
             );
-            let added = halo.sum(topo, &f.added);
-            stats.added += match s.rate {
-                // What appeared in the shape or what leaves it, whichever is more: in a steady
-                // jet they are one, but where particles carry the liquid their surface keeps the
-                // shape full and the fill sees little of what they take out.
-                // What leaves its shape, out less in (liquid going round a full tank leaves and
-                // comes back) or what its fill replaced, whichever is more, and in the step it
-                // starts, what its first fill puts in the shape.
-                None => {
-                    let fields = (&grid.phi, &grid.vel);
-                    let out =
-                        sources::crossing(topo, domain, fields, &s.shape, &flags, dt, Way::Out);
-                    let back =
-                        sources::crossing(topo, domain, fields, &s.shape, &flags, dt, Way::In);
-                    // The net flux misses what a coarse jet's refill brings (a particle skin
-                    // flowing back in at its sides reads as inflow): the fill, where larger.
-                    let flux = halo.sum(topo, &out) - halo.sum(topo, &back);
-                    if started.0[i] {
-                        flux.max(added)
-                    } else {
-                        flux + added
-                    }
-                }
-                Some(q) => {
-                    let held = halo.sum(topo, &f.inside);
-                    if held > 0.0 {
-                        let div = ((q * dt - added) / (dt * held)).max(0.0) as f32;
-                        divergence.push((Flowing::Source(i), div));
-                        // Booked once the projection has applied it (`Simulation::step`).
-                        rates.0 += (q * dt - added).max(0.0);
-                    }
-                    added
-                }
-            };
-            if let Some(p) = particles.as_mut() {
-                sources::set_particle_velocity(p, domain, &s.shape, s.velocity, &flags);
-                let pp = &scene.particles;
-                let stream = (pp.per_cell, pp.seed, self.steps);
-                sources::seed_particles(p, topo, domain, s, &flags, stream);
-            }
+            stats.added += e.booked;
+            rates.0 += e.rate;
+            divergence.extend(e.divergence.map(|d| (Flowing::Source(i), d)));
         }
         for (j, d) in scene.drains.iter().enumerate() {
             if !acting(d.start, d.end) {
                 continue;
             }
-            let flags = sources::slot_flags(topo, &flow_tiles.1[j], |n| halo.owns(n));
-            let solid = grid.solid.as_ref();
-            if let Some(q) = d.rate {
-                // A sink in the projection, never taking more than half of what it holds in one
-                // step.
-                let (held, _) = sources::measure(topo, domain, &grid.phi, solid, &d.shape, &flags);
-                let held = halo.sum(topo, &held);
-                if held > 0.0 {
-                    let take = (q * dt).min(0.5 * held);
-                    divergence.push((Flowing::Drain(j), (-take / (dt * held)) as f32));
-                    rates.1 += take;
-                }
-                continue;
-            }
-            // What flows into its shape over the step, and in the step it opens, the liquid
-            // standing in it. Afterwards the opening deletes what flowed in, and a particle
-            // surface's skin regrown into the opening (deleted again every step) is not taken.
-            let fields = (&grid.phi, &grid.vel);
-            let f = sources::crossing(topo, domain, fields, &d.shape, &flags, dt, Way::In);
-            stats.removed += halo.sum(topo, &f);
-            if !started.1[j] {
-                let solid = grid.solid.as_ref();
-                let (held, _) = sources::measure(topo, domain, &grid.phi, solid, &d.shape, &flags);
-                stats.removed += halo.sum(topo, &held);
-            }
-            sources::open(topo, domain, &mut grid.phi, d, &flags, grid.band);
-            opened = true;
-            if let Some(p) = particles.as_mut() {
-                sources::delete_particles(p, topo, domain, &d.shape, &flags);
-            }
+            let p = particles.as_mut();
+            let e = act_drain(&site, grid, p, d, &flow_tiles.1[j], started.1[j]);
+            stats.removed += e.booked;
+            rates.1 += e.rate;
+            divergence.extend(e.divergence.map(|d| (Flowing::Drain(j), d)));
+            opened |= d.rate.is_none();
         }
         let filled = !src.is_empty();
         if filled || opened {
@@ -854,20 +951,13 @@ impl Simulation {
         self.flowed_volume += stats.added - stats.removed;
         stats.net = self.flowed_volume;
         self.last_flows = Some((stats, divergence));
-        self.pending_rates = rates;
-        let time = self.time;
         let sc = &self.scene;
         self.flows_started = (
-            sc.sources
-                .iter()
-                .map(|s| sources::acts(s.start, s.end, time))
-                .collect(),
-            sc.drains
-                .iter()
-                .map(|d| sources::acts(d.start, d.end, time))
-                .collect(),
+            sc.sources.iter().map(|s| acting(s.start, s.end)).collect(),
+            sc.drains.iter().map(|d| acting(d.start, d.end)).collect(),
         );
         t.add("flows", start.elapsed().as_secs_f64() * 1e3);
+        rates
     }
 
     /// Moving obstacles to the end of a step of length `dt`: the solid field evaluated again on
@@ -909,8 +999,7 @@ impl Simulation {
     /// surface rebuilt from both, the topology updated and θ rasterised for the next step.
     /// `long_traces`: back-traces reach further than a tile, so the advection refreshes every
     /// ghost. `intact`: where obstacles moved, the cells whose level set survived the step (see
-    /// [`Simulation::move_solids`]). Returns the reinitialisation's sweep count and the most
-    /// substeps a particle took.
+    /// [`Simulation::move_solids`]).
     fn move_surface(
         &mut self,
         dt: f64,
@@ -918,7 +1007,7 @@ impl Simulation {
         intact: Option<Field<u8>>,
         fault: &mut FirstFault,
         t: &mut Timings,
-    ) -> (u32, u32) {
+    ) -> Moved {
         // The next step's bounds, for how far its liquid can reach.
         let next = (self.step_floor(), self.scene.time.max_dt);
         let Simulation {
@@ -930,7 +1019,6 @@ impl Simulation {
             theta,
             plan,
             dist,
-            reach_cells,
             ..
         } = self;
         let plan = *plan;
@@ -1026,15 +1114,9 @@ impl Simulation {
             fault.check("reseeding", "the particles", p.all_finite_on(halo));
         }
         drop(heat);
-        // Where fast liquid may travel in the next step, past what the band covers.
-        let (ahead, reach) = t.time("topology", || {
-            stages::reach(grid, domain, solver, next, halo)
-        });
-        *reach_cells = reach;
-        let life = pp.ballistic_lifetime;
         let p = particles.as_mut();
         let d = dist.as_mut();
-        stages::update_topology(grid, p, domain, solids, solver, life, d, &ahead, t);
+        let reach_cells = stages::follow_the_band(grid, p, domain, solids, solver, pp, next, d, t);
         let halo: &dyn Halo = share(dist.as_ref());
         fault.check("topology update", "the level set", finite(&grid.phi, halo));
         // θ of the state the step ends in (what a frame writes; the next step's blend takes it
@@ -1044,13 +1126,24 @@ impl Simulation {
             fault.check("transition", "the transition function θ", finite(&th, halo));
             *theta = Some(th);
         }
-        (sweeps, substeps)
+        Moved {
+            sweeps,
+            substeps,
+            reach_cells,
+        }
     }
 
     /// Algorithm 1, steps 7–9: the volume controller's divergence, forces and projection,
     /// extrapolation, and the grid's velocity back to the particles. Returns the volume the
-    /// controller's divergence asks for over the step (m³).
-    fn project(&mut self, dt: f64, fault: &mut FirstFault, t: &mut Timings) -> f64 {
+    /// controller's divergence asks for over the step (m³). `reach_cells`: how far the fastest
+    /// liquid may travel in the next step (see [`Moved`]).
+    fn project(
+        &mut self,
+        dt: f64,
+        reach_cells: f32,
+        fault: &mut FirstFault,
+        t: &mut Timings,
+    ) -> f64 {
         let volume = self.liquid_volume();
         let Simulation {
             scene,
@@ -1060,7 +1153,6 @@ impl Simulation {
             particles,
             plan,
             dist,
-            reach_cells,
             flow_tiles,
             last_flows,
             ..
@@ -1112,7 +1204,7 @@ impl Simulation {
             local: (!rated.is_empty()).then_some(&local as _),
             solid_velocity: solid_velocity.as_ref(),
             particles: plan.has_particles(),
-            reach_cells: *reach_cells,
+            reach_cells,
         };
         let (stats, particle_vel) = stages::project(grid, &pr, dt, halo, t);
         let vel_ok = finite_vel(&grid.vel, halo);

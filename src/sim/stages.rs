@@ -407,6 +407,31 @@ pub fn reach(
     (tiles, farthest)
 }
 
+/// The active tiles at a step's end: the band's, and those fast liquid may travel into in the
+/// next step (see [`reach`]; `next`: the floor on the step and `time.max_dt`). Returns how far in
+/// cells the fastest liquid may travel, for the projection's extrapolation.
+#[allow(clippy::too_many_arguments)]
+pub fn follow_the_band(
+    grid: &mut FluidGrid,
+    particles: Option<&mut Particles>,
+    domain: &Domain,
+    solids: &Solids,
+    solver: &SolverParams,
+    params: &ParticleParams,
+    next: (f64, f64),
+    dist: Option<&mut Decomposition>,
+    t: &mut Timings,
+) -> f32 {
+    let (ahead, reach_cells) = t.time("topology", || {
+        reach(grid, domain, solver, next, share(dist.as_deref()))
+    });
+    let life = params.ballistic_lifetime;
+    update_topology(
+        grid, particles, domain, solids, solver, life, dist, &ahead, t,
+    );
+    reach_cells
+}
+
 /// Grows and shrinks the active tiles to cover the band, and the `extra` tiles (sorted: a
 /// source's, before it fills them); new tiles get their distances from their neighbours, and
 /// particle buckets follow their tiles. With `dist` (a rank of a

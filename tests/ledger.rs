@@ -160,3 +160,86 @@ fn a_full_closed_tank_neither_drains_nor_fills() {
         }
     }
 }
+
+/// A 0.3 m cube thrown at 2 m/s through the open x_max face of a unit box without gravity (32
+/// cells, controller off): it leaves as a rigid block would, ⅓ of it in the box at 0.25 s and
+/// none from 0.3 s, and the book's `boundaries` holds what crossed the face.
+#[test]
+fn a_block_thrown_through_an_open_face_leaves_at_its_speed() {
+    let toml = r#"
+        name = "thrown"
+        [domain]
+        resolution = 32
+        ceiling = true
+        [domain.boundary]
+        x_max = "open"
+        [time]
+        fps = 40.0
+        [physics]
+        gravity = [0.0, 0.0, 0.0]
+        [solver]
+        volume_correction = false
+        [[liquid]]
+        shape = "box"
+        min = [0.4, 0.4, 0.4]
+        max = [0.7, 0.7, 0.7]
+        velocity = [2.0, 0.0, 0.0]
+        "#;
+    for method in METHODS {
+        let mut sim = Simulation::new(scene(toml, &[&format!("solver.method={method}")])).unwrap();
+        // Before it reaches the face: what the book must account for from there on.
+        let mut stats = run_frames(&mut sim, 5);
+        let arriving = sim.liquid_volume();
+        stats.extend(run_frames(&mut sim, 5));
+        let third = sim.liquid_volume() / arriving;
+        assert!(
+            (0.2..0.45).contains(&third),
+            "{method}: {third} of the block in the box at 0.25 s (a rigid block: 1/3)"
+        );
+        stats.extend(run_frames(&mut sim, 6));
+        assert_closes(&stats, method);
+        assert!(
+            sim.liquid_volume() < 0.01 * arriving,
+            "{method}: {} m³ still in the box at 0.4 s",
+            sim.liquid_volume()
+        );
+        let left = -total(&stats, |l| l.boundaries);
+        assert!(
+            (0.8..1.05).contains(&(left / arriving)),
+            "{method}: booked {left} m³ through the face of {arriving}"
+        );
+    }
+}
+
+/// A dam break in a box whose x_max face is open: the liquid that runs out is booked and stays
+/// gone with the controller on (its volume is the initial volume less the outflow, within 2 %), where
+/// a controller aiming at the initial volume would rebuild it in the box.
+#[test]
+fn liquid_that_runs_out_of_an_open_side_stays_gone() {
+    let toml = r#"
+        name = "open_side"
+        [domain]
+        max = [1.0, 0.5, 0.5]
+        resolution = 32
+        ceiling = true
+        [domain.boundary]
+        x_max = "open"
+        [[liquid]]
+        shape = "box"
+        min = [-0.1, -0.1, -0.1]
+        max = [0.4, 0.4, 0.6]
+        "#;
+    for method in METHODS {
+        let (sim, stats) = run(toml, method, 30);
+        assert_closes(&stats, method);
+        let v0 = sim.initial_volume;
+        let left = -total(&stats, |l| l.boundaries);
+        assert!(left > 0.4 * v0, "{method}: only {left} of {v0} m³ ran out");
+        let expected = v0 - left;
+        let end = sim.liquid_volume();
+        assert!(
+            (end / expected - 1.0).abs() < 0.02,
+            "{method}: {end} m³ in the box, {expected} expected ({v0} less {left} out)"
+        );
+    }
+}

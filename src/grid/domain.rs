@@ -74,6 +74,13 @@ impl Domain {
         (0..3).all(|a| t[a] >= lo[a] && t[a] <= hi[a])
     }
 
+    /// Whether tile `t` lies wholly outside the box (a tile past an open face).
+    #[inline]
+    pub fn tile_beyond_box(&self, t: Coord) -> bool {
+        let hi = tile_of([self.cells[0] - 1, self.cells[1] - 1, self.cells[2] - 1]);
+        (0..3).any(|a| t[a] < 0 || t[a] > hi[a])
+    }
+
     /// The cells of tile `t` that lie inside the box.
     pub fn cell_mask(&self, t: Coord) -> Mask {
         let o = tile_origin(t);
@@ -107,6 +114,13 @@ impl Domain {
             }
         }
         c
+    }
+
+    /// The nearest cell inside the box across every face, open ones included: past an open face
+    /// lies only the air background, which a distance computed inside must not read as a surface.
+    #[inline]
+    pub fn clamp_box(&self, c: Coord) -> Coord {
+        std::array::from_fn(|a| c[a].clamp(0, self.cells[a] - 1))
     }
 
     /// World size of the box.

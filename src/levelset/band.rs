@@ -57,12 +57,17 @@ pub fn band_tiles(
             }
             let row = topology.neighbors(s);
             for (k, &b) in border.iter().enumerate() {
-                if k == 13 || b >= grow_below || row[k] != NO_SLOT {
+                if k == 13 || b >= grow_below {
                     continue;
                 }
                 let kk = k as i32;
                 let d = [kk / 9 - 1, (kk / 3) % 3 - 1, kk % 3 - 1];
                 let nc = add(c, d);
+                // A tile past an open face holds only air (its φ is the background), so it is
+                // kept by the liquid beside it: it carries the open face's velocity and weight.
+                if row[k] != NO_SLOT && !domain.tile_beyond_box(nc) {
+                    continue;
+                }
                 if domain.allows_tile(nc) {
                     out.push(nc);
                 }

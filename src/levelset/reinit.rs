@@ -193,8 +193,8 @@ fn padded_index(x: i32, y: i32, z: i32) -> usize {
 }
 
 /// A padded working copy of the tile at origin `o` and its one-cell halo: `read(q, beyond)` gives
-/// each cell's value from tile-local `q`, the cell mirrored back inside at closed walls, and
-/// whether it lay beyond one.
+/// each cell's value from tile-local `q`, the cell mirrored back inside at the box's faces (walls
+/// and open faces alike), and whether it lay beyond one.
 fn padded<T: Copy + Default>(
     domain: &Domain,
     o: [i32; 3],
@@ -209,7 +209,7 @@ fn padded<T: Copy + Default>(
                     ([x, y, z], false)
                 } else {
                     let g = add(o, [x, y, z]);
-                    let m = domain.clamp_walls(g);
+                    let m = domain.clamp_box(g);
                     ([m[0] - o[0], m[1] - o[1], m[2] - o[2]], m != g)
                 };
                 out[padded_index(x, y, z)] = read(q, beyond);

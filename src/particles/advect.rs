@@ -91,6 +91,40 @@ pub fn advect_liquid(
         .unwrap_or(0)
 }
 
+/// Removes the particles (liquid and ballistic) that crossed an open face of the box: they left
+/// the simulation. Positions are in cell-centred index space, so the box spans
+/// `[-0.5, cells - 0.5]` per axis. Only the owned buckets of `halo` are visited.
+pub fn leave_through_open_faces(particles: &mut Particles, domain: &Domain, halo: &dyn Halo) {
+    if !domain.any_open() {
+        return;
+    }
+    let (mut lo, mut hi) = ([f32::NEG_INFINITY; 3], [f32::INFINITY; 3]);
+    for a in 0..3 {
+        if domain.is_open(a, 0) {
+            lo[a] = -0.5;
+        }
+        if domain.is_open(a, 1) {
+            hi[a] = domain.cells[a] as f32 - 0.5;
+        }
+    }
+    let inside = move |p: &[f32; 3]| (0..3).all(|a| p[a] >= lo[a] && p[a] <= hi[a]);
+    particles
+        .buckets
+        .par_iter_mut()
+        .enumerate()
+        .for_each(|(s, b)| {
+            if halo.owns(s) && !b.pos.iter().all(inside) {
+                let keep: Vec<bool> = b.pos.iter().map(inside).collect();
+                b.retain_indices(|i| keep[i]);
+            }
+        });
+    let spray = &mut particles.spray;
+    if !spray.pos.iter().all(inside) {
+        let keep: Vec<bool> = spray.pos.iter().map(inside).collect();
+        spray.retain_indices(|i| keep[i]);
+    }
+}
+
 /// Substeps for a trace of `travel` cells so that each is at most `per_substep` cells (at
 /// least one; capped at 64, a step of 64 cells' travel per substep cap being far past any CFL
 /// the scene allows).

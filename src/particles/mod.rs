@@ -12,7 +12,7 @@ pub mod rng;
 mod seed;
 mod share;
 
-pub use advect::{advect_liquid, advect_spray};
+pub use advect::{advect_liquid, advect_spray, leave_through_open_faces};
 pub use correct::correct_positions;
 pub use seed::{resample, ResampleStats, SeedBand, SeedFilter};
 

@@ -62,7 +62,7 @@ pub enum CheckpointError {
     #[error("the checkpoint {0} (corrupt)")]
     Corrupt(&'static str),
 }
-const VERSION: u32 = 2;
+const VERSION: u32 = 3;
 
 /// The scene identity a checkpoint must match: its resolved description, frame count excluded
 /// (a resumed run may go further), and how distributed frames are assembled (which changes no
@@ -485,8 +485,10 @@ fn restore_in(
 
 /// Whether the scene has sources or drains: only then does a checkpoint hold the volume they
 /// moved (the scene is part of the checkpoint's identity, so writer and reader agree).
+/// Whether the scene can move volume in or out (sources, drains, open faces): then the
+/// checkpoint carries what moved.
 fn has_flows(sim: &Simulation) -> bool {
-    !(sim.scene.sources.is_empty() && sim.scene.drains.is_empty())
+    !(sim.scene.sources.is_empty() && sim.scene.drains.is_empty()) || sim.domain.any_open()
 }
 
 /// The payload of `data` after checking its header (magic, version, scene, length, checksum).

@@ -15,21 +15,23 @@ pub struct Ledger {
     pub sources: f64,
     /// What drains took (negative).
     pub drains: f64,
+    /// What left through the box's open faces (negative).
+    pub boundaries: f64,
     /// The volume controller's correction.
     pub controller: f64,
     /// What no cause accounts for: the methods' own gain or loss.
     pub drift: f64,
     /// The liquid volume when the step ended.
     pub end: f64,
-    /// Everything sources and drains moved since the run began: the volume controller aims at
-    /// the initial volume plus this.
+    /// Everything sources, drains and open faces moved since the run began: the volume
+    /// controller aims at the initial volume plus this.
     pub net: f64,
 }
 
 impl Ledger {
     /// What physical causes moved in the step (the controller's target moves by this).
     pub fn physical(&self) -> f64 {
-        self.sources + self.drains
+        self.sources + self.drains + self.boundaries
     }
 
     /// Closes the book at `end`: the drift is what the causes leave unexplained.

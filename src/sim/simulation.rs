@@ -763,6 +763,7 @@ impl Simulation {
             stages::prescribe_flow(grid, &scene.kinematic, domain, self.time + 0.5 * dt);
         }
         let halo: &dyn Halo = share(dist.as_ref());
+        book.boundaries = -stages::open_face_outflow(grid, domain, dt, halo);
         let speed_before = velocity::max_speed_on(&grid.vel, halo);
         let travel = Travel::census(grid, domain, scene.solver.cfl, dt, halo);
         // Back-traces must stay inside the ghost ring; past a tile they read all of it.
@@ -787,6 +788,7 @@ impl Simulation {
                 }
             }
         }
+        self.flowed_volume += book.boundaries;
         let intact = self.move_solids(dt, &mut t);
         let moved = self.move_surface(dt, long_traces, intact, &mut fault, &mut t);
         if !kinematic {

@@ -59,9 +59,21 @@ pub fn advect_particles(
             halo,
         );
         particles::advect_spray(&mut p.spray, domain, gravity, dt);
+        particles::leave_through_open_faces(p, domain, halo);
         p.migrate(&grid.topology, life, halo);
         halo.max(substeps as f64) as u32
     })
+}
+
+/// The liquid volume (m³) the step's velocity carries out through the box's open faces (0 in a
+/// closed box). Collective.
+pub fn open_face_outflow(grid: &FluidGrid, domain: &Domain, dt: f64, halo: &dyn Halo) -> f64 {
+    if !domain.any_open() {
+        return 0.0;
+    }
+    let g = grid;
+    let parts = velocity::open_face_outflow_parts(&g.topology, domain, &g.phi, &g.vel, dt, halo);
+    halo.sum(&g.topology, &parts)
 }
 
 /// Position correction (section 3.2.2).

@@ -100,6 +100,63 @@ pub fn max_speed_on(vel: &[Field<f32>; 3], halo: &dyn Halo) -> f64 {
     (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt()
 }
 
+/// The liquid volume (m³) that leaves the box through its open faces in a step of `dt` along
+/// `vel`, per tile in slot order (owned tiles only): each open face of a liquid cell (φ < 0) carries
+/// out `max(u·n, 0)·h²·dt`, the flux the projection's divergence gives that face (it counts a
+/// liquid cell's faces whole). Inflow is not counted: nothing lies past an open face but air, so
+/// liquid drawn back from it is the method's own drift.
+pub fn open_face_outflow_parts(
+    topology: &Topology,
+    domain: &Domain,
+    phi: &Field<f32>,
+    vel: &[Field<f32>; 3],
+    dt: f64,
+    halo: &dyn Halo,
+) -> Vec<f64> {
+    let face = domain.h() * domain.h() * dt;
+    let sides: Vec<(usize, usize)> = (0..3)
+        .flat_map(|a| [(a, 0), (a, 1)])
+        .filter(|&(a, side)| domain.is_open(a, side))
+        .collect();
+    (0..topology.len())
+        .into_par_iter()
+        .map(|s| {
+            let o = tile_origin(topology.coord(s));
+            // Whether the tile holds the box's first (side 0) or last (side 1) layer of cells.
+            let touches = |a: usize, side: usize| {
+                let edge = if side == 0 { 0 } else { domain.cells[a] - 1 };
+                (o[a]..o[a] + crate::grid::TILE_DIM).contains(&edge)
+            };
+            if sides.is_empty() || !halo.owns(s) || !sides.iter().any(|&(a, d)| touches(a, d)) {
+                return 0.0;
+            }
+            let (mask, p) = (topology.active_mask(s), phi.tile(s));
+            let mut sum = 0.0f64;
+            for &(a, side) in sides.iter().filter(|&&(a, d)| touches(a, d)) {
+                let u = vel[a].neighborhood(topology, s);
+                for n in mask.iter_ones() {
+                    let l = local_coord(n);
+                    let g = o[a] + l[a];
+                    // Face a of a cell is stored with it; the high face with the cell past it.
+                    let out = match side {
+                        0 if g == 0 => -u.home()[n],
+                        1 if g == domain.cells[a] - 1 => {
+                            let mut q = l;
+                            q[a] += 1;
+                            u.at(q[0], q[1], q[2])
+                        }
+                        _ => continue,
+                    };
+                    if out > 0.0 && p[n] < 0.0 {
+                        sum += out as f64;
+                    }
+                }
+            }
+            sum * face
+        })
+        .collect()
+}
+
 /// Calls `f` with the squared speed at the centre of each liquid cell of tile `s` (per axis the
 /// mean of the cell's two faces), in mask order.
 fn for_liquid_centre_speeds(

@@ -235,7 +235,7 @@ pub fn run_ranks(
     };
     let started = Instant::now();
     let mut tally = Tally::default();
-    let mut bar = ProgressBar::new(opts.progress, frames);
+    let mut bar = ProgressBar::new(opts.progress, frames, root);
     // A fresh run first writes frame 0, the initial state, so that a sequence starts where the
     // simulation does (frame k is the state at k/fps); it has no steps and no checkpoint.
     let mut initial = sim.frame == 0;
@@ -690,16 +690,22 @@ struct ProgressBar {
     /// Steps of the frame in progress that the floor on the step set, and the largest local CFL
     /// number among them.
     floor: (u32, f64),
+    /// Liquid moving obstacles destroyed so far (m³, positive).
+    destroyed: f64,
+    /// Whether this process prints warnings (one of a run's processes does, whatever the mode).
+    warns: bool,
 }
 
 impl ProgressBar {
-    fn new(mode: Progress, frames: u32) -> Self {
+    fn new(mode: Progress, frames: u32, warns: bool) -> Self {
         ProgressBar {
             mode,
             frames,
             started: Instant::now(),
             last: None,
             floor: (0, 0.0),
+            destroyed: 0.0,
+            warns,
         }
     }
 
@@ -721,6 +727,17 @@ impl ProgressBar {
     }
 
     fn step(&mut self, s: &StepStats) {
+        if s.ledger.obstacles < 0.0 {
+            if self.destroyed == 0.0 && self.warns {
+                let new_line = if self.mode == Progress::Bar { "\n" } else { "" };
+                eprintln!(
+                    "{new_line}warning: at t = {:.4} s a moving obstacle closes over liquid that has no room left \
+                     (no air, no open face): the liquid it covers is destroyed, booked as `ledger.obstacles` in stats.jsonl",
+                    s.time
+                );
+            }
+            self.destroyed -= s.ledger.obstacles;
+        }
         if s.limited_by == StepRule::Floor {
             self.floor = (self.floor.0 + 1, self.floor.1.max(s.max_local_cfl));
         }
@@ -767,6 +784,12 @@ impl ProgressBar {
     fn finish(&self) {
         if self.mode == Progress::Bar {
             eprintln!();
+        }
+        if self.destroyed > 0.0 && self.warns {
+            eprintln!(
+                "warning: moving obstacles destroyed {:.6} m3 of liquid that had no room left",
+                self.destroyed
+            );
         }
     }
 }

@@ -243,3 +243,107 @@ fn liquid_that_runs_out_of_an_open_side_stays_gone() {
         );
     }
 }
+
+/// A closed 1 × 0.5 × 0.5 m tank full of liquid at 32 cells, with `obstacle` moving in it.
+fn full_tank_with(obstacle: &str, full: bool) -> String {
+    let top = if full { 0.6 } else { 0.3 };
+    format!(
+        r#"
+        name = "tank"
+        [domain]
+        max = [1.0, 0.5, 0.5]
+        resolution = 32
+        ceiling = true
+        [[liquid]]
+        shape = "box"
+        min = [-0.1, -0.1, -0.1]
+        max = [1.1, {top}, 0.6]
+        {obstacle}
+        "#
+    )
+}
+
+/// A wall driven 0.6 m into a full closed tank: incompressible liquid with nowhere to go. What it
+/// covers is destroyed (0.15 of 0.25 m³), booked as `obstacles`, and the controller does not
+/// fight it (it rests while the liquid fills its room); the run says so.
+#[test]
+fn a_wall_crushing_a_full_tank_books_what_it_destroys() {
+    let wall = r#"
+        [[obstacle]]
+        shape = "box"
+        min = [-1.5, -0.1, -0.1]
+        max = [0.0, 0.6, 0.6]
+        [[obstacle.key]]
+        time = 0.0
+        [[obstacle.key]]
+        time = 1.0
+        translate = [0.6, 0.0, 0.0]
+        "#;
+    let toml = full_tank_with(wall, true);
+    for method in METHODS {
+        let (sim, stats) = run(&toml, method, 30);
+        assert_closes(&stats, method);
+        let v0 = sim.initial_volume;
+        let destroyed = -total(&stats, |l| l.obstacles);
+        assert!(
+            (destroyed / (0.6 * v0) - 1.0).abs() < 0.02,
+            "{method}: booked {destroyed} m³ destroyed of {}",
+            0.6 * v0
+        );
+        let end = sim.liquid_volume();
+        assert!(
+            (end / (0.4 * v0) - 1.0).abs() < 0.02,
+            "{method}: {end} m³ left"
+        );
+        let controller = total(&stats, |l| l.controller).abs();
+        let drift = total(&stats, |l| l.drift).abs();
+        assert!(
+            controller < 1e-3 * v0 && drift < 0.01 * v0,
+            "{method}: controller {controller}, drift {drift} of {v0} m³"
+        );
+    }
+    let dir = scratch("crushing_wall");
+    let path = write_file(&dir, "tank.toml", &toml);
+    let out = exnb_run(&[
+        "run",
+        &path,
+        "--frames",
+        "3",
+        "--quiet",
+        "--out",
+        &format!("{}/out", dir.display()),
+    ]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    assert!(
+        out.stderr
+            .contains("a moving obstacle closes over liquid that has no room left")
+            && out.stderr.contains("m3 of liquid that had no room left"),
+        "{}",
+        out.stderr
+    );
+}
+
+/// A piston pushed 0.3 m down into a half-full tank displaces liquid, destroying none: nothing
+/// is booked to the obstacle and the volume holds.
+#[test]
+fn a_piston_into_a_pool_with_air_above_destroys_nothing() {
+    let piston = r#"
+        [[obstacle]]
+        shape = "box"
+        min = [0.3, 0.35, -0.1]
+        max = [0.7, 0.8, 0.6]
+        [[obstacle.key]]
+        time = 0.0
+        [[obstacle.key]]
+        time = 1.0
+        translate = [0.0, -0.3, 0.0]
+        "#;
+    let toml = full_tank_with(piston, false);
+    for method in METHODS {
+        let (sim, stats) = run(&toml, method, 30);
+        assert_closes(&stats, method);
+        assert_eq!(total(&stats, |l| l.obstacles), 0.0, "{method}");
+        let end = sim.liquid_volume() / sim.initial_volume;
+        assert!((end - 1.0).abs() < 0.01, "{method}: {end} of the volume");
+    }
+}

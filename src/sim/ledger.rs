@@ -17,6 +17,8 @@ pub struct Ledger {
     pub drains: f64,
     /// What left through the box's open faces (negative).
     pub boundaries: f64,
+    /// What moving obstacles destroyed (negative).
+    pub obstacles: f64,
     /// The volume controller's correction.
     pub controller: f64,
     /// What no cause accounts for: the methods' own gain or loss.
@@ -31,7 +33,7 @@ pub struct Ledger {
 impl Ledger {
     /// What physical causes moved in the step (the controller's target moves by this).
     pub fn physical(&self) -> f64 {
-        self.sources + self.drains + self.boundaries
+        self.sources + self.drains + self.boundaries + self.obstacles
     }
 
     /// Closes the book at `end`: the drift is what the causes leave unexplained.

@@ -13,7 +13,9 @@ use crate::levelset;
 use crate::particles::{Particles, ResampleStats};
 use crate::pressure::{Poisson, ProjectionStats};
 use crate::sim::Scene;
-use crate::solids::{face_velocities, face_weights, intact_cells, tile_changed, Changed, Solids};
+use crate::solids::{
+    self, face_velocities, face_weights, intact_cells, tile_changed, Changed, Solids,
+};
 use crate::sources::{self, Way};
 use crate::transfer;
 use crate::vec3::norm;
@@ -136,6 +138,12 @@ pub struct Simulation {
     /// What the sources and drains did in the last step, and the divergence (1/s) each rate
     /// source or drain asks of its liquid cells in the projection.
     last_flows: Option<(FlowStats, Vec<(Flowing, f32)>)>,
+    /// What the last step's moving obstacles covered of liquid that had no room to move out of
+    /// their way (m³): destroyed, and booked as such.
+    destroyed: f64,
+    /// Whether, after the last step's obstacle motion, the liquid fills all the room left to it
+    /// (within [`FULL_ROOM`]): the volume controller then rests.
+    fills_room: bool,
     /// EXNB-FLIP's transition function θ per cell (rasterised particle heat), on the current
     /// topology.
     pub theta: Option<Field<f32>>,
@@ -504,6 +512,8 @@ impl Simulation {
             last_resample,
             volume_error_integral: 0.0,
             flowed_volume: 0.0,
+            destroyed: 0.0,
+            fills_room: false,
             flow_tiles,
             last_flows: None,
             theta,
@@ -595,6 +605,8 @@ impl Simulation {
             grid,
             particles,
             time: self.time,
+            destroyed: 0.0,
+            fills_room: false,
             steps: self.steps,
             frame: self.frame,
             initial_volume: self.initial_volume,
@@ -789,7 +801,10 @@ impl Simulation {
             }
         }
         self.flowed_volume += book.boundaries;
+        (self.destroyed, self.fills_room) = (0.0, false);
         let intact = self.move_solids(dt, &mut t);
+        book.obstacles = -self.destroyed;
+        self.flowed_volume += book.obstacles;
         let moved = self.move_surface(dt, long_traces, intact, &mut fault, &mut t);
         if !kinematic {
             book.controller = self.project(dt, moved.reach_cells, &mut fault, &mut t);
@@ -993,6 +1008,22 @@ impl Simulation {
                 });
         }
         let intact = intact_cells(domain, topo, solids, t0, t1);
+        // Incompressible liquid that no longer fits beside the obstacles is destroyed: the
+        // volume aimed at follows the room left.
+        let g = &self.grid;
+        let solid = g
+            .solid
+            .as_ref()
+            .expect("moving obstacles have a solid field");
+        let global = match &self.dist {
+            Some(d) => d.global_tiles(),
+            None => g.topology.coords(),
+        };
+        let (domain, halo) = (&self.domain, self.halo());
+        let room = solids::capacity(domain, &g.topology, &self.solids, solid, global, halo);
+        let aim = self.initial_volume + self.flowed_volume;
+        self.destroyed = room.map_or(0.0, |c| (aim - c).max(0.0));
+        self.fills_room = room.is_some_and(|c| aim >= c * (1.0 - FULL_ROOM));
         t.add("solids", start.elapsed().as_secs_f64() * 1e3);
         Some(intact)
     }
@@ -1190,13 +1221,21 @@ impl Simulation {
                 }
             }
         };
-        let divergence = volume_controller(
-            &scene.solver,
-            volume,
-            self.initial_volume + self.flowed_volume,
-            &mut self.volume_error_integral,
-            dt,
-        );
+        // Liquid that fills the room the obstacles leave it can be corrected by nothing.
+        if self.fills_room {
+            self.volume_error_integral = 0.0;
+        }
+        let divergence = if self.fills_room {
+            0.0
+        } else {
+            volume_controller(
+                &scene.solver,
+                volume,
+                self.initial_volume + self.flowed_volume,
+                &mut self.volume_error_integral,
+                dt,
+            )
+        };
         let pr = stages::Projection {
             domain,
             gravity: scene.physics.gravity,
@@ -1635,6 +1674,9 @@ fn volume_controller(
     let ki = kp * kp / 16.0;
     -(kp * error + ki * *integral)
 }
+
+/// The share of its room below which liquid is taken to fill it (0.1 %).
+const FULL_ROOM: f64 = 1e-3;
 
 /// The relative volume error the controller ignores (0.01 %).
 const VOLUME_DEADBAND: f64 = 1e-4;

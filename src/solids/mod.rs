@@ -11,7 +11,7 @@ pub use fraction::{fraction_inside_quad, fraction_inside_segment};
 pub use motion::{normal_speed, Interpolation, Key, Keyframes, Motion, Placement, Pose, Sequence};
 
 use crate::grid::{
-    local_coord, tile_origin, tile_voxels, Domain, Field, SubField, Topology, TILE_VOXELS,
+    local_coord, tile_origin, tile_voxels, Domain, Field, Halo, SubField, Topology, TILE_VOXELS,
 };
 use crate::shapes::Shape;
 use crate::vec3::add;
@@ -409,4 +409,78 @@ fn face_open_in_domain(domain: &Domain, g: [i32; 3], axis: usize) -> f32 {
         }
     }
     1.0
+}
+
+/// The volume the liquid can occupy (m³): the open part of the box's cells, from the obstacles'
+/// node distances (`solid`) on the active tiles and from `solids` on the box's missing tiles
+/// (those inside an obstacle). `global` lists every active tile of the run (sorted). `None` where
+/// the room is unbounded or not worth counting: a face is open, or more of the box is missing
+/// than active (air, most likely, and room enough). Collective.
+pub fn capacity(
+    domain: &Domain,
+    topology: &Topology,
+    solids: &Solids,
+    solid: &Field<f32>,
+    global: &[[i32; 3]],
+    halo: &dyn Halo,
+) -> Option<f64> {
+    if domain.any_open() {
+        return None;
+    }
+    let n = |a: usize| (domain.cells[a] + crate::grid::TILE_DIM - 1) / crate::grid::TILE_DIM;
+    let box_tiles = (0..3).map(|a| n(a) as u64).product::<u64>();
+    let active = global
+        .iter()
+        .filter(|&&c| !domain.tile_beyond_box(c))
+        .count() as u64;
+    if box_tiles > 2 * active {
+        return None;
+    }
+    let (h, cell) = (domain.h(), domain.h().powi(3));
+    let open = |d: f64| (0.5 + d / h).clamp(0.0, 1.0);
+    let parts: Vec<f64> = (0..topology.len())
+        .into_par_iter()
+        .map(|s| {
+            if !halo.owns(s) || domain.tile_beyond_box(topology.coord(s)) {
+                return 0.0;
+            }
+            let nodes = solid.neighborhood(topology, s);
+            let o = tile_origin(topology.coord(s));
+            // A corner on a closed high wall lies in a tile beyond the box, never active (it
+            // would read as no solid): the cell takes the node a cell inside, as the faces do.
+            let corner = |l: [i32; 3], a: usize, d: i32| {
+                let last = o[a] + l[a] + 1 >= domain.cells[a] && !domain.is_open(a, 1);
+                l[a] + if last { 0 } else { d }
+            };
+            let cells = topology.active_mask(s).iter_ones();
+            let sum: f64 = cells
+                .map(|k| {
+                    let l = local_coord(k);
+                    let mut d = 0.0f32;
+                    for c in 0..8 {
+                        let q = [(c >> 2) & 1, (c >> 1) & 1, c & 1];
+                        d += nodes.at(corner(l, 0, q[0]), corner(l, 1, q[1]), corner(l, 2, q[2]));
+                    }
+                    open(0.125 * d as f64)
+                })
+                .sum();
+            sum * cell
+        })
+        .collect();
+    let missing: Vec<[i32; 3]> = (0..n(0))
+        .flat_map(|x| (0..n(1)).flat_map(move |y| (0..n(2)).map(move |z| [x, y, z])))
+        .filter(|c| global.binary_search(c).is_err())
+        .collect();
+    let now = solids.at(solids.time);
+    let beyond: f64 = missing
+        .par_iter()
+        .map(|&t| {
+            let cells = tile_voxels(tile_origin(t)).filter(|(_, c)| domain.contains(*c));
+            let sum: f64 = cells
+                .map(|(_, c)| open(now.sdf(domain.transform.voxel_center(c))))
+                .sum();
+            sum * cell
+        })
+        .sum();
+    Some(halo.sum(topology, &parts) + beyond)
 }

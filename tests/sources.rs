@@ -289,3 +289,39 @@ fn a_run_with_sources_resumes_to_the_same_bytes() {
     let files = ["faucet.0006.vdb", "checkpoint.bin"];
     assert_resumes_to_the_same_bytes("scenes/faucet.toml", "nbflip", 4, 6, &files);
 }
+
+/// A source that cannot emit is named before the run: one thinner than a cell, one wholly inside
+/// a static obstacle; one that reaches out of the obstacle is not warned about.
+#[test]
+fn sources_that_cannot_emit_are_warned_about() {
+    let with = |source: &str| {
+        let toml = tank(&format!(
+            r#"
+            [[obstacle]]
+            shape = "box"
+            min = [0.3, 0.3, 0.3]
+            max = [0.45, 0.45, 0.45]
+            [[source]]
+            shape = "box"
+            velocity = [0.0, -1.0, 0.0]
+            {source}
+            "#
+        ));
+        scene(&toml, &[]).warnings
+    };
+    let thin = with("min = [0.1, 0.3, 0.1]\nmax = [0.2, 0.305, 0.2]");
+    assert!(
+        thin.iter()
+            .any(|w| w.contains("`source[0]`") && w.contains("thinner than a cell")),
+        "{thin:?}"
+    );
+    let buried = with("min = [0.33, 0.33, 0.33]\nmax = [0.4, 0.4, 0.4]");
+    assert!(
+        buried
+            .iter()
+            .any(|w| w.contains("`source[0]`") && w.contains("inside the obstacles")),
+        "{buried:?}"
+    );
+    let reaching_out = with("min = [0.2, 0.33, 0.33]\nmax = [0.4, 0.4, 0.4]");
+    assert!(reaching_out.is_empty(), "{reaching_out:?}");
+}

@@ -13,7 +13,7 @@ use crate::io::bytes::printable;
 use crate::levelset::LiquidBody;
 use crate::particles::{ParticleParams, SurfaceOffset};
 use crate::pressure::PressureParams;
-use crate::shapes::Shape;
+use crate::shapes::{Shape, Vec3};
 use crate::sim::params::*;
 use crate::sim::plan::MethodPlan;
 use crate::transition::ExnbParams;
@@ -343,6 +343,7 @@ fn validate(f: SceneFile, src: &str, resolved_toml: String) -> Result<Scene, Sce
         obstacles.push(spec.to_obstacle(&key, &f.time, base, src)?);
     }
     let (sources, drains) = validate_flows(&f.source, &f.drain, &domain, src, base)?;
+    warn_about_sources(&sources, &obstacles, &domain, src, &mut warnings);
     Ok(Scene {
         name: f.name,
         source: src.to_string(),
@@ -707,6 +708,55 @@ fn validate_flows(
         }
     }
     Ok(out)
+}
+
+/// Sources that cannot emit: thinner than a cell (no cell centre may fall inside), or wholly
+/// inside a static obstacle (its cells are solid), sampled on a 9³ lattice over the source's
+/// bounds within the domain.
+fn warn_about_sources(
+    sources: &[crate::sources::Source],
+    obstacles: &[crate::solids::Obstacle],
+    domain: &Domain,
+    src: &str,
+    warnings: &mut Vec<String>,
+) {
+    let h = domain.h();
+    let (lo, size) = (domain.transform.origin, domain.size());
+    for (i, source) in sources.iter().enumerate() {
+        let key = format!("source[{i}]");
+        if let Some(t) = source.shape.thickness().filter(|&t| t < h) {
+            warnings.push(format!(
+                "{src}: `{key}` is {t:.3e} m thick, thinner than a cell ({h:.3e} m): it may emit little or nothing; widen it or raise `domain.resolution`"
+            ));
+            continue;
+        }
+        let Some((blo, bhi)) = source.shape.bounds() else {
+            continue;
+        };
+        let (a, b): (Vec3, Vec3) = (
+            std::array::from_fn(|k| blo[k].max(lo[k])),
+            std::array::from_fn(|k| bhi[k].min(lo[k] + size[k])),
+        );
+        let lattice = (0..729).map(|n| {
+            let f = [n / 81, n / 9 % 9, n % 9].map(|v| (v as f64 + 0.5) / 9.0);
+            std::array::from_fn::<f64, 3, _>(|k| a[k] + f[k] * (b[k] - a[k]))
+        });
+        let solid = |p: Vec3| {
+            obstacles
+                .iter()
+                .position(|o| o.motion.is_none() && (o.shape.sdf(p) < 0.0) != o.invert)
+        };
+        let mut inside = lattice.filter(|&p| source.shape.sdf(p) < 0.0).peekable();
+        if inside.peek().is_none() {
+            continue;
+        }
+        let hits: Vec<Option<usize>> = inside.map(solid).collect();
+        if let Some(Some(j)) = hits.iter().all(Option::is_some).then(|| hits[0]) {
+            warnings.push(format!(
+                "{src}: `{key}` lies inside the obstacles (`obstacle[{j}]` and any others over it): it emits nothing there; move it out of the solid"
+            ));
+        }
+    }
 }
 
 /// Whether the shape's bounds overlap the domain and some point of the domain is inside it.

@@ -184,4 +184,14 @@ fn a_written_frame_renders_to_a_picture_of_the_liquid() {
         "{err}"
     );
     assert!(!png.exists());
+
+    // An output that cannot be made: a message naming it and the fix, not Blender's traceback.
+    let frame = dir.join("dam_break.0002.vdb").display().to_string();
+    let nowhere = dir.join("missing").join("f.png").display().to_string();
+    let (code, err) = render(&[&frame, "-o", &nowhere]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("missing") && err.contains("create it first") && !err.contains("Traceback"),
+        "{err}"
+    );
 }

@@ -71,6 +71,13 @@ def parse_args(argv):
     ext = os.path.splitext(opts["out"])[1].lower()
     if ext not in (".png", ".jpg", ".jpeg", ".bmp"):
         fail(f"-o {opts['out']}: expected a .png, .jpg or .bmp file")
+    out_dir = os.path.dirname(os.path.abspath(opts["out"]))
+    if os.path.isdir(opts["out"]):
+        fail(f"-o {opts['out']}: is a directory: name the picture file")
+    if not os.path.isdir(out_dir):
+        fail(f"-o {opts['out']}: the directory {out_dir} does not exist: create it first")
+    if not os.access(out_dir, os.W_OK | os.X_OK):
+        fail(f"-o {opts['out']}: cannot write in {out_dir}: choose a writable directory")
     opts["frame"] = frame
     return opts
 

@@ -13,9 +13,15 @@ const METHODS: [&str; 4] = ["levelset", "nbflip", "exnb", "flip"];
 /// A 1 × 0.5 × 0.5 m closed box at 32 cells with a 0.15 m pool over its floor (0.0375 m³) and
 /// `extra` entries.
 fn pool(extra: &str) -> String {
+    tank(0.15, extra)
+}
+
+/// A 1 × 0.5 × 0.5 m closed box at 32 cells, liquid up to `top` (past the lid: full), and `extra`
+/// entries.
+fn tank(top: f64, extra: &str) -> String {
     format!(
         r#"
-        name = "pool"
+        name = "tank"
         [domain]
         max = [1.0, 0.5, 0.5]
         resolution = 32
@@ -23,7 +29,7 @@ fn pool(extra: &str) -> String {
         [[liquid]]
         shape = "box"
         min = [-0.1, -0.1, -0.1]
-        max = [1.1, 0.15, 0.6]
+        max = [1.1, {top}, 0.6]
         {extra}
         "#
     )
@@ -244,25 +250,6 @@ fn liquid_that_runs_out_of_an_open_side_stays_gone() {
     }
 }
 
-/// A closed 1 × 0.5 × 0.5 m tank full of liquid at 32 cells, with `obstacle` moving in it.
-fn full_tank_with(obstacle: &str, full: bool) -> String {
-    let top = if full { 0.6 } else { 0.3 };
-    format!(
-        r#"
-        name = "tank"
-        [domain]
-        max = [1.0, 0.5, 0.5]
-        resolution = 32
-        ceiling = true
-        [[liquid]]
-        shape = "box"
-        min = [-0.1, -0.1, -0.1]
-        max = [1.1, {top}, 0.6]
-        {obstacle}
-        "#
-    )
-}
-
 /// A wall driven 0.6 m into a full closed tank: incompressible liquid with nowhere to go. What it
 /// covers is destroyed (0.15 of 0.25 m³), booked as `obstacles`, and the controller does not
 /// fight it (it rests while the liquid fills its room); the run says so.
@@ -279,7 +266,7 @@ fn a_wall_crushing_a_full_tank_books_what_it_destroys() {
         time = 1.0
         translate = [0.6, 0.0, 0.0]
         "#;
-    let toml = full_tank_with(wall, true);
+    let toml = tank(0.6, wall);
     for method in METHODS {
         let (sim, stats) = run(&toml, method, 30);
         assert_closes(&stats, method);
@@ -338,7 +325,7 @@ fn a_piston_into_a_pool_with_air_above_destroys_nothing() {
         time = 1.0
         translate = [0.0, -0.3, 0.0]
         "#;
-    let toml = full_tank_with(piston, false);
+    let toml = tank(0.3, piston);
     for method in METHODS {
         let (sim, stats) = run(&toml, method, 30);
         assert_closes(&stats, method);

@@ -750,8 +750,8 @@ fn warn_about_sources(
         if inside.peek().is_none() {
             continue;
         }
-        let hits: Vec<Option<usize>> = inside.map(solid).collect();
-        if let Some(Some(j)) = hits.iter().all(Option::is_some).then(|| hits[0]) {
+        let buried: Option<Vec<usize>> = inside.map(solid).collect();
+        if let Some(j) = buried.map(|hits| hits[0]) {
             warnings.push(format!(
                 "{src}: `{key}` lies inside the obstacles (`obstacle[{j}]` and any others over it): it emits nothing there; move it out of the solid"
             ));

@@ -483,10 +483,9 @@ fn restore_in(
     Ok(())
 }
 
-/// Whether the scene has sources or drains: only then does a checkpoint hold the volume they
-/// moved (the scene is part of the checkpoint's identity, so writer and reader agree).
-/// Whether the scene can move volume in or out (sources, drains, open faces): then the
-/// checkpoint carries what moved.
+/// Whether the scene can move volume in or out (sources, drains, open faces): only then does a
+/// checkpoint hold the volume they moved (the scene is part of the checkpoint's identity, so
+/// writer and reader agree).
 fn has_flows(sim: &Simulation) -> bool {
     !(sim.scene.sources.is_empty() && sim.scene.drains.is_empty()) || sim.domain.any_open()
 }

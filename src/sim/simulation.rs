@@ -138,12 +138,6 @@ pub struct Simulation {
     /// What the sources and drains did in the last step, and the divergence (1/s) each rate
     /// source or drain asks of its liquid cells in the projection.
     last_flows: Option<(FlowStats, Vec<(Flowing, f32)>)>,
-    /// What the last step's moving obstacles covered of liquid that had no room to move out of
-    /// their way (m³): destroyed, and booked as such.
-    destroyed: f64,
-    /// Whether, after the last step's obstacle motion, the liquid fills all the room left to it
-    /// (within [`FULL_ROOM`]): the volume controller then rests.
-    fills_room: bool,
     /// EXNB-FLIP's transition function θ per cell (rasterised particle heat), on the current
     /// topology.
     pub theta: Option<Field<f32>>,
@@ -512,8 +506,6 @@ impl Simulation {
             last_resample,
             volume_error_integral: 0.0,
             flowed_volume: 0.0,
-            destroyed: 0.0,
-            fills_room: false,
             flow_tiles,
             last_flows: None,
             theta,
@@ -605,8 +597,6 @@ impl Simulation {
             grid,
             particles,
             time: self.time,
-            destroyed: 0.0,
-            fills_room: false,
             steps: self.steps,
             frame: self.frame,
             initial_volume: self.initial_volume,
@@ -801,13 +791,16 @@ impl Simulation {
             }
         }
         self.flowed_volume += book.boundaries;
-        (self.destroyed, self.fills_room) = (0.0, false);
         let intact = self.move_solids(dt, &mut t);
-        book.obstacles = -self.destroyed;
-        self.flowed_volume += book.obstacles;
+        let (destroyed, fills_room) = match intact {
+            Some(_) => t.time("solids", || self.book_crushed()),
+            None => (0.0, false),
+        };
+        book.obstacles = -destroyed;
         let moved = self.move_surface(dt, long_traces, intact, &mut fault, &mut t);
         if !kinematic {
-            book.controller = self.project(dt, moved.reach_cells, &mut fault, &mut t);
+            let reach = moved.reach_cells;
+            book.controller = self.project(dt, reach, fills_room, &mut fault, &mut t);
             // The rate flows' divergence moves the liquid only where it borders air: then it is
             // booked in the next step, whose advection moves it.
             if self.last_projection.closed {
@@ -1008,24 +1001,32 @@ impl Simulation {
                 });
         }
         let intact = intact_cells(domain, topo, solids, t0, t1);
-        // Incompressible liquid that no longer fits beside the obstacles is destroyed: the
-        // volume aimed at follows the room left.
+        t.add("solids", start.elapsed().as_secs_f64() * 1e3);
+        Some(intact)
+    }
+
+    /// Books what moving obstacles destroyed of liquid that no longer fits beside them
+    /// (incompressible, it has nowhere to go): the volume aimed at follows the room left
+    /// ([`solids::capacity`]). Returns the volume destroyed (m³) and whether the liquid now fills
+    /// its room, when the controller can correct nothing.
+    fn book_crushed(&mut self) -> (f64, bool) {
         let g = &self.grid;
-        let solid = g
-            .solid
-            .as_ref()
-            .expect("moving obstacles have a solid field");
+        let Some(solid) = g.solid.as_ref() else {
+            return (0.0, false);
+        };
         let global = match &self.dist {
             Some(d) => d.global_tiles(),
             None => g.topology.coords(),
         };
         let (domain, halo) = (&self.domain, self.halo());
         let room = solids::capacity(domain, &g.topology, &self.solids, solid, global, halo);
+        let Some(room) = room else {
+            return (0.0, false);
+        };
         let aim = self.initial_volume + self.flowed_volume;
-        self.destroyed = room.map_or(0.0, |c| (aim - c).max(0.0));
-        self.fills_room = room.is_some_and(|c| aim >= c * (1.0 - FULL_ROOM));
-        t.add("solids", start.elapsed().as_secs_f64() * 1e3);
-        Some(intact)
+        let destroyed = (aim - room).max(0.0);
+        self.flowed_volume -= destroyed;
+        (destroyed, aim >= room * (1.0 - FULL_ROOM))
     }
 
     /// Algorithm 1, steps 1–6, with Algorithm 2: the particles and the grid advected, the
@@ -1169,11 +1170,13 @@ impl Simulation {
     /// Algorithm 1, steps 7–9: the volume controller's divergence, forces and projection,
     /// extrapolation, and the grid's velocity back to the particles. Returns the volume the
     /// controller's divergence asks for over the step (m³). `reach_cells`: how far the fastest
-    /// liquid may travel in the next step (see [`Moved`]).
+    /// liquid may travel in the next step (see [`Moved`]). `fills_room`: the liquid fills all
+    /// the room moving obstacles leave it (the controller rests).
     fn project(
         &mut self,
         dt: f64,
         reach_cells: f32,
+        fills_room: bool,
         fault: &mut FirstFault,
         t: &mut Timings,
     ) -> f64 {
@@ -1222,10 +1225,8 @@ impl Simulation {
             }
         };
         // Liquid that fills the room the obstacles leave it can be corrected by nothing.
-        if self.fills_room {
+        let divergence = if fills_room {
             self.volume_error_integral = 0.0;
-        }
-        let divergence = if self.fills_room {
             0.0
         } else {
             volume_controller(

@@ -135,6 +135,70 @@ pub fn run(scene: Scene, opts: &RunOptions) -> Result<RunSummary, RunError> {
     run_ranks(scene, opts, None)
 }
 
+/// Whether the scene fits the memory the run may use: everything that can refuse the scene runs
+/// before anything is written. A distributed run spreads the state over its ranks, each within
+/// its own machine's memory.
+fn fits_the_machines(
+    scene: &Scene,
+    opts: &RunOptions,
+    comm: Option<&Counted>,
+) -> Result<(), RunError> {
+    let limit = match comm {
+        Some(c) => opts
+            .max_memory
+            .or_else(crate::sim::footprint::machine_memory)
+            .map(|l| l * c.size() as f64),
+        None => opts.max_memory,
+    };
+    crate::sim::footprint::check_fits(scene, limit)
+        .map(|_| ())
+        .map_err(|e| RunError::Scene(format!("{}: {e}", scene.source)))
+}
+
+/// A frame's files: a distributed frame assembles its OpenVDB file from the ranks' encoded
+/// leaves; meshes and particle files read the whole state, gathered once per frame on the rank
+/// that writes (timed into the frame's last step as `gather`, the writing as `output`).
+fn write_frame_outputs(
+    sim: &Simulation,
+    opts: &RunOptions,
+    distributed: bool,
+    steps: &mut [StepStats],
+    tally: &mut Tally,
+    fail: &dyn Fn(RunError) -> RunError,
+) -> Result<(), RunError> {
+    let output = &sim.scene.output;
+    let files = output.vdb || output.mesh || output.particles;
+    let shared = distributed
+        && output.vdb
+        && output.vdb_parts
+        && !(output.mesh || output.particles)
+        && crate::output::can_share_frame(sim);
+    if shared {
+        let (ms, bytes) = write_shared_frame(sim, opts).map_err(fail)?;
+        tally.output_ms += ms;
+        tally.output_bytes += bytes;
+        if let Some(last) = steps.last_mut() {
+            last.timings_ms.add("output", ms);
+        }
+    }
+    let t0 = Instant::now();
+    let gather = files && !shared;
+    let whole = gather.then(|| sim.gathered()).flatten();
+    if let (Some(last), true, true) = (steps.last_mut(), distributed, gather) {
+        last.timings_ms
+            .add("gather", t0.elapsed().as_secs_f64() * 1e3);
+    }
+    if let Some(whole) = &whole {
+        let (ms, bytes) = write_frame_files(whole.as_ref(), &opts.out).map_err(fail)?;
+        tally.output_ms += ms;
+        tally.output_bytes += bytes;
+        if let Some(last) = steps.last_mut().filter(|_| ms > 0.0) {
+            last.timings_ms.add("output", ms);
+        }
+    }
+    Ok(())
+}
+
 /// Runs `scene` as one rank of a distributed run over `comm` (or alone, without one). Rank 0
 /// writes every file, from the state gathered from all ranks; an error that only rank 0 meets
 /// (its files) ends every rank, since the others would wait for it forever.
@@ -177,20 +241,7 @@ pub fn run_ranks(
             Ok(()) => Ok(()),
         }
     };
-    // Everything that can refuse the scene runs before anything is written. A distributed run
-    // spreads the state over its ranks, each within its own machine's memory.
-    let limit = match &comm {
-        Some(c) => opts
-            .max_memory
-            .or_else(crate::sim::footprint::machine_memory)
-            .map(|l| l * c.size() as f64),
-        None => opts.max_memory,
-    };
-    agree(
-        crate::sim::footprint::check_fits(&scene, limit)
-            .map(|_| ())
-            .map_err(|e| RunError::Scene(format!("{source}: {e}"))),
-    )?;
+    agree(fits_the_machines(&scene, opts, comm.as_ref()))?;
     // A distributed run builds, and restores, each rank's share only.
     let scene_error = |e: crate::sim::BuildError| RunError::Scene(format!("{source}: {e}"));
     let mut sim = match &comm {
@@ -240,70 +291,22 @@ pub fn run_ranks(
     // simulation does (frame k is the state at k/fps); it has no steps and no checkpoint.
     let mut initial = sim.frame == 0;
     while initial || sim.frame < frames {
-        let mut steps: Vec<StepStats> = Vec::new();
+        let mut steps = Vec::new();
         if !initial {
-            let ran = sim.run_frame_until(
-                |s: &StepStats| {
-                    tally.peak = tally.peak.max(s.memory_bytes);
-                    tally.step_ms += s.timings_ms.get("total").unwrap_or(0.0);
-                    steps.push(s.clone());
-                    bar.step(s);
-                },
-                || stop_asked(opts, comm.as_ref()),
-            );
-            match ran {
-                Err(why) => {
-                    bar.finish();
-                    // The good steps of the frame are kept, so the statistics show the run up to
-                    // it.
-                    write_log(&steps)?;
-                    return Err(RunError::Numerical(format!("{source}: {why}")));
-                }
-                Ok(crate::sim::FrameEnd::Stopped) => {
-                    bar.finish();
-                    write_log(&steps)?;
-                    return Err(checkpoint_stopped(&sim, opts, comm.is_some()).map_err(fail)?);
-                }
-                Ok(crate::sim::FrameEnd::Done) => {}
-            }
+            let c = comm.as_ref();
+            steps = step_frame(
+                &mut sim,
+                opts,
+                c,
+                &mut tally,
+                &mut bar,
+                &mut write_log,
+                &fail,
+            )?;
         }
         let every = sim.scene.output.checkpoint_every;
         let checkpoint = !initial && every > 0 && sim.frame.is_multiple_of(every);
-        let output = &sim.scene.output;
-        let files = output.vdb || output.mesh || output.particles;
-        // A distributed frame assembles its OpenVDB file from the ranks' encoded leaves and its
-        // checkpoint from their encoded tiles; meshes and particle files read the whole state,
-        // gathered once per frame on the rank that writes (timed into the frame's last step as
-        // `gather`).
-        let shared = comm.is_some()
-            && output.vdb
-            && output.vdb_parts
-            && !(output.mesh || output.particles)
-            && crate::output::can_share_frame(&sim);
-        if shared {
-            let (ms, bytes) = write_shared_frame(&sim, opts).map_err(fail)?;
-            tally.output_ms += ms;
-            tally.output_bytes += bytes;
-            if let Some(last) = steps.last_mut() {
-                last.timings_ms.add("output", ms);
-            }
-        }
-        let t0 = Instant::now();
-        let gather = files && !shared;
-        let whole = gather.then(|| sim.gathered()).flatten();
-        if let (Some(last), Some(_), true) = (steps.last_mut(), &comm, gather) {
-            last.timings_ms
-                .add("gather", t0.elapsed().as_secs_f64() * 1e3);
-        }
-        if let Some(whole) = &whole {
-            // The frame's files, timed into its last step's `output` phase.
-            let (ms, bytes) = write_frame_files(whole.as_ref(), &opts.out).map_err(fail)?;
-            tally.output_ms += ms;
-            tally.output_bytes += bytes;
-            if let Some(last) = steps.last_mut().filter(|_| ms > 0.0) {
-                last.timings_ms.add("output", ms);
-            }
-        }
+        write_frame_outputs(&sim, opts, comm.is_some(), &mut steps, &mut tally, &fail)?;
         write_log(&steps)?;
         // Last: a checkpoint never runs ahead of the frames and statistics on disk.
         if checkpoint {
@@ -323,6 +326,44 @@ pub fn run_ranks(
             .map_err(|e| fail(io_error(&format!("cannot write {}", path.display()), e)))?;
     }
     Ok(summary)
+}
+
+/// Steps one frame, counting its steps into `tally` and `bar`, and returns their statistics. A
+/// frame that fails or is stopped by a signal writes the good steps' statistics (`write_log`)
+/// and ends the run: with the failure, or with a checkpoint of where it stopped.
+fn step_frame(
+    sim: &mut Simulation,
+    opts: &RunOptions,
+    comm: Option<&Counted>,
+    tally: &mut Tally,
+    bar: &mut ProgressBar,
+    write_log: &mut dyn FnMut(&[StepStats]) -> Result<(), RunError>,
+    fail: &dyn Fn(RunError) -> RunError,
+) -> Result<Vec<StepStats>, RunError> {
+    let mut steps: Vec<StepStats> = Vec::new();
+    let ran = sim.run_frame_until(
+        |s: &StepStats| {
+            tally.peak = tally.peak.max(s.memory_bytes);
+            tally.step_ms += s.timings_ms.get("total").unwrap_or(0.0);
+            steps.push(s.clone());
+            bar.step(s);
+        },
+        || stop_asked(opts, comm),
+    );
+    match ran {
+        Err(why) => {
+            bar.finish();
+            // The good steps of the frame are kept, so the statistics show the run up to it.
+            write_log(&steps)?;
+            Err(RunError::Numerical(format!("{}: {why}", sim.scene.source)))
+        }
+        Ok(crate::sim::FrameEnd::Stopped) => {
+            bar.finish();
+            write_log(&steps)?;
+            Err(checkpoint_stopped(sim, opts, comm.is_some()).map_err(fail)?)
+        }
+        Ok(crate::sim::FrameEnd::Done) => Ok(steps),
+    }
 }
 
 /// What a run adds up over its steps and frames.

@@ -7,7 +7,7 @@
 //! of the surface the outward normal part of each push is therefore removed: particles there move
 //! along the surface or inwards, never out.
 
-use super::Particles;
+use super::{Bucket, Particles};
 use crate::advect::PositionClamp;
 use crate::grid::Domain;
 use crate::grid::{central_gradient, tile_origin, Field, Halo, Sampler, Topology};
@@ -44,39 +44,10 @@ pub fn correct_positions(
     let moves: Vec<Vec<[f32; 3]>> = (0..buckets.len())
         .into_par_iter()
         .map(|s| {
-            let b = &buckets[s];
-            if b.is_empty() || !halo.owns(s) {
+            if buckets[s].is_empty() || !halo.owns(s) {
                 return Vec::new();
             }
-            let origin = tile_origin(topology.coord(s));
-            let row = topology.neighbors(s);
-            let mut out = vec![[0.0f32; 3]; b.len()];
-            for (i, d) in out.iter_mut().enumerate() {
-                let p = b.pos[i];
-                super::visit_near(buckets, row, origin, p, r2, |t, j, o| {
-                    if t == s && j == i {
-                        return true;
-                    }
-                    let e = [p[0] - o[0], p[1] - o[1], p[2] - o[2]];
-                    let dist2 = dot(e, e);
-                    if dist2 >= r2 * r2 {
-                        return true;
-                    }
-                    let dist = dist2.sqrt();
-                    if dist < 1e-6 {
-                        // Coincident: separate along a direction fixed by the pair's order.
-                        let dir = if (t, j) < (s, i) { 1.0 } else { -1.0 };
-                        d[0] += dir * 0.5 * r2;
-                        return true;
-                    }
-                    let push = 0.5 * (r2 - dist) / dist;
-                    d[0] += push * e[0];
-                    d[1] += push * e[1];
-                    d[2] += push * e[2];
-                    true
-                });
-            }
-            out
+            separations(buckets, topology, s, r2)
         })
         .collect();
     let moved = moves
@@ -98,40 +69,88 @@ pub fn correct_positions(
             }
             let sd = solid.map(|f| Sampler::new(f, topology, s));
             let ph = Sampler::new(phi, topology, s);
-            for (i, d) in m.iter().enumerate() {
-                if d[0] == 0.0 && d[1] == 0.0 && d[2] == 0.0 {
-                    continue;
-                }
-                let p = b.pos[i];
-                let mut d = *d;
-                // φ read with the walls' Neumann clamp (beyond a wall is only background air).
-                let phi_at = |q: [f32; 3]| ph.trilinear(clamp.apply(q));
-                if phi_at(p) > -h {
-                    let g = central_gradient(p, phi_at);
-                    let n2 = dot(g, g);
-                    let out = dot(d, g);
-                    if n2 > 0.0 && out > 0.0 {
-                        for a in 0..3 {
-                            d[a] -= out / n2 * g[a];
-                        }
-                    }
-                }
-                let mut q = clamp.apply(add(p, d));
-                if let Some(sd) = &sd {
-                    q = clamp.apply(super::advect::push_out_of_solid(sd, &clamp, q));
-                }
-                let dp = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
-                // u ← u + J_u Δp. J_u is the particle's APIC matrix C: the gradient of the grid
-                // velocity (per cell) the last grid-to-particle transfer interpolated, from the
-                // same grid velocity the step moves the particles through. Seeds carry C = 0
-                // until their first transfer, as do a source's particles, whose velocity is
-                // uniform.
-                let c = &b.affine[i];
-                for a in 0..3 {
-                    b.vel[i][a] += c[(a, 0)] * dp[0] + c[(a, 1)] * dp[1] + c[(a, 2)] * dp[2];
-                }
-                b.pos[i] = q;
-            }
+            apply_separations(b, &m, &ph, sd.as_ref(), &clamp, h);
         });
     moved
+}
+
+/// The push of each particle of bucket `s` away from the particles within `r2` of it (half the
+/// overlap each), in bucket order.
+fn separations(buckets: &[Bucket], topology: &Topology, s: usize, r2: f32) -> Vec<[f32; 3]> {
+    let b = &buckets[s];
+    let origin = tile_origin(topology.coord(s));
+    let row = topology.neighbors(s);
+    let mut out = vec![[0.0f32; 3]; b.len()];
+    for (i, d) in out.iter_mut().enumerate() {
+        let p = b.pos[i];
+        super::visit_near(buckets, row, origin, p, r2, |t, j, o| {
+            if t == s && j == i {
+                return true;
+            }
+            let e = [p[0] - o[0], p[1] - o[1], p[2] - o[2]];
+            let dist2 = dot(e, e);
+            if dist2 >= r2 * r2 {
+                return true;
+            }
+            let dist = dist2.sqrt();
+            if dist < 1e-6 {
+                // Coincident: separate along a direction fixed by the pair's order.
+                let dir = if (t, j) < (s, i) { 1.0 } else { -1.0 };
+                d[0] += dir * 0.5 * r2;
+                return true;
+            }
+            let push = 0.5 * (r2 - dist) / dist;
+            d[0] += push * e[0];
+            d[1] += push * e[1];
+            d[2] += push * e[2];
+            true
+        });
+    }
+    out
+}
+
+/// Moves the particles of bucket `b` by their pushes `m`, less what would carry a particle near
+/// the surface (φ from `ph`, within a cell `h`) outward, kept inside the walls and out of the
+/// obstacles (`sd`), with the velocity following the move through the APIC matrix.
+fn apply_separations(
+    b: &mut Bucket,
+    m: &[[f32; 3]],
+    ph: &Sampler,
+    sd: Option<&Sampler>,
+    clamp: &PositionClamp,
+    h: f32,
+) {
+    for (i, d) in m.iter().enumerate() {
+        if d[0] == 0.0 && d[1] == 0.0 && d[2] == 0.0 {
+            continue;
+        }
+        let p = b.pos[i];
+        let mut d = *d;
+        // φ read with the walls' Neumann clamp (beyond a wall is only background air).
+        let phi_at = |q: [f32; 3]| ph.trilinear(clamp.apply(q));
+        if phi_at(p) > -h {
+            let g = central_gradient(p, phi_at);
+            let n2 = dot(g, g);
+            let out = dot(d, g);
+            if n2 > 0.0 && out > 0.0 {
+                for a in 0..3 {
+                    d[a] -= out / n2 * g[a];
+                }
+            }
+        }
+        let mut q = clamp.apply(add(p, d));
+        if let Some(sd) = sd {
+            q = clamp.apply(super::advect::push_out_of_solid(sd, clamp, q));
+        }
+        let dp = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
+        // u ← u + J_u Δp. J_u is the particle's APIC matrix C: the gradient of the grid
+        // velocity (per cell) the last grid-to-particle transfer interpolated, from the same
+        // grid velocity the step moves the particles through. Seeds carry C = 0 until their
+        // first transfer, as do a source's particles, whose velocity is uniform.
+        let c = &b.affine[i];
+        for a in 0..3 {
+            b.vel[i][a] += c[(a, 0)] * dp[0] + c[(a, 1)] * dp[1] + c[(a, 2)] * dp[2];
+        }
+        b.pos[i] = q;
+    }
 }

@@ -8,7 +8,7 @@ use super::stages::{self, share};
 use super::state::FluidGrid;
 use super::stats::{FlowStats, RankStats, StepRule, StepStats, Timings};
 use crate::dist::{Counted, Decomposition};
-use crate::grid::{Coord, Deep, Domain, Field, Halo, Topology, WholeGrid};
+use crate::grid::{Coord, Deep, Domain, Field, Halo, SubField, Topology, WholeGrid};
 use crate::levelset;
 use crate::particles::{Particles, ResampleStats};
 use crate::pressure::{Poisson, ProjectionStats};
@@ -406,31 +406,7 @@ impl Simulation {
             .solver
             .band_cells(plan.particle_band(scene.particles.band));
         let band = (band_cells as f64 * domain.h()) as f32;
-        let mut grid = FluidGrid::new(band, !solids.is_empty());
-        let tiles = levelset::initial_tiles(&scene.liquids, &domain, band);
-        let mut dist = None;
-        match comm {
-            None => {
-                grid.set_tiles(tiles, &domain, &solids);
-            }
-            Some(comm) => {
-                let mut d = decompose(comm, tiles, &scene);
-                grid.set_tiles(d.local_tiles(), &domain, &solids);
-                d.plan(&grid.topology);
-                dist = Some(d);
-            }
-        }
-        let bodies = &scene.liquids;
-        let phi_tiles: Vec<_> = (0..grid.topology.len())
-            .map(|s| levelset::liquid_sdf_tile(bodies, &domain, grid.topology.coord(s), band))
-            .collect();
-        for (s, t) in phi_tiles.into_iter().enumerate() {
-            *grid.phi.tile_mut(s) = t;
-        }
-        levelset::initial_velocity(bodies, &domain, &grid.topology, &mut grid.vel);
-        if scene.kinematic.flow != Flow::Dynamic {
-            stages::prescribe_flow(&mut grid, &scene.kinematic, &domain, 0.0);
-        }
+        let (mut grid, mut dist) = initial_grid(&scene, &domain, &solids, band, comm);
         let mut particles = plan.has_particles().then(|| {
             let carry = crate::particles::Attributes {
                 heat: plan.has_transition(),
@@ -441,55 +417,25 @@ impl Simulation {
         let mut t = Timings::default();
         let redistance = levelset::Interface::Redistance;
         let halo: &dyn Halo = share(dist.as_ref());
-        stages::reinitialize(
-            &mut grid,
-            &domain,
-            &scene.solver,
-            0,
-            redistance,
-            halo,
-            &mut t,
-        );
+        let solver = &scene.solver;
+        stages::reinitialize(&mut grid, &domain, solver, 0, redistance, halo, &mut t);
         let life = scene.particles.ballistic_lifetime;
         let p = particles.as_mut();
-        let solver = &scene.solver;
         let d = dist.as_mut();
         stages::update_topology(&mut grid, p, &domain, &solids, solver, life, d, &[], &mut t);
-        let mut theta = None;
-        let mut last_resample = ResampleStats::default();
         let halo: &dyn Halo = share(dist.as_ref());
-        if let Some(p) = &mut particles {
-            let heat = plan.has_transition().then(|| {
-                stages::share_for_heat(&mut grid, halo);
-                stages::grid_heat(&grid, &domain, &scene.exnb, scene.particles.band, halo)
-            });
-            let r = stages::Reseeding {
-                plan,
-                params: &scene.particles,
-                exnb: &scene.exnb,
-                heat: heat.as_ref(),
-                theta: None,
-                steps: 0,
-                start: true,
-            };
-            last_resample = stages::reseed(p, &grid, &domain, &r, 0.0, halo, &mut t);
-            if plan.has_transition() {
-                theta = Some(stages::rasterize_theta(p, &grid, halo, &mut t));
-            }
-            transfer::grid_to_particles(&grid.topology, p, &grid.vel);
-            p.assign_ids(&grid.topology, halo);
-        }
+        let (theta, last_resample) = match &mut particles {
+            Some(p) => first_seeds(p, &mut grid, &scene, &domain, plan, halo),
+            None => (None, ResampleStats::default()),
+        };
+        let shape_tiles = |s: &crate::shapes::Shape| sources::shape_tiles(s, &domain, band);
         let flow_tiles = (
             scene
                 .sources
                 .iter()
-                .map(|s| sources::shape_tiles(&s.shape, &domain, band))
+                .map(|s| shape_tiles(&s.shape))
                 .collect(),
-            scene
-                .drains
-                .iter()
-                .map(|d| sources::shape_tiles(&d.shape, &domain, band))
-                .collect(),
+            scene.drains.iter().map(|d| shape_tiles(&d.shape)).collect(),
         );
         let (n_sources, n_drains) = (scene.sources.len(), scene.drains.len());
         let mut sim = Simulation {
@@ -751,10 +697,7 @@ impl Simulation {
         let Simulation {
             scene,
             domain,
-            solids,
             grid,
-            particles,
-            theta,
             dist,
             ..
         } = self;
@@ -768,28 +711,7 @@ impl Simulation {
         book.boundaries = -stages::open_face_outflow(grid, domain, dt, halo);
         let speed_before = velocity::max_speed_on(&grid.vel, halo);
         let travel = Travel::census(grid, domain, scene.solver.cfl, dt, halo);
-        // Back-traces must stay inside the ghost ring; past a tile they read all of it.
-        let ring = ring_for_reach(speed_before * dt / domain.h());
-        let long_traces = dist.is_some() && ring > 1;
-        if let Some(d) = dist {
-            if ring > d.ring() {
-                let tiles = d.global_tiles().to_vec();
-                let life = scene.particles.ballistic_lifetime as f32;
-                let p = particles.as_mut();
-                stages::relocate(grid, p, d, tiles, ring, domain, solids, life);
-                // θ lives on the tiles: rasterised again from the same particles.
-                if let (Some(th), Some(p)) = (theta.as_mut(), particles.as_ref()) {
-                    *th = crate::transition::rasterize(&grid.topology, p, &*d);
-                }
-            }
-            if long_traces {
-                let h: &dyn Halo = &*d;
-                h.refresh_all(&mut grid.phi);
-                for v in &mut grid.vel {
-                    h.refresh_all(v);
-                }
-            }
-        }
+        let long_traces = self.reach_ghosts(speed_before * dt);
         self.flowed_volume += book.boundaries;
         let intact = self.move_solids(dt, &mut t);
         let (destroyed, fills_room) = match intact {
@@ -820,6 +742,19 @@ impl Simulation {
         self.time += dt;
         self.steps += 1;
         t.add("total", start.elapsed().as_secs_f64() * 1e3);
+        self.step_stats(dt, book, &travel, speed_before, &moved, t)
+    }
+
+    /// The statistics of the step just taken, with its closed volume book.
+    fn step_stats(
+        &mut self,
+        dt: f64,
+        mut book: Ledger,
+        travel: &Travel,
+        speed_before: f64,
+        moved: &Moved,
+        t: Timings,
+    ) -> StepStats {
         let mut stats = self.stats(dt, speed_before * travel.cells_per_speed, t);
         book.net = self.flowed_volume;
         book.close(stats.liquid_volume);
@@ -830,6 +765,46 @@ impl Simulation {
         stats.over_cfl = travel.over_fraction();
         stats.particle_substeps = moved.substeps;
         stats
+    }
+
+    /// Over several processes, widens the ghost ring to what the step's back-traces reach
+    /// (`travel`: the fastest liquid's path in metres) and, where they reach past a tile,
+    /// refreshes every ghost of φ and the velocity. Returns whether traces are that long.
+    /// Collective.
+    fn reach_ghosts(&mut self, travel: f64) -> bool {
+        let ring = ring_for_reach(travel / self.domain.h());
+        let Simulation {
+            scene,
+            domain,
+            solids,
+            grid,
+            particles,
+            theta,
+            dist,
+            ..
+        } = self;
+        let Some(d) = dist else {
+            return false;
+        };
+        if ring > d.ring() {
+            let tiles = d.global_tiles().to_vec();
+            let life = scene.particles.ballistic_lifetime as f32;
+            let p = particles.as_mut();
+            stages::relocate(grid, p, d, tiles, ring, domain, solids, life);
+            // θ lives on the tiles: rasterised again from the same particles.
+            if let (Some(th), Some(p)) = (theta.as_mut(), particles.as_ref()) {
+                *th = crate::transition::rasterize(&grid.topology, p, &*d);
+            }
+        }
+        let long_traces = ring > 1;
+        if long_traces {
+            let h: &dyn Halo = &*d;
+            h.refresh_all(&mut grid.phi);
+            for v in &mut grid.vel {
+                h.refresh_all(v);
+            }
+        }
+        long_traces
     }
 
     /// The step's book opened (the volume it starts from) and the sources and drains applied:
@@ -1042,6 +1017,14 @@ impl Simulation {
         fault: &mut FirstFault,
         t: &mut Timings,
     ) -> Moved {
+        // Algorithm 1, steps 1–3.
+        let substeps = self.move_particles(dt, fault, t);
+        // Steps 3–4: the transition function's grid heat γ*, then the grid's own advection.
+        let heat = self.advect_grid_state(dt, long_traces, fault, t);
+        // Steps 5–6.
+        let sweeps = self.rebuild_surface(intact, fault, t);
+        self.reseed_particles(heat.as_ref(), dt, fault, t);
+        drop(heat);
         // The next step's bounds, for how far its liquid can reach.
         let next = (self.step_floor(), self.scene.time.max_dt);
         let Simulation {
@@ -1055,99 +1038,7 @@ impl Simulation {
             dist,
             ..
         } = self;
-        let plan = *plan;
-        let pp = &scene.particles;
-        let halo: &dyn Halo = share(dist.as_ref());
-        // Algorithm 1, steps 1–2: move the particles, then spread them evenly.
-        let mut substeps = 0;
-        if let Some(p) = particles.as_mut() {
-            let gravity = scene.physics.gravity;
-            substeps = stages::advect_particles(p, grid, domain, gravity, pp, dt, halo, t);
-            fault.check("particle advection", "the particles", p.all_finite_on(halo));
-            stages::correct_positions(p, grid, domain, pp, halo, t);
-            fault.check(
-                "position correction",
-                "the particles",
-                p.all_finite_on(halo),
-            );
-            // Algorithm 1, step 3 (Algorithm 2, step 6): θ from the particles where they now
-            // are, so the blend below follows them (the last step's θ trails by a step's travel,
-            // and a thin sheet falling half a cell a step leaves it behind).
-            if plan.has_transition() {
-                *theta = Some(stages::rasterize_theta(p, grid, halo, t));
-            }
-        }
-        // Step 3: the transition function's grid heat γ* (Algorithm 2, steps 1–2).
-        let heat = plan.has_transition().then(|| {
-            t.time("transition", || {
-                // Long back-traces refreshed every ghost already.
-                if !long_traces {
-                    stages::share_for_heat(grid, halo);
-                }
-                stages::grid_heat(grid, domain, &scene.exnb, pp.band, halo)
-            })
-        });
-        // Step 4: the grid's own advection.
-        let phase = if plan.has_particles() {
-            "grid_advect"
-        } else {
-            "advect"
-        };
-        let deep = Deep(halo);
-        let reach: &dyn Halo = if long_traces { &deep } else { halo };
-        let cold = theta.as_ref().map(|th| (th, scene.exnb.cold_advection));
-        stages::advect_grid(grid, domain, &scene.solver, cold, dt, phase, reach, t);
-        fault.check("grid advection", "the level set", finite(&grid.phi, halo));
-        let vel_ok = finite_vel(&grid.vel, halo);
-        fault.check("grid advection", "the velocity", vel_ok);
-        // Steps 5–6: particles to grid, the surface update, reinitialisation, the overwrite.
-        let splats = particles
-            .as_mut()
-            .map(|p| stages::particles_to_grid(p, grid, pp.per_cell, halo, t));
-        if let Some(p) = particles.as_mut() {
-            stages::update_surface(grid, p, theta.as_ref(), domain, pp, halo, t);
-            fault.check(
-                "surface reconstruction",
-                "the level set",
-                finite(&grid.phi, halo),
-            );
-        }
-        if let Some(mut ok) = intact {
-            // Covered and uncovered cells take the level set of the liquid beside them: a cell a
-            // moving wall uncovers would otherwise keep what advection brought out of the solid.
-            let layers = (grid.band / domain.h() as f32).ceil() as u32 + 2;
-            t.time("solids", || {
-                crate::grid::extend(&grid.topology, &mut grid.phi, &mut ok, layers, halo)
-            });
-        }
-        let rule = interface_rule(plan.has_particles(), theta.as_ref());
-        let solver = &scene.solver;
-        let sweeps = stages::reinitialize(grid, domain, solver, self.steps, rule, halo, t);
-        fault.check("reinitialisation", "the level set", finite(&grid.phi, halo));
-        if let Some(splats) = &splats {
-            stages::overwrite_velocity(grid, splats, halo, t);
-            fault.check(
-                "particle-to-grid transfer",
-                "the velocity",
-                finite_vel(&grid.vel, halo),
-            );
-        }
-        // Algorithm 2, steps 3–5: seeding where γ* > 0, cooling, heat update. γ* lives on this
-        // step's topology, which is about to change, and ends here.
-        if let Some(p) = particles.as_mut() {
-            let r = stages::Reseeding {
-                plan,
-                params: pp,
-                exnb: &scene.exnb,
-                heat: heat.as_ref(),
-                theta: theta.as_ref(),
-                steps: self.steps,
-                start: false,
-            };
-            self.last_resample = stages::reseed(p, grid, domain, &r, dt, halo, t);
-            fault.check("reseeding", "the particles", p.all_finite_on(halo));
-        }
-        drop(heat);
+        let (pp, solver) = (&scene.particles, &scene.solver);
         let p = particles.as_mut();
         let d = dist.as_mut();
         let reach_cells = stages::follow_the_band(grid, p, domain, solids, solver, pp, next, d, t);
@@ -1165,6 +1056,165 @@ impl Simulation {
             substeps,
             reach_cells,
         }
+    }
+
+    /// Algorithm 1, steps 1–2: the particles moved, then spread evenly; step 3 (Algorithm 2,
+    /// step 6): θ from the particles where they now are, so the blend follows them (the last
+    /// step's θ trails by a step's travel, and a thin sheet falling half a cell a step leaves it
+    /// behind). Returns the most substeps a particle took (0 without particles).
+    fn move_particles(&mut self, dt: f64, fault: &mut FirstFault, t: &mut Timings) -> u32 {
+        let Simulation {
+            scene,
+            domain,
+            grid,
+            particles,
+            theta,
+            plan,
+            dist,
+            ..
+        } = self;
+        let Some(p) = particles.as_mut() else {
+            return 0;
+        };
+        let (pp, halo) = (&scene.particles, share(dist.as_ref()));
+        let gravity = scene.physics.gravity;
+        let substeps = stages::advect_particles(p, grid, domain, gravity, pp, dt, halo, t);
+        fault.check("particle advection", "the particles", p.all_finite_on(halo));
+        stages::correct_positions(p, grid, domain, pp, halo, t);
+        let ok = p.all_finite_on(halo);
+        fault.check("position correction", "the particles", ok);
+        if plan.has_transition() {
+            *theta = Some(stages::rasterize_theta(p, grid, halo, t));
+        }
+        substeps
+    }
+
+    /// Algorithm 1, step 3: the transition function's grid heat γ* (Algorithm 2, steps 1–2),
+    /// returned for the reseeding; step 4: the grid's own advection. `long_traces`: every ghost
+    /// was refreshed for back-traces past a tile.
+    fn advect_grid_state(
+        &mut self,
+        dt: f64,
+        long_traces: bool,
+        fault: &mut FirstFault,
+        t: &mut Timings,
+    ) -> Option<SubField<f32>> {
+        let Simulation {
+            scene,
+            domain,
+            grid,
+            theta,
+            plan,
+            dist,
+            ..
+        } = self;
+        let halo: &dyn Halo = share(dist.as_ref());
+        let heat = plan.has_transition().then(|| {
+            t.time("transition", || {
+                // Long back-traces refreshed every ghost already.
+                if !long_traces {
+                    stages::share_for_heat(grid, halo);
+                }
+                stages::grid_heat(grid, domain, &scene.exnb, scene.particles.band, halo)
+            })
+        });
+        let phase = if plan.has_particles() {
+            "grid_advect"
+        } else {
+            "advect"
+        };
+        let deep = Deep(halo);
+        let reach: &dyn Halo = if long_traces { &deep } else { halo };
+        let cold = theta.as_ref().map(|th| (th, scene.exnb.cold_advection));
+        stages::advect_grid(grid, domain, &scene.solver, cold, dt, phase, reach, t);
+        fault.check("grid advection", "the level set", finite(&grid.phi, halo));
+        let vel_ok = finite_vel(&grid.vel, halo);
+        fault.check("grid advection", "the velocity", vel_ok);
+        heat
+    }
+
+    /// Algorithm 1, steps 5–6: particles to grid, the surface update, reinitialisation and the
+    /// velocity overwrite. `intact`: where obstacles moved, the cells whose level set survived
+    /// the step. Returns the reinitialisation's sweeps.
+    fn rebuild_surface(
+        &mut self,
+        intact: Option<Field<u8>>,
+        fault: &mut FirstFault,
+        t: &mut Timings,
+    ) -> u32 {
+        let Simulation {
+            scene,
+            domain,
+            grid,
+            particles,
+            theta,
+            plan,
+            dist,
+            ..
+        } = self;
+        let (pp, halo) = (&scene.particles, share(dist.as_ref()));
+        let splats = particles
+            .as_mut()
+            .map(|p| stages::particles_to_grid(p, grid, pp.per_cell, halo, t));
+        if let Some(p) = particles.as_mut() {
+            stages::update_surface(grid, p, theta.as_ref(), domain, pp, halo, t);
+            let ok = finite(&grid.phi, halo);
+            fault.check("surface reconstruction", "the level set", ok);
+        }
+        if let Some(mut ok) = intact {
+            // Covered and uncovered cells take the level set of the liquid beside them: a cell a
+            // moving wall uncovers would otherwise keep what advection brought out of the solid.
+            let layers = (grid.band / domain.h() as f32).ceil() as u32 + 2;
+            t.time("solids", || {
+                crate::grid::extend(&grid.topology, &mut grid.phi, &mut ok, layers, halo)
+            });
+        }
+        let rule = interface_rule(plan.has_particles(), theta.as_ref());
+        let solver = &scene.solver;
+        let sweeps = stages::reinitialize(grid, domain, solver, self.steps, rule, halo, t);
+        fault.check("reinitialisation", "the level set", finite(&grid.phi, halo));
+        if let Some(splats) = &splats {
+            stages::overwrite_velocity(grid, splats, halo, t);
+            let ok = finite_vel(&grid.vel, halo);
+            fault.check("particle-to-grid transfer", "the velocity", ok);
+        }
+        sweeps
+    }
+
+    /// Algorithm 2, steps 3–5: seeding where γ* (`heat`, on this step's topology, which is about
+    /// to change) > 0, cooling, heat update.
+    fn reseed_particles(
+        &mut self,
+        heat: Option<&SubField<f32>>,
+        dt: f64,
+        fault: &mut FirstFault,
+        t: &mut Timings,
+    ) {
+        let Simulation {
+            scene,
+            domain,
+            grid,
+            particles,
+            theta,
+            plan,
+            dist,
+            ..
+        } = self;
+        let Some(p) = particles.as_mut() else {
+            return;
+        };
+        let halo: &dyn Halo = share(dist.as_ref());
+        let r = stages::Reseeding {
+            plan: *plan,
+            params: &scene.particles,
+            exnb: &scene.exnb,
+            heat,
+            theta: theta.as_ref(),
+            steps: self.steps,
+            start: false,
+        };
+        self.last_resample = stages::reseed(p, grid, domain, &r, dt, halo, t);
+        fault.check("reseeding", "the particles", p.all_finite_on(halo));
     }
 
     /// Algorithm 1, steps 7–9: the volume controller's divergence, forces and projection,
@@ -1201,22 +1251,7 @@ impl Simulation {
         });
         let halo: &dyn Halo = share(dist.as_ref());
         // Rate sources' divergence, on the slots of their tiles in the topology of now.
-        let topo = &grid.topology;
-        let rated: Vec<(Vec<Option<Coord>>, &crate::shapes::Shape, f32)> = last_flows
-            .iter()
-            .flat_map(|f| f.1.iter())
-            .map(|&(what, div)| {
-                let (tiles, shape) = match what {
-                    Flowing::Source(i) => (&flow_tiles.0[i], &scene.sources[i].shape),
-                    Flowing::Drain(j) => (&flow_tiles.1[j], &scene.drains[j].shape),
-                };
-                let flags = sources::slot_flags(topo, tiles, |n| halo.owns(n));
-                let origins = (0..topo.len())
-                    .map(|s| flags[s].then(|| crate::grid::tile_origin(topo.coord(s))))
-                    .collect();
-                (origins, shape, div)
-            })
-            .collect();
+        let rated = rated_flows(scene, flow_tiles, last_flows.as_ref(), &grid.topology, halo);
         let local = |s: usize, out: &mut [f32; crate::grid::TILE_VOXELS]| {
             for (origins, shape, div) in &rated {
                 if let Some(o) = origins[s] {
@@ -1639,6 +1674,103 @@ fn rank_stats(
         owned_particles: all.iter().map(|r| u64::from_le_bytes(word(r, 5))).collect(),
         particles_sent: all.iter().map(|r| u64::from_le_bytes(word(r, 6))).collect(),
     }
+}
+
+/// The rate sources' and drains' divergence (1/s) the projection applies, each with its shape
+/// and per slot of `topo` the origin of the tiles its shape covers (owned tiles only).
+#[allow(clippy::type_complexity)]
+fn rated_flows<'a>(
+    scene: &'a Scene,
+    flow_tiles: &(Vec<Vec<Coord>>, Vec<Vec<Coord>>),
+    last_flows: Option<&(FlowStats, Vec<(Flowing, f32)>)>,
+    topo: &Topology,
+    halo: &dyn Halo,
+) -> Vec<(Vec<Option<Coord>>, &'a crate::shapes::Shape, f32)> {
+    last_flows
+        .iter()
+        .flat_map(|f| f.1.iter())
+        .map(|&(what, div)| {
+            let (tiles, shape) = match what {
+                Flowing::Source(i) => (&flow_tiles.0[i], &scene.sources[i].shape),
+                Flowing::Drain(j) => (&flow_tiles.1[j], &scene.drains[j].shape),
+            };
+            let flags = sources::slot_flags(topo, tiles, |n| halo.owns(n));
+            let origins = (0..topo.len())
+                .map(|s| flags[s].then(|| crate::grid::tile_origin(topo.coord(s))))
+                .collect();
+            (origins, shape, div)
+        })
+        .collect()
+}
+
+/// The grid of the first frame: the liquid's tiles (over several processes, this rank's share of
+/// them), its level set and velocity, the prescribed flow of a kinematic scene.
+fn initial_grid(
+    scene: &Scene,
+    domain: &Domain,
+    solids: &Solids,
+    band: f32,
+    comm: Option<Counted>,
+) -> (FluidGrid, Option<Decomposition>) {
+    let mut grid = FluidGrid::new(band, !solids.is_empty());
+    let tiles = levelset::initial_tiles(&scene.liquids, domain, band);
+    let mut dist = None;
+    match comm {
+        None => {
+            grid.set_tiles(tiles, domain, solids);
+        }
+        Some(comm) => {
+            let mut d = decompose(comm, tiles, scene);
+            grid.set_tiles(d.local_tiles(), domain, solids);
+            d.plan(&grid.topology);
+            dist = Some(d);
+        }
+    }
+    let bodies = &scene.liquids;
+    let phi_tiles: Vec<_> = (0..grid.topology.len())
+        .map(|s| levelset::liquid_sdf_tile(bodies, domain, grid.topology.coord(s), band))
+        .collect();
+    for (s, t) in phi_tiles.into_iter().enumerate() {
+        *grid.phi.tile_mut(s) = t;
+    }
+    levelset::initial_velocity(bodies, domain, &grid.topology, &mut grid.vel);
+    if scene.kinematic.flow != Flow::Dynamic {
+        stages::prescribe_flow(&mut grid, &scene.kinematic, domain, 0.0);
+    }
+    (grid, dist)
+}
+
+/// The first particles (seeded where the method wants them), their velocity from the grid and
+/// their ids; θ from them (EXNB-FLIP). Returns θ and the seeding's statistics.
+fn first_seeds(
+    p: &mut Particles,
+    grid: &mut FluidGrid,
+    scene: &Scene,
+    domain: &Domain,
+    plan: MethodPlan,
+    halo: &dyn Halo,
+) -> (Option<Field<f32>>, ResampleStats) {
+    let mut t = Timings::default();
+    let heat = plan.has_transition().then(|| {
+        stages::share_for_heat(grid, halo);
+        stages::grid_heat(grid, domain, &scene.exnb, scene.particles.band, halo)
+    });
+    let r = stages::Reseeding {
+        plan,
+        params: &scene.particles,
+        exnb: &scene.exnb,
+        heat: heat.as_ref(),
+        theta: None,
+        steps: 0,
+        start: true,
+    };
+    let resampled = stages::reseed(p, grid, domain, &r, 0.0, halo, &mut t);
+    let theta = plan
+        .has_transition()
+        .then(|| stages::rasterize_theta(p, grid, halo, &mut t));
+    transfer::grid_to_particles(&grid.topology, p, &grid.vel);
+    p.assign_ids(&grid.topology, halo);
+    (theta, resampled)
 }
 
 /// Where the particles define the surface, reinitialisation during a step must not move it: all

@@ -50,7 +50,14 @@ pub struct RunOptions {
     /// Set (by a signal handler) when the run is asked to stop: it ends the step in progress,
     /// writes a checkpoint of that state and returns [`RunError::Interrupted`].
     pub stop: Option<Arc<std::sync::atomic::AtomicBool>>,
+    /// Over several ranks, the longest a collective may wait for the others (s) before the run
+    /// ends on every rank (status [`crate::dist::TIMED_OUT`]).
+    pub collective_timeout: f64,
 }
+
+/// The default `--collective-timeout` (s): far past any step's wait at the sizes a shot runs
+/// (the longest measured, a 512 checkpoint gathered, is seconds), and minutes, not hours.
+pub const COLLECTIVE_TIMEOUT: f64 = 600.0;
 
 /// Path of a run's checkpoint.
 pub fn checkpoint_path(out: &std::path::Path) -> PathBuf {
@@ -207,7 +214,9 @@ pub fn run_ranks(
     opts: &RunOptions,
     comm: Option<Arc<dyn Comm>>,
 ) -> Result<RunSummary, RunError> {
-    let comm = comm.filter(|c| c.size() > 1).map(Counted::new);
+    let comm = comm
+        .filter(|c| c.size() > 1)
+        .map(|c| Counted::watched(c, opts.collective_timeout));
     let root = comm.as_ref().is_none_or(|c| c.rank() == 0);
     let opts = &RunOptions {
         progress: if root { opts.progress } else { Progress::Quiet },

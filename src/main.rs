@@ -82,6 +82,10 @@ enum Command {
         /// (default: the machine's memory).
         #[arg(long, value_name = "GB", allow_negative_numbers = true)]
         max_memory: Option<f64>,
+        /// Over MPI: end the run on every rank (status 5) when a collective waits longer than
+        /// this many seconds for the others (a rank stopped, hung or lost its machine).
+        #[arg(long, value_name = "SECONDS", allow_negative_numbers = true)]
+        collective_timeout: Option<f64>,
     },
     /// Run a validation case (sloshing, dam_collapse, zalesak, enright, still_obstacles) and write
     /// its error measures and cost as JSON (to stdout, or --out FILE).
@@ -358,6 +362,7 @@ fn main() -> ExitCode {
             quiet,
             resume,
             max_memory,
+            collective_timeout,
         } => {
             if let Err(e) = set_threads(threads) {
                 eprintln!("error: {e}");
@@ -375,6 +380,13 @@ fn main() -> ExitCode {
             let quiet = quiet || !root;
             if let Some(m) = max_memory.filter(|m| !(m.is_finite() && *m > 0.0)) {
                 eprintln!("error: --max-memory {m}: expected a number of GB > 0");
+                return ExitCode::from(2);
+            }
+            let collective_timeout = collective_timeout.unwrap_or(exnb::driver::COLLECTIVE_TIMEOUT);
+            if !(collective_timeout.is_finite() && collective_timeout >= 0.1) {
+                eprintln!(
+                    "error: --collective-timeout {collective_timeout}: expected a number of seconds, at least 0.1"
+                );
                 return ExitCode::from(2);
             }
             let mut set = scene_options.overrides();
@@ -401,6 +413,7 @@ fn main() -> ExitCode {
                 resume,
                 max_memory: max_memory.map(|gb| gb * 1e9),
                 stop: Some(stop),
+                collective_timeout,
             };
             if let Some(c) = comm.clone() {
                 // A rank that panics must end the run, not leave the others waiting for it.

@@ -250,6 +250,59 @@ fn rank_pids(out: &str, rank: usize) -> Vec<i32> {
     pids
 }
 
+/// A rank that stops answering (SIGSTOP: suspended, not dead, so MPI sees nothing wrong) ends
+/// the run on every rank once a collective has waited `--collective-timeout` for it, with status
+/// 5 and a message that says so, instead of the others spinning forever.
+#[test]
+fn a_stopped_rank_ends_the_run_after_the_collective_timeout() {
+    let out = scratch("mpi-stopped");
+    let o = out.to_str().unwrap().to_string();
+    let mut args = zalesak_args(&o, "40", false);
+    args.extend(["--collective-timeout".to_string(), "2".to_string()]);
+    let mut child = exnb(2, &args_ref(&args))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let second = out.join("zalesak.0002.vdb");
+    let start = Instant::now();
+    while !second.exists() {
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "frame 2 never appeared"
+        );
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let pids = rank_pids(&o, 1);
+    assert_eq!(pids.len(), 1, "rank 1's process: {pids:?}");
+    let stop = Command::new("kill")
+        .args(["-STOP", &pids[0].to_string()])
+        .status();
+    assert!(stop.unwrap().success());
+    let start = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if start.elapsed() > Duration::from_secs(60) {
+            let _ = Command::new("kill")
+                .args(["-KILL", &pids[0].to_string()])
+                .status();
+            let _ = child.kill();
+            panic!("the run still waits 60 s after a rank stopped");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert_eq!(status.code(), Some(5), "{err}");
+    assert!(err.contains("--collective-timeout 2 s"), "{err}");
+    assert!(
+        !out.join("zalesak.0040.vdb").exists(),
+        "the run finished before the rank was stopped"
+    );
+}
+
 #[test]
 fn a_killed_rank_ends_the_run_and_resume_finishes_it() {
     let whole = scratch("mpi-kill-whole");

@@ -6,7 +6,7 @@
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 /// A group of processes running one scene together.
 pub trait Comm: Send + Sync {
@@ -87,12 +87,20 @@ impl Traffic {
     }
 }
 
-/// A communicator with its traffic counted.
+/// A communicator with its traffic counted, and optionally watched: a collective that waits
+/// longer than the timeout for the other ranks (one was stopped, hung or lost its machine) ends
+/// the run on every rank instead of spinning forever.
 #[derive(Clone)]
 pub struct Counted {
     inner: Arc<dyn Comm>,
     traffic: Arc<Traffic>,
+    /// When this rank entered the collective it waits in (ns since `epoch`, 0: in none).
+    waiting: Arc<AtomicU64>,
+    epoch: Instant,
 }
+
+/// The exit status of a run ended because a collective waited past its timeout.
+pub const TIMED_OUT: i32 = 5;
 
 impl Counted {
     /// Counts the traffic of `inner`.
@@ -100,7 +108,51 @@ impl Counted {
         Counted {
             inner,
             traffic: Arc::new(Traffic::default()),
+            waiting: Arc::new(AtomicU64::new(0)),
+            epoch: Instant::now(),
         }
+    }
+
+    /// Counts the traffic of `inner` and watches its collectives: one that waits more than
+    /// `timeout` seconds ends every rank with status [`TIMED_OUT`] (from a watchdog thread,
+    /// which checks a few times a second).
+    pub fn watched(inner: Arc<dyn Comm>, timeout: f64) -> Counted {
+        let c = Counted::new(inner);
+        // Weak: the communicator must drop when the run ends (dropping it finalises MPI).
+        let (waiting, epoch) = (Arc::downgrade(&c.waiting), c.epoch);
+        let comm = Arc::downgrade(&c.inner);
+        let period = Duration::from_secs_f64((timeout / 4.0).clamp(0.05, 1.0));
+        std::thread::spawn(move || loop {
+            std::thread::sleep(period);
+            let Some(since) = waiting.upgrade().map(|w| w.load(Ordering::Relaxed)) else {
+                return;
+            };
+            if since == 0 {
+                continue;
+            }
+            let Some(comm) = comm.upgrade() else {
+                return;
+            };
+            let waited = epoch.elapsed().as_secs_f64() - since as f64 * 1e-9;
+            if waited > timeout {
+                eprintln!(
+                    "exnb: rank {}: waited {waited:.0} s for the other ranks in a collective, past \
+                     --collective-timeout {timeout} s (a rank stopped, hung or lost its machine): \
+                     ending all {} ranks",
+                    comm.rank(),
+                    comm.size()
+                );
+                comm.abort(TIMED_OUT);
+            }
+        });
+        c
+    }
+
+    /// Marks this rank as waiting in a collective until the guard drops.
+    fn enter(&self) -> Waiting<'_> {
+        let now = self.epoch.elapsed().as_nanos().max(1) as u64;
+        self.waiting.store(now, Ordering::Relaxed);
+        Waiting(&self.waiting)
     }
 
     /// What the collectives cost so far.
@@ -121,7 +173,10 @@ impl Counted {
     /// See [`Comm::all_gather`].
     pub fn all_gather(&self, mine: &[u8]) -> Vec<Vec<u8>> {
         let t0 = Instant::now();
-        let r = self.inner.all_gather(mine);
+        let r = {
+            let _waiting = self.enter();
+            self.inner.all_gather(mine)
+        };
         self.traffic.add(mine.len() * (self.size() - 1), t0);
         let got: usize = r.iter().map(|b| b.len()).sum();
         self.traffic
@@ -133,7 +188,10 @@ impl Counted {
     /// See [`Comm::all_to_all`].
     pub fn all_to_all(&self, out: &[Vec<u8>]) -> Vec<Vec<u8>> {
         let t0 = Instant::now();
-        let r = self.inner.all_to_all(out);
+        let r = {
+            let _waiting = self.enter();
+            self.inner.all_to_all(out)
+        };
         let me = self.rank();
         let sent = out
             .iter()
@@ -148,7 +206,10 @@ impl Counted {
     /// See [`Comm::exchange`].
     pub fn exchange(&self, to: &[(usize, &[u8])], from: &[(usize, usize)]) -> Vec<Vec<u8>> {
         let t0 = Instant::now();
-        let r = self.inner.exchange(to, from);
+        let r = {
+            let _waiting = self.enter();
+            self.inner.exchange(to, from)
+        };
         let me = self.rank();
         let sent = to
             .iter()
@@ -163,7 +224,10 @@ impl Counted {
     /// See [`Comm::gather`].
     pub fn gather(&self, mine: &[u8]) -> Option<Vec<Vec<u8>>> {
         let t0 = Instant::now();
-        let r = self.inner.gather(mine);
+        let r = {
+            let _waiting = self.enter();
+            self.inner.gather(mine)
+        };
         let sent = if self.rank() == 0 { 0 } else { mine.len() };
         self.traffic.add(sent, t0);
         r
@@ -172,7 +236,10 @@ impl Counted {
     /// See [`Comm::max`].
     pub fn max(&self, v: f64) -> f64 {
         let t0 = Instant::now();
-        let r = self.inner.max(v);
+        let r = {
+            let _waiting = self.enter();
+            self.inner.max(v)
+        };
         self.traffic.add(8 * (self.size() - 1), t0);
         r
     }
@@ -180,6 +247,15 @@ impl Counted {
     /// See [`Comm::abort`].
     pub fn abort(&self, code: i32) -> ! {
         self.inner.abort(code)
+    }
+}
+
+/// A collective in progress (see [`Counted::enter`]).
+struct Waiting<'a>(&'a AtomicU64);
+
+impl Drop for Waiting<'_> {
+    fn drop(&mut self) {
+        self.0.store(0, Ordering::Relaxed);
     }
 }
 

@@ -11,7 +11,7 @@ pub mod comm;
 pub mod decomposition;
 pub mod partition;
 
-pub use comm::{Alone, Comm, Counted, TrafficTotals};
+pub use comm::{Alone, Comm, Counted, TrafficTotals, TIMED_OUT};
 pub use decomposition::{
     Carried, Decomposition, Layout, Relocation, PARTICLE_WEIGHT, REBALANCE_ABOVE,
 };

@@ -304,7 +304,7 @@ pub fn written_level_set(sim: &Simulation) -> std::borrow::Cow<'_, Field<f32>> {
     };
     if o.smooth > 0 {
         let g = &sim.grid;
-        crate::levelset::smooth(
+        let done = crate::levelset::smooth(
             &g.topology,
             &sim.domain,
             phi.to_mut(),
@@ -313,6 +313,12 @@ pub fn written_level_set(sim: &Simulation) -> std::borrow::Cow<'_, Field<f32>> {
             o.smooth,
             sim.halo(),
         );
+        if done.steps < o.smooth && sim.halo().rank().0 == 0 {
+            eprintln!(
+                "warning: frame {}: `output.smooth` = {} stopped after {} steps: another would have erased thin liquid the volume shift cannot give back; the frame keeps the run's volume",
+                sim.frame, o.smooth, done.steps
+            );
+        }
     }
     phi
 }

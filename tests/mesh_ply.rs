@@ -444,3 +444,34 @@ fn smoothing_what_is_written_evens_the_surface_and_keeps_its_volume() {
     // Output only: the simulation's level set is untouched.
     assert!(sim.grid.phi.tiles() == phi_before.tiles());
 }
+
+/// `output.smooth` at its limit never loses what the run holds: a 0.3 m square sheet 1.5 cells
+/// thick (32 cells, EXNB-FLIP), three frames into its fall, smoothed by 20 steps is written with
+/// the run's volume and a surface (the flow stops before it would erase the sheet), where 16 to
+/// 20 steps wrote nothing.
+#[test]
+fn the_strongest_smoothing_keeps_a_thin_sheet() {
+    let toml = r#"
+        name = "sheet"
+        [domain]
+        resolution = 32
+        ceiling = true
+        [solver]
+        method = "exnb"
+        [output]
+        smooth = 20
+        [[liquid]]
+        shape = "box"
+        min = [0.35, 0.41, 0.35]
+        max = [0.65, 0.456875, 0.65]
+        "#;
+    let mut sim = Simulation::new(scene(toml, &[])).unwrap();
+    run_frames(&mut sim, 3);
+    let held = sim.liquid_volume();
+    let written = output::written_level_set(&sim);
+    let g = &sim.grid;
+    let v = exnb::levelset::liquid_volume(&g.topology, &sim.domain, &written, None);
+    assert!(held > 0.002, "{held}");
+    assert!((v / held - 1.0).abs() < 0.01, "written {v} m³ of {held}");
+    assert!(!output::surface_mesh(&sim).triangles.is_empty());
+}

@@ -23,6 +23,10 @@ pub struct Smoothed {
     pub volume_flowed: f64,
     /// Liquid volume written (m³).
     pub volume_after: f64,
+    /// Steps of the flow taken: fewer than asked where after another no shift within a cell
+    /// could give the volume back (the flow was erasing a thin sheet or small pieces: a 1.5-cell
+    /// sheet falling vanishes by 16 steps, and nothing would be written of it).
+    pub steps: u32,
 }
 
 /// Smooths `phi` (signed distance in metres, clamped to ±`band`) by `steps` steps of
@@ -46,21 +50,33 @@ pub fn smooth(
             volume_before,
             volume_flowed: volume_before,
             volume_after: volume_before,
+            steps: 0,
         };
     }
+    let mut taken = 0;
     for _ in 0..steps {
         let work: Vec<usize> = (0..topology.len())
             .into_par_iter()
             .filter(|&s| halo.owns(s) && phi.tile(s).iter().any(|v| v.abs() < band))
             .collect();
-        let flowed: Vec<[f32; TILE_VOXELS]> = work
+        let mut flowed: Vec<[f32; TILE_VOXELS]> = work
             .par_iter()
             .map(|&s| flow_tile(topology, domain, phi, s, band, h))
             .collect();
-        for (&s, t) in work.iter().zip(flowed) {
-            *phi.tile_mut(s) = t;
+        for (&s, t) in work.iter().zip(flowed.iter_mut()) {
+            std::mem::swap(phi.tile_mut(s), t);
         }
         halo.refresh(phi);
+        let most = volume_and_slope(topology, domain, phi, solid, -h, halo).0;
+        if most < volume_before {
+            // Undone: `flowed` holds the tiles as they were.
+            for (&s, t) in work.iter().zip(flowed.iter()) {
+                *phi.tile_mut(s) = *t;
+            }
+            halo.refresh(phi);
+            break;
+        }
+        taken += 1;
     }
     // The shift c with V(φ + c) = V₀, by Newton's method on the cell-fraction volume (piecewise
     // linear in c, so two or three iterations reach it to rounding).
@@ -87,6 +103,7 @@ pub fn smooth(
         volume_before,
         volume_flowed,
         volume_after,
+        steps: taken,
     }
 }
 

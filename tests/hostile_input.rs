@@ -77,6 +77,43 @@ fn class_2_a_state_too_large_for_the_machine_is_refused_before_allocating() {
     refused(&d, &s, &["--max-memory", "-3"], &["--max-memory"]);
 }
 
+/// Many small overlapping bodies are estimated as the tiles they cover together, not one box
+/// each: 20,000 spheres in a 64-cell box were estimated at ~2.8e8 voxels (the domain has 2.6e5)
+/// and a run of 100,000 refused as 127.6 GB.
+#[test]
+fn class_2_many_small_bodies_are_estimated_as_their_union() {
+    let mut text = String::from("name = \"many\"\n[domain]\nresolution = 64\n");
+    let mut seed = 12345u64;
+    let mut next = || {
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        0.1 + 0.8 * (seed >> 11) as f64 / (1u64 << 53) as f64
+    };
+    for _ in 0..20_000 {
+        let c = [next(), next(), next()];
+        text += &format!(
+            "[[liquid]]\nshape = \"sphere\"\ncenter = [{}, {}, {}]\nradius = 0.03\n",
+            c[0], c[1], c[2]
+        );
+    }
+    let scene = scene(&text, &["solver.method=nbflip"]);
+    let estimate = exnb::sim::footprint::initial_footprint(&scene);
+    let sim = exnb::sim::Simulation::new(scene).unwrap();
+    let active = (sim.grid.topology.len() * 512) as f64;
+    assert!(
+        active <= estimate.voxels && estimate.voxels <= 1.2 * 64.0 * 64.0 * 64.0,
+        "estimate {:.3e} voxels, the run activates {active:.3e}, the domain has 2.6e5 (and a row of tiles past its open top)",
+        estimate.voxels
+    );
+    let particles = sim.particles.as_ref().map_or(0, |p| p.liquid_count()) as f64;
+    assert!(
+        estimate.particles >= particles && estimate.particles <= estimate.voxels * 8.0,
+        "estimate {:.3e} particles, the run seeds {particles:.3e}",
+        estimate.particles
+    );
+}
+
 #[test]
 fn class_3_settings_that_would_never_finish_are_refused_or_stopped() {
     let d = scratch("hostile-forever");

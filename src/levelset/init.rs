@@ -18,23 +18,29 @@ pub struct LiquidBody {
 }
 
 /// Signed distance to the union of the added bodies less the subtracted ones at a world point, and
-/// the index of the nearest added body.
-fn union_sdf(bodies: &[LiquidBody], p: [f64; 3]) -> (f64, usize) {
+/// the index (in `bodies`' order) of the nearest added body.
+fn union_sdf<'a, I>(bodies: I, p: [f64; 3]) -> (f64, usize)
+where
+    I: IntoIterator<Item = &'a LiquidBody> + Clone,
+{
     let mut best = (f64::INFINITY, 0);
-    for (i, b) in bodies.iter().enumerate().filter(|(_, b)| !b.subtract) {
-        let d = b.shape.sdf(p);
-        if d < best.0 {
-            best = (d, i);
+    for (i, b) in bodies.clone().into_iter().enumerate() {
+        if !b.subtract {
+            let d = b.shape.sdf(p);
+            if d < best.0 {
+                best = (d, i);
+            }
         }
     }
-    for b in bodies.iter().filter(|b| b.subtract) {
+    for b in bodies.into_iter().filter(|b| b.subtract) {
         best.0 = best.0.max(-b.shape.sdf(p));
     }
     best
 }
 
 /// φ on one tile: the union's signed distance at cell centres, clamped to ±band; cells outside the
-/// domain are air.
+/// domain are air. Only the bodies that can reach the tile within the band are evaluated, so a
+/// scene of many small bodies costs each tile its neighbours, not all of them.
 pub fn liquid_sdf_tile(
     bodies: &[LiquidBody],
     domain: &Domain,
@@ -42,14 +48,43 @@ pub fn liquid_sdf_tile(
     band: f32,
 ) -> [f32; TILE_VOXELS] {
     let o = tile_origin(tile);
+    let first = domain.transform.voxel_center(o);
+    let last = domain
+        .transform
+        .voxel_center([o[0] + 7, o[1] + 7, o[2] + 7]);
+    let near: Vec<&LiquidBody> = bodies
+        .iter()
+        .filter(|b| may_reach(&b.shape, first, last, band as f64))
+        .collect();
     let mut out = [band; TILE_VOXELS];
+    if near.is_empty() {
+        return out;
+    }
     for ((_, c), v) in tile_voxels(o).zip(out.iter_mut()) {
         if domain.contains(c) {
             let p = domain.transform.voxel_center(c);
-            *v = (union_sdf(bodies, p).0 as f32).clamp(-band, band);
+            *v = (union_sdf(near.iter().copied(), p).0 as f32).clamp(-band, band);
         }
     }
     out
+}
+
+/// Whether `shape` may be within `band` of a point of the box `lo..hi`. An exact signed distance
+/// is at least the distance to the shape's bounding box, so a primitive farther than the band
+/// clamps to the band wherever it is evaluated in the box; unbounded and sampled shapes (whose
+/// values off their band are not distances) are always evaluated.
+fn may_reach(shape: &Shape, lo: [f64; 3], hi: [f64; 3], band: f64) -> bool {
+    let exact = matches!(
+        shape,
+        Shape::Box { .. } | Shape::Sphere { .. } | Shape::Cylinder { .. } | Shape::Capsule { .. }
+    );
+    let Some((blo, bhi)) = shape.bounds().filter(|_| exact) else {
+        return true;
+    };
+    let gap2: f64 = (0..3)
+        .map(|a| (blo[a] - hi[a]).max(lo[a] - bhi[a]).max(0.0).powi(2))
+        .sum();
+    gap2.sqrt() <= band * (1.0 + 1e-6) + 1e-12
 }
 
 /// The tiles that hold liquid or lie within `band` of it, found from the bodies' bounding boxes.

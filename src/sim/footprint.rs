@@ -30,6 +30,11 @@ impl Footprint {
     }
 }
 
+/// Bodies' tile boxes are counted as a union (a set of tile coordinates) while their sum stays
+/// under this many tiles; past it the sum, capped at the domain's tiles, is the bound (a set that
+/// large would itself cost what the estimate is meant to prevent).
+const UNION_LIMIT: f64 = 4_194_304.0;
+
 /// Estimates the initial state of `scene` from its liquid's bounds (f64 throughout, so a huge
 /// resolution gives a huge number, not an overflow).
 pub fn initial_footprint(scene: &Scene) -> Footprint {
@@ -40,26 +45,27 @@ pub fn initial_footprint(scene: &Scene) -> Footprint {
         .solver
         .band_cells(plan.particle_band(scene.particles.band)) as f64
         * h;
-    let lo = d.transform.origin;
-    let size = d.size();
-    let mut voxels = 0.0;
-    let mut surface_cells = 0.0;
-    for body in scene.liquids.iter().filter(|b| !b.subtract) {
-        // Unbounded shapes (planes, waves) may fill the whole domain.
-        let top = crate::vec3::add(lo, size);
-        let (blo, bhi) = body.shape.bounds().unwrap_or((lo, top));
-        let mut tiles = 1.0;
-        let mut extent = [0.0f64; 3];
-        for a in 0..3 {
-            let from = (blo[a] - band).max(lo[a]);
-            let to = (bhi[a] + band).min(top[a]);
-            extent[a] = (to - from).max(0.0) / h;
-            tiles *= (extent[a] / 8.0).ceil() + 1.0;
+    let boxes = body_tile_boxes(scene, band);
+    let sum: f64 = boxes.iter().map(|b| b.tiles).sum();
+    let (dlo, dhi) = d.tile_bounds();
+    let domain_tiles: f64 = (0..3).map(|a| (dhi[a] - dlo[a] + 1) as f64).product();
+    let tiles = if sum <= UNION_LIMIT {
+        let mut set = hashbrown::HashSet::new();
+        for b in &boxes {
+            for x in b.lo[0]..=b.hi[0] {
+                for y in b.lo[1]..=b.hi[1] {
+                    for z in b.lo[2]..=b.hi[2] {
+                        set.insert([x, y, z]);
+                    }
+                }
+            }
         }
-        voxels += tiles * 512.0;
-        surface_cells +=
-            2.0 * (extent[0] * extent[1] + extent[1] * extent[2] + extent[0] * extent[2]);
-    }
+        set.len() as f64
+    } else {
+        sum.min(domain_tiles)
+    };
+    let voxels = tiles * 512.0;
+    let surface_cells: f64 = boxes.iter().map(|b| b.surface_cells).sum();
     let per_cell = scene.particles.per_cell as f64;
     let particles = match plan.particles {
         None => 0.0,
@@ -67,6 +73,52 @@ pub fn initial_footprint(scene: &Scene) -> Footprint {
         Some(_) => (surface_cells * (scene.particles.band as f64 + 1.0)).min(voxels) * per_cell,
     };
     Footprint { voxels, particles }
+}
+
+/// One liquid body's bounding box in tiles (grown by the band, clipped to the domain's tiles).
+struct TileBox {
+    lo: [i64; 3],
+    hi: [i64; 3],
+    /// Tiles in the box (f64: a huge domain's count does not overflow).
+    tiles: f64,
+    /// Cells on the box's surface: where the narrow-band methods seed.
+    surface_cells: f64,
+}
+
+fn body_tile_boxes(scene: &Scene, band: f64) -> Vec<TileBox> {
+    let d = &scene.domain;
+    let h = d.h();
+    let lo = d.transform.origin;
+    let top = crate::vec3::add(lo, d.size());
+    let (dlo, dhi) = d.tile_bounds();
+    let tile = |x: f64, a: usize| -> i64 {
+        let cell = ((x - lo[a]) / h).floor().clamp(-1e15, 1e15) as i64;
+        cell.div_euclid(8).clamp(dlo[a] as i64, dhi[a] as i64)
+    };
+    let mut boxes = Vec::new();
+    for body in scene.liquids.iter().filter(|b| !b.subtract) {
+        // Unbounded shapes (planes, waves) may fill the whole domain.
+        let (blo, bhi) = body.shape.bounds().unwrap_or((lo, top));
+        let mut b = TileBox {
+            lo: [0; 3],
+            hi: [0; 3],
+            tiles: 1.0,
+            surface_cells: 0.0,
+        };
+        let mut extent = [0.0f64; 3];
+        for a in 0..3 {
+            let from = blo[a] - band - h;
+            let to = bhi[a] + band + h;
+            b.lo[a] = tile(from, a);
+            b.hi[a] = tile(to, a).max(b.lo[a]);
+            b.tiles *= (b.hi[a] - b.lo[a] + 1) as f64;
+            extent[a] = (to.min(top[a]) - from.max(lo[a])).max(0.0) / h;
+        }
+        b.surface_cells =
+            2.0 * (extent[0] * extent[1] + extent[1] * extent[2] + extent[0] * extent[2]);
+        boxes.push(b);
+    }
+    boxes
 }
 
 /// This machine's physical memory in bytes (Linux `/proc/meminfo`), if it can be read.

@@ -101,6 +101,51 @@ fn a_rate_source_fills_a_closed_box_at_its_rate() {
     }
 }
 
+/// A rate source emits its rate wherever it is: in air (its liquid falls out of its shape) and
+/// inside an open drain (which empties its shape every step). Before, each refill of its shape
+/// counted on top of the rate: 5-29x the rate in air, ~20x in the drain.
+#[test]
+fn a_rate_source_emits_its_rate_in_air_and_inside_an_open_drain() {
+    let in_air = r#"
+        [[source]]
+        shape = "box"
+        min = [0.2, 0.3, 0.2]
+        max = [0.3, 0.36, 0.3]
+        rate = 0.004
+        velocity = [0.0, -1.0, 0.0]
+"#;
+    let in_drain = r#"
+        [[source]]
+        shape = "box"
+        min = [0.2, 0.02, 0.2]
+        max = [0.3, 0.08, 0.3]
+        rate = 0.004
+        [[drain]]
+        shape = "box"
+        min = [0.15, 0.0, 0.15]
+        max = [0.35, 0.1, 0.35]
+"#;
+    let t = 0.4;
+    for (place, flows) in [("in air", in_air), ("in a drain", in_drain)] {
+        for method in ["levelset", "nbflip", "exnb", "flip"] {
+            let (sim, stats) = run(&tank(flows), method, true, t);
+            // Each step's divergence is booked in the next step: the last step's is to come.
+            let asked = RATE * (t - stats.last().unwrap().dt);
+            let added: f64 = stats.iter().filter_map(|s| s.flows).map(|f| f.added).sum();
+            assert!(
+                (added / asked - 1.0).abs() < 0.03,
+                "{method}, {place}: emitted {added:.6} m³ for {asked:.6}"
+            );
+            assert!(all_finite(&sim));
+        }
+    }
+    // What a source is ahead of its rate is in the checkpoint.
+    let d = scratch("rate-source-resume");
+    let path = write_file(&d, "rate_source.toml", &tank(in_air));
+    let files = ["tank.0004.vdb", "checkpoint.bin"];
+    assert_resumes_to_the_same_bytes(&path, "nbflip", 2, 4, &files);
+}
+
 #[test]
 fn a_source_and_a_drain_of_one_rate_hold_the_volume() {
     let toml = tank(&format!("{SOURCE}{DRAIN}"));

@@ -62,7 +62,7 @@ pub enum CheckpointError {
     #[error("the checkpoint {0} (corrupt)")]
     Corrupt(&'static str),
 }
-const VERSION: u32 = 3;
+const VERSION: u32 = 4;
 
 /// The scene identity a checkpoint must match: its resolved description, frame count excluded
 /// (a resumed run may go further), and how distributed frames are assembled (which changes no
@@ -98,6 +98,9 @@ impl Out {
             self.f64(sim.flowed_volume);
             self.f64(sim.carried_rates.0);
             self.f64(sim.carried_rates.1);
+            for &v in &sim.sources_ahead {
+                self.f64(v);
+            }
         }
         // Which sources and drains acted in the last step.
         let (a, b) = &sim.flows_started;
@@ -430,6 +433,17 @@ fn restore_in(
             "has a rate flow that is not a finite volume",
         ));
     }
+    let mut ahead = vec![0.0; sim.scene.sources.len()];
+    if has_flows(sim) {
+        for v in ahead.iter_mut() {
+            *v = p.f64()?;
+            if !v.is_finite() {
+                return Err(CheckpointError::Corrupt(
+                    "has a source's volume ahead of its rate that is not finite",
+                ));
+            }
+        }
+    }
     let mut started = (
         vec![false; sim.scene.sources.len()],
         vec![false; sim.scene.drains.len()],
@@ -480,6 +494,7 @@ fn restore_in(
     sim.flowed_volume = flowed;
     sim.flows_started = started;
     sim.carried_rates = carried;
+    sim.sources_ahead = ahead;
     Ok(())
 }
 

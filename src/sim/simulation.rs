@@ -153,6 +153,9 @@ pub struct Simulation {
     /// What they asked of the last step's projection, if it could apply it (liquid that
     /// borders air): the liquid moves by it in this step, which books it.
     pub carried_rates: (f64, f64),
+    /// Per source of the scene, what its fills put in ahead of its rate (m³; a rate source's
+    /// fill is part of its rate, and negative is what it is behind, at most one step's share).
+    pub sources_ahead: Vec<f64>,
     /// This rank's share of the tiles in a distributed run (`None` on one process, which holds
     /// every tile).
     pub(super) dist: Option<Decomposition>,
@@ -215,30 +218,55 @@ struct FlowEffect {
     booked: f64,
     /// What it asks of the projection, booked once the projection applied it (m³).
     rate: f64,
+    /// A rate source's fills ahead of its rate after the step (m³; see
+    /// [`Simulation::sources_ahead`]).
+    ahead: f64,
     /// The divergence (1/s) it asks of the liquid cells in its shape.
     divergence: Option<f32>,
 }
 
+/// What a source brings from its last step.
+#[derive(Clone, Copy)]
+struct SourcePast {
+    /// It acted in the last step.
+    started: bool,
+    /// Its fills ahead of its rate (m³).
+    ahead: f64,
+}
+
 /// A source acting over a step on the tiles `tiles` of its shape: it fills its shape (a rate
-/// source only while its shape is less than half full, asking the projection for the rest of
-/// its volume as a divergence of its liquid cells), sets its particles' velocity and seeds it
-/// (`seeds`: the particle parameters and the step). `started`: it acted in the last step.
+/// source only while its shape is less than half full and its fills are not ahead of its rate,
+/// asking the projection for the rest of its volume as a divergence of its liquid cells), sets
+/// its particles' velocity and seeds it (`seeds`: the particle parameters and the step).
 fn act_source(
     site: &FlowSite,
     grid: &mut FluidGrid,
     particles: Option<&mut Particles>,
     s: &sources::Source,
     tiles: &[Coord],
-    started: bool,
+    past: SourcePast,
     seeds: (&crate::particles::ParticleParams, u64),
 ) -> FlowEffect {
     let FlowSite { domain, halo, dt } = *site;
     let topo = &grid.topology;
     let flags = sources::slot_flags(topo, tiles, |n| halo.owns(n));
     let solid = grid.solid.as_ref();
-    let stamp = s.rate.is_none() || {
-        let (inside, room) = sources::measure(topo, domain, &grid.phi, solid, &s.shape, &flags);
-        halo.sum(topo, &inside) < 0.5 * halo.sum(topo, &room)
+    let stamp = match s.rate {
+        None => Some(0.0),
+        Some(q) => {
+            let (inside, room) = sources::measure(topo, domain, &grid.phi, solid, &s.shape, &flags);
+            let low = halo.sum(topo, &inside) < 0.5 * halo.sum(topo, &room);
+            let budget = q * dt - past.ahead;
+            (low && budget > 0.0).then(|| {
+                let volume = |c: f32| {
+                    let v = sources::stamp_volume(
+                        topo, domain, &grid.phi, solid, &s.shape, &flags, grid.band, c,
+                    );
+                    halo.sum(topo, &v)
+                };
+                shrink_to(volume, budget, domain.h() as f32)
+            })
+        }
     };
     let fields = (&mut grid.phi, &mut grid.vel);
     let f = sources::fill(topo, domain, fields, solid, s, &flags, grid.band, stamp);
@@ -246,6 +274,7 @@ fn act_source(
     let mut e = FlowEffect {
         booked: added,
         rate: 0.0,
+        ahead: 0.0,
         divergence: None,
     };
     match s.rate {
@@ -258,18 +287,27 @@ fn act_source(
             let out = sources::crossing(topo, domain, fields, &s.shape, &flags, dt, Way::Out);
             let back = sources::crossing(topo, domain, fields, &s.shape, &flags, dt, Way::In);
             let flux = halo.sum(topo, &out) - halo.sum(topo, &back);
-            e.booked = if started {
+            e.booked = if past.started {
                 flux.max(added)
             } else {
                 flux + added
             };
         }
+        // The fill is part of the rate: a shape emptied every step (by an open drain, by a fast
+        // fall) would otherwise emit its volume each step. What the fill put in beyond the step's
+        // share is paid back before the source fills or pushes again.
         Some(q) => {
+            let due = q * dt - past.ahead - added;
             let held = halo.sum(topo, &f.inside);
             if held > 0.0 {
-                e.divergence = Some(((q * dt - added) / (dt * held)).max(0.0) as f32);
-                e.rate = (q * dt - added).max(0.0);
+                e.divergence = Some((due / (dt * held)).max(0.0) as f32);
+                e.rate = due.max(0.0);
             }
+            e.ahead = if e.rate > 0.0 {
+                0.0
+            } else {
+                (-due).max(-q * dt)
+            };
         }
     }
     if let Some(p) = particles {
@@ -278,6 +316,33 @@ fn act_source(
         sources::seed_particles(p, topo, domain, s, &flags, (pp.per_cell, pp.seed, step));
     }
     e
+}
+
+/// The smallest offset c ≥ 0 (metres, to within a ten-thousandth of `h`) whose stamp adds at
+/// most `budget` m³, given `volume(c)`, what the stamp shrunk by c adds (non-increasing in c): a
+/// rate source fills only what its rate allows in the step. The whole shape (c = 0) when that is
+/// within the budget; doubling from `h`, then bisection.
+fn shrink_to(volume: impl Fn(f32) -> f64, budget: f64, h: f32) -> f32 {
+    if volume(0.0) <= budget {
+        return 0.0;
+    }
+    let (mut lo, mut hi) = (0.0f32, h);
+    while volume(hi) > budget {
+        lo = hi;
+        hi *= 2.0;
+        if hi > 1e6 * h {
+            return hi;
+        }
+    }
+    while hi - lo > 1e-4 * h {
+        let mid = 0.5 * (lo + hi);
+        if volume(mid) > budget {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    hi
 }
 
 /// A drain acting over a step on the tiles `tiles` of its shape: a rate drain is a sink in the
@@ -309,6 +374,7 @@ fn act_drain(
         return FlowEffect {
             booked: 0.0,
             rate: take,
+            ahead: 0.0,
             divergence: (held > 0.0).then(|| (-take / (dt * held)) as f32),
         };
     }
@@ -328,6 +394,7 @@ fn act_drain(
     FlowEffect {
         booked,
         rate: 0.0,
+        ahead: 0.0,
         divergence: None,
     }
 }
@@ -460,6 +527,7 @@ impl Simulation {
             step_rule: None,
             flows_started: (vec![false; n_sources], vec![false; n_drains]),
             carried_rates: (0.0, 0.0),
+            sources_ahead: vec![0.0; n_sources],
             dist,
         };
         sim.initial_volume = sim.liquid_volume();
@@ -558,6 +626,7 @@ impl Simulation {
             step_rule: None,
             flows_started: self.flows_started.clone(),
             carried_rates: self.carried_rates,
+            sources_ahead: self.sources_ahead.clone(),
             dist: None,
         }))
     }
@@ -888,6 +957,7 @@ impl Simulation {
             dist,
             flow_tiles,
             steps,
+            sources_ahead,
             ..
         } = self;
         let halo: &dyn Halo = share(dist.as_ref());
@@ -906,9 +976,13 @@ impl Simulation {
                 p,
                 &scene.sources[i],
                 &flow_tiles.0[i],
-                started.0[i],
+                SourcePast {
+                    started: started.0[i],
+                    ahead: sources_ahead[i],
+                },
                 seeds,
             );
+            sources_ahead[i] = e.ahead;
             stats.added += e.booked;
             rates.0 += e.rate;
             divergence.extend(e.divergence.map(|d| (Flowing::Source(i), d)));

@@ -107,9 +107,52 @@ pub fn measure(
         .unzip()
 }
 
-/// Fills `source`'s shape on the flagged slots: with `stamp`, φ = min(φ, d) with d its signed
-/// distance (clamped to ±`band`); every face whose centre lies inside takes the source's
-/// velocity. Only flagged slots change (their ghosts are the caller's to refresh).
+/// Per flagged slot, the volume (m³) the stamp φ = min(φ, d + `offset`) would add (d the shape's
+/// signed distance clamped to ±`band`, as [`fill`] stamps it): what a rate source's fill costs
+/// when its shape is shrunk by `offset` metres.
+#[allow(clippy::too_many_arguments)]
+pub fn stamp_volume(
+    topology: &Topology,
+    domain: &Domain,
+    phi: &Field<f32>,
+    solid: Option<&Field<f32>>,
+    shape: &Shape,
+    flags: &[bool],
+    band: f32,
+    offset: f32,
+) -> Vec<f64> {
+    let h = domain.h();
+    let cell = h.powi(3);
+    (0..topology.len())
+        .into_par_iter()
+        .map(|s| {
+            if !flags[s] {
+                return 0.0;
+            }
+            let o = tile_origin(topology.coord(s));
+            let mask = topology.active_mask(s);
+            let nb = solid.map(|f| f.neighborhood(topology, s));
+            let t = phi.tile(s);
+            let mut added = 0.0f64;
+            for (n, c) in tile_voxels(o) {
+                if !mask.get(n) || nb.as_ref().is_some_and(|nb| cell_in_solid(nb, n)) {
+                    continue;
+                }
+                let d = shape.sdf(domain.transform.voxel_center(c)) as f32 + offset;
+                if d < t[n] {
+                    let after = cell_fraction(d.clamp(-band, band), h as f32);
+                    added += (after - cell_fraction(t[n], h as f32)) as f64;
+                }
+            }
+            added * cell
+        })
+        .collect()
+}
+
+/// Fills `source`'s shape on the flagged slots: with `stamp` (an offset c ≥ 0, metres),
+/// φ = min(φ, d + c) with d its signed distance (clamped to ±`band`); every face whose centre
+/// lies inside takes the source's velocity. Only flagged slots change (their ghosts are the
+/// caller's to refresh).
 #[allow(clippy::too_many_arguments)]
 pub fn fill(
     topology: &Topology,
@@ -119,7 +162,7 @@ pub fn fill(
     source: &Source,
     flags: &[bool],
     band: f32,
-    stamp: bool,
+    stamp: Option<f32>,
 ) -> Filled {
     let (phi, vel) = fields;
     let h = domain.h();
@@ -153,8 +196,10 @@ pub fn fill(
                 let d = source.shape.sdf(centre) as f32;
                 let solid_cell = nb.as_ref().is_some_and(|nb| cell_in_solid(nb, n));
                 let before = cell_fraction(pt[n], h as f32);
-                if stamp && d < pt[n] {
-                    pt[n] = d.clamp(-band, band);
+                if let Some(c) = stamp {
+                    if d + c < pt[n] {
+                        pt[n] = (d + c).clamp(-band, band);
+                    }
                 }
                 if !solid_cell {
                     let after = cell_fraction(pt[n], h as f32);

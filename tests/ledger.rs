@@ -334,3 +334,68 @@ fn a_piston_into_a_pool_with_air_above_destroys_nothing() {
         assert!((end - 1.0).abs() < 0.01, "{method}: {end} of the volume");
     }
 }
+
+/// An obstacle sequence whose third frame covers the whole domain closes over a small drop in a
+/// large closed box: every method books the drop as destroyed by the obstacle and the run says
+/// so. Before, the room was not counted when most of the box held no tiles, and the drop
+/// vanished unbooked.
+#[test]
+fn a_sequence_frame_covering_the_domain_books_the_liquid_it_destroys() {
+    let dir = scratch("covering_sequence");
+    let h = 1.0 / 48.0;
+    let corner = ([0.9, 0.9, 0.9], [0.95, 0.95, 0.95]);
+    let all = ([-0.2, -0.2, -0.2], [1.2, 1.2, 1.2]);
+    for (n, (lo, hi)) in [corner, corner, all, all].into_iter().enumerate() {
+        write_box_level_set(&dir.join(format!("wall.{:04}.vdb", n + 1)), lo, hi, h);
+    }
+    let toml = format!(
+        r#"
+        name = "covered"
+        [time]
+        frames = 3
+        [domain]
+        resolution = 48
+        ceiling = true
+        [[liquid]]
+        shape = "sphere"
+        center = [0.5, 0.3, 0.5]
+        radius = 0.1
+        [[obstacle]]
+        vdb = "{}/wall.####.vdb"
+        "#,
+        dir.display()
+    );
+    for method in METHODS {
+        let (sim, stats) = run(&toml, method, 3);
+        assert_closes(&stats, method);
+        let v0 = sim.initial_volume;
+        let destroyed = -total(&stats, |l| l.obstacles);
+        assert!(
+            (destroyed / v0 - 1.0).abs() < 0.05,
+            "{method}: booked {destroyed} m³ destroyed of {v0}"
+        );
+        let end = sim.liquid_volume();
+        assert!(end < 0.01 * v0, "{method}: {end} m³ left of {v0}");
+        // Half-way between frames every cell is half solid, with room enough: the controller
+        // answers that step's loss (13 % of the drop with the level set) until the room closes.
+        let controller = total(&stats, |l| l.controller).abs();
+        assert!(controller < 0.2 * v0, "{method}: controller {controller}");
+    }
+    let path = write_file(&dir, "covered.toml", &toml);
+    let out = exnb_run(&[
+        "run",
+        &path,
+        "--frames",
+        "3",
+        "--quiet",
+        "--out",
+        &format!("{}/out", dir.display()),
+    ]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    assert!(
+        out.stderr
+            .contains("a moving obstacle closes over liquid that has no room left"),
+        "{}",
+        out.stderr
+    );
+}

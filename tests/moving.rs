@@ -275,42 +275,7 @@ fn a_thin_moving_wall_lets_no_liquid_through() {
 /// Writes the 0.2 m box of `PLUNGE` lowered by `drop` m as an OpenVDB level set with voxels of
 /// `h` (voxel centres on the simulation's nodes), a band of three voxels.
 fn write_box(path: &std::path::Path, drop: f64, h: f64) {
-    use exnb::io::vdb::{encode_file, AnyGrid, Compression, GridClass, Leaf, VdbGrid};
-    let (lo, hi) = ([0.15, 0.3 - drop, 0.15], [0.35, 0.45 - drop, 0.35]);
-    let shape = exnb::shapes::Shape::Box { min: lo, max: hi };
-    let band = 3.0 * h;
-    let mut leaves: std::collections::BTreeMap<[i32; 3], Leaf<f32>> = Default::default();
-    let first: [i32; 3] = std::array::from_fn(|a| ((lo[a] - band) / h).floor() as i32 - 1);
-    let last: [i32; 3] = std::array::from_fn(|a| ((hi[a] + band) / h).ceil() as i32 + 1);
-    for i in first[0]..=last[0] {
-        for j in first[1]..=last[1] {
-            for k in first[2]..=last[2] {
-                let d = shape.sdf([i as f64 * h, j as f64 * h, k as f64 * h]);
-                if d.abs() >= band {
-                    continue;
-                }
-                let c = [i, j, k];
-                let o = c.map(|v| v & !7);
-                leaves
-                    .entry(o)
-                    .or_insert_with(|| Leaf::new(o, band as f32))
-                    .set_active(voxel_offset(c), d as f32);
-            }
-        }
-    }
-    let grid = VdbGrid {
-        name: "surface".into(),
-        class: GridClass::LevelSet,
-        background: band as f32,
-        leaves: leaves.into_values().collect(),
-        tiles: Vec::new(),
-        voxel_size: h,
-        translation: [0.0; 3],
-        metadata: Vec::new(),
-        vector_type: None,
-    };
-    let bytes = encode_file(&[AnyGrid::Float(grid)], Compression::Zip, false, 7);
-    std::fs::write(path, bytes).unwrap();
+    write_box_level_set(path, [0.15, 0.3 - drop, 0.15], [0.35, 0.45 - drop, 0.35], h);
 }
 
 /// Where `PLUNGE`'s keyframes put the box at `t`: 0.2 m lower from 0.1 s to 0.4 s.

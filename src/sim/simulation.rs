@@ -1068,11 +1068,12 @@ impl Simulation {
             None => g.topology.coords(),
         };
         let (domain, halo) = (&self.domain, self.halo());
-        let room = solids::capacity(domain, &g.topology, &self.solids, solid, global, halo);
+        let aim = self.initial_volume + self.flowed_volume;
+        let topo = &g.topology;
+        let room = solids::capacity(domain, topo, &self.solids, solid, global, aim, halo);
         let Some(room) = room else {
             return (0.0, false);
         };
-        let aim = self.initial_volume + self.flowed_volume;
         let destroyed = (aim - room).max(0.0);
         self.flowed_volume -= destroyed;
         (destroyed, aim >= room * (1.0 - FULL_ROOM))

@@ -411,29 +411,27 @@ fn face_open_in_domain(domain: &Domain, g: [i32; 3], axis: usize) -> f32 {
     1.0
 }
 
+/// Missing tiles of the box evaluated together before [`capacity`] checks whether it has found
+/// room enough.
+const ROOM_CHUNK: u64 = 4096;
+
 /// The volume the liquid can occupy (m³): the open part of the box's cells, from the obstacles'
 /// node distances (`solid`) on the active tiles and from `solids` on the box's missing tiles
-/// (those inside an obstacle). `global` lists every active tile of the run (sorted). `None` where
-/// the room is unbounded or not worth counting: a face is open, or more of the box is missing
-/// than active (air, most likely, and room enough). Collective.
+/// (those in air or inside an obstacle). `global` lists every active tile of the run (sorted).
+/// The missing tiles are visited in chunks, in the box's order, until the room exceeds `enough`
+/// by 1 % (a drop in a large domain finds that in the first chunk; an obstacle covering the
+/// domain visits every tile): the result is the room, or a lower bound above `enough`. `None`
+/// where a face is open (the room is unbounded). Collective.
 pub fn capacity(
     domain: &Domain,
     topology: &Topology,
     solids: &Solids,
     solid: &Field<f32>,
     global: &[[i32; 3]],
+    enough: f64,
     halo: &dyn Halo,
 ) -> Option<f64> {
     if domain.any_open() {
-        return None;
-    }
-    let n = |a: usize| (domain.cells[a] + crate::grid::TILE_DIM - 1) / crate::grid::TILE_DIM;
-    let box_tiles = (0..3).map(|a| n(a) as u64).product::<u64>();
-    let active = global
-        .iter()
-        .filter(|&&c| !domain.tile_beyond_box(c))
-        .count() as u64;
-    if box_tiles > 2 * active {
         return None;
     }
     let (h, cell) = (domain.h(), domain.h().powi(3));
@@ -444,8 +442,27 @@ pub fn capacity(
             if !halo.owns(s) || domain.tile_beyond_box(topology.coord(s)) {
                 return 0.0;
             }
+            let t = topology.coord(s);
+            // A cell whose upper corners lie in a missing tile (which reads as no solid) takes
+            // the obstacles' distance at its centre, as the missing tiles do.
+            let edge = (1..8).any(|c| {
+                let n = [t[0] + (c >> 2 & 1), t[1] + (c >> 1 & 1), t[2] + (c & 1)];
+                !domain.tile_beyond_box(n)
+                    && topology
+                        .neighbor(s, [n[0] - t[0], n[1] - t[1], n[2] - t[2]])
+                        .is_none()
+            });
+            if edge {
+                let now = solids.at(solids.time);
+                let mask = topology.active_mask(s);
+                let cells = tile_voxels(tile_origin(t)).filter(|&(k, _)| mask.get(k));
+                let sum: f64 = cells
+                    .map(|(_, c)| open(now.sdf(domain.transform.voxel_center(c))))
+                    .sum();
+                return sum * cell;
+            }
             let nodes = solid.neighborhood(topology, s);
-            let o = tile_origin(topology.coord(s));
+            let o = tile_origin(t);
             // A corner on a closed high wall lies in a tile beyond the box, never active (it
             // would read as no solid): the cell takes the node a cell inside, as the faces do.
             let corner = |l: [i32; 3], a: usize, d: i32| {
@@ -467,20 +484,66 @@ pub fn capacity(
             sum * cell
         })
         .collect();
-    let missing: Vec<[i32; 3]> = (0..n(0))
-        .flat_map(|x| (0..n(1)).flat_map(move |y| (0..n(2)).map(move |z| [x, y, z])))
-        .filter(|c| global.binary_search(c).is_err())
-        .collect();
+    let mut room = halo.sum(topology, &parts);
+    let dim = crate::grid::TILE_DIM;
+    let n: [u64; 3] = std::array::from_fn(|a| ((domain.cells[a] + dim - 1) / dim) as u64);
+    let box_tiles = n[0] * n[1] * n[2];
     let now = solids.at(solids.time);
-    let beyond: f64 = missing
-        .par_iter()
-        .map(|&t| {
-            let cells = tile_voxels(tile_origin(t)).filter(|(_, c)| domain.contains(*c));
-            let sum: f64 = cells
-                .map(|(_, c)| open(now.sdf(domain.transform.voxel_center(c))))
-                .sum();
-            sum * cell
-        })
-        .sum();
-    Some(halo.sum(topology, &parts) + beyond)
+    let mut first = 0;
+    while first < box_tiles && room <= 1.01 * enough {
+        let last = (first + ROOM_CHUNK).min(box_tiles);
+        let beyond: f64 = (first..last)
+            .into_par_iter()
+            .map(|i| {
+                let t = [
+                    (i / (n[1] * n[2])) as i32,
+                    ((i / n[2]) % n[1]) as i32,
+                    (i % n[2]) as i32,
+                ];
+                if global.binary_search(&t).is_ok() {
+                    return 0.0;
+                }
+                missing_tile_room(domain, &now, t)
+            })
+            .sum();
+        room += beyond;
+        first = last;
+    }
+    Some(room)
+}
+
+/// The open volume of a tile that holds no state (m³), from the obstacles' signed distance, by
+/// blocks of 4³ cells: the distance is 1-Lipschitz (a moving obstacle's clamp keeps that), so a
+/// block whose centre lies farther from every surface than its cells reach is open or solid
+/// whole, and only the blocks near a surface are evaluated cell by cell.
+fn missing_tile_room(domain: &Domain, now: &Snapshot, t: [i32; 3]) -> f64 {
+    let h = domain.h();
+    let open = |d: f64| (0.5 + d / h).clamp(0.0, 1.0);
+    let reach = 1.5 * 3f64.sqrt() * h + 0.5 * h;
+    let o = tile_origin(t);
+    let mut sum = 0.0;
+    for b in 0..8 {
+        let lo = [
+            o[0] + 4 * (b >> 2 & 1),
+            o[1] + 4 * (b >> 1 & 1),
+            o[2] + 4 * (b & 1),
+        ];
+        let cells = || {
+            (0..64)
+                .map(move |k| [lo[0] + (k >> 4), lo[1] + (k >> 2 & 3), lo[2] + (k & 3)])
+                .filter(|c| domain.contains(*c))
+        };
+        let c = domain.transform.voxel_center(lo);
+        let d = now.sdf([c[0] + 1.5 * h, c[1] + 1.5 * h, c[2] + 1.5 * h]);
+        sum += if d >= reach {
+            cells().count() as f64
+        } else if d <= -reach {
+            0.0
+        } else {
+            cells()
+                .map(|c| open(now.sdf(domain.transform.voxel_center(c))))
+                .sum()
+        };
+    }
+    sum * h.powi(3)
 }

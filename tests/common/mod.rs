@@ -187,3 +187,43 @@ pub fn step_records(dir: &std::path::Path) -> Vec<String> {
         })
         .collect()
 }
+
+/// Writes the box `lo`..`hi` as an OpenVDB level set with voxels of `h` (voxel centres on the
+/// simulation's nodes), a band of three voxels: an obstacle sequence's frame.
+pub fn write_box_level_set(path: &std::path::Path, lo: [f64; 3], hi: [f64; 3], h: f64) {
+    use exnb::io::vdb::{encode_file, AnyGrid, Compression, GridClass, Leaf, VdbGrid};
+    let shape = exnb::shapes::Shape::Box { min: lo, max: hi };
+    let band = 3.0 * h;
+    let mut leaves: std::collections::BTreeMap<[i32; 3], Leaf<f32>> = Default::default();
+    let first: [i32; 3] = std::array::from_fn(|a| ((lo[a] - band) / h).floor() as i32 - 1);
+    let last: [i32; 3] = std::array::from_fn(|a| ((hi[a] + band) / h).ceil() as i32 + 1);
+    for i in first[0]..=last[0] {
+        for j in first[1]..=last[1] {
+            for k in first[2]..=last[2] {
+                let d = shape.sdf([i as f64 * h, j as f64 * h, k as f64 * h]);
+                if d.abs() >= band {
+                    continue;
+                }
+                let c = [i, j, k];
+                let o = c.map(|v| v & !7);
+                leaves
+                    .entry(o)
+                    .or_insert_with(|| Leaf::new(o, band as f32))
+                    .set_active(exnb::grid::voxel_offset(c), d as f32);
+            }
+        }
+    }
+    let grid = VdbGrid {
+        name: "surface".into(),
+        class: GridClass::LevelSet,
+        background: band as f32,
+        leaves: leaves.into_values().collect(),
+        tiles: Vec::new(),
+        voxel_size: h,
+        translation: [0.0; 3],
+        metadata: Vec::new(),
+        vector_type: None,
+    };
+    let bytes = encode_file(&[AnyGrid::Float(grid)], Compression::Zip, false, 7);
+    std::fs::write(path, bytes).unwrap();
+}

@@ -315,7 +315,7 @@ pub fn written_level_set(sim: &Simulation) -> std::borrow::Cow<'_, Field<f32>> {
         );
         if done.steps < o.smooth && sim.halo().rank().0 == 0 {
             eprintln!(
-                "warning: frame {}: `output.smooth` = {} stopped after {} steps: another would have erased thin liquid the volume shift cannot give back; the frame keeps the run's volume",
+                "warning: frame {}: `output.smooth` = {} stopped after {} steps: another would have thinned liquid away (a sheet, a small piece) further than the volume shift can give back; the frame keeps the run's volume",
                 sim.frame, o.smooth, done.steps
             );
         }

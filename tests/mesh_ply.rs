@@ -475,3 +475,52 @@ fn the_strongest_smoothing_keeps_a_thin_sheet() {
     assert!((v / held - 1.0).abs() < 0.01, "written {v} m³ of {held}");
     assert!(!output::surface_mesh(&sim).triangles.is_empty());
 }
+
+/// `output.smooth` at its limit erases no piece beside a larger one: a drop of 2.2 cells' radius
+/// above a pool (level set, 32 cells), smoothed by 20 steps, is still written (a quarter of it:
+/// the flow stops once the surface has moved a cell inward past a liquid cell, and the volume
+/// shift is the whole surface's). The whole volume is no guard here: the pool's surface gives
+/// back what the drop loses (before, the drop was written empty).
+#[test]
+fn the_strongest_smoothing_keeps_a_small_drop_beside_a_pool() {
+    let toml = r#"
+        name = "drop"
+        [domain]
+        resolution = 32
+        ceiling = true
+        [solver]
+        method = "levelset"
+        [output]
+        smooth = 20
+        [[liquid]]
+        shape = "box"
+        min = [-0.1, -0.1, -0.1]
+        max = [1.1, 0.2, 1.1]
+        [[liquid]]
+        shape = "sphere"
+        center = [0.5, 0.6, 0.5]
+        radius = 0.06875
+        "#;
+    let sim = Simulation::new(scene(toml, &[])).unwrap();
+    let g = &sim.grid;
+    let above = |phi: &exnb::grid::Field<f32>| {
+        let h = sim.domain.h();
+        let mut v = 0.0;
+        for s in 0..g.topology.len() {
+            let o = exnb::grid::tile_origin(g.topology.coord(s));
+            for (n, c) in exnb::grid::tile_voxels(o) {
+                if (c[1] as f64 + 0.5) * h > 0.4 {
+                    v += (0.5 - phi.tile(s)[n] as f64 / h).clamp(0.0, 1.0) * h.powi(3);
+                }
+            }
+        }
+        v
+    };
+    let held = above(&g.phi);
+    let written = above(&output::written_level_set(&sim));
+    assert!(held > 1e-4, "{held}");
+    assert!(
+        written > 0.2 * held,
+        "the drop is written with {written} m³ of {held}"
+    );
+}

@@ -23,9 +23,10 @@ pub struct Smoothed {
     pub volume_flowed: f64,
     /// Liquid volume written (m³).
     pub volume_after: f64,
-    /// Steps of the flow taken: fewer than asked where after another no shift within a cell
-    /// could give the volume back (the flow was erasing a thin sheet or small pieces: a 1.5-cell
-    /// sheet falling vanishes by 16 steps, and nothing would be written of it).
+    /// Steps of the flow taken: fewer than asked where another would move the surface more
+    /// than a cell inward past a liquid cell, or no shift within a cell could give the volume
+    /// back (the flow was erasing a thin sheet or small pieces: a 1.5-cell sheet falling
+    /// vanishes by 16 steps, a drop of 2.2 cells' radius beside a pool is written empty at 20).
     pub steps: u32,
 }
 
@@ -53,6 +54,10 @@ pub fn smooth(
             steps: 0,
         };
     }
+    // The liquid cells before the flow, and how deep: no step may leave one receded by more
+    // than a cell, so no piece whose deepest cell is a cell inside is erased (half a cell
+    // stopped the default two steps at a box's corners).
+    let start: Vec<[f32; TILE_VOXELS]> = phi.tiles().to_vec();
     let mut taken = 0;
     for _ in 0..steps {
         let work: Vec<usize> = (0..topology.len())
@@ -68,7 +73,7 @@ pub fn smooth(
         }
         halo.refresh(phi);
         let most = volume_and_slope(topology, domain, phi, solid, -h, halo).0;
-        if most < volume_before {
+        if most < volume_before || receded(topology, phi, &start, &work, h, halo) {
             // Undone: `flowed` holds the tiles as they were.
             for (&s, t) in work.iter().zip(flowed.iter()) {
                 *phi.tile_mut(s) = *t;
@@ -105,6 +110,35 @@ pub fn smooth(
         volume_after,
         steps: taken,
     }
+}
+
+/// Whether a cell of the owned tiles `work` that was liquid in `start` lies more than a cell
+/// further outside in `phi` (the flow is thinning a piece away). Collective.
+fn receded(
+    topology: &Topology,
+    phi: &Field<f32>,
+    start: &[[f32; TILE_VOXELS]],
+    work: &[usize],
+    h: f32,
+    halo: &dyn Halo,
+) -> bool {
+    let mut count = vec![0.0f64; topology.len()];
+    let found: Vec<(usize, f64)> = work
+        .par_iter()
+        .map(|&s| {
+            let before = &start[s];
+            let n = before
+                .iter()
+                .zip(phi.tile(s).iter())
+                .filter(|(b, a)| **b < 0.0 && **a > **b + h)
+                .count();
+            (s, n as f64)
+        })
+        .collect();
+    for (s, n) in found {
+        count[s] = n;
+    }
+    halo.sum(topology, &count) > 0.0
 }
 
 /// One step of φ ← φ + Δt·κ|∇φ| on tile `s` (in cell units), for the voxels inside the domain

@@ -1,8 +1,8 @@
 //! Running a scene from start to finish: frames, statistics, progress and outputs. The command line
 //! is a thin layer over this.
 
-use crate::dist::{Comm, Counted};
 use crate::io::{write_atomic, StatsLog};
+use crate::ranks::{Comm, Counted};
 use crate::sim::stats::{StepRule, StepStats};
 use crate::sim::Scene;
 use crate::sim::Simulation;
@@ -51,7 +51,7 @@ pub struct RunOptions {
     /// writes a checkpoint of that state and returns [`RunError::Interrupted`].
     pub stop: Option<Arc<std::sync::atomic::AtomicBool>>,
     /// Over several ranks, the longest a collective may wait for the others (s) before the run
-    /// ends on every rank (status [`crate::dist::TIMED_OUT`]).
+    /// ends on every rank (status [`crate::ranks::TIMED_OUT`]).
     pub collective_timeout: f64,
 }
 

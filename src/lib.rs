@@ -11,14 +11,13 @@
 //! - [`sim`]: parameters, state, the time step, statistics;
 //! - [`scene`]: the TOML scene description and its validation;
 //! - [`io`], [`output`], [`driver`]: files at the edge (OpenVDB, statistics) and the run loop;
-//! - [`dist`]: one scene over several processes (MPI): tile ownership, ghost tiles, collectives;
+//! - [`ranks`]: one scene over several processes (MPI): tile ownership, ghost tiles, collectives;
 //! - [`bench`], [`validation`]: what the solver costs and how far it is from outside references;
 //! - [`fuzz`]: the readers of untrusted input, as the fuzz targets and their replay test call them.
 #![warn(missing_docs)]
 
 pub mod advect;
 pub mod bench;
-pub mod dist;
 pub mod driver;
 pub mod fuzz;
 pub mod grid;
@@ -29,6 +28,7 @@ pub mod mesh;
 pub mod output;
 pub mod particles;
 pub mod pressure;
+pub mod ranks;
 pub mod scene;
 pub mod shapes;
 pub mod sim;

@@ -369,7 +369,7 @@ fn main() -> ExitCode {
                 return ExitCode::from(2);
             }
             // Under mpirun, this process is one rank of the run.
-            let comm = match exnb::dist::join() {
+            let comm = match exnb::ranks::join() {
                 Ok(c) => c,
                 Err(e) => {
                     eprintln!("error: {e}");

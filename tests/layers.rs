@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 /// The floors, bottom first. A module may use any module on its floor or below.
 const FLOORS: &[&[&str]] = &[
     &["grid", "heap", "vec3"],
-    &["io", "dist"],
+    &["io", "ranks"],
     &["shapes"],
     &[
         "solids",
@@ -157,5 +157,158 @@ fn no_modules_form_a_cycle() {
                 panic!("modules import each other: {}", cycle.join(" → "));
             }
         }
+    }
+}
+
+/// The longest a function may be (lines from its `fn` to its closing brace) before it should be
+/// split into steps with names.
+const FUNCTION_BUDGET: usize = 80;
+
+/// Functions over the budget, with the length they may not exceed: none is a table; each is a
+/// sequence of steps still to be named (the list may only shrink).
+const OVER_BUDGET: &[(&str, &str, usize)] = &[
+    ("ranks/decomposition.rs", "relocate", 151),
+    ("driver.rs", "run_ranks", 127),
+    ("main.rs", "main", 127),
+    ("scene/shape_spec.rs", "to_shape", 122),
+    ("levelset/reinit.rs", "reinitialize", 112),
+    ("pressure/pcg.rs", "pcg_on", 106),
+    ("transfer/mod.rs", "particles_to_grid", 99),
+    ("io/vdb/write.rs", "values", 98),
+    ("io/vdb/blosc.rs", "decompress", 96),
+    ("pressure/pcg.rs", "pcg_refined_on", 95),
+    ("pressure/multigrid.rs", "coarsen_shared", 94),
+    ("levelset/reinit.rs", "interface_pass", 94),
+    ("validation/collapse.rs", "measure", 94),
+    ("validation/sloshing.rs", "measure", 92),
+    ("pressure/multigrid.rs", "new_on", 81),
+];
+
+/// Every function of `src/` with its file (relative to `src/`) and length in lines: from the
+/// line naming it to the line closing its body, counting braces outside strings and comments.
+fn function_lengths() -> Vec<(String, String, usize)> {
+    let src = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut files = Vec::new();
+    rust_files(&src, &mut files);
+    let mut out = Vec::new();
+    for f in files {
+        let rel = f.strip_prefix(&src).unwrap().to_string_lossy().to_string();
+        let text = std::fs::read_to_string(&f).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        let mut i = 0;
+        while i < lines.len() {
+            let Some(name) = fn_name(lines[i]) else {
+                i += 1;
+                continue;
+            };
+            let (mut depth, mut opened, mut j) = (0i64, false, i);
+            while j < lines.len() {
+                let code = code_of(lines[j]);
+                depth += code.matches('{').count() as i64 - code.matches('}').count() as i64;
+                opened |= code.contains('{');
+                if (opened && depth <= 0) || (!opened && code.contains(';')) {
+                    break;
+                }
+                j += 1;
+            }
+            out.push((rel.clone(), name, j - i + 1));
+            i = if opened && j > i + 2 { j + 1 } else { i + 1 };
+        }
+    }
+    out
+}
+
+/// The name of the function a line declares, if it does.
+fn fn_name(line: &str) -> Option<String> {
+    let t = line.trim_start();
+    if t.starts_with("//") {
+        return None;
+    }
+    let mut words = t.split_whitespace().peekable();
+    while let Some(w) = words.next() {
+        if w == "fn" {
+            let name: String = words
+                .next()?
+                .chars()
+                .take_while(|c| c.is_alphanumeric() || *c == '_')
+                .collect();
+            return (!name.is_empty()).then_some(name);
+        }
+        let modifier = w.starts_with("pub") || ["async", "const", "unsafe", "extern"].contains(&w);
+        if !modifier {
+            return None;
+        }
+    }
+    None
+}
+
+/// A line without its string literals and its comment.
+fn code_of(line: &str) -> String {
+    let mut out = String::new();
+    let (mut in_str, mut escaped) = (false, false);
+    let mut chars = line.chars().peekable();
+    while let Some(c) = chars.next() {
+        if in_str {
+            if escaped {
+                escaped = false;
+            } else if c == '\\' {
+                escaped = true;
+            } else if c == '"' {
+                in_str = false;
+            }
+            continue;
+        }
+        match c {
+            '"' => in_str = true,
+            '/' if chars.peek() == Some(&'/') => break,
+            '\'' => {
+                // A character literal such as '{' (a lifetime has no closing quote nearby).
+                let rest: String = chars.clone().take(3).collect();
+                if rest.chars().nth(1) == Some('\'') || rest.starts_with('\\') {
+                    let skip = if rest.starts_with('\\') { 3 } else { 2 };
+                    for _ in 0..skip {
+                        chars.next();
+                    }
+                } else {
+                    out.push(c);
+                }
+            }
+            _ => out.push(c),
+        }
+    }
+    out
+}
+
+#[test]
+fn no_function_grows_past_the_budget_outside_the_named_list() {
+    let mut over = Vec::new();
+    let lengths = function_lengths();
+    for (file, name, len) in &lengths {
+        let allowed = OVER_BUDGET
+            .iter()
+            .find(|(f, n, _)| f == file && n == name)
+            .map_or(FUNCTION_BUDGET, |e| e.2);
+        if *len > allowed {
+            over.push(format!("{file}: {name} is {len} lines (at most {allowed})"));
+        }
+    }
+    assert!(
+        over.is_empty(),
+        "functions to split into named steps:\n{}",
+        over.join("\n")
+    );
+    // A listed function that shrank below its ceiling lowers it; one within the budget leaves.
+    for (file, name, ceiling) in OVER_BUDGET {
+        let len = lengths
+            .iter()
+            .filter(|(f, n, _)| f == file && n == name)
+            .map(|e| e.2)
+            .max()
+            .unwrap_or(0);
+        assert!(
+            len == *ceiling,
+            "{file}: {name} is {len} lines: set its entry in OVER_BUDGET to {len}, or remove it \
+             when it is within {FUNCTION_BUDGET}"
+        );
     }
 }

@@ -405,7 +405,7 @@ pub fn restore(sim: &mut Simulation, data: &[u8]) -> Result<(), CheckpointError>
 pub fn restore_share(
     sim: &mut Simulation,
     data: &[u8],
-    comm: crate::dist::Counted,
+    comm: crate::ranks::Counted,
 ) -> Result<(), CheckpointError> {
     restore_in(sim, data, Some(comm))
 }
@@ -413,7 +413,7 @@ pub fn restore_share(
 fn restore_in(
     sim: &mut Simulation,
     data: &[u8],
-    comm: Option<crate::dist::Counted>,
+    comm: Option<crate::ranks::Counted>,
 ) -> Result<(), CheckpointError> {
     let payload = checked_payload(sim, data)?;
     let mut p = In(ByteReader::new(payload));
@@ -422,6 +422,57 @@ fn restore_in(
     let frame = p.u32()?;
     let initial_volume = p.f64()?;
     let integral = p.f64()?;
+    let flows = read_flows(&mut p, sim)?;
+    let flowed = flows.flowed;
+    // At the end of its frame count, or inside the next frame (a run stopped by a signal).
+    let frame_time = frame as f64 / sim.scene.time.fps;
+    let next = (frame as f64 + 1.0) / sim.scene.time.fps;
+    let slack = 1e-9 * frame_time.max(1.0);
+    if !(time.is_finite() && time >= 0.0 && time >= frame_time - slack && time < next - slack) {
+        return Err(CheckpointError::Time { time, frame });
+    }
+    if !(initial_volume.is_finite()
+        && initial_volume >= 0.0
+        && integral.is_finite()
+        && flowed.is_finite())
+    {
+        return Err(CheckpointError::Corrupt(
+            "has a volume record that is not finite",
+        ));
+    }
+    // Moving obstacles' solid is evaluated at the checkpoint's moment.
+    sim.solids.time = time;
+    let (tiles, slots, share) = read_grid(&mut p, sim, payload.len(), comm)?;
+    read_particles(&mut p, sim, &tiles, &slots, share.as_ref())?;
+    if p.0.remaining() != 0 {
+        return Err(CheckpointError::Corrupt("has trailing data"));
+    }
+    if let Some(mut d) = share {
+        d.plan(&sim.grid.topology);
+        sim.dist = Some(d);
+    }
+    sim.time = time;
+    sim.steps = steps;
+    sim.frame = frame;
+    sim.initial_volume = initial_volume;
+    sim.volume_error_integral = integral;
+    sim.flowed_volume = flowed;
+    sim.flows_started = flows.started;
+    sim.carried_rates = flows.carried;
+    sim.sources_ahead = flows.ahead;
+    Ok(())
+}
+
+/// What sources, drains and open faces carry between steps, as the clock record holds it.
+struct FlowState {
+    flowed: f64,
+    carried: (f64, f64),
+    ahead: Vec<f64>,
+    started: (Vec<bool>, Vec<bool>),
+}
+
+/// Reads the flows' part of the clock record ([`Out::clock`]).
+fn read_flows(p: &mut In, sim: &Simulation) -> Result<FlowState, CheckpointError> {
     let flowed = if has_flows(sim) { p.f64()? } else { 0.0 };
     let carried = if has_flows(sim) {
         (p.f64()?, p.f64()?)
@@ -459,43 +510,12 @@ fn restore_in(
             }
         };
     }
-    // At the end of its frame count, or inside the next frame (a run stopped by a signal).
-    let frame_time = frame as f64 / sim.scene.time.fps;
-    let next = (frame as f64 + 1.0) / sim.scene.time.fps;
-    let slack = 1e-9 * frame_time.max(1.0);
-    if !(time.is_finite() && time >= 0.0 && time >= frame_time - slack && time < next - slack) {
-        return Err(CheckpointError::Time { time, frame });
-    }
-    if !(initial_volume.is_finite()
-        && initial_volume >= 0.0
-        && integral.is_finite()
-        && flowed.is_finite())
-    {
-        return Err(CheckpointError::Corrupt(
-            "has a volume record that is not finite",
-        ));
-    }
-    // Moving obstacles' solid is evaluated at the checkpoint's moment.
-    sim.solids.time = time;
-    let (tiles, slots, share) = read_grid(&mut p, sim, payload.len(), comm)?;
-    read_particles(&mut p, sim, &tiles, &slots, share.as_ref())?;
-    if p.0.remaining() != 0 {
-        return Err(CheckpointError::Corrupt("has trailing data"));
-    }
-    if let Some(mut d) = share {
-        d.plan(&sim.grid.topology);
-        sim.dist = Some(d);
-    }
-    sim.time = time;
-    sim.steps = steps;
-    sim.frame = frame;
-    sim.initial_volume = initial_volume;
-    sim.volume_error_integral = integral;
-    sim.flowed_volume = flowed;
-    sim.flows_started = started;
-    sim.carried_rates = carried;
-    sim.sources_ahead = ahead;
-    Ok(())
+    Ok(FlowState {
+        flowed,
+        carried,
+        ahead,
+        started,
+    })
 }
 
 /// Whether the scene can move volume in or out (sources, drains, open faces): only then does a
@@ -539,7 +559,7 @@ fn checked_payload<'a>(sim: &Simulation, data: &'a [u8]) -> Result<&'a [u8], Che
 type GridRead = (
     Vec<Coord>,
     Vec<Option<usize>>,
-    Option<crate::dist::Decomposition>,
+    Option<crate::ranks::Decomposition>,
 );
 
 /// The tiles, their fields and θ, onto `sim`'s grid (with `comm`, this rank's share of them).
@@ -547,7 +567,7 @@ fn read_grid(
     p: &mut In,
     sim: &mut Simulation,
     payload_len: usize,
-    comm: Option<crate::dist::Counted>,
+    comm: Option<crate::ranks::Counted>,
 ) -> Result<GridRead, CheckpointError> {
     let n = p.u64()?;
     // Each tile carries five fields of 512 floats: a count the payload cannot hold is refused
@@ -608,7 +628,7 @@ fn read_particles(
     sim: &mut Simulation,
     tiles: &[Coord],
     slots: &[Option<usize>],
-    share: Option<&crate::dist::Decomposition>,
+    share: Option<&crate::ranks::Decomposition>,
 ) -> Result<(), CheckpointError> {
     let g = &sim.grid;
     if p.u32()? == 1 {

@@ -1,6 +1,7 @@
 //! The simulation: parameters, state, the step as a list of stages, and statistics.
 
 pub mod checkpoint;
+mod flows;
 pub mod footprint;
 pub mod kinematic;
 pub mod ledger;

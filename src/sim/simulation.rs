@@ -1,22 +1,23 @@
 //! A simulation: the state, and the step as a readable list of stages. For the particle methods
 //! the step is the paper's Algorithm 1; the level-set method runs its grid-only subset.
 
+use super::flows::{self, Acting, Applied, FlowSite, FlowTiles, Flowing};
 use super::ledger::Ledger;
 use super::params::{Flow, LookAhead, Method, SolverParams};
 use super::plan::MethodPlan;
 use super::stages::{self, share};
 use super::state::FluidGrid;
 use super::stats::{FlowStats, RankStats, StepRule, StepStats, Timings};
-use crate::dist::{Counted, Decomposition};
 use crate::grid::{Coord, Deep, Domain, Field, Halo, SubField, Topology, WholeGrid};
 use crate::levelset;
 use crate::particles::{Particles, ResampleStats};
 use crate::pressure::{Poisson, ProjectionStats};
+use crate::ranks::{Counted, Decomposition};
 use crate::sim::Scene;
 use crate::solids::{
     self, face_velocities, face_weights, intact_cells, tile_changed, Changed, Solids,
 };
-use crate::sources::{self, Way};
+use crate::sources;
 use crate::transfer;
 use crate::vec3::norm;
 use crate::velocity;
@@ -134,7 +135,7 @@ pub struct Simulation {
     /// aims at `initial_volume + flowed_volume`.
     pub flowed_volume: f64,
     /// Per source and per drain of the scene, the tiles its shape covers (sorted).
-    flow_tiles: (Vec<Vec<Coord>>, Vec<Vec<Coord>>),
+    flow_tiles: FlowTiles,
     /// What the sources and drains did in the last step, and the divergence (1/s) each rate
     /// source or drain asks of its liquid cells in the projection.
     last_flows: Option<(FlowStats, Vec<(Flowing, f32)>)>,
@@ -205,200 +206,6 @@ struct Moved {
     reach_cells: f32,
 }
 
-/// Where a step's sources and drains act, and for how long.
-struct FlowSite<'a> {
-    domain: &'a Domain,
-    halo: &'a dyn Halo,
-    dt: f64,
-}
-
-/// What one source or drain did in a step.
-struct FlowEffect {
-    /// The volume booked now (added by a source, taken by a drain; m³).
-    booked: f64,
-    /// What it asks of the projection, booked once the projection applied it (m³).
-    rate: f64,
-    /// A rate source's fills ahead of its rate after the step (m³; see
-    /// [`Simulation::sources_ahead`]).
-    ahead: f64,
-    /// The divergence (1/s) it asks of the liquid cells in its shape.
-    divergence: Option<f32>,
-}
-
-/// What a source brings from its last step.
-#[derive(Clone, Copy)]
-struct SourcePast {
-    /// It acted in the last step.
-    started: bool,
-    /// Its fills ahead of its rate (m³).
-    ahead: f64,
-}
-
-/// A source acting over a step on the tiles `tiles` of its shape: it fills its shape (a rate
-/// source only while its shape is less than half full and its fills are not ahead of its rate,
-/// asking the projection for the rest of its volume as a divergence of its liquid cells), sets
-/// its particles' velocity and seeds it (`seeds`: the particle parameters and the step).
-fn act_source(
-    site: &FlowSite,
-    grid: &mut FluidGrid,
-    particles: Option<&mut Particles>,
-    s: &sources::Source,
-    tiles: &[Coord],
-    past: SourcePast,
-    seeds: (&crate::particles::ParticleParams, u64),
-) -> FlowEffect {
-    let FlowSite { domain, halo, dt } = *site;
-    let topo = &grid.topology;
-    let flags = sources::slot_flags(topo, tiles, |n| halo.owns(n));
-    let solid = grid.solid.as_ref();
-    let stamp = match s.rate {
-        None => Some(0.0),
-        Some(q) => {
-            let (inside, room) = sources::measure(topo, domain, &grid.phi, solid, &s.shape, &flags);
-            let low = halo.sum(topo, &inside) < 0.5 * halo.sum(topo, &room);
-            let budget = q * dt - past.ahead;
-            (low && budget > 0.0).then(|| {
-                let volume = |c: f32| {
-                    let v = sources::stamp_volume(
-                        topo, domain, &grid.phi, solid, &s.shape, &flags, grid.band, c,
-                    );
-                    halo.sum(topo, &v)
-                };
-                shrink_to(volume, budget, domain.h() as f32)
-            })
-        }
-    };
-    let fields = (&mut grid.phi, &mut grid.vel);
-    let f = sources::fill(topo, domain, fields, solid, s, &flags, grid.band, stamp);
-    let added = halo.sum(topo, &f.added);
-    let mut e = FlowEffect {
-        booked: added,
-        rate: 0.0,
-        ahead: 0.0,
-        divergence: None,
-    };
-    match s.rate {
-        // What leaves its shape, out less in (liquid going round a full tank leaves and comes
-        // back) or what its fill replaced, whichever is more (the net flux misses what a coarse
-        // jet's refill brings: a particle skin flowing back in at its sides reads as inflow),
-        // and in the step it starts, what its first fill puts in the shape.
-        None => {
-            let fields = (&grid.phi, &grid.vel);
-            let out = sources::crossing(topo, domain, fields, &s.shape, &flags, dt, Way::Out);
-            let back = sources::crossing(topo, domain, fields, &s.shape, &flags, dt, Way::In);
-            let flux = halo.sum(topo, &out) - halo.sum(topo, &back);
-            e.booked = if past.started {
-                flux.max(added)
-            } else {
-                flux + added
-            };
-        }
-        // The fill is part of the rate: a shape emptied every step (by an open drain, by a fast
-        // fall) would otherwise emit its volume each step. What the fill put in beyond the step's
-        // share is paid back before the source fills or pushes again.
-        Some(q) => {
-            let due = q * dt - past.ahead - added;
-            let held = halo.sum(topo, &f.inside);
-            if held > 0.0 {
-                e.divergence = Some((due / (dt * held)).max(0.0) as f32);
-                e.rate = due.max(0.0);
-            }
-            e.ahead = if e.rate > 0.0 {
-                0.0
-            } else {
-                (-due).max(-q * dt)
-            };
-        }
-    }
-    if let Some(p) = particles {
-        sources::set_particle_velocity(p, domain, &s.shape, s.velocity, &flags);
-        let (pp, step) = seeds;
-        sources::seed_particles(p, topo, domain, s, &flags, (pp.per_cell, pp.seed, step));
-    }
-    e
-}
-
-/// The smallest offset c ≥ 0 (metres, to within a ten-thousandth of `h`) whose stamp adds at
-/// most `budget` m³, given `volume(c)`, what the stamp shrunk by c adds (non-increasing in c): a
-/// rate source fills only what its rate allows in the step. The whole shape (c = 0) when that is
-/// within the budget; doubling from `h`, then bisection.
-fn shrink_to(volume: impl Fn(f32) -> f64, budget: f64, h: f32) -> f32 {
-    if volume(0.0) <= budget {
-        return 0.0;
-    }
-    let (mut lo, mut hi) = (0.0f32, h);
-    while volume(hi) > budget {
-        lo = hi;
-        hi *= 2.0;
-        if hi > 1e6 * h {
-            return hi;
-        }
-    }
-    while hi - lo > 1e-4 * h {
-        let mid = 0.5 * (lo + hi);
-        if volume(mid) > budget {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-    }
-    hi
-}
-
-/// A drain acting over a step on the tiles `tiles` of its shape: a rate drain is a sink in the
-/// projection, never taking more than half of what it holds in one step; an open drain opens its
-/// shape and deletes its particles. `started`: it acted in the last step.
-fn act_drain(
-    site: &FlowSite,
-    grid: &mut FluidGrid,
-    particles: Option<&mut Particles>,
-    d: &sources::Drain,
-    tiles: &[Coord],
-    started: bool,
-) -> FlowEffect {
-    let FlowSite { domain, halo, dt } = *site;
-    let topo = &grid.topology;
-    let flags = sources::slot_flags(topo, tiles, |n| halo.owns(n));
-    let solid = grid.solid.as_ref();
-    let held = || {
-        let (held, _) = sources::measure(topo, domain, &grid.phi, solid, &d.shape, &flags);
-        halo.sum(topo, &held)
-    };
-    if let Some(q) = d.rate {
-        let held = held();
-        let take = if held > 0.0 {
-            (q * dt).min(0.5 * held)
-        } else {
-            0.0
-        };
-        return FlowEffect {
-            booked: 0.0,
-            rate: take,
-            ahead: 0.0,
-            divergence: (held > 0.0).then(|| (-take / (dt * held)) as f32),
-        };
-    }
-    // What flows into its shape over the step, and in the step it opens, the liquid standing
-    // in it. Afterwards the opening deletes what flowed in, and a particle surface's skin
-    // regrown into the opening (deleted again every step) is not taken.
-    let fields = (&grid.phi, &grid.vel);
-    let f = sources::crossing(topo, domain, fields, &d.shape, &flags, dt, Way::In);
-    let mut booked = halo.sum(topo, &f);
-    if !started {
-        booked += held();
-    }
-    sources::open(topo, domain, &mut grid.phi, d, &flags, grid.band);
-    if let Some(p) = particles {
-        sources::delete_particles(p, topo, domain, &d.shape, &flags);
-    }
-    FlowEffect {
-        booked,
-        rate: 0.0,
-        ahead: 0.0,
-        divergence: None,
-    }
-}
-
 /// How [`Simulation::run_frame_until`] ended.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum FrameEnd {
@@ -406,13 +213,6 @@ pub enum FrameEnd {
     Done,
     /// Asked to stop before it was.
     Stopped,
-}
-
-/// A source or drain of the scene, by its index.
-#[derive(Clone, Copy, Debug)]
-enum Flowing {
-    Source(usize),
-    Drain(usize),
 }
 
 /// A stage that left non-finite values, and the quantity that holds them.
@@ -962,51 +762,25 @@ impl Simulation {
         } = self;
         let halo: &dyn Halo = share(dist.as_ref());
         let site = FlowSite { domain, halo, dt };
-        let mut stats = FlowStats::default();
-        let mut divergence = Vec::new();
-        // What rate sources and drains ask of the projection (added, taken).
-        let mut rates = (0.0f64, 0.0f64);
-        let mut opened = false;
-        for &i in &src {
-            let seeds = (&scene.particles, *steps);
-            let p = particles.as_mut();
-            let e = act_source(
-                &site,
-                grid,
-                p,
-                &scene.sources[i],
-                &flow_tiles.0[i],
-                SourcePast {
-                    started: started.0[i],
-                    ahead: sources_ahead[i],
-                },
-                seeds,
-            );
-            sources_ahead[i] = e.ahead;
-            stats.added += e.booked;
-            rates.0 += e.rate;
-            divergence.extend(e.divergence.map(|d| (Flowing::Source(i), d)));
-        }
-        for (j, d) in scene.drains.iter().enumerate() {
-            if !acting(d.start, d.end) {
-                continue;
-            }
-            let p = particles.as_mut();
-            let e = act_drain(&site, grid, p, d, &flow_tiles.1[j], started.1[j]);
-            stats.removed += e.booked;
-            rates.1 += e.rate;
-            divergence.extend(e.divergence.map(|d| (Flowing::Drain(j), d)));
-            opened |= d.rate.is_none();
-        }
-        let filled = !src.is_empty();
-        if filled || opened {
-            halo.refresh(&mut grid.phi);
-        }
-        if filled {
-            for v in &mut grid.vel {
-                halo.refresh(v);
-            }
-        }
+        let acts = Acting {
+            sources: &src,
+            started: &started,
+            steps: *steps,
+            time,
+        };
+        let Applied {
+            mut stats,
+            divergence,
+            rates,
+        } = flows::apply(
+            &site,
+            grid,
+            particles.as_mut(),
+            scene,
+            flow_tiles,
+            &acts,
+            sources_ahead,
+        );
         self.flowed_volume += stats.added - stats.removed;
         stats.net = self.flowed_volume;
         self.last_flows = Some((stats, divergence));
@@ -1326,7 +1100,7 @@ impl Simulation {
         });
         let halo: &dyn Halo = share(dist.as_ref());
         // Rate sources' divergence, on the slots of their tiles in the topology of now.
-        let rated = rated_flows(scene, flow_tiles, last_flows.as_ref(), &grid.topology, halo);
+        let rated = flows::rated_flows(scene, flow_tiles, last_flows, &grid.topology, halo);
         let local = |s: usize, out: &mut [f32; crate::grid::TILE_VOXELS]| {
             for (origins, shape, div) in &rated {
                 if let Some(o) = origins[s] {
@@ -1749,33 +1523,6 @@ fn rank_stats(
         owned_particles: all.iter().map(|r| u64::from_le_bytes(word(r, 5))).collect(),
         particles_sent: all.iter().map(|r| u64::from_le_bytes(word(r, 6))).collect(),
     }
-}
-
-/// The rate sources' and drains' divergence (1/s) the projection applies, each with its shape
-/// and per slot of `topo` the origin of the tiles its shape covers (owned tiles only).
-#[allow(clippy::type_complexity)]
-fn rated_flows<'a>(
-    scene: &'a Scene,
-    flow_tiles: &(Vec<Vec<Coord>>, Vec<Vec<Coord>>),
-    last_flows: Option<&(FlowStats, Vec<(Flowing, f32)>)>,
-    topo: &Topology,
-    halo: &dyn Halo,
-) -> Vec<(Vec<Option<Coord>>, &'a crate::shapes::Shape, f32)> {
-    last_flows
-        .iter()
-        .flat_map(|f| f.1.iter())
-        .map(|&(what, div)| {
-            let (tiles, shape) = match what {
-                Flowing::Source(i) => (&flow_tiles.0[i], &scene.sources[i].shape),
-                Flowing::Drain(j) => (&flow_tiles.1[j], &scene.drains[j].shape),
-            };
-            let flags = sources::slot_flags(topo, tiles, |n| halo.owns(n));
-            let origins = (0..topo.len())
-                .map(|s| flags[s].then(|| crate::grid::tile_origin(topo.coord(s))))
-                .collect();
-            (origins, shape, div)
-        })
-        .collect()
 }
 
 /// The grid of the first frame: the liquid's tiles (over several processes, this rank's share of

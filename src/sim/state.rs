@@ -1,8 +1,8 @@
 //! The simulation state on the sparse grid: the topology and the fields that live on it.
 
-use crate::dist::{Carried, Decomposition, Relocation};
 use crate::grid::Domain;
 use crate::grid::{Coord, Field, Remap, Topology};
+use crate::ranks::{Carried, Decomposition, Relocation};
 use crate::solids::Solids;
 
 /// Every grid field of the liquid, all on one topology.

@@ -768,8 +768,8 @@ impl Halo for Decomposition {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dist::Alone;
     use crate::grid::{WholeGrid, TILE_VOXELS};
+    use crate::ranks::Alone;
     use std::sync::Arc;
 
     fn tiles(n: i32) -> Vec<Coord> {

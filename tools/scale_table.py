@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Markdown tables from `exnb bench scale` JSON: one row per size, then per phase its time, ns per
-active voxel and ratio to the floor (the README quotes these tables).
+active voxel and ratio to the floor (results/README.md quotes these tables).
 
     exnb bench scale --out scale.json > /dev/null && tools/scale_table.py scale.json
 """

@@ -11,7 +11,7 @@ volumes.
 
 Per run and per rank: the mean step time (steps after the first), bytes sent and seconds inside
 collectives per step, collective calls per step, owned active voxels and ghost tiles. The model
-and its assumptions are printed as a markdown section (the README quotes it).
+and its assumptions are printed as a markdown section (results/README.md quotes it).
 """
 import argparse
 import json

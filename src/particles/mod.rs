@@ -623,7 +623,7 @@ mod tests {
 /// Where the particle surface sits relative to its outermost particles, which fixes the ball
 /// radius r̄ and how close to the surface seeds are placed. A scene choice, `particles.surface`:
 /// each calibration trades one bias of the kernel-mean surface against another (measured in
-/// `tests/particles.rs` and README "Known limits").
+/// `tests/particles.rs` and `docs/limits.md`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SurfaceOffset {

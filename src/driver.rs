@@ -224,59 +224,9 @@ pub fn run_ranks(
     };
     let source = scene.source.clone();
     let frames = scene.time.frames;
-    // Ends every rank when one meets an error the others do not see (its files): they would
-    // wait for it forever.
-    let fail = |e: RunError| -> RunError {
-        if let Some(c) = &comm {
-            eprintln!(
-                "exnb: rank {}: {e}; ending all {} ranks",
-                c.rank(),
-                c.size()
-            );
-            c.abort(e.exit_code() as i32);
-        }
-        e
-    };
-    // A check each rank makes on its own (its memory, its view of the files) ends the run on
-    // every rank if it fails on any, so that none goes on alone.
-    let agree = |r: Result<(), RunError>| -> Result<(), RunError> {
-        let Some(c) = &comm else { return r };
-        let refused = c.max(if r.is_err() { 1.0 } else { 0.0 }) > 0.0;
-        match r {
-            Err(e) => Err(e),
-            Ok(()) if refused => Err(RunError::Scene(format!(
-                "{source}: another rank refused the run (its message says why)"
-            ))),
-            Ok(()) => Ok(()),
-        }
-    };
-    agree(fits_the_machines(&scene, opts, comm.as_ref()))?;
-    // A distributed run builds, and restores, each rank's share only.
-    let scene_error = |e: crate::sim::BuildError| RunError::Scene(format!("{source}: {e}"));
-    let mut sim = match &comm {
-        Some(c) => Simulation::new_distributed(scene, c.clone()),
-        None => Simulation::new(scene),
-    }
-    .map_err(scene_error)?;
-    agree(if opts.out.exists() && !opts.out.is_dir() {
-        Err(RunError::Io(format!(
-            "--out {}: is a file, not a directory",
-            opts.out.display()
-        )))
-    } else {
-        Ok(())
-    })?;
-    // One run writes into a directory at a time: the lock is taken before anything is read
-    // from it or written to it, and held (by rank 0) until the run ends.
-    let _lock = agreed(&agree, root.then(|| take_directory_lock(opts)).transpose())?;
-    if opts.resume {
-        resume_run(&mut sim, opts, comm.as_ref(), &agree)?;
-        if root {
-            trim_log(&sim, opts).map_err(fail)?;
-        }
-    } else if root {
-        write_resolved_scene(&sim, opts).map_err(fail)?;
-    }
+    let fail = |e: RunError| end_every_rank(comm.as_ref(), e);
+    let agree = |r: Result<(), RunError>| agree_across(comm.as_ref(), &source, r);
+    let (mut sim, _lock) = start_run(scene, opts, comm.as_ref(), &agree, &fail)?;
     let stats_path = opts.out.join("stats.jsonl");
     let stats_error = |e| io_error(&format!("cannot write {}", stats_path.display()), e);
     let mut log = None;
@@ -299,31 +249,20 @@ pub fn run_ranks(
     // A fresh run first writes frame 0, the initial state, so that a sequence starts where the
     // simulation does (frame k is the state at k/fps); it has no steps and no checkpoint.
     let mut initial = sim.frame == 0;
+    let run = FrameRun {
+        opts,
+        comm: comm.as_ref(),
+        fail: &fail,
+    };
     while initial || sim.frame < frames {
-        let mut steps = Vec::new();
-        if !initial {
-            let c = comm.as_ref();
-            steps = step_frame(
-                &mut sim,
-                opts,
-                c,
-                &mut tally,
-                &mut bar,
-                &mut write_log,
-                &fail,
-            )?;
-        }
-        let every = sim.scene.output.checkpoint_every;
-        let checkpoint = !initial && every > 0 && sim.frame.is_multiple_of(every);
-        write_frame_outputs(&sim, opts, comm.is_some(), &mut steps, &mut tally, &fail)?;
-        write_log(&steps)?;
-        // Last: a checkpoint never runs ahead of the frames and statistics on disk.
-        if checkpoint {
-            write_checkpoint(&sim, opts, comm.is_some()).map_err(fail)?;
-        }
-        if !initial {
-            bar.frame_done(sim.frame);
-        }
+        next_frame(
+            &mut sim,
+            &run,
+            initial,
+            &mut tally,
+            &mut bar,
+            &mut write_log,
+        )?;
         initial = false;
     }
     bar.finish();
@@ -335,6 +274,116 @@ pub fn run_ranks(
             .map_err(|e| fail(io_error(&format!("cannot write {}", path.display()), e)))?;
     }
     Ok(summary)
+}
+
+/// Ends every rank when one meets an error the others do not see (its files): they would wait
+/// for it forever. Returns the error (on one process, to be reported as it is).
+fn end_every_rank(comm: Option<&Counted>, e: RunError) -> RunError {
+    if let Some(c) = comm {
+        eprintln!(
+            "exnb: rank {}: {e}; ending all {} ranks",
+            c.rank(),
+            c.size()
+        );
+        c.abort(e.exit_code() as i32);
+    }
+    e
+}
+
+/// A check each rank makes on its own (its memory, its view of the files) ends the run on every
+/// rank if it fails on any, so that none goes on alone: `r` on this rank, an error naming
+/// `source` where another rank refused. Collective.
+fn agree_across(
+    comm: Option<&Counted>,
+    source: &str,
+    r: Result<(), RunError>,
+) -> Result<(), RunError> {
+    let Some(c) = comm else { return r };
+    let refused = c.max(if r.is_err() { 1.0 } else { 0.0 }) > 0.0;
+    match r {
+        Err(e) => Err(e),
+        Ok(()) if refused => Err(RunError::Scene(format!(
+            "{source}: another rank refused the run (its message says why)"
+        ))),
+        Ok(()) => Ok(()),
+    }
+}
+
+/// What every frame of a run is written with.
+struct FrameRun<'a> {
+    opts: &'a RunOptions,
+    comm: Option<&'a Counted>,
+    fail: &'a dyn Fn(RunError) -> RunError,
+}
+
+/// One frame: stepped to its end (not the `initial` state, frame 0, which has no steps), its
+/// outputs and statistics written, then its checkpoint when one is due (last: a checkpoint never
+/// runs ahead of the frames and statistics on disk).
+fn next_frame(
+    sim: &mut Simulation,
+    run: &FrameRun,
+    initial: bool,
+    tally: &mut Tally,
+    bar: &mut ProgressBar,
+    write_log: &mut dyn FnMut(&[StepStats]) -> Result<(), RunError>,
+) -> Result<(), RunError> {
+    let FrameRun { opts, comm, fail } = *run;
+    let mut steps = Vec::new();
+    if !initial {
+        steps = step_frame(sim, opts, comm, tally, bar, write_log, fail)?;
+    }
+    let every = sim.scene.output.checkpoint_every;
+    let checkpoint = !initial && every > 0 && sim.frame.is_multiple_of(every);
+    write_frame_outputs(sim, opts, comm.is_some(), &mut steps, tally, fail)?;
+    write_log(&steps)?;
+    if checkpoint {
+        write_checkpoint(sim, opts, comm.is_some()).map_err(fail)?;
+    }
+    if !initial {
+        bar.frame_done(sim.frame);
+    }
+    Ok(())
+}
+
+/// The run's simulation, built (each rank its share only) and, with `--resume`, restored; the
+/// output directory checked and locked (by rank 0, held while the returned lock lives), and the
+/// resolved scene written or the log trimmed to the checkpoint. Every rank's checks agree.
+fn start_run(
+    scene: Scene,
+    opts: &RunOptions,
+    comm: Option<&Counted>,
+    agree: &impl Fn(Result<(), RunError>) -> Result<(), RunError>,
+    fail: &dyn Fn(RunError) -> RunError,
+) -> Result<(Simulation, Option<crate::io::DirectoryLock>), RunError> {
+    let root = comm.is_none_or(|c| c.rank() == 0);
+    let source = scene.source.clone();
+    agree(fits_the_machines(&scene, opts, comm))?;
+    let scene_error = |e: crate::sim::BuildError| RunError::Scene(format!("{source}: {e}"));
+    let mut sim = match comm {
+        Some(c) => Simulation::new_distributed(scene, c.clone()),
+        None => Simulation::new(scene),
+    }
+    .map_err(scene_error)?;
+    agree(if opts.out.exists() && !opts.out.is_dir() {
+        Err(RunError::Io(format!(
+            "--out {}: is a file, not a directory",
+            opts.out.display()
+        )))
+    } else {
+        Ok(())
+    })?;
+    // One run writes into a directory at a time: the lock is taken before anything is read
+    // from it or written to it.
+    let lock = agreed(agree, root.then(|| take_directory_lock(opts)).transpose())?;
+    if opts.resume {
+        resume_run(&mut sim, opts, comm, agree)?;
+        if root {
+            trim_log(&sim, opts).map_err(fail)?;
+        }
+    } else if root {
+        write_resolved_scene(&sim, opts).map_err(fail)?;
+    }
+    Ok((sim, lock))
 }
 
 /// Steps one frame, counting its steps into `tally` and `bar`, and returns their statistics. A

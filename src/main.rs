@@ -58,35 +58,7 @@ impl SceneOptions {
 #[derive(Subcommand)]
 enum Command {
     /// Run a scene (the embedded dam break when no scene is given).
-    Run {
-        /// Scene file (TOML). Without it, the paper's dam break with cylinders runs.
-        scene: Option<PathBuf>,
-        /// Output directory (default: out/<scene name>).
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Frames to simulate (overrides time.frames).
-        #[arg(long)]
-        frames: Option<u32>,
-        #[command(flatten)]
-        scene_options: SceneOptions,
-        /// Worker threads (default: all cores).
-        #[arg(long)]
-        threads: Option<usize>,
-        /// No progress output.
-        #[arg(long)]
-        quiet: bool,
-        /// Continue a killed run in --out from its last checkpoint (same scene and settings).
-        #[arg(long)]
-        resume: bool,
-        /// Refuse scenes whose initial state is estimated to need more than this many GB
-        /// (default: the machine's memory).
-        #[arg(long, value_name = "GB", allow_negative_numbers = true)]
-        max_memory: Option<f64>,
-        /// Over MPI: end the run on every rank (status 5) when a collective waits longer than
-        /// this many seconds for the others (a rank stopped, hung or lost its machine).
-        #[arg(long, value_name = "SECONDS", allow_negative_numbers = true)]
-        collective_timeout: Option<f64>,
-    },
+    Run(RunArgs),
     /// Run a validation case (sloshing, dam_collapse, zalesak, enright, still_obstacles) and write
     /// its error measures and cost as JSON (to stdout, or --out FILE).
     Validate {
@@ -111,6 +83,38 @@ enum Command {
         #[command(flatten)]
         options: BenchOptions,
     },
+}
+
+/// What `exnb run` is given.
+#[derive(clap::Args)]
+struct RunArgs {
+    /// Scene file (TOML). Without it, the paper's dam break with cylinders runs.
+    scene: Option<PathBuf>,
+    /// Output directory (default: out/<scene name>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Frames to simulate (overrides time.frames).
+    #[arg(long)]
+    frames: Option<u32>,
+    #[command(flatten)]
+    scene_options: SceneOptions,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// No progress output.
+    #[arg(long)]
+    quiet: bool,
+    /// Continue a killed run in --out from its last checkpoint (same scene and settings).
+    #[arg(long)]
+    resume: bool,
+    /// Refuse scenes whose initial state is estimated to need more than this many GB
+    /// (default: the machine's memory).
+    #[arg(long, value_name = "GB", allow_negative_numbers = true)]
+    max_memory: Option<f64>,
+    /// Over MPI: end the run on every rank (status 5) when a collective waits longer than
+    /// this many seconds for the others (a rank stopped, hung or lost its machine).
+    #[arg(long, value_name = "SECONDS", allow_negative_numbers = true)]
+    collective_timeout: Option<f64>,
 }
 
 #[derive(clap::Args)]
@@ -353,107 +357,131 @@ fn main() -> ExitCode {
             }
             bench(&what, options)
         }
-        Command::Run {
-            scene,
-            out,
-            frames,
-            scene_options,
-            threads,
-            quiet,
-            resume,
-            max_memory,
-            collective_timeout,
-        } => {
-            if let Err(e) = set_threads(threads) {
-                eprintln!("error: {e}");
-                return ExitCode::from(2);
-            }
-            // Under mpirun, this process is one rank of the run.
-            let comm = match exnb::ranks::join() {
-                Ok(c) => c,
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    return ExitCode::from(2);
-                }
-            };
-            let root = comm.as_ref().is_none_or(|c| c.rank() == 0);
-            let quiet = quiet || !root;
-            if let Some(m) = max_memory.filter(|m| !(m.is_finite() && *m > 0.0)) {
-                eprintln!("error: --max-memory {m}: expected a number of GB > 0");
-                return ExitCode::from(2);
-            }
-            let collective_timeout = collective_timeout.unwrap_or(exnb::driver::COLLECTIVE_TIMEOUT);
-            if !(collective_timeout.is_finite() && collective_timeout >= 0.1) {
-                eprintln!(
-                    "error: --collective-timeout {collective_timeout}: expected a number of seconds, at least 0.1"
-                );
-                return ExitCode::from(2);
-            }
-            let mut set = scene_options.overrides();
-            if let Some(f) = frames {
-                set.push(format!("time.frames={f}"));
-            }
-            let scene = match load_scene(scene.as_deref(), &set) {
-                Ok(s) => s,
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    return ExitCode::from(2);
-                }
-            };
-            if !quiet {
-                for w in &scene.warnings {
-                    eprintln!("warning: {w}");
-                }
-            }
-            let out = out.unwrap_or_else(|| PathBuf::from("out").join(&scene.name));
-            let stop = catch_stop_signals();
-            let opts = RunOptions {
-                out,
-                progress: Progress::detect(quiet),
-                resume,
-                max_memory: max_memory.map(|gb| gb * 1e9),
-                stop: Some(stop),
-                collective_timeout,
-            };
-            if let Some(c) = comm.clone() {
-                // A rank that panics must end the run, not leave the others waiting for it.
-                std::panic::set_hook(Box::new(move |info| {
-                    eprintln!(
-                        "exnb: rank {}: {info}; ending all {} ranks",
-                        c.rank(),
-                        c.size()
-                    );
-                    c.abort(101);
-                }));
-            }
-            let ran = driver::run_ranks(scene, &opts, comm);
-            // The hook holds the communicator: dropping it lets MPI finalise.
-            drop(std::panic::take_hook());
-            match ran {
-                Ok(s) => {
-                    if !quiet {
-                        eprintln!(
-                            "done: {} {} {}x{}x{}, {} frames, {} steps in {:.1} s ({:.0} ms/step); volume {:.4}% of start; results in {}",
-                            s.scene,
-                            s.method,
-                            s.cells[0],
-                            s.cells[1],
-                            s.cells[2],
-                            s.frames,
-                            s.steps,
-                            s.wall_seconds,
-                            s.mean_step_ms,
-                            100.0 * s.volume_end / s.volume_start.max(f64::MIN_POSITIVE),
-                            opts.out.display()
-                        );
-                    }
-                    ExitCode::SUCCESS
-                }
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    ExitCode::from(e.exit_code())
-                }
-            }
+        Command::Run(args) => run(args),
+    }
+}
+
+/// `exnb run`: the scene loaded, the run's options checked, and the run made over the ranks
+/// `mpirun` started (or alone).
+fn run(args: RunArgs) -> ExitCode {
+    let RunArgs {
+        scene,
+        out,
+        frames,
+        scene_options,
+        threads,
+        quiet,
+        resume,
+        max_memory,
+        collective_timeout,
+    } = args;
+    if let Err(e) = set_threads(threads) {
+        eprintln!("error: {e}");
+        return ExitCode::from(2);
+    }
+    // Under mpirun, this process is one rank of the run.
+    let comm = match exnb::ranks::join() {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let root = comm.as_ref().is_none_or(|c| c.rank() == 0);
+    let quiet = quiet || !root;
+    let collective_timeout = match checked_limits(max_memory, collective_timeout) {
+        Ok(t) => t,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let mut set = scene_options.overrides();
+    if let Some(f) = frames {
+        set.push(format!("time.frames={f}"));
+    }
+    let scene = match load_scene(scene.as_deref(), &set) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    if !quiet {
+        for w in &scene.warnings {
+            eprintln!("warning: {w}");
         }
     }
+    let out = out.unwrap_or_else(|| PathBuf::from("out").join(&scene.name));
+    let stop = catch_stop_signals();
+    let opts = RunOptions {
+        out,
+        progress: Progress::detect(quiet),
+        resume,
+        max_memory: max_memory.map(|gb| gb * 1e9),
+        stop: Some(stop),
+        collective_timeout,
+    };
+    if let Some(c) = comm.clone() {
+        end_every_rank_on_panic(c);
+    }
+    let ran = driver::run_ranks(scene, &opts, comm);
+    // The hook holds the communicator: dropping it lets MPI finalise.
+    drop(std::panic::take_hook());
+    match ran {
+        Ok(s) => {
+            if !quiet {
+                print_done(&s, &opts.out);
+            }
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(e.exit_code())
+        }
+    }
+}
+
+/// `--max-memory` and `--collective-timeout` checked; returns the timeout (seconds).
+fn checked_limits(max_memory: Option<f64>, timeout: Option<f64>) -> Result<f64, String> {
+    if let Some(m) = max_memory.filter(|m| !(m.is_finite() && *m > 0.0)) {
+        return Err(format!("--max-memory {m}: expected a number of GB > 0"));
+    }
+    let timeout = timeout.unwrap_or(exnb::driver::COLLECTIVE_TIMEOUT);
+    if !(timeout.is_finite() && timeout >= 0.1) {
+        return Err(format!(
+            "--collective-timeout {timeout}: expected a number of seconds, at least 0.1"
+        ));
+    }
+    Ok(timeout)
+}
+
+/// A rank that panics must end the run, not leave the others waiting for it.
+fn end_every_rank_on_panic(c: std::sync::Arc<dyn exnb::ranks::Comm>) {
+    std::panic::set_hook(Box::new(move |info| {
+        eprintln!(
+            "exnb: rank {}: {info}; ending all {} ranks",
+            c.rank(),
+            c.size()
+        );
+        c.abort(101);
+    }));
+}
+
+/// The line a finished run ends with.
+fn print_done(s: &exnb::driver::RunSummary, out: &std::path::Path) {
+    eprintln!(
+        "done: {} {} {}x{}x{}, {} frames, {} steps in {:.1} s ({:.0} ms/step); volume {:.4}% of start; results in {}",
+        s.scene,
+        s.method,
+        s.cells[0],
+        s.cells[1],
+        s.cells[2],
+        s.frames,
+        s.steps,
+        s.wall_seconds,
+        s.mean_step_ms,
+        100.0 * s.volume_end / s.volume_start.max(f64::MIN_POSITIVE),
+        out.display()
+    );
 }

@@ -164,25 +164,9 @@ fn no_modules_form_a_cycle() {
 /// split into steps with names.
 const FUNCTION_BUDGET: usize = 80;
 
-/// Functions over the budget, with the length they may not exceed: none is a table; each is a
-/// sequence of steps still to be named (the list may only shrink).
-const OVER_BUDGET: &[(&str, &str, usize)] = &[
-    ("ranks/decomposition.rs", "relocate", 151),
-    ("driver.rs", "run_ranks", 127),
-    ("main.rs", "main", 127),
-    ("scene/shape_spec.rs", "to_shape", 122),
-    ("levelset/reinit.rs", "reinitialize", 112),
-    ("pressure/pcg.rs", "pcg_on", 106),
-    ("transfer/mod.rs", "particles_to_grid", 99),
-    ("io/vdb/write.rs", "values", 98),
-    ("io/vdb/blosc.rs", "decompress", 96),
-    ("pressure/pcg.rs", "pcg_refined_on", 95),
-    ("pressure/multigrid.rs", "coarsen_shared", 94),
-    ("levelset/reinit.rs", "interface_pass", 94),
-    ("validation/collapse.rs", "measure", 94),
-    ("validation/sloshing.rs", "measure", 92),
-    ("pressure/multigrid.rs", "new_on", 81),
-];
+/// Functions over the budget, with the length they may not exceed: tables a split would only
+/// scatter (none today). The list may only shrink.
+const OVER_BUDGET: &[(&str, &str, usize)] = &[];
 
 /// Every function of `src/` with its file (relative to `src/`) and length in lines: from the
 /// line naming it to the line closing its body, counting braces outside strings and comments.

@@ -76,7 +76,6 @@ pub fn reinitialize(
     interface: Interface,
     halo: &dyn Halo,
 ) -> ReinitStats {
-    let h = domain.h() as f32;
     let work: Vec<usize> = match work {
         Some(w) => w.to_vec(),
         None => tiles_in_band(topology, phi, band, halo),
@@ -84,6 +83,32 @@ pub fn reinitialize(
     if !halo.any(!work.is_empty()) {
         return ReinitStats::default();
     }
+    let fixed = fix_interface(topology, domain, phi, &work, interface, band, halo);
+    halo.refresh(phi);
+    let owned_work = work.iter().filter(|&&s| halo.owns(s)).count();
+    let tiles = halo.total(owned_work as u64) as usize;
+    let (sweeps, last_change) =
+        sweep_until_settled(topology, domain, phi, &work, &fixed, band, max_sweeps, halo);
+    ReinitStats {
+        tiles,
+        sweeps,
+        last_change,
+    }
+}
+
+/// The interface cells' distances (fixed for the sweeps), ±band elsewhere, written into `phi` on
+/// the `work` tiles; returns which cells are fixed, per work tile. Ghost tiles keep their values
+/// (refreshed from their owners, never swept here).
+fn fix_interface(
+    topology: &Topology,
+    domain: &Domain,
+    phi: &mut Field<f32>,
+    work: &[usize],
+    interface: Interface,
+    band: f32,
+    halo: &dyn Halo,
+) -> Vec<[bool; TILE_VOXELS]> {
+    let h = domain.h() as f32;
     // Which interface cells are already distance-like (a first pass, so that both cells of a
     // crossing can be asked).
     let mut like = Field::new(topology, 0u8);
@@ -112,16 +137,30 @@ pub fn reinitialize(
         *phi.tile_mut(s) = vals;
         fixed.push(fix);
     }
-    halo.refresh(phi);
-    let owned_work = work.iter().filter(|&&s| halo.owns(s)).count();
-    let mut stats = ReinitStats {
-        tiles: halo.total(owned_work as u64) as usize,
-        ..Default::default()
-    };
+    fixed
+}
+
+/// Fast sweeping over the owned `work` tiles, in the eight sweep orders in turn, until no tile
+/// changes by more than 1e-5 h or `max_sweeps` is reached; only tiles that may still change (those
+/// that changed last time, and their neighbours) sweep again. Returns the sweeps taken and the
+/// last sweep's largest change. Collective.
+#[allow(clippy::too_many_arguments)]
+fn sweep_until_settled(
+    topology: &Topology,
+    domain: &Domain,
+    phi: &mut Field<f32>,
+    work: &[usize],
+    fixed: &[[bool; TILE_VOXELS]],
+    band: f32,
+    max_sweeps: u32,
+    halo: &dyn Halo,
+) -> (u32, f32) {
+    let h = domain.h() as f32;
+    let mut done = (0, 0.0);
     let tol = 1e-5 * h;
     // Sweep only tiles that may still change: those that changed last time and their neighbours.
     let mut in_work = vec![false; topology.len()];
-    for &s in &work {
+    for &s in work {
         in_work[s] = true;
     }
     let index_of: Vec<u32> = {
@@ -167,8 +206,7 @@ pub fn reinitialize(
                 }
             }
         }
-        stats.sweeps = sweep + 1;
-        stats.last_change = halo.max(change as f64) as f32;
+        done = (sweep + 1, halo.max(change as f64) as f32);
         live = (0..work.len())
             .filter(|&i| next[i] && halo.owns(work[i]))
             .collect();
@@ -176,7 +214,7 @@ pub fn reinitialize(
             break;
         }
     }
-    stats
+    done
 }
 
 /// Side of a tile with a one-cell halo: the passes' working copies.
@@ -261,37 +299,14 @@ fn interface_pass(
         let c = padded_index(l[0], l[1], l[2]);
         let p = cells[c].0;
         let inside = p < 0.0;
-        let mut partners_like = true;
-        let mut crossing = false;
-        let mut two_sided = false;
-        let mut grad_sq = 0.0f32;
-        let mut inv_sq = 0.0f32;
-        let mut on_surface = false;
-        for k in STRIDE {
-            let (m, pl) = (c - k, c + k);
-            let (qm, qp) = (cells[m].0, cells[pl].0);
-            let (fwd, bwd) = (qp - p, p - qm);
-            two_sided |= ((qm < 0.0) != inside) && ((qp < 0.0) != inside);
-            grad_sq += 0.25 * (fwd + bwd) * (fwd + bwd);
-            // Distance along this axis to the nearer linear zero crossing.
-            let mut best = f32::INFINITY;
-            for (q, at) in [(qm, m), (qp, pl)] {
-                if (q < 0.0) != inside {
-                    best = best.min(p / (p - q) * h);
-                    if ln.is_some() {
-                        partners_like &= cells[at].1 != 0;
-                    }
-                }
-            }
-            if best.is_finite() {
-                crossing = true;
-                if best <= 0.0 {
-                    on_surface = true;
-                } else {
-                    inv_sq += 1.0 / (best * best);
-                }
-            }
-        }
+        let Crossings {
+            partners_like,
+            crossing,
+            two_sided,
+            grad_sq,
+            inv_sq,
+            on_surface,
+        } = crossings(&cells, c, h, ln.is_some());
         let sign = if inside { -1.0 } else { 1.0 };
         if !crossing {
             vals[n] = sign * band;
@@ -318,6 +333,69 @@ fn interface_pass(
         };
     }
     (vals, fix, flags)
+}
+
+/// What a cell's six neighbours say about the surface near it.
+struct Crossings {
+    /// Every neighbour across a crossing is distance-like (the first pass's flags).
+    partners_like: bool,
+    /// The surface crosses at least one axis next to the cell.
+    crossing: bool,
+    /// Some axis has the surface on both sides of the cell (a sheet a cell thick).
+    two_sided: bool,
+    /// The squared central-difference gradient (in cells).
+    grad_sq: f32,
+    /// Σ 1/d² over the axes' nearer linear zero crossings (d > 0, metres).
+    inv_sq: f32,
+    /// A crossing lies on the cell's centre.
+    on_surface: bool,
+}
+
+/// The crossings around padded cell `c` (φ and the first pass's flags, `cells`); `with_like`:
+/// whether the flags were computed.
+#[inline]
+fn crossings(cells: &[(f32, u8)], c: usize, h: f32, with_like: bool) -> Crossings {
+    let p = cells[c].0;
+    let inside = p < 0.0;
+    let mut partners_like = true;
+    let mut crossing = false;
+    let mut two_sided = false;
+    let mut grad_sq = 0.0f32;
+    let mut inv_sq = 0.0f32;
+    let mut on_surface = false;
+    for k in STRIDE {
+        let (m, pl) = (c - k, c + k);
+        let (qm, qp) = (cells[m].0, cells[pl].0);
+        let (fwd, bwd) = (qp - p, p - qm);
+        two_sided |= ((qm < 0.0) != inside) && ((qp < 0.0) != inside);
+        grad_sq += 0.25 * (fwd + bwd) * (fwd + bwd);
+        // Distance along this axis to the nearer linear zero crossing.
+        let mut best = f32::INFINITY;
+        for (q, at) in [(qm, m), (qp, pl)] {
+            if (q < 0.0) != inside {
+                best = best.min(p / (p - q) * h);
+                if with_like {
+                    partners_like &= cells[at].1 != 0;
+                }
+            }
+        }
+        if best.is_finite() {
+            crossing = true;
+            if best <= 0.0 {
+                on_surface = true;
+            } else {
+                inv_sq += 1.0 / (best * best);
+            }
+        }
+    }
+    Crossings {
+        partners_like,
+        crossing,
+        two_sided,
+        grad_sq,
+        inv_sq,
+        on_surface,
+    }
 }
 
 /// One Gauss–Seidel sweep over tile `s` in direction `dir`; returns the new block and its largest

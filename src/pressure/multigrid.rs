@@ -123,32 +123,7 @@ impl<'a> Multigrid<'a> {
         params: MultigridParams,
         halo: &'a dyn Halo,
     ) -> Self {
-        let mut coarse: Vec<Coarse> = Vec::new();
-        let mut owners: Option<HashMap<Coord, u32>> = None;
-        loop {
-            let (t, op, h): (&Topology, &Poisson, &dyn Halo) = match coarse.last() {
-                Some(c) => (&c.topology, &c.op, &*c.halo),
-                None => (topology, fine, halo),
-            };
-            if op.unknowns <= params.coarsest_unknowns || coarse.len() + 1 >= params.max_levels {
-                break;
-            }
-            let next = if halo.is_distributed() {
-                let owner = |c: Coord| match &owners {
-                    Some(m) => m[&c] as usize,
-                    None => halo.owner(c),
-                };
-                let (next, m) = coarsen_shared(t, op, h, &owner);
-                owners = Some(m);
-                next
-            } else {
-                coarsen(t, op)
-            };
-            if next.op.unknowns == 0 || next.op.unknowns >= op.unknowns {
-                break;
-            }
-            coarse.push(next);
-        }
+        let coarse = coarse_levels(topology, fine, &params, halo);
         let (last_t, last_op, last_h): (&Topology, &Poisson, &dyn Halo) = match coarse.last() {
             Some(c) => (&c.topology, &c.op, &*c.halo),
             None => (topology, fine, halo),
@@ -714,6 +689,43 @@ fn links(topo: &Topology, ctopo: &Topology) -> (Vec<u32>, Vec<[u32; 64]>) {
         .collect();
     (parent, children)
 }
+/// The coarse levels below `fine` (the system on `topology`): each the last one coarsened (over
+/// several ranks, shared as [`coarsen_shared`] says), until the unknowns reach the coarsest
+/// level's size, the level count its limit, or coarsening stops reducing them.
+fn coarse_levels(
+    topology: &Topology,
+    fine: &Poisson,
+    params: &MultigridParams,
+    halo: &dyn Halo,
+) -> Vec<Coarse> {
+    let mut coarse: Vec<Coarse> = Vec::new();
+    let mut owners: Option<HashMap<Coord, u32>> = None;
+    loop {
+        let (t, op, h): (&Topology, &Poisson, &dyn Halo) = match coarse.last() {
+            Some(c) => (&c.topology, &c.op, &*c.halo),
+            None => (topology, fine, halo),
+        };
+        if op.unknowns <= params.coarsest_unknowns || coarse.len() + 1 >= params.max_levels {
+            break;
+        }
+        let next = if halo.is_distributed() {
+            let owner = |c: Coord| match &owners {
+                Some(m) => m[&c] as usize,
+                None => halo.owner(c),
+            };
+            let (next, m) = coarsen_shared(t, op, h, &owner);
+            owners = Some(m);
+            next
+        } else {
+            coarsen(t, op)
+        };
+        if next.op.unknowns == 0 || next.op.unknowns >= op.unknowns {
+            break;
+        }
+        coarse.push(next);
+    }
+    coarse
+}
 
 /// The next coarser level over several processes (see the module's notes): its tiles are the
 /// halves of every rank's finer tiles in the system, each owned by the owner (`owner`) of its
@@ -724,7 +736,6 @@ fn coarsen_shared(
     halo: &dyn Halo,
     owner: Owners,
 ) -> (Coarse, HashMap<Coord, u32>) {
-    let me = halo.rank().0;
     let half = |t: Coord| [t[0] >> 1, t[1] >> 1, t[2] >> 1];
     let mine: Vec<Coord> = (0..topo.len())
         .filter(|&s| op.in_system[s] && halo.owns(s))
@@ -735,58 +746,11 @@ fn coarsen_shared(
     for &t in &finer {
         owners.entry(half(t)).or_insert(owner(t) as u32);
     }
-    // Owned tiles and two rings (the restriction's 4³ blocks and the stencils around their
-    // parents), and a ring around the parents of this rank's own finer tiles (prolongation).
-    let mut local: Vec<Coord> = Vec::new();
-    let around = |c: Coord, r: i32, out: &mut Vec<Coord>| {
-        for dx in -r..=r {
-            for dy in -r..=r {
-                for dz in -r..=r {
-                    let n = add(c, [dx, dy, dz]);
-                    if owners.contains_key(&n) {
-                        out.push(n);
-                    }
-                }
-            }
-        }
-    };
-    let owned: Vec<Coord> = owners
-        .iter()
-        .filter(|(_, &o)| o as usize == me)
-        .map(|(&c, _)| c)
-        .collect();
-    for c in owned {
-        around(c, 2, &mut local);
-    }
-    for s in (0..topo.len()).filter(|&s| op.in_system[s] && halo.owns(s)) {
-        around(half(topo.coord(s)), 1, &mut local);
-    }
+    let local = coarse_tiles_held(topo, op, halo, &owners);
     let ctopo = Topology::from_tiles(local);
     let (parent, children) = links(topo, &ctopo);
     let chalo = halo.level(&ctopo, &|c| owners[&c] as usize);
-    let results: Vec<([f32; TILE_VOXELS], [[f32; TILE_VOXELS]; 3])> = (0..ctopo.len())
-        .into_par_iter()
-        .map(|c| {
-            if chalo.owns(c) {
-                coarse_tile_operator(topo, op, &children[c])
-            } else {
-                ([0.0; TILE_VOXELS], [[0.0; TILE_VOXELS]; 3])
-            }
-        })
-        .collect();
-    let mut diag = Field::new(&ctopo, 0.0f32);
-    let mut weights: [SubField<f32>; 3] =
-        std::array::from_fn(|_| SubField::new(&ctopo, 0.0f32, |_| true));
-    for (c, (d, w)) in results.iter().enumerate() {
-        *diag.tile_mut(c) = *d;
-        for a in 0..3 {
-            weights[a].blocks_mut()[c] = w[a];
-        }
-    }
-    chalo.refresh_all(&mut diag);
-    for w in &mut weights {
-        chalo.refresh_slice_all(w.blocks_mut().as_flattened_mut(), TILE_VOXELS);
-    }
+    let (diag, weights) = coarse_operator(topo, op, &ctopo, &children, chalo.as_ref());
     let counts: Vec<usize> = diag
         .tiles()
         .iter()
@@ -811,6 +775,79 @@ fn coarsen_shared(
         halo: chalo,
     };
     (coarse, owners)
+}
+
+/// The coarse tiles a rank holds (`owners`: every coarse tile's owner): those it owns and two
+/// rings around them (the restriction's 4³ blocks and the stencils around their parents), and a
+/// ring around the parents of its own finer tiles (prolongation).
+fn coarse_tiles_held(
+    topo: &Topology,
+    op: &Poisson,
+    halo: &dyn Halo,
+    owners: &HashMap<Coord, u32>,
+) -> Vec<Coord> {
+    let me = halo.rank().0;
+    let half = |t: Coord| [t[0] >> 1, t[1] >> 1, t[2] >> 1];
+    let mut local: Vec<Coord> = Vec::new();
+    let around = |c: Coord, r: i32, out: &mut Vec<Coord>| {
+        for dx in -r..=r {
+            for dy in -r..=r {
+                for dz in -r..=r {
+                    let n = add(c, [dx, dy, dz]);
+                    if owners.contains_key(&n) {
+                        out.push(n);
+                    }
+                }
+            }
+        }
+    };
+    let owned: Vec<Coord> = owners
+        .iter()
+        .filter(|(_, &o)| o as usize == me)
+        .map(|(&c, _)| c)
+        .collect();
+    for c in owned {
+        around(c, 2, &mut local);
+    }
+    for s in (0..topo.len()).filter(|&s| op.in_system[s] && halo.owns(s)) {
+        around(half(topo.coord(s)), 1, &mut local);
+    }
+    local
+}
+
+/// The coarse operator's diagonal and face weights on `ctopo`, built by the owners of its tiles
+/// from their children (`children`) and refreshed on every rank that holds them.
+fn coarse_operator(
+    topo: &Topology,
+    op: &Poisson,
+    ctopo: &Topology,
+    children: &[[u32; 64]],
+    chalo: &dyn Halo,
+) -> (Field<f32>, [SubField<f32>; 3]) {
+    let results: Vec<([f32; TILE_VOXELS], [[f32; TILE_VOXELS]; 3])> = (0..ctopo.len())
+        .into_par_iter()
+        .map(|c| {
+            if chalo.owns(c) {
+                coarse_tile_operator(topo, op, &children[c])
+            } else {
+                ([0.0; TILE_VOXELS], [[0.0; TILE_VOXELS]; 3])
+            }
+        })
+        .collect();
+    let mut diag = Field::new(ctopo, 0.0f32);
+    let mut weights: [SubField<f32>; 3] =
+        std::array::from_fn(|_| SubField::new(ctopo, 0.0f32, |_| true));
+    for (c, (d, w)) in results.iter().enumerate() {
+        *diag.tile_mut(c) = *d;
+        for a in 0..3 {
+            weights[a].blocks_mut()[c] = w[a];
+        }
+    }
+    chalo.refresh_all(&mut diag);
+    for w in &mut weights {
+        chalo.refresh_slice_all(w.blocks_mut().as_flattened_mut(), TILE_VOXELS);
+    }
+    (diag, weights)
 }
 
 /// Builds the next coarser level of `(topo, op)`.

@@ -150,15 +150,7 @@ fn pcg_on(
     let mut r = Field::new(topology, 0.0f32);
     halo.refresh(x);
     op.apply(topology, x, &mut r);
-    // r = b − A x
-    r.tiles_mut()
-        .par_iter_mut()
-        .zip(b.tiles().par_iter())
-        .for_each(|(rt, bt)| {
-            for n in 0..512 {
-                rt[n] = bt[n] - rt[n];
-            }
-        });
+    subtract_from(&mut r, b);
     let mut residual = max_abs(&r) / bnorm;
     if residual <= tolerance {
         return SolveInfo {
@@ -185,19 +177,7 @@ fn pcg_on(
             break;
         }
         let alpha = (rz / pq) as f32;
-        x.tiles_mut()
-            .par_iter_mut()
-            .zip(r.tiles_mut().par_iter_mut())
-            .zip(p.tiles().par_iter().zip(q.tiles().par_iter()))
-            .enumerate()
-            .for_each(|(s, ((xt, rt), (pt, qt)))| {
-                if op.in_system[s] {
-                    for n in 0..512 {
-                        xt[n] += alpha * pt[n];
-                        rt[n] -= alpha * qt[n];
-                    }
-                }
-            });
+        step_along(op, x, &mut r, (&p, q), alpha);
         residual = max_abs(&r) / bnorm;
         if residual <= tolerance {
             return SolveInfo {
@@ -213,17 +193,7 @@ fn pcg_on(
         let rz_new = dot(&r, &z);
         let beta = (rz_new / rz) as f32;
         rz = rz_new;
-        p.tiles_mut()
-            .par_iter_mut()
-            .zip(z.tiles().par_iter())
-            .enumerate()
-            .for_each(|(s, (pt, zt))| {
-                if op.in_system[s] {
-                    for n in 0..512 {
-                        pt[n] = zt[n] + beta * pt[n];
-                    }
-                }
-            });
+        next_direction(op, &mut p, &z, beta);
     }
     SolveInfo {
         iterations: it,
@@ -232,6 +202,56 @@ fn pcg_on(
         scratch_bytes: 3 * scratch + pre.memory_bytes(),
         ..SolveInfo::default()
     }
+}
+
+/// r = b − r (r holding A x).
+fn subtract_from(r: &mut Field<f32>, b: &Field<f32>) {
+    r.tiles_mut()
+        .par_iter_mut()
+        .zip(b.tiles().par_iter())
+        .for_each(|(rt, bt)| {
+            for n in 0..512 {
+                rt[n] = bt[n] - rt[n];
+            }
+        });
+}
+
+/// x += α p and r −= α q on the system's tiles (`pq`: the direction p and q = A p).
+fn step_along(
+    op: &Poisson,
+    x: &mut Field<f32>,
+    r: &mut Field<f32>,
+    (p, q): (&Field<f32>, &Field<f32>),
+    alpha: f32,
+) {
+    x.tiles_mut()
+        .par_iter_mut()
+        .zip(r.tiles_mut().par_iter_mut())
+        .zip(p.tiles().par_iter().zip(q.tiles().par_iter()))
+        .enumerate()
+        .for_each(|(s, ((xt, rt), (pt, qt)))| {
+            if op.in_system[s] {
+                for n in 0..512 {
+                    xt[n] += alpha * pt[n];
+                    rt[n] -= alpha * qt[n];
+                }
+            }
+        });
+}
+
+/// p = z + β p on the system's tiles.
+fn next_direction(op: &Poisson, p: &mut Field<f32>, z: &Field<f32>, beta: f32) {
+    p.tiles_mut()
+        .par_iter_mut()
+        .zip(z.tiles().par_iter())
+        .enumerate()
+        .for_each(|(s, (pt, zt))| {
+            if op.in_system[s] {
+                for n in 0..512 {
+                    pt[n] = zt[n] + beta * pt[n];
+                }
+            }
+        });
 }
 
 /// The true residual r = b − A x of a solution (f32 or f64), accumulated in f64: returns max |r| and
@@ -366,14 +386,7 @@ pub fn pcg_refined_on(
         done = info.iterations;
     }
     let mut x64 = Field::new(topology, 0.0f64);
-    x64.tiles_mut()
-        .par_iter_mut()
-        .zip(x.tiles().par_iter())
-        .for_each(|(a, b)| {
-            for n in 0..512 {
-                a[n] = b[n] as f64;
-            }
-        });
+    widen_into(&mut x64, x);
     let mut r = Field::new(topology, 0.0f32);
     let mut d = Field::new(topology, 0.0f32);
     let mut iterations = done;
@@ -389,14 +402,7 @@ pub fn pcg_refined_on(
         let info = pcg(&r, &mut d, inner, max_iterations - iterations);
         halo.refresh(&mut d);
         iterations += info.iterations.max(1);
-        x64.tiles_mut()
-            .par_iter_mut()
-            .zip(d.tiles().par_iter())
-            .for_each(|(a, b)| {
-                for n in 0..512 {
-                    a[n] += b[n] as f64;
-                }
-            });
+        add_widened(&mut x64, &d);
         let next = residual_f64_on(topology, op, b, &x64, &mut r, halo) / bnorm;
         let stalled = next > 0.9 * residual;
         residual = next;
@@ -404,14 +410,7 @@ pub fn pcg_refined_on(
             break;
         }
     }
-    x.tiles_mut()
-        .par_iter_mut()
-        .zip(x64.tiles().par_iter())
-        .for_each(|(a, b)| {
-            for n in 0..512 {
-                a[n] = b[n] as f32;
-            }
-        });
+    narrow_into(x, &x64);
     SolveInfo {
         iterations,
         residual,
@@ -422,4 +421,40 @@ pub fn pcg_refined_on(
             + pre.memory_bytes(),
         ..SolveInfo::default()
     }
+}
+
+/// a = b, widened to f64.
+fn widen_into(a: &mut Field<f64>, b: &Field<f32>) {
+    a.tiles_mut()
+        .par_iter_mut()
+        .zip(b.tiles().par_iter())
+        .for_each(|(at, bt)| {
+            for n in 0..512 {
+                at[n] = bt[n] as f64;
+            }
+        });
+}
+
+/// a += b, b widened to f64.
+fn add_widened(a: &mut Field<f64>, b: &Field<f32>) {
+    a.tiles_mut()
+        .par_iter_mut()
+        .zip(b.tiles().par_iter())
+        .for_each(|(at, bt)| {
+            for n in 0..512 {
+                at[n] += bt[n] as f64;
+            }
+        });
+}
+
+/// a = b, rounded to f32.
+fn narrow_into(a: &mut Field<f32>, b: &Field<f64>) {
+    a.tiles_mut()
+        .par_iter_mut()
+        .zip(b.tiles().par_iter())
+        .for_each(|(at, bt)| {
+            for n in 0..512 {
+                at[n] = bt[n] as f32;
+            }
+        });
 }

@@ -203,7 +203,6 @@ impl Decomposition {
         ring: i32,
         mask: impl Fn(Coord) -> Mask + Sync,
     ) -> Relocation {
-        let n = self.comm.size();
         let old_partition = self.partition.clone();
         let old_set = std::mem::take(&mut self.global_set);
         self.global_set = global.iter().copied().collect();
@@ -215,6 +214,52 @@ impl Decomposition {
             .filter(|&s| self.layout.owned[s] && self.global_set.contains(&topology.coord(s)))
             .map(|s| (s, topology.coord(s)))
             .collect();
+        self.rebalance(&staying, carried, &mask);
+        let records = carried.map(|c| c.records);
+        let tiles = self.local_tiles();
+        let (next, remap) = topology.rebuild(tiles, &mask);
+        let (fresh, want) = self.sources_of(&next, &remap, &old_set, &old_partition);
+        let requests: Vec<Vec<u8>> = want
+            .iter()
+            .map(|w| {
+                let mut b = Vec::with_capacity(12 * w.len());
+                for &(_, t) in w {
+                    coord_bytes(t, &mut b);
+                }
+                b
+            })
+            .collect();
+        let asked = self.comm.all_to_all(&requests);
+        let replies = self.answer(&asked, topology, channels, records);
+        let got = self.comm.all_to_all(&replies);
+        let released: Vec<(usize, Coord)> = (0..topology.len())
+            .filter(|&s| self.layout.owned[s] && !self.global_set.contains(&topology.coord(s)))
+            .map(|s| (s, topology.coord(s)))
+            .collect();
+        for c in channels.iter_mut() {
+            c.remap(&remap);
+        }
+        let fetched = receive(&want, &got, channels, records.is_some());
+        *topology = next;
+        self.plan(topology);
+        Relocation {
+            remap,
+            fresh,
+            records: fetched,
+            released,
+        }
+    }
+
+    /// Weighs the run's tiles (active voxels, and liquid particles: `staying`, this rank's owned
+    /// tiles that stay, counted by `carried`) and recomputes the partition when the heaviest rank
+    /// carries more than [`REBALANCE_ABOVE`] of the mean. Collective.
+    fn rebalance(
+        &mut self,
+        staying: &[(usize, Coord)],
+        carried: Option<Carried>,
+        mask: &(impl Fn(Coord) -> Mask + Sync),
+    ) {
+        let n = self.comm.size();
         let mut particles: HashMap<Coord, u64> = HashMap::new();
         let voxels = |t: Coord| mask(t).count() as u64;
         let mut loads = self.partition.loads(&self.global, voxels);
@@ -228,37 +273,46 @@ impl Decomposition {
             }
         }
         self.imbalance = imbalance(&loads);
-        if self.imbalance > REBALANCE_ABOVE {
-            if let Some(c) = carried {
-                let mut mine = Vec::new();
-                for &(s, t) in &staying {
-                    let k = (c.count)(s);
-                    if k > 0 {
-                        coord_bytes(t, &mut mine);
-                        mine.extend_from_slice(&k.to_le_bytes());
-                    }
-                }
-                for b in self.comm.all_gather(&mine) {
-                    for rec in b.chunks_exact(20) {
-                        let k = u64::from_le_bytes(rec[12..].try_into().unwrap());
-                        particles.insert(read_coords(&rec[..12])[0], k);
-                    }
+        if self.imbalance <= REBALANCE_ABOVE {
+            return;
+        }
+        if let Some(c) = carried {
+            let mut mine = Vec::new();
+            for &(s, t) in staying {
+                let k = (c.count)(s);
+                if k > 0 {
+                    coord_bytes(t, &mut mine);
+                    mine.extend_from_slice(&k.to_le_bytes());
                 }
             }
-            let weight =
-                |t: Coord| voxels(t) + PARTICLE_WEIGHT * particles.get(&t).copied().unwrap_or(0);
-            self.partition = Partition::balanced(&self.global, weight, n);
-            self.imbalance = imbalance(&self.partition.loads(&self.global, weight));
-            self.rebalances += 1;
+            for b in self.comm.all_gather(&mine) {
+                for rec in b.chunks_exact(20) {
+                    let k = u64::from_le_bytes(rec[12..].try_into().unwrap());
+                    particles.insert(read_coords(&rec[..12])[0], k);
+                }
+            }
         }
-        let records = carried.map(|c| c.records);
-        let tiles = self.local_tiles();
-        let (next, remap) = topology.rebuild(tiles, &mask);
-        // Tiles this rank owned are copied; the others it holds now are fetched from their old
-        // owners (a ghost copy is current only within a tile of the old owned tiles), and tiles
-        // new to the run start at each field's background.
+        let weight =
+            |t: Coord| voxels(t) + PARTICLE_WEIGHT * particles.get(&t).copied().unwrap_or(0);
+        self.partition = Partition::balanced(&self.global, weight, n);
+        self.imbalance = imbalance(&self.partition.loads(&self.global, weight));
+        self.rebalances += 1;
+    }
+
+    /// Where each tile of the new topology `next` comes from: tiles this rank owned are copied
+    /// (not listed); the others it holds now are fetched from their old owners (a ghost copy is
+    /// current only within a tile of the old owned tiles), listed per old owner; tiles new to
+    /// the run (`fresh`) start at each field's background.
+    #[allow(clippy::type_complexity)]
+    fn sources_of(
+        &self,
+        next: &Topology,
+        remap: &Remap,
+        old_set: &HashSet<Coord>,
+        old_partition: &Partition,
+    ) -> (Vec<usize>, Vec<Vec<(usize, Coord)>>) {
         let mut fresh = Vec::new();
-        let mut want: Vec<Vec<(usize, Coord)>> = vec![Vec::new(); n];
+        let mut want: Vec<Vec<(usize, Coord)>> = vec![Vec::new(); self.comm.size()];
         for (s, &o) in remap.old_slot.iter().enumerate() {
             let t = next.coord(s);
             let owned_before = o != NO_SLOT && self.layout.owned[o as usize];
@@ -271,22 +325,22 @@ impl Decomposition {
                 fresh.push(s);
             }
         }
-        let requests: Vec<Vec<u8>> = want
-            .iter()
-            .map(|w| {
-                let mut b = Vec::with_capacity(12 * w.len());
-                for &(_, t) in w {
-                    coord_bytes(t, &mut b);
-                }
-                b
-            })
-            .collect();
-        let asked = self.comm.all_to_all(&requests);
-        // Answered from the old layout, which owned every tile asked for.
-        // Records go only to a tile's new owner (a ghost's would be emptied on arrival); the
-        // others get an empty one.
+        (fresh, want)
+    }
+
+    /// The replies to the tiles each rank `asked` for, from the old layout (which owned every
+    /// tile asked for): the channels' values and, with `records`, the tile's particle records,
+    /// which go only to its new owner (a ghost's would be emptied on arrival; the others get an
+    /// empty one).
+    fn answer(
+        &self,
+        asked: &[Vec<u8>],
+        topology: &Topology,
+        channels: &[&mut Field<f32>],
+        records: Option<Encode>,
+    ) -> Vec<Vec<u8>> {
         let partition = &self.partition;
-        let replies: Vec<Vec<u8>> = asked
+        asked
             .iter()
             .enumerate()
             .map(|(requester, b)| {
@@ -308,42 +362,7 @@ impl Decomposition {
                 }
                 out
             })
-            .collect();
-        let got = self.comm.all_to_all(&replies);
-        let released: Vec<(usize, Coord)> = (0..topology.len())
-            .filter(|&s| self.layout.owned[s] && !self.global_set.contains(&topology.coord(s)))
-            .map(|s| (s, topology.coord(s)))
-            .collect();
-        for c in channels.iter_mut() {
-            c.remap(&remap);
-        }
-        let tile_bytes = 4 * TILE_VOXELS;
-        let mut fetched = Vec::new();
-        for (w, b) in want.iter().zip(&got) {
-            let mut at = 0;
-            for &(s, _) in w {
-                for c in channels.iter_mut() {
-                    read_f32s(&b[at..at + tile_bytes], &mut c.tiles_mut()[s]);
-                    at += tile_bytes;
-                }
-                if records.is_some() {
-                    let n = u64::from_le_bytes(b[at..at + 8].try_into().unwrap()) as usize;
-                    if n > 0 {
-                        fetched.push((s, b[at + 8..at + 8 + n].to_vec()));
-                    }
-                    at += 8 + n;
-                }
-            }
-        }
-        fetched.sort_unstable_by_key(|r| r.0);
-        *topology = next;
-        self.plan(topology);
-        Relocation {
-            remap,
-            fresh,
-            records: fetched,
-            released,
-        }
+            .collect()
     }
 
     /// Every rank's owned tiles of `channels` gathered into `into` on rank 0, fields on `whole`
@@ -763,6 +782,36 @@ impl Halo for Decomposition {
     fn route(&self, out: Vec<(usize, Vec<u8>)>) -> Vec<(usize, Vec<u8>)> {
         self.layout.route(out)
     }
+}
+
+/// The fetched tiles (`want`: per old owner, the slots asked for; `got`: its reply) written into
+/// the channels, and the particle records that came with them (`records`), in slot order.
+fn receive(
+    want: &[Vec<(usize, Coord)>],
+    got: &[Vec<u8>],
+    channels: &mut [&mut Field<f32>],
+    records: bool,
+) -> Vec<(usize, Vec<u8>)> {
+    let tile_bytes = 4 * TILE_VOXELS;
+    let mut fetched = Vec::new();
+    for (w, b) in want.iter().zip(got) {
+        let mut at = 0;
+        for &(s, _) in w {
+            for c in channels.iter_mut() {
+                read_f32s(&b[at..at + tile_bytes], &mut c.tiles_mut()[s]);
+                at += tile_bytes;
+            }
+            if records {
+                let n = u64::from_le_bytes(b[at..at + 8].try_into().unwrap()) as usize;
+                if n > 0 {
+                    fetched.push((s, b[at + 8..at + 8 + n].to_vec()));
+                }
+                at += 8 + n;
+            }
+        }
+    }
+    fetched.sort_unstable_by_key(|r| r.0);
+    fetched
 }
 
 #[cfg(test)]

@@ -131,24 +131,7 @@ impl ShapeSpec {
         src: &str,
     ) -> Result<Shape, SceneError> {
         if let Some(file) = &self.vdb {
-            let mut others = self.keys_present();
-            others.retain(|k| !extra.contains(k));
-            if !self.shape.is_empty() || !others.is_empty() {
-                return Err(SceneError::new(
-                    src,
-                    format!(
-                        "`{key}`: `vdb` replaces the shape; remove `shape`{}",
-                        others
-                            .iter()
-                            .map(|k| format!(", `{k}`"))
-                            .collect::<String>()
-                    ),
-                ));
-            }
-            refuse_sequence(key, file, src)?;
-            let g = crate::shapes::read_level_set(&base.join(file), self.grid.as_deref())
-                .map_err(|e| SceneError::new(src, format!("`{key}.vdb`: {e}")))?;
-            return Ok(Shape::Sampled(std::sync::Arc::new(g)));
+            return self.vdb_shape(file, key, extra, base, src);
         }
         if self.grid.is_some() {
             return Err(SceneError::new(
@@ -161,7 +144,80 @@ impl ShapeSpec {
                 "`{key}`: give a `shape` (box, sphere, cylinder, capsule, plane, wave) or a `vdb` file"
             )));
         }
-        let (needs, shape): (&[&str], Option<Shape>) = match self.shape.as_str() {
+        let (needs, shape) = self.primitive(key, src)?;
+        for k in self.keys_present() {
+            if !needs.contains(&k) && !extra.contains(&k) {
+                return Err(SceneError::new(
+                    src,
+                    format!(
+                        "`{key}.{k}` does not apply to shape \"{}\" (it takes {})",
+                        self.shape,
+                        needs
+                            .iter()
+                            .chain(extra)
+                            .map(|s| format!("`{s}`"))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ),
+                ));
+            }
+        }
+        let shape = shape.ok_or_else(|| {
+            SceneError::new(
+                src,
+                format!(
+                    "`{key}`: shape \"{}\" needs {}",
+                    self.shape,
+                    needs
+                        .iter()
+                        .map(|s| format!("`{s}`"))
+                        .collect::<Vec<_>>()
+                        .join(" and ")
+                ),
+            )
+        })?;
+        check_shape(&shape, key, src)?;
+        Ok(shape.normalized())
+    }
+
+    /// A `vdb` entry's level set, refusing shape keys beside it (other than `extra`, the keys
+    /// the entry's kind allows) and sequence patterns where sequences do not apply.
+    fn vdb_shape(
+        &self,
+        file: &str,
+        key: &str,
+        extra: &[&str],
+        base: &std::path::Path,
+        src: &str,
+    ) -> Result<Shape, SceneError> {
+        let mut others = self.keys_present();
+        others.retain(|k| !extra.contains(k));
+        if !self.shape.is_empty() || !others.is_empty() {
+            return Err(SceneError::new(
+                src,
+                format!(
+                    "`{key}`: `vdb` replaces the shape; remove `shape`{}",
+                    others
+                        .iter()
+                        .map(|k| format!(", `{k}`"))
+                        .collect::<String>()
+                ),
+            ));
+        }
+        refuse_sequence(key, file, src)?;
+        let g = crate::shapes::read_level_set(&base.join(file), self.grid.as_deref())
+            .map_err(|e| SceneError::new(src, format!("`{key}.vdb`: {e}")))?;
+        Ok(Shape::Sampled(std::sync::Arc::new(g)))
+    }
+
+    /// The primitive `shape` names, with the keys it needs (`None` where one is missing).
+    #[allow(clippy::type_complexity)]
+    fn primitive(
+        &self,
+        key: &str,
+        src: &str,
+    ) -> Result<(&'static [&'static str], Option<Shape>), SceneError> {
+        let made: (&'static [&'static str], Option<Shape>) = match self.shape.as_str() {
             "box" => (
                 &["min", "max"],
                 self.min
@@ -211,39 +267,7 @@ impl ShapeSpec {
                 )))
             }
         };
-        for k in self.keys_present() {
-            if !needs.contains(&k) && !extra.contains(&k) {
-                return Err(SceneError::new(
-                    src,
-                    format!(
-                        "`{key}.{k}` does not apply to shape \"{}\" (it takes {})",
-                        self.shape,
-                        needs
-                            .iter()
-                            .chain(extra)
-                            .map(|s| format!("`{s}`"))
-                            .collect::<Vec<_>>()
-                            .join(", ")
-                    ),
-                ));
-            }
-        }
-        let shape = shape.ok_or_else(|| {
-            SceneError::new(
-                src,
-                format!(
-                    "`{key}`: shape \"{}\" needs {}",
-                    self.shape,
-                    needs
-                        .iter()
-                        .map(|s| format!("`{s}`"))
-                        .collect::<Vec<_>>()
-                        .join(" and ")
-                ),
-            )
-        })?;
-        check_shape(&shape, key, src)?;
-        Ok(shape.normalized())
+        Ok(made)
     }
 
     /// `velocity` (at rest if absent), finite and within the speeds a scene may give.

@@ -5,8 +5,10 @@
 //! followed by a gather of the boxes overlapping each tile, in a fixed order: parallel over tiles,
 //! no atomics, and bit-identical whatever the thread count.
 
-use crate::grid::{tile_origin, Field, Neighborhood, SubField, Topology, NO_SLOT, TILE_VOXELS};
-use crate::particles::Particles;
+use crate::grid::{
+    tile_origin, Coord, Field, Neighborhood, SubField, Topology, NO_SLOT, TILE_VOXELS,
+};
+use crate::particles::{Bucket, Particles};
 use nalgebra::Matrix3;
 use rayon::prelude::*;
 
@@ -63,37 +65,7 @@ pub fn particles_to_grid(topology: &Topology, particles: &Particles, a: usize, m
             if b.is_empty() {
                 return None;
             }
-            let o = tile_origin(topology.coord(s));
-            let bo = [o[0] - 1, o[1] - 1, o[2] - 1];
-            let mut bx = Box::new([[0.0f32; 2]; BOX_CELLS]);
-            for i in 0..b.len() {
-                let mut q = b.pos[i];
-                q[a] += 0.5;
-                let (base, w, _) = weights(q);
-                let v = b.vel[i][a];
-                let c = b.affine[i].row(a);
-                for k in 0..8 {
-                    let node = [
-                        base[0] + ((k >> 2) & 1) as i32,
-                        base[1] + ((k >> 1) & 1) as i32,
-                        base[2] + (k & 1) as i32,
-                    ];
-                    let l = [node[0] - bo[0], node[1] - bo[1], node[2] - bo[2]];
-                    if l.iter().any(|&x| x < 0 || x >= BOX as i32) {
-                        continue; // a particle not yet migrated past its tile; never far off
-                    }
-                    let dx = [
-                        node[0] as f32 - q[0],
-                        node[1] as f32 - q[1],
-                        node[2] as f32 - q[2],
-                    ];
-                    let affine = c[0] * dx[0] + c[1] * dx[1] + c[2] * dx[2];
-                    let e = &mut bx[(l[0] as usize * BOX + l[1] as usize) * BOX + l[2] as usize];
-                    e[0] += w[k] * mass;
-                    e[1] += w[k] * mass * (v + affine);
-                }
-            }
-            Some(bx)
+            Some(scatter_bucket(b, tile_origin(topology.coord(s)), a, mass))
         })
         .collect();
     // Gather: each tile a box reaches sums the parts of its 27 neighbours' boxes that overlap it.
@@ -118,38 +90,85 @@ pub fn particles_to_grid(topology: &Topology, particles: &Particles, a: usize, m
                     continue;
                 };
                 let to = tile_origin(topology.coord(t as usize));
-                let bo = [to[0] - 1, to[1] - 1, to[2] - 1];
-                // Overlap of that box with this tile, in this tile's local coordinates.
-                let lo = [
-                    (bo[0] - o[0]).max(0),
-                    (bo[1] - o[1]).max(0),
-                    (bo[2] - o[2]).max(0),
-                ];
-                let hi = [
-                    (bo[0] + BOX as i32 - o[0]).min(8),
-                    (bo[1] + BOX as i32 - o[1]).min(8),
-                    (bo[2] + BOX as i32 - o[2]).min(8),
-                ];
-                for x in lo[0]..hi[0] {
-                    for y in lo[1]..hi[1] {
-                        for z in lo[2]..hi[2] {
-                            let q = [
-                                (x + o[0] - bo[0]) as usize,
-                                (y + o[1] - bo[1]) as usize,
-                                (z + o[2] - bo[2]) as usize,
-                            ];
-                            let e = bx[(q[0] * BOX + q[1]) * BOX + q[2]];
-                            let n = ((x << 6) | (y << 3) | z) as usize;
-                            mt[n] += e[0];
-                            pt[n] += e[1];
-                        }
-                    }
-                }
+                add_overlap(bx, [to[0] - 1, to[1] - 1, to[2] - 1], o, (mt, pt));
             }
         });
     Splat {
         mass: m,
         momentum: p,
+    }
+}
+
+/// One bucket's APIC splat of velocity component `a` into its tile's box (origin `o` less one:
+/// the tile's first face minus one), as (mass, momentum) per node.
+#[inline]
+fn scatter_bucket(b: &Bucket, o: Coord, a: usize, mass: f32) -> Box<[[f32; 2]; BOX_CELLS]> {
+    let bo = [o[0] - 1, o[1] - 1, o[2] - 1];
+    let mut bx = Box::new([[0.0f32; 2]; BOX_CELLS]);
+    for i in 0..b.len() {
+        let mut q = b.pos[i];
+        q[a] += 0.5;
+        let (base, w, _) = weights(q);
+        let v = b.vel[i][a];
+        let c = b.affine[i].row(a);
+        for (k, &wk) in w.iter().enumerate() {
+            let node = [
+                base[0] + ((k >> 2) & 1) as i32,
+                base[1] + ((k >> 1) & 1) as i32,
+                base[2] + (k & 1) as i32,
+            ];
+            let l = [node[0] - bo[0], node[1] - bo[1], node[2] - bo[2]];
+            if l.iter().any(|&x| x < 0 || x >= BOX as i32) {
+                continue; // a particle not yet migrated past its tile; never far off
+            }
+            let dx = [
+                node[0] as f32 - q[0],
+                node[1] as f32 - q[1],
+                node[2] as f32 - q[2],
+            ];
+            let affine = c[0] * dx[0] + c[1] * dx[1] + c[2] * dx[2];
+            let e = &mut bx[(l[0] as usize * BOX + l[1] as usize) * BOX + l[2] as usize];
+            e[0] += wk * mass;
+            e[1] += wk * mass * (v + affine);
+        }
+    }
+    bx
+}
+
+/// Adds the part of box `bx` (origin `bo`) that overlaps the tile at `o` into its mass and
+/// momentum tiles.
+#[inline]
+fn add_overlap(
+    bx: &[[f32; 2]; BOX_CELLS],
+    bo: Coord,
+    o: Coord,
+    (mt, pt): (&mut [f32; TILE_VOXELS], &mut [f32; TILE_VOXELS]),
+) {
+    // Overlap of that box with this tile, in this tile's local coordinates.
+    let lo = [
+        (bo[0] - o[0]).max(0),
+        (bo[1] - o[1]).max(0),
+        (bo[2] - o[2]).max(0),
+    ];
+    let hi = [
+        (bo[0] + BOX as i32 - o[0]).min(8),
+        (bo[1] + BOX as i32 - o[1]).min(8),
+        (bo[2] + BOX as i32 - o[2]).min(8),
+    ];
+    for x in lo[0]..hi[0] {
+        for y in lo[1]..hi[1] {
+            for z in lo[2]..hi[2] {
+                let q = [
+                    (x + o[0] - bo[0]) as usize,
+                    (y + o[1] - bo[1]) as usize,
+                    (z + o[2] - bo[2]) as usize,
+                ];
+                let e = bx[(q[0] * BOX + q[1]) * BOX + q[2]];
+                let n = ((x << 6) | (y << 3) | z) as usize;
+                mt[n] += e[0];
+                pt[n] += e[1];
+            }
+        }
     }
 }
 

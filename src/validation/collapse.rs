@@ -47,24 +47,7 @@ pub(super) fn measure(
 ) -> Result<(&'static str, &'static str, BTreeMap<String, f64>), CaseError> {
     let sim = &run.sim;
     let origin = sim.domain.transform.origin;
-    let column = sim
-        .scene
-        .liquids
-        .iter()
-        .find_map(|b| match b.shape {
-            Shape::Box { max, .. } => Some(max),
-            _ => None,
-        })
-        .ok_or_else(|| {
-            CaseError::NotMeasurable("the dam_collapse case needs a `box` liquid column".into())
-        })?;
-    let a = column[0] - origin[0];
-    let height = column[1] - origin[1];
-    if !(a > 0.0 && (height / a - 2.0).abs() < 0.05) {
-        return Err(CaseError::NotMeasurable(format!(
-            "the column must be twice as high as it is wide (n² = 2), got width {a} m, height {height} m"
-        )));
-    }
+    let (a, height) = column(sim)?;
     let g = sim.scene.physics.gravity;
     let g = norm(g);
     let to_t = (2.0 * g / a).sqrt();
@@ -86,16 +69,7 @@ pub(super) fn measure(
     observe(sim);
     run.until(T_END / to_t, &mut observe)?;
 
-    let rel = |series: &[(f64, f64)], data: &[(f64, f64)]| -> Option<(f64, f64)> {
-        let mut sq = 0.0;
-        let mut worst: f64 = 0.0;
-        for &(t, v) in data {
-            let e = interpolate(series, t)? / v - 1.0;
-            sq += e * e;
-            worst = worst.max(e.abs());
-        }
-        Some(((sq / data.len() as f64).sqrt(), worst))
-    };
+    let rel = rms_and_worst;
     let (front_rms, front_max) = rel(&front, &FRONT)
         .ok_or_else(|| CaseError::NotMeasurable("the front was never found".into()))?;
     let (height_rms, height_max) = rel(&residual, &heights)
@@ -135,6 +109,43 @@ pub(super) fn measure(
         "Martin & Moyce 1952, Phil. Trans. R. Soc. A 244:312, n^2 = 2",
         m,
     ))
+}
+
+/// The liquid column's width and height (m): the scene's `box` liquid, twice as high as wide.
+fn column(sim: &crate::sim::Simulation) -> Result<(f64, f64), CaseError> {
+    let origin = sim.domain.transform.origin;
+    let column = sim
+        .scene
+        .liquids
+        .iter()
+        .find_map(|b| match b.shape {
+            Shape::Box { max, .. } => Some(max),
+            _ => None,
+        })
+        .ok_or_else(|| {
+            CaseError::NotMeasurable("the dam_collapse case needs a `box` liquid column".into())
+        })?;
+    let a = column[0] - origin[0];
+    let height = column[1] - origin[1];
+    if !(a > 0.0 && (height / a - 2.0).abs() < 0.05) {
+        return Err(CaseError::NotMeasurable(format!(
+            "the column must be twice as high as it is wide (n² = 2), got width {a} m, height {height} m"
+        )));
+    }
+    Ok((a, height))
+}
+
+/// The RMS and the largest of `series`' relative errors against the measured `data` (`None`
+/// where the series does not reach a measured time).
+fn rms_and_worst(series: &[(f64, f64)], data: &[(f64, f64)]) -> Option<(f64, f64)> {
+    let mut sq = 0.0;
+    let mut worst: f64 = 0.0;
+    for &(t, v) in data {
+        let e = interpolate(series, t)? / v - 1.0;
+        sq += e * e;
+        worst = worst.max(e.abs());
+    }
+    Some(((sq / data.len() as f64).sqrt(), worst))
 }
 
 /// The delay (in T) that best fits the simulated front to the measured one, Z_sim(T − delay)

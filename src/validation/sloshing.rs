@@ -11,20 +11,7 @@ pub(super) fn measure(
     run: &mut Run,
 ) -> Result<(&'static str, &'static str, BTreeMap<String, f64>), CaseError> {
     let sim = &run.sim;
-    let Some((point, amplitude, wavelength)) =
-        sim.scene.liquids.iter().find_map(|b| match b.shape {
-            Shape::Wave {
-                point,
-                amplitude,
-                wavelength,
-            } => Some((point, amplitude, wavelength)),
-            _ => None,
-        })
-    else {
-        return Err(CaseError::NotMeasurable(
-            "the sloshing case needs a `wave` liquid".into(),
-        ));
-    };
+    let (point, amplitude, wavelength) = wave(sim)?;
     let g = sim.scene.physics.gravity;
     let g = norm(g);
     let floor = sim.domain.transform.origin[1];
@@ -54,14 +41,7 @@ pub(super) fn measure(
         _ => f64::NAN,
     };
 
-    // Zero crossings, interpolated between steps.
-    let mut crossings = Vec::new();
-    for w in series.windows(2) {
-        let ((t0, e0), (t1, e1)) = (w[0], w[1]);
-        if (e0 > 0.0) != (e1 > 0.0) && e1 != e0 {
-            crossings.push(t0 + (t1 - t0) * e0 / (e0 - e1));
-        }
-    }
+    let crossings = zero_crossings(&series);
     if crossings.len() < 3 {
         return Err(CaseError::NotMeasurable(format!(
             "the water line crossed its mean level {} times in {:.2} s (expected 4): the wave did not oscillate",
@@ -98,4 +78,32 @@ pub(super) fn measure(
         "linear theory: omega^2 = g k tanh(k d) (Lamb 1932, Hydrodynamics, art. 227)",
         m,
     ))
+}
+
+/// The scene's standing wave: a crest's point, its amplitude and its wavelength (m).
+fn wave(sim: &crate::sim::Simulation) -> Result<([f64; 3], f64, f64), CaseError> {
+    sim.scene
+        .liquids
+        .iter()
+        .find_map(|b| match b.shape {
+            Shape::Wave {
+                point,
+                amplitude,
+                wavelength,
+            } => Some((point, amplitude, wavelength)),
+            _ => None,
+        })
+        .ok_or_else(|| CaseError::NotMeasurable("the sloshing case needs a `wave` liquid".into()))
+}
+
+/// The times a series crosses zero, interpolated linearly between its samples.
+fn zero_crossings(series: &[(f64, f64)]) -> Vec<f64> {
+    let mut crossings = Vec::new();
+    for w in series.windows(2) {
+        let ((t0, e0), (t1, e1)) = (w[0], w[1]);
+        if (e0 > 0.0) != (e1 > 0.0) && e1 != e0 {
+            crossings.push(t0 + (t1 - t0) * e0 / (e0 - e1));
+        }
+    }
+    crossings
 }

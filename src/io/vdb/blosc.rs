@@ -88,29 +88,42 @@ pub fn decompress(src: &[u8], expected: usize) -> Result<Vec<u8>, FormatError> {
         } else {
             &mut *block
         };
-        let mut at = start;
-        for stream in dest.chunks_mut(stream_len) {
-            let size = src
-                .get(at..at + 4)
-                .map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                .ok_or(corrupt!("a blosc stream header lies past the frame"))?;
-            at += 4;
-            let data = usize::try_from(size)
-                .ok()
-                .and_then(|n| src.get(at..at.checked_add(n)?))
-                .ok_or(corrupt!("a blosc stream is longer than its frame"))?;
-            at += data.len();
-            if data.len() == stream_len {
-                stream.copy_from_slice(data);
-            } else {
-                codec.decompress(data, stream)?;
-            }
-        }
+        read_streams(src, start, dest, stream_len, &codec)?;
         if shuffle {
             unshuffle(typesize, &tmp[..block.len()], block);
         }
     }
     Ok(out)
+}
+
+/// A block's streams, from `start` in the frame `src`, each of `stream_len` bytes into `dest`:
+/// each prefixed by its compressed size, stored as it is where that equals its length.
+fn read_streams(
+    src: &[u8],
+    start: usize,
+    dest: &mut [u8],
+    stream_len: usize,
+    codec: &Codec,
+) -> Result<(), FormatError> {
+    let mut at = start;
+    for stream in dest.chunks_mut(stream_len) {
+        let size = src
+            .get(at..at + 4)
+            .map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .ok_or(corrupt!("a blosc stream header lies past the frame"))?;
+        at += 4;
+        let data = usize::try_from(size)
+            .ok()
+            .and_then(|n| src.get(at..at.checked_add(n)?))
+            .ok_or(corrupt!("a blosc stream is longer than its frame"))?;
+        at += data.len();
+        if data.len() == stream_len {
+            stream.copy_from_slice(data);
+        } else {
+            codec.decompress(data, stream)?;
+        }
+    }
+    Ok(())
 }
 
 /// The compressor inside a frame (bits 5–7 of the flags).

@@ -434,6 +434,37 @@ struct Encoder<T> {
 impl<T: VdbValue> Encoder<T> {
     fn values(&self, out: &mut Vec<u8>, values: &[T], active: &[u64], child: Option<&[u64]>) {
         let n = values.len();
+        let is_child = |i: usize| child.is_some_and(|c| bit(c, i));
+        let eq = |a: &T, b: &T| a.bits() == b.bits();
+        let (meta, val0, val1) = self.inactive_mode(values, active, child);
+        out.push(meta);
+        if let Some(v) = val0.filter(|_| matches!(meta, 2 | 4 | 5)) {
+            put_value(out, &v);
+        }
+        if meta == 5 {
+            put_value(out, &val1.unwrap());
+        }
+        if matches!(meta, 3..=5) {
+            let sel_val = val1.unwrap();
+            let mut sel = vec![0u64; n / 64];
+            for (i, v) in values.iter().enumerate() {
+                if !bit(active, i) && !is_child(i) && eq(v, &sel_val) {
+                    sel[i >> 6] |= 1 << (i & 63);
+                }
+            }
+            put_mask(out, &sel);
+        }
+        self.chunk(out, values, active, child, meta);
+    }
+
+    /// OpenVDB's metadata byte for the inactive values of a node (0–6: none or ±background,
+    /// one or two other values, or mode 6, every value written), with the values it names.
+    fn inactive_mode(
+        &self,
+        values: &[T],
+        active: &[u64],
+        child: Option<&[u64]>,
+    ) -> (u8, Option<T>, Option<T>) {
         let neg_bg = self.bg.negated();
         let is_child = |i: usize| child.is_some_and(|c| bit(c, i));
         // Distinct inactive values, bit-exact, up to three.
@@ -450,7 +481,7 @@ impl<T: VdbValue> Encoder<T> {
             }
         }
         let eq = |a: &T, b: &T| a.bits() == b.bits();
-        let (meta, val0, val1): (u8, Option<T>, Option<T>) = match distinct.as_slice() {
+        match distinct.as_slice() {
             [] => (0, None, None),
             [a] if eq(a, &self.bg) => (0, None, None),
             [a] if eq(a, &neg_bg) => (1, None, None),
@@ -469,25 +500,20 @@ impl<T: VdbValue> Encoder<T> {
                 }
             }
             _ => (6, None, None),
-        };
-        out.push(meta);
-        if let Some(v) = val0.filter(|_| matches!(meta, 2 | 4 | 5)) {
-            put_value(out, &v);
         }
-        if meta == 5 {
-            put_value(out, &val1.unwrap());
-        }
-        if matches!(meta, 3..=5) {
-            let sel_val = val1.unwrap();
-            let mut sel = vec![0u64; n / 64];
-            for (i, v) in values.iter().enumerate() {
-                if !bit(active, i) && !is_child(i) && eq(v, &sel_val) {
-                    sel[i >> 6] |= 1 << (i & 63);
-                }
-            }
-            put_mask(out, &sel);
-        }
-        // The chunk: active values in index order, or all of them in mode 6.
+    }
+
+    /// The data chunk: the active values in index order (every value in mode 6, a child's as
+    /// zero), half or full precision, zipped when that is smaller.
+    fn chunk(
+        &self,
+        out: &mut Vec<u8>,
+        values: &[T],
+        active: &[u64],
+        child: Option<&[u64]>,
+        meta: u8,
+    ) {
+        let is_child = |i: usize| child.is_some_and(|c| bit(c, i));
         let mut raw = Vec::new();
         let mut count = 0usize;
         for (i, v) in values.iter().enumerate() {

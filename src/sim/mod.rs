@@ -5,6 +5,7 @@ mod flows;
 pub mod footprint;
 pub mod kinematic;
 pub mod ledger;
+mod obstacles;
 pub mod params;
 pub mod plan;
 mod setup;

@@ -2,6 +2,7 @@
 //! the step is the paper's Algorithm 1; the level-set method runs its grid-only subset.
 
 use super::flows::{FlowTiles, Flowing};
+use super::obstacles;
 use super::params::{Flow, Method};
 use super::plan::MethodPlan;
 use super::stages::{self, share};
@@ -21,7 +22,6 @@ mod across_ranks;
 mod build;
 mod errors;
 mod flowing;
-mod moving;
 mod projection;
 mod report;
 mod surface;
@@ -133,6 +133,21 @@ fn finite_vel(v: &[Field<f32>; 3], halo: &dyn Halo) -> bool {
 }
 
 impl Simulation {
+    /// Books what moving obstacles destroyed ([`obstacles::crushed`]): the volume aimed at
+    /// follows the room left them. Returns it (m³) and whether the liquid fills its room, when
+    /// the controller can correct nothing. Collective.
+    fn book_crushed(&mut self) -> (f64, bool) {
+        let global = match &self.dist {
+            Some(d) => d.global_tiles(),
+            None => self.grid.topology.coords(),
+        };
+        let aim = self.initial_volume + self.flowed_volume;
+        let (solids, grid, domain) = (&self.solids, &self.grid, &self.domain);
+        let (destroyed, full) = obstacles::crushed(solids, grid, domain, global, aim, self.halo());
+        self.flowed_volume -= destroyed;
+        (destroyed, full)
+    }
+
     /// The method being run.
     pub fn method(&self) -> Method {
         self.plan.method
@@ -203,7 +218,9 @@ impl Simulation {
         let travel = Travel::census(grid, domain, scene.solver.cfl, dt, halo);
         let long_traces = self.reach_ghosts(speed_before * dt);
         self.flowed_volume += book.boundaries;
-        let intact = self.move_solids(dt, &mut t);
+        let span = (self.time, self.time + dt);
+        let intact =
+            obstacles::move_to(&mut self.solids, &mut self.grid, &self.domain, span, &mut t);
         let (destroyed, fills_room) = match intact {
             Some(_) => t.time("solids", || self.book_crushed()),
             None => (0.0, false),
@@ -364,6 +381,3 @@ impl Simulation {
         None
     }
 }
-
-/// The share of its room below which liquid is taken to fill it (0.1 %).
-const FULL_ROOM: f64 = 1e-3;

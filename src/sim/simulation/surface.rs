@@ -19,7 +19,7 @@ impl Simulation {
     /// surface rebuilt from both, the topology updated and θ rasterised for the next step.
     /// `long_traces`: back-traces reach further than a tile, so the advection refreshes every
     /// ghost. `intact`: where obstacles moved, the cells whose level set survived the step (see
-    /// [`Simulation::move_solids`]).
+    /// the obstacles stage, `sim::obstacles::move_to`).
     pub(super) fn move_surface(
         &mut self,
         dt: f64,

@@ -204,9 +204,13 @@ fn function_lengths() -> Vec<(String, String, usize)> {
 
 /// The name of the function a line declares, if it does.
 fn fn_name(line: &str) -> Option<String> {
-    let t = line.trim_start();
+    let mut t = line.trim_start();
     if t.starts_with("//") {
         return None;
+    }
+    // `pub(crate)`, `pub(in crate::sim)`: one modifier, whatever it holds.
+    if let Some(rest) = t.strip_prefix("pub(") {
+        t = rest.split_once(')')?.1.trim_start();
     }
     let mut words = t.split_whitespace().peekable();
     while let Some(w) = words.next() {

@@ -5,7 +5,7 @@
 //! A stage that reads neighbours after writing (a sweep, a two-pass scheme) refreshes between its
 //! passes, and every stage leaves the ghost tiles within a tile of the owned ones fresh in what it
 //! wrote; a stage that reads further refreshes all ghosts first. On one process every slot is
-//! owned and nothing is exchanged ([`WholeGrid`]); the distributed share lives in `crate::dist`.
+//! owned and nothing is exchanged ([`WholeGrid`]); the distributed share lives in `crate::ranks`.
 
 use super::coord::{Coord, TILE_VOXELS};
 use super::field::Field;

@@ -104,8 +104,8 @@ struct FlowEffect {
     booked: f64,
     /// What it asks of the projection, booked once the projection applied it (m³).
     rate: f64,
-    /// A rate source's fills ahead of its rate after the step (m³; see
-    /// [`Simulation::sources_ahead`]).
+    /// A rate source's emission ahead of its rate after the step (m³; see
+    /// `Simulation::sources_ahead`).
     ahead: f64,
     /// The divergence (1/s) it asks of the liquid cells in its shape.
     divergence: Option<f32>,
@@ -197,11 +197,25 @@ fn act_source(
         }
     }
     if let Some(p) = particles {
-        sources::set_particle_velocity(p, domain, &s.shape, s.velocity, &flags);
-        let (pp, step) = seeds;
-        sources::seed_particles(p, topo, domain, s, &flags, (pp.per_cell, pp.seed, step));
+        source_particles(p, grid, domain, s, &flags, seeds);
     }
     e
+}
+
+/// A source's particles: its velocity set inside its shape, and its cells seeded (a rate
+/// source's only where its liquid is after the fill).
+fn source_particles(
+    p: &mut Particles,
+    grid: &FluidGrid,
+    domain: &Domain,
+    s: &sources::Source,
+    flags: &[bool],
+    (pp, step): (&crate::particles::ParticleParams, u64),
+) {
+    sources::set_particle_velocity(p, domain, &s.shape, s.velocity, flags);
+    let liquid = s.rate.is_some().then_some(&grid.phi);
+    let seeding = (pp.per_cell, pp.seed, step);
+    sources::seed_particles(p, &grid.topology, domain, s, flags, seeding, liquid);
 }
 
 /// The smallest offset c ≥ 0 (metres, to within a ten-thousandth of `h`) whose stamp adds at
@@ -220,7 +234,12 @@ fn shrink_to(volume: impl Fn(f32) -> f64, budget: f64, h: f32) -> f32 {
             return hi;
         }
     }
-    while hi - lo > 1e-4 * h {
+    // Forty halvings reach 1e-4 h from any bracket the doubling found (and end where f32 no
+    // longer resolves the bracket).
+    for _ in 0..40 {
+        if hi - lo <= 1e-4 * h {
+            break;
+        }
         let mid = 0.5 * (lo + hi);
         if volume(mid) > budget {
             lo = mid;

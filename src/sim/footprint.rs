@@ -15,8 +15,8 @@ const BYTES_PER_PARTICLE: f64 = 80.0;
 /// The estimate, and what it is made of.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Footprint {
-    /// Voxels of the tiles the initial liquid activates (an upper bound: each body's bounding
-    /// box, clipped to the domain and grown by the band).
+    /// Voxels of the tiles the initial liquid activates (an upper bound: the tiles the bodies'
+    /// bounding boxes cover together, grown by the band and clipped to the domain).
     pub voxels: f64,
     /// Particles the method seeds (all of the liquid for `flip`, the band under the bounding
     /// boxes' surfaces for the narrow-band methods, none for the level set).
@@ -30,10 +30,10 @@ impl Footprint {
     }
 }
 
-/// Bodies' tile boxes are counted as a union (a set of tile coordinates) while their sum stays
-/// under this many tiles; past it the sum, capped at the domain's tiles, is the bound (a set that
-/// large would itself cost what the estimate is meant to prevent).
-const UNION_LIMIT: f64 = 4_194_304.0;
+/// Bodies' tile boxes are counted as a union (their tile coordinates sorted, 12 bytes each) while
+/// their sum stays under this many tiles (24 MB); past it the sum, capped at the domain's tiles,
+/// is the bound (a list that large would itself cost what the estimate is meant to prevent).
+const UNION_LIMIT: f64 = 2_097_152.0;
 
 /// Estimates the initial state of `scene` from its liquid's bounds (f64 throughout, so a huge
 /// resolution gives a huge number, not an overflow).
@@ -50,17 +50,19 @@ pub fn initial_footprint(scene: &Scene) -> Footprint {
     let (dlo, dhi) = d.tile_bounds();
     let domain_tiles: f64 = (0..3).map(|a| (dhi[a] - dlo[a] + 1) as f64).product();
     let tiles = if sum <= UNION_LIMIT {
-        let mut set = hashbrown::HashSet::new();
+        let mut all: Vec<[i32; 3]> = Vec::with_capacity(sum as usize);
         for b in &boxes {
             for x in b.lo[0]..=b.hi[0] {
                 for y in b.lo[1]..=b.hi[1] {
                     for z in b.lo[2]..=b.hi[2] {
-                        set.insert([x, y, z]);
+                        all.push([x as i32, y as i32, z as i32]);
                     }
                 }
             }
         }
-        set.len() as f64
+        all.sort_unstable();
+        all.dedup();
+        all.len() as f64
     } else {
         sum.min(domain_tiles)
     };

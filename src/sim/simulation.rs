@@ -83,8 +83,9 @@ pub struct Simulation {
     /// What they asked of the last step's projection, if it could apply it (liquid that
     /// borders air): the liquid moves by it in this step, which books it.
     pub carried_rates: (f64, f64),
-    /// Per source of the scene, what its fills put in ahead of its rate (m³; a rate source's
-    /// fill is part of its rate, and negative is what it is behind, at most one step's share).
+    /// Per source of the scene, what it emitted ahead of its rate (m³). The shrunk stamp never
+    /// runs ahead, so this is what a step that could emit nothing left owing (negative, at most
+    /// one step's share), emitted by the next fill.
     pub sources_ahead: Vec<f64>,
     /// This rank's share of the tiles in a distributed run (`None` on one process, which holds
     /// every tile).

@@ -492,7 +492,8 @@ pub fn capacity(
     let mut first = 0;
     while first < box_tiles && room <= 1.01 * enough {
         let last = (first + ROOM_CHUNK).min(box_tiles);
-        let beyond: f64 = (first..last)
+        // Summed in the box's order, so every thread count and rank gets the same bits.
+        let parts: Vec<f64> = (first..last)
             .into_par_iter()
             .map(|i| {
                 let t = [
@@ -505,8 +506,8 @@ pub fn capacity(
                 }
                 missing_tile_room(domain, &now, t)
             })
-            .sum();
-        room += beyond;
+            .collect();
+        room += parts.iter().sum::<f64>();
         first = last;
     }
     Some(room)

@@ -366,6 +366,8 @@ pub fn set_particle_velocity(
 /// stream keyed by `seed`, the step and the cell, so any thread count places the same ones),
 /// moving at the source's velocity and, with heat, hot: without particles, a particle method's
 /// surface would wear the stamped liquid away every step and the fill would count it again.
+/// With `liquid` (a rate source's level set after its fill), only its liquid cells are seeded:
+/// particles in empty cells would make liquid the rate does not allow.
 pub fn seed_particles(
     particles: &mut Particles,
     topology: &Topology,
@@ -373,6 +375,7 @@ pub fn seed_particles(
     source: &Source,
     flags: &[bool],
     (per_cell, seed, step): (u32, u64, u64),
+    liquid: Option<&Field<f32>>,
 ) {
     use crate::particles::{local_cell, rng};
     let v = source.velocity.map(|c| c as f32);
@@ -385,8 +388,12 @@ pub fn seed_particles(
             count[local_cell(p, o)] += 1;
         }
         let before = b.len();
+        let dry = |n: usize| liquid.is_some_and(|phi| phi.tile(s)[n] >= 0.0);
         for (n, c) in tile_voxels(o) {
-            if count[n] >= per_cell || source.shape.sdf(domain.transform.voxel_center(c)) >= 0.0 {
+            if count[n] >= per_cell
+                || dry(n)
+                || source.shape.sdf(domain.transform.voxel_center(c)) >= 0.0
+            {
                 continue;
             }
             // A salt keeps these streams apart from the band's reseeding.

@@ -72,8 +72,8 @@ impl Simulation {
         }
     }
 
-    /// The sources and drains acting at the start of a step of length `dt` ([`act_source`],
-    /// [`act_drain`]), a source's tiles joining the topology first if missing. What they book
+    /// The sources and drains acting at the start of a step of length `dt` (`flows::act_source`,
+    /// `flows::act_drain`), a source's tiles joining the topology first if missing. What they book
     /// moves the volume controller's target; returns what the rate sources and drains ask of
     /// the projection (added, taken; m³), booked once it has applied it. Collective.
     fn apply_flows(&mut self, dt: f64, t: &mut Timings) -> (f64, f64) {

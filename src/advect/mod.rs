@@ -4,7 +4,7 @@
 
 use crate::grid::Domain;
 use crate::grid::{
-    index_position, local_coord, tile_origin, voxel_coord, Field, Halo, Sampler, Topology,
+    index_position, local_coord, tile_origin, voxel_coord, Field, Halo, Padded, Sampler, Topology,
     TILE_VOXELS,
 };
 use rayon::prelude::*;
@@ -36,6 +36,26 @@ impl<'a> VelocitySampler<'a> {
             self.s[1].trilinear([p[0], p[1] + 0.5, p[2]]),
             self.s[2].trilinear([p[0], p[1], p[2] + 0.5]),
         ]
+    }
+
+    /// Fills `pads` with the components around this sampler's tile.
+    pub fn fill(&self, pads: &mut [Padded; 3]) {
+        for (s, pad) in self.s.iter().zip(pads) {
+            s.fill(pad);
+        }
+    }
+
+    /// This sampler reading through `pads`, filled by [`VelocitySampler::fill`] (the same
+    /// values, read faster when many samples fall near one tile).
+    pub fn with_pads(self, pads: &'a [Padded; 3]) -> Self {
+        let [a, b, c] = self.s;
+        VelocitySampler {
+            s: [
+                a.with_pad(&pads[0]),
+                b.with_pad(&pads[1]),
+                c.with_pad(&pads[2]),
+            ],
+        }
     }
 
     /// The sampler of one component.

@@ -32,7 +32,7 @@ pub use field::{Field, FieldMemory};
 pub use halo::{Decode, Deep, Encode, Halo, Owners, Plain, WholeGrid};
 pub use mask::Mask;
 pub use neighborhood::{neighbor_index, Neighborhood};
-pub use sample::{central_gradient, floor_i32, Sampler};
+pub use sample::{central_gradient, floor_i32, Padded, Sampler};
 pub use subfield::{SubField, Voxels};
 pub use topology::{Remap, Topology, TopologyMemory, NO_SLOT};
 pub use transform::Transform;

@@ -15,6 +15,73 @@ pub struct Sampler<'a> {
     topology: &'a Topology,
     nb: Neighborhood<'a, f32>,
     origin: Coord,
+    pad: Option<&'a Padded>,
+}
+
+/// Voxels a [`Padded`] copy holds beyond each face of its tile.
+const PAD: i32 = 2;
+/// Side of a [`Padded`] copy.
+const PAD_SIDE: usize = 8 + 2 * PAD as usize;
+const PAD_VOXELS: usize = PAD_SIDE * PAD_SIDE * PAD_SIDE;
+
+/// A copy of a field over one tile and `PAD` voxels around it, in one array: a loop that samples
+/// many points near one tile (its particles) reads their corners at fixed offsets, as in the
+/// home tile, instead of looking up the neighbour block of each corner. The values are the
+/// field's, so sampling through it gives the same bits.
+pub struct Padded {
+    v: Box<[f32; PAD_VOXELS]>,
+}
+
+impl Default for Padded {
+    fn default() -> Self {
+        Padded {
+            v: Box::new([0.0; PAD_VOXELS]),
+        }
+    }
+}
+
+impl Padded {
+    /// Copies the field around `slot` (its neighbourhood `nb`).
+    pub fn fill(&mut self, nb: &Neighborhood<f32>) {
+        let mut n = 0;
+        for x in -PAD..8 + PAD {
+            for y in -PAD..8 + PAD {
+                for z in -PAD..0 {
+                    self.v[n] = nb.at(x, y, z);
+                    n += 1;
+                }
+                self.v[n..n + 8].copy_from_slice(nb.row(x, y));
+                n += 8;
+                for z in 8..8 + PAD {
+                    self.v[n] = nb.at(x, y, z);
+                    n += 1;
+                }
+            }
+        }
+    }
+
+    /// The eight corners from local `l`, if they all lie in the copy.
+    #[inline(always)]
+    fn corners(&self, l: Coord) -> Option<[f32; 8]> {
+        let inside = |v: i32| ((v + PAD) as u32) < (PAD_SIDE - 1) as u32;
+        if !(inside(l[0]) && inside(l[1]) && inside(l[2])) {
+            return None;
+        }
+        let (a, b) = (PAD_SIDE, PAD_SIDE * PAD_SIDE);
+        let i = ((l[0] + PAD) as usize * PAD_SIDE + (l[1] + PAD) as usize) * PAD_SIDE
+            + (l[2] + PAD) as usize;
+        let v = &self.v;
+        Some([
+            v[i],
+            v[i + 1],
+            v[i + a],
+            v[i + a + 1],
+            v[i + b],
+            v[i + b + 1],
+            v[i + b + a],
+            v[i + b + a + 1],
+        ])
+    }
 }
 
 impl<'a> Sampler<'a> {
@@ -25,7 +92,22 @@ impl<'a> Sampler<'a> {
             topology,
             nb: field.neighborhood(topology, slot),
             origin: tile_origin(topology.coord(slot)),
+            pad: None,
         }
+    }
+
+    /// This sampler reading through `pad`, which must have been filled from its neighbourhood
+    /// ([`Sampler::fill`]).
+    pub fn with_pad(self, pad: &'a Padded) -> Self {
+        Sampler {
+            pad: Some(pad),
+            ..self
+        }
+    }
+
+    /// Fills `pad` with the values around this sampler's tile.
+    pub fn fill(&self, pad: &mut Padded) {
+        pad.fill(&self.nb);
     }
 
     /// The value at local coordinate `l` relative to the home tile's origin, each component in
@@ -90,7 +172,7 @@ impl<'a> Sampler<'a> {
     /// The eight voxels around `p` (x-major, z fastest) and the fractional offsets. The home
     /// tile's case inlines into the caller; the others are calls.
     #[inline(always)]
-    fn corners(&self, p: [f32; 3]) -> ([f32; 8], [f32; 3]) {
+    pub fn corners(&self, p: [f32; 3]) -> ([f32; 8], [f32; 3]) {
         let i = [floor_i32(p[0]), floor_i32(p[1]), floor_i32(p[2])];
         let t = [p[0] - i[0] as f32, p[1] - i[1] as f32, p[2] - i[2] as f32];
         let l = [
@@ -113,6 +195,8 @@ impl<'a> Sampler<'a> {
                 t[b + 72],
                 t[b + 73],
             ]
+        } else if let Some(c) = self.pad.and_then(|pad| pad.corners(l)) {
+            c
         } else {
             self.corners_beyond_home(i, l)
         };

@@ -4,7 +4,11 @@
 use super::{Particles, Spray};
 use crate::advect::{trace_rk2, trace_rk2_from, PositionClamp, VelocitySampler};
 use crate::grid::Domain;
-use crate::grid::{Field, Halo, Sampler, Topology};
+use crate::grid::{Field, Halo, Padded, Sampler, Topology};
+
+/// Particles in a bucket from which its samples read a padded copy of the velocity (the copy
+/// costs about as much as sampling this many particles the slow way).
+pub const PADDED_FROM: usize = 16;
 use crate::vec3::dot;
 use rayon::prelude::*;
 
@@ -60,11 +64,15 @@ pub fn advect_liquid(
         .buckets
         .par_iter_mut()
         .enumerate()
-        .map(|(s, b)| {
+        .map_init(Default::default, |pads: &mut [Padded; 3], (s, b)| {
             if b.is_empty() || !halo.owns(s) {
                 return 0;
             }
-            let u = VelocitySampler::new(vel, topology, s);
+            let mut u = VelocitySampler::new(vel, topology, s);
+            if b.len() >= PADDED_FROM {
+                u.fill(pads);
+                u = u.with_pads(pads);
+            }
             let solid = solid.map(|f| Sampler::new(f, topology, s));
             let mut most = 1;
             for p in b.pos.iter_mut() {

@@ -12,7 +12,7 @@ pub mod rng;
 mod seed;
 mod share;
 
-pub use advect::{advect_liquid, advect_spray, leave_through_open_faces};
+pub use advect::{advect_liquid, advect_spray, leave_through_open_faces, PADDED_FROM};
 pub use correct::correct_positions;
 pub use seed::{resample, ResampleStats, SeedBand, SeedFilter};
 
@@ -172,6 +172,15 @@ impl Bucket {
         self.cell_start[n] as usize..self.cell_start[n + 1] as usize
     }
 
+    /// The particles of local cells `first..=last` (consecutive offsets, after `sort_by_cell`).
+    #[inline]
+    pub fn cells_range(&self, first: usize, last: usize) -> std::ops::Range<usize> {
+        if self.cell_start.is_empty() {
+            return 0..0;
+        }
+        self.cell_start[first] as usize..self.cell_start[last + 1] as usize
+    }
+
     /// Allocated bytes.
     pub fn memory_bytes(&self) -> usize {
         self.pos.capacity() * 12
@@ -219,6 +228,21 @@ pub(crate) fn visit_near(
     origin: Coord,
     p: [f32; 3],
     reach: f32,
+    f: impl FnMut(usize, usize, [f32; 3]) -> bool,
+) -> bool {
+    visit_near_after(buckets, row, origin, p, reach, (usize::MAX, 0), f)
+}
+
+/// [`visit_near`] without the particles of slot `after.0` up to index `after.1` (inclusive):
+/// a pass over a bucket's pairs sees each pair within the bucket once.
+#[inline]
+pub(crate) fn visit_near_after(
+    buckets: &[Bucket],
+    row: &[u32; 27],
+    origin: Coord,
+    p: [f32; 3],
+    reach: f32,
+    after: (usize, usize),
     mut f: impl FnMut(usize, usize, [f32; 3]) -> bool,
 ) -> bool {
     let c = cell_of(p);
@@ -226,24 +250,33 @@ pub(crate) fn visit_near(
     let lo = cell_of([p[0] - r, p[1] - r, p[2] - r]);
     let hi = cell_of([p[0] + r, p[1] + r, p[2] + r]);
     let span = |a: usize| (lo[a] - c[a]).max(-1)..=(hi[a] - c[a]).min(1);
+    let (z0, z1) = ((lo[2] - c[2]).max(-1), (hi[2] - c[2]).min(1));
     for dx in span(0) {
         for dy in span(1) {
-            for dz in span(2) {
-                let l = [
-                    c[0] + dx - origin[0],
-                    c[1] + dy - origin[1],
-                    c[2] + dz - origin[2],
-                ];
-                let t = row[crate::grid::neighbor_index([l[0] >> 3, l[1] >> 3, l[2] >> 3])];
-                if t == NO_SLOT {
-                    continue;
-                }
-                let nb = &buckets[t as usize];
-                for j in nb.cell_range(crate::grid::voxel_offset(l)) {
-                    if !f(t as usize, j, nb.pos[j]) {
-                        return false;
+            // The cells of a column along z are consecutive in a bucket sorted by cell: one run
+            // per tile the column crosses (in the same order as cell by cell).
+            let (x, y) = (c[0] + dx - origin[0], c[1] + dy - origin[1]);
+            let mut z = c[2] + z0 - origin[2];
+            let end = c[2] + z1 - origin[2];
+            while z <= end {
+                let last = end.min((z & !7) + 7);
+                let t = row[crate::grid::neighbor_index([x >> 3, y >> 3, z >> 3])];
+                if t != NO_SLOT {
+                    let nb = &buckets[t as usize];
+                    let mut run = nb.cells_range(
+                        crate::grid::voxel_offset([x, y, z]),
+                        crate::grid::voxel_offset([x, y, last]),
+                    );
+                    if t as usize == after.0 {
+                        run.start = run.start.max(after.1 + 1);
+                    }
+                    for j in run {
+                        if !f(t as usize, j, nb.pos[j]) {
+                            return false;
+                        }
                     }
                 }
+                z = last + 1;
             }
         }
     }

@@ -95,10 +95,17 @@ fn has_room(
     p: [f32; 3],
     room: f32,
 ) -> bool {
-    super::visit_near(buckets, row, origin, p, room, |_, _, o| {
+    let clear = |o: [f32; 3]| {
         let e = [p[0] - o[0], p[1] - o[1], p[2] - o[2]];
         dot(e, e) >= room * room
-    })
+    };
+    // The seed's own cell first: where a particle blocks it, it is most often there.
+    let home = &buckets[row[13] as usize];
+    let own = home.cell_range(super::local_cell(p, origin));
+    if !home.pos[own].iter().all(|&o| clear(o)) {
+        return false;
+    }
+    super::visit_near(buckets, row, origin, p, room, |_, _, o| clear(o))
 }
 
 /// Updates the band: escapes, landings, removals and seeding. `phi` is the surface after this

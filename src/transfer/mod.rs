@@ -5,9 +5,9 @@
 //! followed by a gather of the boxes overlapping each tile, in a fixed order: parallel over tiles,
 //! no atomics, and bit-identical whatever the thread count.
 
-use crate::grid::{
-    tile_origin, Coord, Field, Neighborhood, SubField, Topology, NO_SLOT, TILE_VOXELS,
-};
+use crate::advect::VelocitySampler;
+use crate::grid::{tile_origin, Coord, Field, Padded, SubField, Topology, NO_SLOT, TILE_VOXELS};
+use crate::particles::PADDED_FROM;
 use crate::particles::{Bucket, Particles};
 use nalgebra::Matrix3;
 use rayon::prelude::*;
@@ -225,42 +225,35 @@ pub fn overwrite(
 /// Grid to particles (APIC): each liquid particle takes the interpolated velocity and, as its
 /// affine matrix, the interpolated velocity gradient (per cell).
 pub fn grid_to_particles(topology: &Topology, particles: &mut Particles, vel: &[Field<f32>; 3]) {
-    particles
-        .buckets
-        .par_iter_mut()
-        .enumerate()
-        .for_each(|(s, b)| {
+    particles.buckets.par_iter_mut().enumerate().for_each_init(
+        Default::default,
+        |pads: &mut [Padded; 3], (s, b)| {
             if b.is_empty() {
                 return;
             }
-            let nb: [Neighborhood<f32>; 3] = [
-                vel[0].neighborhood(topology, s),
-                vel[1].neighborhood(topology, s),
-                vel[2].neighborhood(topology, s),
-            ];
-            let o = tile_origin(topology.coord(s));
+            let mut u = VelocitySampler::new(vel, topology, s);
+            if b.len() >= PADDED_FROM {
+                u.fill(pads);
+                u = u.with_pads(pads);
+            }
             for i in 0..b.len() {
                 let mut v = [0.0f32; 3];
                 let mut c = Matrix3::<f32>::zeros();
-                for (a, ua) in nb.iter().enumerate() {
+                for a in 0..3 {
                     let mut q = b.pos[i];
                     q[a] += 0.5;
-                    let (base, w, g) = weights(q);
-                    let l = [base[0] - o[0], base[1] - o[1], base[2] - o[2]];
+                    let (_, w, g) = weights(q);
+                    let (corner, _) = u.component(a).corners(q);
                     for k in 0..8 {
-                        let val = ua.at(
-                            l[0] + ((k >> 2) & 1) as i32,
-                            l[1] + ((k >> 1) & 1) as i32,
-                            l[2] + (k & 1) as i32,
-                        );
-                        v[a] += w[k] * val;
+                        v[a] += w[k] * corner[k];
                         for d in 0..3 {
-                            c[(a, d)] += g[k][d] * val;
+                            c[(a, d)] += g[k][d] * corner[k];
                         }
                     }
                 }
                 b.vel[i] = v;
                 b.affine[i] = c;
             }
-        });
+        },
+    );
 }

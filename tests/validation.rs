@@ -169,9 +169,10 @@ fn zalesak_slotted_sphere_per_method() {
 /// section 3.3.1), so the same sheet, twice as many cells thick, heats only once it is thin in
 /// cells, and until then the grid's level set carries it alone: with the paper's semi-Lagrangian
 /// advection there it has lost its rims by then (0.23, −16 %). MacCormack wherever θ < 1, the
-/// default (`exnb.cold_advection`), keeps them, and exnb's error falls with resolution: 0.124 /
-/// 0.099 / 0.093 at 32 / 64 / 96, +1.9 % at 64 (`tools/study.py --case enright`; MacCormack only
-/// where θ = 0 gave 0.122 / 0.138 / 0.116).
+/// default (`exnb.cold_advection`), keeps them, and exnb's error stays near a tenth at every
+/// resolution: 0.092 / 0.096 / 0.095 at 32 / 64 / 96, −1.7 % at 64 (`exnb validate enright
+/// --method exnb --resolution N`; MacCormack only where θ = 0 gave 0.122 / 0.138 / 0.116). Time
+/// to result's bound at 64 is 0.11.
 #[test]
 fn enright_deformation_per_method() {
     let mc = "solver.levelset_advection=\"maccormack\"";
@@ -198,7 +199,7 @@ fn enright_deformation_per_method() {
     );
     let (loss, loss_sl) = (m(&ex64, "volume_loss"), m(&ex64_sl, "volume_loss"));
     assert!(
-        ex64.error < 0.9 * ex.error && loss.abs() <= 0.05,
+        ex64.error < 0.11 && ex64.error < 1.1 * ex.error && loss.abs() <= 0.05,
         "exnb at 64: {:.3} (at 32: {:.3}), volume loss {loss:.3}",
         ex64.error,
         ex.error

@@ -75,36 +75,43 @@ pub fn correct_positions(
 }
 
 /// The push of each particle of bucket `s` away from the particles within `r2` of it (half the
-/// overlap each), in bucket order.
+/// overlap each), in bucket order. A pair within the bucket is measured once, from its first
+/// particle, and pushes both; a pair across buckets is measured from each side.
 fn separations(buckets: &[Bucket], topology: &Topology, s: usize, r2: f32) -> Vec<[f32; 3]> {
     let b = &buckets[s];
     let origin = tile_origin(topology.coord(s));
     let row = topology.neighbors(s);
     let mut out = vec![[0.0f32; 3]; b.len()];
-    for (i, d) in out.iter_mut().enumerate() {
+    let contact2 = r2 * r2;
+    for i in 0..b.len() {
         let p = b.pos[i];
-        super::visit_near(buckets, row, origin, p, r2, |t, j, o| {
-            if t == s && j == i {
-                return true;
-            }
+        let mut d = out[i];
+        super::visit_near_after(buckets, row, origin, p, r2, (s, i), |t, j, o| {
             let e = [p[0] - o[0], p[1] - o[1], p[2] - o[2]];
             let dist2 = dot(e, e);
-            if dist2 >= r2 * r2 {
+            if dist2 >= contact2 {
                 return true;
             }
             let dist = dist2.sqrt();
-            if dist < 1e-6 {
-                // Coincident: separate along a direction fixed by the pair's order.
+            let push = if dist < 1e-6 {
+                // Coincident: separate along x, in a direction fixed by the pair's order.
                 let dir = if (t, j) < (s, i) { 1.0 } else { -1.0 };
-                d[0] += dir * 0.5 * r2;
-                return true;
+                [dir * 0.5 * r2, 0.0, 0.0]
+            } else {
+                let k = 0.5 * (r2 - dist) / dist;
+                [k * e[0], k * e[1], k * e[2]]
+            };
+            for a in 0..3 {
+                d[a] += push[a];
             }
-            let push = 0.5 * (r2 - dist) / dist;
-            d[0] += push * e[0];
-            d[1] += push * e[1];
-            d[2] += push * e[2];
+            if t == s {
+                for a in 0..3 {
+                    out[j][a] -= push[a];
+                }
+            }
             true
         });
+        out[i] = d;
     }
     out
 }

@@ -329,13 +329,16 @@ impl Resampling<'_> {
                 Some(_) => clear_of_solid(p),
                 None => within(p),
             };
-            // New particles from this step's stream, a few tries per missing one. A cell short of
+            // New particles from this step's stream, four tries per missing one. A cell short of
             // its share only because particles drifted to a neighbour has no hole for a seed;
             // filling it anyway while the neighbour keeps its surplus (up to 2n) would raise the
-            // density step after step (a `flip` pool at rest: +10 % particles in 0.6 s).
+            // density step after step (a `flip` pool at rest: +10 % particles in 0.6 s). Most
+            // cells are short by one or two, and a random point among n particles finds room
+            // about one time in seventy: 4n tries each spent 40 % of the resampling to add 2 %
+            // more particles.
             let mut made = have;
             let mut k = 0;
-            while made < share && k < 4 * n_min {
+            while made < share && k < 4 * (share - have) {
                 let p = candidate(k);
                 k += 1;
                 if valid(p) {

@@ -7,7 +7,7 @@
 //! mirrored magnitude |φ| of the cell inside, which closes the mesh on the wall plane.
 
 use crate::grid::Domain;
-use crate::grid::{tile_of, tile_origin, Field, Sampler, Topology};
+use crate::grid::{tile_of, tile_origin, Coord, Field, Sampler, Topology};
 use crate::vec3::{dot, norm};
 use rayon::prelude::*;
 
@@ -68,68 +68,11 @@ fn tile_triangles(
     s: i32,
     slot: usize,
 ) -> Vec<[Corner; 3]> {
-    let inv = 1.0 / s as f32;
-    let sm = Sampler::new(phi, topo, slot);
-    let o = tile_origin(topo.coord(slot));
-    let value = |p: [f32; 3]| -> f32 {
-        let mut q = p;
-        let mut outside = false;
-        for a in 0..3 {
-            if q[a] < 0.0 {
-                q[a] = -1.0 - q[a];
-                outside = true;
-            } else if q[a] > hi[a] {
-                q[a] = 2.0 * hi[a] + 1.0 - q[a];
-                outside = true;
-            }
-            q[a] = q[a].clamp(0.0, hi[a]);
-        }
-        let v = sm.trilinear(q);
-        if outside {
-            v.abs()
-        } else {
-            v
-        }
-    };
-    // Nodes origin + k/s for k in −s..=8s (index k + s); the cubes just below the tile
-    // are its own when no tile lies there (the wall-closing layer).
-    let pos = |k: [i32; 3]| {
-        [
-            o[0] as f32 + k[0] as f32 * inv,
-            o[1] as f32 + k[1] as f32 * inv,
-            o[2] as f32 + k[2] as f32 * inv,
-        ]
-    };
-    let m = (9 * s + 1) as usize;
-    let at =
-        |k: [i32; 3]| (((k[0] + s) as usize * m + (k[1] + s) as usize) * m) + (k[2] + s) as usize;
-    let c = topo.coord(slot);
-    let start: [i32; 3] = std::array::from_fn(|a| {
-        let mut t = c;
-        t[a] -= 1;
-        if topo.slot(t).is_some() {
-            0
-        } else {
-            -s
-        }
-    });
-    let mut vals = vec![0.0f32; m * m * m];
-    let mut any_in = false;
-    let mut any_out = false;
-    for x in start[0]..=8 * s {
-        for y in start[1]..=8 * s {
-            for z in start[2]..=8 * s {
-                let v = value(pos([x, y, z]));
-                any_in |= v < 0.0;
-                any_out |= v >= 0.0;
-                vals[at([x, y, z])] = v;
-            }
-        }
-    }
     let mut tris = Vec::new();
-    if !(any_in && any_out) {
+    let Some(lat) = Lattice::sample(topo, phi, hi, s, slot) else {
         return tris;
-    }
+    };
+    let (o, start) = (lat.origin, lat.start);
     for x in start[0]..8 * s {
         for y in start[1]..8 * s {
             for z in start[2]..8 * s {
@@ -140,7 +83,7 @@ fn tile_triangles(
                         z + ((c >> 2) & 1) as i32,
                     ]
                 };
-                let cv: [f32; 8] = std::array::from_fn(|c| vals[at(corner(c))]);
+                let cv: [f32; 8] = std::array::from_fn(|c| lat.vals[lat.at(corner(c))]);
                 if cv.iter().all(|&v| v < 0.0) || cv.iter().all(|&v| v >= 0.0) {
                     continue;
                 }
@@ -152,7 +95,7 @@ fn tile_triangles(
                     march_tet(
                         tet,
                         &cv,
-                        &|c| pos(corner(c)),
+                        &|c| lat.pos(corner(c)),
                         &|c| node_key(node(c)),
                         &mut tris,
                     );
@@ -161,6 +104,101 @@ fn tile_triangles(
         }
     }
     tris
+}
+
+/// φ at the nodes of one tile's lattice: origin + k/s for k in `start`..=8s (index k + s). The
+/// cubes just below the tile are its own when no tile lies there (the wall-closing layer).
+struct Lattice {
+    vals: Vec<f32>,
+    start: [i32; 3],
+    origin: Coord,
+    s: i32,
+    /// Nodes along each axis of `vals`.
+    m: usize,
+}
+
+impl Lattice {
+    /// The lattice of tile `slot`, or `None` when the surface does not cross it.
+    fn sample(
+        topo: &Topology,
+        phi: &Field<f32>,
+        hi: [f32; 3],
+        s: i32,
+        slot: usize,
+    ) -> Option<Self> {
+        let sm = Sampler::new(phi, topo, slot);
+        let c = topo.coord(slot);
+        let start: [i32; 3] = std::array::from_fn(|a| {
+            let mut t = c;
+            t[a] -= 1;
+            if topo.slot(t).is_some() {
+                0
+            } else {
+                -s
+            }
+        });
+        let m = (9 * s + 1) as usize;
+        let mut lat = Lattice {
+            vals: vec![0.0f32; m * m * m],
+            start,
+            origin: tile_origin(c),
+            s,
+            m,
+        };
+        let (mut any_in, mut any_out) = (false, false);
+        for x in start[0]..=8 * s {
+            for y in start[1]..=8 * s {
+                for z in start[2]..=8 * s {
+                    let v = mirrored(&sm, hi, lat.pos([x, y, z]));
+                    any_in |= v < 0.0;
+                    any_out |= v >= 0.0;
+                    let n = lat.at([x, y, z]);
+                    lat.vals[n] = v;
+                }
+            }
+        }
+        (any_in && any_out).then_some(lat)
+    }
+
+    /// Index of node `k` in `vals`.
+    #[inline]
+    fn at(&self, k: [i32; 3]) -> usize {
+        let (s, m) = (self.s, self.m);
+        (((k[0] + s) as usize * m + (k[1] + s) as usize) * m) + (k[2] + s) as usize
+    }
+
+    /// Position of node `k` (index space).
+    #[inline]
+    fn pos(&self, k: [i32; 3]) -> [f32; 3] {
+        let (o, inv) = (self.origin, 1.0 / self.s as f32);
+        [
+            o[0] as f32 + k[0] as f32 * inv,
+            o[1] as f32 + k[1] as f32 * inv,
+            o[2] as f32 + k[2] as f32 * inv,
+        ]
+    }
+}
+
+/// φ at `p`, mirrored (as |φ|) past the domain's last cells `hi`.
+fn mirrored(sm: &Sampler, hi: [f32; 3], p: [f32; 3]) -> f32 {
+    let mut q = p;
+    let mut outside = false;
+    for a in 0..3 {
+        if q[a] < 0.0 {
+            q[a] = -1.0 - q[a];
+            outside = true;
+        } else if q[a] > hi[a] {
+            q[a] = 2.0 * hi[a] + 1.0 - q[a];
+            outside = true;
+        }
+        q[a] = q[a].clamp(0.0, hi[a]);
+    }
+    let v = sm.trilinear(q);
+    if outside {
+        v.abs()
+    } else {
+        v
+    }
 }
 
 /// One vertex per lattice edge, in key order (deterministic), and the triangles indexing them

@@ -369,27 +369,6 @@ fn level_set_grid(
     let halo = sim.halo();
     let domain = &sim.domain;
     let h = domain.h() as f32;
-    // A block of values as a leaf, an interior tile (its origin), or nothing (all outside).
-    let encode = |origin: Coord, values: &[f32; 512], live: &dyn Fn(usize) -> bool| {
-        let mut leaf = Leaf::new(origin, bg);
-        let mut all_in = true;
-        for (n, &v) in values.iter().enumerate() {
-            let active = live(n) && v.abs() < bg;
-            if active {
-                leaf.set_active(n, v);
-            } else if v < 0.0 {
-                leaf.values[n] = -bg;
-            }
-            all_in &= !active && v < 0.0;
-        }
-        if all_in {
-            (None, Some(leaf.origin))
-        } else if !leaf.any_active() && leaf.values.iter().all(|&v| v == bg) {
-            (None, None)
-        } else {
-            (Some(leaf), None)
-        }
-    };
     // Per tile, its block and (beyond walls) the blocks past the walls it meets. A rank of a
     // distributed run writes the tiles it owns.
     let parts: Vec<Vec<Block>> = (0..topo.len())
@@ -402,46 +381,14 @@ fn level_set_grid(
             let phi = field.tile(s);
             if !beyond_walls {
                 let inside = topo.active_mask(s);
-                return vec![encode(tile_origin(tile), phi, &|n| inside.get(n))];
+                return vec![level_set_block(
+                    tile_origin(tile),
+                    phi,
+                    &|n| inside.get(n),
+                    bg,
+                )];
             }
-            // Every voxel of a block past a wall reads the cell its coordinates clamp to, which
-            // lies in this tile for exactly the blocks counted here, intersected with the
-            // half-spaces `CLOSE` voxels past each wall: the liquid closes there, in a band of
-            // active voxels, so a mesher of the file alone (which closes surfaces between band
-            // voxels, not between an interior tile and the background) makes a closed mesh a
-            // renderer clips to the domain. Up to CLOSE − 1 voxels past a wall, the voxels within
-            // a cell of the free surface keep their values, and the free surface its mesh.
-            const CLOSE: f32 = 6.0;
-            let o = tile_origin(tile);
-            let clamped = |origin: Coord| -> [f32; 512] {
-                std::array::from_fn(|n| {
-                    let l = local_coord(n);
-                    let v = [origin[0] + l[0], origin[1] + l[1], origin[2] + l[2]];
-                    let c = domain.clamp_walls(v);
-                    let past = (0..3).map(|a| (v[a] - c[a]).abs()).max().unwrap_or(0);
-                    let value = phi[crate::grid::voxel_offset(c)];
-                    if past == 0 {
-                        value
-                    } else {
-                        value.max(h * (past as f32 - CLOSE))
-                    }
-                })
-            };
-            let (lo, hi) = domain.tile_bounds();
-            let mut out = vec![encode(o, &clamped(o), &|_| true)];
-            for d in neighbour_offsets() {
-                let t = [tile[0] + d[0], tile[1] + d[1], tile[2] + d[2]];
-                let past = (0..3).all(|a| match d[a] {
-                    1 => t[a] > hi[a] && !domain.is_open(a, 1),
-                    -1 => t[a] < lo[a] && !domain.is_open(a, 0),
-                    _ => true,
-                });
-                if past {
-                    let origin = tile_origin(t);
-                    out.push(encode(origin, &clamped(origin), &|_| true));
-                }
-            }
-            out
+            closed_blocks(domain, tile, phi, h, bg)
         })
         .collect();
     let mut grid = grid_frame(sim, name, GridClass::LevelSet, bg);
@@ -451,6 +398,82 @@ fn level_set_grid(
         grid.tiles.extend(tile.map(|o| (o, -bg)));
     }
     grid
+}
+
+/// A block of level-set values (`live`: which voxels may be active) as a leaf, an interior tile
+/// (its origin), or nothing (all outside); `bg` is the band's half-width.
+fn level_set_block(
+    origin: Coord,
+    values: &[f32; 512],
+    live: &dyn Fn(usize) -> bool,
+    bg: f32,
+) -> Block {
+    let mut leaf = Leaf::new(origin, bg);
+    let mut all_in = true;
+    for (n, &v) in values.iter().enumerate() {
+        let active = live(n) && v.abs() < bg;
+        if active {
+            leaf.set_active(n, v);
+        } else if v < 0.0 {
+            leaf.values[n] = -bg;
+        }
+        all_in &= !active && v < 0.0;
+    }
+    if all_in {
+        (None, Some(leaf.origin))
+    } else if !leaf.any_active() && leaf.values.iter().all(|&v| v == bg) {
+        (None, None)
+    } else {
+        (Some(leaf), None)
+    }
+}
+
+/// Tile `tile`'s block (values `phi`) and the blocks past the walls it meets, the liquid closed
+/// there. Every voxel of a block past a wall reads the cell its coordinates clamp to, which lies
+/// in this tile for exactly the blocks counted here, intersected with the half-spaces `CLOSE`
+/// voxels past each wall: the liquid closes there, in a band of active voxels, so a mesher of
+/// the file alone (which closes surfaces between band voxels, not between an interior tile and
+/// the background) makes a closed mesh a renderer clips to the domain. Up to CLOSE − 1 voxels
+/// past a wall, the voxels within a cell of the free surface keep their values, and the free
+/// surface its mesh.
+fn closed_blocks(
+    domain: &crate::grid::Domain,
+    tile: Coord,
+    phi: &[f32; 512],
+    h: f32,
+    bg: f32,
+) -> Vec<Block> {
+    const CLOSE: f32 = 6.0;
+    let o = tile_origin(tile);
+    let clamped = |origin: Coord| -> [f32; 512] {
+        std::array::from_fn(|n| {
+            let l = local_coord(n);
+            let v = [origin[0] + l[0], origin[1] + l[1], origin[2] + l[2]];
+            let c = domain.clamp_walls(v);
+            let past = (0..3).map(|a| (v[a] - c[a]).abs()).max().unwrap_or(0);
+            let value = phi[crate::grid::voxel_offset(c)];
+            if past == 0 {
+                value
+            } else {
+                value.max(h * (past as f32 - CLOSE))
+            }
+        })
+    };
+    let (lo, hi) = domain.tile_bounds();
+    let mut out = vec![level_set_block(o, &clamped(o), &|_| true, bg)];
+    for d in neighbour_offsets() {
+        let t = [tile[0] + d[0], tile[1] + d[1], tile[2] + d[2]];
+        let past = (0..3).all(|a| match d[a] {
+            1 => t[a] > hi[a] && !domain.is_open(a, 1),
+            -1 => t[a] < lo[a] && !domain.is_open(a, 0),
+            _ => true,
+        });
+        if past {
+            let origin = tile_origin(t);
+            out.push(level_set_block(origin, &clamped(origin), &|_| true, bg));
+        }
+    }
+    out
 }
 
 /// One block of a level-set grid: a leaf, an interior tile (its origin), or neither.

@@ -186,11 +186,25 @@ fn function_lengths() -> Vec<(String, String, usize)> {
                 continue;
             };
             let (mut depth, mut opened, mut j) = (0i64, false, i);
-            while j < lines.len() {
+            // Brackets and parentheses open in the signature: a `;` inside them (`[f32; 3]`)
+            // does not end a declaration without a body.
+            let mut nest = 0i64;
+            'lines: while j < lines.len() {
                 let code = code_of(lines[j]);
-                depth += code.matches('{').count() as i64 - code.matches('}').count() as i64;
-                opened |= code.contains('{');
-                if (opened && depth <= 0) || (!opened && code.contains(';')) {
+                for c in code.chars() {
+                    match c {
+                        '(' | '[' => nest += 1,
+                        ')' | ']' => nest -= 1,
+                        '{' => {
+                            depth += 1;
+                            opened = true;
+                        }
+                        '}' => depth -= 1,
+                        ';' if !opened && nest == 0 => break 'lines,
+                        _ => {}
+                    }
+                }
+                if opened && depth <= 0 {
                     break;
                 }
                 j += 1;

@@ -305,102 +305,148 @@ pub fn advect_field(
     first_order: Option<&Field<f32>>,
     halo: &dyn Halo,
 ) -> Field<f32> {
-    let clamp = PositionClamp::new(domain);
-    let scale = (dt / domain.h()) as f32;
-    let maccormack = scheme == Scheme::MacCormack;
-    // Forward semi-Lagrangian step, keeping the range of the values interpolated from.
-    let mut hat = src.clone();
-    let mut range =
-        maccormack.then(|| (Field::new(topology, 0.0f32), Field::new(topology, 0.0f32)));
-    let forward =
-        |s: usize,
-         dst: &mut [f32; TILE_VOXELS],
-         lo: Option<(&mut [f32; TILE_VOXELS], &mut [f32; TILE_VOXELS])>| {
-            // Ghost tiles are refreshed from their owners afterwards.
-            if !halo.owns(s) {
-                return;
-            }
-            let Some(sel) = select(s) else { return };
-            let u = VelocitySampler::new(vel, topology, s);
-            let from = Sampler::new(src, topology, s);
-            let o = tile_origin(topology.coord(s));
-            let (idx, len) = selected(&sel);
-            let mut lo = lo;
-            for batch in idx[..len].chunks(BATCH) {
-                let b = trace_batch(&u, &clamp, stagger, o, batch, scale);
-                for (k, &n) in batch.iter().enumerate() {
-                    let (v, l, h) = from.trilinear_with_range(b[k]);
-                    dst[n as usize] = v;
-                    if let Some((lt, ht)) = lo.as_mut() {
-                        lt[n as usize] = l;
-                        ht[n as usize] = h;
-                    }
-                }
-            }
-        };
-    match &mut range {
-        Some((lo, hi)) => hat
-            .tiles_mut()
-            .par_iter_mut()
-            .zip(
-                lo.tiles_mut()
-                    .par_iter_mut()
-                    .zip(hi.tiles_mut().par_iter_mut()),
-            )
-            .enumerate()
-            .for_each(|(s, (d, (l, h)))| forward(s, d, Some((l, h)))),
-        None => hat
-            .tiles_mut()
-            .par_iter_mut()
-            .enumerate()
-            .for_each(|(s, d)| forward(s, d, None)),
-    }
-    halo.refresh(&mut hat);
-    let Some((lo, hi)) = range else {
-        return hat;
+    let traces = Traces {
+        topology,
+        vel,
+        clamp: PositionClamp::new(domain),
+        stagger,
+        scale: (dt / domain.h()) as f32,
+        select,
+        halo,
     };
-    // Backward step from the forward result, half the error back, clamped to the range.
-    let mut out = src.clone();
-    out.tiles_mut()
-        .par_iter_mut()
-        .enumerate()
-        .for_each(|(s, dst)| {
-            // Ghost tiles are refreshed from their owners afterwards.
-            if !halo.owns(s) {
-                return;
-            }
-            let Some(mut sel) = select(s) else { return };
-            let u = VelocitySampler::new(vel, topology, s);
-            let back = Sampler::new(&hat, topology, s);
-            let o = tile_origin(topology.coord(s));
-            let (old, fwd) = (src.tile(s), hat.tile(s));
-            let (lo_t, hi_t) = (lo.tile(s), hi.tile(s));
-            // First-order samples take the forward value and need no backward trace.
-            if let Some(keep) = first_order.map(|f| f.tile(s)) {
-                for n in 0..TILE_VOXELS {
-                    if sel[n] && keep[n] >= 1.0 {
-                        dst[n] = fwd[n];
-                        sel[n] = false;
+    let maccormack = scheme == Scheme::MacCormack;
+    let (hat, range) = traces.forward(src, maccormack);
+    match range {
+        None => hat,
+        Some((lo, hi)) => traces.backward(src, &hat, (&lo, &hi), first_order),
+    }
+}
+
+/// What the passes of [`advect_field`] trace through.
+struct Traces<'a> {
+    topology: &'a Topology,
+    vel: &'a [Field<f32>; 3],
+    clamp: PositionClamp,
+    stagger: Staggering,
+    /// Cells per (m/s) over the step.
+    scale: f32,
+    select: Selection<'a>,
+    halo: &'a dyn Halo,
+}
+
+impl Traces<'_> {
+    /// The forward semi-Lagrangian step, with (when `keep_range`) the range of the values each
+    /// sample was interpolated from; ghost tiles refreshed.
+    fn forward(
+        &self,
+        src: &Field<f32>,
+        keep_range: bool,
+    ) -> (Field<f32>, Option<(Field<f32>, Field<f32>)>) {
+        let (topology, halo) = (self.topology, self.halo);
+        let mut hat = src.clone();
+        let mut range =
+            keep_range.then(|| (Field::new(topology, 0.0f32), Field::new(topology, 0.0f32)));
+        let forward =
+            |s: usize,
+             dst: &mut [f32; TILE_VOXELS],
+             lo: Option<(&mut [f32; TILE_VOXELS], &mut [f32; TILE_VOXELS])>| {
+                // Ghost tiles are refreshed from their owners afterwards.
+                if !halo.owns(s) {
+                    return;
+                }
+                let Some(sel) = (self.select)(s) else { return };
+                let u = VelocitySampler::new(self.vel, topology, s);
+                let from = Sampler::new(src, topology, s);
+                let o = tile_origin(topology.coord(s));
+                let (idx, len) = selected(&sel);
+                let mut lo = lo;
+                for batch in idx[..len].chunks(BATCH) {
+                    let b = trace_batch(&u, &self.clamp, self.stagger, o, batch, self.scale);
+                    for (k, &n) in batch.iter().enumerate() {
+                        let (v, l, h) = from.trilinear_with_range(b[k]);
+                        dst[n as usize] = v;
+                        if let Some((lt, ht)) = lo.as_mut() {
+                            lt[n as usize] = l;
+                            ht[n as usize] = h;
+                        }
                     }
                 }
-            }
-            let (idx, len) = selected(&sel);
-            for batch in idx[..len].chunks(BATCH) {
-                let ahead = trace_batch(&u, &clamp, stagger, o, batch, -scale);
-                for (k, &n) in batch.iter().enumerate() {
-                    let n = n as usize;
-                    let again = back.trilinear(ahead[k]);
-                    let corrected = fwd[n] + 0.5 * (old[n] - again);
-                    dst[n] = if corrected >= lo_t[n] && corrected <= hi_t[n] {
-                        corrected
-                    } else {
-                        fwd[n]
-                    };
+            };
+        match &mut range {
+            Some((lo, hi)) => hat
+                .tiles_mut()
+                .par_iter_mut()
+                .zip(
+                    lo.tiles_mut()
+                        .par_iter_mut()
+                        .zip(hi.tiles_mut().par_iter_mut()),
+                )
+                .enumerate()
+                .for_each(|(s, (d, (l, h)))| forward(s, d, Some((l, h)))),
+            None => hat
+                .tiles_mut()
+                .par_iter_mut()
+                .enumerate()
+                .for_each(|(s, d)| forward(s, d, None)),
+        }
+        halo.refresh(&mut hat);
+        (hat, range)
+    }
+
+    /// MacCormack's backward step from the forward result `hat`: half the error back, clamped
+    /// to the forward step's `range`; ghost tiles refreshed.
+    fn backward(
+        &self,
+        src: &Field<f32>,
+        hat: &Field<f32>,
+        (lo, hi): (&Field<f32>, &Field<f32>),
+        first_order: Option<&Field<f32>>,
+    ) -> Field<f32> {
+        let topology = self.topology;
+        let mut out = src.clone();
+        out.tiles_mut()
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(s, dst)| {
+                // Ghost tiles are refreshed from their owners afterwards.
+                if !self.halo.owns(s) {
+                    return;
                 }
-            }
-        });
-    halo.refresh(&mut out);
-    out
+                let Some(mut sel) = (self.select)(s) else {
+                    return;
+                };
+                let u = VelocitySampler::new(self.vel, topology, s);
+                let back = Sampler::new(hat, topology, s);
+                let o = tile_origin(topology.coord(s));
+                let (old, fwd) = (src.tile(s), hat.tile(s));
+                let (lo_t, hi_t) = (lo.tile(s), hi.tile(s));
+                // First-order samples take the forward value and need no backward trace.
+                if let Some(keep) = first_order.map(|f| f.tile(s)) {
+                    for n in 0..TILE_VOXELS {
+                        if sel[n] && keep[n] >= 1.0 {
+                            dst[n] = fwd[n];
+                            sel[n] = false;
+                        }
+                    }
+                }
+                let (idx, len) = selected(&sel);
+                for batch in idx[..len].chunks(BATCH) {
+                    let ahead = trace_batch(&u, &self.clamp, self.stagger, o, batch, -self.scale);
+                    for (k, &n) in batch.iter().enumerate() {
+                        let n = n as usize;
+                        let again = back.trilinear(ahead[k]);
+                        let corrected = fwd[n] + 0.5 * (old[n] - again);
+                        dst[n] = if corrected >= lo_t[n] && corrected <= hi_t[n] {
+                            corrected
+                        } else {
+                            fwd[n]
+                        };
+                    }
+                }
+            });
+        self.halo.refresh(&mut out);
+        out
+    }
 }
 
 /// Advects the level set over the domain's cells. Tiles deep inside (or far outside) the band,

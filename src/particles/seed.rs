@@ -207,6 +207,51 @@ struct Resampling<'a> {
     room: f32,
 }
 
+/// What seeding reads around one tile.
+struct TileSeeding<'a> {
+    origin: [i32; 3],
+    ph: Sampler<'a>,
+    sd: Option<Sampler<'a>>,
+    u: VelocitySampler<'a>,
+    row: &'a [u32; 27],
+    buckets: &'a [super::Bucket],
+    walls: PositionClamp,
+    depth: f32,
+}
+
+impl TileSeeding<'_> {
+    /// Whether `p` lies outside the obstacles.
+    fn clear_of_solid(&self, p: [f32; 3]) -> bool {
+        self.sd.as_ref().is_none_or(|sd| {
+            let q = self.walls.solid_nodes([p[0] + 0.5, p[1] + 0.5, p[2] + 0.5]);
+            sd.trilinear(q) >= 0.0
+        })
+    }
+
+    /// Whether `p` lies in the band below `top` (φ) and outside the obstacles.
+    fn within(&self, p: [f32; 3], top: f32) -> bool {
+        let d = self.ph.trilinear(self.walls.apply(p));
+        d < top && d >= -self.depth && self.clear_of_solid(p)
+    }
+}
+
+/// How one cell is seeded this step.
+struct CellSeeds {
+    c: [i32; 3],
+    /// Particles it holds, and its share of n.
+    have: usize,
+    share: usize,
+    /// The key of this step's stream in the cell.
+    key: u64,
+    /// Thin liquid at the start: the squeeze along the thin axes, and which they are.
+    thin: Option<(f32, [bool; 3])>,
+    /// φ below which seeds are placed.
+    top: f32,
+    /// The seeds' heat, and whether the cell is joining the particle region.
+    heat: f32,
+    fresh: bool,
+}
+
 impl Resampling<'_> {
     /// Classifies tile `s`'s particles (stay, escape, too deep, too crowded) and counts those
     /// that stay per cell.
@@ -250,20 +295,24 @@ impl Resampling<'_> {
         plan: &mut TilePlan,
     ) {
         let (topology, band, h) = (self.topology, &self.band, self.h);
-        let (n_min, margin) = (self.n_min, band.margin);
         let origin = tile_origin(topology.coord(s));
-        let ph = Sampler::new(self.phi, topology, s);
-        let sd = self.solid.map(|f| Sampler::new(f, topology, s));
-        let u = VelocitySampler::new(self.vel, topology, s);
-        let mask = topology.active_mask(s);
+        let tile = TileSeeding {
+            origin,
+            ph: Sampler::new(self.phi, topology, s),
+            sd: self.solid.map(|f| Sampler::new(f, topology, s)),
+            u: VelocitySampler::new(self.vel, topology, s),
+            row: topology.neighbors(s),
+            buckets,
+            walls: band.walls,
+            depth: band.depth,
+        };
         let pt = self.phi.tile(s);
-        let row = topology.neighbors(s);
-        for n in mask.iter_ones() {
+        for n in topology.active_mask(s).iter_ones() {
             let have = count[n] as usize;
             let centre = pt[n];
             // Only cells the band reaches (a cell's centre may sit just above the surface while
             // part of it is liquid).
-            if have >= n_min || centre >= 0.5 * h || centre < -band.depth - h {
+            if have >= self.n_min || centre >= 0.5 * h || centre < -band.depth - h {
                 continue;
             }
             let Some((heat, fresh)) = (self.filter)(s, n) else {
@@ -275,92 +324,120 @@ impl Resampling<'_> {
                 continue;
             }
             let c = voxel_coord(origin, n);
-            // The cell's share of n: how many of n stratified candidates lie inside the band and
-            // outside obstacles. Filling only up to that share keeps the density uniform in cells
-            // the surface, the band's floor or a solid cuts (a cell a quarter inside gets a
-            // quarter of n), where filling to n would crowd the cut cell, and a crowded top layer
-            // lifts the particle surface. The share is drawn from a stream keyed by the cell
-            // alone, so it does not fluctuate from step to step (filling up to a fluctuating share
-            // would ratchet up to its largest draw).
-            let clear_of_solid = |p: [f32; 3]| {
-                sd.as_ref().is_none_or(|sd| {
-                    let q = band.walls.solid_nodes([p[0] + 0.5, p[1] + 0.5, p[2] + 0.5]);
-                    sd.trilinear(q) >= 0.0
-                })
-            };
-            let top = -margin.max(below);
-            let within = |p: [f32; 3]| -> bool {
-                let d = ph.trilinear(band.walls.apply(p));
-                d < top && d >= -band.depth && clear_of_solid(p)
-            };
-            let share_key = rng::cell_key(band.seed, u64::MAX, c);
-            let key = rng::cell_key(band.seed, band.step, c);
-            // Thin liquid at the start: the margin would leave it without particles, and the
-            // particle surface (the grid eroded under it) would lose it in the first step. Its
-            // cell gets the share its centre's level set gives it, spread over the cell drawn in
-            // by the sheet skin along the thin axes, which `BallRule`'s sheet reading adds back.
-            let thin = band
-                .thin
-                .filter(|_| centre < 0.0)
-                .map(|skin| (1.0 - skin / h, self.thin_axes(&ph, c)))
-                .filter(|(_, axes)| axes.iter().any(|&a| a));
-            let share = match thin {
-                Some(_) => (THIN_SHARE * n_min as f32 * (0.5 - centre / h).clamp(0.0, 1.0)).round()
-                    as usize,
-                None => (0..n_min)
-                    .filter(|&k| within(stratified(share_key, k, c, self.strata)))
-                    .count(),
-            };
-            let candidate = |k: usize| {
-                let p = stratified(key, k, c, self.strata);
-                match thin {
-                    Some((squeeze, axes)) => std::array::from_fn(|a| {
-                        let o = c[a] as f32;
-                        if axes[a] {
-                            o + (p[a] - o) * squeeze
-                        } else {
-                            p[a]
-                        }
-                    }),
-                    None => p,
-                }
-            };
-            let valid = |p: [f32; 3]| match thin {
-                Some(_) => clear_of_solid(p),
-                None => within(p),
-            };
-            // New particles from this step's stream, four tries per missing one. A cell short of
-            // its share only because particles drifted to a neighbour has no hole for a seed;
-            // filling it anyway while the neighbour keeps its surplus (up to 2n) would raise the
-            // density step after step (a `flip` pool at rest: +10 % particles in 0.6 s). Most
-            // cells are short by one or two, and a random point among n particles finds room
-            // about one time in seventy: 4n tries each spent 40 % of the resampling to add 2 %
-            // more particles.
-            let mut made = have;
-            let mut k = 0;
-            while made < share && k < 4 * (share - have) {
-                let p = candidate(k);
-                k += 1;
-                if valid(p) {
-                    let p = match thin {
-                        Some(_) => p,
-                        None => snap_to_layer(&ph, sd.as_ref(), band, p, origin, margin, h),
-                    };
-                    // Particles never enter the outer half of a wall cell (the position clamp),
-                    // so a seed drawn there is placed where advection would put it, and must find
-                    // room there: unclamped, wall cells would lose their seeds to the clamp plane
-                    // every step, and be refilled.
-                    let p = band.walls.apply(p);
-                    // A joining cell is filled whole, as at the start: checked for room against
-                    // the particles next to it, its seeds would leave gaps along the seam (the
-                    // exnb dam break, uncorrected, swells by 16 % in a second instead of 9 %).
-                    if !fresh && !has_room(buckets, row, origin, p, self.room) {
-                        continue;
-                    }
-                    plan.seeds.push((p, u.at(p), heat));
-                    made += 1;
-                }
+            let cell = self.cell_seeds(&tile, c, have, centre, below, (heat, fresh));
+            self.place_seeds(&tile, &cell, plan);
+        }
+    }
+
+    /// How cell `c` (holding `have` particles, φ = `centre` at its centre, seeded no higher than
+    /// `below` under the surface; `need`: the seeds' heat and whether the cell is joining) is
+    /// seeded this step.
+    fn cell_seeds(
+        &self,
+        tile: &TileSeeding,
+        c: [i32; 3],
+        have: usize,
+        centre: f32,
+        below: f32,
+        (heat, fresh): (f32, bool),
+    ) -> CellSeeds {
+        let (band, h, n_min) = (&self.band, self.h, self.n_min);
+        // The cell's share of n: how many of n stratified candidates lie inside the band and
+        // outside obstacles. Filling only up to that share keeps the density uniform in cells
+        // the surface, the band's floor or a solid cuts (a cell a quarter inside gets a
+        // quarter of n), where filling to n would crowd the cut cell, and a crowded top layer
+        // lifts the particle surface. The share is drawn from a stream keyed by the cell
+        // alone, so it does not fluctuate from step to step (filling up to a fluctuating share
+        // would ratchet up to its largest draw).
+        let top = -band.margin.max(below);
+        let share_key = rng::cell_key(band.seed, u64::MAX, c);
+        // Thin liquid at the start: the margin would leave it without particles, and the
+        // particle surface (the grid eroded under it) would lose it in the first step. Its
+        // cell gets the share its centre's level set gives it, spread over the cell drawn in
+        // by the sheet skin along the thin axes, which `BallRule`'s sheet reading adds back.
+        let thin = band
+            .thin
+            .filter(|_| centre < 0.0)
+            .map(|skin| (1.0 - skin / h, self.thin_axes(&tile.ph, c)))
+            .filter(|(_, axes)| axes.iter().any(|&a| a));
+        let share = match thin {
+            Some(_) => {
+                (THIN_SHARE * n_min as f32 * (0.5 - centre / h).clamp(0.0, 1.0)).round() as usize
             }
+            None => (0..n_min)
+                .filter(|&k| tile.within(stratified(share_key, k, c, self.strata), top))
+                .count(),
+        };
+        CellSeeds {
+            c,
+            have,
+            share,
+            key: rng::cell_key(band.seed, band.step, c),
+            thin,
+            top,
+            heat,
+            fresh,
+        }
+    }
+
+    /// Adds to `plan` the seeds of one cell: candidates from this step's stream until the cell
+    /// holds its share.
+    fn place_seeds(&self, tile: &TileSeeding, cell: &CellSeeds, plan: &mut TilePlan) {
+        let (band, h) = (&self.band, self.h);
+        let c = cell.c;
+        let candidate = |k: usize| {
+            let p = stratified(cell.key, k, c, self.strata);
+            match cell.thin {
+                Some((squeeze, axes)) => std::array::from_fn(|a| {
+                    let o = c[a] as f32;
+                    if axes[a] {
+                        o + (p[a] - o) * squeeze
+                    } else {
+                        p[a]
+                    }
+                }),
+                None => p,
+            }
+        };
+        let valid = |p: [f32; 3]| match cell.thin {
+            Some(_) => tile.clear_of_solid(p),
+            None => tile.within(p, cell.top),
+        };
+        // Four tries per missing particle. A cell short of its share only because particles
+        // drifted to a neighbour has no hole for a seed; filling it anyway while the neighbour
+        // keeps its surplus (up to 2n) would raise the density step after step (a `flip` pool at
+        // rest: +10 % particles in 0.6 s). Most cells are short by one or two, and a random
+        // point among n particles finds room about one time in seventy: 4n tries each spent
+        // 40 % of the resampling to add 2 % more particles.
+        let (share, have) = (cell.share, cell.have);
+        let mut made = have;
+        let mut k = 0;
+        while made < share && k < 4 * (share - have) {
+            let p = candidate(k);
+            k += 1;
+            if !valid(p) {
+                continue;
+            }
+            let p = match cell.thin {
+                Some(_) => p,
+                None => {
+                    let sd = tile.sd.as_ref();
+                    snap_to_layer(&tile.ph, sd, band, p, tile.origin, band.margin, h)
+                }
+            };
+            // Particles never enter the outer half of a wall cell (the position clamp), so a
+            // seed drawn there is placed where advection would put it, and must find room
+            // there: unclamped, wall cells would lose their seeds to the clamp plane every step,
+            // and be refilled.
+            let p = band.walls.apply(p);
+            // A joining cell is filled whole, as at the start: checked for room against the
+            // particles next to it, its seeds would leave gaps along the seam (the exnb dam
+            // break, uncorrected, swells by 16 % in a second instead of 9 %).
+            if !cell.fresh && !has_room(tile.buckets, tile.row, tile.origin, p, self.room) {
+                continue;
+            }
+            plan.seeds.push((p, tile.u.at(p), cell.heat));
+            made += 1;
         }
     }
 

@@ -72,42 +72,8 @@ pub fn project(
     halo: &dyn Halo,
 ) -> Projection {
     let op = Poisson::assemble_on(topology, phi, weights, halo);
-    let mut b = op.divergence_rhs(topology, vel);
-    if let Some(us) = solid_velocity {
-        op.add_solid_divergence(topology, us, &mut b);
-    }
-    if let Some(local) = local {
-        b.tiles_mut()
-            .par_iter_mut()
-            .zip(op.diag.tiles().par_iter())
-            .enumerate()
-            .for_each(|(s, (bt, d))| {
-                let mut add = [0.0f32; TILE_VOXELS];
-                local(s, &mut add);
-                for n in 0..TILE_VOXELS {
-                    if d[n] > 0.0 {
-                        bt[n] += add[n] * h as f32;
-                    }
-                }
-            });
-    }
-    if !op.has_dirichlet {
-        // A closed body of liquid: its volume cannot change (no controller source), and the
-        // right-hand side loses its mean so the singular system has a solution.
-        remove_mean(topology, &op, &mut b, halo);
-    } else if divergence != 0.0 {
-        let source = (divergence * h) as f32;
-        b.tiles_mut()
-            .par_iter_mut()
-            .zip(op.diag.tiles().par_iter())
-            .for_each(|(bt, d)| {
-                for n in 0..512 {
-                    if d[n] > 0.0 {
-                        bt[n] += source;
-                    }
-                }
-            });
-    }
+    let sources = (divergence, local);
+    let b = right_hand_side(topology, &op, vel, h, sources, solid_velocity, halo);
     // Warm start from the last pressure, in solver units P = Δt p / (ρ h), solved in place:
     // the pressure field is the solution vector, so the solve needs no field of its own.
     let to_solver = (dt / (density * h)) as f32;
@@ -142,6 +108,57 @@ pub fn project(
         op,
         valid,
     }
+}
+
+/// The projection's right-hand side: the velocity's divergence (and the moving solids'), plus
+/// the sources' divergence (`sources`: uniform, 1/s, and per cell), or without its mean in a
+/// closed body of liquid.
+fn right_hand_side(
+    topology: &Topology,
+    op: &Poisson,
+    vel: &[Field<f32>; 3],
+    h: f64,
+    (divergence, local): (f64, Option<LocalDivergence>),
+    solid_velocity: Option<&[SubField<f32>; 3]>,
+    halo: &dyn Halo,
+) -> Field<f32> {
+    let mut b = op.divergence_rhs(topology, vel);
+    if let Some(us) = solid_velocity {
+        op.add_solid_divergence(topology, us, &mut b);
+    }
+    if let Some(local) = local {
+        b.tiles_mut()
+            .par_iter_mut()
+            .zip(op.diag.tiles().par_iter())
+            .enumerate()
+            .for_each(|(s, (bt, d))| {
+                let mut add = [0.0f32; TILE_VOXELS];
+                local(s, &mut add);
+                for n in 0..TILE_VOXELS {
+                    if d[n] > 0.0 {
+                        bt[n] += add[n] * h as f32;
+                    }
+                }
+            });
+    }
+    if !op.has_dirichlet {
+        // A closed body of liquid: its volume cannot change (no controller source), and the
+        // right-hand side loses its mean so the singular system has a solution.
+        remove_mean(topology, op, &mut b, halo);
+    } else if divergence != 0.0 {
+        let source = (divergence * h) as f32;
+        b.tiles_mut()
+            .par_iter_mut()
+            .zip(op.diag.tiles().par_iter())
+            .for_each(|(bt, d)| {
+                for n in 0..512 {
+                    if d[n] > 0.0 {
+                        bt[n] += source;
+                    }
+                }
+            });
+    }
+    b
 }
 
 /// Per slot, divergence (1/s) to add to its cells on top of the uniform one.

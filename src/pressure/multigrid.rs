@@ -453,6 +453,36 @@ struct ColourPass {
 }
 unsafe impl Sync for ColourPass {}
 
+// SAFETY (both reads): see `ColourPass`. The blocks live as long as the pass (x is borrowed
+// mutably for its whole duration), every slot index comes from the pass's topology (`row`: a
+// tile's neighbour row), and reads go through raw pointers, so no reference ever aliases a cell
+// being written.
+impl ColourPass {
+    /// The row of cells along z at local (i, j) of the tile whose neighbour row is `row`.
+    #[inline(always)]
+    fn row(&self, row: &[u32; 27], i: i32, j: i32) -> *const f32 {
+        let t = row[(((i >> 3) + 1) * 9 + ((j >> 3) + 1) * 3 + 1) as usize];
+        let block: *const [f32; TILE_VOXELS] = if t == NO_SLOT {
+            &ZEROS
+        } else {
+            unsafe { self.base.add(t as usize) }
+        };
+        unsafe { (block as *const f32).add((((i & 7) << 6) | ((j & 7) << 3)) as usize) }
+    }
+
+    /// The cell at local (i, j, k) of the tile whose neighbour row is `row` (0 if missing).
+    #[inline(always)]
+    fn at(&self, row: &[u32; 27], i: i32, j: i32, k: i32) -> f32 {
+        let t = row[(((i >> 3) + 1) * 9 + ((j >> 3) + 1) * 3 + ((k >> 3) + 1)) as usize];
+        let o = (((i & 7) << 6) | ((j & 7) << 3) | (k & 7)) as usize;
+        if t == NO_SLOT {
+            0.0
+        } else {
+            unsafe { (*self.base.add(t as usize))[o] }
+        }
+    }
+}
+
 /// A block of zeros standing in for missing neighbour tiles.
 static ZEROS: [f32; TILE_VOXELS] = [0.0; TILE_VOXELS];
 
@@ -479,85 +509,78 @@ fn rbgs(
         let shared = ColourPass {
             base: x.tiles_mut().as_mut_ptr(),
         };
-        tiles.par_iter().for_each(|&s| {
-            let shared = &shared;
-            // SAFETY: see `ColourPass`. The blocks live as long as the pass (x is borrowed
-            // mutably for its whole duration), every slot index comes from this topology, and
-            // reads go through raw pointers, so no reference ever aliases a cell being written.
-            let row_ptr = |i: i32, j: i32| -> *const f32 {
-                let t = topo.neighbors(s)[(((i >> 3) + 1) * 9 + ((j >> 3) + 1) * 3 + 1) as usize];
-                let block: *const [f32; TILE_VOXELS] = if t == NO_SLOT {
-                    &ZEROS
-                } else {
-                    unsafe { shared.base.add(t as usize) }
-                };
-                unsafe { (block as *const f32).add((((i & 7) << 6) | ((j & 7) << 3)) as usize) }
-            };
-            let at = |i: i32, j: i32, k: i32| -> f32 {
-                let t = topo.neighbors(s)
-                    [(((i >> 3) + 1) * 9 + ((j >> 3) + 1) * 3 + ((k >> 3) + 1)) as usize];
-                let o = (((i & 7) << 6) | ((j & 7) << 3) | (k & 7)) as usize;
-                if t == NO_SLOT {
-                    0.0
-                } else {
-                    unsafe { (*shared.base.add(t as usize))[o] }
+        tiles
+            .par_iter()
+            .for_each(|&s| relax_tile(&shared, topo, op, b, s, colour));
+        halo.refresh(x);
+    }
+}
+
+/// Relaxes the cells of `colour` in tile `s` of the field `shared` points at (one task of
+/// [`rbgs`]'s colour pass).
+fn relax_tile(
+    shared: &ColourPass,
+    topo: &Topology,
+    op: &Poisson,
+    b: &Field<f32>,
+    s: usize,
+    colour: u32,
+) {
+    let row = topo.neighbors(s);
+    let row_ptr = |i: i32, j: i32| shared.row(row, i, j);
+    let at = |i: i32, j: i32, k: i32| shared.at(row, i, j, k);
+    let home = unsafe { shared.base.add(s) as *mut f32 };
+    let d = op.diag.tile(s);
+    let bt = b.tile(s);
+    let wx = op.weights[0].neighborhood(topo, s);
+    let wy = op.weights[1].neighborhood(topo, s);
+    let wz = op.weights[2].neighborhood(topo, s);
+    let o = crate::grid::tile_origin(topo.coord(s));
+    let parity = ((o[0] + o[1] + o[2]) & 1) as u32;
+    for i in 0..8 {
+        for j in 0..8 {
+            let start = ((colour + parity + (i + j) as u32) & 1) as usize;
+            let base = ((i << 6) | (j << 3)) as usize;
+            let (xm, xp, ym, yp) = (
+                row_ptr(i - 1, j),
+                row_ptr(i + 1, j),
+                row_ptr(i, j - 1),
+                row_ptr(i, j + 1),
+            );
+            let (wxl, wxh, wyl, wyh, wzl) = (
+                wx.row(i, j),
+                wx.row(i + 1, j),
+                wy.row(i, j),
+                wy.row(i, j + 1),
+                wz.row(i, j),
+            );
+            for k in (start..8).step_by(2) {
+                let n = base + k;
+                if d[n] <= 0.0 {
+                    continue;
                 }
-            };
-            let home = unsafe { shared.base.add(s) as *mut f32 };
-            let d = op.diag.tile(s);
-            let bt = b.tile(s);
-            let wx = op.weights[0].neighborhood(topo, s);
-            let wy = op.weights[1].neighborhood(topo, s);
-            let wz = op.weights[2].neighborhood(topo, s);
-            let o = crate::grid::tile_origin(topo.coord(s));
-            let parity = ((o[0] + o[1] + o[2]) & 1) as u32;
-            for i in 0..8 {
-                for j in 0..8 {
-                    let start = ((colour + parity + (i + j) as u32) & 1) as usize;
-                    let base = ((i << 6) | (j << 3)) as usize;
-                    let (xm, xp, ym, yp) = (
-                        row_ptr(i - 1, j),
-                        row_ptr(i + 1, j),
-                        row_ptr(i, j - 1),
-                        row_ptr(i, j + 1),
-                    );
-                    let (wxl, wxh, wyl, wyh, wzl) = (
-                        wx.row(i, j),
-                        wx.row(i + 1, j),
-                        wy.row(i, j),
-                        wy.row(i, j + 1),
-                        wz.row(i, j),
-                    );
-                    for k in (start..8).step_by(2) {
-                        let n = base + k;
-                        if d[n] <= 0.0 {
-                            continue;
-                        }
-                        unsafe {
-                            let zm = if k == 0 {
-                                at(i, j, -1)
-                            } else {
-                                *home.add(n - 1)
-                            };
-                            let zp = if k == 7 {
-                                at(i, j, 8)
-                            } else {
-                                *home.add(n + 1)
-                            };
-                            let wzh = if k == 7 { wz.at(i, j, 8) } else { wzl[k + 1] };
-                            let sum = wxl[k] * *xm.add(k)
-                                + wxh[k] * *xp.add(k)
-                                + wyl[k] * *ym.add(k)
-                                + wyh[k] * *yp.add(k)
-                                + wzl[k] * zm
-                                + wzh * zp;
-                            *home.add(n) = (bt[n] + sum) / d[n];
-                        }
-                    }
+                unsafe {
+                    let zm = if k == 0 {
+                        at(i, j, -1)
+                    } else {
+                        *home.add(n - 1)
+                    };
+                    let zp = if k == 7 {
+                        at(i, j, 8)
+                    } else {
+                        *home.add(n + 1)
+                    };
+                    let wzh = if k == 7 { wz.at(i, j, 8) } else { wzl[k + 1] };
+                    let sum = wxl[k] * *xm.add(k)
+                        + wxh[k] * *xp.add(k)
+                        + wyl[k] * *ym.add(k)
+                        + wyh[k] * *yp.add(k)
+                        + wzl[k] * zm
+                        + wzh * zp;
+                    *home.add(n) = (bt[n] + sum) / d[n];
                 }
             }
-        });
-        halo.refresh(x);
+        }
     }
 }
 
@@ -916,101 +939,127 @@ fn restrict(
     boxes: &mut Vec<[f32; BOX_CELLS]>,
     bc: &mut Field<f32>,
 ) {
-    let ctopo = &c.topology;
-    let cop = &c.op;
     boxes.resize(topo.len(), [0.0; BOX_CELLS]);
     boxes.par_iter_mut().enumerate().for_each(|(s, bx)| {
-        *bx = [0.0; BOX_CELLS];
-        if !op.in_system[s] || c.parent[s] == NO_SLOT {
-            return;
-        }
-        let cs = c.parent[s] as usize;
-        let ct = ctopo.coord(cs);
-        let corigin = [ct[0] * 8, ct[1] * 8, ct[2] * 8];
-        let cd = cop.diag.neighborhood(ctopo, cs);
-        let coarse_unknown =
-            |cc: Coord| cd.at(cc[0] - corigin[0], cc[1] - corigin[1], cc[2] - corigin[2]) > 0.0;
-        let ft = topo.coord(s);
-        let fo = crate::grid::tile_origin(ft);
-        // The box's lowest coarse cell: the tile's first parent minus one.
-        let bo = [4 * ft[0] - 1, 4 * ft[1] - 1, 4 * ft[2] - 1];
-        let rt = match residual {
-            Some(r) => *r.tile(s),
-            None => {
-                let mut rt = [0.0f32; TILE_VOXELS];
-                op.apply_tile(topo, x, s, &mut rt);
-                let bt = b.tile(s);
-                for n in 0..TILE_VOXELS {
-                    rt[n] = bt[n] - rt[n];
-                }
-                rt
-            }
-        };
-        let dt = op.diag.tile(s);
-        for n in 0..TILE_VOXELS {
-            if dt[n] <= 0.0 || rt[n] == 0.0 {
-                continue;
-            }
-            let l = local_coord(n);
-            let f = add(fo, l);
-            for (cc, w) in stencil(f, coarse_unknown) {
-                if w != 0.0 {
-                    let q = [cc[0] - bo[0], cc[1] - bo[1], cc[2] - bo[2]];
-                    bx[((q[0] * BOX + q[1]) * BOX + q[2]) as usize] += w * rt[n];
-                }
-            }
-        }
+        scatter_residual(topo, op, (b, x, residual), c, s, bx);
     });
     let boxes = &*boxes;
     bc.tiles_mut()
         .par_iter_mut()
         .enumerate()
-        .for_each(|(cs, out)| {
-            *out = [0.0; TILE_VOXELS];
-            if !cop.in_system[cs] {
-                return;
-            }
-            let ct = ctopo.coord(cs);
-            let corigin = [ct[0] * 8, ct[1] * 8, ct[2] * 8];
-            for &fs in c.children[cs].iter() {
-                if fs == NO_SLOT || !op.in_system[fs as usize] {
-                    continue;
-                }
-                let ft = topo.coord(fs as usize);
-                let bo = [4 * ft[0] - 1, 4 * ft[1] - 1, 4 * ft[2] - 1];
-                let bx = &boxes[fs as usize];
-                // The overlap of the box with this coarse tile, in the tile's local coordinates.
-                let lo = [
-                    (bo[0] - corigin[0]).max(0),
-                    (bo[1] - corigin[1]).max(0),
-                    (bo[2] - corigin[2]).max(0),
-                ];
-                let hi = [
-                    (bo[0] + BOX - corigin[0]).min(8),
-                    (bo[1] + BOX - corigin[1]).min(8),
-                    (bo[2] + BOX - corigin[2]).min(8),
-                ];
-                for x in lo[0]..hi[0] {
-                    for y in lo[1]..hi[1] {
-                        for z in lo[2]..hi[2] {
-                            let q = [
-                                x + corigin[0] - bo[0],
-                                y + corigin[1] - bo[1],
-                                z + corigin[2] - bo[2],
-                            ];
-                            out[((x << 6) | (y << 3) | z) as usize] +=
-                                bx[((q[0] * BOX + q[1]) * BOX + q[2]) as usize];
-                        }
-                    }
-                }
-            }
-            let d = cop.diag.tile(cs);
+        .for_each(|(cs, out)| gather_boxes(topo, op, c, boxes, cs, out));
+}
+
+/// The first pass of [`restrict`]: fine tile `s`'s residual (given, or b − A x) weighted into its
+/// box of coarse cells.
+fn scatter_residual(
+    topo: &Topology,
+    op: &Poisson,
+    (b, x, residual): (&Field<f32>, &Field<f32>, Option<&Field<f32>>),
+    c: &Coarse,
+    s: usize,
+    bx: &mut [f32; BOX_CELLS],
+) {
+    let ctopo = &c.topology;
+    let cop = &c.op;
+    *bx = [0.0; BOX_CELLS];
+    if !op.in_system[s] || c.parent[s] == NO_SLOT {
+        return;
+    }
+    let cs = c.parent[s] as usize;
+    let ct = ctopo.coord(cs);
+    let corigin = [ct[0] * 8, ct[1] * 8, ct[2] * 8];
+    let cd = cop.diag.neighborhood(ctopo, cs);
+    let coarse_unknown =
+        |cc: Coord| cd.at(cc[0] - corigin[0], cc[1] - corigin[1], cc[2] - corigin[2]) > 0.0;
+    let ft = topo.coord(s);
+    let fo = crate::grid::tile_origin(ft);
+    // The box's lowest coarse cell: the tile's first parent minus one.
+    let bo = [4 * ft[0] - 1, 4 * ft[1] - 1, 4 * ft[2] - 1];
+    let rt = match residual {
+        Some(r) => *r.tile(s),
+        None => {
+            let mut rt = [0.0f32; TILE_VOXELS];
+            op.apply_tile(topo, x, s, &mut rt);
+            let bt = b.tile(s);
             for n in 0..TILE_VOXELS {
-                if d[n] <= 0.0 {
-                    out[n] = 0.0;
+                rt[n] = bt[n] - rt[n];
+            }
+            rt
+        }
+    };
+    let dt = op.diag.tile(s);
+    for n in 0..TILE_VOXELS {
+        if dt[n] <= 0.0 || rt[n] == 0.0 {
+            continue;
+        }
+        let l = local_coord(n);
+        let f = add(fo, l);
+        for (cc, w) in stencil(f, coarse_unknown) {
+            if w != 0.0 {
+                let q = [cc[0] - bo[0], cc[1] - bo[1], cc[2] - bo[2]];
+                bx[((q[0] * BOX + q[1]) * BOX + q[2]) as usize] += w * rt[n];
+            }
+        }
+    }
+}
+
+/// The second pass of [`restrict`]: coarse tile `cs` sums the boxes of its children that overlap
+/// it, in a fixed order.
+fn gather_boxes(
+    topo: &Topology,
+    op: &Poisson,
+    c: &Coarse,
+    boxes: &[[f32; BOX_CELLS]],
+    cs: usize,
+    out: &mut [f32; TILE_VOXELS],
+) {
+    let ctopo = &c.topology;
+    let cop = &c.op;
+    *out = [0.0; TILE_VOXELS];
+    if !cop.in_system[cs] {
+        return;
+    }
+    let ct = ctopo.coord(cs);
+    let corigin = [ct[0] * 8, ct[1] * 8, ct[2] * 8];
+    for &fs in c.children[cs].iter() {
+        if fs == NO_SLOT || !op.in_system[fs as usize] {
+            continue;
+        }
+        let ft = topo.coord(fs as usize);
+        let bo = [4 * ft[0] - 1, 4 * ft[1] - 1, 4 * ft[2] - 1];
+        let bx = &boxes[fs as usize];
+        // The overlap of the box with this coarse tile, in the tile's local coordinates.
+        let lo = [
+            (bo[0] - corigin[0]).max(0),
+            (bo[1] - corigin[1]).max(0),
+            (bo[2] - corigin[2]).max(0),
+        ];
+        let hi = [
+            (bo[0] + BOX - corigin[0]).min(8),
+            (bo[1] + BOX - corigin[1]).min(8),
+            (bo[2] + BOX - corigin[2]).min(8),
+        ];
+        for x in lo[0]..hi[0] {
+            for y in lo[1]..hi[1] {
+                for z in lo[2]..hi[2] {
+                    let q = [
+                        x + corigin[0] - bo[0],
+                        y + corigin[1] - bo[1],
+                        z + corigin[2] - bo[2],
+                    ];
+                    out[((x << 6) | (y << 3) | z) as usize] +=
+                        bx[((q[0] * BOX + q[1]) * BOX + q[2]) as usize];
                 }
             }
-        });
+        }
+    }
+    let d = cop.diag.tile(cs);
+    for n in 0..TILE_VOXELS {
+        if d[n] <= 0.0 {
+            out[n] = 0.0;
+        }
+    }
 }
 
 /// x += P x_c on the fine unknowns.

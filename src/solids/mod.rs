@@ -434,63 +434,92 @@ pub fn capacity(
     if domain.any_open() {
         return None;
     }
-    let (h, cell) = (domain.h(), domain.h().powi(3));
-    let open = |d: f64| (0.5 + d / h).clamp(0.0, 1.0);
     let parts: Vec<f64> = (0..topology.len())
         .into_par_iter()
         .map(|s| {
             if !halo.owns(s) || domain.tile_beyond_box(topology.coord(s)) {
                 return 0.0;
             }
-            let t = topology.coord(s);
-            // A cell whose upper corners lie in a missing tile (which reads as no solid) takes
-            // the obstacles' distance at its centre, as the missing tiles do.
-            let edge = (1..8).any(|c| {
-                let n = [t[0] + (c >> 2 & 1), t[1] + (c >> 1 & 1), t[2] + (c & 1)];
-                !domain.tile_beyond_box(n)
-                    && topology
-                        .neighbor(s, [n[0] - t[0], n[1] - t[1], n[2] - t[2]])
-                        .is_none()
-            });
-            if edge {
-                let now = solids.at(solids.time);
-                let mask = topology.active_mask(s);
-                let cells = tile_voxels(tile_origin(t)).filter(|&(k, _)| mask.get(k));
-                let sum: f64 = cells
-                    .map(|(_, c)| open(now.sdf(domain.transform.voxel_center(c))))
-                    .sum();
-                return sum * cell;
-            }
-            let nodes = solid.neighborhood(topology, s);
-            let o = tile_origin(t);
-            // A corner on a closed high wall lies in a tile beyond the box, never active (it
-            // would read as no solid): the cell takes the node a cell inside, as the faces do.
-            let corner = |l: [i32; 3], a: usize, d: i32| {
-                let last = o[a] + l[a] + 1 >= domain.cells[a] && !domain.is_open(a, 1);
-                l[a] + if last { 0 } else { d }
-            };
-            let cells = topology.active_mask(s).iter_ones();
-            let sum: f64 = cells
-                .map(|k| {
-                    let l = local_coord(k);
-                    let mut d = 0.0f32;
-                    for c in 0..8 {
-                        let q = [(c >> 2) & 1, (c >> 1) & 1, c & 1];
-                        d += nodes.at(corner(l, 0, q[0]), corner(l, 1, q[1]), corner(l, 2, q[2]));
-                    }
-                    open(0.125 * d as f64)
-                })
-                .sum();
-            sum * cell
+            tile_room(domain, topology, solids, solid, s)
         })
         .collect();
-    let mut room = halo.sum(topology, &parts);
+    let room = halo.sum(topology, &parts);
+    Some(with_missing_room(
+        domain,
+        solids,
+        global,
+        room,
+        1.01 * enough,
+    ))
+}
+
+/// The open volume (m³) of active tile `s`'s cells, from the obstacles' node distances `solid`.
+fn tile_room(
+    domain: &Domain,
+    topology: &Topology,
+    solids: &Solids,
+    solid: &Field<f32>,
+    s: usize,
+) -> f64 {
+    let (h, cell) = (domain.h(), domain.h().powi(3));
+    let open = |d: f64| (0.5 + d / h).clamp(0.0, 1.0);
+    let t = topology.coord(s);
+    // A cell whose upper corners lie in a missing tile (which reads as no solid) takes
+    // the obstacles' distance at its centre, as the missing tiles do.
+    let edge = (1..8).any(|c| {
+        let n = [t[0] + (c >> 2 & 1), t[1] + (c >> 1 & 1), t[2] + (c & 1)];
+        !domain.tile_beyond_box(n)
+            && topology
+                .neighbor(s, [n[0] - t[0], n[1] - t[1], n[2] - t[2]])
+                .is_none()
+    });
+    if edge {
+        let now = solids.at(solids.time);
+        let mask = topology.active_mask(s);
+        let cells = tile_voxels(tile_origin(t)).filter(|&(k, _)| mask.get(k));
+        let sum: f64 = cells
+            .map(|(_, c)| open(now.sdf(domain.transform.voxel_center(c))))
+            .sum();
+        return sum * cell;
+    }
+    let nodes = solid.neighborhood(topology, s);
+    let o = tile_origin(t);
+    // A corner on a closed high wall lies in a tile beyond the box, never active (it
+    // would read as no solid): the cell takes the node a cell inside, as the faces do.
+    let corner = |l: [i32; 3], a: usize, d: i32| {
+        let last = o[a] + l[a] + 1 >= domain.cells[a] && !domain.is_open(a, 1);
+        l[a] + if last { 0 } else { d }
+    };
+    let cells = topology.active_mask(s).iter_ones();
+    let sum: f64 = cells
+        .map(|k| {
+            let l = local_coord(k);
+            let mut d = 0.0f32;
+            for c in 0..8 {
+                let q = [(c >> 2) & 1, (c >> 1) & 1, c & 1];
+                d += nodes.at(corner(l, 0, q[0]), corner(l, 1, q[1]), corner(l, 2, q[2]));
+            }
+            open(0.125 * d as f64)
+        })
+        .sum();
+    sum * cell
+}
+
+/// `room` plus the open volume (m³) of the box's tiles that hold no state (`global`: every tile
+/// that does, sorted), visited in chunks until the sum passes `wanted` (or the box ends).
+fn with_missing_room(
+    domain: &Domain,
+    solids: &Solids,
+    global: &[[i32; 3]],
+    mut room: f64,
+    wanted: f64,
+) -> f64 {
     let dim = crate::grid::TILE_DIM;
     let n: [u64; 3] = std::array::from_fn(|a| ((domain.cells[a] + dim - 1) / dim) as u64);
     let box_tiles = n[0] * n[1] * n[2];
     let now = solids.at(solids.time);
     let mut first = 0;
-    while first < box_tiles && room <= 1.01 * enough {
+    while first < box_tiles && room <= wanted {
         let last = (first + ROOM_CHUNK).min(box_tiles);
         // Summed in the box's order, so every thread count and rank gets the same bits.
         let parts: Vec<f64> = (first..last)
@@ -510,7 +539,7 @@ pub fn capacity(
         room += parts.iter().sum::<f64>();
         first = last;
     }
-    Some(room)
+    room
 }
 
 /// The open volume of a tile that holds no state (m³), from the obstacles' signed distance, by

@@ -322,6 +322,9 @@ pub fn advect_field(
     }
 }
 
+/// The least and the most of the values each forward sample was interpolated from.
+type Range = (Field<f32>, Field<f32>);
+
 /// What the passes of [`advect_field`] trace through.
 struct Traces<'a> {
     topology: &'a Topology,
@@ -341,7 +344,7 @@ impl Traces<'_> {
         &self,
         src: &Field<f32>,
         keep_range: bool,
-    ) -> (Field<f32>, Option<(Field<f32>, Field<f32>)>) {
+    ) -> (Field<f32>, Option<Range>) {
         let (topology, halo) = (self.topology, self.halo);
         let mut hat = src.clone();
         let mut range =

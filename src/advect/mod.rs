@@ -337,31 +337,63 @@ struct Traces<'a> {
     halo: &'a dyn Halo,
 }
 
-impl Traces<'_> {
+/// Padded copies of the three velocity components and of the field a pass reads, around one
+/// tile.
+#[derive(Default)]
+struct Pads {
+    velocity: [Padded; 3],
+    field: Padded,
+}
+
+/// Samples a tile traces from, at and beyond which its samplers read padded copies (the copies
+/// cost about what this many traces save).
+const PADDED_TRACES: usize = 64;
+
+impl<'a> Traces<'a> {
+    /// The velocity and the field's samplers around tile `s`, which traces `traces` samples:
+    /// reading through `pads` (filled here) when they are many.
+    fn samplers<'b>(
+        &self,
+        field: &'b Field<f32>,
+        s: usize,
+        traces: usize,
+        pads: &'b mut Pads,
+    ) -> (VelocitySampler<'b>, Sampler<'b>)
+    where
+        'a: 'b,
+    {
+        let u = VelocitySampler::new(self.vel, self.topology, s);
+        let from = Sampler::new(field, self.topology, s);
+        if traces < PADDED_TRACES {
+            return (u, from);
+        }
+        u.fill(&mut pads.velocity);
+        from.fill(&mut pads.field);
+        let pads: &'b Pads = pads;
+        (u.with_pads(&pads.velocity), from.with_pad(&pads.field))
+    }
     /// The forward semi-Lagrangian step, with (when `keep_range`) the range of the values each
     /// sample was interpolated from; ghost tiles refreshed.
-    fn forward(
-        &self,
-        src: &Field<f32>,
-        keep_range: bool,
-    ) -> (Field<f32>, Option<Range>) {
+    fn forward(&self, src: &Field<f32>, keep_range: bool) -> (Field<f32>, Option<Range>) {
         let (topology, halo) = (self.topology, self.halo);
         let mut hat = src.clone();
         let mut range =
             keep_range.then(|| (Field::new(topology, 0.0f32), Field::new(topology, 0.0f32)));
         let forward =
-            |s: usize,
+            |pads: &mut Pads,
+             s: usize,
              dst: &mut [f32; TILE_VOXELS],
              lo: Option<(&mut [f32; TILE_VOXELS], &mut [f32; TILE_VOXELS])>| {
                 // Ghost tiles are refreshed from their owners afterwards.
                 if !halo.owns(s) {
                     return;
                 }
-                let Some(sel) = (self.select)(s) else { return };
-                let u = VelocitySampler::new(self.vel, topology, s);
-                let from = Sampler::new(src, topology, s);
-                let o = tile_origin(topology.coord(s));
+                let Some(sel) = (self.select)(s) else {
+                    return;
+                };
                 let (idx, len) = selected(&sel);
+                let (u, from) = self.samplers(src, s, len, pads);
+                let o = tile_origin(topology.coord(s));
                 let mut lo = lo;
                 for batch in idx[..len].chunks(BATCH) {
                     let b = trace_batch(&u, &self.clamp, self.stagger, o, batch, self.scale);
@@ -385,12 +417,14 @@ impl Traces<'_> {
                         .zip(hi.tiles_mut().par_iter_mut()),
                 )
                 .enumerate()
-                .for_each(|(s, (d, (l, h)))| forward(s, d, Some((l, h)))),
+                .for_each_init(Pads::default, |pads, (s, (d, (l, h)))| {
+                    forward(pads, s, d, Some((l, h)))
+                }),
             None => hat
                 .tiles_mut()
                 .par_iter_mut()
                 .enumerate()
-                .for_each(|(s, d)| forward(s, d, None)),
+                .for_each_init(Pads::default, |pads, (s, d)| forward(pads, s, d, None)),
         }
         halo.refresh(&mut hat);
         (hat, range)
@@ -407,10 +441,9 @@ impl Traces<'_> {
     ) -> Field<f32> {
         let topology = self.topology;
         let mut out = src.clone();
-        out.tiles_mut()
-            .par_iter_mut()
-            .enumerate()
-            .for_each(|(s, dst)| {
+        out.tiles_mut().par_iter_mut().enumerate().for_each_init(
+            Pads::default,
+            |pads, (s, dst)| {
                 // Ghost tiles are refreshed from their owners afterwards.
                 if !self.halo.owns(s) {
                     return;
@@ -418,8 +451,8 @@ impl Traces<'_> {
                 let Some(mut sel) = (self.select)(s) else {
                     return;
                 };
-                let u = VelocitySampler::new(self.vel, topology, s);
-                let back = Sampler::new(hat, topology, s);
+                let traces = sel.iter().filter(|&&v| v).count();
+                let (u, back) = self.samplers(hat, s, traces, pads);
                 let o = tile_origin(topology.coord(s));
                 let (old, fwd) = (src.tile(s), hat.tile(s));
                 let (lo_t, hi_t) = (lo.tile(s), hi.tile(s));
@@ -446,7 +479,8 @@ impl Traces<'_> {
                         };
                     }
                 }
-            });
+            },
+        );
         self.halo.refresh(&mut out);
         out
     }

@@ -10,7 +10,7 @@
 use super::{Bucket, Particles};
 use crate::advect::PositionClamp;
 use crate::grid::Domain;
-use crate::grid::{central_gradient, tile_origin, Field, Halo, Sampler, Topology};
+use crate::grid::{central_gradient, tile_origin, Field, Halo, Padded, Sampler, Topology};
 use crate::vec3::{add, dot};
 use rayon::prelude::*;
 
@@ -63,12 +63,16 @@ pub fn correct_positions(
         .par_iter_mut()
         .zip(moves.into_par_iter())
         .enumerate()
-        .for_each(|(s, (b, m))| {
+        .for_each_init(Padded::default, |pad, (s, (b, m))| {
             if m.is_empty() {
                 return;
             }
             let sd = solid.map(|f| Sampler::new(f, topology, s));
-            let ph = Sampler::new(phi, topology, s);
+            let mut ph = Sampler::new(phi, topology, s);
+            if b.len() >= super::PADDED_FROM {
+                ph.fill(pad);
+                ph = ph.with_pad(pad);
+            }
             apply_separations(b, &m, &ph, sd.as_ref(), &clamp, h);
         });
     moved

@@ -9,7 +9,7 @@ use super::share::Spill;
 use super::{cell_of, rng, Particles};
 use crate::advect::{PositionClamp, VelocitySampler};
 use crate::grid::{
-    central_gradient, tile_of, tile_origin, voxel_coord, Field, Halo, Sampler, Topology,
+    central_gradient, tile_of, tile_origin, voxel_coord, Field, Halo, Padded, Sampler, Topology,
     TILE_VOXELS,
 };
 use crate::vec3::{dot, norm};
@@ -159,12 +159,17 @@ pub fn resample(
     let plans: Vec<TilePlan> = buckets
         .par_iter()
         .enumerate()
-        .map(|(s, b)| {
+        .map_init(Padded::default, |pad, (s, b)| {
             if !halo.owns(s) {
                 return TilePlan::default();
             }
-            let (mut plan, count) = ctx.classify(s, b);
-            ctx.refill(s, buckets, &count, &mut plan);
+            let mut ph = Sampler::new(phi, topology, s);
+            if b.len() >= super::PADDED_FROM {
+                ph.fill(pad);
+                ph = ph.with_pad(pad);
+            }
+            let (mut plan, count) = ctx.classify(s, b, &ph);
+            ctx.refill(s, buckets, &count, &mut plan, ph);
             plan
         })
         .collect();
@@ -255,9 +260,13 @@ struct CellSeeds {
 impl Resampling<'_> {
     /// Classifies tile `s`'s particles (stay, escape, too deep, too crowded) and counts those
     /// that stay per cell.
-    fn classify(&self, s: usize, b: &super::Bucket) -> (TilePlan, [u16; TILE_VOXELS]) {
+    fn classify(
+        &self,
+        s: usize,
+        b: &super::Bucket,
+        ph: &Sampler,
+    ) -> (TilePlan, [u16; TILE_VOXELS]) {
         let origin = tile_origin(self.topology.coord(s));
-        let ph = Sampler::new(self.phi, self.topology, s);
         let band = &self.band;
         let mut plan = TilePlan {
             keep: vec![true; b.len()],
@@ -286,19 +295,21 @@ impl Resampling<'_> {
         (plan, count)
     }
 
-    /// Adds to `plan` the seeds that bring tile `s`'s band cells up to their share of n.
-    fn refill(
-        &self,
+    /// Adds to `plan` the seeds that bring tile `s`'s band cells up to their share of n (`ph`:
+    /// φ around the tile).
+    fn refill<'a>(
+        &'a self,
         s: usize,
-        buckets: &[super::Bucket],
+        buckets: &'a [super::Bucket],
         count: &[u16; TILE_VOXELS],
         plan: &mut TilePlan,
+        ph: Sampler<'a>,
     ) {
         let (topology, band, h) = (self.topology, &self.band, self.h);
         let origin = tile_origin(topology.coord(s));
         let tile = TileSeeding {
             origin,
-            ph: Sampler::new(self.phi, topology, s),
+            ph,
             sd: self.solid.map(|f| Sampler::new(f, topology, s)),
             u: VelocitySampler::new(self.vel, topology, s),
             row: topology.neighbors(s),

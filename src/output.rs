@@ -53,15 +53,34 @@ pub fn frame_grids(sim: &Simulation) -> Vec<AnyGrid> {
     // Static obstacles on request, once, in the first frame; a moving obstacle in every frame,
     // asked for or not: it is the animated geometry a renderer needs beside the liquid.
     let moving = sim.solids.any_moving();
-    if (want("collision") && sim.frame <= 1) || moving {
-        if let Some(solid) = &sim.grid.solid {
-            // Node (i,j,k) sits at the cell corner origin + (i,j,k)·h.
-            let t = sim.domain.transform.origin;
-            let g = level_set_grid(sim, "collision", solid, t, false);
-            grids.push(AnyGrid::Float(g));
-        }
+    if !sim.solids.is_empty() && ((want("collision") && sim.frame <= 1) || moving) {
+        grids.push(AnyGrid::Float(collision_grid(sim)));
     }
     grids
+}
+
+/// The obstacles' own narrow-band level set ([`crate::solids::surface_tiles`]), whole wherever
+/// the liquid is: node distances, node (i,j,k) at the domain's origin + (i,j,k)·h. Rank 0 of a
+/// distributed run writes it all (every rank knows the obstacles; the others add nothing).
+fn collision_grid(sim: &Simulation) -> VdbGrid<f32> {
+    let bg = sim.grid.band;
+    let mut grid = grid_frame(sim, "collision", GridClass::LevelSet, bg);
+    grid.translation = sim.domain.transform.origin;
+    if sim.halo().rank().0 != 0 {
+        return grid;
+    }
+    let (band, inside) =
+        crate::solids::surface_tiles(&sim.solids, &sim.domain, sim.solids.time, bg as f64);
+    let blocks: Vec<Block> = (band.par_iter())
+        .map(|(t, v)| level_set_block(tile_origin(*t), v, &|_| true, bg))
+        .collect();
+    for (leaf, tile) in blocks {
+        grid.leaves.extend(leaf);
+        grid.tiles.extend(tile.map(|o| (o, -bg)));
+    }
+    grid.tiles
+        .extend(inside.iter().map(|&t| (tile_origin(t), -bg)));
+    grid
 }
 
 /// Encodes the current state's grids as one OpenVDB file.

@@ -195,3 +195,60 @@ fn a_written_frame_renders_to_a_picture_of_the_liquid() {
         "{err}"
     );
 }
+
+/// `tools/render.py` draws the obstacles of the frame it renders: beside a PLY frame of a moving
+/// obstacle it takes that frame's `collision` (the paddle's pose then), and only for static
+/// obstacles (written once) the first frame's. Before, it always took frame 0000 or 0001, and
+/// the paddle hung in its first pose in every PLY render.
+#[test]
+fn a_ply_frame_takes_the_obstacles_of_its_own_frame() {
+    let pick = |frame: &Path| -> String {
+        let code = format!(
+            "import sys; sys.path.insert(0, {tools:?}); import render; \
+             print(render.sibling_collision({frame:?}))",
+            tools = repo_path("tools").display().to_string(),
+            frame = frame.display().to_string(),
+        );
+        let out = Command::new("python3")
+            .args(["-c", &code])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).trim().to_string()
+    };
+    for (scene, own) in [("paddle", true), ("dam_break", false)] {
+        let dir = scratch(&format!("render-collision-{scene}"));
+        let d = dir.display().to_string();
+        let file = repo_path(&format!("scenes/{scene}.toml"))
+            .display()
+            .to_string();
+        let out = exnb_run(&[
+            "run",
+            &file,
+            "--frames",
+            "3",
+            "--resolution",
+            "24",
+            "--quiet",
+            "--set",
+            "output.mesh=true",
+            "--set",
+            "output.grids=[\"surface\",\"collision\"]",
+            "--out",
+            &d,
+        ]);
+        assert_eq!(out.code, 0, "{}", out.stderr);
+        let want = if own { "0003" } else { "0000" };
+        assert_eq!(
+            pick(&dir.join(format!("{scene}.0003.ply"))),
+            dir.join(format!("{scene}.{want}.vdb"))
+                .display()
+                .to_string(),
+            "{scene}"
+        );
+    }
+}

@@ -587,3 +587,74 @@ fn a_deep_pool_around_a_pillar_meshes_closed_and_flat_through_it() {
         "{open} open edges in OpenVDB's mesh of the surface"
     );
 }
+
+/// The `collision` grid is the obstacles' own level set, whole, wherever the liquid is: a sphere
+/// far above a pool (which the solver's solid field, held only near the liquid, never covers) is
+/// written with its exact distance in the band, its inside as voxels and tiles of −background,
+/// and the volume of a ball (counted at the nodes: within 3 % of 4/3 π r³). Before, the grid held
+/// the solid field's tiles only, and this sphere was missing.
+#[test]
+fn collision_grid_holds_the_whole_obstacle() {
+    let (c, r) = ([0.5, 0.7, 0.5], 0.15);
+    let toml = format!(
+        "name = \"far_sphere\"\n[domain]\nresolution = 48\n\
+         [[liquid]]\nshape = \"box\"\nmin = [0.0, 0.0, 0.0]\nmax = [1.0, 0.15, 1.0]\n\
+         [[obstacle]]\nshape = \"sphere\"\ncenter = [{}, {}, {}]\nradius = {r}\n",
+        c[0], c[1], c[2]
+    );
+    let sim = Simulation::new(scene(
+        &toml,
+        &[
+            "solver.method=nbflip",
+            "output.grids=[\"surface\", \"collision\"]",
+        ],
+    ))
+    .unwrap();
+    let grids = output::frame_grids(&sim);
+    let Some(AnyGrid::Float(g)) = grids.iter().find(|g| g.name() == "collision") else {
+        panic!("no collision grid");
+    };
+    let h = sim.domain.h();
+    let o = g.translation;
+    let bg = g.background;
+    let (mut worst, mut inside, mut active) = (0.0f64, 0usize, 0usize);
+    for leaf in &g.leaves {
+        for n in 0..512 {
+            let l = [n >> 6 & 7, n >> 3 & 7, n & 7].map(|v| v as i32);
+            let p: [f64; 3] = std::array::from_fn(|a| o[a] + (leaf.origin[a] + l[a]) as f64 * h);
+            let exact = (0..3).map(|a| (p[a] - c[a]).powi(2)).sum::<f64>().sqrt() - r;
+            let v = leaf.values[n] as f64;
+            if leaf.active[n / 64] >> (n % 64) & 1 == 1 {
+                active += 1;
+                worst = worst.max((v - exact).abs());
+            } else {
+                assert!(exact.abs() >= bg as f64 - 1e-4, "inactive at {exact}");
+            }
+            inside += (v < 0.0) as usize;
+        }
+    }
+    inside += 512 * g.tiles.iter().filter(|t| t.1 < 0.0).count();
+    assert!(active > 1000, "{active} active voxels");
+    assert!(worst < 1e-5, "distance error {worst} m");
+    let volume = inside as f64 * h.powi(3);
+    let ball = 4.0 / 3.0 * std::f64::consts::PI * r.powi(3);
+    assert!(
+        (volume / ball - 1.0).abs() < 0.03,
+        "{volume} m³ against {ball}"
+    );
+    // The sphere's top (y = 0.85) is there, 0.55 m above the pool's band.
+    let top = g
+        .leaves
+        .iter()
+        .flat_map(|l| {
+            (0..512)
+                .filter(|n| l.values[*n] < 0.0)
+                .map(|n| l.origin[1] + (n as i32 >> 3 & 7))
+        })
+        .max()
+        .unwrap();
+    assert!(
+        ((top as f64) * h - (c[1] + r)).abs() < 1.5 * h,
+        "top node {top}"
+    );
+}

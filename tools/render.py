@@ -10,7 +10,8 @@ FRAME is any file a run writes:
   * `<scene>.<frame>.particles.ply`: the particles as spheres of their radius (ballistic ones
     lighter).
 Obstacles come from a `collision` grid: the frame's own, else the one in `--obstacles`, else
-frame 0000 or 0001 of the same scene beside the frame (static obstacles are written once).
+the VDB of the same frame number beside a PLY frame (a moving obstacle's pose then), else frame
+0000 or 0001 of the same scene (static obstacles are written once).
 The camera frames the simulation box (from the VDB's `domain_min`/`domain_max` metadata or the
 PLY's `comment domain` line), drawn as a thin frame; exnb's y-up is Blender's z-up. The image is
 PNG, JPEG or BMP by its extension, written atomically.
@@ -196,10 +197,14 @@ def read_particles(path):
 
 
 def sibling_collision(frame):
-    """A file beside `frame` of the same scene holding a `collision` grid (frame 0 or 1)."""
+    """A file beside `frame` of the same scene holding a `collision` grid: the VDB of the same
+    frame number (a moving obstacle's pose at that frame), else frame 0 or 1 (static obstacles
+    are written once)."""
     d, base = os.path.split(frame)
-    scene = base.split(".")[0]
-    for n in ("0000", "0001"):
+    parts = base.split(".")
+    scene = parts[0]
+    own = [parts[1]] if len(parts) > 2 and parts[1].isdigit() else []
+    for n in own + ["0000", "0001"]:
         p = os.path.join(d, f"{scene}.{n}.vdb")
         if os.path.isfile(p) and "collision" in vdb_grids(p):
             return p

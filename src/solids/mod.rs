@@ -6,9 +6,11 @@
 
 mod fraction;
 mod motion;
+mod surface;
 
 pub use fraction::{fraction_inside_quad, fraction_inside_segment};
 pub use motion::{normal_speed, Interpolation, Key, Keyframes, Motion, Placement, Pose, Sequence};
+pub use surface::surface_tiles;
 
 use crate::grid::{
     local_coord, tile_origin, tile_voxels, Domain, Field, Halo, SubField, Topology, TILE_VOXELS,
@@ -71,6 +73,20 @@ impl Snapshot<'_> {
     /// Signed distance to the nearest obstacle, negative inside.
     pub fn sdf(&self, p: [f64; 3]) -> f64 {
         self.nearest(p).0
+    }
+
+    /// Obstacle `i`'s signed distance, a moving one's unclamped (its true geometry).
+    pub fn exact_distance(&self, i: usize, p: [f64; 3]) -> f64 {
+        let o = &self.solids.obstacles[i];
+        let d = match (&o.motion, &self.places[i]) {
+            (Some(m), Some(at)) => m.sdf_placed(&o.shape, at, p),
+            _ => o.shape.sdf(p),
+        };
+        if o.invert {
+            -d
+        } else {
+            d
+        }
     }
 
     /// The signed distance to the nearest obstacle and which one it is.

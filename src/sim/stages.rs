@@ -215,11 +215,7 @@ pub fn particles_to_grid(
     let mass = 1.0 / per_cell as f32;
     t.time("grid_transfer", || {
         p.refresh_ghosts(topo, halo);
-        [
-            transfer::particles_to_grid(topo, p, 0, mass),
-            transfer::particles_to_grid(topo, p, 1, mass),
-            transfer::particles_to_grid(topo, p, 2, mass),
-        ]
+        transfer::particles_to_grid(topo, p, mass)
     })
 }
 

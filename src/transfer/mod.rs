@@ -52,12 +52,14 @@ fn weights(q: [f32; 3]) -> ([i32; 3], [f32; 8], [[f32; 3]; 8]) {
     (base, w, g)
 }
 
+/// A tile's scatter box: (mass, momentum) per face node of one velocity component.
+type ScatterBox = [[f32; 2]; BOX_CELLS];
+
 /// Splats every liquid particle's mass (`mass` per particle, in cell volumes) and APIC momentum
-/// onto component `a` of the faces.
-#[allow(clippy::needless_range_loop)] // weights and nodes share the index
-pub fn particles_to_grid(topology: &Topology, particles: &Particles, a: usize, mass: f32) -> Splat {
-    // Scatter into per-tile boxes (origin: the tile's first face minus one).
-    let boxes: Vec<Option<Box<[[f32; 2]; BOX_CELLS]>>> = particles
+/// onto the faces of the three velocity components (one pass over the particles).
+pub fn particles_to_grid(topology: &Topology, particles: &Particles, mass: f32) -> [Splat; 3] {
+    // Scatter into per-tile boxes (origin: the tile's first face minus one), per component.
+    let boxes: Vec<Option<Box<[ScatterBox; 3]>>> = particles
         .buckets
         .par_iter()
         .enumerate()
@@ -65,10 +67,15 @@ pub fn particles_to_grid(topology: &Topology, particles: &Particles, a: usize, m
             if b.is_empty() {
                 return None;
             }
-            Some(scatter_bucket(b, tile_origin(topology.coord(s)), a, mass))
+            Some(scatter_bucket(b, tile_origin(topology.coord(s)), mass))
         })
         .collect();
-    // Gather: each tile a box reaches sums the parts of its 27 neighbours' boxes that overlap it.
+    std::array::from_fn(|a| gather_boxes(topology, &boxes, a))
+}
+
+/// Each tile a box reaches sums the parts of its 27 neighbours' boxes of component `a` that
+/// overlap it, in the neighbours' order.
+fn gather_boxes(topology: &Topology, boxes: &[Option<Box<[ScatterBox; 3]>>], a: usize) -> Splat {
     let reached = |s: usize| {
         topology
             .neighbors(s)
@@ -90,7 +97,7 @@ pub fn particles_to_grid(topology: &Topology, particles: &Particles, a: usize, m
                     continue;
                 };
                 let to = tile_origin(topology.coord(t as usize));
-                add_overlap(bx, [to[0] - 1, to[1] - 1, to[2] - 1], o, (mt, pt));
+                add_overlap(&bx[a], [to[0] - 1, to[1] - 1, to[2] - 1], o, (mt, pt));
             }
         });
     Splat {
@@ -99,37 +106,39 @@ pub fn particles_to_grid(topology: &Topology, particles: &Particles, a: usize, m
     }
 }
 
-/// One bucket's APIC splat of velocity component `a` into its tile's box (origin `o` less one:
-/// the tile's first face minus one), as (mass, momentum) per node.
+/// One bucket's APIC splat of the three velocity components into its tile's boxes (origin `o`
+/// less one: the tile's first face minus one), as (mass, momentum) per node.
 #[inline]
-fn scatter_bucket(b: &Bucket, o: Coord, a: usize, mass: f32) -> Box<[[f32; 2]; BOX_CELLS]> {
+fn scatter_bucket(b: &Bucket, o: Coord, mass: f32) -> Box<[ScatterBox; 3]> {
     let bo = [o[0] - 1, o[1] - 1, o[2] - 1];
-    let mut bx = Box::new([[0.0f32; 2]; BOX_CELLS]);
+    let mut bx = Box::new([[[0.0f32; 2]; BOX_CELLS]; 3]);
     for i in 0..b.len() {
-        let mut q = b.pos[i];
-        q[a] += 0.5;
-        let (base, w, _) = weights(q);
-        let v = b.vel[i][a];
-        let c = b.affine[i].row(a);
-        for (k, &wk) in w.iter().enumerate() {
-            let node = [
-                base[0] + ((k >> 2) & 1) as i32,
-                base[1] + ((k >> 1) & 1) as i32,
-                base[2] + (k & 1) as i32,
-            ];
-            let l = [node[0] - bo[0], node[1] - bo[1], node[2] - bo[2]];
-            if l.iter().any(|&x| x < 0 || x >= BOX as i32) {
-                continue; // a particle not yet migrated past its tile; never far off
+        for (a, bx) in bx.iter_mut().enumerate() {
+            let mut q = b.pos[i];
+            q[a] += 0.5;
+            let (base, w, _) = weights(q);
+            let v = b.vel[i][a];
+            let c = b.affine[i].row(a);
+            for (k, &wk) in w.iter().enumerate() {
+                let node = [
+                    base[0] + ((k >> 2) & 1) as i32,
+                    base[1] + ((k >> 1) & 1) as i32,
+                    base[2] + (k & 1) as i32,
+                ];
+                let l = [node[0] - bo[0], node[1] - bo[1], node[2] - bo[2]];
+                if l.iter().any(|&x| x < 0 || x >= BOX as i32) {
+                    continue; // a particle not yet migrated past its tile; never far off
+                }
+                let dx = [
+                    node[0] as f32 - q[0],
+                    node[1] as f32 - q[1],
+                    node[2] as f32 - q[2],
+                ];
+                let affine = c[0] * dx[0] + c[1] * dx[1] + c[2] * dx[2];
+                let e = &mut bx[(l[0] as usize * BOX + l[1] as usize) * BOX + l[2] as usize];
+                e[0] += wk * mass;
+                e[1] += wk * mass * (v + affine);
             }
-            let dx = [
-                node[0] as f32 - q[0],
-                node[1] as f32 - q[1],
-                node[2] as f32 - q[2],
-            ];
-            let affine = c[0] * dx[0] + c[1] * dx[1] + c[2] * dx[2];
-            let e = &mut bx[(l[0] as usize * BOX + l[1] as usize) * BOX + l[2] as usize];
-            e[0] += wk * mass;
-            e[1] += wk * mass * (v + affine);
         }
     }
     bx

@@ -159,18 +159,9 @@ pub fn resample(
     let plans: Vec<TilePlan> = buckets
         .par_iter()
         .enumerate()
-        .map_init(Padded::default, |pad, (s, b)| {
-            if !halo.owns(s) {
-                return TilePlan::default();
-            }
-            let mut ph = Sampler::new(phi, topology, s);
-            if b.len() >= super::PADDED_FROM {
-                ph.fill(pad);
-                ph = ph.with_pad(pad);
-            }
-            let (mut plan, count) = ctx.classify(s, b, &ph);
-            ctx.refill(s, buckets, &count, &mut plan, ph);
-            plan
+        .map_init(Padded::default, |pad, (s, _)| match halo.owns(s) {
+            true => ctx.plan_tile(s, buckets, pad),
+            false => TilePlan::default(),
         })
         .collect();
     let results = apply(topology, particles, plans);
@@ -258,6 +249,19 @@ struct CellSeeds {
 }
 
 impl Resampling<'_> {
+    /// What resampling does to tile `s` (its φ read through `pad` when it holds many particles).
+    fn plan_tile(&self, s: usize, buckets: &[super::Bucket], pad: &mut Padded) -> TilePlan {
+        let b = &buckets[s];
+        let mut ph = Sampler::new(self.phi, self.topology, s);
+        if b.len() >= super::PADDED_FROM {
+            ph.fill(pad);
+            ph = ph.with_pad(pad);
+        }
+        let (mut plan, count) = self.classify(s, b, &ph);
+        self.refill(s, buckets, &count, &mut plan, ph);
+        plan
+    }
+
     /// Classifies tile `s`'s particles (stay, escape, too deep, too crowded) and counts those
     /// that stay per cell.
     fn classify(

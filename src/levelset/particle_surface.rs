@@ -33,6 +33,8 @@ const DENSE_WEIGHT: f32 = 1.5;
 /// those R or more away for R = 2; a different radius needs that rule rederived.
 const REACH: i32 = KERNEL_RADIUS as i32;
 const _: () = assert!(REACH == 2);
+/// Partial sums of the kernel sum (one AVX register of f32).
+const LANES: usize = 8;
 /// Side of a tile with its halo of `REACH` cells.
 const HALO: i32 = 8 + 2 * REACH;
 
@@ -43,7 +45,9 @@ const HALO: i32 = 8 + 2 * REACH;
 struct Halo {
     /// Start of each halo cell's particles in `pos`, and the end.
     start: Vec<u32>,
-    pos: Vec<[f32; 3]>,
+    /// The particles' coordinates, one array per axis (so the kernel sum runs eight particles at
+    /// a time), with `LANES` zeros after the last.
+    pos: [Vec<f32>; 3],
     /// Obstacle images that can reach the tile.
     images: Vec<Image>,
 }
@@ -55,19 +59,12 @@ impl Halo {
         let inv_r2 = 1.0 / (KERNEL_RADIUS * KERNEL_RADIUS);
         let l = local_coord(n);
         let x = crate::grid::index_position(crate::grid::voxel_coord(origin, n));
-        let mut wsum = 0.0f32;
-        let mut sum = [0.0f32; 3];
-        // Branch-free: a particle beyond R weighs (max(0, 1 − s²))³ = 0, so every particle of a
-        // column runs the same arithmetic and the loop pipelines (60 % of them are in reach).
-        let mut add = |p: [f32; 3]| {
-            let e = [p[0] - x[0], p[1] - x[1], p[2] - x[2]];
-            let t = (1.0 - dot(e, e) * inv_r2).max(0.0);
-            let k = t * t * t;
-            wsum += k;
-            sum[0] += k * p[0];
-            sum[1] += k * p[1];
-            sum[2] += k * p[2];
-        };
+        // Σk and Σk·p in `LANES` partial sums, particle i of a column in lane i mod LANES, added
+        // up in a fixed order at the end. Branch-free: a particle beyond R weighs
+        // (max(0, 1 − s²))³ = 0, and the lanes past a column's end weigh 0, so every lane runs
+        // the same arithmetic and the loop vectorizes.
+        let mut acc = [[0.0f32; LANES]; 4];
+        let [px, py, pz] = &self.pos;
         for dx in -REACH..=REACH {
             for dy in -REACH..=REACH {
                 // Cells whose nearest point is R or more away hold no particle in reach: with two
@@ -77,18 +74,40 @@ impl Halo {
                     continue;
                 }
                 let dz = REACH - edge;
-                for &p in self.column(l[0] + dx, l[1] + dy, l[2] - dz, l[2] + dz) {
-                    add(p);
+                let run = self.column(l[0] + dx, l[1] + dy, l[2] - dz, l[2] + dz);
+                let mut i = run.start;
+                while i < run.end {
+                    let (cx, cy, cz) = (&px[i..i + LANES], &py[i..i + LANES], &pz[i..i + LANES]);
+                    for j in 0..LANES {
+                        let e = [cx[j] - x[0], cy[j] - x[1], cz[j] - x[2]];
+                        let t = (1.0 - dot(e, e) * inv_r2).max(0.0);
+                        let k = t * t * t * ((i + j < run.end) as u32 as f32);
+                        acc[0][j] += k;
+                        acc[1][j] += k * cx[j];
+                        acc[2][j] += k * cy[j];
+                        acc[3][j] += k * cz[j];
+                    }
+                    i += LANES;
                 }
             }
         }
+        let [mut wsum, mut sx, mut sy, mut sz] = acc.map(|lanes| {
+            let pairs: [f32; 4] = std::array::from_fn(|j| lanes[2 * j] + lanes[2 * j + 1]);
+            (pairs[0] + pairs[1]) + (pairs[2] + pairs[3])
+        });
         for &(p, c, u) in &self.images {
             let side = (x[0] - c[0]) * u[0] + (x[1] - c[1]) * u[1] + (x[2] - c[2]) * u[2];
             if side >= -0.5 {
-                add(p);
+                let e = [p[0] - x[0], p[1] - x[1], p[2] - x[2]];
+                let t = (1.0 - dot(e, e) * inv_r2).max(0.0);
+                let k = t * t * t;
+                wsum += k;
+                sx += k * p[0];
+                sy += k * p[1];
+                sz += k * p[2];
             }
         }
-        (wsum, sum)
+        (wsum, [sx, sy, sz])
     }
 
     fn gather(
@@ -100,11 +119,13 @@ impl Halo {
         walls: &[[Option<f32>; 2]; 3],
     ) {
         self.start.clear();
-        self.pos.clear();
+        for v in &mut self.pos {
+            v.clear();
+        }
         for x in -REACH..8 + REACH {
             for y in -REACH..8 + REACH {
                 for z in -REACH..8 + REACH {
-                    self.start.push(self.pos.len() as u32);
+                    self.start.push(self.pos[0].len() as u32);
                     // The cell to read, mirrored back inside at walls, and which axes were
                     // mirrored (their particles are reflected).
                     let mut q = [x, y, z];
@@ -135,12 +156,17 @@ impl Halo {
                                 p[a] = 2.0 * w - p[a];
                             }
                         }
-                        self.pos.push(p);
+                        for (v, c) in self.pos.iter_mut().zip(p) {
+                            v.push(c);
+                        }
                     }
                 }
             }
         }
-        self.start.push(self.pos.len() as u32);
+        self.start.push(self.pos[0].len() as u32);
+        for v in &mut self.pos {
+            v.extend([0.0; LANES]);
+        }
     }
 
     /// The obstacle images of the 27 tiles around that fall within the kernel's reach of this
@@ -162,11 +188,12 @@ impl Halo {
         }
     }
 
-    /// The particles of the halo cells (x, y, z0..=z1), in tile-local cell coordinates.
+    /// The indices of the particles of the halo cells (x, y, z0..=z1), in tile-local cell
+    /// coordinates.
     #[inline]
-    fn column(&self, x: i32, y: i32, z0: i32, z1: i32) -> &[[f32; 3]] {
+    fn column(&self, x: i32, y: i32, z0: i32, z1: i32) -> std::ops::Range<usize> {
         let cell = |z: i32| (((x + REACH) * HALO + y + REACH) * HALO + z + REACH) as usize;
-        &self.pos[self.start[cell(z0)] as usize..self.start[cell(z1) + 1] as usize]
+        self.start[cell(z0)] as usize..self.start[cell(z1) + 1] as usize
     }
 }
 

@@ -80,7 +80,9 @@ pub fn correct_positions(
 
 /// The push of each particle of bucket `s` away from the particles within `r2` of it (half the
 /// overlap each), in bucket order. A pair within the bucket is measured once, from its first
-/// particle, and pushes both; a pair across buckets is measured from each side.
+/// particle, and pushes both; a pair across buckets is measured from each side. Every particle
+/// must lie in its bucket's tile (as `Particles::migrate` leaves them): one filed under an edge
+/// cell it is not in would not be found from its partner, which skips it.
 fn separations(buckets: &[Bucket], topology: &Topology, s: usize, r2: f32) -> Vec<[f32; 3]> {
     let b = &buckets[s];
     let origin = tile_origin(topology.coord(s));

@@ -459,8 +459,11 @@ unsafe impl Sync for ColourPass {}
 // being written.
 impl ColourPass {
     /// The row of cells along z at local (i, j) of the tile whose neighbour row is `row`.
+    ///
+    /// # Safety
+    /// Within a colour pass (see `ColourPass`), `row` of a slot of the pass's topology.
     #[inline(always)]
-    fn row(&self, row: &[u32; 27], i: i32, j: i32) -> *const f32 {
+    unsafe fn row(&self, row: &[u32; 27], i: i32, j: i32) -> *const f32 {
         let t = row[(((i >> 3) + 1) * 9 + ((j >> 3) + 1) * 3 + 1) as usize];
         let block: *const [f32; TILE_VOXELS] = if t == NO_SLOT {
             &ZEROS
@@ -471,8 +474,11 @@ impl ColourPass {
     }
 
     /// The cell at local (i, j, k) of the tile whose neighbour row is `row` (0 if missing).
+    ///
+    /// # Safety
+    /// As [`ColourPass::row`].
     #[inline(always)]
-    fn at(&self, row: &[u32; 27], i: i32, j: i32, k: i32) -> f32 {
+    unsafe fn at(&self, row: &[u32; 27], i: i32, j: i32, k: i32) -> f32 {
         let t = row[(((i >> 3) + 1) * 9 + ((j >> 3) + 1) * 3 + ((k >> 3) + 1)) as usize];
         let o = (((i & 7) << 6) | ((j & 7) << 3) | (k & 7)) as usize;
         if t == NO_SLOT {
@@ -511,14 +517,19 @@ fn rbgs(
         };
         tiles
             .par_iter()
-            .for_each(|&s| relax_tile(&shared, topo, op, b, s, colour));
+            // SAFETY: one task per tile of the pass, each writing only its own tile's cells of
+            // `colour` (see `ColourPass`).
+            .for_each(|&s| unsafe { relax_tile(&shared, topo, op, b, s, colour) });
         halo.refresh(x);
     }
 }
 
 /// Relaxes the cells of `colour` in tile `s` of the field `shared` points at (one task of
 /// [`rbgs`]'s colour pass).
-fn relax_tile(
+///
+/// # Safety
+/// Called by one task per tile of a colour pass over `shared` (see `ColourPass`).
+unsafe fn relax_tile(
     shared: &ColourPass,
     topo: &Topology,
     op: &Poisson,
@@ -527,8 +538,8 @@ fn relax_tile(
     colour: u32,
 ) {
     let row = topo.neighbors(s);
-    let row_ptr = |i: i32, j: i32| shared.row(row, i, j);
-    let at = |i: i32, j: i32, k: i32| shared.at(row, i, j, k);
+    let row_ptr = |i: i32, j: i32| unsafe { shared.row(row, i, j) };
+    let at = |i: i32, j: i32, k: i32| unsafe { shared.at(row, i, j, k) };
     let home = unsafe { shared.base.add(s) as *mut f32 };
     let d = op.diag.tile(s);
     let bt = b.tile(s);

@@ -11,7 +11,8 @@ use rayon::prelude::*;
 /// space, node (i,j,k) at the domain's origin + (i,j,k)·h) within `band` (m) of their surface
 /// with their node distances (m, negative inside, clamped to ±`band`), and the tiles wholly
 /// inside a primitive farther than `band` from its surface; each in the order of their
-/// coordinates. Moving obstacles' distances are unclamped (the solver clamps them to its reach).
+/// coordinates. Moving obstacles' distances are not clamped to the solver's reach (it clamps
+/// them to a few cells), only to the band like every other.
 pub type SurfaceTiles = (Vec<(Coord, [f32; TILE_VOXELS])>, Vec<Coord>);
 
 /// See [`SurfaceTiles`].

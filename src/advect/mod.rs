@@ -38,23 +38,12 @@ impl<'a> VelocitySampler<'a> {
         ]
     }
 
-    /// Fills `pads` with the components around this sampler's tile.
-    pub fn fill(&self, pads: &mut [Padded; 3]) {
-        for (s, pad) in self.s.iter().zip(pads) {
-            s.fill(pad);
-        }
-    }
-
-    /// This sampler reading through `pads`, filled by [`VelocitySampler::fill`] (the same
-    /// values, read faster when many samples fall near one tile).
-    pub fn with_pads(self, pads: &'a [Padded; 3]) -> Self {
+    /// This sampler reading through `pads`, filled here (see [`Sampler::through`]).
+    pub fn through(self, pads: &'a mut [Padded; 3]) -> Self {
         let [a, b, c] = self.s;
+        let [pa, pb, pc] = pads;
         VelocitySampler {
-            s: [
-                a.with_pad(&pads[0]),
-                b.with_pad(&pads[1]),
-                c.with_pad(&pads[2]),
-            ],
+            s: [a.through(pa), b.through(pb), c.through(pc)],
         }
     }
 
@@ -367,10 +356,7 @@ impl<'a> Traces<'a> {
         if traces < PADDED_TRACES {
             return (u, from);
         }
-        u.fill(&mut pads.velocity);
-        from.fill(&mut pads.field);
-        let pads: &'b Pads = pads;
-        (u.with_pads(&pads.velocity), from.with_pad(&pads.field))
+        (u.through(&mut pads.velocity), from.through(&mut pads.field))
     }
     /// The forward semi-Lagrangian step, with (when `keep_range`) the range of the values each
     /// sample was interpolated from; ghost tiles refreshed.

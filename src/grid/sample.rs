@@ -96,18 +96,14 @@ impl<'a> Sampler<'a> {
         }
     }
 
-    /// This sampler reading through `pad`, which must have been filled from its neighbourhood
-    /// ([`Sampler::fill`]).
-    pub fn with_pad(self, pad: &'a Padded) -> Self {
+    /// This sampler reading through `pad`, filled here with the values around its tile (the
+    /// same values, read faster when many samples fall near one tile).
+    pub fn through(self, pad: &'a mut Padded) -> Self {
+        pad.fill(&self.nb);
         Sampler {
             pad: Some(pad),
             ..self
         }
-    }
-
-    /// Fills `pad` with the values around this sampler's tile.
-    pub fn fill(&self, pad: &mut Padded) {
-        pad.fill(&self.nb);
     }
 
     /// The value at local coordinate `l` relative to the home tile's origin, each component in

@@ -70,8 +70,7 @@ pub fn advect_liquid(
             }
             let mut u = VelocitySampler::new(vel, topology, s);
             if b.len() >= PADDED_FROM {
-                u.fill(pads);
-                u = u.with_pads(pads);
+                u = u.through(pads);
             }
             let solid = solid.map(|f| Sampler::new(f, topology, s));
             let mut most = 1;

@@ -70,8 +70,7 @@ pub fn correct_positions(
             let sd = solid.map(|f| Sampler::new(f, topology, s));
             let mut ph = Sampler::new(phi, topology, s);
             if b.len() >= super::PADDED_FROM {
-                ph.fill(pad);
-                ph = ph.with_pad(pad);
+                ph = ph.through(pad);
             }
             apply_separations(b, &m, &ph, sd.as_ref(), &clamp, h);
         });

@@ -166,10 +166,7 @@ impl Bucket {
     /// The particles of local cell `n` (after `sort_by_cell`).
     #[inline]
     pub fn cell_range(&self, n: usize) -> std::ops::Range<usize> {
-        if self.cell_start.is_empty() {
-            return 0..0;
-        }
-        self.cell_start[n] as usize..self.cell_start[n + 1] as usize
+        self.cells_range(n, n)
     }
 
     /// The particles of local cells `first..=last` (consecutive offsets, after `sort_by_cell`).
@@ -250,7 +247,7 @@ pub(crate) fn visit_near_after(
     let lo = cell_of([p[0] - r, p[1] - r, p[2] - r]);
     let hi = cell_of([p[0] + r, p[1] + r, p[2] + r]);
     let span = |a: usize| (lo[a] - c[a]).max(-1)..=(hi[a] - c[a]).min(1);
-    let (z0, z1) = ((lo[2] - c[2]).max(-1), (hi[2] - c[2]).min(1));
+    let (z0, z1) = span(2).into_inner();
     for dx in span(0) {
         for dy in span(1) {
             // The cells of a column along z are consecutive in a bucket sorted by cell: one run

@@ -254,8 +254,7 @@ impl Resampling<'_> {
         let b = &buckets[s];
         let mut ph = Sampler::new(self.phi, self.topology, s);
         if b.len() >= super::PADDED_FROM {
-            ph.fill(pad);
-            ph = ph.with_pad(pad);
+            ph = ph.through(pad);
         }
         let (mut plan, count) = self.classify(s, b, &ph);
         self.refill(s, buckets, &count, &mut plan, ph);

@@ -242,8 +242,7 @@ pub fn grid_to_particles(topology: &Topology, particles: &mut Particles, vel: &[
             }
             let mut u = VelocitySampler::new(vel, topology, s);
             if b.len() >= PADDED_FROM {
-                u.fill(pads);
-                u = u.with_pads(pads);
+                u = u.through(pads);
             }
             for i in 0..b.len() {
                 let mut v = [0.0f32; 3];

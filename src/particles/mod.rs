@@ -80,8 +80,13 @@ impl Bucket {
     pub fn retain_indices(&mut self, keep: impl Fn(usize) -> bool) {
         let with_heat = !self.heat.is_empty();
         let with_ids = !self.id.is_empty();
-        let mut w = 0;
-        for i in 0..self.pos.len() {
+        // Those before the first removed particle stay where they are.
+        let Some(first) = (0..self.pos.len()).find(|&i| !keep(i)) else {
+            self.cell_start.clear();
+            return;
+        };
+        let mut w = first;
+        for i in first + 1..self.pos.len() {
             if keep(i) {
                 self.pos[w] = self.pos[i];
                 self.vel[w] = self.vel[i];
@@ -347,8 +352,12 @@ impl Spray {
     pub fn retain_indices(&mut self, keep: impl Fn(usize) -> bool) {
         let with_heat = !self.heat.is_empty();
         let with_ids = !self.id.is_empty();
-        let mut w = 0;
-        for i in 0..self.pos.len() {
+        // Those before the first removed particle stay where they are.
+        let Some(first) = (0..self.pos.len()).find(|&i| !keep(i)) else {
+            return;
+        };
+        let mut w = first;
+        for i in first + 1..self.pos.len() {
             if keep(i) {
                 self.pos[w] = self.pos[i];
                 self.vel[w] = self.vel[i];

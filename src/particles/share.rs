@@ -341,6 +341,10 @@ impl Bucket {
     /// `out`.
     pub(super) fn retain_or_move(&mut self, stay: impl Fn([f32; 3]) -> bool, out: &mut Bucket) {
         let keep: Vec<bool> = self.pos.iter().map(|&p| stay(p)).collect();
+        if keep.iter().all(|&k| k) {
+            self.cell_start.clear();
+            return;
+        }
         for (i, _) in keep.iter().enumerate().filter(|(_, k)| !**k) {
             out.push_from(self, i);
         }

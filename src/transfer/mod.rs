@@ -118,24 +118,31 @@ fn scatter_bucket(b: &Bucket, o: Coord, mass: f32) -> Box<[ScatterBox; 3]> {
             q[a] += 0.5;
             let (base, w, _) = weights(q);
             let v = b.vel[i][a];
-            let c = b.affine[i].row(a);
+            let m = &b.affine[i];
+            let c = [m[(a, 0)], m[(a, 1)], m[(a, 2)]];
+            let l = [base[0] - bo[0], base[1] - bo[1], base[2] - bo[2]];
+            // The eight nodes at fixed offsets from the first when all lie in the box; else one
+            // by one (a particle not yet migrated past its tile; never far off).
+            let inside = l.iter().all(|&x| (0..BOX as i32 - 1).contains(&x));
+            let first = (l[0] * BOX as i32 + l[1]) * BOX as i32 + l[2];
             for (k, &wk) in w.iter().enumerate() {
-                let node = [
-                    base[0] + ((k >> 2) & 1) as i32,
-                    base[1] + ((k >> 1) & 1) as i32,
-                    base[2] + (k & 1) as i32,
-                ];
-                let l = [node[0] - bo[0], node[1] - bo[1], node[2] - bo[2]];
-                if l.iter().any(|&x| x < 0 || x >= BOX as i32) {
-                    continue; // a particle not yet migrated past its tile; never far off
-                }
+                let o = [((k >> 2) & 1) as i32, ((k >> 1) & 1) as i32, (k & 1) as i32];
+                let at = if inside {
+                    (first + (o[0] * BOX as i32 + o[1]) * BOX as i32 + o[2]) as usize
+                } else {
+                    let n = [l[0] + o[0], l[1] + o[1], l[2] + o[2]];
+                    if n.iter().any(|&x| x < 0 || x >= BOX as i32) {
+                        continue;
+                    }
+                    ((n[0] * BOX as i32 + n[1]) * BOX as i32 + n[2]) as usize
+                };
                 let dx = [
-                    node[0] as f32 - q[0],
-                    node[1] as f32 - q[1],
-                    node[2] as f32 - q[2],
+                    (base[0] + o[0]) as f32 - q[0],
+                    (base[1] + o[1]) as f32 - q[1],
+                    (base[2] + o[2]) as f32 - q[2],
                 ];
                 let affine = c[0] * dx[0] + c[1] * dx[1] + c[2] * dx[2];
-                let e = &mut bx[(l[0] as usize * BOX + l[1] as usize) * BOX + l[2] as usize];
+                let e = &mut bx[at];
                 e[0] += wk * mass;
                 e[1] += wk * mass * (v + affine);
             }

@@ -3,20 +3,23 @@
 //! Every cube of the sampling lattice is split into the six tetrahedra around its main diagonal
 //! (the same split in every cube), so neighbouring cubes share their faces' triangulation and the
 //! mesh has no cracks. Vertices on the same lattice edge are welded by a sort of their edge keys, so
-//! a closed liquid gives a closed (watertight) mesh. Outside a closed wall the lattice takes the
-//! mirrored magnitude |φ| of the cell inside, which closes the mesh on the wall plane.
+//! a closed liquid gives a closed (watertight) mesh. The lattice's last layer at a wall lies on
+//! the wall plane and holds φ of the cell inside lifted above zero, which closes the mesh on the
+//! plane with no vertex outside the box.
 
 use crate::grid::Domain;
 use crate::grid::{tile_of, tile_origin, Coord, Field, Sampler, Topology};
-use crate::vec3::{dot, norm};
+use crate::vec3::{dot, norm, sub};
 use rayon::prelude::*;
 
 /// A mesh in index space (cell centres at integers).
 pub struct Mesh {
     /// Vertex positions.
     pub vertices: Vec<[f32; 3]>,
-    /// Unit normals (the level set's gradient).
+    /// Unit normals (the level set's gradient, bent towards the faces' where they disagree).
     pub normals: Vec<[f32; 3]>,
+    /// Velocity per vertex (m/s) where the caller filled it; empty from [`extract`].
+    pub velocities: Vec<[f32; 3]>,
     /// Triangles, counter-clockwise seen from outside the liquid.
     pub triangles: Vec<[u32; 3]>,
 }
@@ -46,36 +49,44 @@ pub fn extract(topo: &Topology, domain: &Domain, phi: &Field<f32>, sub: u32) -> 
         (domain.cells[2] - 1) as f32,
     ];
     // Per tile: triangle corners as (edge key, position).
+    let h = domain.h() as f32;
+    let walls = Walls {
+        hi,
+        lift: WALL_LIFT * h,
+        h,
+    };
     let parts: Vec<Vec<[Corner; 3]>> = (0..topo.len())
         .into_par_iter()
-        .map(|slot| tile_triangles(topo, phi, hi, s, slot))
+        .map(|slot| tile_triangles(topo, phi, &walls, s, slot))
         .collect();
-    let (vertices, triangles) = weld(&parts);
-    let normals = normals(topo, phi, hi, domain.h() as f32, &vertices);
+    let (mut vertices, triangles) = weld(&parts);
+    walls.clip(&mut vertices);
+    let faces = face_normals(&vertices, &triangles);
+    let normals = normals(topo, phi, &walls, &vertices, &faces);
     Mesh {
         vertices,
         normals,
+        velocities: Vec::new(),
         triangles,
     }
 }
 
-/// The triangles of tile `slot`'s cubes, `s`³ per cell, with φ mirrored (as |φ|) past the domain's
-/// last cells `hi` so that the surface closes on the walls.
+/// The triangles of tile `slot`'s cubes, `s`³ per cell, closed on the `walls`.
 fn tile_triangles(
     topo: &Topology,
     phi: &Field<f32>,
-    hi: [f32; 3],
+    walls: &Walls,
     s: i32,
     slot: usize,
 ) -> Vec<[Corner; 3]> {
     let mut tris = Vec::new();
-    let Some(lat) = Lattice::sample(topo, phi, hi, s, slot) else {
+    let Some(lat) = Lattice::sample(topo, phi, walls, s, slot) else {
         return tris;
     };
-    let (o, start) = (lat.origin, lat.start);
-    for x in start[0]..8 * s {
-        for y in start[1]..8 * s {
-            for z in start[2]..8 * s {
+    let (o, start, end) = (lat.origin, lat.start, lat.end);
+    for x in start[0]..end[0] {
+        for y in start[1]..end[1] {
+            for z in start[2]..end[2] {
                 let corner = |c: usize| {
                     [
                         x + (c & 1) as i32,
@@ -106,15 +117,19 @@ fn tile_triangles(
     tris
 }
 
-/// φ at the nodes of one tile's lattice: origin + k/s for k in `start`..=8s (index k + s). The
-/// cubes just below the tile are its own when no tile lies there (the wall-closing layer).
+/// φ at the nodes of one tile's lattice: origin + k/s for k in `start`..=`end` (index k + 2).
+/// The cubes just below the tile are its own when no tile lies there, and at a wall the tile
+/// takes the two layers that close the liquid there (see [`Walls`]).
 struct Lattice {
     vals: Vec<f32>,
     start: [i32; 3],
+    end: [i32; 3],
     origin: Coord,
     s: i32,
     /// Nodes along each axis of `vals`.
     m: usize,
+    /// The domain's last cell centres.
+    hi: [f32; 3],
 }
 
 impl Lattice {
@@ -122,34 +137,49 @@ impl Lattice {
     fn sample(
         topo: &Topology,
         phi: &Field<f32>,
-        hi: [f32; 3],
+        walls: &Walls,
         s: i32,
         slot: usize,
     ) -> Option<Self> {
         let sm = Sampler::new(phi, topo, slot);
         let c = topo.coord(slot);
+        let o = tile_origin(c);
         let start: [i32; 3] = std::array::from_fn(|a| {
             let mut t = c;
             t[a] -= 1;
             if topo.slot(t).is_some() {
                 0
+            } else if c[a] == 0 {
+                -2 // the wall's two layers
             } else {
                 -s
             }
         });
-        let m = (9 * s + 1) as usize;
+        // At the far wall, one node more than the tile's own when its last node is the first
+        // past the wall.
+        let end: [i32; 3] = std::array::from_fn(|a| {
+            let last = o[a] as f32 + 8.0;
+            if last > walls.hi[a] && last <= walls.hi[a] + 1.0 / s as f32 + 1e-6 {
+                8 * s + 1
+            } else {
+                8 * s
+            }
+        });
+        let m = (8 * s + 4) as usize;
         let mut lat = Lattice {
             vals: vec![0.0f32; m * m * m],
             start,
-            origin: tile_origin(c),
+            end,
+            origin: o,
             s,
             m,
+            hi: walls.hi,
         };
         let (mut any_in, mut any_out) = (false, false);
-        for x in start[0]..=8 * s {
-            for y in start[1]..=8 * s {
-                for z in start[2]..=8 * s {
-                    let v = mirrored(&sm, hi, lat.pos([x, y, z]));
+        for x in start[0]..=end[0] {
+            for y in start[1]..=end[1] {
+                for z in start[2]..=end[2] {
+                    let v = walls.closed(&sm, lat.pos([x, y, z]));
                     any_in |= v < 0.0;
                     any_out |= v >= 0.0;
                     let n = lat.at([x, y, z]);
@@ -163,41 +193,79 @@ impl Lattice {
     /// Index of node `k` in `vals`.
     #[inline]
     fn at(&self, k: [i32; 3]) -> usize {
-        let (s, m) = (self.s, self.m);
-        (((k[0] + s) as usize * m + (k[1] + s) as usize) * m) + (k[2] + s) as usize
+        let m = self.m;
+        (((k[0] + 2) as usize * m + (k[1] + 2) as usize) * m) + (k[2] + 2) as usize
     }
 
-    /// Position of node `k` (index space).
+    /// Position of node `k` (index space). Past a wall the first node lies on its plane (index
+    /// −½ or `hi` + ½) and the others a hair beyond it.
     #[inline]
     fn pos(&self, k: [i32; 3]) -> [f32; 3] {
         let (o, inv) = (self.origin, 1.0 / self.s as f32);
-        [
-            o[0] as f32 + k[0] as f32 * inv,
-            o[1] as f32 + k[1] as f32 * inv,
-            o[2] as f32 + k[2] as f32 * inv,
-        ]
+        std::array::from_fn(|a| {
+            let x = o[a] as f32 + k[a] as f32 * inv;
+            let (lo, hi) = (-0.5, self.hi[a] + 0.5);
+            if x < 0.0 {
+                if x >= -inv - 1e-6 {
+                    lo
+                } else {
+                    lo - BEYOND
+                }
+            } else if x > self.hi[a] {
+                if x <= self.hi[a] + inv + 1e-6 {
+                    hi
+                } else {
+                    hi + BEYOND
+                }
+            } else {
+                x
+            }
+        })
     }
 }
 
-/// φ at `p`, mirrored (as |φ|) past the domain's last cells `hi`.
-fn mirrored(sm: &Sampler, hi: [f32; 3], p: [f32; 3]) -> f32 {
-    let mut q = p;
-    let mut outside = false;
-    for a in 0..3 {
-        if q[a] < 0.0 {
-            q[a] = -1.0 - q[a];
-            outside = true;
-        } else if q[a] > hi[a] {
-            q[a] = 2.0 * hi[a] + 1.0 - q[a];
-            outside = true;
+/// How far past a wall plane the outer closing layer lies, in cells (its crossings are moved
+/// onto the plane after).
+const BEYOND: f32 = 1e-3;
+
+/// How far above zero the outer closing layer lies, in cells.
+const WALL_LIFT: f32 = 0.02;
+
+/// The domain's walls as the mesh closes the liquid on them: two layers of nodes, one on the
+/// wall plane holding φ of the cell inside (the liquid runs on to the wall level, and the free
+/// surface meets it at a right angle), and one a hair beyond it, air (φ inside, but never below
+/// `lift`): the cap between them lies on the plane, and no vertex outside the box once the
+/// crossings a hair beyond are moved onto it.
+struct Walls {
+    /// The last cell centres.
+    hi: [f32; 3],
+    /// φ (m) of the outer layer where the liquid reaches the wall.
+    lift: f32,
+    /// The cell size (m).
+    h: f32,
+}
+
+impl Walls {
+    /// φ at `p`: of the nearest point within the cell centres, lifted to at least `lift` past a
+    /// wall plane.
+    fn closed(&self, sm: &Sampler, p: [f32; 3]) -> f32 {
+        let q: [f32; 3] = std::array::from_fn(|a| p[a].clamp(0.0, self.hi[a]));
+        let v = sm.trilinear(q);
+        let beyond = (0..3).any(|a| p[a] < -0.5 || p[a] > self.hi[a] + 0.5);
+        if beyond {
+            v.max(self.lift)
+        } else {
+            v
         }
-        q[a] = q[a].clamp(0.0, hi[a]);
     }
-    let v = sm.trilinear(q);
-    if outside {
-        v.abs()
-    } else {
-        v
+
+    /// Moves the vertices a hair past a wall plane onto it.
+    fn clip(&self, vertices: &mut [[f32; 3]]) {
+        for v in vertices {
+            for (c, hi) in v.iter_mut().zip(self.hi) {
+                *c = c.clamp(-0.5, hi + 0.5);
+            }
+        }
     }
 }
 
@@ -221,21 +289,18 @@ fn weld(parts: &[Vec<[Corner; 3]>]) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
     (vertices, triangles)
 }
 
-/// Unit normals: φ's central differences at each vertex (read within the domain's last cells
-/// `hi`, one-sided at a wall), except on the caps that close the liquid on the wall planes
-/// (index −½ and `hi` + ½), which take the wall's outward normal: a cap is flat, and φ's
-/// gradient there says nothing about it (it shaded as stripes). A cap's vertices lie past the
-/// last cell centres (on the plane, or off it on the lattice's diagonals near the free
-/// surface). The wall normal gives way to
-/// the gradient over the cell next to the free surface (where φ inside rises to 0 from −h), so
-/// the seam between cap and free surface shades smoothly.
+/// Unit normals: central differences at each vertex of φ closed on the `walls` (the field the
+/// mesh is drawn from, so a film on a wall and the bevel where the free surface meets a wall read
+/// the wall as the mesh does), bent towards the triangles' mean normal (`faces`) where they
+/// disagree; caps on a wall plane take the wall's normal.
 fn normals(
     topo: &Topology,
     phi: &Field<f32>,
-    hi: [f32; 3],
-    h: f32,
+    walls: &Walls,
     vertices: &[[f32; 3]],
+    faces: &[[f32; 3]],
 ) -> Vec<[f32; 3]> {
+    let hi = walls.hi;
     let unit = |g: [f32; 3]| {
         let len = norm(g).max(1e-20);
         [g[0] / len, g[1] / len, g[2] / len]
@@ -243,42 +308,117 @@ fn normals(
     let inside = |p: [f32; 3]| -> [f32; 3] { std::array::from_fn(|a| p[a].clamp(0.0, hi[a])) };
     vertices
         .par_iter()
-        .map(|&p| {
+        .zip(faces)
+        .map(|(&p, &f)| {
             let slot = topo
                 .slot(tile_of(crate::particles::cell_of(inside(p))))
                 .unwrap_or(0);
             let sm = Sampler::new(phi, topo, slot);
             let d = 0.5f32;
-            let gradient = unit(std::array::from_fn(|a| {
+            let g = unit(std::array::from_fn(|a| {
                 let (mut lo, mut up) = (p, p);
-                lo[a] -= d;
-                up[a] += d;
-                let (lo, up) = (inside(lo), inside(up));
+                lo[a] = (lo[a] - d).max(-0.5);
+                up[a] = (up[a] + d).min(hi[a] + 0.5);
                 let span = up[a] - lo[a];
                 if span > 0.0 {
-                    (sm.trilinear(up) - sm.trilinear(lo)) / span
+                    (walls.closed(&sm, up) - walls.closed(&sm, lo)) / span
                 } else {
                     0.0
                 }
             }));
-            // Past the last cell centre lies only the closing layer: a cap.
-            let wall: [f32; 3] = std::array::from_fn(|a| {
-                if p[a] < 0.0 {
-                    -1.0
-                } else if p[a] > hi[a] {
-                    1.0
-                } else {
-                    0.0
-                }
-            });
-            if wall == [0.0; 3] {
-                return gradient;
+            let Some(wall) = cap_normal(p, hi) else {
+                return agree_with_faces(g, f);
+            };
+            // The cap is flat up to the free surface, where it meets it at a right angle: the
+            // seam's vertices (φ inside within a tenth of a cell of 0) take the mean of the two
+            // (their faces are both, in any proportion).
+            let n = if sm.trilinear(inside(p)) > -SEAM * walls.h {
+                unit(std::array::from_fn(|a| g[a] + wall[a]))
+            } else {
+                wall
+            };
+            agree_with_faces(n, f)
+        })
+        .collect()
+}
+
+/// Vertices within this many cells of a wall plane lie on the cap there.
+const ON_WALL: f32 = 0.05;
+/// Depth below the free surface (cells of φ inside) above which a vertex on a wall plane is the
+/// seam between cap and free surface.
+const SEAM: f32 = 0.1;
+
+/// The outward normal of the wall plane (index −½ or `hi` + ½) that vertex `p` lies on, within
+/// `ON_WALL` (at an edge of the box, the mean of its two walls'): a cap is flat, and φ's
+/// gradient there says nothing about it (it shaded as stripes).
+fn cap_normal(p: [f32; 3], hi: [f32; 3]) -> Option<[f32; 3]> {
+    let on: [f32; 3] = std::array::from_fn(|a| {
+        if p[a] < -0.5 + ON_WALL {
+            -1.0
+        } else if p[a] > hi[a] + 0.5 - ON_WALL {
+            1.0
+        } else {
+            0.0
+        }
+    });
+    (on != [0.0; 3]).then(|| {
+        let len = norm(on);
+        on.map(|c| c / len)
+    })
+}
+
+/// Below this cosine between a vertex's normal (φ's gradient, or a wall's) and its faces' mean
+/// normal the faces' mean is taken (60°), above `TRUST_GRADIENT` (53°) the normal, and a blend:
+/// a normal is never more than 60° off its faces. On a sheet thinner than the gradient's
+/// half-cell stencil, or a film on a wall the stencil is clamped at, the gradient reads the far
+/// side or the wall.
+const TRUST_FACES: f32 = 0.5;
+const TRUST_GRADIENT: f32 = 0.6;
+
+/// The gradient normal `g`, bent towards the faces' mean `f` where they disagree.
+fn agree_with_faces(g: [f32; 3], f: [f32; 3]) -> [f32; 3] {
+    if f == [0.0; 3] {
+        return g;
+    }
+    let w = ((dot(g, f) - TRUST_FACES) / (TRUST_GRADIENT - TRUST_FACES)).clamp(0.0, 1.0);
+    if w == 1.0 {
+        return g;
+    }
+    let n: [f32; 3] = std::array::from_fn(|a| w * g[a] + (1.0 - w) * f[a]);
+    let len = norm(n);
+    if len > 0.0 {
+        n.map(|c| c / len)
+    } else {
+        f
+    }
+}
+
+/// The area-weighted mean of each vertex's triangles' normals (unit; zero where every triangle
+/// is degenerate), summed in triangle order.
+fn face_normals(vertices: &[[f32; 3]], triangles: &[[u32; 3]]) -> Vec<[f32; 3]> {
+    let mut sum = vec![[0.0f32; 3]; vertices.len()];
+    for t in triangles {
+        let [a, b, c] = t.map(|i| vertices[i as usize]);
+        let (u, v) = (sub(b, a), sub(c, a));
+        let n = [
+            u[1] * v[2] - u[2] * v[1],
+            u[2] * v[0] - u[0] * v[2],
+            u[0] * v[1] - u[1] * v[0],
+        ];
+        for &i in t {
+            for k in 0..3 {
+                sum[i as usize][k] += n[k];
             }
-            let w = (-sm.trilinear(inside(p)) / h).clamp(0.0, 1.0);
-            let wall = unit(wall);
-            unit(std::array::from_fn(|a| {
-                w * wall[a] + (1.0 - w) * gradient[a]
-            }))
+        }
+    }
+    sum.into_iter()
+        .map(|n| {
+            let len = norm(n);
+            if len > 0.0 {
+                n.map(|c| c / len)
+            } else {
+                n
+            }
         })
         .collect()
 }

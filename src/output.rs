@@ -207,11 +207,30 @@ pub fn surface_mesh(sim: &Simulation) -> crate::mesh::Mesh {
         &written_level_set(sim),
         sim.scene.output.mesh_resolution,
     );
+    m.velocities = vertex_velocities(sim, &m.vertices);
     let t = &sim.domain.transform;
     for v in &mut m.vertices {
         *v = t.index_to_world(v.map(f64::from)).map(|x| x as f32);
     }
     m
+}
+
+/// The grid velocity (m/s) at each vertex (index space), read within the domain's cells: the
+/// motion a renderer blurs a mesh frame with. Air within a few cells of the surface holds the
+/// liquid's velocity extended, so a vertex reads the liquid it bounds.
+fn vertex_velocities(sim: &Simulation, vertices: &[[f32; 3]]) -> Vec<[f32; 3]> {
+    let g = &sim.grid;
+    let last = sim.domain.cells.map(|c| (c - 1) as f32);
+    vertices
+        .par_iter()
+        .map(|v| {
+            let p: [f32; 3] = std::array::from_fn(|a| v[a].clamp(0.0, last[a]));
+            let slot = (g.topology)
+                .slot(crate::grid::tile_of(crate::particles::cell_of(p)))
+                .unwrap_or(0);
+            crate::advect::VelocitySampler::new(&g.vel, &g.topology, slot).at(p)
+        })
+        .collect()
 }
 
 /// Writes the frame's mesh and particles where the scene asks for them; returns bytes written.
@@ -220,7 +239,14 @@ pub fn write_extras(sim: &Simulation, out: &Path) -> std::io::Result<usize> {
     let mut bytes = 0;
     if o.mesh {
         let m = surface_mesh(sim);
-        let data = crate::io::ply::mesh(domain_box(sim), &m.vertices, &m.normals, &m.triangles);
+        let velocities = (m.velocities.len() == m.vertices.len()).then_some(&m.velocities[..]);
+        let data = crate::io::ply::mesh(
+            domain_box(sim),
+            &m.vertices,
+            &m.normals,
+            velocities,
+            &m.triangles,
+        );
         write_atomic(&mesh_path(out, &sim.scene.name, sim.frame), &data)?;
         bytes += data.len();
     }

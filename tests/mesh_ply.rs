@@ -28,16 +28,36 @@ fn count(header: &[String], element: &str) -> usize {
         .unwrap()
 }
 
-/// Vertices and triangles of a mesh PLY written by exnb.
+/// Vertices (position and normal) and triangles of a mesh PLY written by exnb.
 fn read_mesh(data: &[u8]) -> (Vec<[f32; 6]>, Vec<[u32; 3]>) {
+    let (verts, tris) = read_mesh_records(data);
+    (
+        verts
+            .iter()
+            .map(|v| std::array::from_fn(|k| v[k]))
+            .collect(),
+        tris,
+    )
+}
+
+/// Every float property of each vertex of a mesh PLY written by exnb (x y z nx ny nz, then
+/// vx vy vz where written), and the triangles.
+fn read_mesh_records(data: &[u8]) -> (Vec<Vec<f32>>, Vec<[u32; 3]>) {
     let (h, body) = split_ply(data);
     assert_eq!(h[1], "format binary_little_endian 1.0");
     let (nv, nf) = (count(&h, "vertex"), count(&h, "face"));
+    let props = vertex_properties(&h);
+    assert_eq!(props[..6], ["x", "y", "z", "nx", "ny", "nz"]);
+    let size = 4 * props.len();
     let f = |b: &[u8]| f32::from_le_bytes(b.try_into().unwrap());
-    let verts: Vec<[f32; 6]> = (0..nv)
-        .map(|i| std::array::from_fn(|k| f(&body[i * 24 + 4 * k..i * 24 + 4 * k + 4])))
+    let verts: Vec<Vec<f32>> = (0..nv)
+        .map(|i| {
+            (0..props.len())
+                .map(|k| f(&body[i * size + 4 * k..i * size + 4 * k + 4]))
+                .collect()
+        })
         .collect();
-    let faces = &body[nv * 24..];
+    let faces = &body[nv * size..];
     assert_eq!(faces.len(), nf * 13, "face records");
     let tris = (0..nf)
         .map(|i| {
@@ -52,6 +72,19 @@ fn read_mesh(data: &[u8]) -> (Vec<[f32; 6]>, Vec<[u32; 3]>) {
         })
         .collect();
     (verts, tris)
+}
+
+/// The names of the vertex element's float properties, in order.
+fn vertex_properties(header: &[String]) -> Vec<String> {
+    let start = header
+        .iter()
+        .position(|l| l.starts_with("element vertex "))
+        .unwrap();
+    header[start + 1..]
+        .iter()
+        .map_while(|l| l.strip_prefix("property float "))
+        .map(String::from)
+        .collect()
 }
 
 /// Every edge is shared by exactly two triangles, in opposite directions (closed and oriented).
@@ -186,7 +219,7 @@ fn a_pool_against_the_walls_is_closed_on_the_walls() {
     );
     // The caps that close the pool on the walls shade flat: a cap vertex more than a cell
     // below the free surface has the wall's outward normal; the free surface's normals point
-    // up, and so do the seam's, where cap and free surface meet.
+    // up, and the seam's, where cap and free surface meet, between the two.
     let (lo, h) = (sim.domain.transform.origin, sim.domain.h());
     let size = sim.domain.size();
     let hi: [f64; 3] = std::array::from_fn(|a| lo[a] + size[a]);
@@ -216,7 +249,15 @@ fn a_pool_against_the_walls_is_closed_on_the_walls() {
             }
         } else if wall[1] == 0.0 && (p[1] as f64 - top).abs() < 0.1 * h {
             seams += usize::from(count > 0);
-            assert!(n[1] > 0.99, "free-surface normal {n:?} at {p:?}");
+            if count == 0 {
+                assert!(n[1] > 0.99, "free-surface normal {n:?} at {p:?}");
+            } else {
+                // The seam, where the free surface meets a wall at a right angle: between the
+                // two, never into the liquid (and at a corner of two walls, out of both).
+                let out: f64 = (0..3).map(|a| n[a] * wall[a]).sum();
+                let up = if count == 1 { 0.3 } else { -1e-6 };
+                assert!(n[1] > up && out > -0.05, "seam normal {n:?} at {p:?}");
+            }
         }
     }
     assert!(
@@ -522,5 +563,134 @@ fn the_strongest_smoothing_keeps_a_small_drop_beside_a_pool() {
     assert!(
         written > 0.2 * held,
         "the drop is written with {written} m³ of {held}"
+    );
+}
+
+/// The area-weighted mean of each vertex's triangles' normals (unit).
+fn faces_mean(verts: &[[f32; 3]], tris: &[[u32; 3]]) -> Vec<[f64; 3]> {
+    let mut sum = vec![[0.0f64; 3]; verts.len()];
+    for t in tris {
+        let p = t.map(|i| verts[i as usize].map(f64::from));
+        let e1 = [0, 1, 2].map(|a| p[1][a] - p[0][a]);
+        let e2 = [0, 1, 2].map(|a| p[2][a] - p[0][a]);
+        let n = [
+            e1[1] * e2[2] - e1[2] * e2[1],
+            e1[2] * e2[0] - e1[0] * e2[2],
+            e1[0] * e2[1] - e1[1] * e2[0],
+        ];
+        for &i in t {
+            for a in 0..3 {
+                sum[i as usize][a] += n[a];
+            }
+        }
+    }
+    sum.into_iter()
+        .map(|n| {
+            let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+            if len > 0.0 {
+                n.map(|c| c / len)
+            } else {
+                n
+            }
+        })
+        .collect()
+}
+
+/// A film two thirds of a cell thick pressed against the x = 0 wall, and a pool filling the
+/// bottom of the box from wall to wall (level set, 32 cells, mesh at 1 and 2 samples per cell):
+/// no vertex lies outside the box, and every vertex normal is within 60° of its triangles' mean
+/// normal. Before, the lattice's diagonal crossings put vertices up to half a cell past the
+/// walls, and on the film φ's gradient (its stencil clamped at the wall) pointed into the liquid.
+#[test]
+fn a_film_on_a_wall_meshes_inside_the_box_with_outward_normals() {
+    let toml = r#"
+        name = "film"
+        [domain]
+        max = [1.0, 1.0, 1.0]
+        resolution = 32
+        [solver]
+        method = "levelset"
+        [[liquid]]
+        shape = "box"
+        min = [-0.1, 0.3, 0.2]
+        max = [0.02, 0.9, 0.8]
+        [[liquid]]
+        shape = "box"
+        min = [-0.1, -0.1, -0.1]
+        max = [1.1, 0.2, 1.1]
+        "#;
+    for sub in [1, 2] {
+        let sim =
+            Simulation::new(scene(toml, &[&format!("output.mesh_resolution={sub}")])).unwrap();
+        let m = output::surface_mesh(&sim);
+        assert!(m.triangles.len() > 500, "{} triangles", m.triangles.len());
+        let eps = 1e-5;
+        let outside = m
+            .vertices
+            .iter()
+            .filter(|p| p.iter().any(|&c| !(-eps..=1.0 + eps).contains(&c)))
+            .count();
+        assert_eq!(outside, 0, "sub {sub}: {outside} vertices outside the box");
+        // The film is there: vertices within a cell of the wall, above the pool.
+        let film = m
+            .vertices
+            .iter()
+            .filter(|p| p[0] < 1.0 / 32.0 && p[1] > 0.35 && p[1] < 0.85)
+            .count();
+        assert!(film > 50, "sub {sub}: {film} film vertices");
+        // Vertices whose triangles all have no area (along the box's edges, where two caps
+        // meet) are never shaded, and have no faces' normal to be measured against.
+        let mean = faces_mean(&m.vertices, &m.triangles);
+        let off = m
+            .normals
+            .iter()
+            .zip(&mean)
+            .filter(|(n, f)| {
+                let c: f64 = (0..3).map(|a| n[a] as f64 * f[a]).sum();
+                **f != [0.0; 3] && c < 0.5 - 1e-4
+            })
+            .count();
+        eprintln!("sub {sub}: {film} film vertices, {off} normals over 60° off their faces");
+        assert_eq!(off, 0, "sub {sub}: {off} normals over 60° off their faces");
+    }
+}
+
+/// A mesh frame carries each vertex's velocity (`vx vy vz`, m/s) for motion blur: a ball thrown
+/// at (1.5, −0.5, 0.25) m/s, written at its start, gives that velocity at every vertex.
+#[test]
+fn a_mesh_frame_carries_the_velocity_of_its_vertices() {
+    let toml = r#"
+        name = "thrown"
+        [domain]
+        max = [1.0, 1.0, 1.0]
+        resolution = 32
+        [solver]
+        method = "levelset"
+        [output]
+        mesh = true
+        [[liquid]]
+        shape = "sphere"
+        center = [0.5, 0.5, 0.5]
+        radius = 0.2
+        velocity = [1.5, -0.5, 0.25]
+        "#;
+    let sim = Simulation::new(scene(toml, &[])).unwrap();
+    let dir = scratch("mesh-velocity");
+    output::write_extras(&sim, &dir).unwrap();
+    let data = std::fs::read(output::mesh_path(&dir, "thrown", 0)).unwrap();
+    let (h, _) = split_ply(&data);
+    assert_eq!(vertex_properties(&h)[6..], ["vx", "vy", "vz"]);
+    let (verts, tris) = read_mesh_records(&data);
+    assert_closed(&tris);
+    let worst = verts
+        .iter()
+        .map(|v| {
+            let d = [v[6] - 1.5, v[7] + 0.5, v[8] - 0.25];
+            (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
+        })
+        .fold(0.0f32, f32::max);
+    assert!(
+        worst < 1e-3,
+        "a vertex's velocity is {worst} m/s off the ball's"
     );
 }

@@ -67,23 +67,25 @@ pub fn particles(
     out
 }
 
-/// A triangle mesh with per-vertex normals.
+/// A triangle mesh with per-vertex normals and, where given, velocities (`vx vy vz`, m/s: what a
+/// renderer needs for motion blur).
 pub fn mesh(
     domain: DomainBox,
     vertices: &[[f32; 3]],
     normals: &[[f32; 3]],
+    velocities: Option<&[[f32; 3]]>,
     triangles: &[[u32; 3]],
 ) -> Vec<u8> {
-    let mut out = header(
-        domain,
-        vertices.len(),
-        &["x", "y", "z", "nx", "ny", "nz"],
-        &[],
-        Some(triangles.len()),
-    );
-    out.reserve(vertices.len() * 24 + triangles.len() * 13);
-    for (v, n) in vertices.iter().zip(normals) {
-        for c in v.iter().chain(n) {
+    let props: &[&str] = if velocities.is_some() {
+        &["x", "y", "z", "nx", "ny", "nz", "vx", "vy", "vz"]
+    } else {
+        &["x", "y", "z", "nx", "ny", "nz"]
+    };
+    let mut out = header(domain, vertices.len(), props, &[], Some(triangles.len()));
+    out.reserve(vertices.len() * 4 * props.len() + triangles.len() * 13);
+    for (i, (v, n)) in vertices.iter().zip(normals).enumerate() {
+        let vel = velocities.map_or(&[][..], |u| &u[i][..]);
+        for c in v.iter().chain(n).chain(vel) {
             out.extend_from_slice(&c.to_le_bytes());
         }
     }

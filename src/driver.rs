@@ -544,7 +544,8 @@ fn write_checkpoint(sim: &Simulation, opts: &RunOptions, shared: bool) -> Result
 /// leaves; returns the milliseconds and bytes it took. Collective.
 fn write_shared_frame(sim: &Simulation, opts: &RunOptions) -> Result<(f64, u64), RunError> {
     let t0 = Instant::now();
-    let path = crate::output::frame_path(&opts.out, &sim.scene.name, sim.frame);
+    let number = crate::output::file_number(sim);
+    let path = crate::output::frame_path(&opts.out, &sim.scene.name, number);
     let bytes = match crate::output::encode_frame_shared(sim) {
         Some(bytes) => write_atomic(&path, &bytes)
             .map(|_| bytes.len() as u64)
@@ -738,7 +739,7 @@ fn write_frame_files(sim: &Simulation, out: &std::path::Path) -> Result<(f64, u6
             io_error(
                 &format!(
                     "cannot write frame {} meshes or particles in {}",
-                    sim.frame,
+                    crate::output::file_number(sim),
                     out.display()
                 ),
                 e,
@@ -749,7 +750,8 @@ fn write_frame_files(sim: &Simulation, out: &std::path::Path) -> Result<(f64, u6
     }
     if sim.scene.output.vdb {
         let t0 = Instant::now();
-        let path = crate::output::frame_path(out, &sim.scene.name, sim.frame);
+        let number = crate::output::file_number(sim);
+        let path = crate::output::frame_path(out, &sim.scene.name, number);
         let n = crate::output::write_frame(sim, out)
             .map_err(|e| io_error(&format!("cannot write {}", path.display()), e))?;
         ms += t0.elapsed().as_secs_f64() * 1e3;

@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 /// The grids `output.grids` may name.
 pub const GRID_NAMES: [&str; 6] = ["surface", "vel", "theta", "pressure", "heat", "collision"];
 
-/// Path of frame `frame`'s volume file.
+/// Path of file number `frame`'s volume file (see [`file_number`]).
 pub fn frame_path(out: &Path, scene: &str, frame: u32) -> PathBuf {
     out.join(format!("{scene}.{frame:04}.vdb"))
 }
@@ -184,16 +184,21 @@ pub fn encode_frame_shared(sim: &Simulation) -> Option<Vec<u8>> {
 /// Writes the current state as frame `sim.frame` (the frame just completed) and returns its size.
 pub fn write_frame(sim: &Simulation, out: &Path) -> std::io::Result<usize> {
     let bytes = encode_frame(sim);
-    write_atomic(&frame_path(out, &sim.scene.name, sim.frame), &bytes)?;
+    write_atomic(&frame_path(out, &sim.scene.name, file_number(sim)), &bytes)?;
     Ok(bytes.len())
 }
 
-/// Path of frame `frame`'s surface mesh.
+/// The number in the current frame's file names (`output.start_frame` plus the frame).
+pub fn file_number(sim: &Simulation) -> u32 {
+    sim.scene.output.file_number(sim.frame)
+}
+
+/// Path of file number `frame`'s surface mesh.
 pub fn mesh_path(out: &Path, scene: &str, frame: u32) -> PathBuf {
     out.join(format!("{scene}.{frame:04}.ply"))
 }
 
-/// Path of frame `frame`'s particle cloud.
+/// Path of file number `frame`'s particle cloud.
 pub fn particles_path(out: &Path, scene: &str, frame: u32) -> PathBuf {
     out.join(format!("{scene}.{frame:04}.particles.ply"))
 }
@@ -247,7 +252,7 @@ pub fn write_extras(sim: &Simulation, out: &Path) -> std::io::Result<usize> {
             velocities,
             &m.triangles,
         );
-        write_atomic(&mesh_path(out, &sim.scene.name, sim.frame), &data)?;
+        write_atomic(&mesh_path(out, &sim.scene.name, file_number(sim)), &data)?;
         bytes += data.len();
     }
     if let (true, Some(p)) = (o.particles, &sim.particles) {
@@ -270,7 +275,10 @@ pub fn write_extras(sim: &Simulation, out: &Path) -> std::io::Result<usize> {
         let radius = p.radius * t.voxel_size as f32;
         let ids = p.with_ids.then_some(&ids[..]);
         let data = crate::io::ply::particles(domain_box(sim), &pos, &vel, radius, &ballistic, ids);
-        write_atomic(&particles_path(out, &sim.scene.name, sim.frame), &data)?;
+        write_atomic(
+            &particles_path(out, &sim.scene.name, file_number(sim)),
+            &data,
+        )?;
         bytes += data.len();
     }
     Ok(bytes)
@@ -296,7 +304,7 @@ fn metadata(sim: &Simulation) -> Vec<(String, Meta)> {
             "creator".into(),
             Meta::Str(format!("exnb {}", env!("CARGO_PKG_VERSION"))),
         ),
-        ("frame".into(), Meta::Int(sim.frame as i32)),
+        ("frame".into(), Meta::Int(file_number(sim) as i32)),
         ("time".into(), Meta::Double(sim.time)),
         ("method".into(), Meta::Str(sim.method().name().into())),
         ("scene".into(), Meta::Str(sim.scene.name.clone())),
@@ -361,7 +369,7 @@ pub fn written_level_set(sim: &Simulation) -> std::borrow::Cow<'_, Field<f32>> {
         if done.steps < o.smooth && sim.halo().rank().0 == 0 {
             eprintln!(
                 "warning: frame {}: `output.smooth` = {} stopped after {} steps: another would have thinned liquid away (a sheet, a small piece) further than the volume shift can give back; the frame keeps the run's volume",
-                sim.frame, o.smooth, done.steps
+                file_number(sim), o.smooth, done.steps
             );
         }
     }

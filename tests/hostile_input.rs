@@ -205,15 +205,18 @@ fn class_3_settings_that_would_never_finish_are_refused_or_stopped() {
         "{}",
         o.stderr
     );
+    // Frame f (the state at f/fps) is file f + 1 (`output.start_frame`).
     for f in 1..first_more as u32 {
-        let name = format!("small.{f:04}.vdb");
+        let name = format!("small.{:04}.vdb", f + 1);
         assert_eq!(
             std::fs::read(stopped.join(&name)).unwrap(),
             std::fs::read(free.join(&name)).unwrap(),
             "{name}"
         );
     }
-    assert!(!stopped.join(format!("small.{first_more:04}.vdb")).exists());
+    assert!(!stopped
+        .join(format!("small.{:04}.vdb", first_more + 1))
+        .exists());
     let text = std::fs::read_to_string(stopped.join("stats.jsonl")).unwrap();
     assert!(!text.contains("null") && !text.contains("NaN"), "{text}");
 }

@@ -147,7 +147,9 @@ fn a_ball_meshes_closed_outward_and_with_its_volume() {
         sim.frame = 1;
         let dir = scratch(&format!("mesh-ball-{sub}"));
         output::write_extras(&sim, &dir).unwrap();
-        let (verts, tris) = read_mesh(&std::fs::read(output::mesh_path(&dir, "ball", 1)).unwrap());
+        let (verts, tris) = read_mesh(
+            &std::fs::read(output::mesh_path(&dir, "ball", output::file_number(&sim))).unwrap(),
+        );
         assert!(tris.len() > 1000);
         assert_closed(&tris);
         let v = enclosed_volume(&verts, &tris);
@@ -208,8 +210,14 @@ fn a_pool_against_the_walls_is_closed_on_the_walls() {
     sim.frame = 1;
     let dir = scratch("mesh-pool");
     output::write_extras(&sim, &dir).unwrap();
-    let (verts, tris) =
-        read_mesh(&std::fs::read(output::mesh_path(&dir, &sim.scene.name, 1)).unwrap());
+    let (verts, tris) = read_mesh(
+        &std::fs::read(output::mesh_path(
+            &dir,
+            &sim.scene.name,
+            output::file_number(&sim),
+        ))
+        .unwrap(),
+    );
     assert_closed(&tris);
     let v = enclosed_volume(&verts, &tris);
     let want = sim.liquid_volume();
@@ -308,10 +316,20 @@ fn particle_files_hold_every_particle_with_its_flag_and_a_stable_id() {
     run_frames(&mut sim, 7);
     let dir = scratch("particles-ply");
     output::write_extras(&sim, &dir).unwrap();
-    let before = std::fs::read(output::particles_path(&dir, "dam_break", sim.frame)).unwrap();
+    let before = std::fs::read(output::particles_path(
+        &dir,
+        "dam_break",
+        output::file_number(&sim),
+    ))
+    .unwrap();
     run_frames(&mut sim, 1);
     output::write_extras(&sim, &dir).unwrap();
-    let data = std::fs::read(output::particles_path(&dir, "dam_break", sim.frame)).unwrap();
+    let data = std::fs::read(output::particles_path(
+        &dir,
+        "dam_break",
+        output::file_number(&sim),
+    ))
+    .unwrap();
     let (h, body) = split_ply(&data);
     assert!(h.iter().any(|l| l == "property uint id"), "{h:?}");
     assert!(
@@ -677,7 +695,7 @@ fn a_mesh_frame_carries_the_velocity_of_its_vertices() {
     let sim = Simulation::new(scene(toml, &[])).unwrap();
     let dir = scratch("mesh-velocity");
     output::write_extras(&sim, &dir).unwrap();
-    let data = std::fs::read(output::mesh_path(&dir, "thrown", 0)).unwrap();
+    let data = std::fs::read(output::mesh_path(&dir, "thrown", output::file_number(&sim))).unwrap();
     let (h, _) = split_ply(&data);
     assert_eq!(vertex_properties(&h)[6..], ["vx", "vy", "vz"]);
     let (verts, tris) = read_mesh_records(&data);

@@ -264,7 +264,7 @@ fn a_stopped_rank_ends_the_run_after_the_collective_timeout() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let second = out.join("zalesak.0002.vdb");
+    let second = out.join("zalesak.0003.vdb"); // frame 2 (files count t = 0 as 0001)
     let start = Instant::now();
     while !second.exists() {
         assert!(
@@ -319,7 +319,7 @@ fn a_killed_rank_ends_the_run_and_resume_finishes_it() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let second = killed.join("zalesak.0002.vdb");
+    let second = killed.join("zalesak.0003.vdb"); // frame 2
     let start = Instant::now();
     while !second.exists() {
         assert!(

@@ -198,7 +198,7 @@ fn a_written_frame_renders_to_a_picture_of_the_liquid() {
 
 /// `tools/render.py` draws the obstacles of the frame it renders: beside a PLY frame of a moving
 /// obstacle it takes that frame's `collision` (the paddle's pose then), and only for static
-/// obstacles (written once) the first frame's. Before, it always took frame 0000 or 0001, and
+/// obstacles (written once) the first frame's. Before, it always took the first frames, and
 /// the paddle hung in its first pose in every PLY render.
 #[test]
 fn a_ply_frame_takes_the_obstacles_of_its_own_frame() {
@@ -242,7 +242,7 @@ fn a_ply_frame_takes_the_obstacles_of_its_own_frame() {
             &d,
         ]);
         assert_eq!(out.code, 0, "{}", out.stderr);
-        let want = if own { "0003" } else { "0000" };
+        let want = if own { "0003" } else { "0001" };
         assert_eq!(
             pick(&dir.join(format!("{scene}.0003.ply"))),
             dir.join(format!("{scene}.{want}.vdb"))

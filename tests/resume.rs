@@ -90,7 +90,7 @@ fn a_resumed_run_matches_an_uninterrupted_one() {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    let third = killed.join("dam_break.0003.vdb");
+    let third = killed.join("dam_break.0004.vdb"); // frame 3 (files count t = 0 as 0001)
     let start = Instant::now();
     while !third.exists() {
         assert!(

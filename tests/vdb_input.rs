@@ -138,7 +138,7 @@ fn exnb_surfaces_read_back_as_liquid_in_every_output_format() {
         sim.frame = 1;
         let dir = scratch(&format!("vdb-roundtrip-{compression}-{half}"));
         output::write_frame(&sim, &dir).unwrap();
-        let file = output::frame_path(&dir, "ball", 1);
+        let file = output::frame_path(&dir, "ball", output::file_number(&sim));
         let again = format!(
             "name = \"again\"\n[domain]\nmax = [1.0, 1.0, 1.0]\nresolution = 32\n[solver]\nmethod = \"levelset\"\n[[liquid]]\nvdb = \"{}\"\n",
             file.display()

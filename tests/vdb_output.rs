@@ -168,7 +168,8 @@ fn every_grid_precision_and_compression_reads_back_in_openvdb() {
                 grid_named(&report, "vel")["metadata"]["vector_type"],
                 "contravariant relative"
             );
-            assert_eq!(s["metadata"]["frame"], 4);
+            // The file number: four frames after t = 0, counted from `output.start_frame` = 1.
+            assert_eq!(s["metadata"]["frame"], 5);
         }
     }
 }
@@ -267,8 +268,9 @@ fn openvdb_tools_open_and_render_a_frame() {
     sim.scene.output.grids = output::GRID_NAMES.iter().map(|s| s.to_string()).collect();
     let dir = scratch("vdb-tools");
     output::write_frame(&sim, &dir).unwrap();
-    let path = output::frame_path(&dir, &sim.scene.name, sim.frame);
-    assert!(path.ends_with("dam_break.0004.vdb"), "{}", path.display());
+    let path = output::frame_path(&dir, &sim.scene.name, output::file_number(&sim));
+    // Four frames after t = 0, numbered from `output.start_frame` = 1.
+    assert!(path.ends_with("dam_break.0005.vdb"), "{}", path.display());
     let print = Command::new("vdb_print")
         .arg("-l")
         .arg(&path)
@@ -277,7 +279,7 @@ fn openvdb_tools_open_and_render_a_frame() {
     let text = String::from_utf8_lossy(&print.stdout).to_string()
         + &String::from_utf8_lossy(&print.stderr);
     assert!(print.status.success() && !text.contains("ERROR"), "{text}");
-    // All but `collision`, which only frame 1 holds (the scene's cylinders are static).
+    // All but `collision`, which only the first two frames hold (the cylinders are static).
     for name in ["surface", "vel", "theta", "pressure", "heat"] {
         assert!(text.contains(&format!("Name: {name}")), "{text}");
     }
@@ -322,9 +324,9 @@ fn frames_are_written_atomically_by_the_run() {
         [
             ".exnb.lock",
             "checkpoint.bin",
-            "dam_break.0000.vdb",
             "dam_break.0001.vdb",
             "dam_break.0002.vdb",
+            "dam_break.0003.vdb",
             "scene.resolved.toml",
             "stats.jsonl",
             "summary.json"
@@ -332,7 +334,7 @@ fn frames_are_written_atomically_by_the_run() {
         "no temporary files may remain (the run's lock and resolved scene stay)"
     );
     let (report, ok) = vdb_check(
-        &dir.join("dam_break.0002.vdb"),
+        &dir.join("dam_break.0003.vdb"),
         &["--expect", "surface:float:level_set"],
     );
     assert!(ok, "{report}");
@@ -506,7 +508,7 @@ fn a_pool_meets_the_walls_flat_in_openvdbs_mesh_of_its_surface() {
         let out = dir.join(walls);
         std::fs::create_dir_all(&out).unwrap();
         output::write_frame(&sim, &out).unwrap();
-        let file = output::frame_path(&out, "pool", 1);
+        let file = output::frame_path(&out, "pool", output::file_number(&sim));
         worst.insert(walls, wall_vertex_deviation(&file, 1.0, h, 0.05, 0.3));
     }
     eprintln!(
@@ -568,7 +570,7 @@ fn a_deep_pool_around_a_pillar_meshes_closed_and_flat_through_it() {
     sim.frame = 1;
     let out = scratch("surface-pillar");
     output::write_frame(&sim, &out).unwrap();
-    let file = output::frame_path(&out, "pillar", 1);
+    let file = output::frame_path(&out, "pillar", output::file_number(&sim));
     // Inside the pillar's footprint and the cell around it, everywhere above the floor.
     let worst = vertex_deviation(&file, &[[0.4 - h, 0.6 + h, 0.4 - h, 0.6 + h]], 0.0, 0.7);
     eprintln!(
@@ -657,4 +659,62 @@ fn collision_grid_holds_the_whole_obstacle() {
         ((top as f64) * h - (c[1] + r)).abs() < 1.5 * h,
         "top node {top}"
     );
+}
+
+/// `output.start_frame` numbers the files: t = 0 is file 0001 by default (Houdini's `$F`,
+/// Blender and exnb's own sequence input start at 1), 0000 with `output.start_frame = 0`; the
+/// same states either way, and each file's `frame` metadata is its number.
+#[test]
+fn frames_are_numbered_from_the_start_frame() {
+    let (one, zero) = (scratch("start-one"), scratch("start-zero"));
+    run_default_scene(&one, &["--set", "output.checkpoint_every=0"]);
+    run_default_scene(
+        &zero,
+        &[
+            "--set",
+            "output.checkpoint_every=0",
+            "--set",
+            "output.start_frame=0",
+        ],
+    );
+    let names = |d: &std::path::Path| -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n.ends_with(".vdb"))
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(
+        names(&one),
+        [
+            "dam_break.0001.vdb",
+            "dam_break.0002.vdb",
+            "dam_break.0003.vdb"
+        ]
+    );
+    assert_eq!(
+        names(&zero),
+        [
+            "dam_break.0000.vdb",
+            "dam_break.0001.vdb",
+            "dam_break.0002.vdb"
+        ]
+    );
+    for (a, b, number) in [("0001", "0000", 1), ("0003", "0002", 3)] {
+        let (fa, fb) = (
+            one.join(format!("dam_break.{a}.vdb")),
+            zero.join(format!("dam_break.{b}.vdb")),
+        );
+        let (ra, ok) = vdb_check(&fa, &[]);
+        assert!(ok, "{ra}");
+        let (rb, ok) = vdb_check(&fb, &[]);
+        assert!(ok, "{rb}");
+        let (sa, sb) = (grid_named(&ra, "surface"), grid_named(&rb, "surface"));
+        assert_eq!(sa["metadata"]["frame"], number);
+        assert_eq!(sb["metadata"]["frame"], number - 1);
+        assert_eq!(sa["metadata"]["time"], sb["metadata"]["time"]);
+        assert_eq!(sa["active_voxels"], sb["active_voxels"]);
+    }
 }

@@ -10,8 +10,8 @@ FRAME is any file a run writes:
   * `<scene>.<frame>.particles.ply`: the particles as spheres of their radius (ballistic ones
     lighter).
 Obstacles come from a `collision` grid: the frame's own, else the one in `--obstacles`, else
-the VDB of the same frame number beside a PLY frame (a moving obstacle's pose then), else frame
-0000 or 0001 of the same scene (static obstacles are written once).
+the VDB of the same frame number beside a PLY frame (a moving obstacle's pose then), else the
+first two frames of the same scene (static obstacles are written there only).
 The camera frames the simulation box (from the VDB's `domain_min`/`domain_max` metadata or the
 PLY's `comment domain` line), drawn as a thin frame; exnb's y-up is Blender's z-up. The image is
 PNG, JPEG or BMP by its extension, written atomically.
@@ -198,13 +198,17 @@ def read_particles(path):
 
 def sibling_collision(frame):
     """A file beside `frame` of the same scene holding a `collision` grid: the VDB of the same
-    frame number (a moving obstacle's pose at that frame), else frame 0 or 1 (static obstacles
-    are written once)."""
+    frame number (a moving obstacle's pose at that frame), else the scene's first frames (static
+    obstacles are written in the first two only, whatever `output.start_frame` numbers them)."""
     d, base = os.path.split(frame)
     parts = base.split(".")
     scene = parts[0]
     own = [parts[1]] if len(parts) > 2 and parts[1].isdigit() else []
-    for n in own + ["0000", "0001"]:
+    numbered = sorted(
+        n.split(".")[1] for n in os.listdir(d or ".")
+        if n.startswith(scene + ".") and n.endswith(".vdb") and n.count(".") == 2
+        and n.split(".")[1].isdigit())
+    for n in own + numbered[:2]:
         p = os.path.join(d, f"{scene}.{n}.vdb")
         if os.path.isfile(p) and "collision" in vdb_grids(p):
             return p

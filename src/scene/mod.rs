@@ -578,6 +578,9 @@ fn validate_exnb(e: &ExnbParams, src: &str) -> Result<(), SceneError> {
     )
 }
 
+/// The largest `output.start_frame` (file numbers stay far from u32's end).
+const MAX_START_FRAME: u32 = 1_000_000;
+
 fn validate_output(o: &OutputParams, src: &str) -> Result<(), SceneError> {
     for g in &o.grids {
         check(
@@ -595,6 +598,12 @@ fn validate_output(o: &OutputParams, src: &str) -> Result<(), SceneError> {
         src,
         "output.mesh_resolution",
         "expected 1 or 2",
+    )?;
+    check(
+        o.start_frame <= MAX_START_FRAME,
+        src,
+        "output.start_frame",
+        &format!("expected 0 to {MAX_START_FRAME} (the file number of t = 0; 1 as Houdini and Blender count)"),
     )?;
     check(
         o.smooth <= MAX_SMOOTH,

@@ -238,6 +238,11 @@ pub struct OutputParams {
     pub particles: bool,
     /// Write a checkpoint every this many frames so `--resume` can continue (0 = never).
     pub checkpoint_every: u32,
+    /// The file number of the initial state (t = 0): frame n of the run is file
+    /// `start_frame + n`. 1, as Houdini's `$F`, Blender and exnb's own sequence input count. Left
+    /// out of the resolved scene when it is the default.
+    #[serde(skip_serializing_if = "is_default_start_frame")]
+    pub start_frame: u32,
     /// Over several MPI ranks, assemble a frame's OpenVDB file from the leaves each rank encodes
     /// (no gather of the state) unless the frame also writes a mesh or particles (or the `heat`
     /// grid); `false` gathers the state to rank 0 and writes from it. The same bytes either way.
@@ -251,6 +256,20 @@ pub struct OutputParams {
     /// simulation. Left out of the resolved scene when it is the default.
     #[serde(skip_serializing_if = "is_default_smooth")]
     pub smooth: u32,
+}
+
+/// `output.start_frame` unless a scene says otherwise.
+pub const DEFAULT_START_FRAME: u32 = 1;
+
+fn is_default_start_frame(v: &u32) -> bool {
+    *v == DEFAULT_START_FRAME
+}
+
+impl OutputParams {
+    /// The number in the file names of frame `frame` (0: the initial state).
+    pub fn file_number(&self, frame: u32) -> u32 {
+        self.start_frame.saturating_add(frame)
+    }
 }
 
 /// `output.smooth` unless a scene says otherwise.
@@ -291,6 +310,7 @@ impl Default for OutputParams {
             mesh_resolution: 1,
             particles: false,
             checkpoint_every: 1,
+            start_frame: DEFAULT_START_FRAME,
             vdb_parts: true,
             surface_walls: SurfaceWalls::default(),
             smooth: DEFAULT_SMOOTH,

@@ -252,3 +252,133 @@ fn a_ply_frame_takes_the_obstacles_of_its_own_frame() {
         );
     }
 }
+
+/// Pixels with any tint of the liquid's blue (its blurred edges included).
+fn tinted(png: &Path) -> usize {
+    let (_, _, px) = decode_png(&std::fs::read(png).unwrap());
+    px.iter().filter(|p| p[2] as i32 > p[0] as i32 + 15).count()
+}
+
+/// `--motion-blur` smears a mesh frame by its vertices' velocity: a ball thrown at 12 m/s,
+/// rendered at its first frame (30 fps, half a frame's shutter: 0.2 m of travel), covers
+/// measurably more of the picture blurred than still (measured: 440 -> 533 pixels at 160x90).
+#[test]
+fn motion_blur_smears_a_fast_mesh_by_its_velocity() {
+    if !blender_present() {
+        eprintln!("skipped: Blender is not installed (tools/install-test-deps.sh installs it)");
+        return;
+    }
+    let dir = scratch("render-blur");
+    let scene = write_file(
+        &dir,
+        "thrown.toml",
+        r#"
+        name = "thrown"
+        [domain]
+        max = [1.0, 1.0, 1.0]
+        resolution = 24
+        [solver]
+        method = "levelset"
+        [output]
+        mesh = true
+        [[liquid]]
+        shape = "sphere"
+        center = [0.5, 0.5, 0.5]
+        radius = 0.2
+        velocity = [12.0, 0.0, 0.0]
+        "#,
+    );
+    let out = dir.join("out");
+    let o = out.display().to_string();
+    let r = exnb_run(&["run", &scene, "--frames", "1", "--quiet", "--out", &o]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let frame = out.join("thrown.0001.ply").display().to_string();
+    let (still, blurred) = (dir.join("still.png"), dir.join("blurred.png"));
+    for (png, extra) in [(&still, None), (&blurred, Some("--motion-blur"))] {
+        let p = png.display().to_string();
+        let mut args = vec![
+            frame.as_str(),
+            "-o",
+            &p,
+            "--size",
+            "160x90",
+            "--samples",
+            "4",
+        ];
+        args.extend(extra);
+        let (code, err) = render(&args);
+        assert_eq!(code, 0, "{err}");
+    }
+    let (a, b) = (tinted(&still), tinted(&blurred));
+    eprintln!("liquid-tinted pixels: still {a}, blurred {b}");
+    assert!(
+        a > 100 && b as f64 > 1.1 * a as f64,
+        "still {a}, blurred {b}"
+    );
+}
+
+/// A particle file with its ballistic particles (spray) flagged renders them apart from the
+/// liquid: half the particles flagged take the spray's white, so the liquid's blue covers about
+/// half as much as when none is flagged.
+#[test]
+fn spray_renders_apart_from_the_liquid() {
+    if !blender_present() {
+        eprintln!("skipped: Blender is not installed (tools/install-test-deps.sh installs it)");
+        return;
+    }
+    let dir = scratch("render-spray");
+    // Two blobs of 1500 particles each (x < 0.5 and x > 0.5), the right one flagged or not.
+    let ply = |flag_right: bool| -> Vec<u8> {
+        let n = 3000;
+        let mut out = format!(
+            "ply\nformat binary_little_endian 1.0\ncomment domain 0 0 0 1 1 1\nelement vertex \
+             {n}\nproperty float x\nproperty float y\nproperty float z\nproperty float vx\n\
+             property float vy\nproperty float vz\nproperty float radius\nproperty uchar \
+             ballistic\nend_header\n"
+        )
+        .into_bytes();
+        let mut seed = 12345u64;
+        let mut next = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 40) as f32 / (1u64 << 24) as f32
+        };
+        for i in 0..n {
+            let right = i % 2 == 1;
+            let c = if right { 0.7 } else { 0.3 };
+            let p = [
+                c + 0.15 * (next() - 0.5),
+                0.5 + 0.15 * (next() - 0.5),
+                0.5 + 0.15 * (next() - 0.5),
+            ];
+            for v in p.iter().chain(&[0.0, 0.0, 0.0, 0.012]) {
+                out.extend_from_slice(&v.to_le_bytes());
+            }
+            out.push((right && flag_right) as u8);
+        }
+        out
+    };
+    let mut blue = Vec::new();
+    for flag in [false, true] {
+        let file = dir.join(format!("blobs{}.0001.particles.ply", flag as u8));
+        std::fs::write(&file, ply(flag)).unwrap();
+        let png = dir.join(format!("blobs{}.png", flag as u8));
+        let (f, p) = (file.display().to_string(), png.display().to_string());
+        let (code, err) = render(&[&f, "-o", &p, "--size", "160x90", "--samples", "4"]);
+        assert_eq!(code, 0, "{err}");
+        let (_, _, px) = decode_png(&std::fs::read(&png).unwrap());
+        blue.push(
+            px.iter()
+                .filter(|p| p[2] as i32 > p[0] as i32 + 40 && p[2] as i32 > p[1] as i32 + 15)
+                .count(),
+        );
+    }
+    eprintln!(
+        "blue pixels: none flagged {}, half flagged {}",
+        blue[0], blue[1]
+    );
+    assert!(blue[0] > 100, "{blue:?}");
+    let share = blue[1] as f64 / blue[0] as f64;
+    assert!((0.25..0.75).contains(&share), "{blue:?}");
+}

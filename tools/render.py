@@ -2,13 +2,17 @@
 """Renders one exnb frame to an image with Blender (headless, Cycles on the CPU).
 
     tools/render.py FRAME [-o OUT.png] [--size 640x360] [--samples 32] [--obstacles FILE]
+                    [--motion-blur] [--fps 30]
 
 FRAME is any file a run writes:
   * `<scene>.<frame>.vdb`: the `surface` grid, meshed by Blender's own Volume to Mesh (what a
     lighter who loads the VDB sees);
   * `<scene>.<frame>.ply`: exnb's surface mesh, with its normals;
-  * `<scene>.<frame>.particles.ply`: the particles as spheres of their radius (ballistic ones
-    lighter).
+  * `<scene>.<frame>.particles.ply`: the particles as spheres of their radius, the ballistic
+    ones (spray) white.
+`--motion-blur` blurs a PLY frame (mesh or particles) over half a frame at `--fps` (default 30)
+by its per-vertex velocity (`vx vy vz`, m/s), which it gives Cycles as the `velocity`
+attribute; a VDB frame's mesh (Blender's Volume to Mesh) carries no velocity and is not blurred.
 Obstacles come from a `collision` grid: the frame's own, else the one in `--obstacles`, else
 the VDB of the same frame number beside a PLY frame (a moving obstacle's pose then), else the
 first two frames of the same scene (static obstacles are written there only).
@@ -25,17 +29,23 @@ import struct
 import subprocess
 import sys
 
-USAGE = "usage: tools/render.py FRAME [-o OUT.png] [--size WxH] [--samples N] [--obstacles FILE]"
+USAGE = ("usage: tools/render.py FRAME [-o OUT.png] [--size WxH] [--samples N] [--obstacles FILE]"
+         " [--motion-blur] [--fps N]")
 
 
 def parse_args(argv):
     """The options as a dict; exits 2 with a message on bad input."""
-    opts = {"out": None, "size": (640, 360), "samples": 32, "obstacles": None}
+    opts = {"out": None, "size": (640, 360), "samples": 32, "obstacles": None,
+            "motion_blur": False, "fps": 30.0}
     frame = None
     i = 0
     while i < len(argv):
         a = argv[i]
-        if a in ("-o", "--out", "--size", "--samples", "--obstacles"):
+        if a == "--motion-blur":
+            opts["motion_blur"] = True
+            i += 1
+            continue
+        if a in ("-o", "--out", "--size", "--samples", "--obstacles", "--fps"):
             if i + 1 >= len(argv):
                 fail(f"{a} needs a value\n{USAGE}")
             v = argv[i + 1]
@@ -48,6 +58,13 @@ def parse_args(argv):
                 except (ValueError, AssertionError):
                     fail(f"--size {v}: expected WIDTHxHEIGHT, each 8 to 8192 pixels")
                 opts["size"] = (w, h)
+            elif a == "--fps":
+                try:
+                    fps = float(v)
+                    assert 1.0 <= fps <= 1000.0
+                except (ValueError, AssertionError):
+                    fail(f"--fps {v}: expected frames per second, 1 to 1000 (the scene's time.fps)")
+                opts["fps"] = fps
             elif a == "--samples":
                 if not v.isdigit() or not 1 <= int(v) <= 4096:
                     fail(f"--samples {v}: expected 1 to 4096")
@@ -168,14 +185,17 @@ def ply_domain(lines):
 
 
 def read_particles(path):
-    """Positions, radius and ballistic flags of an exnb particle PLY."""
+    """Positions, velocities (m/s; zero where the file has none), radius, ballistic flags and
+    domain of an exnb particle PLY, or of a mesh PLY's vertices."""
     lines, body, data = ply_header(path)
-    n, props = 0, []
+    n, props, element = 0, [], None
     for l in lines:
         w = l.split()
-        if w[:2] == ["element", "vertex"]:
-            n = int(w[2])
-        elif w[:1] == ["property"]:
+        if w[:1] == ["element"]:
+            element = w[1] if len(w) > 1 else None
+            if element == "vertex":
+                n = int(w[2])
+        elif w[:1] == ["property"] and element == "vertex" and len(w) == 3:
             props.append((w[1], w[2]))
     sizes = {"float": "f", "uchar": "B", "uint": "I", "int": "i"}
     fmt = "<" + "".join(sizes[t] for t, _ in props)
@@ -183,17 +203,19 @@ def read_particles(path):
     step = struct.calcsize(fmt)
     if len(data) - body < n * step or not {"x", "y", "z"} <= set(names):
         fail(f"{path}: not an exnb particle file")
-    pos, ballistic, radius = [], [], 0.0
+    pos, vel, ballistic, radius = [], [], [], 0.0
     ix, iy, iz = names.index("x"), names.index("y"), names.index("z")
+    iv = [names.index(n) for n in ("vx", "vy", "vz")] if {"vx", "vy", "vz"} <= set(names) else None
     ir = names.index("radius") if "radius" in names else None
     ib = names.index("ballistic") if "ballistic" in names else None
     for k in range(n):
         rec = struct.unpack_from(fmt, data, body + k * step)
         pos.append((rec[ix], rec[iy], rec[iz]))
+        vel.append(tuple(rec[i] for i in iv) if iv else (0.0, 0.0, 0.0))
         ballistic.append(bool(rec[ib]) if ib is not None else False)
         if ir is not None:
             radius = rec[ir]
-    return pos, radius, ballistic, ply_domain(lines)
+    return pos, vel, radius, ballistic, ply_domain(lines)
 
 
 def sibling_collision(frame):
@@ -226,6 +248,40 @@ def material(bpy, name, color, roughness, alpha=1.0):
     bsdf.inputs["Roughness"].default_value = roughness
     bsdf.inputs["Alpha"].default_value = alpha
     return m
+
+
+def points_tree(bpy, radius, mat, keep_spray):
+    """A geometry-nodes tree turning a mesh's vertices into spheres of `radius` in `mat`: those
+    whose `spray` attribute is set (keep_spray) or the others."""
+    tree = bpy.data.node_groups.new("points", "GeometryNodeTree")
+    tree.inputs.new("NodeSocketGeometry", "Geometry")
+    tree.outputs.new("NodeSocketGeometry", "Geometry")
+    gin = tree.nodes.new("NodeGroupInput")
+    gout = tree.nodes.new("NodeGroupOutput")
+    flag = tree.nodes.new("GeometryNodeInputNamedAttribute")
+    flag.data_type = "FLOAT"
+    flag.inputs["Name"].default_value = "spray"
+    split = tree.nodes.new("GeometryNodeSeparateGeometry")
+    split.domain = "POINT"
+    points = tree.nodes.new("GeometryNodeMeshToPoints")
+    points.inputs["Radius"].default_value = max(radius, 1e-4)
+    setmat = tree.nodes.new("GeometryNodeSetMaterial")
+    setmat.inputs["Material"].default_value = mat
+    # The node has one output per data type: the float's.
+    tree.links.new(next(o for o in flag.outputs if o.type == "VALUE"), split.inputs["Selection"])
+    tree.links.new(gin.outputs["Geometry"], split.inputs["Geometry"])
+    kept = split.outputs["Selection" if keep_spray else "Inverted"]
+    tree.links.new(kept, points.inputs["Mesh"])
+    tree.links.new(points.outputs["Points"], setmat.inputs["Geometry"])
+    tree.links.new(setmat.outputs["Geometry"], gout.inputs["Geometry"])
+    return tree
+
+
+def set_velocity(mesh, vel):
+    """Gives `mesh` its vertices' velocities (m/s) as the `velocity` attribute, which Cycles
+    blurs by when motion blur is on."""
+    a = mesh.attributes.new("velocity", "FLOAT_VECTOR", "POINT")
+    a.data.foreach_set("vector", [c for v in vel for c in v])
 
 
 def volume_mesh(bpy, path, grid, name, mat, root):
@@ -293,36 +349,33 @@ def render_in_blender(opts):
         if "collision" in grids:
             collision = frame
     elif frame.endswith(".particles.ply"):
-        pos, radius, ballistic, domain = read_particles(frame)
+        pos, vel, radius, ballistic, domain = read_particles(frame)
         mesh = bpy.data.meshes.new("particles")
         mesh.from_pydata(pos, [], [])
         mesh.attributes.new("spray", "FLOAT", "POINT").data.foreach_set(
             "value", [float(b) for b in ballistic])
-        obj = bpy.data.objects.new("particles", mesh)
-        scene.collection.objects.link(obj)
-        obj.parent = root
-        tree = bpy.data.node_groups.new("points", "GeometryNodeTree")
-        tree.inputs.new("NodeSocketGeometry", "Geometry")
-        tree.outputs.new("NodeSocketGeometry", "Geometry")
-        gin = tree.nodes.new("NodeGroupInput")
-        gout = tree.nodes.new("NodeGroupOutput")
-        points = tree.nodes.new("GeometryNodeMeshToPoints")
-        points.inputs["Radius"].default_value = max(radius, 1e-4)
-        setmat = tree.nodes.new("GeometryNodeSetMaterial")
-        setmat.inputs["Material"].default_value = water
-        tree.links.new(gin.outputs["Geometry"], points.inputs["Mesh"])
-        tree.links.new(points.outputs["Points"], setmat.inputs["Geometry"])
-        tree.links.new(setmat.outputs["Geometry"], gout.inputs["Geometry"])
-        obj.modifiers.new("points", "NODES").node_group = tree
-        objects.append(obj)
+        set_velocity(mesh, vel)
+        # Spray (the ballistic particles, `spray` = 1) apart, in its own material: a point
+        # cloud takes one material, so each kind is an object of its own.
+        spray = material(bpy, "spray", (0.9, 0.93, 0.95), 0.3)
+        for name, mat, keep_spray in (("particles", water, False), ("spray", spray, True)):
+            obj = bpy.data.objects.new(name, mesh)
+            scene.collection.objects.link(obj)
+            obj.parent = root
+            obj.modifiers.new("points", "NODES").node_group = points_tree(
+                bpy, radius, mat, keep_spray)
+            objects.append(obj)
     elif frame.endswith(".ply"):
         lines, _, _ = ply_header(frame)
         domain = ply_domain(lines)
         before = set(bpy.data.objects)
         bpy.ops.import_mesh.ply(filepath=os.path.abspath(frame))
+        _, vel, _, _, _ = read_particles(frame)
         for obj in set(bpy.data.objects) - before:
             obj.parent = root
             obj.data.materials.append(water)
+            if len(obj.data.vertices) == len(vel):
+                set_velocity(obj.data, vel)
             for p in obj.data.polygons:
                 p.use_smooth = True
             objects.append(obj)
@@ -438,6 +491,12 @@ def render(bpy, opts):
     scene.render.resolution_x, scene.render.resolution_y = opts["size"]
     scene.render.resolution_percentage = 100
     scene.render.film_transparent = False
+    # Motion blur over half a frame: Cycles reads `velocity` in units per second and the shutter
+    # in frames, so the frame rate must be the scene's.
+    scene.render.use_motion_blur = opts["motion_blur"]
+    scene.render.motion_blur_shutter = 0.5
+    scene.render.fps = max(1, round(opts["fps"]))
+    scene.render.fps_base = scene.render.fps / opts["fps"]
     out = os.path.abspath(opts["out"])
     ext = os.path.splitext(out)[1].lower()
     scene.render.image_settings.file_format = {".png": "PNG", ".bmp": "BMP"}.get(ext, "JPEG")

@@ -4,7 +4,7 @@
 use crate::grid::{local_coord, tile_origin, Coord, Field, Topology};
 use crate::io::vdb::{self, AnyGrid, GridClass, Leaf, Meta, VdbGrid};
 use crate::io::write_atomic;
-use crate::sim::params::SurfaceWalls;
+use crate::sim::params::{SurfaceWalls, UpAxis};
 use crate::sim::Simulation;
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
@@ -203,7 +203,7 @@ pub fn particles_path(out: &Path, scene: &str, frame: u32) -> PathBuf {
     out.join(format!("{scene}.{frame:04}.particles.ply"))
 }
 
-/// The surface mesh of the current state, in world coordinates.
+/// The surface mesh of the current state, in world coordinates (the files' axes).
 pub fn surface_mesh(sim: &Simulation) -> crate::mesh::Mesh {
     let g = &sim.grid;
     let mut m = crate::mesh::extract(
@@ -214,8 +214,12 @@ pub fn surface_mesh(sim: &Simulation) -> crate::mesh::Mesh {
     );
     m.velocities = vertex_velocities(sim, &m.vertices);
     let t = &sim.domain.transform;
+    let up = sim.scene.output.up;
     for v in &mut m.vertices {
-        *v = t.index_to_world(v.map(f64::from)).map(|x| x as f32);
+        *v = to_file_axes(up, t.index_to_world(v.map(f64::from))).map(|x| x as f32);
+    }
+    for v in m.normals.iter_mut().chain(&mut m.velocities) {
+        *v = to_file_axes_f32(up, *v);
     }
     m
 }
@@ -257,19 +261,22 @@ pub fn write_extras(sim: &Simulation, out: &Path) -> std::io::Result<usize> {
     }
     if let (true, Some(p)) = (o.particles, &sim.particles) {
         let t = &sim.domain.transform;
-        let world = |q: &[f32; 3]| t.index_to_world(q.map(f64::from)).map(|x| x as f32);
+        let up = o.up;
+        let world =
+            |q: &[f32; 3]| to_file_axes(up, t.index_to_world(q.map(f64::from))).map(|x| x as f32);
+        let file_vel = |v: &[f32; 3]| to_file_axes_f32(up, *v);
         let mut pos = Vec::with_capacity(p.liquid_count() + p.spray.len());
         let mut vel = Vec::with_capacity(pos.capacity());
         let mut ballistic = Vec::with_capacity(pos.capacity());
         let mut ids = Vec::with_capacity(if p.with_ids { pos.capacity() } else { 0 });
         for b in &p.buckets {
             pos.extend(b.pos.iter().map(world));
-            vel.extend_from_slice(&b.vel);
+            vel.extend(b.vel.iter().map(file_vel));
             ballistic.extend(std::iter::repeat_n(false, b.len()));
             ids.extend_from_slice(&b.id);
         }
         pos.extend(p.spray.pos.iter().map(world));
-        vel.extend_from_slice(&p.spray.vel);
+        vel.extend(p.spray.vel.iter().map(file_vel));
         ballistic.extend(std::iter::repeat_n(true, p.spray.len()));
         ids.extend_from_slice(&p.spray.id);
         let radius = p.radius * t.voxel_size as f32;
@@ -284,11 +291,32 @@ pub fn write_extras(sim: &Simulation, out: &Path) -> std::io::Result<usize> {
     Ok(bytes)
 }
 
-/// The domain's world-space corners (m).
-fn domain_box(sim: &Simulation) -> ([f64; 3], [f64; 3]) {
+/// The domain's corners (m) in the files' axes (`output.up`), and whether z is up there.
+fn domain_box(sim: &Simulation) -> ([f64; 3], [f64; 3], bool) {
     let lo = sim.domain.transform.origin;
     let size = sim.domain.size();
-    (lo, std::array::from_fn(|a| lo[a] + size[a]))
+    let hi: [f64; 3] = std::array::from_fn(|a| lo[a] + size[a]);
+    let up = sim.scene.output.up;
+    let (a, b) = (to_file_axes(up, lo), to_file_axes(up, hi));
+    let z_up = up.rotation().is_some();
+    (
+        std::array::from_fn(|i| a[i].min(b[i])),
+        std::array::from_fn(|i| a[i].max(b[i])),
+        z_up,
+    )
+}
+
+/// A position or vector of the simulation's world in the files' axes (`output.up`).
+pub fn to_file_axes(up: UpAxis, v: [f64; 3]) -> [f64; 3] {
+    match up.rotation() {
+        None => v,
+        Some(r) => std::array::from_fn(|i| (0..3).map(|j| r[i][j] * v[j]).sum()),
+    }
+}
+
+/// [`to_file_axes`] for f32 triples.
+fn to_file_axes_f32(up: UpAxis, v: [f32; 3]) -> [f32; 3] {
+    to_file_axes(up, v.map(f64::from)).map(|x| x as f32)
 }
 
 fn hash(s: &str) -> u64 {
@@ -298,7 +326,7 @@ fn hash(s: &str) -> u64 {
 }
 
 fn metadata(sim: &Simulation) -> Vec<(String, Meta)> {
-    let (lo, hi) = domain_box(sim);
+    let (lo, hi, _) = domain_box(sim);
     vec![
         (
             "creator".into(),
@@ -311,6 +339,11 @@ fn metadata(sim: &Simulation) -> Vec<(String, Meta)> {
         // The simulation box's corners in metres: a renderer frames the domain from them.
         ("domain_min".into(), Meta::Vec3d(lo)),
         ("domain_max".into(), Meta::Vec3d(hi)),
+        // The files' up axis (`output.up`): y as simulated, or z.
+        (
+            "up_axis".into(),
+            Meta::Str(sim.scene.output.up.name().into()),
+        ),
     ]
 }
 
@@ -330,6 +363,7 @@ fn grid_frame<T: vdb::VdbValue>(
         voxel_size: t.voxel_size,
         // Voxel (i,j,k)'s centre, exactly where the simulation has cell (i,j,k).
         translation: t.voxel_center([0, 0, 0]),
+        rotation: sim.scene.output.up.rotation(),
         metadata: metadata(sim),
         vector_type: None,
     }
@@ -551,6 +585,7 @@ pub fn velocity_grid(sim: &Simulation) -> VdbGrid<[f32; 3]> {
     let topo = &g.topology;
     let mut grid = grid_frame(sim, "vel", GridClass::Unknown, [0.0; 3]);
     grid.vector_type = Some("contravariant relative");
+    let up = sim.scene.output.up;
     grid.leaves = leaves(sim, [0.0; 3], |s, leaf| {
         let u = [
             g.vel[0].neighborhood(topo, s),
@@ -567,7 +602,7 @@ pub fn velocity_grid(sim: &Simulation) -> VdbGrid<[f32; 3]> {
                 hi[a] += 1;
                 0.5 * (u[a].home()[n] + u[a].at(hi[0], hi[1], hi[2]))
             });
-            leaf.set_active(n, v);
+            leaf.set_active(n, to_file_axes_f32(up, v));
         }
     });
     grid

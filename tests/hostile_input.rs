@@ -250,6 +250,7 @@ fn sphere_vdb(dir: &Path, name: &str, voxel_size: f64) -> String {
         tiles: Vec::new(),
         voxel_size,
         translation: [0.5; 3],
+        rotation: None,
         metadata: Vec::new(),
         vector_type: None,
     };

@@ -382,3 +382,35 @@ fn spray_renders_apart_from_the_liquid() {
     let share = blue[1] as f64 / blue[0] as f64;
     assert!((0.25..0.75).contains(&share), "{blue:?}");
 }
+
+/// A run written z up (`output.up = "z"`) renders as the y-up run does: render.py turns what it
+/// loads by the files' own `up_axis` (the VDB's metadata, the PLY's `comment up z`).
+#[test]
+fn a_z_up_frame_renders_as_the_y_up_one() {
+    if !blender_present() {
+        eprintln!("skipped: Blender is not installed (tools/install-test-deps.sh installs it)");
+        return;
+    }
+    let dir = scratch("render-up");
+    let mut shares = Vec::new();
+    for up in ["y", "z"] {
+        let out = dir.join(up);
+        let set = format!("output.up=\"{up}\"");
+        run_default_scene(&out, &["--set", &set, "--set", "output.mesh=true"]);
+        for file in ["dam_break.0002.vdb", "dam_break.0002.ply"] {
+            let png = dir.join(format!("{up}-{file}.png"));
+            let (f, p) = (
+                out.join(file).display().to_string(),
+                png.display().to_string(),
+            );
+            let (code, err) = render(&[&f, "-o", &p, "--size", "96x54", "--samples", "4"]);
+            assert_eq!(code, 0, "{err}");
+            shares.push(liquid_share(&png));
+        }
+    }
+    eprintln!("liquid shares y (vdb, ply), z (vdb, ply): {shares:?}");
+    for k in 0..2 {
+        assert!(shares[k] > 0.05, "{shares:?}");
+        assert!((shares[k] - shares[k + 2]).abs() < 0.01, "{shares:?}");
+    }
+}

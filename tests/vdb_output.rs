@@ -718,3 +718,92 @@ fn frames_are_numbered_from_the_start_frame() {
         assert_eq!(sa["active_voxels"], sb["active_voxels"]);
     }
 }
+
+/// `output.up = "z"` stands the tank up for a z-up DCC: the same voxels, but the grids' map
+/// (an `AffineMap`, read by OpenVDB itself) takes index y to world +z and index z to world −y,
+/// each velocity (x, y, z) becomes (x, −z, y), the domain box and the PLY mesh turn with them.
+#[test]
+fn a_z_up_run_writes_the_same_frame_turned_a_quarter_about_x() {
+    let (y, z) = (scratch("up-y"), scratch("up-z"));
+    let args = [
+        "--set",
+        "output.checkpoint_every=0",
+        "--set",
+        "output.mesh=true",
+    ];
+    run_default_scene(&y, &args);
+    let mut zargs = args.to_vec();
+    zargs.extend(["--set", "output.up=\"z\""]);
+    run_default_scene(&z, &zargs);
+    let file = "dam_break.0002.vdb";
+    let (ry, ok) = vdb_check(&y.join(file), &["--sample", "50"]);
+    assert!(ok, "{ry}");
+    let (rz, ok) = vdb_check(&z.join(file), &["--sample", "50"]);
+    assert!(ok, "{rz}");
+    let f = |v: &Value| -> Vec<f64> {
+        v.as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect()
+    };
+    let turn = |v: &[f64]| vec![v[0], -v[2], v[1]];
+    let close = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(p, q)| (p - q).abs() < 1e-9);
+    for name in ["surface", "vel", "theta"] {
+        let (gy, gz) = (grid_named(&ry, name), grid_named(&rz, name));
+        assert_eq!(gy["active_voxels"], gz["active_voxels"], "{name}");
+        assert_eq!(gz["metadata"]["up_axis"], "z");
+        let o = f(&gy["index_origin_world"]);
+        assert!(
+            close(&f(&gz["index_origin_world"]), &turn(&o)),
+            "{name}: {gz}"
+        );
+        for a in 0..3 {
+            let (ay, az) = (f(&gy["index_axes_world"][a]), f(&gz["index_axes_world"][a]));
+            assert!(close(&az, &turn(&ay)), "{name} axis {a}: {ay:?} -> {az:?}");
+        }
+        let (sy, sz) = (
+            gy["samples"].as_array().unwrap(),
+            gz["samples"].as_array().unwrap(),
+        );
+        assert_eq!(sy.len(), sz.len());
+        for (a, b) in sy.iter().zip(sz) {
+            assert_eq!(a["ijk"], b["ijk"], "{name}: the same voxels");
+            if name == "vel" {
+                let (va, vb) = (f(&a["value"]), f(&b["value"]));
+                assert!(close(&vb, &turn(&va)), "{name}: {va:?} -> {vb:?}");
+            } else {
+                assert_eq!(a["value"], b["value"], "{name}");
+            }
+        }
+    }
+    // The mesh: every vertex turned, and the header says which way is up.
+    let read = |d: &Path| std::fs::read(d.join("dam_break.0002.ply")).unwrap();
+    let (my, mz) = (read(&y), read(&z));
+    let body = |m: &[u8]| {
+        let end = m.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
+        (
+            String::from_utf8_lossy(&m[..end]).into_owned(),
+            m[end..].to_vec(),
+        )
+    };
+    let ((hy, by), (hz, bz)) = (body(&my), body(&mz));
+    assert!(
+        !hy.contains("comment up") && hz.contains("comment up z\n"),
+        "{hz}"
+    );
+    assert_eq!(by.len(), bz.len());
+    let fl =
+        |b: &[u8], i: usize| f32::from_le_bytes(b[4 * i..4 * i + 4].try_into().unwrap()) as f64;
+    for v in 0..50 {
+        let at = v * 9; // x y z nx ny nz vx vy vz
+        for part in 0..3 {
+            let p: Vec<f64> = (0..3).map(|k| fl(&by, at + 3 * part + k)).collect();
+            let q: Vec<f64> = (0..3).map(|k| fl(&bz, at + 3 * part + k)).collect();
+            assert!(
+                close(&q, &turn(&p)),
+                "vertex {v} part {part}: {p:?} -> {q:?}"
+            );
+        }
+    }
+}

@@ -175,6 +175,15 @@ def ply_header(path):
     return data[:end].decode("ascii", "replace").splitlines(), end + len("end_header\n"), data
 
 
+def z_up(frame):
+    """Whether `frame` was written z up (`output.up = "z"`): the VDB's `up_axis` metadata, or
+    the PLY header's `comment up z`."""
+    if frame.endswith(".vdb"):
+        return str(vdb_grids(frame).get("surface", {}).get("up_axis", "y")) == "z"
+    lines, _, _ = ply_header(frame)
+    return "comment up z" in lines
+
+
 def ply_domain(lines):
     for l in lines:
         w = l.split()
@@ -388,6 +397,18 @@ def render_in_blender(opts):
         solid = volume_mesh(bpy, collision, "collision", "obstacles", stone, root)
         # The collision grid is the solid's distance, negative inside: its mesh is the obstacle.
         objects.append(solid)
+    if z_up(frame):
+        # Written z up (`output.up = "z"`): what was loaded is turned back into exnb's y-up
+        # axes under the root (which turns everything z up), and so is the box.
+        turned = bpy.data.objects.new("z_up", None)
+        scene.collection.objects.link(turned)
+        turned.parent = root
+        turned.rotation_euler = (-math.pi / 2, 0.0, 0.0)
+        for obj in [o for o in bpy.data.objects if o.parent == root and o != turned]:
+            obj.parent = turned
+        if domain is not None:
+            a, b = ([p[0], p[2], -p[1]] for p in domain)
+            domain = (tuple(map(min, a, b)), tuple(map(max, a, b)))
     bpy.context.view_layer.update()
     if domain is None:
         # Frame what was loaded.

@@ -2,8 +2,9 @@
 //! points or meshes rather than volumes.
 
 /// The simulation box a file's geometry lies in (world corners, m), written as the header
-/// comment `comment domain x0 y0 z0 x1 y1 z1` so a renderer can frame the domain.
-pub type DomainBox = ([f64; 3], [f64; 3]);
+/// comment `comment domain x0 y0 z0 x1 y1 z1` so a renderer can frame the domain, and whether
+/// the file's z axis is up (`comment up z`; y otherwise).
+pub type DomainBox = ([f64; 3], [f64; 3], bool);
 
 /// A PLY header for `vertices` vertices with `props` float properties, optional extra lines.
 fn header(
@@ -14,11 +15,14 @@ fn header(
     faces: Option<usize>,
 ) -> Vec<u8> {
     let mut h = String::from("ply\nformat binary_little_endian 1.0\ncomment written by exnb\n");
-    let (lo, hi) = domain;
+    let (lo, hi, z_up) = domain;
     h += &format!(
         "comment domain {} {} {} {} {} {}\n",
         lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]
     );
+    if z_up {
+        h += "comment up z\n";
+    }
     h += &format!("element vertex {vertices}\n");
     for p in props {
         h += &format!("property float {p}\n");

@@ -243,6 +243,11 @@ pub struct OutputParams {
     /// out of the resolved scene when it is the default.
     #[serde(skip_serializing_if = "is_default_start_frame")]
     pub start_frame: u32,
+    /// The files' up axis: `y` as simulated (Houdini, Maya), or `z` (Blender, 3ds Max): every
+    /// file's geometry and vectors rotated a quarter turn about x, (x, y, z) → (x, −z, y), the
+    /// VDB grids through an `AffineMap`. Left out of the resolved scene when it is the default.
+    #[serde(skip_serializing_if = "UpAxis::is_default")]
+    pub up: UpAxis,
     /// Over several MPI ranks, assemble a frame's OpenVDB file from the leaves each rank encodes
     /// (no gather of the state) unless the frame also writes a mesh or particles (or the `heat`
     /// grid); `false` gathers the state to rank 0 and writes from it. The same bytes either way.
@@ -256,6 +261,39 @@ pub struct OutputParams {
     /// simulation. Left out of the resolved scene when it is the default.
     #[serde(skip_serializing_if = "is_default_smooth")]
     pub smooth: u32,
+}
+
+/// The up axis of the files a run writes (`output.up`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum UpAxis {
+    /// y up, as simulated.
+    #[default]
+    Y,
+    /// z up: (x, y, z) → (x, −z, y).
+    Z,
+}
+
+impl UpAxis {
+    fn is_default(&self) -> bool {
+        *self == UpAxis::default()
+    }
+
+    /// The rotation from the simulation's axes to the files' (rows: file axes), if any.
+    pub fn rotation(self) -> Option<[[f64; 3]; 3]> {
+        match self {
+            UpAxis::Y => None,
+            UpAxis::Z => Some([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),
+        }
+    }
+
+    /// Its name in files' metadata.
+    pub fn name(self) -> &'static str {
+        match self {
+            UpAxis::Y => "y",
+            UpAxis::Z => "z",
+        }
+    }
 }
 
 /// `output.start_frame` unless a scene says otherwise.
@@ -311,6 +349,7 @@ impl Default for OutputParams {
             particles: false,
             checkpoint_every: 1,
             start_frame: DEFAULT_START_FRAME,
+            up: UpAxis::default(),
             vdb_parts: true,
             surface_walls: SurfaceWalls::default(),
             smooth: DEFAULT_SMOOTH,

@@ -221,6 +221,7 @@ pub fn write_box_level_set(path: &std::path::Path, lo: [f64; 3], hi: [f64; 3], h
         tiles: Vec::new(),
         voxel_size: h,
         translation: [0.0; 3],
+        rotation: None,
         metadata: Vec::new(),
         vector_type: None,
     };

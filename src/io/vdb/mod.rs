@@ -148,6 +148,9 @@ pub struct VdbGrid<T> {
     pub voxel_size: f64,
     /// World position of voxel (0,0,0)'s centre.
     pub translation: [f64; 3],
+    /// A rotation applied after the scale and translation (rows: world axes), written as an
+    /// `AffineMap`; `None` writes the `UniformScaleTranslateMap` every reader knows.
+    pub rotation: Option<[[f64; 3]; 3]>,
     /// Extra metadata (creator, frame, time, …); `name`, `class` and the file statistics are added.
     pub metadata: Vec<(String, Meta)>,
     /// `vector_type` for vec3 grids (e.g. `contravariant relative`).

@@ -259,8 +259,11 @@ fn build_tree<T: VdbValue>(g: &VdbGrid<T>, leaves: &[EncodedLeaf]) -> BTreeMap<C
 }
 
 /// A `UniformScaleTranslateMap`: the translation, then scale, voxel size and the inverses
-/// OpenVDB reads as stored.
+/// OpenVDB reads as stored; with a rotation, an `AffineMap`.
 fn put_transform<T: VdbValue>(data: &mut Vec<u8>, g: &VdbGrid<T>) {
+    if let Some(r) = g.rotation {
+        return put_affine(data, g.voxel_size, g.translation, r);
+    }
     data.put_str("UniformScaleTranslateMap");
     let h = g.voxel_size;
     for v in g
@@ -274,6 +277,24 @@ fn put_transform<T: VdbValue>(data: &mut Vec<u8>, g: &VdbGrid<T>) {
     {
         data.put(*v);
     }
+}
+
+/// An `AffineMap` taking index ijk to world R (h ijk + t): OpenVDB's 4×4 matrix acts on row
+/// vectors (world = [ijk 1] M), stored row by row, so its upper 3×3 is h Rᵀ and its last row
+/// R t.
+fn put_affine(data: &mut Vec<u8>, h: f64, t: [f64; 3], r: [[f64; 3]; 3]) {
+    data.put_str("AffineMap");
+    let rt: [f64; 3] = std::array::from_fn(|i| (0..3).map(|j| r[i][j] * t[j]).sum());
+    for i in 0..3 {
+        for j in 0..3 {
+            data.put(h * r[j][i]);
+        }
+        data.put(0.0f64);
+    }
+    for v in rt {
+        data.put(v);
+    }
+    data.put(1.0f64);
 }
 
 /// The root's children, their internal nodes and the leaves' masks; returns the leaves in the

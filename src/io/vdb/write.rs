@@ -285,9 +285,10 @@ fn put_transform<T: VdbValue>(data: &mut Vec<u8>, g: &VdbGrid<T>) {
 fn put_affine(data: &mut Vec<u8>, h: f64, t: [f64; 3], r: [[f64; 3]; 3]) {
     data.put_str("AffineMap");
     let rt: [f64; 3] = std::array::from_fn(|i| (0..3).map(|j| r[i][j] * t[j]).sum());
-    for i in 0..3 {
-        for j in 0..3 {
-            data.put(h * r[j][i]);
+    let upper: [[f64; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| h * r[j][i]));
+    for row in upper {
+        for v in row {
+            data.put(v);
         }
         data.put(0.0f64);
     }

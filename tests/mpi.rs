@@ -681,3 +681,56 @@ fn a_forwarded_signal_stops_every_rank_with_a_checkpoint() {
     }
     assert_eq!(steps(&whole), steps(&stopped), "stats.jsonl differs");
 }
+
+/// Messages cut into small pieces (`EXNB_MPI_CHUNK_BYTES`, here 1 KiB, so every halo, particle
+/// migration, frame and checkpoint part goes in several rounds) give the same bytes as one
+/// process: what lets a frame's or a checkpoint's parts above MPI's 2 GiB count cross ranks.
+/// A chunk that is not a size is refused by name.
+#[test]
+fn messages_cut_into_small_chunks_give_the_same_bytes() {
+    let mut dirs = Vec::new();
+    for (ranks, chunk) in [(1, None), (2, Some("1024")), (3, Some("1000"))] {
+        let out = scratch(&format!("mpi-chunk-{ranks}"));
+        let mut args = method_args(
+            "scenes/dam_break.toml",
+            "exnb",
+            "32",
+            out.to_str().unwrap(),
+            "3",
+            false,
+        );
+        args.extend(["--set".into(), "output.particles=true".into()]);
+        let mut c = exnb(ranks, &args_ref(&args));
+        if let Some(chunk) = chunk {
+            c.env("EXNB_MPI_CHUNK_BYTES", chunk);
+        }
+        let o = c.output().expect("mpirun starts");
+        assert!(
+            o.status.success(),
+            "{ranks} ranks, chunk {chunk:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        dirs.push(out);
+    }
+    for d in &dirs[1..] {
+        assert_same(&dirs[0], d, 3);
+    }
+    let out = scratch("mpi-chunk-bad");
+    let args = method_args(
+        "scenes/dam_break.toml",
+        "levelset",
+        "32",
+        out.to_str().unwrap(),
+        "1",
+        false,
+    );
+    let o = exnb(2, &args_ref(&args))
+        .env("EXNB_MPI_CHUNK_BYTES", "lots")
+        .output()
+        .expect("mpirun starts");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("EXNB_MPI_CHUNK_BYTES=lots"),
+        "{err}"
+    );
+}

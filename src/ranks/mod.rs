@@ -7,6 +7,7 @@
 //!
 //! Nothing here knows about liquids: the simulation moves its fields through these.
 
+pub mod chunked;
 pub mod comm;
 pub mod decomposition;
 pub mod partition;
@@ -42,7 +43,8 @@ pub fn join() -> Result<Option<Arc<dyn Comm>>, String> {
 #[cfg(feature = "mpi")]
 fn connect(_n: usize) -> Result<Option<Arc<dyn Comm>>, String> {
     match comm::Mpi::init() {
-        Some(m) => Ok(Some(Arc::new(m))),
+        // Messages of any size: MPI counts in 32 bits.
+        Some(m) => Ok(Some(Arc::new(chunked::Chunked::new(Arc::new(m), None)?))),
         None => Err("MPI could not be initialised".into()),
     }
 }

@@ -9,7 +9,7 @@
 
 use crate::grid::Domain;
 use crate::grid::{tile_of, tile_origin, Coord, Field, Sampler, Topology};
-use crate::vec3::{dot, norm, sub};
+use crate::vec3::{cross, dot, norm, sub};
 use rayon::prelude::*;
 
 /// A mesh in index space (cell centres at integers).
@@ -399,12 +399,7 @@ fn face_normals(vertices: &[[f32; 3]], triangles: &[[u32; 3]]) -> Vec<[f32; 3]> 
     let mut sum = vec![[0.0f32; 3]; vertices.len()];
     for t in triangles {
         let [a, b, c] = t.map(|i| vertices[i as usize]);
-        let (u, v) = (sub(b, a), sub(c, a));
-        let n = [
-            u[1] * v[2] - u[2] * v[1],
-            u[2] * v[0] - u[0] * v[2],
-            u[0] * v[1] - u[1] * v[0],
-        ];
+        let n = cross(sub(b, a), sub(c, a));
         for &i in t {
             for k in 0..3 {
                 sum[i as usize][k] += n[k];
@@ -467,13 +462,7 @@ fn march_tet(
     let (ci, co) = (centroid(&inside), centroid(&outside));
     let outward = [co[0] - ci[0], co[1] - ci[1], co[2] - ci[2]];
     let mut emit = |a: Corner, b: Corner, c: Corner| {
-        let u = [b.1[0] - a.1[0], b.1[1] - a.1[1], b.1[2] - a.1[2]];
-        let v = [c.1[0] - a.1[0], c.1[1] - a.1[1], c.1[2] - a.1[2]];
-        let n = [
-            u[1] * v[2] - u[2] * v[1],
-            u[2] * v[0] - u[0] * v[2],
-            u[0] * v[1] - u[1] * v[0],
-        ];
+        let n = crate::vec3::cross(sub(b.1, a.1), sub(c.1, a.1));
         if dot(n, outward) >= 0.0 {
             out.push([a, b, c]);
         } else {

@@ -429,14 +429,7 @@ fn mean_dihedral(verts: &[[f32; 3]], tris: &[[u32; 3]], margin: f32) -> f64 {
         .collect();
     let tris = &tris[..];
     let normal = |t: &[u32; 3]| {
-        let p = t.map(|i| verts[i as usize].map(f64::from));
-        let e1 = [0, 1, 2].map(|a| p[1][a] - p[0][a]);
-        let e2 = [0, 1, 2].map(|a| p[2][a] - p[0][a]);
-        let n = [
-            e1[1] * e2[2] - e1[2] * e2[1],
-            e1[2] * e2[0] - e1[0] * e2[2],
-            e1[0] * e2[1] - e1[1] * e2[0],
-        ];
+        let n = area_normal(verts, t);
         let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt().max(1e-30);
         n.map(|c| c / len)
     };
@@ -584,18 +577,23 @@ fn the_strongest_smoothing_keeps_a_small_drop_beside_a_pool() {
     );
 }
 
+/// Triangle `t`'s normal, twice its area long (f64, from the f32 positions).
+fn area_normal(verts: &[[f32; 3]], t: &[u32; 3]) -> [f64; 3] {
+    let p = t.map(|i| verts[i as usize].map(f64::from));
+    let e1 = [0, 1, 2].map(|a| p[1][a] - p[0][a]);
+    let e2 = [0, 1, 2].map(|a| p[2][a] - p[0][a]);
+    [
+        e1[1] * e2[2] - e1[2] * e2[1],
+        e1[2] * e2[0] - e1[0] * e2[2],
+        e1[0] * e2[1] - e1[1] * e2[0],
+    ]
+}
+
 /// The area-weighted mean of each vertex's triangles' normals (unit).
 fn faces_mean(verts: &[[f32; 3]], tris: &[[u32; 3]]) -> Vec<[f64; 3]> {
     let mut sum = vec![[0.0f64; 3]; verts.len()];
     for t in tris {
-        let p = t.map(|i| verts[i as usize].map(f64::from));
-        let e1 = [0, 1, 2].map(|a| p[1][a] - p[0][a]);
-        let e2 = [0, 1, 2].map(|a| p[2][a] - p[0][a]);
-        let n = [
-            e1[1] * e2[2] - e1[2] * e2[1],
-            e1[2] * e2[0] - e1[0] * e2[2],
-            e1[0] * e2[1] - e1[1] * e2[0],
-        ];
+        let n = area_normal(verts, t);
         for &i in t {
             for a in 0..3 {
                 sum[i as usize][a] += n[a];

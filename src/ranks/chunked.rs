@@ -177,49 +177,13 @@ impl Comm for Chunked {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// One process: every operation gives back what a single rank holds, whatever the chunk.
-    struct One;
-    impl Comm for One {
-        fn rank(&self) -> usize {
-            0
-        }
-        fn size(&self) -> usize {
-            1
-        }
-        fn all_gather(&self, mine: &[u8]) -> Vec<Vec<u8>> {
-            vec![mine.to_vec()]
-        }
-        fn all_to_all(&self, out: &[Vec<u8>]) -> Vec<Vec<u8>> {
-            out.to_vec()
-        }
-        fn gather(&self, mine: &[u8]) -> Option<Vec<Vec<u8>>> {
-            Some(vec![mine.to_vec()])
-        }
-        fn exchange(&self, to: &[(usize, &[u8])], from: &[(usize, usize)]) -> Vec<Vec<u8>> {
-            assert_eq!(to.len(), from.len());
-            for (t, f) in to.iter().zip(from) {
-                assert_eq!(
-                    t.1.len(),
-                    f.1,
-                    "a piece's length as the receiver expects it"
-                );
-            }
-            to.iter().map(|t| t.1.to_vec()).collect()
-        }
-        fn max(&self, v: f64) -> f64 {
-            v
-        }
-        fn abort(&self, code: i32) -> ! {
-            std::process::exit(code)
-        }
-    }
+    use crate::ranks::comm::Alone;
 
     #[test]
     fn pieces_join_into_the_message_whatever_the_chunk() {
         let msg: Vec<u8> = (0..1000u32).map(|i| (i * 7 % 251) as u8).collect();
         for chunk in [1, 3, 64, 999, 1000, 4096] {
-            let c = Chunked::new(Arc::new(One), Some(chunk)).unwrap();
+            let c = Chunked::new(Arc::new(Alone), Some(chunk)).unwrap();
             assert_eq!(c.all_gather(&msg), vec![msg.clone()], "chunk {chunk}");
             assert_eq!(c.all_to_all(std::slice::from_ref(&msg)), vec![msg.clone()]);
             assert_eq!(c.gather(&msg), Some(vec![msg.clone()]));

@@ -174,11 +174,11 @@ fn write_frame_outputs(
     fail: &dyn Fn(RunError) -> RunError,
 ) -> Result<(), RunError> {
     let output = &sim.scene.output;
-    let files = output.vdb || output.mesh || output.particles;
+    let files = output.vdb || output.writes_extras();
     let shared = distributed
         && output.vdb
         && output.vdb_parts
-        && !(output.mesh || output.particles)
+        && !output.writes_extras()
         && crate::output::can_share_frame(sim);
     if shared {
         let (ms, bytes) = write_shared_frame(sim, opts).map_err(fail)?;
@@ -733,7 +733,7 @@ fn prepare_directory(opts: &RunOptions) -> Result<(), RunError> {
 fn write_frame_files(sim: &Simulation, out: &std::path::Path) -> Result<(f64, u64), RunError> {
     let mut ms = 0.0;
     let mut bytes = 0u64;
-    if sim.scene.output.mesh || sim.scene.output.particles {
+    if sim.scene.output.writes_extras() {
         let t0 = Instant::now();
         let n = crate::output::write_extras(sim, out).map_err(|e| {
             io_error(

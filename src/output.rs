@@ -203,6 +203,11 @@ pub fn particles_path(out: &Path, scene: &str, frame: u32) -> PathBuf {
     out.join(format!("{scene}.{frame:04}.particles.ply"))
 }
 
+/// Path of file number `frame`'s spray (its ballistic particles alone).
+pub fn spray_path(out: &Path, scene: &str, frame: u32) -> PathBuf {
+    out.join(format!("{scene}.{frame:04}.spray.ply"))
+}
+
 /// The surface mesh of the current state, in world coordinates (the files' axes).
 pub fn surface_mesh(sim: &Simulation) -> crate::mesh::Mesh {
     let g = &sim.grid;
@@ -210,7 +215,11 @@ pub fn surface_mesh(sim: &Simulation) -> crate::mesh::Mesh {
         &g.topology,
         &sim.domain,
         &written_level_set(sim),
-        sim.scene.output.mesh_resolution,
+        crate::mesh::Settings {
+            samples: sim.scene.output.mesh_resolution,
+            relax: sim.scene.output.mesh_relax,
+            min_piece: sim.scene.output.mesh_min_piece,
+        },
     );
     m.velocities = vertex_velocities(sim, &m.vertices);
     let t = &sim.domain.transform;
@@ -250,7 +259,7 @@ pub fn write_extras(sim: &Simulation, out: &Path) -> std::io::Result<usize> {
         let m = surface_mesh(sim);
         let velocities = (m.velocities.len() == m.vertices.len()).then_some(&m.velocities[..]);
         let data = crate::io::ply::mesh(
-            domain_box(sim),
+            framing(sim),
             &m.vertices,
             &m.normals,
             velocities,
@@ -260,50 +269,66 @@ pub fn write_extras(sim: &Simulation, out: &Path) -> std::io::Result<usize> {
         bytes += data.len();
     }
     if let (true, Some(p)) = (o.particles, &sim.particles) {
-        let t = &sim.domain.transform;
-        let up = o.up;
-        let world =
-            |q: &[f32; 3]| to_file_axes(up, t.index_to_world(q.map(f64::from))).map(|x| x as f32);
-        let file_vel = |v: &[f32; 3]| to_file_axes_f32(up, *v);
-        let mut pos = Vec::with_capacity(p.liquid_count() + p.spray.len());
-        let mut vel = Vec::with_capacity(pos.capacity());
-        let mut ballistic = Vec::with_capacity(pos.capacity());
-        let mut ids = Vec::with_capacity(if p.with_ids { pos.capacity() } else { 0 });
-        for b in &p.buckets {
-            pos.extend(b.pos.iter().map(world));
-            vel.extend(b.vel.iter().map(file_vel));
-            ballistic.extend(std::iter::repeat_n(false, b.len()));
-            ids.extend_from_slice(&b.id);
-        }
-        pos.extend(p.spray.pos.iter().map(world));
-        vel.extend(p.spray.vel.iter().map(file_vel));
-        ballistic.extend(std::iter::repeat_n(true, p.spray.len()));
-        ids.extend_from_slice(&p.spray.id);
-        let radius = p.radius * t.voxel_size as f32;
-        let ids = p.with_ids.then_some(&ids[..]);
-        let data = crate::io::ply::particles(domain_box(sim), &pos, &vel, radius, &ballistic, ids);
+        let data = particle_cloud(sim, p, true);
         write_atomic(
             &particles_path(out, &sim.scene.name, file_number(sim)),
             &data,
         )?;
         bytes += data.len();
     }
+    if let (true, Some(p)) = (o.spray, &sim.particles) {
+        let data = particle_cloud(sim, p, false);
+        write_atomic(&spray_path(out, &sim.scene.name, file_number(sim)), &data)?;
+        bytes += data.len();
+    }
     Ok(bytes)
 }
 
-/// The domain's corners (m) in the files' axes (`output.up`), and whether z is up there.
-fn domain_box(sim: &Simulation) -> ([f64; 3], [f64; 3], bool) {
+/// A particle PLY of the spray (ballistic particles) and, with `liquid`, every liquid particle
+/// before it, in the files' axes.
+fn particle_cloud(sim: &Simulation, p: &crate::particles::Particles, liquid: bool) -> Vec<u8> {
+    let t = &sim.domain.transform;
+    let up = sim.scene.output.up;
+    let world =
+        |q: &[f32; 3]| to_file_axes(up, t.index_to_world(q.map(f64::from))).map(|x| x as f32);
+    let file_vel = |v: &[f32; 3]| to_file_axes_f32(up, *v);
+    let n = if liquid { p.liquid_count() } else { 0 } + p.spray.len();
+    let mut pos = Vec::with_capacity(n);
+    let mut vel = Vec::with_capacity(n);
+    let mut ballistic = Vec::with_capacity(n);
+    let mut ids = Vec::with_capacity(if p.with_ids { n } else { 0 });
+    if liquid {
+        for b in &p.buckets {
+            pos.extend(b.pos.iter().map(world));
+            vel.extend(b.vel.iter().map(file_vel));
+            ballistic.extend(std::iter::repeat_n(false, b.len()));
+            ids.extend_from_slice(&b.id);
+        }
+    }
+    pos.extend(p.spray.pos.iter().map(world));
+    vel.extend(p.spray.vel.iter().map(file_vel));
+    ballistic.extend(std::iter::repeat_n(true, p.spray.len()));
+    ids.extend_from_slice(&p.spray.id);
+    let radius = p.radius * t.voxel_size as f32;
+    let ids = p.with_ids.then_some(&ids[..]);
+    crate::io::ply::particles(framing(sim), &pos, &vel, radius, &ballistic, ids)
+}
+
+/// The domain's corners (m) in the files' axes (`output.up`), whether z is up there, and the
+/// frame's time.
+fn framing(sim: &Simulation) -> crate::io::ply::Framing {
     let lo = sim.domain.transform.origin;
     let size = sim.domain.size();
     let hi: [f64; 3] = std::array::from_fn(|a| lo[a] + size[a]);
     let up = sim.scene.output.up;
     let (a, b) = (to_file_axes(up, lo), to_file_axes(up, hi));
     let z_up = up.rotation().is_some();
-    (
-        std::array::from_fn(|i| a[i].min(b[i])),
-        std::array::from_fn(|i| a[i].max(b[i])),
+    crate::io::ply::Framing {
+        lo: std::array::from_fn(|i| a[i].min(b[i])),
+        hi: std::array::from_fn(|i| a[i].max(b[i])),
         z_up,
-    )
+        time: sim.time,
+    }
 }
 
 /// A position or vector of the simulation's world in the files' axes (`output.up`).
@@ -326,7 +351,7 @@ fn hash(s: &str) -> u64 {
 }
 
 fn metadata(sim: &Simulation) -> Vec<(String, Meta)> {
-    let (lo, hi, _) = domain_box(sim);
+    let crate::io::ply::Framing { lo, hi, .. } = framing(sim);
     vec![
         (
             "creator".into(),

@@ -309,11 +309,12 @@ fn particle_files_hold_every_particle_with_its_flag_and_a_stable_id() {
             "solver.method=nbflip",
             "domain.resolution=48",
             "output.particles=true",
+            "output.spray=true",
             "output.vdb=false",
         ],
     ))
     .unwrap();
-    run_frames(&mut sim, 7);
+    run_frames(&mut sim, 11);
     let dir = scratch("particles-ply");
     output::write_extras(&sim, &dir).unwrap();
     let before = std::fs::read(output::particles_path(
@@ -340,6 +341,22 @@ fn particle_files_hold_every_particle_with_its_flag_and_a_stable_id() {
     let (records, flagged) = read_particles(&data);
     assert_eq!(records.len(), p.liquid_count() + p.spray.len());
     assert_eq!(flagged, p.spray.len());
+    let time = format!("comment time {}", sim.time);
+    assert!(h.contains(&time), "{h:?} lacks {time}");
+    // The spray file holds the flagged particles, the same records, and nothing else.
+    let spray = std::fs::read(output::spray_path(
+        &dir,
+        "dam_break",
+        output::file_number(&sim),
+    ))
+    .unwrap();
+    let (alone, all_flagged) = read_particles(&spray);
+    assert!(
+        !alone.is_empty(),
+        "no spray twelve frames into the dam break"
+    );
+    assert_eq!(all_flagged, alone.len());
+    assert!(alone[..] == records[records.len() - flagged..]);
     // Positions inside the tank, the radius in metres.
     for (x, _, _) in &records {
         assert!(
@@ -708,5 +725,150 @@ fn a_mesh_frame_carries_the_velocity_of_its_vertices() {
     assert!(
         worst < 1e-3,
         "a vertex's velocity is {worst} m/s off the ball's"
+    );
+}
+
+/// A crown's rim stand-in: a cylindrical wall a cell thick (outer radius 0.3 m, inner 0.269 m,
+/// 32 cells a metre, level set at t = 0). Sampled once a cell, the wall's cross-section repeats
+/// with the cells around it, and marching tetrahedra draw it as rows of facets. The relaxed mesh
+/// (`output.mesh_relax`, its default 6) is smoother and still on the wall: every vertex within
+/// half a cell of the analytic surface, on average within 0.02 cells as near as the unrelaxed
+/// mesh, the same enclosed volume to 1 %, closed. Measured: mean dihedral 11.0° → 6.1°, volume
+/// +0.7 %, mean distance 0.133 → 0.147 cells, worst 0.496 both.
+#[test]
+fn relaxing_the_mesh_smooths_a_thin_rim_and_keeps_it_on_the_surface() {
+    let toml = r#"
+        name = "rim"
+        [domain]
+        resolution = 32
+        [solver]
+        method = "levelset"
+        [output]
+        mesh = true
+        [[liquid]]
+        shape = "cylinder"
+        from = [0.5, 0.3, 0.5]
+        to = [0.5, 0.6, 0.5]
+        radius = 0.3
+        [[liquid]]
+        shape = "cylinder"
+        from = [0.5, 0.2, 0.5]
+        to = [0.5, 0.7, 0.5]
+        radius = 0.269
+        subtract = true
+        "#;
+    let h = 1.0 / 32.0;
+    let mut measured = Vec::new();
+    for relax in ["0", "6"] {
+        let sim = Simulation::new(scene(toml, &[&format!("output.mesh_relax={relax}")])).unwrap();
+        let m = output::surface_mesh(&sim);
+        assert_closed(&m.triangles);
+        let verts: Vec<[f32; 6]> = m
+            .vertices
+            .iter()
+            .zip(&m.normals)
+            .map(|(p, n)| [p[0], p[1], p[2], n[0], n[1], n[2]])
+            .collect();
+        // Distance (cells) to the nearer wall face, for vertices on the walls away from the
+        // rim's top and bottom (the dihedral too: their edges are the rim's own).
+        let off: Vec<f64> = m
+            .vertices
+            .iter()
+            .filter(|p| p[1] > 0.33 && p[1] < 0.57)
+            .map(|p| {
+                let r = ((p[0] as f64 - 0.5).powi(2) + (p[2] as f64 - 0.5).powi(2)).sqrt();
+                (r - 0.3).abs().min((r - 0.269).abs()) / h
+            })
+            .collect();
+        let mean_off = off.iter().sum::<f64>() / off.len() as f64;
+        let worst_off = off.iter().copied().fold(0.0, f64::max);
+        measured.push((
+            enclosed_volume(&verts, &m.triangles),
+            mean_dihedral(&m.vertices, &m.triangles, h as f32),
+            mean_off,
+            worst_off,
+        ));
+    }
+    let [(v0, rough0, mean0, worst0), (v3, rough3, mean3, worst3)] = measured[..] else {
+        unreachable!()
+    };
+    eprintln!(
+        "rim: volume {v0:.6} -> {v3:.6} m³, mean dihedral {rough0:.2}° -> {rough3:.2}°, \
+         off the wall mean {mean0:.3} -> {mean3:.3} cells, worst {worst0:.3} -> {worst3:.3}"
+    );
+    assert!(
+        rough3 < 0.7 * rough0,
+        "mean dihedral {rough0}° -> {rough3}°"
+    );
+    assert!((v3 / v0 - 1.0).abs() < 0.01, "volume {v0} -> {v3}");
+    assert!(
+        mean3 <= mean0 + 0.02,
+        "mean distance {mean0} -> {mean3} cells"
+    );
+    assert!(worst3 < 0.5, "a relaxed vertex {worst3} cells off the wall");
+}
+
+/// Pieces that appear and vanish between consecutive mesh frames, as `tools/mesh_check.py`
+/// counts them (each piece followed by its vertices' velocities).
+fn blinks(files: &[std::path::PathBuf]) -> u32 {
+    let out = std::process::Command::new("python3")
+        .arg(repo_path("tools/mesh_check.py"))
+        .args(files)
+        .output()
+        .expect("python3 runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    let count = |line: &str, key: &str| -> u32 {
+        let Some(at) = line.find(&format!("\"{key}\": ")) else {
+            return 0;
+        };
+        let rest = &line[at + key.len() + 4..];
+        rest[..rest.find([',', '}']).unwrap()]
+            .trim()
+            .parse()
+            .unwrap()
+    };
+    text.lines()
+        .map(|l| count(l, "appeared") + count(l, "vanished"))
+        .sum()
+}
+
+/// The obstacle course at 64, frames 12 to 17: the splash off the ramp throws drops the grid
+/// cannot hold. With every piece kept (`output.mesh_min_piece = 0`) specks of hundredths of a
+/// cell come and go between frames; the default leaves out pieces under half a cell³, and the
+/// mesh blinks a quarter as often or less. Measured: 23 pieces appearing or vanishing over the
+/// five frame changes with every piece kept, 3 by default (at 96: 34 and 5 over frames 13–16).
+#[test]
+fn specks_are_left_out_so_few_pieces_blink_in_a_splash() {
+    let mut sim = Simulation::new(repo_scene(
+        "obstacle_course.toml",
+        &["domain.resolution=64", "output.mesh=true"],
+    ))
+    .unwrap();
+    run_frames(&mut sim, 11);
+    let (all, kept) = (scratch("blink-all"), scratch("blink-default"));
+    let mut files = (Vec::new(), Vec::new());
+    for _ in 0..6 {
+        run_frames(&mut sim, 1);
+        let n = output::file_number(&sim);
+        for (dir, min, list) in [(&all, 0.0, &mut files.0), (&kept, 0.5, &mut files.1)] {
+            sim.scene.output.mesh_min_piece = min;
+            output::write_extras(&sim, dir).unwrap();
+            list.push(output::mesh_path(dir, "obstacle_course", n));
+        }
+    }
+    let (every, default) = (blinks(&files.0), blinks(&files.1));
+    eprintln!("pieces appearing or vanishing: {every} with every piece kept, {default} by default");
+    assert!(
+        every >= 10,
+        "only {every} blinks with every piece kept: the test shows nothing"
+    );
+    assert!(
+        4 * default <= every,
+        "{default} blinks by default against {every}"
     );
 }

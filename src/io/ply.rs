@@ -1,21 +1,32 @@
 //! Binary little-endian PLY files: particle clouds and triangle meshes, for renderers that take
 //! points or meshes rather than volumes.
 
-/// The simulation box a file's geometry lies in (world corners, m), written as the header
-/// comment `comment domain x0 y0 z0 x1 y1 z1` so a renderer can frame the domain, and whether
-/// the file's z axis is up (`comment up z`; y otherwise).
-pub type DomainBox = ([f64; 3], [f64; 3], bool);
+/// Where and when a file's geometry lies, written as header comments: the simulation box (world
+/// corners, m: `comment domain x0 y0 z0 x1 y1 z1`) so a renderer can frame the domain, whether
+/// the file's z axis is up (`comment up z`; y otherwise), and the simulated time of the frame
+/// (`comment time T`, s) so frames can be followed by their velocities.
+#[derive(Clone, Copy, Debug)]
+pub struct Framing {
+    /// The box's low corner (m).
+    pub lo: [f64; 3],
+    /// The box's high corner (m).
+    pub hi: [f64; 3],
+    /// Whether the file's z axis is up.
+    pub z_up: bool,
+    /// Simulated time of the frame (s).
+    pub time: f64,
+}
 
 /// A PLY header for `vertices` vertices with `props` float properties, optional extra lines.
 fn header(
-    domain: DomainBox,
+    framing: Framing,
     vertices: usize,
     props: &[&str],
     extra_vertex: &[&str],
     faces: Option<usize>,
 ) -> Vec<u8> {
     let mut h = String::from("ply\nformat binary_little_endian 1.0\ncomment written by exnb\n");
-    let (lo, hi, z_up) = domain;
+    let Framing { lo, hi, z_up, time } = framing;
     h += &format!(
         "comment domain {} {} {} {} {} {}\n",
         lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]
@@ -23,6 +34,7 @@ fn header(
     if z_up {
         h += "comment up z\n";
     }
+    h += &format!("comment time {time}\n");
     h += &format!("element vertex {vertices}\n");
     for p in props {
         h += &format!("property float {p}\n");
@@ -40,7 +52,7 @@ fn header(
 /// Particles: world position (m), velocity (m/s), radius (m), a ballistic flag and, where
 /// given, an id per particle (`uint`: the low 32 bits of exnb's 64-bit id).
 pub fn particles(
-    domain: DomainBox,
+    framing: Framing,
     pos: &[[f32; 3]],
     vel: &[[f32; 3]],
     radius: f32,
@@ -52,7 +64,7 @@ pub fn particles(
         None => &["property uchar ballistic"],
     };
     let mut out = header(
-        domain,
+        framing,
         pos.len(),
         &["x", "y", "z", "vx", "vy", "vz", "radius"],
         extra,
@@ -74,7 +86,7 @@ pub fn particles(
 /// A triangle mesh with per-vertex normals and, where given, velocities (`vx vy vz`, m/s: what a
 /// renderer needs for motion blur).
 pub fn mesh(
-    domain: DomainBox,
+    framing: Framing,
     vertices: &[[f32; 3]],
     normals: &[[f32; 3]],
     velocities: Option<&[[f32; 3]]>,
@@ -85,7 +97,7 @@ pub fn mesh(
     } else {
         &["x", "y", "z", "nx", "ny", "nz"]
     };
-    let mut out = header(domain, vertices.len(), props, &[], Some(triangles.len()));
+    let mut out = header(framing, vertices.len(), props, &[], Some(triangles.len()));
     out.reserve(vertices.len() * 4 * props.len() + triangles.len() * 13);
     for (i, (v, n)) in vertices.iter().zip(normals).enumerate() {
         let vel = velocities.map_or(&[][..], |u| &u[i][..]);

@@ -600,6 +600,18 @@ fn validate_output(o: &OutputParams, src: &str) -> Result<(), SceneError> {
         "expected 1 or 2",
     )?;
     check(
+        o.mesh_relax <= MAX_MESH_RELAX,
+        src,
+        "output.mesh_relax",
+        &format!("expected 0 to {MAX_MESH_RELAX} rounds of mesh smoothing (0 = off)"),
+    )?;
+    check(
+        o.mesh_min_piece.is_finite() && o.mesh_min_piece >= 0.0,
+        src,
+        "output.mesh_min_piece",
+        "expected a volume in cells³ of 0 or more (0 keeps every piece)",
+    )?;
+    check(
         o.start_frame <= MAX_START_FRAME,
         src,
         "output.start_frame",
@@ -612,6 +624,10 @@ fn validate_output(o: &OutputParams, src: &str) -> Result<(), SceneError> {
         &format!("expected 0 to {MAX_SMOOTH} steps of smoothing (0 = off)"),
     )
 }
+
+/// Most mesh smoothing rounds a scene may ask for: each is a pass over every vertex, and past a
+/// few the quarter-cell hold is all that shapes the mesh.
+const MAX_MESH_RELAX: u32 = 10;
 
 /// Most smoothing steps a scene may ask for: past it, drops a few cells across are gone.
 const MAX_SMOOTH: u32 = 20;

@@ -234,8 +234,23 @@ pub struct OutputParams {
     pub mesh: bool,
     /// Mesh sampling: 1 = simulation resolution, 2 = twice as fine.
     pub mesh_resolution: u32,
+    /// Rounds of λ|μ smoothing of the mesh's vertices, held within a quarter cell of the
+    /// surface (0: vertices on the lattice's edges). Left out of the resolved scene when it is
+    /// the default.
+    #[serde(skip_serializing_if = "is_default_mesh_relax")]
+    pub mesh_relax: u32,
+    /// Closed mesh pieces enclosing less than this many cells³ are left out of the mesh (specks
+    /// the grid cannot hold, which blink from frame to frame; the particles keep them). Left out
+    /// of the resolved scene when it is the default.
+    #[serde(skip_serializing_if = "is_default_mesh_min_piece")]
+    pub mesh_min_piece: f32,
     /// Write a binary PLY of the particles per frame (particle methods).
     pub particles: bool,
+    /// Write a binary PLY of the spray alone (the ballistic particles) per frame, for renderers
+    /// whose importers drop the particle file's `ballistic` flag. Left out of the resolved
+    /// scene when off.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub spray: bool,
     /// Write a checkpoint every this many frames so `--resume` can continue (0 = never).
     pub checkpoint_every: u32,
     /// The file number of the initial state (t = 0): frame n of the run is file
@@ -303,7 +318,26 @@ fn is_default_start_frame(v: &u32) -> bool {
     *v == DEFAULT_START_FRAME
 }
 
+/// `output.mesh_relax` unless a scene says otherwise.
+pub const DEFAULT_MESH_RELAX: u32 = 6;
+
+fn is_default_mesh_relax(v: &u32) -> bool {
+    *v == DEFAULT_MESH_RELAX
+}
+
+/// `output.mesh_min_piece` unless a scene says otherwise: a drop about a cell across.
+pub const DEFAULT_MESH_MIN_PIECE: f32 = 0.5;
+
+fn is_default_mesh_min_piece(v: &f32) -> bool {
+    *v == DEFAULT_MESH_MIN_PIECE
+}
+
 impl OutputParams {
+    /// Whether frames write meshes or particle files (which read the whole state).
+    pub fn writes_extras(&self) -> bool {
+        self.mesh || self.particles || self.spray
+    }
+
     /// The number in the file names of frame `frame` (0: the initial state).
     pub fn file_number(&self, frame: u32) -> u32 {
         self.start_frame.saturating_add(frame)
@@ -346,6 +380,9 @@ impl Default for OutputParams {
             half: false,
             mesh: false,
             mesh_resolution: 1,
+            mesh_relax: DEFAULT_MESH_RELAX,
+            mesh_min_piece: DEFAULT_MESH_MIN_PIECE,
+            spray: false,
             particles: false,
             checkpoint_every: 1,
             start_frame: DEFAULT_START_FRAME,

@@ -5,10 +5,15 @@
 //! mesh has no cracks. Vertices on the same lattice edge are welded by a sort of their edge keys, so
 //! a closed liquid gives a closed (watertight) mesh. The lattice's last layer at a wall lies on
 //! the wall plane and holds φ of the cell inside lifted above zero, which closes the mesh on the
-//! plane with no vertex outside the box.
+//! plane with no vertex outside the box. Specks the grid cannot hold are left out ([`pieces`]) and
+//! the vertices relaxed off the lattice's pattern, within a quarter cell of the surface
+//! ([`relax`]).
+
+mod pieces;
+mod relax;
 
 use crate::grid::Domain;
-use crate::grid::{tile_of, tile_origin, Coord, Field, Sampler, Topology};
+use crate::grid::{tile_origin, Coord, Field, Sampler, Topology};
 use crate::vec3::{cross, dot, norm, sub};
 use rayon::prelude::*;
 
@@ -40,9 +45,20 @@ const TETS: [[usize; 4]; 6] = [
     [0, 4, 6, 7],
 ];
 
-/// The zero crossing of `phi` sampled `sub` times per cell (1 or 2).
-pub fn extract(topo: &Topology, domain: &Domain, phi: &Field<f32>, sub: u32) -> Mesh {
-    let s = sub.max(1) as i32;
+/// How a mesh is drawn from a level set.
+#[derive(Clone, Copy, Debug)]
+pub struct Settings {
+    /// Lattice nodes per cell along each axis (1 or 2).
+    pub samples: u32,
+    /// Rounds of λ|μ smoothing of the vertices (0: left on the lattice's edges).
+    pub relax: u32,
+    /// Closed pieces enclosing less than this (cells³) are left out.
+    pub min_piece: f32,
+}
+
+/// The zero crossing of `phi`, drawn as `settings` say.
+pub fn extract(topo: &Topology, domain: &Domain, phi: &Field<f32>, settings: Settings) -> Mesh {
+    let s = settings.samples.max(1) as i32;
     let hi = [
         (domain.cells[0] - 1) as f32,
         (domain.cells[1] - 1) as f32,
@@ -61,6 +77,9 @@ pub fn extract(topo: &Topology, domain: &Domain, phi: &Field<f32>, sub: u32) -> 
         .collect();
     let (mut vertices, triangles) = weld(&parts);
     walls.clip(&mut vertices);
+    let (mut vertices, triangles) =
+        pieces::drop_small_pieces(vertices, triangles, settings.min_piece);
+    relax::relax(topo, phi, &walls, &mut vertices, &triangles, settings.relax);
     let faces = face_normals(&vertices, &triangles);
     let normals = normals(topo, phi, &walls, &vertices, &faces);
     Mesh {
@@ -259,6 +278,23 @@ impl Walls {
         }
     }
 
+    /// φ's gradient at `p` (m per cell): central differences half a cell each way, of φ closed
+    /// on the walls, the stencil shortened at a wall plane.
+    fn gradient(&self, sm: &Sampler, p: [f32; 3]) -> [f32; 3] {
+        let d = 0.5f32;
+        std::array::from_fn(|a| {
+            let (mut lo, mut up) = (p, p);
+            lo[a] = (lo[a] - d).max(-0.5);
+            up[a] = (up[a] + d).min(self.hi[a] + 0.5);
+            let span = up[a] - lo[a];
+            if span > 0.0 {
+                (self.closed(sm, up) - self.closed(sm, lo)) / span
+            } else {
+                0.0
+            }
+        })
+    }
+
     /// Moves the vertices a hair past a wall plane onto it.
     fn clip(&self, vertices: &mut [[f32; 3]]) {
         for v in vertices {
@@ -310,22 +346,8 @@ fn normals(
         .par_iter()
         .zip(faces)
         .map(|(&p, &f)| {
-            let slot = topo
-                .slot(tile_of(crate::particles::cell_of(inside(p))))
-                .unwrap_or(0);
-            let sm = Sampler::new(phi, topo, slot);
-            let d = 0.5f32;
-            let g = unit(std::array::from_fn(|a| {
-                let (mut lo, mut up) = (p, p);
-                lo[a] = (lo[a] - d).max(-0.5);
-                up[a] = (up[a] + d).min(hi[a] + 0.5);
-                let span = up[a] - lo[a];
-                if span > 0.0 {
-                    (walls.closed(&sm, up) - walls.closed(&sm, lo)) / span
-                } else {
-                    0.0
-                }
-            }));
+            let sm = relax::sampler_at(topo, phi, walls, p);
+            let g = unit(walls.gradient(&sm, p));
             let Some(wall) = cap_normal(p, hi) else {
                 return agree_with_faces(g, f);
             };
@@ -352,7 +374,16 @@ const SEAM: f32 = 0.1;
 /// `ON_WALL` (at an edge of the box, the mean of its two walls'): a cap is flat, and φ's
 /// gradient there says nothing about it (it shaded as stripes).
 fn cap_normal(p: [f32; 3], hi: [f32; 3]) -> Option<[f32; 3]> {
-    let on: [f32; 3] = std::array::from_fn(|a| {
+    let on = on_wall(p, hi);
+    (on != [0.0; 3]).then(|| {
+        let len = norm(on);
+        on.map(|c| c / len)
+    })
+}
+
+/// Per axis, −1 or 1 where `p` lies on the low or high wall plane (within `ON_WALL`), else 0.
+fn on_wall(p: [f32; 3], hi: [f32; 3]) -> [f32; 3] {
+    std::array::from_fn(|a| {
         if p[a] < -0.5 + ON_WALL {
             -1.0
         } else if p[a] > hi[a] + 0.5 - ON_WALL {
@@ -360,10 +391,6 @@ fn cap_normal(p: [f32; 3], hi: [f32; 3]) -> Option<[f32; 3]> {
         } else {
             0.0
         }
-    });
-    (on != [0.0; 3]).then(|| {
-        let len = norm(on);
-        on.map(|c| c / len)
     })
 }
 
@@ -429,11 +456,21 @@ fn march_tet(
     key: &dyn Fn(usize) -> u64,
     out: &mut Vec<[Corner; 3]>,
 ) {
-    let inside: Vec<usize> = tet.iter().copied().filter(|&c| cv[c] < 0.0).collect();
-    let outside: Vec<usize> = tet.iter().copied().filter(|&c| cv[c] >= 0.0).collect();
-    if inside.is_empty() || outside.is_empty() {
+    let (mut inside, mut outside) = ([0usize; 4], [0usize; 4]);
+    let (mut ni, mut no) = (0, 0);
+    for &c in tet {
+        if cv[c] < 0.0 {
+            inside[ni] = c;
+            ni += 1;
+        } else {
+            outside[no] = c;
+            no += 1;
+        }
+    }
+    if ni == 0 || no == 0 {
         return;
     }
+    let (inside, outside) = (&inside[..ni], &outside[..no]);
     let cross = |a: usize, b: usize| -> Corner {
         let (ka, kb) = (key(a), key(b));
         // The same edge gives the same vertex whichever tile or tetrahedron computes it.
@@ -459,7 +496,7 @@ fn march_tet(
         }
         c
     };
-    let (ci, co) = (centroid(&inside), centroid(&outside));
+    let (ci, co) = (centroid(inside), centroid(outside));
     let outward = [co[0] - ci[0], co[1] - ci[1], co[2] - ci[2]];
     let mut emit = |a: Corner, b: Corner, c: Corner| {
         let n = crate::vec3::cross(sub(b.1, a.1), sub(c.1, a.1));

@@ -414,3 +414,77 @@ fn a_z_up_frame_renders_as_the_y_up_one() {
         assert!((shares[k] - shares[k + 2]).abs() < 0.01, "{shares:?}");
     }
 }
+
+/// The liquid's pixels (blue dominant) of a picture, and their centroid (pixels).
+fn liquid_mask(png: &Path) -> (Vec<bool>, [f64; 2]) {
+    let (w, _, px) = decode_png(&std::fs::read(png).unwrap());
+    let mask: Vec<bool> = px
+        .iter()
+        .map(|p| p[2] as i32 > p[0] as i32 + 40 && p[2] as i32 > p[1] as i32 + 10)
+        .collect();
+    let (mut sum, mut n) = ([0.0f64; 2], 0.0);
+    for (i, _) in mask.iter().enumerate().filter(|(_, &m)| m) {
+        sum[0] += (i % w) as f64;
+        sum[1] += (i / w) as f64;
+        n += 1.0;
+    }
+    (mask, [sum[0] / n, sum[1] / n])
+}
+
+/// A VDB frame renders where its mesh does: Blender 3.4's Volume to Mesh draws the surface half a
+/// voxel along each index axis off OpenVDB's own mesher, and render.py moves it back. A ball of
+/// radius 8 cells (32 a metre, level set, unsmoothed) rendered from its VDB and from its PLY at
+/// 480x270: the liquid's pixels overlap (IoU) at least 0.97 and their centroids lie within half
+/// a pixel (measured at 640x360: IoU 0.990 and 0.1 px; without the move 0.937 and 1.6 px).
+#[test]
+fn a_vdb_frame_renders_where_its_mesh_does() {
+    if !blender_present() {
+        eprintln!("skipped: Blender is not installed (tools/install-test-deps.sh installs it)");
+        return;
+    }
+    let dir = scratch("render-vdb-ply");
+    let scene = dir.join("ball.toml");
+    std::fs::write(
+        &scene,
+        "name = \"ball\"\n[domain]\nresolution = 32\n[solver]\nmethod = \"levelset\"\n\
+         [output]\nmesh = true\nsmooth = 0\n[[liquid]]\nshape = \"sphere\"\n\
+         center = [0.5, 0.5, 0.5]\nradius = 0.25\n",
+    )
+    .unwrap();
+    let out = dir.join("out");
+    let run = exnb_run(&[
+        "run",
+        &scene.display().to_string(),
+        "--frames",
+        "0",
+        "--quiet",
+        "--out",
+        &out.display().to_string(),
+    ]);
+    assert_eq!(run.code, 0, "{}", run.stderr);
+    let mut masks = Vec::new();
+    for file in ["ball.0001.vdb", "ball.0001.ply"] {
+        let png = dir.join(format!("{file}.png"));
+        let (f, p) = (
+            out.join(file).display().to_string(),
+            png.display().to_string(),
+        );
+        let (code, err) = render(&[&f, "-o", &p, "--size", "480x270", "--samples", "4"]);
+        assert_eq!(code, 0, "{err}");
+        masks.push(liquid_mask(&png));
+    }
+    let ((a, ca), (b, cb)) = (&masks[0], &masks[1]);
+    let both = a.iter().zip(b).filter(|(x, y)| **x && **y).count() as f64;
+    let either = a.iter().zip(b).filter(|(x, y)| **x || **y).count() as f64;
+    let shift = [ca[0] - cb[0], ca[1] - cb[1]];
+    eprintln!(
+        "vdb against ply: IoU {:.3}, centroid shift {shift:?} px",
+        both / either
+    );
+    assert!(either > 2000.0, "the ball covers only {either} pixels");
+    assert!(both / either >= 0.97, "IoU {:.3}", both / either);
+    assert!(
+        shift[0].abs() < 0.5 && shift[1].abs() < 0.5,
+        "centroids {shift:?} px apart"
+    );
+}

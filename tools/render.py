@@ -160,9 +160,26 @@ def vdb_grids(path):
                 meta[key] = struct.unpack("<3d", value)
             elif kind == "string":
                 meta[key] = value.decode("utf-8", "replace")
+        meta["__index_to_world"] = index_axes(g)
         grids[name.split("\x1e")[0]] = meta
         r.at = end
     return grids
+
+
+def index_axes(g):
+    """The world vectors of a grid's three index axes (one voxel each), from the transform that
+    follows its metadata: OpenVDB's scale-translate maps store the translation then the scale,
+    an AffineMap its 4x4 matrix (row vectors: world = index * M)."""
+    kind = g.string()
+    if kind in ("UniformScaleTranslateMap", "ScaleTranslateMap", "UniformScaleMap", "ScaleMap"):
+        if kind.endswith("TranslateMap"):
+            g.take(24)  # translation
+        s = struct.unpack("<3d", g.take(24))
+        return ((s[0], 0.0, 0.0), (0.0, s[1], 0.0), (0.0, 0.0, s[2]))
+    if kind == "AffineMap":
+        m = struct.unpack("<16d", g.take(128))
+        return tuple(tuple(m[4 * i + j] for j in range(3)) for i in range(3))
+    return None
 
 
 def ply_header(path):
@@ -294,7 +311,11 @@ def set_velocity(mesh, vel):
 
 
 def volume_mesh(bpy, path, grid, name, mat, root):
-    """A mesh object of `grid` in the VDB at `path`, by Blender's Volume to Mesh modifier."""
+    """A mesh object of `grid` in the VDB at `path`, by Blender's Volume to Mesh modifier.
+    Blender 3.4 draws it half a voxel along each index axis off where OpenVDB's own mesher
+    (`convertToQuads`) and exnb's PLY put it (a ball at 32 cells: its mesh's centre 1/64 m off on
+    every axis); the volume object is moved back by that half voxel (the modifier keeps the
+    volume's placement relative to the mesh object, so moving the mesh would change nothing)."""
     vol = bpy.data.volumes.new(name + "_volume")
     vol.filepath = os.path.abspath(path)
     vobj = bpy.data.objects.new(name + "_volume", vol)
@@ -311,6 +332,9 @@ def volume_mesh(bpy, path, grid, name, mat, root):
     mod.resolution_mode = "GRID"
     mod.threshold = 0.0
     mod.use_smooth_shade = True
+    axes = vdb_grids(path).get(grid, {}).get("__index_to_world")
+    if axes:
+        vobj.location = tuple(-0.5 * sum(axes[i][j] for i in range(3)) for j in range(3))
     obj.data.materials.append(mat)
     return obj
 

@@ -45,6 +45,14 @@ pub trait Halo: Sync {
     /// As [`Halo::refresh_bytes`], for every ghost slot.
     fn refresh_all_bytes(&self, data: &mut [u8], per_slot: usize);
 
+    /// As [`Halo::refresh_bytes`], but only each ghost tile's layer of voxels that faces an owned
+    /// tile across a tile face: all that a stencil reaching one voxel along each axis (the
+    /// 7-point Laplacian of the pressure solves) reads, an eighth of a tile or less. `per_slot`
+    /// is a whole tile of values. By default the near ghosts are refreshed whole.
+    fn refresh_faces_bytes(&self, data: &mut [u8], per_slot: usize) {
+        self.refresh_bytes(data, per_slot)
+    }
+
     /// The sum of `parts` (one per slot of `topology`) over every owned slot of every process, added
     /// in the order of the tiles' coordinates: the order one process adds them in.
     fn sum(&self, topology: &Topology, parts: &[f64]) -> f64;
@@ -98,6 +106,13 @@ impl dyn Halo + '_ {
     /// their owners' values.
     pub fn refresh<T: Plain>(&self, f: &mut Field<T>) {
         self.refresh_slice(f.tiles_mut().as_flattened_mut(), TILE_VOXELS);
+    }
+
+    /// Overwrites the voxels of the ghost tiles of `f` that face this process's own tiles
+    /// across a tile face (see [`Halo::refresh_faces_bytes`]) with their owners' values.
+    pub fn refresh_faces<T: Plain>(&self, f: &mut Field<T>) {
+        let per = TILE_VOXELS * std::mem::size_of::<T>();
+        self.refresh_faces_bytes(bytes_of(f.tiles_mut().as_flattened_mut()), per);
     }
 
     /// Overwrites every ghost tile of `f` with its owner's values.

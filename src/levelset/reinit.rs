@@ -196,7 +196,8 @@ fn sweep_until_settled(
                 marks[s] = 1.0;
             }
         }
-        halo.refresh(phi);
+        // The next sweep's upwind stencil reads one cell along each axis: the facing layers.
+        halo.refresh_faces(phi);
         halo.refresh_slice(&mut marks, 1);
         let mut next = vec![false; work.len()];
         for (s, _) in marks.iter().enumerate().filter(|(_, &m)| m > 0.0) {
@@ -214,6 +215,8 @@ fn sweep_until_settled(
             break;
         }
     }
+    // What reads φ after reaches further: the near ghosts whole again.
+    halo.refresh(phi);
     done
 }
 

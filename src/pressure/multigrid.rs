@@ -264,7 +264,8 @@ impl<'a> Multigrid<'a> {
         // ones (or it may own none there).
         c.halo.refresh_all(&mut xc);
         prolong_add(topo, op, c, &xc, x);
-        halo.refresh(x);
+        // What reads x next (the smoother, the residual) reaches one cell along each axis.
+        halo.refresh_faces(x);
         let next = &mut below[0];
         next.x = xc;
         next.b = bc;
@@ -520,7 +521,8 @@ fn rbgs(
             // SAFETY: one task per tile of the pass, each writing only its own tile's cells of
             // `colour` (see `ColourPass`).
             .for_each(|&s| unsafe { relax_tile(&shared, topo, op, b, s, colour) });
-        halo.refresh(x);
+        // The next colour's stencil reads one cell along each axis: the facing layers.
+        halo.refresh_faces(x);
     }
 }
 

@@ -124,8 +124,9 @@ pub fn pcg(
 }
 
 /// [`pcg`] over this process's share `halo` of the tiles: reductions over every process, the
-/// preconditioned residual refreshed before it spreads, so x and the search direction stay
-/// current within a tile of the owned tiles (further ghosts may go stale). Collective.
+/// preconditioned residual's layers facing the owned tiles refreshed before it spreads, so x and
+/// the search direction stay current there, all A's stencil reads (the rest of the ghosts goes
+/// stale; the callers refresh x whole when the solve is done). Collective.
 #[allow(clippy::too_many_arguments)]
 fn pcg_on(
     topology: &Topology,
@@ -163,7 +164,8 @@ fn pcg_on(
     }
     let mut z = Field::new(topology, 0.0f32);
     pre.apply(topology, &r, &mut z);
-    halo.refresh(&mut z);
+    // The search direction is made of z and read only by A's 7-point stencil.
+    halo.refresh_faces(&mut z);
     let mut p = z.clone();
     let mut rz = dot(&r, &z);
     let mut it = 0;
@@ -189,7 +191,7 @@ fn pcg_on(
             };
         }
         pre.apply(topology, &r, &mut z);
-        halo.refresh(&mut z);
+        halo.refresh_faces(&mut z);
         let rz_new = dot(&r, &z);
         let beta = (rz_new / rz) as f32;
         rz = rz_new;

@@ -412,6 +412,8 @@ pub struct Layout {
     all: Plan,
     /// The ghost tiles within one tile of an owned one.
     near: Plan,
+    /// The ghost tiles across a face from an owned one, each with the faces it shows them.
+    faces: Plan,
     /// The owner of every tile of the topology.
     owners: HashMap<Coord, u32>,
 }
@@ -423,6 +425,7 @@ impl Layout {
             owned: Vec::new(),
             all: Plan::default(),
             near: Plan::default(),
+            faces: Plan::default(),
             owners: HashMap::new(),
         }
     }
@@ -452,14 +455,17 @@ impl Layout {
                     .any(|&n| n != crate::grid::NO_SLOT && owned[n as usize])
             })
             .collect();
-        let plan = |slots: &[usize]| Plan::new(comm, local, &owners, slots);
+        let plan = |slots: &[usize]| Plan::new(comm, local, &owners, slots, None);
         let all = plan(&ghosts);
+        let (facing, masks) = facing_owned(local, &owned, &near);
+        let faces = Plan::new(comm, local, &owners, &facing, Some(&masks));
         let near = plan(&near);
         Layout {
             comm: Some(comm.clone()),
             owned,
             all,
             near,
+            faces,
             owners,
         }
     }
@@ -474,32 +480,88 @@ impl Layout {
 struct Plan {
     send: Vec<Vec<u32>>,
     recv: Vec<Vec<u32>>,
+    /// Per slot of `send` and `recv`, the tile faces refreshed (bit 2a for the layer at local
+    /// coordinate 0 along axis a, 2a + 1 for the layer at 7); empty: whole tiles.
+    send_faces: Vec<Vec<u8>>,
+    recv_faces: Vec<Vec<u8>>,
+}
+
+/// The ghost slots of `near` across a tile face from an owned tile, and for each the faces that
+/// show the owned tiles.
+fn facing_owned(local: &Topology, owned: &[bool], near: &[usize]) -> (Vec<usize>, Vec<u8>) {
+    let mut slots = Vec::new();
+    let mut masks = Vec::new();
+    for &s in near {
+        let t = local.coord(s);
+        let mut mask = 0u8;
+        for a in 0..3 {
+            for (side, step) in [(0, -1), (1, 1)] {
+                let mut n = t;
+                n[a] += step;
+                if local.slot(n).is_some_and(|o| owned[o]) {
+                    mask |= 1 << (2 * a + side);
+                }
+            }
+        }
+        if mask != 0 {
+            slots.push(s);
+            masks.push(mask);
+        }
+    }
+    (slots, masks)
+}
+
+/// The voxels (offsets in a tile) of face `f` (see [`Plan::send_faces`]), in a fixed order.
+fn face_voxels(f: u32) -> impl Iterator<Item = usize> {
+    let (a, layer) = ((f / 2) as usize, 7 * (f % 2) as i32);
+    (0..64).map(move |k| {
+        let (i, j) = (k / 8, k % 8);
+        let c = match a {
+            0 => [layer, i, j],
+            1 => [i, layer, j],
+            _ => [i, j, layer],
+        };
+        crate::grid::voxel_offset(c)
+    })
 }
 
 impl Plan {
-    /// The plan that refreshes `ghosts` (local slots): each owner is asked once. Collective.
+    /// The plan that refreshes `ghosts` (local slots), whole or (`faces`, one mask per ghost)
+    /// only their faces: each owner is asked once. Collective.
     fn new(
         comm: &Counted,
         local: &Topology,
         owners: &HashMap<Coord, u32>,
         ghosts: &[usize],
+        faces: Option<&[u8]>,
     ) -> Plan {
         let n = comm.size();
         let mut recv = vec![Vec::new(); n];
+        let mut recv_faces = vec![Vec::new(); n];
         let mut asks = vec![Vec::new(); n];
-        for &s in ghosts {
+        for (k, &s) in ghosts.iter().enumerate() {
             let t = local.coord(s);
             let p = owners[&t] as usize;
             recv[p].push(s as u32);
             coord_bytes(t, &mut asks[p]);
+            if let Some(m) = faces {
+                recv_faces[p].push(m[k]);
+                asks[p].push(m[k]);
+            }
         }
         let asked = comm.all_to_all(&asks);
+        let record = if faces.is_some() { 13 } else { 12 };
+        let mut send_faces = vec![Vec::new(); n];
         let send = asked
             .iter()
-            .map(|b| {
-                read_coords(b)
-                    .into_iter()
-                    .map(|t| {
+            .enumerate()
+            .map(|(p, b)| {
+                b.chunks_exact(record)
+                    .map(|rec| {
+                        if faces.is_some() {
+                            send_faces[p].push(rec[12]);
+                        }
+                        let t = read_coords(&rec[..12])[0];
                         let s = local
                             .slot(t)
                             .expect("a rank asks only for tiles their owner holds");
@@ -508,7 +570,53 @@ impl Plan {
                     .collect()
             })
             .collect();
-        Plan { send, recv }
+        Plan {
+            send,
+            recv,
+            send_faces,
+            recv_faces,
+        }
+    }
+
+    /// Copies the owners' face layers (as the plan's masks say) into the ghost slots of `data`
+    /// (`per_slot` bytes: a whole tile of values). Collective over the plan's peers.
+    fn refresh_faces(&self, comm: &Counted, data: &mut [u8], per_slot: usize) {
+        let size = per_slot / crate::grid::TILE_VOXELS;
+        let faces_of = |mask: u8| (0..6).filter(move |f| mask & (1 << f) != 0);
+        let mut out = Vec::new();
+        for (p, slots) in self.send.iter().enumerate() {
+            if slots.is_empty() {
+                continue;
+            }
+            let mut b = Vec::new();
+            for (&s, &mask) in slots.iter().zip(&self.send_faces[p]) {
+                let tile = &data[s as usize * per_slot..(s as usize + 1) * per_slot];
+                for v in faces_of(mask).flat_map(face_voxels) {
+                    b.extend_from_slice(&tile[v * size..(v + 1) * size]);
+                }
+            }
+            out.push((p, b));
+        }
+        let to: Vec<(usize, &[u8])> = out.iter().map(|(p, b)| (*p, &b[..])).collect();
+        let layer = 64 * size;
+        let from: Vec<(usize, usize)> = (0..self.recv.len())
+            .filter(|&p| !self.recv[p].is_empty())
+            .map(|p| {
+                let faces: u32 = self.recv_faces[p].iter().map(|m| m.count_ones()).sum();
+                (p, layer * faces as usize)
+            })
+            .collect();
+        let got = comm.exchange(&to, &from);
+        for (&(p, _), b) in from.iter().zip(&got) {
+            let mut at = 0;
+            for (&s, &mask) in self.recv[p].iter().zip(&self.recv_faces[p]) {
+                let tile = &mut data[s as usize * per_slot..(s as usize + 1) * per_slot];
+                for v in faces_of(mask).flat_map(face_voxels) {
+                    tile[v * size..(v + 1) * size].copy_from_slice(&b[at..at + size]);
+                    at += size;
+                }
+            }
+        }
     }
 
     /// Copies the owners' bytes into the ghost slots of `data`, talking only to the ranks this
@@ -642,6 +750,10 @@ impl Halo for Layout {
         self.all.refresh(self.comm(), data, per_slot)
     }
 
+    fn refresh_faces_bytes(&self, data: &mut [u8], per_slot: usize) {
+        self.faces.refresh_faces(self.comm(), data, per_slot)
+    }
+
     fn sum(&self, topology: &Topology, parts: &[f64]) -> f64 {
         let mut mine = Vec::new();
         for (s, &t) in topology.coords().iter().enumerate() {
@@ -755,6 +867,9 @@ impl Halo for Decomposition {
     fn refresh_all_bytes(&self, data: &mut [u8], per_slot: usize) {
         self.layout.refresh_all_bytes(data, per_slot)
     }
+    fn refresh_faces_bytes(&self, data: &mut [u8], per_slot: usize) {
+        self.layout.refresh_faces_bytes(data, per_slot)
+    }
     fn sum(&self, topology: &Topology, parts: &[f64]) -> f64 {
         self.layout.sum(topology, parts)
     }
@@ -828,6 +943,30 @@ mod tests {
             .collect();
         v.sort_unstable();
         v
+    }
+
+    /// A face's 64 voxels are the layer at 0 or 7 along its axis, each once; a ghost tile shows
+    /// the owned tiles exactly the faces it shares with them (none across an edge or corner).
+    #[test]
+    fn face_layers_and_the_faces_a_ghost_shows() {
+        for f in 0..6u32 {
+            let (a, layer) = ((f / 2) as usize, 7 * (f % 2) as i32);
+            let mut v: Vec<usize> = face_voxels(f).collect();
+            assert!(v.iter().all(|&n| crate::grid::local_coord(n)[a] == layer));
+            v.sort_unstable();
+            v.dedup();
+            assert_eq!(v.len(), 64, "face {f}");
+        }
+        // Owned: the tile at the origin. Ghosts: +x, −y, and the diagonal (1, 1, 0).
+        let topo = Topology::from_tiles(vec![[0, 0, 0], [1, 0, 0], [0, -1, 0], [1, 1, 0]]);
+        let slot = |t: Coord| topo.slot(t).unwrap();
+        let mut owned = vec![false; topo.len()];
+        owned[slot([0, 0, 0])] = true;
+        let near = [slot([1, 0, 0]), slot([0, -1, 0]), slot([1, 1, 0])];
+        let (slots, masks) = facing_owned(&topo, &owned, &near);
+        assert_eq!(slots, vec![slot([1, 0, 0]), slot([0, -1, 0])]);
+        // +x's low x face (bit 0) and −y's high y face (bit 3).
+        assert_eq!(masks, vec![0b1, 0b1000]);
     }
 
     /// On one rank every tile is owned and a decomposition behaves as the whole grid: the same

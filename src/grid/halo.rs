@@ -45,6 +45,18 @@ pub trait Halo: Sync {
     /// As [`Halo::refresh_bytes`], for every ghost slot.
     fn refresh_all_bytes(&self, data: &mut [u8], per_slot: usize);
 
+    /// [`Halo::refresh_bytes`] (or, with `all`, [`Halo::refresh_all_bytes`]) of several per-slot
+    /// arrays with the same `per_slot` at once: one exchange where one each would take as many.
+    fn refresh_many_bytes(&self, data: &mut [&mut [u8]], per_slot: usize, all: bool) {
+        for d in data.iter_mut() {
+            if all {
+                self.refresh_all_bytes(d, per_slot)
+            } else {
+                self.refresh_bytes(d, per_slot)
+            }
+        }
+    }
+
     /// As [`Halo::refresh_bytes`], but only each ghost tile's layer of voxels that faces an owned
     /// tile across a tile face: all that a stencil reaching one voxel along each axis (the
     /// 7-point Laplacian of the pressure solves) reads, an eighth of a tile or less. `per_slot`
@@ -113,6 +125,17 @@ impl dyn Halo + '_ {
     pub fn refresh_faces<T: Plain>(&self, f: &mut Field<T>) {
         let per = TILE_VOXELS * std::mem::size_of::<T>();
         self.refresh_faces_bytes(bytes_of(f.tiles_mut().as_flattened_mut()), per);
+    }
+
+    /// [`refresh`](Self::refresh) (or, with `all`, [`refresh_all`](Self::refresh_all)) of
+    /// several fields in one exchange.
+    pub fn refresh_fields<T: Plain>(&self, fields: &mut [&mut Field<T>], all: bool) {
+        let per = TILE_VOXELS * std::mem::size_of::<T>();
+        let mut data: Vec<&mut [u8]> = fields
+            .iter_mut()
+            .map(|f| bytes_of(f.tiles_mut().as_flattened_mut()))
+            .collect();
+        self.refresh_many_bytes(&mut data, per, all);
     }
 
     /// Overwrites every ghost tile of `f` with its owner's values.
@@ -193,6 +216,9 @@ impl Halo for Deep<'_> {
     }
     fn refresh_all_bytes(&self, data: &mut [u8], per_slot: usize) {
         self.0.refresh_all_bytes(data, per_slot)
+    }
+    fn refresh_many_bytes(&self, data: &mut [&mut [u8]], per_slot: usize, _all: bool) {
+        self.0.refresh_many_bytes(data, per_slot, true)
     }
     fn sum(&self, topology: &Topology, parts: &[f64]) -> f64 {
         self.0.sum(topology, parts)

@@ -619,6 +619,37 @@ impl Plan {
         }
     }
 
+    /// [`Plan::refresh`] of several arrays in one exchange: each slot's bytes of every array in
+    /// turn.
+    fn refresh_many(&self, comm: &Counted, data: &mut [&mut [u8]], per_slot: usize) {
+        let k = data.len();
+        let out = self.messages(|slots, b| {
+            b.reserve(k * per_slot * slots.len());
+            for &s in slots {
+                let s = s as usize;
+                for d in data.iter() {
+                    b.extend_from_slice(&d[s * per_slot..(s + 1) * per_slot]);
+                }
+            }
+        });
+        let to: Vec<(usize, &[u8])> = out.iter().map(|(p, b)| (*p, &b[..])).collect();
+        let from: Vec<(usize, usize)> = (0..self.recv.len())
+            .filter(|&p| !self.recv[p].is_empty())
+            .map(|p| (p, k * per_slot * self.recv[p].len()))
+            .collect();
+        let got = comm.exchange(&to, &from);
+        for (&(p, _), b) in from.iter().zip(&got) {
+            let mut at = 0;
+            for &s in &self.recv[p] {
+                let s = s as usize;
+                for d in data.iter_mut() {
+                    d[s * per_slot..(s + 1) * per_slot].copy_from_slice(&b[at..at + per_slot]);
+                    at += per_slot;
+                }
+            }
+        }
+    }
+
     /// Copies the owners' bytes into the ghost slots of `data`, talking only to the ranks this
     /// one sends to or receives from. Collective over those ranks.
     fn refresh(&self, comm: &Counted, data: &mut [u8], per_slot: usize) {
@@ -754,6 +785,11 @@ impl Halo for Layout {
         self.faces.refresh_faces(self.comm(), data, per_slot)
     }
 
+    fn refresh_many_bytes(&self, data: &mut [&mut [u8]], per_slot: usize, all: bool) {
+        let plan = if all { &self.all } else { &self.near };
+        plan.refresh_many(self.comm(), data, per_slot)
+    }
+
     fn sum(&self, topology: &Topology, parts: &[f64]) -> f64 {
         let mut mine = Vec::new();
         for (s, &t) in topology.coords().iter().enumerate() {
@@ -869,6 +905,9 @@ impl Halo for Decomposition {
     }
     fn refresh_faces_bytes(&self, data: &mut [u8], per_slot: usize) {
         self.layout.refresh_faces_bytes(data, per_slot)
+    }
+    fn refresh_many_bytes(&self, data: &mut [&mut [u8]], per_slot: usize, all: bool) {
+        self.layout.refresh_many_bytes(data, per_slot, all)
     }
     fn sum(&self, topology: &Topology, parts: &[f64]) -> f64 {
         self.layout.sum(topology, parts)

@@ -80,13 +80,12 @@ pub(super) fn apply(
         opened |= d.rate.is_none();
     }
     let filled = !acts.sources.is_empty();
-    if filled || opened {
-        site.halo.refresh(&mut grid.phi);
-    }
     if filled {
-        for v in &mut grid.vel {
-            site.halo.refresh(v);
-        }
+        let [u, v, w] = &mut grid.vel;
+        site.halo
+            .refresh_fields(&mut [&mut grid.phi, u, v, w], false);
+    } else if opened {
+        site.halo.refresh(&mut grid.phi);
     }
     out
 }

@@ -139,10 +139,8 @@ pub fn share_for_heat(grid: &mut FluidGrid, halo: &dyn Halo) {
     if !halo.is_distributed() {
         return;
     }
-    halo.refresh_all(&mut grid.phi);
-    for v in &mut grid.vel {
-        halo.refresh_all(v);
-    }
+    let [u, v, w] = &mut grid.vel;
+    halo.refresh_fields(&mut [&mut grid.phi, u, v, w], true);
 }
 
 /// Grid advection: φ semi-Lagrangian (or MacCormack), velocity MacCormack, the latter only near
@@ -295,8 +293,9 @@ pub fn overwrite_velocity(
     t.time("grid_transfer", || {
         for (a, s) in splats.iter().enumerate() {
             transfer::overwrite(&grid.topology, &grid.phi, &mut grid.vel[a], a, s);
-            halo.refresh(&mut grid.vel[a]);
         }
+        let [u, v, w] = &mut grid.vel;
+        halo.refresh_fields(&mut [u, v, w], false);
     });
 }
 
@@ -640,9 +639,8 @@ pub fn project(
         velocity::enforce_solid(&mut g.vel, &proj.op.weights, pr.solid_velocity);
         pr.particles.then(|| {
             let mut v = velocity::continue_linearly(topo, &g.vel, &proj.valid, &proj.op.weights);
-            for c in &mut v {
-                halo.refresh(c);
-            }
+            let [a, b, c] = &mut v;
+            halo.refresh_fields(&mut [a, b, c], false);
             v
         })
     });

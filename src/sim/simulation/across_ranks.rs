@@ -42,10 +42,8 @@ impl Simulation {
         let long_traces = ring > 1;
         if long_traces {
             let h: &dyn Halo = &*d;
-            h.refresh_all(&mut grid.phi);
-            for v in &mut grid.vel {
-                h.refresh_all(v);
-            }
+            let [u, v, w] = &mut grid.vel;
+            h.refresh_fields(&mut [&mut grid.phi, u, v, w], true);
         }
         long_traces
     }

@@ -400,6 +400,13 @@ fn particle_methods_write_the_same_bytes_on_one_two_and_three_ranks() {
                         assert_eq!(owned, liquid, "{name} {method} {ranks} ranks: {line}");
                     }
                     let r = ranks_record(&out);
+                    // The balance weighs particles by their measured cost, followed from step
+                    // to step: no longer the starting 1, within its bounds.
+                    let w = r["particle_weight"].as_f64().unwrap();
+                    assert!(
+                        w != 1.0 && (0.25..=8.0).contains(&w),
+                        "{name} {method} {ranks} ranks: particle weight {w}"
+                    );
                     let sent: u64 = r["particles_sent"]
                         .as_array()
                         .unwrap()

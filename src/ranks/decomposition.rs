@@ -19,10 +19,18 @@ use hashbrown::{HashMap, HashSet};
 /// Rebalance when the heaviest rank carries this much more than the mean.
 pub const REBALANCE_ABOVE: f64 = 1.1;
 
-/// What a liquid particle weighs in the balance, in active voxels: about what a step spends on
-/// each (the NB-FLIP dam break at 256 on two threads: 1.5 µs of particle stages a particle, 1.2 µs
-/// of grid stages an active voxel).
-pub const PARTICLE_WEIGHT: u64 = 1;
+/// What a liquid particle weighs in the balance, in active voxels, until the run has measured it
+/// ([`Decomposition::weigh_particles`]): about what a step spends on each (the NB-FLIP dam break
+/// at 256 on two threads: 0.7 µs of particle stages a particle, 0.8 µs of the others an active
+/// voxel).
+pub const PARTICLE_WEIGHT: f64 = 1.0;
+
+/// The measured particle weight is kept within these (a step with almost no particles, or
+/// one a rank spent waiting, says little).
+const PARTICLE_WEIGHT_RANGE: (f64, f64) = (0.25, 8.0);
+
+/// Loads are counted in these fractions of an active voxel (integers for the partition).
+const LOAD_UNITS: u64 = 16;
 
 /// What a relocation carries besides the fields (see [`Decomposition::relocate`]).
 #[derive(Clone, Copy)]
@@ -49,6 +57,8 @@ pub struct Decomposition {
     imbalance: f64,
     /// Times the partition was recomputed.
     rebalances: u64,
+    /// What a liquid particle weighs in the balance, in active voxels (measured, followed).
+    particle_weight: f64,
 }
 
 /// How a rank's tiles changed in [`Decomposition::relocate`].
@@ -115,6 +125,7 @@ impl Decomposition {
             layout: Layout::empty(),
             imbalance: imbalance(&loads),
             rebalances: 0,
+            particle_weight: PARTICLE_WEIGHT,
         }
     }
 
@@ -141,6 +152,22 @@ impl Decomposition {
     /// Times the partition was recomputed because the imbalance passed [`REBALANCE_ABOVE`].
     pub fn rebalances(&self) -> u64 {
         self.rebalances
+    }
+
+    /// What a liquid particle weighs in the balance now, in active voxels.
+    pub fn particle_weight(&self) -> f64 {
+        self.particle_weight
+    }
+
+    /// Follows a step's measured particle weight (`measured`: a particle's cost over an active
+    /// voxel's, the same on every rank; 0 for none measured): a third of the way each step,
+    /// within [`PARTICLE_WEIGHT_RANGE`], so one noisy step moves no tiles on its own.
+    pub fn weigh_particles(&mut self, measured: f64) {
+        if measured > 0.0 && measured.is_finite() {
+            let (lo, hi) = PARTICLE_WEIGHT_RANGE;
+            let w = self.particle_weight + (measured.clamp(lo, hi) - self.particle_weight) / 3.0;
+            self.particle_weight = w.clamp(lo, hi);
+        }
     }
 
     /// Ranks this one exchanges ghost tiles with.
@@ -261,13 +288,12 @@ impl Decomposition {
     ) {
         let n = self.comm.size();
         let mut particles: HashMap<Coord, u64> = HashMap::new();
-        let voxels = |t: Coord| mask(t).count() as u64;
+        let voxels = |t: Coord| LOAD_UNITS * mask(t).count() as u64;
+        let per_particle = (LOAD_UNITS as f64 * self.particle_weight).round() as u64;
         let mut loads = self.partition.loads(&self.global, voxels);
         if let Some(c) = carried {
             let mine: u64 = staying.iter().map(|&(s, _)| (c.count)(s)).sum();
-            let all = self
-                .comm
-                .all_gather(&(mine * PARTICLE_WEIGHT).to_le_bytes());
+            let all = self.comm.all_gather(&(mine * per_particle).to_le_bytes());
             for (l, b) in loads.iter_mut().zip(&all) {
                 *l += u64::from_le_bytes(b[..8].try_into().unwrap());
             }
@@ -292,8 +318,7 @@ impl Decomposition {
                 }
             }
         }
-        let weight =
-            |t: Coord| voxels(t) + PARTICLE_WEIGHT * particles.get(&t).copied().unwrap_or(0);
+        let weight = |t: Coord| voxels(t) + per_particle * particles.get(&t).copied().unwrap_or(0);
         self.partition = Partition::balanced(&self.global, weight, n);
         self.imbalance = imbalance(&self.partition.loads(&self.global, weight));
         self.rebalances += 1;

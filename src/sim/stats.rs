@@ -40,7 +40,28 @@ impl Timings {
     pub fn phases(&self) -> &[(&'static str, f64)] {
         &self.phases
     }
+
+    /// Milliseconds of the step spent on its particles ([`PARTICLE_PHASES`]) and on the rest
+    /// of it (the total less those, the output and the gather for it).
+    pub fn particle_and_grid_ms(&self) -> (f64, f64) {
+        let particle: f64 = PARTICLE_PHASES.iter().filter_map(|p| self.get(p)).sum();
+        let apart = ["output", "gather"]
+            .iter()
+            .filter_map(|p| self.get(p))
+            .sum::<f64>();
+        let total = self.get("total").unwrap_or(0.0);
+        (particle, (total - particle - apart).max(0.0))
+    }
 }
+
+/// The phases whose work goes with the particles rather than the grid's voxels.
+pub const PARTICLE_PHASES: [&str; 5] = [
+    "advect",
+    "position_correct",
+    "grid_transfer",
+    "surface_reconstruct",
+    "reseed",
+];
 
 impl Serialize for Timings {
     fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
@@ -179,6 +200,13 @@ pub struct RankStats {
     /// Per rank: particles it sent to another rank (migration) since this process started (a
     /// resumed run counts from its resume).
     pub particles_sent: Vec<u64>,
+    /// What a liquid particle weighed in this step's balance, in active voxels: measured, the
+    /// ranks' particle phases per particle over their other phases per active voxel, followed
+    /// from step to step (1 until a step with particles has been measured).
+    pub particle_weight: f64,
+    /// This step's own measure of it (0 without particles).
+    #[serde(skip)]
+    pub measured_particle_weight: f64,
 }
 
 impl StepStats {

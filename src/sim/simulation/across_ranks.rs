@@ -167,6 +167,7 @@ pub(super) fn rank_stats(
     local: &Topology,
     owned: u64,
     particles: Option<&Particles>,
+    timings: &crate::sim::stats::Timings,
 ) -> RankStats {
     let mine = d.comm().traffic();
     let halo: &dyn Halo = d;
@@ -185,6 +186,9 @@ pub(super) fn rank_stats(
     }
     b.extend_from_slice(&mine_p.to_le_bytes());
     b.extend_from_slice(&sent.to_le_bytes());
+    let (particle_ms, grid_ms) = timings.particle_and_grid_ms();
+    b.extend_from_slice(&particle_ms.to_le_bytes());
+    b.extend_from_slice(&grid_ms.to_le_bytes());
     let all = d.comm().all_gather(&b);
     let word = |r: &Vec<u8>, i: usize| -> [u8; 8] { r[8 * i..8 * i + 8].try_into().unwrap() };
     RankStats {
@@ -202,7 +206,31 @@ pub(super) fn rank_stats(
         ghost_tiles: all.iter().map(|r| u64::from_le_bytes(word(r, 3))).collect(),
         owned_particles: all.iter().map(|r| u64::from_le_bytes(word(r, 5))).collect(),
         particles_sent: all.iter().map(|r| u64::from_le_bytes(word(r, 6))).collect(),
+        particle_weight: d.particle_weight(),
+        measured_particle_weight: measured_weight(&all, word),
     }
+}
+
+/// A particle's cost over an active voxel's this step, from every rank's record (owned voxels
+/// in word 2, particles in 5, particle and other phase milliseconds in 7 and 8); 0 without
+/// particles or time.
+fn measured_weight(all: &[Vec<u8>], word: impl Fn(&Vec<u8>, usize) -> [u8; 8]) -> f64 {
+    let sum_u = |i: usize| {
+        all.iter()
+            .map(|r| u64::from_le_bytes(word(r, i)) as f64)
+            .sum::<f64>()
+    };
+    let sum_f = |i: usize| {
+        all.iter()
+            .map(|r| f64::from_le_bytes(word(r, i)))
+            .sum::<f64>()
+    };
+    let (voxels, particles) = (sum_u(2), sum_u(5));
+    let (particle_ms, grid_ms) = (sum_f(7), sum_f(8));
+    if particles == 0.0 || voxels == 0.0 || particle_ms <= 0.0 || grid_ms <= 0.0 {
+        return 0.0;
+    }
+    (particle_ms / particles) / (grid_ms / voxels)
 }
 
 /// The ghost ring, in tiles, that holds back-traces of `reach` cells and the stencils around them.

@@ -30,6 +30,10 @@ impl Simulation {
         stats.max_local_cfl = travel.fastest * travel.cells_per_speed;
         stats.over_cfl = travel.over_fraction();
         stats.particle_substeps = moved.substeps;
+        // The balance follows the work: the next rebalance weighs particles by what they cost.
+        if let (Some(d), Some(r)) = (self.dist.as_mut(), stats.ranks.as_ref()) {
+            d.weigh_particles(r.measured_particle_weight);
+        }
         stats
     }
 
@@ -89,11 +93,11 @@ impl Simulation {
             max_local_cfl: 0.0,
             over_cfl: 0.0,
             particle_substeps: 0,
-            timings_ms: timings,
             ranks: self
                 .dist
                 .as_ref()
-                .map(|d| rank_stats(d, &g.topology, voxels, self.particles.as_ref())),
+                .map(|d| rank_stats(d, &g.topology, voxels, self.particles.as_ref(), &timings)),
+            timings_ms: timings,
         }
     }
 }

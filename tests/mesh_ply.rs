@@ -872,3 +872,34 @@ fn specks_are_left_out_so_few_pieces_blink_in_a_splash() {
         "{default} blinks by default against {every}"
     );
 }
+
+/// Smoothing the written surface is not stopped by the level set inside obstacles: there the
+/// liquid's surface is extended into the solid (`output.surface_walls = "extend"`), with kinks
+/// the flow moves more than a cell in a step, and counting those cells as liquid thinning away
+/// stopped the obstacle course's smoothing before its first step in every frame (at 96: "stopped
+/// after 0 steps" for the initial state onwards). Its first frames now take both default steps.
+#[test]
+fn smoothing_reads_obstacles_as_no_liquid() {
+    let dir = scratch("smooth-obstacles");
+    let out = exnb_run(&[
+        "run",
+        &repo_path("scenes/obstacle_course.toml")
+            .display()
+            .to_string(),
+        "--resolution",
+        "96",
+        "--frames",
+        "1",
+        "--quiet",
+        "--set",
+        "output.checkpoint_every=0",
+        "--out",
+        &dir.display().to_string(),
+    ]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    assert!(
+        !out.stderr.contains("stopped after"),
+        "smoothing stopped early: {}",
+        out.stderr
+    );
+}

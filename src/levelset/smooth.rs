@@ -73,7 +73,7 @@ pub fn smooth(
         }
         halo.refresh(phi);
         let most = volume_and_slope(topology, domain, phi, solid, -h, halo).0;
-        if most < volume_before || receded(topology, phi, &start, &work, h, halo) {
+        if most < volume_before || receded(topology, phi, &start, &work, solid, h, halo) {
             // Undone: `flowed` holds the tiles as they were.
             for (&s, t) in work.iter().zip(flowed.iter()) {
                 *phi.tile_mut(s) = *t;
@@ -113,12 +113,16 @@ pub fn smooth(
 }
 
 /// Whether a cell of the owned tiles `work` that was liquid in `start` lies more than a cell
-/// further outside in `phi` (the flow is thinning a piece away). Collective.
+/// further outside in `phi` (the flow is thinning a piece away). Cells in `solid` are not
+/// liquid, as the volume does not count them: the level set extended into an obstacle has kinks
+/// there that the flow moves fast, and counting them stopped every frame of the obstacle course
+/// before its first step. Collective.
 fn receded(
     topology: &Topology,
     phi: &Field<f32>,
     start: &[[f32; TILE_VOXELS]],
     work: &[usize],
+    solid: Option<&Field<f32>>,
     h: f32,
     halo: &dyn Halo,
 ) -> bool {
@@ -127,10 +131,10 @@ fn receded(
         .par_iter()
         .map(|&s| {
             let before = &start[s];
-            let n = before
-                .iter()
-                .zip(phi.tile(s).iter())
-                .filter(|(b, a)| **b < 0.0 && **a > **b + h)
+            let nodes = solid.map(|f| f.neighborhood(topology, s));
+            let n = (0..TILE_VOXELS)
+                .filter(|&n| before[n] < 0.0 && phi.tile(s)[n] > before[n] + h)
+                .filter(|&n| !nodes.as_ref().is_some_and(|nb| super::cell_in_solid(nb, n)))
                 .count();
             (s, n as f64)
         })

@@ -105,15 +105,23 @@ fn render(args: &[&str]) -> (i32, String) {
     )
 }
 
+/// Whether the liquid's blue dominates a pixel.
+fn blue(p: &[u8; 3]) -> bool {
+    p[2] as i32 > p[0] as i32 + 40 && p[2] as i32 > p[1] as i32 + 15
+}
+
 /// The share of pixels the liquid's blue dominates.
 fn liquid_share(png: &Path) -> f64 {
     let (w, h, px) = decode_png(&std::fs::read(png).unwrap());
     assert_eq!((w, h), (96, 54));
-    let blue = px
-        .iter()
-        .filter(|p| p[2] as i32 > p[0] as i32 + 40 && p[2] as i32 > p[1] as i32 + 15)
-        .count();
-    blue as f64 / px.len() as f64
+    px.iter().filter(|p| blue(p)).count() as f64 / px.len() as f64
+}
+
+/// Renders `frame` to `png` at `size` with 4 samples, asserting that render.py succeeded.
+fn render_ok(frame: &Path, png: &Path, size: &str) {
+    let (f, p) = (frame.display().to_string(), png.display().to_string());
+    let (code, err) = render(&[&f, "-o", &p, "--size", size, "--samples", "4"]);
+    assert_eq!(code, 0, "{f}: {err}");
 }
 
 #[test]
@@ -151,16 +159,7 @@ fn a_written_frame_renders_to_a_picture_of_the_liquid() {
         "dam_break.0002.particles.ply",
     ] {
         let png = dir.join(format!("{f}.png"));
-        let (code, err) = render(&[
-            &dir.join(f).display().to_string(),
-            "-o",
-            &png.display().to_string(),
-            "--size",
-            "96x54",
-            "--samples",
-            "4",
-        ]);
-        assert_eq!(code, 0, "{f}: {err}");
+        render_ok(&dir.join(f), &png, "96x54");
         let share = liquid_share(&png);
         // The dam break's liquid fills a good part of the frame, but not all of it: a blank or
         // uniform picture fails both ways.
@@ -359,28 +358,22 @@ fn spray_renders_apart_from_the_liquid() {
         }
         out
     };
-    let mut blue = Vec::new();
+    let mut blues = Vec::new();
     for flag in [false, true] {
         let file = dir.join(format!("blobs{}.0001.particles.ply", flag as u8));
         std::fs::write(&file, ply(flag)).unwrap();
         let png = dir.join(format!("blobs{}.png", flag as u8));
-        let (f, p) = (file.display().to_string(), png.display().to_string());
-        let (code, err) = render(&[&f, "-o", &p, "--size", "160x90", "--samples", "4"]);
-        assert_eq!(code, 0, "{err}");
+        render_ok(&file, &png, "160x90");
         let (_, _, px) = decode_png(&std::fs::read(&png).unwrap());
-        blue.push(
-            px.iter()
-                .filter(|p| p[2] as i32 > p[0] as i32 + 40 && p[2] as i32 > p[1] as i32 + 15)
-                .count(),
-        );
+        blues.push(px.iter().filter(|p| blue(p)).count());
     }
     eprintln!(
         "blue pixels: none flagged {}, half flagged {}",
-        blue[0], blue[1]
+        blues[0], blues[1]
     );
-    assert!(blue[0] > 100, "{blue:?}");
-    let share = blue[1] as f64 / blue[0] as f64;
-    assert!((0.25..0.75).contains(&share), "{blue:?}");
+    assert!(blues[0] > 100, "{blues:?}");
+    let share = blues[1] as f64 / blues[0] as f64;
+    assert!((0.25..0.75).contains(&share), "{blues:?}");
 }
 
 /// A run written z up (`output.up = "z"`) renders as the y-up run does: render.py turns what it
@@ -399,12 +392,7 @@ fn a_z_up_frame_renders_as_the_y_up_one() {
         run_default_scene(&out, &["--set", &set, "--set", "output.mesh=true"]);
         for file in ["dam_break.0002.vdb", "dam_break.0002.ply"] {
             let png = dir.join(format!("{up}-{file}.png"));
-            let (f, p) = (
-                out.join(file).display().to_string(),
-                png.display().to_string(),
-            );
-            let (code, err) = render(&[&f, "-o", &p, "--size", "96x54", "--samples", "4"]);
-            assert_eq!(code, 0, "{err}");
+            render_ok(&out.join(file), &png, "96x54");
             shares.push(liquid_share(&png));
         }
     }
@@ -465,12 +453,7 @@ fn a_vdb_frame_renders_where_its_mesh_does() {
     let mut masks = Vec::new();
     for file in ["ball.0001.vdb", "ball.0001.ply"] {
         let png = dir.join(format!("{file}.png"));
-        let (f, p) = (
-            out.join(file).display().to_string(),
-            png.display().to_string(),
-        );
-        let (code, err) = render(&[&f, "-o", &p, "--size", "480x270", "--samples", "4"]);
-        assert_eq!(code, 0, "{err}");
+        render_ok(&out.join(file), &png, "480x270");
         masks.push(liquid_mask(&png));
     }
     let ((a, ca), (b, cb)) = (&masks[0], &masks[1]);

@@ -149,15 +149,20 @@ def measure(path):
 SMALL_PIECE = 100
 
 
+def moved(frame, i, dt, cell):
+    """Vertex `i` of `frame` moved by its velocity for `dt`: the cell (of size `cell`) it falls
+    in, and the velocity (zero where the file has none)."""
+    v, vel = frame["verts"][i], frame["velocity"]
+    u = [v[vel[j]] for j in range(3)] if vel else [0.0, 0.0, 0.0]
+    return [math.floor((v[j] + u[j] * dt) / cell) for j in range(3)], u
+
+
 def occupied(frame, dt, cell):
     """The cells (of size `cell`) the frame's vertices fall in after moving for `dt`, grown by one
     cell each way."""
-    verts, vel = frame["verts"], frame["velocity"]
     cells = set()
     for i in frame["piece_of"]:
-        v = verts[i]
-        p = [v[j] + (v[vel[j]] * dt if vel and dt else 0.0) for j in range(3)]
-        c = [math.floor(p[j] / cell) for j in range(3)]
+        c, _ = moved(frame, i, dt, cell)
         for dx in (-1, 0, 1):
             for dy in (-1, 0, 1):
                 for dz in (-1, 0, 1):
@@ -168,16 +173,12 @@ def occupied(frame, dt, cell):
 def unmatched(frame, dt, interval, cells, cell):
     """Per piece of `frame` (moved for `dt`) whether none of its vertices lies in `cells` (or
     within a quarter of its travel over `interval` of them), and its vertex count."""
-    verts, vel = frame["verts"], frame["velocity"]
     seen, size = {}, {}
     for i, r in frame["piece_of"].items():
         size[r] = size.get(r, 0) + 1
         if seen.get(r):
             continue
-        v = verts[i]
-        u = [v[vel[j]] for j in range(3)] if vel else [0.0, 0.0, 0.0]
-        p = [v[j] + u[j] * dt for j in range(3)]
-        c = [math.floor(p[j] / cell) for j in range(3)]
+        c, u = moved(frame, i, dt, cell)
         k = math.ceil(TRAVEL_SLACK * math.sqrt(sum(x * x for x in u)) * interval / cell)
         seen[r] = any(
             (c[0] + dx, c[1] + dy, c[2] + dz) in cells

@@ -130,10 +130,10 @@ fn receded(
     let found: Vec<(usize, f64)> = work
         .par_iter()
         .map(|&s| {
-            let before = &start[s];
+            let (before, after) = (&start[s], phi.tile(s));
             let nodes = solid.map(|f| f.neighborhood(topology, s));
             let n = (0..TILE_VOXELS)
-                .filter(|&n| before[n] < 0.0 && phi.tile(s)[n] > before[n] + h)
+                .filter(|&n| before[n] < 0.0 && after[n] > before[n] + h)
                 .filter(|&n| !nodes.as_ref().is_some_and(|nb| super::cell_in_solid(nb, n)))
                 .count();
             (s, n as f64)

@@ -13,7 +13,7 @@ mod pieces;
 mod relax;
 
 use crate::grid::Domain;
-use crate::grid::{tile_origin, Coord, Field, Sampler, Topology};
+use crate::grid::{tile_of, tile_origin, Coord, Field, Sampler, Topology};
 use crate::vec3::{cross, dot, norm, sub};
 use rayon::prelude::*;
 
@@ -278,6 +278,15 @@ impl Walls {
         }
     }
 
+    /// A sampler of φ from the tile holding `p` (clamped into the box).
+    fn sampler<'a>(&self, topo: &'a Topology, phi: &'a Field<f32>, p: [f32; 3]) -> Sampler<'a> {
+        let inside: [f32; 3] = std::array::from_fn(|a| p[a].clamp(0.0, self.hi[a]));
+        let slot = topo
+            .slot(tile_of(crate::particles::cell_of(inside)))
+            .unwrap_or(0);
+        Sampler::new(phi, topo, slot)
+    }
+
     /// φ's gradient at `p` (m per cell): central differences half a cell each way, of φ closed
     /// on the walls, the stencil shortened at a wall plane.
     fn gradient(&self, sm: &Sampler, p: [f32; 3]) -> [f32; 3] {
@@ -346,7 +355,7 @@ fn normals(
         .par_iter()
         .zip(faces)
         .map(|(&p, &f)| {
-            let sm = relax::sampler_at(topo, phi, walls, p);
+            let sm = walls.sampler(topo, phi, p);
             let g = unit(walls.gradient(&sm, p));
             let Some(wall) = cap_normal(p, hi) else {
                 return agree_with_faces(g, f);
@@ -456,22 +465,18 @@ fn march_tet(
     key: &dyn Fn(usize) -> u64,
     out: &mut Vec<[Corner; 3]>,
 ) {
-    let (mut inside, mut outside) = ([0usize; 4], [0usize; 4]);
-    let (mut ni, mut no) = (0, 0);
+    // The corners inside (side 0) and outside (side 1), in the tetrahedron's order.
+    let (mut sides, mut count) = ([[0usize; 4]; 2], [0usize; 2]);
     for &c in tet {
-        if cv[c] < 0.0 {
-            inside[ni] = c;
-            ni += 1;
-        } else {
-            outside[no] = c;
-            no += 1;
-        }
+        let side = (cv[c] >= 0.0) as usize;
+        sides[side][count[side]] = c;
+        count[side] += 1;
     }
-    if ni == 0 || no == 0 {
+    if count[0] == 0 || count[1] == 0 {
         return;
     }
-    let (inside, outside) = (&inside[..ni], &outside[..no]);
-    let cross = |a: usize, b: usize| -> Corner {
+    let (inside, outside) = (&sides[0][..count[0]], &sides[1][..count[1]]);
+    let crossing = |a: usize, b: usize| -> Corner {
         let (ka, kb) = (key(a), key(b));
         // The same edge gives the same vertex whichever tile or tetrahedron computes it.
         let (a, b, ka, kb) = if ka < kb {
@@ -499,7 +504,7 @@ fn march_tet(
     let (ci, co) = (centroid(inside), centroid(outside));
     let outward = [co[0] - ci[0], co[1] - ci[1], co[2] - ci[2]];
     let mut emit = |a: Corner, b: Corner, c: Corner| {
-        let n = crate::vec3::cross(sub(b.1, a.1), sub(c.1, a.1));
+        let n = cross(sub(b.1, a.1), sub(c.1, a.1));
         if dot(n, outward) >= 0.0 {
             out.push([a, b, c]);
         } else {
@@ -508,19 +513,24 @@ fn march_tet(
     };
     match (inside.len(), outside.len()) {
         (1, 3) => emit(
-            cross(inside[0], outside[0]),
-            cross(inside[0], outside[1]),
-            cross(inside[0], outside[2]),
+            crossing(inside[0], outside[0]),
+            crossing(inside[0], outside[1]),
+            crossing(inside[0], outside[2]),
         ),
         (3, 1) => emit(
-            cross(inside[0], outside[0]),
-            cross(inside[1], outside[0]),
-            cross(inside[2], outside[0]),
+            crossing(inside[0], outside[0]),
+            crossing(inside[1], outside[0]),
+            crossing(inside[2], outside[0]),
         ),
         _ => {
             // Two and two: a quad, split along a fixed diagonal.
             let (i0, i1, o0, o1) = (inside[0], inside[1], outside[0], outside[1]);
-            let (a, b, c, d) = (cross(i0, o0), cross(i0, o1), cross(i1, o1), cross(i1, o0));
+            let (a, b, c, d) = (
+                crossing(i0, o0),
+                crossing(i0, o1),
+                crossing(i1, o1),
+                crossing(i1, o0),
+            );
             emit(a, b, c);
             emit(a, c, d);
         }

@@ -6,6 +6,8 @@
 //! 101 pieces in a frame enclosed under half a cell). A renderer shows that as pieces blinking in
 //! and out; the particle files keep those drops.
 
+use crate::vec3::{cross, dot};
+
 /// The mesh without its closed pieces enclosing less than `min_volume` (cells³, either
 /// orientation: a bubble's inverted piece counts by its size), vertices renumbered in order.
 pub(super) fn drop_small_pieces(
@@ -38,10 +40,7 @@ pub(super) fn drop_small_pieces(
     let mut volume = vec![0.0f64; vertices.len()];
     for t in &triangles {
         let [a, b, c] = t.map(|i| vertices[i as usize].map(f64::from));
-        let v = (a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0])
-            + a[2] * (b[0] * c[1] - b[1] * c[0]))
-            / 6.0;
-        volume[root(&mut parent, t[0]) as usize] += v;
+        volume[root(&mut parent, t[0]) as usize] += dot(a, cross(b, c)) / 6.0;
     }
     let keep: Vec<bool> = (0..vertices.len() as u32)
         .map(|i| volume[root(&mut parent, i) as usize].abs() >= min_volume as f64)

@@ -14,7 +14,7 @@
 //! at a wall is a feature, and smoothing across it folded the triangles along the seam.
 
 use super::{on_wall, Walls};
-use crate::grid::{tile_of, Field, Sampler, Topology};
+use crate::grid::{Field, Topology};
 use crate::vec3::dot;
 use rayon::prelude::*;
 
@@ -44,9 +44,10 @@ pub(super) fn relax(
     }
     let ring = Neighbors::of(vertices.len(), triangles);
     let hi = walls.hi;
+    let mut before = vertices.to_vec();
     for _ in 0..pairs {
         for factor in [LAMBDA, MU] {
-            let before = vertices.to_vec();
+            before.copy_from_slice(vertices);
             vertices.par_iter_mut().enumerate().for_each(|(i, v)| {
                 let p = before[i];
                 if on_wall(p, hi) != [0.0; 3] {
@@ -83,8 +84,9 @@ fn hold_near_surface(
     mut p: [f32; 3],
 ) -> [f32; 3] {
     let hold = HOLD * walls.h;
+    // The Newton steps move p half a cell at most: the sampler of its first tile reads them all.
+    let sm = walls.sampler(topo, phi, p);
     for _ in 0..3 {
-        let sm = sampler_at(topo, phi, walls, p);
         let v = walls.closed(&sm, p);
         if v.abs() <= hold {
             break;
@@ -102,20 +104,6 @@ fn hold_near_surface(
         }
     }
     p
-}
-
-/// A sampler of φ in the tile holding `p` (clamped into the box).
-pub(super) fn sampler_at<'a>(
-    topo: &'a Topology,
-    phi: &'a Field<f32>,
-    walls: &Walls,
-    p: [f32; 3],
-) -> Sampler<'a> {
-    let inside: [f32; 3] = std::array::from_fn(|a| p[a].clamp(0.0, walls.hi[a]));
-    let slot = topo
-        .slot(tile_of(crate::particles::cell_of(inside)))
-        .unwrap_or(0);
-    Sampler::new(phi, topo, slot)
 }
 
 /// Each vertex's neighbours over the triangles' edges (compressed rows, each sorted).

@@ -645,7 +645,7 @@ impl Plan {
     }
 
     /// [`Plan::refresh`] of several arrays in one exchange: each slot's bytes of every array in
-    /// turn.
+    /// turn (one array: the plain refresh).
     fn refresh_many(&self, comm: &Counted, data: &mut [&mut [u8]], per_slot: usize) {
         let k = data.len();
         let out = self.messages(|slots, b| {
@@ -678,29 +678,7 @@ impl Plan {
     /// Copies the owners' bytes into the ghost slots of `data`, talking only to the ranks this
     /// one sends to or receives from. Collective over those ranks.
     fn refresh(&self, comm: &Counted, data: &mut [u8], per_slot: usize) {
-        let out = self.messages(|slots, b| {
-            b.reserve(per_slot * slots.len());
-            for &s in slots {
-                let s = s as usize;
-                b.extend_from_slice(&data[s * per_slot..(s + 1) * per_slot]);
-            }
-        });
-        let to: Vec<(usize, &[u8])> = out.iter().map(|(p, b)| (*p, &b[..])).collect();
-        let from: Vec<(usize, usize)> = self
-            .recv
-            .iter()
-            .enumerate()
-            .filter(|(_, slots)| !slots.is_empty())
-            .map(|(p, slots)| (p, per_slot * slots.len()))
-            .collect();
-        let got = comm.exchange(&to, &from);
-        for (&(p, _), b) in from.iter().zip(&got) {
-            for (k, &s) in self.recv[p].iter().enumerate() {
-                let s = s as usize;
-                data[s * per_slot..(s + 1) * per_slot]
-                    .copy_from_slice(&b[per_slot * k..per_slot * (k + 1)]);
-            }
-        }
+        self.refresh_many(comm, &mut [data], per_slot)
     }
 
     /// Refreshes variable-length records of the ghost slots (see [`Halo::refresh_records`]):

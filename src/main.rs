@@ -12,6 +12,20 @@ use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
+/// The build's x86-64 code uses AVX2 (.cargo/config.toml): on a CPU without it, say so before any
+/// of that code runs, rather than die of an illegal instruction.
+fn cpu_has_what_the_build_uses() -> Result<(), String> {
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    if !std::arch::is_x86_feature_detected!("avx2") {
+        return Err(
+            "this exnb was built for CPUs with AVX2 and this one has none: rebuild with \
+                    RUSTFLAGS=\"-C target-cpu=x86-64\" cargo build --release"
+                .into(),
+        );
+    }
+    Ok(())
+}
+
 /// Counts heap bytes for the benchmarks' measured memory (`exnb::heap`).
 #[global_allocator]
 static HEAP: exnb::heap::Counting = exnb::heap::Counting;
@@ -335,6 +349,10 @@ fn catch_stop_signals() -> Arc<AtomicBool> {
 }
 
 fn main() -> ExitCode {
+    if let Err(e) = cpu_has_what_the_build_uses() {
+        eprintln!("error: {e}");
+        return ExitCode::from(2);
+    }
     let cli = Cli::parse();
     match cli.command {
         Command::Validate {

@@ -50,6 +50,9 @@ struct Halo {
     pos: [Vec<f32>; 3],
     /// Obstacle images that can reach the tile.
     images: Vec<Image>,
+    /// Per local (x, y) of the tile, bit z set where a particle or an image lies in a cell the
+    /// kernel of voxel (x, y, z) reaches: the other voxels' sums are zero, and are skipped.
+    reached: [[u16; 8]; 8],
 }
 
 impl Halo {
@@ -188,12 +191,64 @@ impl Halo {
         }
     }
 
+    /// Fills `reached` from the gathered particles and images (of the tile at `o`).
+    fn mark_reach(&mut self, o: [i32; 3]) {
+        const SIDE: usize = HALO as usize;
+        // Per halo column, its occupied cells as bits along z.
+        let mut occupied = [0u16; SIDE * SIDE];
+        for (c, w) in self.start.windows(2).enumerate() {
+            if w[1] > w[0] {
+                occupied[c / SIDE] |= 1 << (c % SIDE);
+            }
+        }
+        for im in &self.images {
+            let c = crate::particles::cell_of(im.0);
+            let l: [i32; 3] = std::array::from_fn(|a| c[a] - o[a] + REACH);
+            if l.iter().all(|&v| (0..HALO).contains(&v)) {
+                occupied[l[0] as usize * SIDE + l[1] as usize] |= 1 << l[2];
+            }
+        }
+        // The same cells as `kernel_sum`'s columns: z within 2, or within 1 on the edge ring.
+        let within = |bits: u16, dz: i32| (-dz..=dz).fold(0u16, |m, d| m | shift(bits, d));
+        for x in 0..8 {
+            for y in 0..8 {
+                let mut m = 0u16;
+                for dx in -REACH..=REACH {
+                    for dy in -REACH..=REACH {
+                        let edge = (dx.abs() == REACH) as i32 + (dy.abs() == REACH) as i32;
+                        if edge < 2 {
+                            let c = (x + dx + REACH) as usize * SIDE + (y + dy + REACH) as usize;
+                            m |= within(occupied[c], REACH - edge);
+                        }
+                    }
+                }
+                self.reached[x as usize][y as usize] = m >> REACH;
+            }
+        }
+    }
+
+    /// Whether any particle or image lies in a cell the kernel of local voxel `n` reaches.
+    #[inline]
+    fn reaches(&self, n: usize) -> bool {
+        self.reached[n >> 6][(n >> 3) & 7] >> (n & 7) & 1 != 0
+    }
+
     /// The indices of the particles of the halo cells (x, y, z0..=z1), in tile-local cell
     /// coordinates.
     #[inline]
     fn column(&self, x: i32, y: i32, z0: i32, z1: i32) -> std::ops::Range<usize> {
         let cell = |z: i32| (((x + REACH) * HALO + y + REACH) * HALO + z + REACH) as usize;
         self.start[cell(z0)] as usize..self.start[cell(z1) + 1] as usize
+    }
+}
+
+/// `bits` moved `d` places up (down for negative `d`).
+#[inline]
+fn shift(bits: u16, d: i32) -> u16 {
+    if d >= 0 {
+        bits << d
+    } else {
+        bits >> -d
     }
 }
 
@@ -322,9 +377,13 @@ fn kernel_moments(
             if let Some(im) = &images {
                 halo.gather_images(o, row, im);
             }
+            halo.mark_reach(o);
             for n in 0..crate::grid::TILE_VOXELS {
                 if g[n] < skip_below {
                     wt[n] = DEEP;
+                    continue;
+                }
+                if !halo.reaches(n) {
                     continue;
                 }
                 let (wsum, sum) = halo.kernel_sum(o, n);

@@ -29,10 +29,31 @@ const KERNEL_RADIUS: f32 = 2.0;
 /// settling 2.4 % low or creeping up 1 %/s).
 const DENSE_WEIGHT: f32 = 1.5;
 
-/// Cells the kernel reaches on each side. The cells skipped per voxel (see the gather loop) are
+/// Cells the kernel reaches on each side. The cells skipped per voxel (`COLUMNS`) are
 /// those R or more away for R = 2; a different radius needs that rule rederived.
 const REACH: i32 = KERNEL_RADIUS as i32;
 const _: () = assert!(REACH == 2);
+/// The halo columns a voxel's kernel reads, as (dx, dy, cells either side along z), x then y:
+/// cells whose nearest point is R or more away hold no particle in reach, so with two offsets of
+/// 2 (or one and dz = ±2) they are left out.
+const COLUMNS: [(i32, i32, i32); 21] = {
+    let mut out = [(0, 0, 0); 21];
+    let (mut n, mut dx) = (0, -REACH);
+    while dx <= REACH {
+        let mut dy = -REACH;
+        while dy <= REACH {
+            let edge = (dx.abs() == REACH) as i32 + (dy.abs() == REACH) as i32;
+            if edge < 2 {
+                out[n] = (dx, dy, REACH - edge);
+                n += 1;
+            }
+            dy += 1;
+        }
+        dx += 1;
+    }
+    assert!(n == 21);
+    out
+};
 /// Partial sums of the kernel sum (one AVX register of f32).
 const LANES: usize = 8;
 /// Side of a tile with its halo of `REACH` cells.
@@ -68,30 +89,21 @@ impl Halo {
         // the same arithmetic and the loop vectorizes.
         let mut acc = [[0.0f32; LANES]; 4];
         let [px, py, pz] = &self.pos;
-        for dx in -REACH..=REACH {
-            for dy in -REACH..=REACH {
-                // Cells whose nearest point is R or more away hold no particle in reach: with two
-                // offsets of 2 (or one and dz = ±2) they are skipped.
-                let edge = (dx.abs() == REACH) as i32 + (dy.abs() == REACH) as i32;
-                if edge == 2 {
-                    continue;
+        for &(dx, dy, dz) in &COLUMNS {
+            let run = self.column(l[0] + dx, l[1] + dy, l[2] - dz, l[2] + dz);
+            let mut i = run.start;
+            while i < run.end {
+                let (cx, cy, cz) = (&px[i..i + LANES], &py[i..i + LANES], &pz[i..i + LANES]);
+                for j in 0..LANES {
+                    let e = [cx[j] - x[0], cy[j] - x[1], cz[j] - x[2]];
+                    let t = (1.0 - dot(e, e) * inv_r2).max(0.0);
+                    let k = t * t * t * ((i + j < run.end) as u32 as f32);
+                    acc[0][j] += k;
+                    acc[1][j] += k * cx[j];
+                    acc[2][j] += k * cy[j];
+                    acc[3][j] += k * cz[j];
                 }
-                let dz = REACH - edge;
-                let run = self.column(l[0] + dx, l[1] + dy, l[2] - dz, l[2] + dz);
-                let mut i = run.start;
-                while i < run.end {
-                    let (cx, cy, cz) = (&px[i..i + LANES], &py[i..i + LANES], &pz[i..i + LANES]);
-                    for j in 0..LANES {
-                        let e = [cx[j] - x[0], cy[j] - x[1], cz[j] - x[2]];
-                        let t = (1.0 - dot(e, e) * inv_r2).max(0.0);
-                        let k = t * t * t * ((i + j < run.end) as u32 as f32);
-                        acc[0][j] += k;
-                        acc[1][j] += k * cx[j];
-                        acc[2][j] += k * cy[j];
-                        acc[3][j] += k * cz[j];
-                    }
-                    i += LANES;
-                }
+                i += LANES;
             }
         }
         let [mut wsum, mut sx, mut sy, mut sz] = acc.map(|lanes| {
@@ -208,19 +220,13 @@ impl Halo {
                 occupied[l[0] as usize * SIDE + l[1] as usize] |= 1 << l[2];
             }
         }
-        // The same cells as `kernel_sum`'s columns: z within 2, or within 1 on the edge ring.
         let within = |bits: u16, dz: i32| (-dz..=dz).fold(0u16, |m, d| m | shift(bits, d));
         for x in 0..8 {
             for y in 0..8 {
                 let mut m = 0u16;
-                for dx in -REACH..=REACH {
-                    for dy in -REACH..=REACH {
-                        let edge = (dx.abs() == REACH) as i32 + (dy.abs() == REACH) as i32;
-                        if edge < 2 {
-                            let c = (x + dx + REACH) as usize * SIDE + (y + dy + REACH) as usize;
-                            m |= within(occupied[c], REACH - edge);
-                        }
-                    }
+                for &(dx, dy, dz) in &COLUMNS {
+                    let c = (x + dx + REACH) as usize * SIDE + (y + dy + REACH) as usize;
+                    m |= within(occupied[c], dz);
                 }
                 self.reached[x as usize][y as usize] = m >> REACH;
             }

@@ -61,7 +61,7 @@ pub const COLLECTIVE_TIMEOUT: f64 = 600.0;
 
 /// Path of a run's checkpoint.
 pub fn checkpoint_path(out: &std::path::Path) -> PathBuf {
-    out.join("checkpoint.bin")
+    out.join(crate::rank_files::CHECKPOINT_FILE)
 }
 
 /// What a finished run reports (also written to `OUT/summary.json`).
@@ -91,8 +91,10 @@ pub struct RunSummary {
     pub mean_step_ms: f64,
     /// Milliseconds spent encoding and writing frame files.
     pub output_ms: f64,
-    /// Bytes of frame files written.
+    /// Bytes of frame files written (over every rank: rank files and their manifests).
     pub output_bytes: u64,
+    /// Per rank, its peak resident set (bytes, the kernel's `VmHWM`) at the end of the run.
+    pub peak_rss_bytes: Vec<u64>,
 }
 
 /// Errors that stop a run.
@@ -162,9 +164,10 @@ fn fits_the_machines(
         .map_err(|e| RunError::Scene(format!("{}: {e}", scene.source)))
 }
 
-/// A frame's files: a distributed frame assembles its OpenVDB file from the ranks' encoded
-/// leaves; meshes and particle files read the whole state, gathered once per frame on the rank
-/// that writes (timed into the frame's last step as `gather`, the writing as `output`).
+/// A frame's files: a distributed frame writes its OpenVDB file as rank files, or assembles it
+/// from the ranks' encoded leaves; meshes and particle files read the whole state, gathered once
+/// per frame on the rank that writes (timed into the frame's last step as `gather`, the writing
+/// as `output`).
 fn write_frame_outputs(
     sim: &Simulation,
     opts: &RunOptions,
@@ -174,14 +177,11 @@ fn write_frame_outputs(
     fail: &dyn Fn(RunError) -> RunError,
 ) -> Result<(), RunError> {
     let output = &sim.scene.output;
-    let files = output.vdb || output.writes_extras();
-    let shared = distributed
-        && output.vdb
-        && output.vdb_parts
-        && !output.writes_extras()
-        && crate::output::can_share_frame(sim);
-    if shared {
-        let (ms, bytes) = write_shared_frame(sim, opts).map_err(fail)?;
+    let parted = distributed && output.vdb && crate::output::can_share_frame(sim);
+    let ranked = parted && output.rank_files;
+    let shared = parted && !ranked && output.vdb_parts && !output.writes_extras();
+    if ranked || shared {
+        let (ms, bytes) = write_parted_frame(sim, opts, ranked).map_err(fail)?;
         tally.output_ms += ms;
         tally.output_bytes += bytes;
         if let Some(last) = steps.last_mut() {
@@ -189,14 +189,15 @@ fn write_frame_outputs(
         }
     }
     let t0 = Instant::now();
-    let gather = files && !shared;
+    let vdb_whole = output.vdb && !ranked && !shared;
+    let gather = vdb_whole || output.writes_extras();
     let whole = gather.then(|| sim.gathered()).flatten();
     if let (Some(last), true, true) = (steps.last_mut(), distributed, gather) {
         last.timings_ms
             .add("gather", t0.elapsed().as_secs_f64() * 1e3);
     }
     if let Some(whole) = &whole {
-        let (ms, bytes) = write_frame_files(whole.as_ref(), &opts.out).map_err(fail)?;
+        let (ms, bytes) = write_frame_files(whole.as_ref(), &opts.out, vdb_whole).map_err(fail)?;
         tally.output_ms += ms;
         tally.output_bytes += bytes;
         if let Some(last) = steps.last_mut().filter(|_| ms > 0.0) {
@@ -466,8 +467,8 @@ fn resume_run(
     comm: Option<&Counted>,
     agree: &impl Fn(Result<(), RunError>) -> Result<(), RunError>,
 ) -> Result<(), RunError> {
-    let data = agreed(agree, read_checkpoint(opts))?;
-    agree(resume(sim, opts, &data, comm))?;
+    let stored = agreed(agree, read_stored_checkpoint(sim, opts, comm))?;
+    agree(resume(sim, opts, stored, comm))?;
     let frames = sim.scene.time.frames;
     agree(if sim.frame > frames {
         Err(RunError::Scene(format!(
@@ -524,33 +525,50 @@ fn checkpoint_stopped(
     )))
 }
 
-/// Writes the checkpoint of `sim`'s state (`shared`: a rank of a distributed run, assembled on
-/// rank 0 from every rank's tiles). Collective when shared.
+/// Writes the checkpoint of `sim`'s state (`shared`: a rank of a distributed run, as rank files
+/// with `output.rank_files`, else assembled on rank 0 from every rank's tiles), replacing the
+/// last one in either form. Collective when shared.
 fn write_checkpoint(sim: &Simulation, opts: &RunOptions, shared: bool) -> Result<(), RunError> {
+    let ckpt = checkpoint_path(&opts.out);
+    let cannot = |e| io_error(&format!("cannot write {}", ckpt.display()), e);
+    if shared && sim.scene.output.rank_files {
+        crate::rank_files::write_checkpoint(sim, &opts.out, &ckpt).map_err(cannot)?;
+        return Ok(());
+    }
     let bytes = if shared {
         crate::sim::checkpoint::encode_shared(sim)
     } else {
         Some(crate::sim::checkpoint::encode(sim))
     };
-    let ckpt = checkpoint_path(&opts.out);
     match bytes {
-        Some(bytes) => write_atomic(&ckpt, &bytes)
-            .map_err(|e| io_error(&format!("cannot write {}", ckpt.display()), e)),
+        Some(bytes) => {
+            write_atomic(&ckpt, &bytes).map_err(cannot)?;
+            crate::rank_files::remove_checkpoint_parts(&opts.out).map_err(cannot)
+        }
         None => Ok(()),
     }
 }
 
-/// Writes a distributed frame's OpenVDB file, assembled on rank 0 from every rank's encoded
-/// leaves; returns the milliseconds and bytes it took. Collective.
-fn write_shared_frame(sim: &Simulation, opts: &RunOptions) -> Result<(f64, u64), RunError> {
+/// Writes a distributed frame's OpenVDB file: as rank files (`ranked`), or assembled on rank 0
+/// from every rank's encoded leaves; returns the milliseconds and bytes it took. Collective.
+fn write_parted_frame(
+    sim: &Simulation,
+    opts: &RunOptions,
+    ranked: bool,
+) -> Result<(f64, u64), RunError> {
     let t0 = Instant::now();
     let number = crate::output::file_number(sim);
     let path = crate::output::frame_path(&opts.out, &sim.scene.name, number);
-    let bytes = match crate::output::encode_frame_shared(sim) {
-        Some(bytes) => write_atomic(&path, &bytes)
-            .map(|_| bytes.len() as u64)
-            .map_err(|e| io_error(&format!("cannot write {}", path.display()), e))?,
-        None => 0,
+    let cannot = |e| io_error(&format!("cannot write {}", path.display()), e);
+    let bytes = if ranked {
+        crate::rank_files::write_frame(sim, &opts.out).map_err(cannot)?
+    } else {
+        match crate::output::encode_frame_shared(sim) {
+            Some(bytes) => write_atomic(&path, &bytes)
+                .map(|_| bytes.len() as u64)
+                .map_err(cannot)?,
+            None => 0,
+        }
     };
     Ok((t0.elapsed().as_secs_f64() * 1e3, bytes))
 }
@@ -577,33 +595,54 @@ fn take_directory_lock(opts: &RunOptions) -> Result<crate::io::DirectoryLock, Ru
     crate::io::DirectoryLock::take(&opts.out).map_err(RunError::Scene)
 }
 
-/// The checkpoint in `opts.out`, as bytes.
-fn read_checkpoint(opts: &RunOptions) -> Result<Vec<u8>, RunError> {
+/// The checkpoint in `opts.out`: the whole file, or its rank files (see
+/// [`crate::rank_files::resumes_from_parts`]).
+fn read_stored_checkpoint(
+    sim: &Simulation,
+    opts: &RunOptions,
+    comm: Option<&Counted>,
+) -> Result<crate::rank_files::Stored, RunError> {
+    if crate::rank_files::resumes_from_parts(&opts.out, sim.scene.output.rank_files) {
+        let at = comm.map_or((0, 1), |c| (c.rank(), c.size()));
+        return crate::rank_files::read_checkpoint_parts(&opts.out, at).map_err(RunError::Scene);
+    }
     let ckpt = checkpoint_path(&opts.out);
-    crate::io::read_regular(&ckpt, u64::MAX).map_err(|e| {
+    let data = crate::io::read_regular(&ckpt, u64::MAX).map_err(|e| {
         RunError::Scene(format!(
             "{}: nothing to resume ({e}); run without --resume to start afresh",
             ckpt.display()
         ))
-    })
+    })?;
+    Ok(crate::rank_files::Stored::Whole(data))
 }
 
-/// Restores `sim` from the checkpoint `data` read from `opts.out` (a rank of a distributed run
-/// over `comm`: its share).
+/// Restores `sim` from the checkpoint `stored` read from `opts.out` (a rank of a distributed
+/// run over `comm`: its share).
 fn resume(
     sim: &mut Simulation,
     opts: &RunOptions,
-    data: &[u8],
+    stored: crate::rank_files::Stored,
     comm: Option<&Counted>,
 ) -> Result<(), RunError> {
-    let ckpt = checkpoint_path(&opts.out);
-    let restored = match comm {
-        Some(c) => crate::sim::checkpoint::restore_share(sim, data, c.clone()),
-        None => crate::sim::checkpoint::restore(sim, data),
+    use crate::rank_files::Stored;
+    use crate::sim::checkpoint;
+    let from_parts = matches!(stored, Stored::Own { .. })
+        || crate::rank_files::resumes_from_parts(&opts.out, sim.scene.output.rank_files);
+    let ckpt = match from_parts {
+        true => crate::io::parts::manifest_path(&opts.out, crate::rank_files::CHECKPOINT_STEM),
+        false => checkpoint_path(&opts.out),
+    };
+    let restored = match (stored, comm) {
+        (Stored::Own { head, mine }, Some(c)) => {
+            checkpoint::parts::restore_own(sim, &head, &mine, c.clone())
+        }
+        (Stored::Whole(data), Some(c)) => checkpoint::restore_share(sim, &data, c.clone()),
+        (Stored::Whole(data), None) => checkpoint::restore(sim, &data),
+        (Stored::Own { .. }, None) => unreachable!("own parts are read over several ranks"),
     };
     restored.map_err(|e| {
         let what = match e {
-            crate::sim::checkpoint::CheckpointError::OtherScene => {
+            checkpoint::CheckpointError::OtherScene => {
                 match first_difference(&resolved_scene_path(&opts.out), &sim.scene.resolved_toml) {
                     Some(d) => format!("{e}: {d}"),
                     None => e.to_string(),
@@ -638,7 +677,10 @@ fn first_difference(path: &std::path::Path, now: &str) -> Option<String> {
                     } else {
                         format!("{prefix}.{k}")
                     };
-                    if key == "time.frames" || key == "output.vdb_parts" {
+                    if key == "time.frames"
+                        || key == "output.vdb_parts"
+                        || key == "output.rank_files"
+                    {
                         continue;
                     }
                     match (x.get(k), y.get(k)) {
@@ -730,7 +772,11 @@ fn prepare_directory(opts: &RunOptions) -> Result<(), RunError> {
 
 /// Writes the frame just completed (meshes and particles, then the OpenVDB file, as the scene
 /// asks); returns the milliseconds and bytes it took.
-fn write_frame_files(sim: &Simulation, out: &std::path::Path) -> Result<(f64, u64), RunError> {
+fn write_frame_files(
+    sim: &Simulation,
+    out: &std::path::Path,
+    vdb: bool,
+) -> Result<(f64, u64), RunError> {
     let mut ms = 0.0;
     let mut bytes = 0u64;
     if sim.scene.output.writes_extras() {
@@ -748,7 +794,7 @@ fn write_frame_files(sim: &Simulation, out: &std::path::Path) -> Result<(f64, u6
         ms += t0.elapsed().as_secs_f64() * 1e3;
         bytes += n as u64;
     }
-    if sim.scene.output.vdb {
+    if vdb {
         let t0 = Instant::now();
         let number = crate::output::file_number(sim);
         let path = crate::output::frame_path(out, &sim.scene.name, number);
@@ -760,7 +806,13 @@ fn write_frame_files(sim: &Simulation, out: &std::path::Path) -> Result<(f64, u6
     Ok((ms, bytes))
 }
 
+/// The run's summary (complete on rank 0). Collective: every rank's peak resident set and the
+/// bytes it wrote travel to rank 0.
 fn summarise(sim: &Simulation, frames: u32, wall_seconds: f64, tally: &Tally) -> RunSummary {
+    let mut mine = crate::bench::memory::peak_rss().to_le_bytes().to_vec();
+    mine.extend_from_slice(&tally.output_bytes.to_le_bytes());
+    let all = sim.gather_to_root(&mine).unwrap_or_default();
+    let word = |r: &[u8], i: usize| u64::from_le_bytes(r[8 * i..8 * i + 8].try_into().unwrap());
     RunSummary {
         scene: sim.scene.name.clone(),
         method: sim.method().name(),
@@ -778,7 +830,8 @@ fn summarise(sim: &Simulation, frames: u32, wall_seconds: f64, tally: &Tally) ->
             0.0
         },
         output_ms: tally.output_ms,
-        output_bytes: tally.output_bytes,
+        output_bytes: all.iter().map(|r| word(r, 1)).sum(),
+        peak_rss_bytes: all.iter().map(|r| word(r, 0)).collect(),
     }
 }
 

@@ -79,3 +79,52 @@ pub fn checkpoint_seed() -> Vec<u8> {
     sim.run_frame(|_| {}).expect("the fuzz scene runs");
     crate::sim::checkpoint::encode(&sim)
 }
+
+/// Rank files' readers: `data` is a 4-byte length, a head of that length, then one rank's
+/// share. The head is read as a checkpoint's parts head and as a frame's grid descriptions, each
+/// assembled with the share (a checkpoint that assembles is restored onto
+/// [`CHECKPOINT_SCENE`]), and `data` whole as a manifest.
+pub fn parts(data: &[u8]) -> Result<(), String> {
+    let n = data
+        .get(..4)
+        .map_or(0, |b| u32::from_le_bytes(b.try_into().unwrap()) as usize);
+    let rest = data.get(4..).unwrap_or(&[]);
+    let (head, share) = rest.split_at(n.min(rest.len()));
+    let mut verdicts = Vec::new();
+    let ckpt = crate::sim::checkpoint::parts::assemble(head, &[share]).map_err(|e| e.to_string());
+    verdicts.push(ckpt.and_then(|bytes| {
+        let mut sim = checkpoint_base().clone();
+        crate::sim::checkpoint::restore(&mut sim, &bytes).map_err(|e| e.to_string())
+    }));
+    let frame = crate::io::vdb::decode_described(head).map_err(|e| e.to_string());
+    verdicts.push(frame.and_then(|d| {
+        let file = crate::io::vdb::assemble(d, &[share]).map_err(|e| e.to_string())?;
+        vdb(&file)
+    }));
+    verdicts.push(crate::io::parts::decode_manifest(data).map(|_| ()));
+    // Accepted if either reading of the head is: a valid input is one of the two.
+    match verdicts[..2].iter().find(|v| v.is_ok()) {
+        Some(_) => Ok(()),
+        None => verdicts.swap_remove(0),
+    }
+}
+
+/// Valid inputs of [`parts`]: the checkpoint of [`CHECKPOINT_SCENE`] after its first frame and
+/// that frame's OpenVDB file, each as its head and one process's share.
+pub fn parts_seeds() -> Vec<Vec<u8>> {
+    let mut sim = checkpoint_base().clone();
+    sim.run_frame(|_| {}).expect("the fuzz scene runs");
+    let framed = |head: Vec<u8>, share: Vec<u8>| {
+        let mut v = (head.len() as u32).to_le_bytes().to_vec();
+        v.extend(head);
+        v.extend(share);
+        v
+    };
+    let ckpt = crate::sim::checkpoint::parts::head(&sim);
+    let share = crate::sim::checkpoint::parts::share(&sim);
+    let (described, frame) = crate::output::frame_share(&sim);
+    vec![
+        framed(ckpt, share),
+        framed(crate::io::vdb::encode_described(&described), frame),
+    ]
+}

@@ -11,6 +11,7 @@
 //! - [`sim`]: parameters, state, the time step, statistics;
 //! - [`scene`]: the TOML scene description and its validation;
 //! - [`io`], [`output`], [`driver`]: files at the edge (OpenVDB, statistics) and the run loop;
+//!   [`rank_files`]: a distributed run's files as one part per rank, and their joining;
 //! - [`ranks`]: one scene over several processes (MPI): tile ownership, ghost tiles, collectives;
 //! - [`bench`], [`validation`]: what the solver costs and how far it is from outside references;
 //! - [`fuzz`]: the readers of untrusted input, as the fuzz targets and their replay test call them.
@@ -28,6 +29,7 @@ pub mod mesh;
 pub mod output;
 pub mod particles;
 pub mod pressure;
+pub mod rank_files;
 pub mod ranks;
 pub mod scene;
 pub mod shapes;

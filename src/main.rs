@@ -90,6 +90,18 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// Join the rank files a distributed run wrote (`output.rank_files = true`) into the single
+    /// OpenVDB frames and checkpoint one process writes, beside them in the output directory.
+    Join {
+        /// The run's output directory (the one given to `exnb run --out`).
+        out: PathBuf,
+        /// Delete each set of parts once its file is written.
+        #[arg(long)]
+        remove_parts: bool,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+    },
     /// Measure speed or memory and write JSON (to stdout, or --out FILE).
     Bench {
         /// What to measure: grid, pressure, memory or scale.
@@ -376,6 +388,29 @@ fn main() -> ExitCode {
             bench(&what, options)
         }
         Command::Run(args) => run(args),
+        Command::Join {
+            out,
+            remove_parts,
+            threads,
+        } => {
+            if let Err(e) = set_threads(threads) {
+                eprintln!("error: {e}");
+                return ExitCode::from(2);
+            }
+            match exnb::rank_files::join(&out, remove_parts) {
+                Ok(j) => {
+                    for f in &j.files {
+                        println!("{}", f.display());
+                    }
+                    eprintln!("joined {} files, {} bytes", j.files.len(), j.bytes);
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    ExitCode::from(2)
+                }
+            }
+        }
     }
 }
 

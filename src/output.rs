@@ -17,46 +17,43 @@ pub fn frame_path(out: &Path, scene: &str, frame: u32) -> PathBuf {
     out.join(format!("{scene}.{frame:04}.vdb"))
 }
 
-/// The grids of the current state that the scene asks for and the method produces.
+/// The grids of the current state that the scene asks for and the method produces, in the
+/// file's order.
 pub fn frame_grids(sim: &Simulation) -> Vec<AnyGrid> {
-    let want = |n: &str| sim.scene.output.grids.iter().any(|g| g == n);
-    let mut grids = Vec::new();
-    if want("surface") {
-        grids.push(AnyGrid::Float(surface_grid(sim)));
-    }
-    if want("vel") {
-        grids.push(AnyGrid::Vec3(velocity_grid(sim)));
-    }
-    if want("pressure") {
-        grids.push(AnyGrid::Float(pressure_grid(sim)));
-    }
-    if want("theta") {
-        if let Some(theta) = sim.theta() {
-            grids.push(AnyGrid::Float(scalar_grid(
-                sim,
-                "theta",
-                theta,
-                GridClass::FogVolume,
-            )));
+    FILE_ORDER
+        .iter()
+        .filter_map(|name| frame_grid(sim, name))
+        .collect()
+}
+
+/// The order of a frame file's grids.
+pub const FILE_ORDER: [&str; 6] = ["surface", "vel", "pressure", "theta", "heat", "collision"];
+
+/// Grid `name` of the current state, if the scene asks for it and the method produces it (one
+/// at a time, so a writer need not hold every grid at once).
+pub fn frame_grid(sim: &Simulation, name: &str) -> Option<AnyGrid> {
+    let want = sim.scene.output.grids.iter().any(|g| g == name);
+    match name {
+        "surface" if want => Some(AnyGrid::Float(surface_grid(sim))),
+        "vel" if want => Some(AnyGrid::Vec3(velocity_grid(sim))),
+        "pressure" if want => Some(AnyGrid::Float(pressure_grid(sim))),
+        "theta" if want => sim
+            .theta()
+            .map(|t| AnyGrid::Float(scalar_grid(sim, "theta", t, GridClass::FogVolume))),
+        "heat" if want => sim
+            .grid_heat()
+            .map(|h| AnyGrid::Float(scalar_grid(sim, "heat", &h, GridClass::Unknown))),
+        // Static obstacles on request, once, in the first frame; a moving obstacle in every
+        // frame, asked for or not: it is the animated geometry a renderer needs beside the
+        // liquid.
+        "collision" => {
+            let moving = sim.solids.any_moving();
+            let first = want && sim.frame <= 1;
+            (!sim.solids.is_empty() && (first || moving))
+                .then(|| AnyGrid::Float(collision_grid(sim)))
         }
+        _ => None,
     }
-    if want("heat") {
-        if let Some(heat) = sim.grid_heat() {
-            grids.push(AnyGrid::Float(scalar_grid(
-                sim,
-                "heat",
-                &heat,
-                GridClass::Unknown,
-            )));
-        }
-    }
-    // Static obstacles on request, once, in the first frame; a moving obstacle in every frame,
-    // asked for or not: it is the animated geometry a renderer needs beside the liquid.
-    let moving = sim.solids.any_moving();
-    if !sim.solids.is_empty() && ((want("collision") && sim.frame <= 1) || moving) {
-        grids.push(AnyGrid::Float(collision_grid(sim)));
-    }
-    grids
 }
 
 /// The obstacles' own narrow-band level set ([`crate::solids::surface_tiles`]), whole wherever
@@ -86,8 +83,7 @@ fn collision_grid(sim: &Simulation) -> VdbGrid<f32> {
 /// Encodes the current state's grids as one OpenVDB file.
 pub fn encode_frame(sim: &Simulation) -> Vec<u8> {
     let o = &sim.scene.output;
-    let seed = (sim.frame as u64) ^ hash(&sim.scene.name);
-    vdb::encode_file(&frame_grids(sim), o.compression, o.half, seed)
+    vdb::encode_file(&frame_grids(sim), o.compression, o.half, uuid_seed(sim))
 }
 
 /// Whether the frame's OpenVDB file can be assembled from the ranks' own encoded leaves (see
@@ -101,84 +97,30 @@ pub fn can_share_frame(sim: &Simulation) -> bool {
 /// rank 0 receives them and assembles the file (the same bytes as [`encode_frame`] of the
 /// gathered state). Collective.
 pub fn encode_frame_shared(sim: &Simulation) -> Option<Vec<u8>> {
+    let (d, mine) = frame_share(sim);
+    let parts = sim.gather_to_root(&mine)?;
+    // Every part is this run's own, just encoded: one that does not decode is a bug.
+    Some(vdb::assemble(d, &parts).expect("every rank's frame part decodes"))
+}
+
+/// The current frame's grids as described for its file, and this rank's share of their leaves
+/// (see [`vdb::assemble`]).
+pub fn frame_share(sim: &Simulation) -> (vdb::Described, Vec<u8>) {
     let o = &sim.scene.output;
     let grids = frame_grids(sim);
-    let mut mine = Vec::new();
-    let put = |b: &mut Vec<u8>, v: &[u8]| b.extend_from_slice(v);
-    for g in &grids {
-        let leaves = vdb::encode_leaves(g, o.compression, o.half);
-        put(&mut mine, &(leaves.len() as u64).to_le_bytes());
-        for l in &leaves {
-            for c in l.origin {
-                put(&mut mine, &c.to_le_bytes());
-            }
-            for w in l.active {
-                put(&mut mine, &w.to_le_bytes());
-            }
-            put(&mut mine, &(l.buffer.len() as u64).to_le_bytes());
-            put(&mut mine, &l.buffer);
-        }
-        let tiles: &[(Coord, f32)] = match g {
-            AnyGrid::Float(g) => &g.tiles,
-            AnyGrid::Vec3(g) => {
-                assert!(g.tiles.is_empty(), "vector grids have no tiles");
-                &[]
-            }
-        };
-        put(&mut mine, &(tiles.len() as u64).to_le_bytes());
-        for (c, v) in tiles {
-            for x in c {
-                put(&mut mine, &x.to_le_bytes());
-            }
-            put(&mut mine, &v.to_le_bytes());
-        }
-    }
-    let parts = sim.gather_to_root(&mine)?;
-    let mut grids = grids;
-    let mut leaves: Vec<Vec<vdb::EncodedLeaf>> = vec![Vec::new(); grids.len()];
-    for g in &mut grids {
-        if let AnyGrid::Float(g) = g {
-            g.tiles.clear();
-        }
-    }
-    // A rank's part, as written above (this process's own data: a short part is a bug).
-    fn read<const N: usize>(r: &mut crate::io::bytes::ByteReader) -> [u8; N] {
-        let b = r.take(N, "a rank's frame part").expect("a whole part");
-        b.try_into().unwrap()
-    }
-    let u64_of = |r: &mut crate::io::bytes::ByteReader| u64::from_le_bytes(read(r));
-    let i32_of = |r: &mut crate::io::bytes::ByteReader| i32::from_le_bytes(read(r));
-    for part in &parts {
-        let mut r = crate::io::bytes::ByteReader::new(part);
-        for (g, into) in grids.iter_mut().zip(&mut leaves) {
-            for _ in 0..u64_of(&mut r) {
-                let origin = [i32_of(&mut r), i32_of(&mut r), i32_of(&mut r)];
-                let active = std::array::from_fn(|_| u64_of(&mut r));
-                let n = u64_of(&mut r) as usize;
-                let buffer = r.take(n, "a leaf").expect("a whole part").to_vec();
-                into.push(vdb::EncodedLeaf {
-                    origin,
-                    active,
-                    buffer,
-                });
-            }
-            for _ in 0..u64_of(&mut r) {
-                let c = [i32_of(&mut r), i32_of(&mut r), i32_of(&mut r)];
-                let v = f32::from_le_bytes(read(&mut r));
-                if let AnyGrid::Float(g) = g {
-                    g.tiles.push((c, v));
-                }
-            }
-        }
-    }
-    let parts: Vec<(&AnyGrid, Vec<vdb::EncodedLeaf>)> = grids.iter().zip(leaves).collect();
-    let seed = (sim.frame as u64) ^ hash(&sim.scene.name);
-    Some(vdb::encode_file_from_parts(
-        &parts,
-        o.compression,
-        o.half,
-        seed,
-    ))
+    let mine = vdb::encode_share(&grids, o.compression, o.half);
+    let described = vdb::described(&grids, o.compression, o.half, uuid_seed(sim));
+    (described, mine)
+}
+
+/// The seed of the current frame file's UUID (the same for every rank and every way of writing).
+pub fn uuid_seed(sim: &Simulation) -> u64 {
+    (sim.frame as u64) ^ hash(&sim.scene.name)
+}
+
+/// The stem of frame file number `frame`'s parts (see [`crate::io::parts`]): its file name.
+pub fn frame_stem(scene: &str, frame: u32) -> String {
+    format!("{scene}.{frame:04}.vdb")
 }
 
 /// Writes the current state as frame `sim.frame` (the frame just completed) and returns its size.

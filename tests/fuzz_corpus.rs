@@ -227,3 +227,29 @@ fn damaged_checkpoints_never_panic_or_over_allocate() {
         "only {refused} of {total} damaged states were refused"
     );
 }
+
+/// Rank files' heads, shares and manifests: valid seeds are accepted, damaged ones refused or
+/// read, never a panic or an allocation beyond a small multiple of the input.
+#[test]
+fn damaged_rank_files_never_panic_or_over_allocate() {
+    let mut refused = 0;
+    let mut total = 0;
+    for (k, good) in exnb::fuzz::parts_seeds().iter().enumerate() {
+        assert!(replay(
+            &format!("parts seed {k}"),
+            exnb::fuzz::parts,
+            good,
+            64,
+            64 * MIB
+        ));
+        for (i, d) in damaged(good, 11 + k as u64).iter().enumerate() {
+            let name = format!("parts seed {k} damaged #{i}");
+            refused += !replay(&name, exnb::fuzz::parts, d, 64, 64 * MIB) as u32;
+            total += 1;
+        }
+    }
+    assert!(
+        refused * 3 > total,
+        "only {refused} of {total} damaged rank files were refused"
+    );
+}

@@ -24,6 +24,7 @@ const FLOORS: &[&[&str]] = &[
     ],
     &["sim"],
     &["scene", "output"],
+    &["rank_files"],
     &["driver", "bench", "validation", "fuzz"],
 ];
 

@@ -741,3 +741,78 @@ fn messages_cut_into_small_chunks_give_the_same_bytes() {
         "{err}"
     );
 }
+
+/// With `output.rank_files`, every rank writes its own part of each frame and checkpoint and no
+/// whole file appears; resuming on as many ranks reads each rank's own part, on another count
+/// the parts joined; `exnb join` then gives the bytes of one process, frames and checkpoint. A
+/// damaged part is refused by name, by the resume and by the join, instead of being read.
+#[test]
+fn rank_files_join_to_the_bytes_of_one_process() {
+    let args = |out: &Path, frames: &str, resume: bool| {
+        let o = out.to_str().unwrap();
+        let mut a = method_args("scenes/dam_break.toml", "exnb", "32", o, frames, resume);
+        a.extend(["--set".into(), "output.rank_files=true".into()]);
+        a
+    };
+    let whole = scratch("mpi-rankfiles-whole");
+    run_ok(1, &args_ref(&args(&whole, "4", false)));
+    let parts = scratch("mpi-rankfiles-parts");
+    run_ok(2, &args_ref(&args(&parts, "2", false)));
+    assert!(files(&parts).is_empty(), "{:?}", files(&parts));
+    run_ok(2, &args_ref(&args(&parts, "3", true)));
+    run_ok(3, &args_ref(&args(&parts, "4", true)));
+    let pdir = parts.join("parts");
+    let part_names = |d: &Path| -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    };
+    // One set per frame and one checkpoint: the older checkpoints' parts were removed.
+    let names = part_names(&pdir);
+    let ckpt: Vec<&String> = names
+        .iter()
+        .filter(|n| n.starts_with("checkpoint."))
+        .collect();
+    assert_eq!(ckpt.len(), 4, "{ckpt:?}"); // the manifest and 3 ranks' parts
+    let join = |out: &Path| {
+        Command::new(env!("CARGO_BIN_EXE_exnb"))
+            .args(["join", out.to_str().unwrap()])
+            .output()
+            .unwrap()
+    };
+    let o = join(&parts);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_same(&whole, &parts, 4);
+
+    // A damaged checkpoint part: the resume and the join both refuse it, naming it.
+    let part = pdir.join(
+        names
+            .iter()
+            .find(|n| n.starts_with("checkpoint.") && n.ends_with(".r0001.part"))
+            .unwrap(),
+    );
+    let mut b = std::fs::read(&part).unwrap();
+    let at = b.len() / 2;
+    b[at] ^= 0x40;
+    std::fs::write(&part, &b).unwrap();
+    std::fs::remove_file(parts.join("checkpoint.bin")).unwrap();
+    let o = exnb(3, &args_ref(&args(&parts, "5", true)))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains(".r0001.part") && err.contains("checksum"),
+        "{err}"
+    );
+    let o = join(&parts);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains(".r0001.part") && err.contains("checksum"),
+        "{err}"
+    );
+}

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Runs exnb's coverage-guided fuzz targets (cargo-fuzz, nightly toolchain) for a given time each.
-#   tools/fuzz.sh [SECONDS] [TARGET...]        targets: scene vdb checkpoint (default: all)
+#   tools/fuzz.sh [SECONDS] [TARGET...]        targets: scene vdb checkpoint parts (default: all)
 # Each target runs without a sanitizer (the readers are safe Rust) under a 4 GB address-space
 # limit, so an over-allocation fails as a crash; libFuzzer also stops at 2 GB resident and at 10 s
 # per input. The working corpus is fuzz/corpus/TARGET (seeded from tests/corpus/TARGET and the
@@ -11,7 +11,7 @@ cd "$(dirname "$0")/.."
 secs=${1:-60}
 shift || true
 targets=("$@")
-[ ${#targets[@]} -gt 0 ] || targets=(scene vdb checkpoint)
+[ ${#targets[@]} -gt 0 ] || targets=(scene vdb checkpoint parts)
 command -v cargo-fuzz >/dev/null || cargo install cargo-fuzz
 status=0
 for t in "${targets[@]}"; do

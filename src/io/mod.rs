@@ -4,6 +4,7 @@
 mod atomic;
 pub mod bytes;
 mod error;
+pub mod parts;
 pub mod ply;
 mod stats_log;
 pub mod vdb;

@@ -114,6 +114,19 @@ impl Decomposition {
         ring: i32,
     ) -> Decomposition {
         let partition = Partition::balanced(&global, &weight, comm.size());
+        Decomposition::with_partition(comm, global, partition, weight, ring)
+    }
+
+    /// As [`Decomposition::new`], with the tiles shared out by `partition` (of as many ranks as
+    /// `comm` has): a resumed run's, as its checkpoint's parts hold them.
+    pub fn with_partition(
+        comm: Counted,
+        global: Vec<Coord>,
+        partition: Partition,
+        weight: impl Fn(Coord) -> u64,
+        ring: i32,
+    ) -> Decomposition {
+        debug_assert_eq!(partition.ranks(), comm.size());
         let loads = partition.loads(&global, &weight);
         let global_set = global.iter().copied().collect();
         Decomposition {
@@ -127,6 +140,11 @@ impl Decomposition {
             rebalances: 0,
             particle_weight: PARTICLE_WEIGHT,
         }
+    }
+
+    /// Which rank owns which tile.
+    pub fn partition(&self) -> &Partition {
+        &self.partition
     }
 
     /// The communicator.

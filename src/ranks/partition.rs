@@ -62,6 +62,21 @@ impl Partition {
         Partition { splits }
     }
 
+    /// The first Morton code of each rank, then `u64::MAX` (what a checkpoint's parts record).
+    pub fn splits(&self) -> &[u64] {
+        &self.splits
+    }
+
+    /// The partition [`Partition::splits`] gave (`None` unless it starts at 0, ends at
+    /// `u64::MAX` and never decreases).
+    pub fn from_splits(splits: Vec<u64>) -> Option<Partition> {
+        let ok = splits.len() >= 2
+            && splits[0] == 0
+            && splits.last() == Some(&u64::MAX)
+            && splits.windows(2).all(|w| w[0] <= w[1]);
+        ok.then_some(Partition { splits })
+    }
+
     /// Number of ranks.
     pub fn ranks(&self) -> usize {
         self.splits.len() - 1

@@ -267,6 +267,12 @@ pub struct OutputParams {
     /// (no gather of the state) unless the frame also writes a mesh or particles (or the `heat`
     /// grid); `false` gathers the state to rank 0 and writes from it. The same bytes either way.
     pub vdb_parts: bool,
+    /// Over several MPI ranks, each rank writes its own part of every frame's OpenVDB file and
+    /// of every checkpoint (`parts/` in the output directory, with a manifest rank 0 writes), so
+    /// that no rank holds a whole frame; `exnb join` makes the single files, and `--resume` on
+    /// as many ranks reads only each rank's own part. Left out of the resolved scene when off.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub rank_files: bool,
     /// What the `surface` grid holds at walls and obstacles. Left out of the resolved scene
     /// when it is the default, so older checkpoints still resume.
     #[serde(skip_serializing_if = "SurfaceWalls::is_default")]
@@ -388,6 +394,7 @@ impl Default for OutputParams {
             start_frame: DEFAULT_START_FRAME,
             up: UpAxis::default(),
             vdb_parts: true,
+            rank_files: false,
             surface_walls: SurfaceWalls::default(),
             smooth: DEFAULT_SMOOTH,
         }

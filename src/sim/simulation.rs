@@ -28,7 +28,7 @@ mod surface;
 mod timestep;
 
 use across_ranks::{rank_stats, ring_for_reach};
-pub(super) use build::decompose;
+pub(super) use build::{decompose, decompose_as};
 pub use errors::{BuildError, StepError};
 use surface::Moved;
 use timestep::Travel;

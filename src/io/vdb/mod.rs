@@ -6,9 +6,14 @@
 
 mod blosc;
 mod read;
+mod share;
 mod write;
 
 pub use read::{list_grids, read_float, FloatGrid, GridInfo};
+pub use share::{
+    assemble, bare, decode_described, described, encode_described, encode_share, write_share,
+    Described,
+};
 pub use write::{encode_file, encode_file_from_parts, encode_leaves, Compression, EncodedLeaf};
 
 use crate::grid::Coord;

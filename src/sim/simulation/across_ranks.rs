@@ -161,18 +161,18 @@ fn gather_particles(
 }
 
 /// Every rank's traffic so far, the balance and the ring (`owned`: this rank's owned active
-/// voxels). Collective.
+/// voxels; `memory`: the bytes of its state). Collective.
 pub(super) fn rank_stats(
     d: &Decomposition,
     local: &Topology,
-    owned: u64,
+    (owned, memory): (u64, u64),
     particles: Option<&Particles>,
     timings: &crate::sim::stats::Timings,
 ) -> RankStats {
     let mine = d.comm().traffic();
     let halo: &dyn Halo = d;
     let ghosts = (0..local.len()).filter(|&s| !halo.owns(s)).count() as u64;
-    let mut b = Vec::with_capacity(40);
+    let mut b = Vec::with_capacity(80);
     b.extend_from_slice(&mine.bytes_sent.to_le_bytes());
     b.extend_from_slice(&mine.wait_s.to_le_bytes());
     b.extend_from_slice(&owned.to_le_bytes());
@@ -189,6 +189,7 @@ pub(super) fn rank_stats(
     let (particle_ms, grid_ms) = timings.particle_and_grid_ms();
     b.extend_from_slice(&particle_ms.to_le_bytes());
     b.extend_from_slice(&grid_ms.to_le_bytes());
+    b.extend_from_slice(&memory.to_le_bytes());
     let all = d.comm().all_gather(&b);
     let word = |r: &Vec<u8>, i: usize| -> [u8; 8] { r[8 * i..8 * i + 8].try_into().unwrap() };
     RankStats {
@@ -206,6 +207,7 @@ pub(super) fn rank_stats(
         ghost_tiles: all.iter().map(|r| u64::from_le_bytes(word(r, 3))).collect(),
         owned_particles: all.iter().map(|r| u64::from_le_bytes(word(r, 5))).collect(),
         particles_sent: all.iter().map(|r| u64::from_le_bytes(word(r, 6))).collect(),
+        memory_bytes: all.iter().map(|r| u64::from_le_bytes(word(r, 9))).collect(),
         particle_weight: d.particle_weight(),
         measured_particle_weight: measured_weight(&all, word),
     }

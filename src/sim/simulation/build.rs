@@ -149,6 +149,19 @@ pub(in crate::sim) fn decompose(
     Decomposition::new(comm, tiles, weight, ghost_ring(scene))
 }
 
+/// [`decompose`] with the tiles shared out by `partition` (a resumed run's, as its parts hold
+/// them).
+pub(in crate::sim) fn decompose_as(
+    comm: Counted,
+    tiles: Vec<crate::grid::Coord>,
+    partition: crate::ranks::Partition,
+    scene: &Scene,
+) -> Decomposition {
+    let domain = &scene.domain;
+    let weight = |t| domain.cell_mask(t).count() as u64;
+    Decomposition::with_partition(comm, tiles, partition, weight, ghost_ring(scene))
+}
+
 /// A distributed run's ghost ring in tiles: the scene's CFL reach, and two tiles for the
 /// projection's multigrid (which reads two tiles around a rank's own) and EXNB-FLIP's heat (whose
 /// blurs do).

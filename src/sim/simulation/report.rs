@@ -93,10 +93,10 @@ impl Simulation {
             max_local_cfl: 0.0,
             over_cfl: 0.0,
             particle_substeps: 0,
-            ranks: self
-                .dist
-                .as_ref()
-                .map(|d| rank_stats(d, &g.topology, voxels, self.particles.as_ref(), &timings)),
+            ranks: self.dist.as_ref().map(|d| {
+                let mine = (voxels, memory as u64);
+                rank_stats(d, &g.topology, mine, self.particles.as_ref(), &timings)
+            }),
             timings_ms: timings,
         }
     }

@@ -13,6 +13,8 @@ use crate::particles::{Attributes, Bucket, Particles};
 use nalgebra::Matrix3;
 use thiserror::Error;
 
+pub mod parts;
+
 const MAGIC: &[u8; 8] = b"EXNBCKPT";
 
 /// Why a checkpoint cannot be resumed from.
@@ -65,8 +67,8 @@ pub enum CheckpointError {
 const VERSION: u32 = 4;
 
 /// The scene identity a checkpoint must match: its resolved description, frame count excluded
-/// (a resumed run may go further), and how distributed frames are assembled (which changes no
-/// byte of the state).
+/// (a resumed run may go further), and how distributed frames are assembled or written (which
+/// changes no byte of the state).
 pub fn scene_identity(sim: &Simulation) -> u64 {
     let text: String = sim
         .scene
@@ -74,7 +76,9 @@ pub fn scene_identity(sim: &Simulation) -> u64 {
         .lines()
         .filter(|l| {
             let l = l.trim_start();
-            !(l.starts_with("frames =") || l.starts_with("vdb_parts ="))
+            !(l.starts_with("frames =")
+                || l.starts_with("vdb_parts =")
+                || l.starts_with("rank_files ="))
         })
         .collect::<Vec<_>>()
         .join("\n");
@@ -264,87 +268,15 @@ fn put_spray(p: &mut Out, s: &crate::particles::Spray) {
 
 /// The checkpoint of a distributed run's state on rank 0 (`None` on the others; on one process,
 /// [`encode`]), without gathering the state: each rank encodes the field values and particles of
-/// the tiles it owns, and rank 0 orders the parts by tile and writes the bytes [`encode`] would
-/// write for the whole state (the spray is every rank's). Collective.
+/// the tiles it owns ([`parts::share`]), and rank 0 orders the parts by tile and writes the bytes
+/// [`encode`] would write for the whole state (the spray is every rank's). Collective.
 pub fn encode_shared(sim: &Simulation) -> Option<Vec<u8>> {
-    let halo = sim.halo();
-    if !halo.is_distributed() {
+    if !sim.halo().is_distributed() {
         return Some(encode(sim));
     }
-    let g = &sim.grid;
-    let mut fields: Vec<&Field<f32>> = vec![&g.phi, &g.vel[0], &g.vel[1], &g.vel[2], &g.pressure];
-    fields.extend(sim.theta.as_ref());
-    let mut mine = Out(Vec::new());
-    let mut bucket = Out(Vec::new());
-    for s in (0..g.topology.len()).filter(|&s| halo.owns(s)) {
-        for v in g.topology.coord(s) {
-            mine.u32(v as u32);
-        }
-        for f in &fields {
-            for x in f.tile(s) {
-                mine.0.put(*x);
-            }
-        }
-        if let Some(parts) = &sim.particles {
-            bucket.0.clear();
-            put_bucket(&mut bucket, &parts.buckets[s]);
-            mine.u64(bucket.0.len() as u64);
-            mine.0.extend_from_slice(&bucket.0);
-        }
-    }
-    let parts = sim.gather_to_root(&mine.0)?;
-    // Every owned tile's record: coordinates, field values, bucket; in tile order.
-    let tile_bytes = TILE_VOXELS * 4;
-    let mut records: Vec<(Coord, &[u8], &[u8])> = Vec::new();
-    for part in &parts {
-        let mut at = 0;
-        while at < part.len() {
-            let word =
-                |k: usize| u32::from_le_bytes(part[at + 4 * k..at + 4 * k + 4].try_into().unwrap());
-            let t = [word(0) as i32, word(1) as i32, word(2) as i32];
-            let values = &part[at + 12..at + 12 + fields.len() * tile_bytes];
-            at += 12 + values.len();
-            let mut b: &[u8] = &[];
-            if sim.particles.is_some() {
-                let n = u64::from_le_bytes(part[at..at + 8].try_into().unwrap()) as usize;
-                b = &part[at + 8..at + 8 + n];
-                at += 8 + n;
-            }
-            records.push((t, values, b));
-        }
-    }
-    records.sort_unstable_by_key(|r| r.0);
-    let mut p = Out(Vec::with_capacity(
-        parts.iter().map(|b| b.len()).sum::<usize>() + HEADER + 64,
-    ));
-    p.0.resize(HEADER, 0);
-    p.clock(sim);
-    p.u64(records.len() as u64);
-    for (t, _, _) in &records {
-        for v in t {
-            p.u32(*v as u32);
-        }
-    }
-    for k in 0..fields.len() {
-        if k == 5 {
-            p.u32(1); // θ follows
-        }
-        for (_, values, _) in &records {
-            p.0.extend_from_slice(&values[k * tile_bytes..(k + 1) * tile_bytes]);
-        }
-    }
-    if fields.len() == 5 {
-        p.u32(0);
-    }
-    p.u32(sim.particles.is_some() as u32);
-    if let Some(parts) = &sim.particles {
-        for (_, _, b) in &records {
-            p.0.extend_from_slice(b);
-        }
-        put_spray(&mut p, &parts.spray);
-        p.u64(parts.next_id);
-    }
-    Some(finish(sim, p.0))
+    let parts = sim.gather_to_root(&parts::share(sim))?;
+    // Every part is this run's own, just encoded: one that does not decode is a bug.
+    Some(parts::assemble(&parts::head(sim), &parts).expect("every rank's checkpoint part decodes"))
 }
 
 /// Bytes of a checkpoint's header (see [`with_header`]).
@@ -352,12 +284,17 @@ const HEADER: usize = 32;
 
 /// A checkpoint file from `buf`: its first [`HEADER`] bytes are room for the header, the rest
 /// the payload (written in place: no second copy of the payload).
-fn finish(sim: &Simulation, mut buf: Vec<u8>) -> Vec<u8> {
+fn finish(sim: &Simulation, buf: Vec<u8>) -> Vec<u8> {
+    finish_as(scene_identity(sim), buf)
+}
+
+/// [`finish`] for a scene of identity `identity` (see [`scene_identity`]).
+fn finish_as(identity: u64, mut buf: Vec<u8>) -> Vec<u8> {
     let payload = &buf[HEADER..];
     let mut head = Vec::with_capacity(HEADER);
     head.extend_from_slice(MAGIC);
     head.put(VERSION);
-    head.put(scene_identity(sim));
+    head.put(identity);
     head.put(payload.len() as u64);
     head.put(crc32fast::hash(payload));
     debug_assert_eq!(head.len(), HEADER);
@@ -417,13 +354,40 @@ fn restore_in(
 ) -> Result<(), CheckpointError> {
     let payload = checked_payload(sim, data)?;
     let mut p = In(ByteReader::new(payload));
+    let clock = read_clock(&mut p, sim)?;
+    // Moving obstacles' solid is evaluated at the checkpoint's moment.
+    sim.solids.time = clock.time;
+    let (tiles, slots, share) = read_grid(&mut p, sim, payload.len(), comm)?;
+    read_particles(&mut p, sim, &tiles, &slots, share.as_ref())?;
+    if p.0.remaining() != 0 {
+        return Err(CheckpointError::Corrupt("has trailing data"));
+    }
+    if let Some(mut d) = share {
+        d.plan(&sim.grid.topology);
+        sim.dist = Some(d);
+    }
+    clock.apply(sim);
+    Ok(())
+}
+
+/// Where a checkpoint's run was: what [`Out::clock`] wrote.
+struct Clock {
+    time: f64,
+    steps: u64,
+    frame: u32,
+    initial_volume: f64,
+    integral: f64,
+    flows: FlowState,
+}
+
+/// Reads and checks the clock record: the time must lie at its frame's end or inside the next.
+fn read_clock(p: &mut In, sim: &Simulation) -> Result<Clock, CheckpointError> {
     let time = p.f64()?;
     let steps = p.u64()?;
     let frame = p.u32()?;
     let initial_volume = p.f64()?;
     let integral = p.f64()?;
-    let flows = read_flows(&mut p, sim)?;
-    let flowed = flows.flowed;
+    let flows = read_flows(p, sim)?;
     // At the end of its frame count, or inside the next frame (a run stopped by a signal).
     let frame_time = frame as f64 / sim.scene.time.fps;
     let next = (frame as f64 + 1.0) / sim.scene.time.fps;
@@ -434,33 +398,34 @@ fn restore_in(
     if !(initial_volume.is_finite()
         && initial_volume >= 0.0
         && integral.is_finite()
-        && flowed.is_finite())
+        && flows.flowed.is_finite())
     {
         return Err(CheckpointError::Corrupt(
             "has a volume record that is not finite",
         ));
     }
-    // Moving obstacles' solid is evaluated at the checkpoint's moment.
-    sim.solids.time = time;
-    let (tiles, slots, share) = read_grid(&mut p, sim, payload.len(), comm)?;
-    read_particles(&mut p, sim, &tiles, &slots, share.as_ref())?;
-    if p.0.remaining() != 0 {
-        return Err(CheckpointError::Corrupt("has trailing data"));
+    Ok(Clock {
+        time,
+        steps,
+        frame,
+        initial_volume,
+        integral,
+        flows,
+    })
+}
+
+impl Clock {
+    fn apply(self, sim: &mut Simulation) {
+        sim.time = self.time;
+        sim.steps = self.steps;
+        sim.frame = self.frame;
+        sim.initial_volume = self.initial_volume;
+        sim.volume_error_integral = self.integral;
+        sim.flowed_volume = self.flows.flowed;
+        sim.flows_started = self.flows.started;
+        sim.carried_rates = self.flows.carried;
+        sim.sources_ahead = self.flows.ahead;
     }
-    if let Some(mut d) = share {
-        d.plan(&sim.grid.topology);
-        sim.dist = Some(d);
-    }
-    sim.time = time;
-    sim.steps = steps;
-    sim.frame = frame;
-    sim.initial_volume = initial_volume;
-    sim.volume_error_integral = integral;
-    sim.flowed_volume = flowed;
-    sim.flows_started = flows.started;
-    sim.carried_rates = flows.carried;
-    sim.sources_ahead = flows.ahead;
-    Ok(())
 }
 
 /// What sources, drains and open faces carry between steps, as the clock record holds it.
@@ -579,14 +544,10 @@ fn read_grid(
         ));
     }
     let mut tiles = Vec::with_capacity(n as usize);
-    let mut seen = hashbrown::HashSet::with_capacity(n as usize);
     for _ in 0..n {
-        let t = [p.u32()? as i32, p.u32()? as i32, p.u32()? as i32];
-        if !sim.domain.allows_tile(t) || !seen.insert(t) {
-            return Err(CheckpointError::Tile { tile: t });
-        }
-        tiles.push(t);
+        tiles.push([p.u32()? as i32, p.u32()? as i32, p.u32()? as i32]);
     }
+    check_tiles(sim, &tiles)?;
     let share = comm.map(|c| super::simulation::decompose(c, tiles.clone(), &sim.scene));
     let g = &mut sim.grid;
     // Onto the checkpoint's tiles, or this rank's share of them (the fields are overwritten
@@ -620,6 +581,17 @@ fn read_grid(
     Ok((tiles, slots, share))
 }
 
+/// Every tile inside the domain and listed once.
+fn check_tiles(sim: &Simulation, tiles: &[Coord]) -> Result<(), CheckpointError> {
+    let mut seen = hashbrown::HashSet::with_capacity(tiles.len());
+    for &t in tiles {
+        if !sim.domain.allows_tile(t) || !seen.insert(t) {
+            return Err(CheckpointError::Tile { tile: t });
+        }
+    }
+    Ok(())
+}
+
 /// The particles (liquid buckets, one per tile, and the spray), or a fresh empty set.
 /// `tiles` and `slots`: the stored tiles and their local slots; with `share`, only the owned
 /// tiles' buckets are kept.
@@ -649,48 +621,54 @@ fn read_particles(
             }
         }
         parts.buckets = buckets;
-        let s = &mut parts.spray;
-        s.pos = unflat3(p.f32s()?)?;
-        s.vel = unflat3(p.f32s()?)?;
-        s.life = p.f32s()?;
-        s.heat = p.f32s()?;
-        s.id = p.u64s()?;
-        let n = s.pos.len();
-        let heat_len = if parts.with_heat { n } else { 0 };
-        let id_len = if parts.with_ids { n } else { 0 };
-        if s.vel.len() != n || s.life.len() != n || s.heat.len() != heat_len || s.id.len() != id_len
-        {
-            return Err(CheckpointError::Corrupt(
-                "has inconsistent ballistic particle arrays",
-            ));
-        }
-        let all_finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
-        if !(all_finite(&flat3(&s.pos))
-            && all_finite(&flat3(&s.vel))
-            && all_finite(&s.life)
-            && all_finite(&s.heat))
-        {
-            return Err(CheckpointError::Corrupt(
-                "holds non-finite ballistic particles",
-            ));
-        }
-        parts.next_id = p.u64()?;
-        let ids = parts
-            .buckets
-            .iter()
-            .flat_map(|b| &b.id)
-            .chain(&parts.spray.id);
-        if ids.into_iter().any(|&i| i >= parts.next_id) {
-            return Err(CheckpointError::Corrupt(
-                "holds a particle id past the next one to give",
-            ));
-        }
+        read_spray(p, parts)?;
     } else if let Some(parts) = &mut sim.particles {
         *parts = Particles::new(
             &g.topology,
             parts.attributes(),
             sim.scene.particles.per_cell,
         );
+    }
+    Ok(())
+}
+
+/// The spray and the next particle id, after the buckets (which must be in `parts` already: no
+/// particle may hold an id past the next one).
+fn read_spray(p: &mut In, parts: &mut Particles) -> Result<(), CheckpointError> {
+    let s = &mut parts.spray;
+    s.pos = unflat3(p.f32s()?)?;
+    s.vel = unflat3(p.f32s()?)?;
+    s.life = p.f32s()?;
+    s.heat = p.f32s()?;
+    s.id = p.u64s()?;
+    let n = s.pos.len();
+    let heat_len = if parts.with_heat { n } else { 0 };
+    let id_len = if parts.with_ids { n } else { 0 };
+    if s.vel.len() != n || s.life.len() != n || s.heat.len() != heat_len || s.id.len() != id_len {
+        return Err(CheckpointError::Corrupt(
+            "has inconsistent ballistic particle arrays",
+        ));
+    }
+    let all_finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
+    if !(all_finite(&flat3(&s.pos))
+        && all_finite(&flat3(&s.vel))
+        && all_finite(&s.life)
+        && all_finite(&s.heat))
+    {
+        return Err(CheckpointError::Corrupt(
+            "holds non-finite ballistic particles",
+        ));
+    }
+    parts.next_id = p.u64()?;
+    let ids = parts
+        .buckets
+        .iter()
+        .flat_map(|b| &b.id)
+        .chain(&parts.spray.id);
+    if ids.into_iter().any(|&i| i >= parts.next_id) {
+        return Err(CheckpointError::Corrupt(
+            "holds a particle id past the next one to give",
+        ));
     }
     Ok(())
 }

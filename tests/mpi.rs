@@ -816,3 +816,38 @@ fn rank_files_join_to_the_bytes_of_one_process() {
         "{err}"
     );
 }
+
+/// The spray is held by tiles: on 3 ranks each ballistic particle is held by one rank (the
+/// ranks' counts add up to the run's, and none holds them all), and the run writes the bytes of
+/// one process, its particle and spray files and checkpoints included.
+#[test]
+fn the_spray_is_shared_out_by_tiles_and_writes_the_same_bytes() {
+    let args = |out: &Path| {
+        let o = out.to_str().unwrap();
+        let mut a = method_args("scenes/obstacle_course.toml", "exnb", "40", o, "10", false);
+        for set in ["output.particles=true", "output.spray=true"] {
+            a.extend(["--set".to_string(), set.to_string()]);
+        }
+        a
+    };
+    let one = scratch("mpi-spray-1");
+    run_ok(1, &args_ref(&args(&one)));
+    let three = scratch("mpi-spray-3");
+    run_ok(3, &args_ref(&args(&three)));
+    assert_same(&one, &three, 10);
+    let steps = steps_with_timings(&three);
+    let top = steps
+        .iter()
+        .max_by_key(|s| s["ballistic_particles"].as_u64().unwrap())
+        .unwrap();
+    let total = top["ballistic_particles"].as_u64().unwrap();
+    let held: Vec<u64> = top["ranks"]["owned_spray"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap())
+        .collect();
+    assert!(total >= 50, "too little spray to tell: {total}");
+    assert_eq!(held.iter().sum::<u64>(), total, "{held:?}");
+    assert!(held.iter().all(|&h| h < total), "{held:?} of {total}");
+}

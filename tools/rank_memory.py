@@ -6,6 +6,7 @@ checkpoint assembled on rank 0 and as rank files (`output.rank_files`).
 
     cargo build --release --features mpi
     tools/rank_memory.py [--sizes 384,512] [--methods levelset,exnb] [--ranks 4]
+                         [--splash 96] [--splash-frames 15]
                          [--out results/rank-memory/rank_memory.json] [--bin target/release/exnb]
 
 Per rank: its peak resident set (`summary.json`'s `peak_rss_bytes`, the kernel's VmHWM at the
@@ -14,6 +15,10 @@ step's `ranks.memory_bytes`: owned and ghost tiles, particles, spray, the projec
 set). A rank's excess is its peak minus its state; the floor is the peak of the same ranks
 running a scene with almost no state (the dam break at 32), what every process costs: code,
 MPI's buffers, thread stacks, the allocator's arenas.
+
+Then the spray: the obstacle course (EXNB-FLIP, the splashiest paper scene) at `--splash` cells
+for `--splash-frames` frames on 1, 2 and N ranks, no files: per rank, the ballistic particles it
+holds (`ranks.owned_spray`) at the step with the most, its state and its peak.
 """
 import argparse
 import json
@@ -52,11 +57,37 @@ def run(binary, method, size, ranks, rank_files):
     }
 
 
+def splash(binary, size, frames, ranks):
+    out = tempfile.mkdtemp(prefix=f"exnb-rankmem-splash-{size}-{ranks}-")
+    args = [
+        binary, "run", os.path.join(ROOT, "scenes/obstacle_course.toml"), "--method", "exnb",
+        "--resolution", str(size), "--frames", str(frames), "--set", "output.vdb=false",
+        "--set", "output.checkpoint_every=0", "--quiet", "--threads", "1", "--out", out,
+    ]
+    if ranks > 1:
+        args = ["mpirun", "--oversubscribe", "--bind-to", "none", "-n", str(ranks)] + args
+    subprocess.run(args, check=True, env=ENV)
+    steps = [json.loads(l) for l in open(os.path.join(out, "stats.jsonl"))]
+    summary = json.load(open(os.path.join(out, "summary.json")))
+    subprocess.run(["rm", "-rf", out])
+    top = max(steps, key=lambda s: s["ballistic_particles"])
+    held = top["ranks"]["owned_spray"] if top.get("ranks") else [top["ballistic_particles"]]
+    state = top["ranks"]["memory_bytes"] if top.get("ranks") else [top["memory_bytes"]]
+    return {
+        "what": "splash", "cells": size, "ranks": ranks, "time": top["time"],
+        "spray": top["ballistic_particles"], "spray_per_rank": held,
+        "state_mb": [s / 2**20 for s in state],
+        "peak_rss_mb": [p / 2**20 for p in summary["peak_rss_bytes"]],
+    }
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", default="384,512")
     ap.add_argument("--methods", default="levelset,exnb")
     ap.add_argument("--ranks", type=int, default=4)
+    ap.add_argument("--splash", type=int, default=96)
+    ap.add_argument("--splash-frames", type=int, default=15)
     ap.add_argument("--bin", default=os.path.join(ROOT, "target/release/exnb"))
     ap.add_argument("--out", default=os.path.join(ROOT, "results/rank-memory/rank_memory.json"))
     a = ap.parse_args()
@@ -64,7 +95,7 @@ def main():
     floor = run(a.bin, "levelset", 32, a.ranks, True)
     floor["what"] = "floor"
     rows.append(floor)
-    for size in map(int, a.sizes.split(",")):
+    for size in [int(v) for v in a.sizes.split(",") if v]:
         for method in a.methods.split(","):
             for ranks, rank_files in [(1, False), (a.ranks, False), (a.ranks, True)]:
                 r = run(a.bin, method, size, ranks, rank_files)
@@ -73,6 +104,12 @@ def main():
                       f"peak {' '.join(f'{p:6.0f}' for p in r['peak_rss_mb'])} MB  "
                       f"state {' '.join(f'{s:6.0f}' for s in r['state_mb'])} MB  "
                       f"excess max {max(r['excess_mb']):5.0f} MB", file=sys.stderr)
+    for ranks in sorted({1, 2, a.ranks}):
+        r = splash(a.bin, a.splash, a.splash_frames, ranks)
+        rows.append(r)
+        print(f"splash   {a.splash:4d} ranks {ranks} spray {r['spray']} at t = {r['time']:.3f} s, "
+              f"per rank {r['spray_per_rank']}  state "
+              f"{' '.join(f'{s:5.0f}' for s in r['state_mb'])} MB", file=sys.stderr)
     os.makedirs(os.path.dirname(a.out), exist_ok=True)
     tmp = a.out + ".tmp"
     with open(tmp, "w") as f:

@@ -97,6 +97,9 @@ pub trait Halo: Sync {
     /// this process, by sender rank. A destination must own a tile this process holds (a ghost's
     /// owner: the ranks a refresh talks to). Collective.
     fn route(&self, out: Vec<(usize, Vec<u8>)>) -> Vec<(usize, Vec<u8>)>;
+
+    /// As [`Halo::route`], to any rank (one all-to-all among every process). Collective.
+    fn send_any(&self, out: Vec<(usize, Vec<u8>)>) -> Vec<(usize, Vec<u8>)>;
 }
 
 /// Appends the record of an owned slot (see [`Halo::refresh_records`]).
@@ -247,6 +250,9 @@ impl Halo for Deep<'_> {
     fn route(&self, out: Vec<(usize, Vec<u8>)>) -> Vec<(usize, Vec<u8>)> {
         self.0.route(out)
     }
+    fn send_any(&self, out: Vec<(usize, Vec<u8>)>) -> Vec<(usize, Vec<u8>)> {
+        self.0.send_any(out)
+    }
 }
 
 /// One process holding every tile: all slots owned, nothing to exchange.
@@ -303,6 +309,10 @@ impl Halo for WholeGrid {
     fn refresh_records(&self, _all: bool, _encode: Encode, _decode: Decode) {}
 
     fn route(&self, out: Vec<(usize, Vec<u8>)>) -> Vec<(usize, Vec<u8>)> {
+        out
+    }
+
+    fn send_any(&self, out: Vec<(usize, Vec<u8>)>) -> Vec<(usize, Vec<u8>)> {
         out
     }
 }

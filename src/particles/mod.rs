@@ -11,10 +11,12 @@ mod correct;
 pub mod rng;
 mod seed;
 mod share;
+mod spray;
 
 pub use advect::{advect_liquid, advect_spray, leave_through_open_faces, PADDED_FROM};
 pub use correct::correct_positions;
 pub use seed::{resample, ResampleStats, SeedBand, SeedFilter};
+pub use spray::{Spray, SprayKey};
 
 use crate::grid::{tile_of, Coord, Halo, Remap, Topology, NO_SLOT, TILE_VOXELS};
 use nalgebra::Matrix3;
@@ -322,97 +324,6 @@ pub fn local_cell(p: [f32; 3], origin: Coord) -> usize {
     ((l[0] << 6) | (l[1] << 3) | l[2]) as usize
 }
 
-/// Escaped particles: positions, velocities, remaining lifetime and heat.
-#[derive(Clone, Debug, Default)]
-pub struct Spray {
-    /// Positions (cell-centred index space).
-    pub pos: Vec<[f32; 3]>,
-    /// Velocities (m/s).
-    pub vel: Vec<[f32; 3]>,
-    /// Seconds left before removal.
-    pub life: Vec<f32>,
-    /// Heat (EXNB-FLIP only; ballistic particles do not cool).
-    pub heat: Vec<f32>,
-    /// Ids (as [`Bucket::id`]).
-    pub id: Vec<u64>,
-}
-
-impl Spray {
-    /// Number of ballistic particles.
-    pub fn len(&self) -> usize {
-        self.pos.len()
-    }
-
-    /// Whether there are none.
-    pub fn is_empty(&self) -> bool {
-        self.pos.is_empty()
-    }
-
-    /// Keeps the particles for which `keep(i)` holds, in order (as [`Bucket::retain_indices`]).
-    pub fn retain_indices(&mut self, keep: impl Fn(usize) -> bool) {
-        let with_heat = !self.heat.is_empty();
-        let with_ids = !self.id.is_empty();
-        // Those before the first removed particle stay where they are.
-        let Some(first) = (0..self.pos.len()).find(|&i| !keep(i)) else {
-            return;
-        };
-        let mut w = first;
-        for i in first + 1..self.pos.len() {
-            if keep(i) {
-                self.pos[w] = self.pos[i];
-                self.vel[w] = self.vel[i];
-                self.life[w] = self.life[i];
-                if with_heat {
-                    self.heat[w] = self.heat[i];
-                }
-                if with_ids {
-                    self.id[w] = self.id[i];
-                }
-                w += 1;
-            }
-        }
-        self.pos.truncate(w);
-        self.vel.truncate(w);
-        self.life.truncate(w);
-        self.heat.truncate(w);
-        self.id.truncate(w);
-    }
-
-    /// Appends a ballistic particle; `heat` and `id` where the run carries them.
-    pub fn push(
-        &mut self,
-        pos: [f32; 3],
-        vel: [f32; 3],
-        life: f32,
-        heat: Option<f32>,
-        id: Option<u64>,
-    ) {
-        self.pos.push(pos);
-        self.vel.push(vel);
-        self.life.push(life);
-        if let Some(h) = heat {
-            self.heat.push(h);
-        }
-        if let Some(i) = id {
-            self.id.push(i);
-        }
-    }
-
-    /// Appends particle `i` of bucket `b` with `life` seconds to live.
-    pub fn push_from(&mut self, b: &Bucket, i: usize, life: f32) {
-        let (heat, id) = (b.heat.get(i).copied(), b.id.get(i).copied());
-        self.push(b.pos[i], b.vel[i], life, heat, id);
-    }
-
-    /// Allocated bytes.
-    pub fn memory_bytes(&self) -> usize {
-        self.pos.capacity() * 12
-            + self.vel.capacity() * 12
-            + (self.life.capacity() + self.heat.capacity()) * 4
-            + self.id.capacity() * 8
-    }
-}
-
 /// All particles of a simulation.
 #[derive(Clone, Debug, Default)]
 pub struct Particles {
@@ -430,6 +341,8 @@ pub struct Particles {
     pub radius: f32,
     /// Particles this process sent to another since it started (a distributed run's migration).
     pub sent: u64,
+    /// Spills so far (the same count on every rank): the first part of the spray's order keys.
+    pub spills: u64,
 }
 
 impl Particles {
@@ -443,6 +356,7 @@ impl Particles {
             next_id: 0,
             radius: 0.5 / (per_cell as f32).cbrt(),
             sent: 0,
+            spills: 0,
         }
     }
 
@@ -539,8 +453,8 @@ impl Particles {
             + self.spray.memory_bytes()
     }
 
-    /// Follows a topology change: kept tiles keep their bucket; particles of released tiles join
-    /// the spray (they are no longer inside the band, so they are escaping).
+    /// Follows a topology change on one process: kept tiles keep their bucket; particles of
+    /// released tiles join the spray (they are no longer inside the band, so they are escaping).
     pub fn remap(&mut self, remap: &Remap, lifetime: f32) {
         let mut old = std::mem::take(&mut self.buckets);
         let mut kept = vec![false; old.len()];
@@ -548,17 +462,12 @@ impl Particles {
             kept[o as usize] = true;
         }
         self.buckets = follow(remap, &mut old);
-        for (s, b) in old.into_iter().enumerate() {
-            if !kept[s] {
-                self.spill_to_spray(b, lifetime);
-            }
+        // In the old slots' order (one process: no other order to agree with).
+        let mut spills = Vec::new();
+        for (_, b) in old.iter().enumerate().filter(|(s, _)| !kept[*s]) {
+            spills.extend((0..b.len()).map(|i| share::Spill::of([0; 3], b, i)));
         }
-    }
-
-    fn spill_to_spray(&mut self, b: Bucket, lifetime: f32) {
-        for i in 0..b.len() {
-            self.spray.push_from(&b, i, lifetime);
-        }
+        self.spill(spills, lifetime, &crate::grid::WholeGrid);
     }
 
     /// Moves every particle to the bucket of the tile it is now in. Particles whose tile is not
@@ -580,14 +489,16 @@ impl Particles {
                 out
             })
             .collect();
+        let mut spills = Vec::new();
         for (from, b) in leavers.into_iter().enumerate() {
             for i in 0..b.len() {
                 match destination(topology, from, b.pos[i]).1 {
                     Some(d) => self.buckets[d].push_from(&b, i),
-                    None => self.spray.push_from(&b, i, lifetime),
+                    None => spills.push(share::Spill::of(topology.coord(from), &b, i)),
                 }
             }
         }
+        self.spill(spills, lifetime, halo);
         self.sort_buckets(topology);
     }
 

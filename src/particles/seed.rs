@@ -127,7 +127,7 @@ pub fn resample(
     halo: &dyn Halo,
 ) -> ResampleStats {
     let mut stats = ResampleStats {
-        rejoined: rejoin(topology, particles, phi, &band.walls, halo),
+        rejoined: halo.total(rejoin(topology, particles, phi, &band.walls, halo) as u64) as usize,
         ..Default::default()
     };
     particles.refresh_ghosts(topology, halo);
@@ -590,7 +590,7 @@ fn rejoin(
         while j < order.len() && tiles[order[j]] == t {
             j += 1;
         }
-        // Every process holds the whole spray; a tile's owner decides what lands in it.
+        // A rank holds the spray over the tiles it owns (`Particles::route_spray`).
         if let Some(s) = topology.slot(t).filter(|&s| halo.owns(s)) {
             let ph = Sampler::new(phi, topology, s);
             let mut landed = false;
@@ -609,17 +609,6 @@ fn rejoin(
             }
         }
         i = j;
-    }
-    if halo.is_distributed() {
-        let mut mine = Vec::new();
-        for (i, _) in back.iter().enumerate().filter(|(_, b)| **b) {
-            mine.extend_from_slice(&(i as u64).to_le_bytes());
-        }
-        for part in halo.all_gather(&mine) {
-            for c in part.chunks_exact(8) {
-                back[u64::from_le_bytes(c.try_into().unwrap()) as usize] = true;
-            }
-        }
     }
     let n = back.iter().filter(|&&b| b).count();
     if n > 0 {

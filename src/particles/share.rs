@@ -1,8 +1,7 @@
 //! Particles over the processes of a distributed run. A process's owned buckets hold its
 //! particles; its ghost buckets hold copies of the owners' (refreshed before a stage reads its
-//! neighbours' particles, emptied when the stage is done). The spray is held whole by every
-//! process: it is small, away from the grid, and every process advances it alike; whatever joins
-//! it is gathered and appended in the order one process appends it (by the tile it came from).
+//! neighbours' particles, emptied when the stage is done). The spray is held by tiles too: each
+//! ballistic particle by the owner of the tile under it (see [`super::spray`]).
 //! On one process ([`crate::grid::WholeGrid`]) nothing is copied and nothing travels.
 
 use super::{cell_of, Attributes, Bucket, Particles};
@@ -89,7 +88,7 @@ pub(crate) struct Spill {
 
 impl Spill {
     /// Particle `i` of bucket `b`, leaving tile `from`.
-    fn of(from: Coord, b: &Bucket, i: usize) -> Spill {
+    pub(super) fn of(from: Coord, b: &Bucket, i: usize) -> Spill {
         Spill {
             from,
             pos: b.pos[i],
@@ -187,47 +186,61 @@ impl Particles {
         halo.all(self.all_finite())
     }
 
-    /// Appends every process's `spills` (each in the order of the tiles they left) to the
-    /// spray, merged by tile: the order one process appends them in.
-    pub(crate) fn spill(&mut self, spills: Vec<Spill>, lifetime: f32, halo: &dyn Halo) {
-        let carry = self.attributes();
-        let spills = if halo.is_distributed() {
-            let mut b = Vec::with_capacity(48 * spills.len());
-            for s in &spills {
-                put_coord(&mut b, s.from);
-                put_f32s(&mut b, &s.pos);
-                put_f32s(&mut b, &s.vel);
-                if carry.heat {
-                    b.extend_from_slice(&s.heat.unwrap_or(0.0).to_le_bytes());
-                }
-                if carry.ids {
-                    b.extend_from_slice(&s.id.unwrap_or(super::NEW_ID).to_le_bytes());
-                }
-            }
-            let mut all = Vec::new();
-            for part in halo.all_gather(&b) {
-                let mut r = Reader(&part);
-                while !r.is_empty() {
-                    let (from, pos, vel) = (r.coord(), r.vec3(), r.vec3());
-                    let heat = carry.heat.then(|| r.f32());
-                    let id = carry.ids.then(|| r.u64());
-                    all.push(Spill {
-                        from,
-                        pos,
-                        vel,
-                        heat,
-                        id,
-                    });
-                }
-            }
-            all.sort_by_key(|s| s.from);
-            all
-        } else {
-            spills
-        };
-        for s in spills {
-            self.spray.push(s.pos, s.vel, lifetime, s.heat, s.id);
+    /// Appends `spills` to the spray, each keyed by this spill, the tile it left and its place
+    /// among that tile's (in the order they come), then hands every ballistic particle to the
+    /// owner of the tile under it. Collective.
+    pub(crate) fn spill(&mut self, mut spills: Vec<Spill>, lifetime: f32, halo: &dyn Halo) {
+        self.spills += 1;
+        // Stable: a tile's spills keep their order.
+        spills.sort_by_key(|s| s.from);
+        let mut index = 0;
+        for (k, s) in spills.iter().enumerate() {
+            index = if k > 0 && spills[k - 1].from == s.from {
+                index + 1
+            } else {
+                0
+            };
+            let key = super::SprayKey::new(self.spills, s.from, index);
+            self.spray.push((s.pos, s.vel, lifetime), s.heat, s.id, key);
         }
+        if halo.is_distributed() {
+            self.route_spray(halo);
+        }
+    }
+
+    /// Sends each ballistic particle to the rank owning the tile under it (any rank: spray flies
+    /// over tiles that do not exist) and merges what arrives by key. Collective.
+    pub(crate) fn route_spray(&mut self, halo: &dyn Halo) {
+        let carry = self.attributes();
+        let me = halo.rank().0;
+        let owner: Vec<usize> = self
+            .spray
+            .pos
+            .iter()
+            .map(|&p| halo.owner(tile_of(cell_of(p))))
+            .collect();
+        let mut out: Vec<(usize, Vec<u8>)> = Vec::new();
+        for (i, &o) in owner.iter().enumerate().filter(|(_, &o)| o != me) {
+            match out.iter_mut().find(|m| m.0 == o) {
+                Some(m) => self.spray.encode_one(i, &mut m.1),
+                None => {
+                    let mut m = Vec::new();
+                    self.spray.encode_one(i, &mut m);
+                    out.push((o, m));
+                }
+            }
+        }
+        self.spray.retain_indices(|i| owner[i] == me);
+        let got = halo.send_any(out);
+        if got.iter().all(|(_, b)| b.is_empty()) {
+            return;
+        }
+        let mut arrived = super::Spray::default();
+        for (_, b) in got {
+            arrived.decode_into(&b, carry.heat, carry.ids);
+        }
+        let mine = std::mem::take(&mut self.spray);
+        self.spray = super::Spray::merged(vec![mine, arrived]);
     }
 
     /// [`Particles::migrate`] over the processes of a distributed run: particles that enter a

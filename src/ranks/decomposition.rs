@@ -906,6 +906,19 @@ impl Halo for Layout {
         }
         got
     }
+
+    fn send_any(&self, out: Vec<(usize, Vec<u8>)>) -> Vec<(usize, Vec<u8>)> {
+        let comm = self.comm();
+        let mut by_rank: Vec<Vec<u8>> = vec![Vec::new(); comm.size()];
+        for (p, b) in out {
+            by_rank[p].extend_from_slice(&b);
+        }
+        comm.all_to_all(&by_rank)
+            .into_iter()
+            .enumerate()
+            .filter(|(_, b)| !b.is_empty())
+            .collect()
+    }
 }
 
 impl Halo for Decomposition {
@@ -956,6 +969,9 @@ impl Halo for Decomposition {
     }
     fn route(&self, out: Vec<(usize, Vec<u8>)>) -> Vec<(usize, Vec<u8>)> {
         self.layout.route(out)
+    }
+    fn send_any(&self, out: Vec<(usize, Vec<u8>)>) -> Vec<(usize, Vec<u8>)> {
+        self.layout.send_any(out)
     }
 }
 

@@ -203,6 +203,8 @@ pub struct RankStats {
     /// Per rank: the bytes of its state (owned and ghost tiles, its particles, the spray) and of
     /// the projection's working set, as `memory_bytes` counts them (which sums these).
     pub memory_bytes: Vec<u64>,
+    /// Per rank: ballistic particles it holds (those over its tiles; they add up to the run's).
+    pub owned_spray: Vec<u64>,
     /// What a liquid particle weighed in this step's balance, in active voxels: measured, the
     /// ranks' particle phases per particle over their other phases per active voxel, followed
     /// from step to step (1 until a step with particles has been measured).

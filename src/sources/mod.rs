@@ -420,7 +420,7 @@ pub fn seed_particles(
 }
 
 /// Deletes the particles inside `shape`: those of the flagged slots' buckets, and every
-/// ballistic one (each process holds the whole spray and deletes the same ones).
+/// ballistic one this process holds.
 pub fn delete_particles(
     particles: &mut Particles,
     topology: &Topology,

@@ -269,7 +269,7 @@ fn put_spray(p: &mut Out, s: &crate::particles::Spray) {
 /// The checkpoint of a distributed run's state on rank 0 (`None` on the others; on one process,
 /// [`encode`]), without gathering the state: each rank encodes the field values and particles of
 /// the tiles it owns ([`parts::share`]), and rank 0 orders the parts by tile and writes the bytes
-/// [`encode`] would write for the whole state (the spray is every rank's). Collective.
+/// [`encode`] would write for the whole state (the ranks' sprays merged by key). Collective.
 pub fn encode_shared(sim: &Simulation) -> Option<Vec<u8>> {
     if !sim.halo().is_distributed() {
         return Some(encode(sim));
@@ -337,7 +337,7 @@ pub fn restore(sim: &mut Simulation, data: &[u8]) -> Result<(), CheckpointError>
 
 /// [`restore`] as one rank of a distributed run over `comm`: the checkpoint's tiles are shared
 /// out as a fresh run's would be, and this rank decodes only its own tiles and their ghosts (and
-/// the spray, which every rank holds); the other tiles are checked and skipped, so every rank
+/// keeps the spray over its own tiles); the other tiles are checked and skipped, so every rank
 /// accepts or refuses the same file. Collective once the file is accepted.
 pub fn restore_share(
     sim: &mut Simulation,
@@ -622,6 +622,13 @@ fn read_particles(
         }
         parts.buckets = buckets;
         read_spray(p, parts)?;
+        if share.is_some() {
+            // Each rank holds the spray over its own tiles.
+            let owned: Vec<bool> = (parts.spray.pos.iter())
+                .map(|&x| halo.owner(crate::grid::tile_of(crate::particles::cell_of(x))) == me)
+                .collect();
+            parts.spray.retain_indices(|i| owned[i]);
+        }
     } else if let Some(parts) = &mut sim.particles {
         *parts = Particles::new(
             &g.topology,
@@ -632,8 +639,8 @@ fn read_particles(
     Ok(())
 }
 
-/// The spray and the next particle id, after the buckets (which must be in `parts` already: no
-/// particle may hold an id past the next one).
+/// The spray (in file order: its order keys are its places) and the next particle id, after
+/// the buckets (which must be in `parts` already: no particle may hold an id past the next one).
 fn read_spray(p: &mut In, parts: &mut Particles) -> Result<(), CheckpointError> {
     let s = &mut parts.spray;
     s.pos = unflat3(p.f32s()?)?;
@@ -641,6 +648,19 @@ fn read_spray(p: &mut In, parts: &mut Particles) -> Result<(), CheckpointError> 
     s.life = p.f32s()?;
     s.heat = p.f32s()?;
     s.id = p.u64s()?;
+    let n = s.pos.len();
+    // A file's spray is in the order one process keeps it.
+    s.key = (0..n as u64)
+        .map(crate::particles::SprayKey::restored)
+        .collect();
+    parts.next_id = p.u64()?;
+    check_spray(parts)
+}
+
+/// The spray's arrays agree, its particles are finite, and no particle holds an id past the next
+/// one to give.
+fn check_spray(parts: &Particles) -> Result<(), CheckpointError> {
+    let s = &parts.spray;
     let n = s.pos.len();
     let heat_len = if parts.with_heat { n } else { 0 };
     let id_len = if parts.with_ids { n } else { 0 };
@@ -659,7 +679,6 @@ fn read_spray(p: &mut In, parts: &mut Particles) -> Result<(), CheckpointError> 
             "holds non-finite ballistic particles",
         ));
     }
-    parts.next_id = p.u64()?;
     let ids = parts
         .buckets
         .iter()

@@ -5,12 +5,12 @@
 //! resuming on as many ranks as wrote the parts reads only its own ([`restore_own`]).
 
 use super::{
-    check_bucket, put_bucket, put_spray, read_bucket, read_clock, read_spray, scene_identity,
+    check_bucket, check_spray, put_bucket, put_spray, read_bucket, read_clock, scene_identity,
     CheckpointError, In, Out, HEADER,
 };
 use crate::grid::{Coord, Field, Halo, TILE_VOXELS};
 use crate::io::bytes::{ByteReader, ByteWriter};
-use crate::particles::Bucket;
+use crate::particles::{Bucket, Spray};
 use crate::ranks::{Counted, Partition};
 use crate::sim::Simulation;
 
@@ -18,9 +18,13 @@ use crate::sim::Simulation;
 pub fn head(sim: &Simulation) -> Vec<u8> {
     let mut clock = Out(Vec::new());
     clock.clock(sim);
+    // What the particles carry, the spills so far and the next id (each rank's spray is in its
+    // share).
     let mut tail = Out(Vec::new());
     if let Some(parts) = &sim.particles {
-        put_spray(&mut tail, &parts.spray);
+        tail.u32(parts.with_heat as u32);
+        tail.u32(parts.with_ids as u32);
+        tail.u64(parts.spills);
         tail.u64(parts.next_id);
     }
     let (tiles, splits) = match &sim.dist {
@@ -51,8 +55,9 @@ pub fn head(sim: &Simulation) -> Vec<u8> {
     h
 }
 
-/// This rank's share: per owned tile, its coordinates, its fields' values (φ, velocity, pressure,
-/// θ) and, with particles, its bucket's length and bytes.
+/// This rank's share: its spray's length in bytes and its records ([`Spray::encode_one`], none
+/// without particles), then per owned tile its coordinates, its fields' values (φ, velocity,
+/// pressure, θ) and, with particles, its bucket's length and bytes.
 pub fn share(sim: &Simulation) -> Vec<u8> {
     let mut mine = Vec::new();
     write_share(sim, &mut mine).expect("writing to memory");
@@ -66,6 +71,11 @@ pub fn write_share(sim: &Simulation, w: &mut dyn std::io::Write) -> std::io::Res
     let mut fields: Vec<&Field<f32>> = vec![&g.phi, &g.vel[0], &g.vel[1], &g.vel[2], &g.pressure];
     fields.extend(sim.theta.as_ref());
     let mut record = Out(Vec::new());
+    if let Some(p) = &sim.particles {
+        (0..p.spray.len()).for_each(|i| p.spray.encode_one(i, &mut record.0));
+    }
+    w.write_all(&(record.0.len() as u64).to_le_bytes())?;
+    w.write_all(&record.0)?;
     let mut bucket = Out(Vec::new());
     for s in (0..g.topology.len()).filter(|&s| halo.owns(s)) {
         record.0.clear();
@@ -88,13 +98,23 @@ pub fn write_share(sim: &Simulation, w: &mut dyn std::io::Write) -> std::io::Res
     Ok(())
 }
 
+/// What a head says of the particles.
+#[derive(Clone, Copy)]
+struct Tail {
+    heat: bool,
+    ids: bool,
+    spills: u64,
+    next_id: u64,
+}
+
 /// What a head holds (see [`head`]).
 struct Head<'a> {
     identity: u64,
     clock: &'a [u8],
     fields: usize,
     particles: bool,
-    tail: &'a [u8],
+    /// With particles: whether they carry heat and ids, the spills so far, the next id.
+    tail: Option<Tail>,
     tiles: Vec<Coord>,
     splits: Vec<u64>,
 }
@@ -112,7 +132,19 @@ impl<'a> Head<'a> {
             return Err(CheckpointError::Corrupt("has a head naming unknown fields"));
         }
         let n = len(&mut r)?;
-        let tail = r.take(n, what)?;
+        let mut t = ByteReader::new(r.take(n, what)?);
+        let tail = match particles == 1 {
+            true => Some(Tail {
+                heat: t.u32(what)? == 1,
+                ids: t.u32(what)? == 1,
+                spills: t.u64(what)?,
+                next_id: t.u64(what)?,
+            }),
+            false => None,
+        };
+        if t.remaining() != 0 {
+            return Err(CheckpointError::Corrupt("has a head of the wrong length"));
+        }
         let n = r.u64(what)?;
         if n.saturating_mul(12) > r.remaining() as u64 {
             return Err(CheckpointError::Corrupt(
@@ -158,11 +190,25 @@ fn len(r: &mut ByteReader) -> Result<usize, CheckpointError> {
 /// One tile's record in a share: its coordinates, its field values, its bucket's bytes.
 type Record<'a> = (Coord, &'a [u8], &'a [u8]);
 
-/// Every record of `share`.
-fn records<'a>(share: &'a [u8], h: &Head) -> Result<Vec<Record<'a>>, CheckpointError> {
+/// The spray of `share` and every record of it.
+fn records<'a>(share: &'a [u8], h: &Head) -> Result<(Spray, Vec<Record<'a>>), CheckpointError> {
     let mut r = ByteReader::new(share);
     let mut out = Vec::new();
     let what = "a checkpoint part";
+    let n = len(&mut r)?;
+    let sprayed = r.take(n, what)?;
+    let mut spray = Spray::default();
+    if let Some(t) = h.tail {
+        if n % Spray::record_bytes(t.heat, t.ids) != 0 {
+            return Err(CheckpointError::Corrupt("has a part's spray cut short"));
+        }
+        spray.decode_into(sprayed, t.heat, t.ids);
+        if !spray.key.windows(2).all(|w| w[0] < w[1]) {
+            return Err(CheckpointError::Corrupt("has a part's spray out of order"));
+        }
+    } else if n != 0 {
+        return Err(CheckpointError::Corrupt("has a spray without particles"));
+    }
     while r.remaining() > 0 {
         let t = [
             r.u32(what)? as i32,
@@ -178,7 +224,7 @@ fn records<'a>(share: &'a [u8], h: &Head) -> Result<Vec<Record<'a>>, CheckpointE
         };
         out.push((t, values, bucket));
     }
-    Ok(out)
+    Ok((spray, out))
 }
 
 /// The checkpoint file of the state whose head is `head` and whose shares are `shares` (any
@@ -186,8 +232,11 @@ fn records<'a>(share: &'a [u8], h: &Head) -> Result<Vec<Record<'a>>, CheckpointE
 pub fn assemble(head: &[u8], shares: &[impl AsRef<[u8]>]) -> Result<Vec<u8>, CheckpointError> {
     let h = Head::parse(head)?;
     let mut all = Vec::new();
+    let mut sprays = Vec::new();
     for s in shares {
-        all.extend(records(s.as_ref(), &h)?);
+        let (spray, records) = records(s.as_ref(), &h)?;
+        all.extend(records);
+        sprays.push(spray);
     }
     all.sort_unstable_by_key(|r| r.0);
     if all.len() != h.tiles.len() || all.iter().zip(&h.tiles).any(|(r, t)| r.0 != *t) {
@@ -218,11 +267,12 @@ pub fn assemble(head: &[u8], shares: &[impl AsRef<[u8]>]) -> Result<Vec<u8>, Che
         p.u32(0);
     }
     p.u32(h.particles as u32);
-    if h.particles {
+    if let Some(t) = h.tail {
         for (_, _, b) in &all {
             p.0.extend_from_slice(b);
         }
-        p.0.extend_from_slice(h.tail);
+        put_spray(&mut p, &Spray::merged(sprays));
+        p.u64(t.next_id);
     }
     Ok(super::finish_as(h.identity, p.0))
 }
@@ -288,7 +338,7 @@ fn decode_own(
 ) -> Result<(), CheckpointError> {
     let g = &mut sim.grid;
     sim.theta = (h.fields == 6).then(|| Field::new(&g.topology, 0.0f32));
-    if h.particles && sim.particles.is_none() {
+    if h.tail.is_some() && sim.particles.is_none() {
         return Err(CheckpointError::Corrupt(
             "has particles where the scene's method has none",
         ));
@@ -298,7 +348,8 @@ fn decode_own(
     let mut buckets = vec![Bucket::default(); g.topology.len()];
     let mut seen = vec![false; g.topology.len()];
     let attributes = sim.particles.as_ref().map(|p| p.attributes());
-    for (t, values, bucket) in records(mine, h)? {
+    let (spray, records) = records(mine, h)?;
+    for (t, values, bucket) in records {
         let s = g
             .topology
             .slot(t)
@@ -321,7 +372,7 @@ fn decode_own(
                 }
             }
         }
-        if let Some(carry) = attributes.filter(|_| h.particles) {
+        if let Some(carry) = attributes.filter(|_| h.tail.is_some()) {
             let mut p = In(ByteReader::new(bucket));
             let b = read_bucket(&mut p, carry)?;
             if p.0.remaining() != 0 {
@@ -338,17 +389,43 @@ fn decode_own(
         ));
     }
     if let Some(parts) = &mut sim.particles {
-        if h.particles {
-            parts.buckets = buckets;
-            let mut p = In(ByteReader::new(h.tail));
-            read_spray(&mut p, parts)?;
-            if p.0.remaining() != 0 {
-                return Err(CheckpointError::Corrupt("has trailing data"));
+        match h.tail {
+            Some(t) => own_particles(parts, t, buckets, spray, halo)?,
+            None => {
+                let per_cell = sim.scene.particles.per_cell;
+                *parts =
+                    crate::particles::Particles::new(&g.topology, parts.attributes(), per_cell);
             }
-        } else {
-            let per_cell = sim.scene.particles.per_cell;
-            *parts = crate::particles::Particles::new(&g.topology, parts.attributes(), per_cell);
         }
+    }
+    Ok(())
+}
+
+/// This rank's decoded `buckets` and `spray` into `parts`, with the head's counters `t`:
+/// attributes as the scene's, the spray only over this rank's tiles.
+fn own_particles(
+    parts: &mut crate::particles::Particles,
+    t: Tail,
+    buckets: Vec<Bucket>,
+    spray: Spray,
+    halo: &dyn Halo,
+) -> Result<(), CheckpointError> {
+    if (t.heat, t.ids) != (parts.with_heat, parts.with_ids) {
+        return Err(CheckpointError::Corrupt(
+            "has particles carrying other attributes than the scene's",
+        ));
+    }
+    parts.buckets = buckets;
+    parts.spray = spray;
+    parts.spills = t.spills;
+    parts.next_id = t.next_id;
+    check_spray(parts)?;
+    let me = halo.rank().0;
+    let tile = |x: [f32; 3]| crate::grid::tile_of(crate::particles::cell_of(x));
+    if !parts.spray.pos.iter().all(|&x| halo.owner(tile(x)) == me) {
+        return Err(CheckpointError::Corrupt(
+            "has a part holding spray over another rank's tiles",
+        ));
     }
     Ok(())
 }

@@ -55,22 +55,24 @@ impl Simulation {
         let Some(d) = &self.dist else {
             return Some(std::borrow::Cow::Borrowed(self));
         };
-        let particles = self
-            .particles
-            .as_ref()
-            .map(|p| gather_particles(d, &self.grid.topology, p));
+        let particles = self.particles.as_ref().map(|p| {
+            (
+                gather_particles(d, &self.grid.topology, p),
+                gather_spray(d, p),
+            )
+        });
         let gathered = self
             .grid
             .gather(d, &self.domain, &self.solids, self.theta.as_ref());
         let (grid, theta) = gathered?;
-        let particles = particles.map(|parts| {
+        let particles = particles.map(|(parts, spray)| {
             let p = self.particles.as_ref().expect("gathered from particles");
             let mut whole = Particles::new(
                 &grid.topology,
                 p.attributes(),
                 self.scene.particles.per_cell,
             );
-            whole.spray = p.spray.clone();
+            whole.spray = spray.expect("rank 0 gathers");
             whole.next_id = p.next_id;
             for (t, b) in parts.expect("rank 0 gathers") {
                 let s = grid
@@ -116,6 +118,24 @@ impl Simulation {
             Some(d) => d.comm().gather(mine),
         }
     }
+}
+
+/// Every rank's spray on rank 0, merged in key order (`None` on the others). Collective.
+pub(crate) fn gather_spray(d: &Decomposition, p: &Particles) -> Option<crate::particles::Spray> {
+    let mut mine = Vec::new();
+    for i in 0..p.spray.len() {
+        p.spray.encode_one(i, &mut mine);
+    }
+    let parts = d.comm().gather(&mine)?;
+    let sprays = parts
+        .iter()
+        .map(|b| {
+            let mut s = crate::particles::Spray::default();
+            s.decode_into(b, p.with_heat, p.with_ids);
+            s
+        })
+        .collect();
+    Some(crate::particles::Spray::merged(sprays))
 }
 
 /// Every rank's owned buckets (tile, particles) on rank 0, `None` on the others. Collective.
@@ -190,6 +210,8 @@ pub(super) fn rank_stats(
     b.extend_from_slice(&particle_ms.to_le_bytes());
     b.extend_from_slice(&grid_ms.to_le_bytes());
     b.extend_from_slice(&memory.to_le_bytes());
+    let spray = particles.map_or(0, |p| p.spray.len() as u64);
+    b.extend_from_slice(&spray.to_le_bytes());
     let all = d.comm().all_gather(&b);
     let word = |r: &Vec<u8>, i: usize| -> [u8; 8] { r[8 * i..8 * i + 8].try_into().unwrap() };
     RankStats {
@@ -208,6 +230,10 @@ pub(super) fn rank_stats(
         owned_particles: all.iter().map(|r| u64::from_le_bytes(word(r, 5))).collect(),
         particles_sent: all.iter().map(|r| u64::from_le_bytes(word(r, 6))).collect(),
         memory_bytes: all.iter().map(|r| u64::from_le_bytes(word(r, 9))).collect(),
+        owned_spray: all
+            .iter()
+            .map(|r| u64::from_le_bytes(word(r, 10)))
+            .collect(),
         particle_weight: d.particle_weight(),
         measured_particle_weight: measured_weight(&all, word),
     }

@@ -41,10 +41,10 @@ impl Simulation {
         let g = &self.grid;
         let halo = self.halo();
         let (liquid, ballistic, pmem) = match &self.particles {
-            // Every process holds the whole spray.
+            // Each process holds the spray over its tiles.
             Some(p) => (
                 p.liquid_count_on(halo) as usize,
-                p.ballistic_count(),
+                halo.total(p.ballistic_count() as u64) as usize,
                 p.memory_bytes(),
             ),
             None => (0, 0, 0),

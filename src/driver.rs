@@ -677,10 +677,8 @@ fn first_difference(path: &std::path::Path, now: &str) -> Option<String> {
                     } else {
                         format!("{prefix}.{k}")
                     };
-                    if key == "time.frames"
-                        || key == "output.vdb_parts"
-                        || key == "output.rank_files"
-                    {
+                    let layout = crate::sim::checkpoint::LAYOUT_KEYS;
+                    if key == "time.frames" || layout.iter().any(|k| key == format!("output.{k}")) {
                         continue;
                     }
                     match (x.get(k), y.get(k)) {
@@ -760,7 +758,8 @@ fn prepare_directory(opts: &RunOptions) -> Result<(), RunError> {
             e,
         )
     })?;
-    let stale = crate::io::remove_stale_temporaries(&opts.out);
+    let stale = crate::io::remove_stale_temporaries(&opts.out)
+        + crate::io::remove_stale_temporaries(&crate::io::parts::parts_dir(&opts.out));
     if stale > 0 && opts.progress != Progress::Quiet {
         eprintln!(
             "removed {stale} temporary file(s) a killed run left in {}",

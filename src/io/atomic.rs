@@ -6,12 +6,7 @@ use std::path::Path;
 
 /// Writes `bytes` to `path` atomically.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "out".into());
-    let tmp = dir.join(format!(".{name}.{TAG}{}.tmp", std::process::id()));
+    let tmp = temporary_path(path);
     {
         let mut f = std::fs::File::create(&tmp)?;
         f.write_all(bytes)?;
@@ -24,6 +19,17 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 
 /// What marks a temporary file as exnb's own: `.NAME.exnb-PID.tmp`.
 const TAG: &str = "exnb-";
+
+/// Where `path` is written before it is renamed into place: `.NAME.exnb-PID.tmp` beside it
+/// (what [`remove_stale_temporaries`] recognises).
+pub fn temporary_path(path: &Path) -> std::path::PathBuf {
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "out".into());
+    dir.join(format!(".{name}.{TAG}{}.tmp", std::process::id()))
+}
 
 /// Removes the temporary files that a killed run's [`write_atomic`] left in `dir`
 /// (`.NAME.exnb-PID.tmp` of a process that is no longer running, and nothing else: a file of

@@ -9,7 +9,9 @@ pub mod ply;
 mod stats_log;
 pub mod vdb;
 
-pub use atomic::{read_regular, remove_stale_temporaries, write_atomic, DirectoryLock};
+pub use atomic::{
+    read_regular, remove_stale_temporaries, temporary_path, write_atomic, DirectoryLock,
+};
 pub use error::FormatError;
 pub(crate) use error::{corrupt, unsupported};
 pub use stats_log::StatsLog;

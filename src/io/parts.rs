@@ -1,7 +1,7 @@
 //! Rank part files and their manifest: how a distributed run writes a frame or a checkpoint
 //! without any rank holding the whole of it.
 //!
-//! Each rank writes its own part (`parts/STEM.sGEN.rRANK.part`); once every part is written, rank
+//! Each rank writes its own part (`parts/STEM.sGEN.nRANKS.rRANK.part`); once every part is written, rank
 //! 0 writes the manifest (`parts/STEM.manifest`): the rank count, each part's length and CRC-32,
 //! and a header the parts share (the grids' descriptions, a checkpoint's clock). A reader trusts
 //! the manifest only: a part written for another generation, cut short or damaged does not match
@@ -49,9 +49,15 @@ pub fn manifest_path(out: &Path, stem: &str) -> PathBuf {
     parts_dir(out).join(format!("{stem}.manifest"))
 }
 
-/// Path of rank `rank`'s part of `stem` written at `generation`.
-pub fn part_path(out: &Path, stem: &str, generation: u64, rank: usize) -> PathBuf {
-    parts_dir(out).join(format!("{stem}.s{generation}.r{rank:04}.part"))
+/// Path of rank `rank`'s (of `ranks`) part of `stem` written at `generation`: a set written by
+/// another rank count at the same step never overwrites one the manifest names.
+pub fn part_path(
+    out: &Path,
+    stem: &str,
+    generation: u64,
+    (rank, ranks): (usize, usize),
+) -> PathBuf {
+    parts_dir(out).join(format!("{stem}.s{generation}.n{ranks}.r{rank:04}.part"))
 }
 
 /// Writes this rank's part of `stem` as `fill` streams its payload (atomically: to a temporary
@@ -65,12 +71,8 @@ pub fn write_part(
     fill: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
 ) -> std::io::Result<PartEntry> {
     std::fs::create_dir_all(parts_dir(out))?;
-    let path = part_path(out, stem, generation, rank);
-    let tmp = parts_dir(out).join(format!(
-        ".{}.exnb-{}.tmp",
-        path.file_name().unwrap().to_string_lossy(),
-        std::process::id()
-    ));
+    let path = part_path(out, stem, generation, (rank, ranks));
+    let tmp = super::temporary_path(&path);
     let written = (|| {
         let mut file = std::fs::File::create(&tmp)?;
         file.write_all(&[0u8; PART_HEADER])?;
@@ -170,7 +172,7 @@ pub fn write_manifest(out: &Path, stem: &str, m: &Manifest) -> std::io::Result<(
 pub fn remove_unnamed(out: &Path, stem: &str, m: Option<&Manifest>) {
     let named: Vec<PathBuf> = m.map_or(Vec::new(), |m| {
         (0..m.parts.len())
-            .map(|r| part_path(out, stem, m.generation, r))
+            .map(|r| part_path(out, stem, m.generation, (r, m.parts.len())))
             .collect()
     });
     for stale in part_files(out, stem) {
@@ -194,8 +196,13 @@ fn part_files(out: &Path, stem: &str) -> Vec<PathBuf> {
             name.is_some_and(|n| {
                 n.strip_prefix(&prefix)
                     .and_then(|rest| rest.strip_suffix(".part"))
-                    .and_then(|rest| rest.split_once(".r"))
-                    .is_some_and(|(g, r)| g.parse::<u64>().is_ok() && r.parse::<u32>().is_ok())
+                    .and_then(|rest| rest.split_once(".n"))
+                    .and_then(|(g, rest)| Some((g, rest.split_once(".r")?)))
+                    .is_some_and(|(g, (n, r))| {
+                        g.parse::<u64>().is_ok()
+                            && n.parse::<u32>().is_ok()
+                            && r.parse::<u32>().is_ok()
+                    })
             })
         })
         .collect()
@@ -274,8 +281,7 @@ pub fn decode_manifest(bytes: &[u8]) -> Result<Manifest, String> {
 
 /// The payload of part `rank` of the set `m` describes, checked against it.
 pub fn read_part(out: &Path, stem: &str, m: &Manifest, rank: usize) -> Result<Vec<u8>, PartError> {
-    let path = part_path(out, stem, m.generation, rank);
-    let entry = m.parts[rank];
+    let path = part_path(out, stem, m.generation, (rank, m.parts.len()));
     let fail = |why: String| {
         format!(
             "{}: {why}; the set of parts in {} cannot be used (write it again: rerun the frame, \
@@ -283,6 +289,12 @@ pub fn read_part(out: &Path, stem: &str, m: &Manifest, rank: usize) -> Result<Ve
             path.display(),
             parts_dir(out).display()
         )
+    };
+    let Some(&entry) = m.parts.get(rank) else {
+        return Err(fail(format!(
+            "is not among the manifest's {} parts",
+            m.parts.len()
+        )));
     };
     let mut bytes = super::read_regular(&path, entry.len.saturating_add(PART_HEADER as u64))
         .map_err(|e| fail(format!("cannot read the part ({e})")))?;
@@ -355,7 +367,7 @@ mod tests {
         };
         write(5);
         let m = write(9);
-        assert!(!part_path(&out, "f.0001.vdb", 5, 0).exists());
+        assert!(!part_path(&out, "f.0001.vdb", 5, (0, 3)).exists());
         let read = read_manifest(&out, "f.0001.vdb").unwrap();
         assert_eq!(read, m);
         for (r, p) in payloads.iter().enumerate() {
@@ -363,13 +375,13 @@ mod tests {
         }
         assert_eq!(manifests(&out), vec!["f.0001.vdb".to_string()]);
         // Damage one byte of a payload, then cut another short.
-        let p2 = part_path(&out, "f.0001.vdb", 9, 2);
+        let p2 = part_path(&out, "f.0001.vdb", 9, (2, 3));
         let mut b = std::fs::read(&p2).unwrap();
         b[PART_HEADER + 10] ^= 1;
         std::fs::write(&p2, &b).unwrap();
         let e = read_part(&out, "f.0001.vdb", &read, 2).unwrap_err();
         assert!(e.contains("checksum") && e.contains(".r0002.part"), "{e}");
-        let p0 = part_path(&out, "f.0001.vdb", 9, 0);
+        let p0 = part_path(&out, "f.0001.vdb", 9, (0, 3));
         let b = std::fs::read(&p0).unwrap();
         std::fs::write(&p0, &b[..b.len() - 1]).unwrap();
         let e = read_part(&out, "f.0001.vdb", &read, 0).unwrap_err();

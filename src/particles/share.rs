@@ -213,12 +213,7 @@ impl Particles {
     pub(crate) fn route_spray(&mut self, halo: &dyn Halo) {
         let carry = self.attributes();
         let me = halo.rank().0;
-        let owner: Vec<usize> = self
-            .spray
-            .pos
-            .iter()
-            .map(|&p| halo.owner(tile_of(cell_of(p))))
-            .collect();
+        let owner = self.spray.owners(halo);
         let mut out: Vec<(usize, Vec<u8>)> = Vec::new();
         for (i, &o) in owner.iter().enumerate().filter(|(_, &o)| o != me) {
             match out.iter_mut().find(|m| m.0 == o) {

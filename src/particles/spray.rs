@@ -5,8 +5,8 @@
 //! spills. A rank keeps its spray sorted by key, and every reader that needs the whole spray
 //! (outputs, checkpoints) merges the ranks' sprays by it.
 
-use super::Bucket;
-use crate::grid::Coord;
+use super::cell_of;
+use crate::grid::{tile_of, Coord, Halo};
 
 /// Where a ballistic particle stands in the order one process appends them in.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord)]
@@ -53,7 +53,7 @@ pub struct Spray {
     pub life: Vec<f32>,
     /// Heat (EXNB-FLIP only; ballistic particles do not cool).
     pub heat: Vec<f32>,
-    /// Ids (as [`Bucket::id`]).
+    /// Ids (as [`super::Bucket::id`]).
     pub id: Vec<u64>,
     /// Order keys, ascending.
     pub key: Vec<SprayKey>,
@@ -70,7 +70,7 @@ impl Spray {
         self.pos.is_empty()
     }
 
-    /// Keeps the particles for which `keep(i)` holds, in order (as [`Bucket::retain_indices`]).
+    /// Keeps the particles for which `keep(i)` holds, in order (as [`super::Bucket::retain_indices`]).
     pub fn retain_indices(&mut self, keep: impl Fn(usize) -> bool) {
         let with_heat = !self.heat.is_empty();
         let with_ids = !self.id.is_empty();
@@ -131,8 +131,8 @@ impl Spray {
         self.push(moving, heat, id, other.key[i]);
     }
 
-    /// The sprays of `parts` (each sorted by key) as one, sorted by key: the whole spray, from
-    /// every rank's.
+    /// The sprays of `parts` as one, sorted by key: the whole spray, from every rank's (or a
+    /// rank's own with what arrived).
     pub fn merged(parts: Vec<Spray>) -> Spray {
         let mut order: Vec<(SprayKey, usize, usize)> = parts
             .iter()
@@ -166,6 +166,25 @@ impl Spray {
         if let Some(d) = self.id.get(i) {
             out.extend_from_slice(&d.to_le_bytes());
         }
+    }
+
+    /// Every particle as [`Spray::encode_one`] writes it, in order.
+    pub fn encode_all(&self, out: &mut Vec<u8>) {
+        (0..self.len()).for_each(|i| self.encode_one(i, out));
+    }
+
+    /// The rank owning the tile under each particle.
+    pub fn owners(&self, halo: &dyn Halo) -> Vec<usize> {
+        self.pos
+            .iter()
+            .map(|&p| halo.owner(tile_of(cell_of(p))))
+            .collect()
+    }
+
+    /// Whether this rank owns the tile under each particle (holds it).
+    pub fn held_here(&self, halo: &dyn Halo) -> Vec<bool> {
+        let me = halo.rank().0;
+        self.owners(halo).into_iter().map(|o| o == me).collect()
     }
 
     /// Bytes of one particle as [`Spray::encode_one`] writes it.
@@ -206,14 +225,6 @@ impl Spray {
     }
 }
 
-impl Bucket {
-    /// Particle `i` as a ballistic particle with `life` seconds to live and order key `key`.
-    pub fn to_spray(&self, i: usize, life: f32, key: SprayKey, into: &mut Spray) {
-        let (heat, id) = (self.heat.get(i).copied(), self.id.get(i).copied());
-        into.push((self.pos[i], self.vel[i], life), heat, id, key);
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -227,22 +238,21 @@ mod tests {
         assert!(k(1, [-1, 9, 9], 7) < k(1, [0, -9, -9], 0));
         assert!(k(1, [0, 0, 1], 0) < k(1, [0, 1, -5], 0));
         assert!(SprayKey::restored(99) < k(1, [-1000, -1000, -1000], 0));
-        let mut whole = Spray::default();
-        for n in 0..40u64 {
-            let t = [(n % 5) as i32 - 2, (n % 3) as i32, 0];
-            let key = k(1 + n / 10, t, n);
-            whole.push(
+        // Four spills over a few tiles, appended in key order as a spill appends.
+        let mut keys: Vec<SprayKey> = (0..40u64)
+            .map(|n| k(1 + n / 10, [(n % 5) as i32 - 2, (n % 3) as i32, 0], n))
+            .collect();
+        keys.sort();
+        let mut sorted = Spray::default();
+        for (n, &key) in keys.iter().enumerate() {
+            let n = n as u64;
+            sorted.push(
                 ([n as f32, 0.0, 0.0], [0.0; 3], 1.0),
                 Some(0.5),
                 Some(n),
                 key,
             );
         }
-        // Sort within each spill by tile, as a spill appends.
-        let mut order: Vec<usize> = (0..whole.len()).collect();
-        order.sort_by_key(|&i| whole.key[i]);
-        let mut sorted = Spray::default();
-        order.iter().for_each(|&i| sorted.push_from(&whole, i));
         let parts: Vec<Spray> = (0..3)
             .map(|r| {
                 let mut p = Spray::default();

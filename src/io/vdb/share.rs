@@ -85,12 +85,22 @@ pub fn write_share(
 pub fn assemble(d: Described, shares: &[impl AsRef<[u8]>]) -> Result<Vec<u8>, FormatError> {
     let mut grids = d.grids;
     let mut leaves: Vec<Vec<EncodedLeaf>> = vec![Vec::new(); grids.len()];
+    let mut seen: Vec<hashbrown::HashSet<[i32; 3]>> = vec![Default::default(); grids.len()];
     for share in shares {
         let mut r = ByteReader::new(share.as_ref());
-        for (g, into) in grids.iter_mut().zip(&mut leaves) {
+        for ((g, into), seen) in grids.iter_mut().zip(&mut leaves).zip(&mut seen) {
             let n = r.u64("a share's leaf count")?;
             for _ in 0..n {
                 let origin = [r.i32("a leaf")?, r.i32("a leaf")?, r.i32("a leaf")?];
+                // A leaf's first voxel, well inside the index range, and one leaf per place.
+                let placed = origin
+                    .iter()
+                    .all(|&c| c & 7 == 0 && c.unsigned_abs() < 1 << 30);
+                if !placed || !seen.insert(origin) {
+                    return Err(crate::io::corrupt!(
+                        "a leaf at {origin:?} twice, or not on the 8-voxel grid"
+                    ));
+                }
                 let mut active = [0u64; 8];
                 for w in &mut active {
                     *w = r.u64("a leaf's mask")?;

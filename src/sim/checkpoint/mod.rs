@@ -17,6 +17,10 @@ pub mod parts;
 
 const MAGIC: &[u8; 8] = b"EXNBCKPT";
 
+/// The `output` keys that say how a distributed run lays its files out (assembled on rank 0 or
+/// as rank files): no byte of the state depends on them, so a resume may change them.
+pub const LAYOUT_KEYS: [&str; 2] = ["vdb_parts", "rank_files"];
+
 /// Why a checkpoint cannot be resumed from.
 #[derive(Clone, Debug, Error, PartialEq)]
 pub enum CheckpointError {
@@ -77,8 +81,7 @@ pub fn scene_identity(sim: &Simulation) -> u64 {
         .filter(|l| {
             let l = l.trim_start();
             !(l.starts_with("frames =")
-                || l.starts_with("vdb_parts =")
-                || l.starts_with("rank_files ="))
+                || LAYOUT_KEYS.iter().any(|k| l.starts_with(&format!("{k} ="))))
         })
         .collect::<Vec<_>>()
         .join("\n");
@@ -624,10 +627,8 @@ fn read_particles(
         read_spray(p, parts)?;
         if share.is_some() {
             // Each rank holds the spray over its own tiles.
-            let owned: Vec<bool> = (parts.spray.pos.iter())
-                .map(|&x| halo.owner(crate::grid::tile_of(crate::particles::cell_of(x))) == me)
-                .collect();
-            parts.spray.retain_indices(|i| owned[i]);
+            let here = parts.spray.held_here(halo);
+            parts.spray.retain_indices(|i| here[i]);
         }
     } else if let Some(parts) = &mut sim.particles {
         *parts = Particles::new(

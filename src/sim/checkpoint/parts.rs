@@ -1,6 +1,7 @@
-//! A distributed run's checkpoint as parts: each rank's *share* (the records of the tiles it
-//! owns: coordinates, field values, particles) and the *head* every share goes with (the scene's
-//! identity, the clock, the spray, every tile of the run and the partition the shares follow).
+//! A distributed run's checkpoint as parts: each rank's *share* (its spray, and the records of the
+//! tiles it owns: coordinates, field values, particles) and the *head* every share goes with (the
+//! scene's identity, the clock, the particles' attributes, spill count and next id, every tile of
+//! the run and the partition the shares follow).
 //! [`assemble`] makes the one checkpoint file [`super::encode`] writes for the same state; a rank
 //! resuming on as many ranks as wrote the parts reads only its own ([`restore_own`]).
 
@@ -72,7 +73,7 @@ pub fn write_share(sim: &Simulation, w: &mut dyn std::io::Write) -> std::io::Res
     fields.extend(sim.theta.as_ref());
     let mut record = Out(Vec::new());
     if let Some(p) = &sim.particles {
-        (0..p.spray.len()).for_each(|i| p.spray.encode_one(i, &mut record.0));
+        p.spray.encode_all(&mut record.0);
     }
     w.write_all(&(record.0.len() as u64).to_le_bytes())?;
     w.write_all(&record.0)?;
@@ -133,10 +134,17 @@ impl<'a> Head<'a> {
         }
         let n = len(&mut r)?;
         let mut t = ByteReader::new(r.take(n, what)?);
+        let flag = |t: &mut ByteReader| match t.u32(what) {
+            Ok(0) => Ok(false),
+            Ok(1) => Ok(true),
+            _ => Err(CheckpointError::Corrupt(
+                "has a particle flag that is not 0 or 1",
+            )),
+        };
         let tail = match particles == 1 {
             true => Some(Tail {
-                heat: t.u32(what)? == 1,
-                ids: t.u32(what)? == 1,
+                heat: flag(&mut t)?,
+                ids: flag(&mut t)?,
                 spills: t.u64(what)?,
                 next_id: t.u64(what)?,
             }),
@@ -239,7 +247,11 @@ pub fn assemble(head: &[u8], shares: &[impl AsRef<[u8]>]) -> Result<Vec<u8>, Che
         sprays.push(spray);
     }
     all.sort_unstable_by_key(|r| r.0);
-    if all.len() != h.tiles.len() || all.iter().zip(&h.tiles).any(|(r, t)| r.0 != *t) {
+    let listed_once = h.tiles.windows(2).all(|w| w[0] < w[1]);
+    if !listed_once
+        || all.len() != h.tiles.len()
+        || all.iter().zip(&h.tiles).any(|(r, t)| r.0 != *t)
+    {
         return Err(CheckpointError::Corrupt(
             "has parts whose tiles are not the run's (a part missing, or from another run)",
         ));
@@ -298,6 +310,11 @@ pub fn restore_own(
     }
     let mut p = In(ByteReader::new(h.clock));
     let clock = read_clock(&mut p, sim)?;
+    if p.0.remaining() != 0 {
+        return Err(CheckpointError::Corrupt(
+            "has a clock record of the wrong length",
+        ));
+    }
     sim.solids.time = clock.time;
     let partition = Partition::from_splits(h.splits.clone())
         .filter(|q| q.ranks() == comm.size())
@@ -420,9 +437,12 @@ fn own_particles(
     parts.spills = t.spills;
     parts.next_id = t.next_id;
     check_spray(parts)?;
-    let me = halo.rank().0;
-    let tile = |x: [f32; 3]| crate::grid::tile_of(crate::particles::cell_of(x));
-    if !parts.spray.pos.iter().all(|&x| halo.owner(tile(x)) == me) {
+    if parts.spray.key.last().is_some_and(|k| k.spill > t.spills) {
+        return Err(CheckpointError::Corrupt(
+            "has spray from a spill past the head's count",
+        ));
+    }
+    if !parts.spray.held_here(halo).iter().all(|&h| h) {
         return Err(CheckpointError::Corrupt(
             "has a part holding spray over another rank's tiles",
         ));

@@ -123,9 +123,7 @@ impl Simulation {
 /// Every rank's spray on rank 0, merged in key order (`None` on the others). Collective.
 pub(crate) fn gather_spray(d: &Decomposition, p: &Particles) -> Option<crate::particles::Spray> {
     let mut mine = Vec::new();
-    for i in 0..p.spray.len() {
-        p.spray.encode_one(i, &mut mine);
-    }
+    p.spray.encode_all(&mut mine);
     let parts = d.comm().gather(&mine)?;
     let sprays = parts
         .iter()

@@ -180,8 +180,11 @@ fn write_frame_outputs(
     let parted = distributed && output.vdb && crate::output::can_share_frame(sim);
     let ranked = parted && output.rank_files;
     let shared = parted && !ranked && output.vdb_parts && !output.writes_extras();
-    if ranked || shared {
-        let (ms, bytes) = write_parted_frame(sim, opts, ranked).map_err(fail)?;
+    // Rank files carry particle files too; a mesh always reads the whole state.
+    let clouds = output.particles || output.spray;
+    let ranked_clouds = distributed && output.rank_files && clouds;
+    if ranked || shared || ranked_clouds {
+        let (ms, bytes) = write_parted_frame(sim, opts, (ranked, shared)).map_err(fail)?;
         tally.output_ms += ms;
         tally.output_bytes += bytes;
         if let Some(last) = steps.last_mut() {
@@ -190,14 +193,16 @@ fn write_frame_outputs(
     }
     let t0 = Instant::now();
     let vdb_whole = output.vdb && !ranked && !shared;
-    let gather = vdb_whole || output.writes_extras();
+    let extras = (output.mesh, clouds && !ranked_clouds);
+    let gather = vdb_whole || extras.0 || extras.1;
     let whole = gather.then(|| sim.gathered()).flatten();
     if let (Some(last), true, true) = (steps.last_mut(), distributed, gather) {
         last.timings_ms
             .add("gather", t0.elapsed().as_secs_f64() * 1e3);
     }
     if let Some(whole) = &whole {
-        let (ms, bytes) = write_frame_files(whole.as_ref(), &opts.out, vdb_whole).map_err(fail)?;
+        let (ms, bytes) =
+            write_frame_files(whole.as_ref(), &opts.out, (vdb_whole, extras)).map_err(fail)?;
         tally.output_ms += ms;
         tally.output_bytes += bytes;
         if let Some(last) = steps.last_mut().filter(|_| ms > 0.0) {
@@ -549,27 +554,33 @@ fn write_checkpoint(sim: &Simulation, opts: &RunOptions, shared: bool) -> Result
     }
 }
 
-/// Writes a distributed frame's OpenVDB file: as rank files (`ranked`), or assembled on rank 0
-/// from every rank's encoded leaves; returns the milliseconds and bytes it took. Collective.
+/// Writes what a distributed frame writes without gathering the state: its OpenVDB file as
+/// rank files (`ranked`) or assembled on rank 0 from every rank's encoded leaves (`shared`), and
+/// with rank files its particle files; returns the milliseconds and bytes it took. Collective.
 fn write_parted_frame(
     sim: &Simulation,
     opts: &RunOptions,
-    ranked: bool,
+    (ranked, shared): (bool, bool),
 ) -> Result<(f64, u64), RunError> {
     let t0 = Instant::now();
     let number = crate::output::file_number(sim);
     let path = crate::output::frame_path(&opts.out, &sim.scene.name, number);
     let cannot = |e| io_error(&format!("cannot write {}", path.display()), e);
-    let bytes = if ranked {
-        crate::rank_files::write_frame(sim, &opts.out).map_err(cannot)?
-    } else {
-        match crate::output::encode_frame_shared(sim) {
-            Some(bytes) => write_atomic(&path, &bytes)
-                .map(|_| bytes.len() as u64)
-                .map_err(cannot)?,
-            None => 0,
-        }
-    };
+    let mut bytes = 0;
+    if ranked {
+        bytes += crate::rank_files::write_frame(sim, &opts.out).map_err(cannot)?;
+    } else if let Some(file) = shared
+        .then(|| crate::output::encode_frame_shared(sim))
+        .flatten()
+    {
+        write_atomic(&path, &file).map_err(cannot)?;
+        bytes += file.len() as u64;
+    }
+    if sim.scene.output.rank_files {
+        let what = format!("cannot write the particle files of frame {number}");
+        bytes +=
+            crate::rank_files::write_particles(sim, &opts.out).map_err(|e| io_error(&what, e))?;
+    }
     Ok((t0.elapsed().as_secs_f64() * 1e3, bytes))
 }
 
@@ -774,13 +785,13 @@ fn prepare_directory(opts: &RunOptions) -> Result<(), RunError> {
 fn write_frame_files(
     sim: &Simulation,
     out: &std::path::Path,
-    vdb: bool,
+    (vdb, extras): (bool, (bool, bool)),
 ) -> Result<(f64, u64), RunError> {
     let mut ms = 0.0;
     let mut bytes = 0u64;
-    if sim.scene.output.writes_extras() {
+    if extras.0 || extras.1 {
         let t0 = Instant::now();
-        let n = crate::output::write_extras(sim, out).map_err(|e| {
+        let n = crate::output::write_extras(sim, out, extras).map_err(|e| {
             io_error(
                 &format!(
                     "cannot write frame {} meshes or particles in {}",

@@ -81,9 +81,9 @@ pub fn checkpoint_seed() -> Vec<u8> {
 }
 
 /// Rank files' readers: `data` is a 4-byte length, a head of that length, then one rank's
-/// share. The head is read as a checkpoint's parts head and as a frame's grid descriptions, each
-/// assembled with the share (a checkpoint that assembles is restored onto
-/// [`CHECKPOINT_SCENE`]), and `data` whole as a manifest.
+/// share. The head is read as a checkpoint's parts head, as a frame's grid descriptions and as a
+/// particle file's description, each assembled with the share (a checkpoint that assembles is
+/// restored onto [`CHECKPOINT_SCENE`]), and `data` whole as a manifest.
 pub fn parts(data: &[u8]) -> Result<(), String> {
     let n = data
         .get(..4)
@@ -101,16 +101,18 @@ pub fn parts(data: &[u8]) -> Result<(), String> {
         let file = crate::io::vdb::assemble(d, &[share]).map_err(|e| e.to_string())?;
         vdb(&file)
     }));
+    let cloud = crate::output::assemble_particles(head, &[share]).map_err(|e| e.to_string());
+    verdicts.push(cloud.map(|_| ()));
     verdicts.push(crate::io::parts::decode_manifest(data).map(|_| ()));
-    // Accepted if either reading of the head is: a valid input is one of the two.
-    match verdicts[..2].iter().find(|v| v.is_ok()) {
+    // Accepted if any reading of the head is: a valid input is one of the three.
+    match verdicts[..3].iter().find(|v| v.is_ok()) {
         Some(_) => Ok(()),
         None => verdicts.swap_remove(0),
     }
 }
 
-/// Valid inputs of [`parts`]: the checkpoint of [`CHECKPOINT_SCENE`] after its first frame and
-/// that frame's OpenVDB file, each as its head and one process's share.
+/// Valid inputs of [`parts`]: the checkpoint of [`CHECKPOINT_SCENE`] after its first frame, that
+/// frame's OpenVDB file and its particle file, each as its head and one process's share.
 pub fn parts_seeds() -> Vec<Vec<u8>> {
     let mut sim = checkpoint_base().clone();
     sim.run_frame(|_| {}).expect("the fuzz scene runs");
@@ -123,8 +125,10 @@ pub fn parts_seeds() -> Vec<Vec<u8>> {
     let ckpt = crate::sim::checkpoint::parts::head(&sim);
     let share = crate::sim::checkpoint::parts::share(&sim);
     let (described, frame) = crate::output::frame_share(&sim);
+    let cloud = crate::output::particle_share(&sim, true);
     vec![
         framed(ckpt, share),
         framed(crate::io::vdb::encode_described(&described), frame),
+        framed(crate::output::particle_description(&sim), cloud),
     ]
 }

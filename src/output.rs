@@ -193,11 +193,16 @@ fn vertex_velocities(sim: &Simulation, vertices: &[[f32; 3]]) -> Vec<[f32; 3]> {
         .collect()
 }
 
-/// Writes the frame's mesh and particles where the scene asks for them; returns bytes written.
-pub fn write_extras(sim: &Simulation, out: &Path) -> std::io::Result<usize> {
+/// Writes the frame's mesh (with `mesh`) and particle files (with `clouds`) where the scene asks
+/// for them; returns bytes written.
+pub fn write_extras(
+    sim: &Simulation,
+    out: &Path,
+    (mesh, clouds): (bool, bool),
+) -> std::io::Result<usize> {
     let o = &sim.scene.output;
     let mut bytes = 0;
-    if o.mesh {
+    if o.mesh && mesh {
         let m = surface_mesh(sim);
         let velocities = (m.velocities.len() == m.vertices.len()).then_some(&m.velocities[..]);
         let data = crate::io::ply::mesh(
@@ -210,7 +215,7 @@ pub fn write_extras(sim: &Simulation, out: &Path) -> std::io::Result<usize> {
         write_atomic(&mesh_path(out, &sim.scene.name, file_number(sim)), &data)?;
         bytes += data.len();
     }
-    if let (true, Some(p)) = (o.particles, &sim.particles) {
+    if let (true, Some(p)) = (o.particles && clouds, &sim.particles) {
         let data = particle_cloud(sim, p, true);
         write_atomic(
             &particles_path(out, &sim.scene.name, file_number(sim)),
@@ -218,7 +223,7 @@ pub fn write_extras(sim: &Simulation, out: &Path) -> std::io::Result<usize> {
         )?;
         bytes += data.len();
     }
-    if let (true, Some(p)) = (o.spray, &sim.particles) {
+    if let (true, Some(p)) = (o.spray && clouds, &sim.particles) {
         let data = particle_cloud(sim, p, false);
         write_atomic(&spray_path(out, &sim.scene.name, file_number(sim)), &data)?;
         bytes += data.len();
@@ -254,6 +259,108 @@ fn particle_cloud(sim: &Simulation, p: &crate::particles::Particles, liquid: boo
     let radius = p.radius * t.voxel_size as f32;
     let ids = p.with_ids.then_some(&ids[..]);
     crate::io::ply::particles(framing(sim), &pos, &vel, radius, &ballistic, ids)
+}
+
+/// This rank's share of a particle file (`liquid`: the liquid particles' file, else the spray's):
+/// its spray as (order key, record) and, with `liquid`, per owned tile its coordinates, its
+/// particle count and their records (see [`assemble_particles`]).
+pub fn particle_share(sim: &Simulation, liquid: bool) -> Vec<u8> {
+    let Some(p) = &sim.particles else {
+        return 0u64.to_le_bytes().to_vec();
+    };
+    let t = &sim.domain.transform;
+    let up = sim.scene.output.up;
+    let radius = p.radius * t.voxel_size as f32;
+    let record = |x: &[f32; 3], v: &[f32; 3], ballistic: bool, id: Option<u64>, out: &mut _| {
+        let world = to_file_axes(up, t.index_to_world(x.map(f64::from))).map(|c| c as f32);
+        let moving = (world, to_file_axes_f32(up, *v), radius);
+        crate::io::ply::particle_record(moving, ballistic, id, out);
+    };
+    let mut sprayed = Vec::new();
+    let s = &p.spray;
+    for i in 0..s.len() {
+        let k = s.key[i];
+        for w in [k.spill, k.tile, k.index] {
+            sprayed.extend_from_slice(&w.to_le_bytes());
+        }
+        record(
+            &s.pos[i],
+            &s.vel[i],
+            true,
+            s.id.get(i).copied(),
+            &mut sprayed,
+        );
+    }
+    let mut out = (sprayed.len() as u64).to_le_bytes().to_vec();
+    out.extend_from_slice(&sprayed);
+    let halo = sim.halo();
+    for (slot, b) in p.buckets.iter().enumerate().filter(|_| liquid) {
+        if !halo.owns(slot) || b.is_empty() {
+            continue;
+        }
+        for c in sim.grid.topology.coord(slot) {
+            out.extend_from_slice(&c.to_le_bytes());
+        }
+        out.extend_from_slice(&(b.len() as u64).to_le_bytes());
+        for i in 0..b.len() {
+            record(&b.pos[i], &b.vel[i], false, b.id.get(i).copied(), &mut out);
+        }
+    }
+    out
+}
+
+/// What every share of a particle file goes with: the file's framing and whether it has ids.
+pub fn particle_description(sim: &Simulation) -> Vec<u8> {
+    let mut d = framing(sim).to_bytes();
+    d.push(sim.particles.as_ref().is_some_and(|p| p.with_ids) as u8);
+    d
+}
+
+/// The particle file of `description` and every rank's share ([`particle_share`]): the liquid
+/// particles tile by tile in the tiles' order, then the spray in key order, as one process
+/// writes it.
+pub fn assemble_particles(
+    description: &[u8],
+    shares: &[impl AsRef<[u8]>],
+) -> Result<Vec<u8>, crate::io::FormatError> {
+    let bad = |what: &str| crate::io::corrupt!("a particle file's {what}");
+    let (framing, ids) = match description.split_last() {
+        Some((&ids, f)) if ids <= 1 => (crate::io::ply::Framing::from_bytes(f), ids == 1),
+        _ => (None, false),
+    };
+    let framing = framing.ok_or_else(|| bad("description"))?;
+    let rec = crate::io::ply::particle_record_bytes(ids);
+    let (mut tiles, mut sprayed) = (Vec::new(), Vec::new());
+    for share in shares {
+        let mut r = crate::io::bytes::ByteReader::new(share.as_ref());
+        let n = usize::try_from(r.u64("a share's spray length")?).unwrap_or(usize::MAX);
+        let spray = r.take(n, "a share's spray")?;
+        if n % (24 + rec) != 0 {
+            return Err(bad("spray cut short"));
+        }
+        for c in spray.chunks_exact(24 + rec) {
+            let w = |k: usize| u64::from_le_bytes(c[8 * k..8 * k + 8].try_into().unwrap());
+            sprayed.push(((w(0), w(1), w(2)), &c[24..]));
+        }
+        while r.remaining() > 0 {
+            let t = [r.i32("a tile")?, r.i32("a tile")?, r.i32("a tile")?];
+            let n = r.u64("a tile's particle count")?;
+            let bytes = usize::try_from(n).ok().and_then(|n| n.checked_mul(rec));
+            let records = r.take(bytes.unwrap_or(usize::MAX), "a tile's particles")?;
+            tiles.push((t, records));
+        }
+    }
+    tiles.sort_unstable_by_key(|t| t.0);
+    sprayed.sort_unstable_by_key(|s| s.0);
+    if tiles.windows(2).any(|w| w[0].0 == w[1].0) || sprayed.windows(2).any(|w| w[0].0 == w[1].0) {
+        return Err(bad("parts holding a tile or a spray particle twice"));
+    }
+    let mut records = Vec::new();
+    tiles.iter().for_each(|t| records.extend_from_slice(t.1));
+    sprayed.iter().for_each(|s| records.extend_from_slice(s.1));
+    Ok(crate::io::ply::particles_from_records(
+        framing, ids, &records,
+    ))
 }
 
 /// The domain's corners (m) in the files' axes (`output.up`), whether z is up there, and the

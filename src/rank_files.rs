@@ -43,6 +43,34 @@ pub fn write_frame(sim: &Simulation, out: &Path) -> std::io::Result<u64> {
     complete_set(sim, out, &stem, entry, &vdb::encode_described(&described))
 }
 
+/// Writes this rank's part of the current frame's particle files (`output.particles`,
+/// `output.spray`) and, on rank 0 once every part is written, their manifests; returns the bytes
+/// this rank wrote. Collective.
+pub fn write_particles(sim: &Simulation, out: &Path) -> std::io::Result<u64> {
+    let o = &sim.scene.output;
+    let (name, number) = (&sim.scene.name, crate::output::file_number(sim));
+    let mut bytes = 0;
+    for (on, liquid, path) in [
+        (
+            o.particles,
+            true,
+            crate::output::particles_path(out, name, number),
+        ),
+        (o.spray, false, crate::output::spray_path(out, name, number)),
+    ] {
+        if !on || sim.particles.is_none() {
+            continue;
+        }
+        let stem = path.file_name().unwrap().to_string_lossy().into_owned();
+        let mine = crate::output::particle_share(sim, liquid);
+        let fill = |w: &mut dyn std::io::Write| w.write_all(&mine);
+        let entry = parts::write_part(out, &stem, sim.steps, sim.halo().rank(), fill)?;
+        let description = crate::output::particle_description(sim);
+        bytes += complete_set(sim, out, &stem, entry, &description)?;
+    }
+    Ok(bytes)
+}
+
 /// Writes this rank's part of the checkpoint and, on rank 0 once every part is written, its
 /// manifest (and removes a whole-file checkpoint it replaces); returns the bytes this rank
 /// wrote. The records are streamed to the part a tile at a time. Collective.
@@ -100,8 +128,9 @@ pub struct Joined {
     pub bytes: u64,
 }
 
-/// Joins every set of parts in `out` (frames and the checkpoint) into its single file beside
-/// them (atomically): `out/STEM` for a frame, `out/checkpoint.bin` for the checkpoint. With
+/// Joins every set of parts in `out` (frames, particle files and the checkpoint) into its single
+/// file beside them (atomically): `out/STEM` for a frame's file, `out/checkpoint.bin` for the
+/// checkpoint. With
 /// `remove`, each set's parts and manifest are deleted once its file is written.
 pub fn join(out: &Path, remove: bool) -> Result<Joined, String> {
     let stems = parts::manifests(out);
@@ -148,6 +177,10 @@ fn join_one(out: &Path, stem: &str) -> Result<(PathBuf, Vec<u8>), String> {
         let bytes = crate::sim::checkpoint::parts::assemble(&m.header, &shares)
             .map_err(|e| bad(e.to_string()))?;
         Ok((out.join(CHECKPOINT_FILE), bytes))
+    } else if stem.ends_with(".ply") {
+        let bytes = crate::output::assemble_particles(&m.header, &shares)
+            .map_err(|e| bad(e.to_string()))?;
+        Ok((out.join(stem), bytes))
     } else {
         let d = vdb::decode_described(&m.header).map_err(|e| bad(e.to_string()))?;
         let bytes = vdb::assemble(d, &shares).map_err(|e| bad(e.to_string()))?;

@@ -146,7 +146,7 @@ fn a_ball_meshes_closed_outward_and_with_its_volume() {
             Simulation::new(scene(BALL, &[&format!("output.mesh_resolution={sub}")])).unwrap();
         sim.frame = 1;
         let dir = scratch(&format!("mesh-ball-{sub}"));
-        output::write_extras(&sim, &dir).unwrap();
+        output::write_extras(&sim, &dir, (true, true)).unwrap();
         let (verts, tris) = read_mesh(
             &std::fs::read(output::mesh_path(&dir, "ball", output::file_number(&sim))).unwrap(),
         );
@@ -209,7 +209,7 @@ fn a_pool_against_the_walls_is_closed_on_the_walls() {
     .unwrap();
     sim.frame = 1;
     let dir = scratch("mesh-pool");
-    output::write_extras(&sim, &dir).unwrap();
+    output::write_extras(&sim, &dir, (true, true)).unwrap();
     let (verts, tris) = read_mesh(
         &std::fs::read(output::mesh_path(
             &dir,
@@ -316,7 +316,7 @@ fn particle_files_hold_every_particle_with_its_flag_and_a_stable_id() {
     .unwrap();
     run_frames(&mut sim, 11);
     let dir = scratch("particles-ply");
-    output::write_extras(&sim, &dir).unwrap();
+    output::write_extras(&sim, &dir, (true, true)).unwrap();
     let before = std::fs::read(output::particles_path(
         &dir,
         "dam_break",
@@ -324,7 +324,7 @@ fn particle_files_hold_every_particle_with_its_flag_and_a_stable_id() {
     ))
     .unwrap();
     run_frames(&mut sim, 1);
-    output::write_extras(&sim, &dir).unwrap();
+    output::write_extras(&sim, &dir, (true, true)).unwrap();
     let data = std::fs::read(output::particles_path(
         &dir,
         "dam_break",
@@ -709,7 +709,7 @@ fn a_mesh_frame_carries_the_velocity_of_its_vertices() {
         "#;
     let sim = Simulation::new(scene(toml, &[])).unwrap();
     let dir = scratch("mesh-velocity");
-    output::write_extras(&sim, &dir).unwrap();
+    output::write_extras(&sim, &dir, (true, true)).unwrap();
     let data = std::fs::read(output::mesh_path(&dir, "thrown", output::file_number(&sim))).unwrap();
     let (h, _) = split_ply(&data);
     assert_eq!(vertex_properties(&h)[6..], ["vx", "vy", "vz"]);
@@ -857,7 +857,7 @@ fn specks_are_left_out_so_few_pieces_blink_in_a_splash() {
         let n = output::file_number(&sim);
         for (dir, min, list) in [(&all, 0.0, &mut files.0), (&kept, 0.5, &mut files.1)] {
             sim.scene.output.mesh_min_piece = min;
-            output::write_extras(&sim, dir).unwrap();
+            output::write_extras(&sim, dir, (true, true)).unwrap();
             list.push(output::mesh_path(dir, "obstacle_course", n));
         }
     }

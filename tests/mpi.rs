@@ -742,8 +742,8 @@ fn messages_cut_into_small_chunks_give_the_same_bytes() {
     );
 }
 
-/// With `output.rank_files`, every rank writes its own part of each frame and checkpoint and no
-/// whole file appears; resuming on as many ranks reads each rank's own part, on another count
+/// With `output.rank_files`, every rank writes its own part of each frame's OpenVDB and particle
+/// files and of each checkpoint, and no whole file appears; resuming on as many ranks reads each rank's own part, on another count
 /// the parts joined; `exnb join` then gives the bytes of one process, frames and checkpoint. A
 /// damaged part is refused by name, by the resume and by the join, instead of being read.
 #[test]
@@ -751,7 +751,9 @@ fn rank_files_join_to_the_bytes_of_one_process() {
     let args = |out: &Path, frames: &str, resume: bool| {
         let o = out.to_str().unwrap();
         let mut a = method_args("scenes/dam_break.toml", "exnb", "32", o, frames, resume);
-        a.extend(["--set".into(), "output.rank_files=true".into()]);
+        for set in ["rank_files", "particles", "spray"] {
+            a.extend(["--set".into(), format!("output.{set}=true")]);
+        }
         a
     };
     let whole = scratch("mpi-rankfiles-whole");

@@ -59,28 +59,72 @@ pub fn particles(
     ballistic: &[bool],
     ids: Option<&[u64]>,
 ) -> Vec<u8> {
-    let extra: &[&str] = match ids {
-        Some(_) => &["property uchar ballistic", "property uint id"],
-        None => &["property uchar ballistic"],
-    };
-    let mut out = header(
-        framing,
-        pos.len(),
-        &["x", "y", "z", "vx", "vy", "vz", "radius"],
-        extra,
-        None,
-    );
-    out.reserve(pos.len() * 33);
+    let mut records = Vec::with_capacity(pos.len() * particle_record_bytes(ids.is_some()));
     for i in 0..pos.len() {
-        for v in pos[i].iter().chain(&vel[i]).chain(std::iter::once(&radius)) {
-            out.extend_from_slice(&v.to_le_bytes());
-        }
-        out.push(ballistic[i] as u8);
-        if let Some(ids) = ids {
-            out.extend_from_slice(&(ids[i] as u32).to_le_bytes());
-        }
+        let id = ids.map(|d| d[i]);
+        particle_record((pos[i], vel[i], radius), ballistic[i], id, &mut records);
     }
+    particles_from_records(framing, ids.is_some(), &records)
+}
+
+/// Bytes of one particle's record in [`particles`]'s file.
+pub fn particle_record_bytes(ids: bool) -> usize {
+    29 + 4 * ids as usize
+}
+
+/// One particle's record of [`particles`]'s file, appended to `out`.
+pub fn particle_record(
+    (pos, vel, radius): ([f32; 3], [f32; 3], f32),
+    ballistic: bool,
+    id: Option<u64>,
+    out: &mut Vec<u8>,
+) {
+    for v in pos.iter().chain(&vel).chain(std::iter::once(&radius)) {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    out.push(ballistic as u8);
+    if let Some(id) = id {
+        out.extend_from_slice(&(id as u32).to_le_bytes());
+    }
+}
+
+/// [`particles`]'s file from its records (whole records, [`particle_record`]'s, in order).
+pub fn particles_from_records(framing: Framing, ids: bool, records: &[u8]) -> Vec<u8> {
+    let extra: &[&str] = match ids {
+        true => &["property uchar ballistic", "property uint id"],
+        false => &["property uchar ballistic"],
+    };
+    let n = records.len() / particle_record_bytes(ids);
+    let props = ["x", "y", "z", "vx", "vy", "vz", "radius"];
+    let mut out = header(framing, n, &props, extra, None);
+    out.extend_from_slice(records);
     out
+}
+
+impl Framing {
+    /// As bytes (a rank file's description): 7 doubles and the up flag.
+    pub fn to_bytes(self) -> Vec<u8> {
+        let mut b = Vec::with_capacity(57);
+        for v in self.lo.iter().chain(&self.hi).chain([&self.time]) {
+            b.extend_from_slice(&v.to_le_bytes());
+        }
+        b.push(self.z_up as u8);
+        b
+    }
+
+    /// What [`Framing::to_bytes`] wrote (`None` unless `b` is 57 bytes).
+    pub fn from_bytes(b: &[u8]) -> Option<Framing> {
+        if b.len() != 57 {
+            return None;
+        }
+        let f = |k: usize| f64::from_le_bytes(b[8 * k..8 * k + 8].try_into().unwrap());
+        Some(Framing {
+            lo: [f(0), f(1), f(2)],
+            hi: [f(3), f(4), f(5)],
+            time: f(6),
+            z_up: b[56] == 1,
+        })
+    }
 }
 
 /// A triangle mesh with per-vertex normals and, where given, velocities (`vx vy vz`, m/s: what a

@@ -164,10 +164,10 @@ fn fits_the_machines(
         .map_err(|e| RunError::Scene(format!("{}: {e}", scene.source)))
 }
 
-/// A frame's files: a distributed frame writes its OpenVDB file as rank files, or assembles it
-/// from the ranks' encoded leaves; meshes and particle files read the whole state, gathered once
-/// per frame on the rank that writes (timed into the frame's last step as `gather`, the writing
-/// as `output`).
+/// A frame's files: a distributed frame writes its OpenVDB and particle files as rank files, or
+/// assembles its OpenVDB file from the ranks' encoded leaves; meshes (and what is not written as
+/// parts) read the whole state, gathered once per frame on the rank that writes (timed into the
+/// frame's last step as `gather`, the writing as `output`).
 fn write_frame_outputs(
     sim: &Simulation,
     opts: &RunOptions,

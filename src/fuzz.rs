@@ -101,7 +101,7 @@ pub fn parts(data: &[u8]) -> Result<(), String> {
         let file = crate::io::vdb::assemble(d, &[share]).map_err(|e| e.to_string())?;
         vdb(&file)
     }));
-    let cloud = crate::output::assemble_particles(head, &[share]).map_err(|e| e.to_string());
+    let cloud = crate::output::assemble_particles(head, &[share], true).map_err(|e| e.to_string());
     verdicts.push(cloud.map(|_| ()));
     verdicts.push(crate::io::parts::decode_manifest(data).map(|_| ()));
     // Accepted if any reading of the head is: a valid input is one of the three.

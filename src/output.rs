@@ -316,12 +316,13 @@ pub fn particle_description(sim: &Simulation) -> Vec<u8> {
     d
 }
 
-/// The particle file of `description` and every rank's share ([`particle_share`]): the liquid
-/// particles tile by tile in the tiles' order, then the spray in key order, as one process
-/// writes it.
+/// The particle file of `description` and every rank's share ([`particle_share`]; `liquid`: the
+/// liquid particles' file, else the spray's): the liquid particles tile by tile in the tiles'
+/// order, then the spray in key order, as one process writes it.
 pub fn assemble_particles(
     description: &[u8],
     shares: &[impl AsRef<[u8]>],
+    liquid: bool,
 ) -> Result<Vec<u8>, crate::io::FormatError> {
     let bad = |what: &str| crate::io::corrupt!("a particle file's {what}");
     let (framing, ids) = match description.split_last() {
@@ -342,6 +343,9 @@ pub fn assemble_particles(
             let w = |k: usize| u64::from_le_bytes(c[8 * k..8 * k + 8].try_into().unwrap());
             sprayed.push(((w(0), w(1), w(2)), &c[24..]));
         }
+        if r.remaining() > 0 && !liquid {
+            return Err(bad("spray file holding liquid particles"));
+        }
         while r.remaining() > 0 {
             let t = [r.i32("a tile")?, r.i32("a tile")?, r.i32("a tile")?];
             let n = r.u64("a tile's particle count")?;
@@ -349,6 +353,11 @@ pub fn assemble_particles(
             let records = r.take(bytes.unwrap_or(usize::MAX), "a tile's particles")?;
             tiles.push((t, records));
         }
+    }
+    // The ballistic flag (after the 7 floats): 0 for liquid particles, 1 for the spray.
+    let flagged = |records: &[u8], f: u8| records.chunks_exact(rec).all(|c| c[28] == f);
+    if !tiles.iter().all(|t| flagged(t.1, 0)) || !sprayed.iter().all(|s| flagged(s.1, 1)) {
+        return Err(bad("particles with a wrong ballistic flag"));
     }
     tiles.sort_unstable_by_key(|t| t.0);
     sprayed.sort_unstable_by_key(|s| s.0);

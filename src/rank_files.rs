@@ -178,7 +178,8 @@ fn join_one(out: &Path, stem: &str) -> Result<(PathBuf, Vec<u8>), String> {
             .map_err(|e| bad(e.to_string()))?;
         Ok((out.join(CHECKPOINT_FILE), bytes))
     } else if stem.ends_with(".ply") {
-        let bytes = crate::output::assemble_particles(&m.header, &shares)
+        let liquid = stem.ends_with(".particles.ply");
+        let bytes = crate::output::assemble_particles(&m.header, &shares, liquid)
             .map_err(|e| bad(e.to_string()))?;
         Ok((out.join(stem), bytes))
     } else {

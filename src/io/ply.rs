@@ -59,12 +59,23 @@ pub fn particles(
     ballistic: &[bool],
     ids: Option<&[u64]>,
 ) -> Vec<u8> {
-    let mut records = Vec::with_capacity(pos.len() * particle_record_bytes(ids.is_some()));
+    let mut out = particles_header(framing, pos.len(), ids.is_some());
+    out.reserve(pos.len() * particle_record_bytes(ids.is_some()));
     for i in 0..pos.len() {
         let id = ids.map(|d| d[i]);
-        particle_record((pos[i], vel[i], radius), ballistic[i], id, &mut records);
+        particle_record((pos[i], vel[i], radius), ballistic[i], id, &mut out);
     }
-    particles_from_records(framing, ids.is_some(), &records)
+    out
+}
+
+/// The header of [`particles`]'s file for `n` particles.
+fn particles_header(framing: Framing, n: usize, ids: bool) -> Vec<u8> {
+    let extra: &[&str] = match ids {
+        true => &["property uchar ballistic", "property uint id"],
+        false => &["property uchar ballistic"],
+    };
+    let props = ["x", "y", "z", "vx", "vy", "vz", "radius"];
+    header(framing, n, &props, extra, None)
 }
 
 /// Bytes of one particle's record in [`particles`]'s file.
@@ -90,13 +101,9 @@ pub fn particle_record(
 
 /// [`particles`]'s file from its records (whole records, [`particle_record`]'s, in order).
 pub fn particles_from_records(framing: Framing, ids: bool, records: &[u8]) -> Vec<u8> {
-    let extra: &[&str] = match ids {
-        true => &["property uchar ballistic", "property uint id"],
-        false => &["property uchar ballistic"],
-    };
-    let n = records.len() / particle_record_bytes(ids);
-    let props = ["x", "y", "z", "vx", "vy", "vz", "radius"];
-    let mut out = header(framing, n, &props, extra, None);
+    let rec = particle_record_bytes(ids);
+    debug_assert_eq!(records.len() % rec, 0, "whole records only");
+    let mut out = particles_header(framing, records.len() / rec, ids);
     out.extend_from_slice(records);
     out
 }

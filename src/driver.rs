@@ -472,8 +472,8 @@ fn resume_run(
     comm: Option<&Counted>,
     agree: &impl Fn(Result<(), RunError>) -> Result<(), RunError>,
 ) -> Result<(), RunError> {
-    let stored = agreed(agree, read_stored_checkpoint(sim, opts, comm))?;
-    agree(resume(sim, opts, stored, comm))?;
+    let (stored, source) = agreed(agree, read_stored_checkpoint(sim, opts, comm))?;
+    agree(resume(sim, opts, stored, &source, comm))?;
     let frames = sim.scene.time.frames;
     agree(if sim.frame > frames {
         Err(RunError::Scene(format!(
@@ -607,15 +607,18 @@ fn take_directory_lock(opts: &RunOptions) -> Result<crate::io::DirectoryLock, Ru
 }
 
 /// The checkpoint in `opts.out`: the whole file, or its rank files (see
-/// [`crate::rank_files::resumes_from_parts`]).
+/// [`crate::rank_files::resumes_from_parts`]), and the file its messages name.
 fn read_stored_checkpoint(
     sim: &Simulation,
     opts: &RunOptions,
     comm: Option<&Counted>,
-) -> Result<crate::rank_files::Stored, RunError> {
+) -> Result<(crate::rank_files::Stored, PathBuf), RunError> {
     if crate::rank_files::resumes_from_parts(&opts.out, sim.scene.output.rank_files) {
         let at = comm.map_or((0, 1), |c| (c.rank(), c.size()));
-        return crate::rank_files::read_checkpoint_parts(&opts.out, at).map_err(RunError::Scene);
+        let stored = crate::rank_files::read_checkpoint_parts(&opts.out, at);
+        let manifest =
+            crate::io::parts::manifest_path(&opts.out, crate::rank_files::CHECKPOINT_STEM);
+        return Ok((stored.map_err(RunError::Scene)?, manifest));
     }
     let ckpt = checkpoint_path(&opts.out);
     let data = crate::io::read_regular(&ckpt, u64::MAX).map_err(|e| {
@@ -624,25 +627,20 @@ fn read_stored_checkpoint(
             ckpt.display()
         ))
     })?;
-    Ok(crate::rank_files::Stored::Whole(data))
+    Ok((crate::rank_files::Stored::Whole(data), ckpt))
 }
 
-/// Restores `sim` from the checkpoint `stored` read from `opts.out` (a rank of a distributed
-/// run over `comm`: its share).
+/// Restores `sim` from the checkpoint `stored` read from `opts.out` (`ckpt`: the file it came
+/// from; a rank of a distributed run over `comm`: its share).
 fn resume(
     sim: &mut Simulation,
     opts: &RunOptions,
     stored: crate::rank_files::Stored,
+    ckpt: &std::path::Path,
     comm: Option<&Counted>,
 ) -> Result<(), RunError> {
     use crate::rank_files::Stored;
     use crate::sim::checkpoint;
-    let from_parts = matches!(stored, Stored::Own { .. })
-        || crate::rank_files::resumes_from_parts(&opts.out, sim.scene.output.rank_files);
-    let ckpt = match from_parts {
-        true => crate::io::parts::manifest_path(&opts.out, crate::rank_files::CHECKPOINT_STEM),
-        false => checkpoint_path(&opts.out),
-    };
     let restored = match (stored, comm) {
         (Stored::Own { head, mine }, Some(c)) => {
             checkpoint::parts::restore_own(sim, &head, &mine, c.clone())

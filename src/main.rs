@@ -177,6 +177,34 @@ struct BenchOptions {
 }
 
 /// Sets the global thread pool; an error message on failure.
+/// Runs `f` once the thread count is set, or refuses a bad `--threads` (exit status 2).
+fn with_threads(threads: Option<usize>, f: impl FnOnce() -> ExitCode) -> ExitCode {
+    match set_threads(threads) {
+        Ok(()) => f(),
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+/// `exnb join`: the joined files on stdout, a line each, and their total on stderr.
+fn join(out: &std::path::Path, remove_parts: bool) -> ExitCode {
+    match exnb::rank_files::join(out, remove_parts) {
+        Ok(j) => {
+            for f in &j.files {
+                println!("{}", f.display());
+            }
+            eprintln!("joined {} files, {} bytes", j.files.len(), j.bytes);
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
 fn set_threads(threads: Option<usize>) -> Result<(), String> {
     if let Some(n) = threads {
         let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
@@ -373,44 +401,16 @@ fn main() -> ExitCode {
             out,
             threads,
             quiet,
-        } => {
-            if let Err(e) = set_threads(threads) {
-                eprintln!("error: {e}");
-                return ExitCode::from(2);
-            }
+        } => with_threads(threads, || {
             validate(&case, &scene_options.overrides(), out, quiet)
-        }
-        Command::Bench { what, options } => {
-            if let Err(e) = set_threads(options.threads) {
-                eprintln!("error: {e}");
-                return ExitCode::from(2);
-            }
-            bench(&what, options)
-        }
+        }),
+        Command::Bench { what, options } => with_threads(options.threads, || bench(&what, options)),
         Command::Run(args) => run(args),
         Command::Join {
             out,
             remove_parts,
             threads,
-        } => {
-            if let Err(e) = set_threads(threads) {
-                eprintln!("error: {e}");
-                return ExitCode::from(2);
-            }
-            match exnb::rank_files::join(&out, remove_parts) {
-                Ok(j) => {
-                    for f in &j.files {
-                        println!("{}", f.display());
-                    }
-                    eprintln!("joined {} files, {} bytes", j.files.len(), j.bytes);
-                    ExitCode::SUCCESS
-                }
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    ExitCode::from(2)
-                }
-            }
-        }
+        } => with_threads(threads, || join(&out, remove_parts)),
     }
 }
 

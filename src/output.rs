@@ -9,8 +9,8 @@ use crate::sim::Simulation;
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
-/// The grids `output.grids` may name.
-pub const GRID_NAMES: [&str; 6] = ["surface", "vel", "theta", "pressure", "heat", "collision"];
+/// The grids `output.grids` may name, in the order a frame file holds them.
+pub const GRID_NAMES: [&str; 6] = ["surface", "vel", "pressure", "theta", "heat", "collision"];
 
 /// Path of file number `frame`'s volume file (see [`file_number`]).
 pub fn frame_path(out: &Path, scene: &str, frame: u32) -> PathBuf {
@@ -20,14 +20,11 @@ pub fn frame_path(out: &Path, scene: &str, frame: u32) -> PathBuf {
 /// The grids of the current state that the scene asks for and the method produces, in the
 /// file's order.
 pub fn frame_grids(sim: &Simulation) -> Vec<AnyGrid> {
-    FILE_ORDER
+    GRID_NAMES
         .iter()
         .filter_map(|name| frame_grid(sim, name))
         .collect()
 }
-
-/// The order of a frame file's grids.
-pub const FILE_ORDER: [&str; 6] = ["surface", "vel", "pressure", "theta", "heat", "collision"];
 
 /// Grid `name` of the current state, if the scene asks for it and the method produces it (one
 /// at a time, so a writer need not hold every grid at once).
@@ -276,25 +273,21 @@ pub fn particle_share(sim: &Simulation, liquid: bool) -> Vec<u8> {
         let moving = (world, to_file_axes_f32(up, *v), radius);
         crate::io::ply::particle_record(moving, ballistic, id, out);
     };
-    let mut sprayed = Vec::new();
     let s = &p.spray;
+    let sprayed = s.len() * (24 + crate::io::ply::particle_record_bytes(p.with_ids));
+    let mut out = (sprayed as u64).to_le_bytes().to_vec();
     for i in 0..s.len() {
         let k = s.key[i];
         for w in [k.spill, k.tile, k.index] {
-            sprayed.extend_from_slice(&w.to_le_bytes());
+            out.extend_from_slice(&w.to_le_bytes());
         }
-        record(
-            &s.pos[i],
-            &s.vel[i],
-            true,
-            s.id.get(i).copied(),
-            &mut sprayed,
-        );
+        record(&s.pos[i], &s.vel[i], true, s.id.get(i).copied(), &mut out);
     }
-    let mut out = (sprayed.len() as u64).to_le_bytes().to_vec();
-    out.extend_from_slice(&sprayed);
+    if !liquid {
+        return out;
+    }
     let halo = sim.halo();
-    for (slot, b) in p.buckets.iter().enumerate().filter(|_| liquid) {
+    for (slot, b) in p.buckets.iter().enumerate() {
         if !halo.owns(slot) || b.is_empty() {
             continue;
         }

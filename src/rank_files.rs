@@ -29,7 +29,7 @@ pub fn write_frame(sim: &Simulation, out: &Path) -> std::io::Result<u64> {
     let stem = crate::output::frame_stem(&sim.scene.name, number);
     let mut bare = Vec::new();
     let fill = |w: &mut dyn std::io::Write| {
-        for name in crate::output::FILE_ORDER {
+        for name in crate::output::GRID_NAMES {
             if let Some(g) = crate::output::frame_grid(sim, name) {
                 vdb::write_share(std::slice::from_ref(&g), o.compression, o.half, w)?;
                 bare.push(vdb::bare(&g));

@@ -8,11 +8,17 @@ the same state. Each run is one `exnb run` process writing no volumes and no che
 it reports steps, wall and CPU seconds per simulated second, peak memory, mean particles, the
 per-phase cost (ms per step, ns per active voxel, ns per particle for the particle phases), the
 kinetic energy at the end, the worst volume drift and the largest local CFL number met, and for
-paired runs the ratios new / baseline. Writes everything to OUT/time_to_result.json (atomically).
+paired runs the ratios new / baseline. With `--reference`, each scene the cases name is also run
+once with full-domain FLIP at `--reference-cfl` (this checkout's binary, after the timed pairs, not
+timed against anything): a reference for the kinetic energy that neither build's method sets, so a
+build that matches the baseline's energy is not mistaken for the accurate one. Every run then
+reports its kinetic energy at the end against that reference. Writes everything to
+OUT/time_to_result.json (atomically).
 
 Usage:
     tools/time_to_result.py [--baseline WORKTREE] [--cases a,b] [--repeat N] [--out DIR]
                             [--seconds S] [--set KEY=VALUE]... [--baseline-set KEY=VALUE]...
+                            [--reference] [--reference-cfl C]
 
 Cases (scene, method, resolution, simulated seconds):
     flip05-nbflip   scenes/flip05.toml, nbflip, 128^3, 0.4 s (mantaflow's NB-FLIP example)
@@ -113,6 +119,31 @@ def run(binary, scenes, case, seconds, sets):
     }
 
 
+def reference_runs(a, cases, rows):
+    """Full-domain FLIP once per scene and resolution the cases name; each timed run in `rows` gets
+    `kinetic_energy_vs_reference` (relative)."""
+    refs = {}
+    for c in cases:
+        scene, _, resolution = CASES[c]
+        key = f"{scene}-{resolution or 'scene'}"
+        if key in refs:
+            continue
+        CASES[f"{key}-flip"] = (scene, "flip", resolution)
+        r = run(a.exnb, os.path.join(ROOT, "scenes"), f"{key}-flip", a.seconds,
+                a.sets + [f"solver.cfl={a.reference_cfl}"])
+        r["build"] = "reference"
+        refs[key] = r
+        print(f"{key}-flip reference (CFL {a.reference_cfl:g}): steps {r['steps']}  KE {r['kinetic_energy_end']:8.3f}"
+              f"  vol {100 * r['volume_worst']:+.2f} %", flush=True)
+    for r in rows:
+        scene, _, resolution = CASES[r["case"]]
+        ref = refs[f"{scene}-{resolution or 'scene'}"]
+        r["kinetic_energy_vs_reference"] = r["kinetic_energy_end"] / ref["kinetic_energy_end"] - 1.0
+        print(f"{r['case']:15s} {r['build']:8s} (repeat {r['repeat']}) KE against the FLIP reference"
+              f" {100 * r['kinetic_energy_vs_reference']:+.2f} %")
+    return list(refs.values())
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--baseline", help="a worktree of another commit with target/release/exnb built")
@@ -123,6 +154,9 @@ def main():
     ap.add_argument("--set", action="append", default=[], dest="sets")
     ap.add_argument("--baseline-set", action="append", default=[], dest="base_sets")
     ap.add_argument("--exnb", default=os.path.join(ROOT, "target", "release", "exnb"))
+    ap.add_argument("--reference", action="store_true",
+                    help="also run each scene with full-domain FLIP as the kinetic energy's reference")
+    ap.add_argument("--reference-cfl", type=float, default=2.0)
     a = ap.parse_args()
     cases = a.cases.split(",")
     for c in cases:
@@ -148,6 +182,7 @@ def main():
                       f"  cpu/sim-s {r['cpu_per_simulated_s']:7.1f}  ms/step {r['mean_step_ms']:7.1f}"
                       f"  particles {r['mean_particles']:8.0f}  KE {r['kinetic_energy_end']:8.3f}"
                       f"  vol {100 * r['volume_worst']:+.2f} %  max CFL {r['max_cfl']:.1f}", flush=True)
+    references = reference_runs(a, cases, rows) if a.reference else []
     ratios = []
     if a.baseline:
         for c in cases:
@@ -171,7 +206,8 @@ def main():
     path = os.path.join(a.out, "time_to_result.json")
     tmp = path + ".tmp"
     with open(tmp, "w") as f:
-        json.dump({"runs": rows, "ratios": ratios, "baseline": a.baseline}, f, indent=1)
+        json.dump({"runs": rows, "ratios": ratios, "baseline": a.baseline, "references": references},
+                  f, indent=1)
     os.replace(tmp, path)
     print(f"wrote {path}")
 

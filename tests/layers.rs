@@ -315,3 +315,24 @@ fn no_function_grows_past_the_budget_outside_the_named_list() {
         );
     }
 }
+
+/// The front door lists every tool: a script in `tools/` without a row in `tools/README.md` is one
+/// a user cannot find (four benchmarks once were).
+#[test]
+fn every_tool_has_a_row_in_the_tools_readme() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let readme = std::fs::read_to_string(root.join("tools/README.md")).expect("tools/README.md");
+    let mut missing = Vec::new();
+    for entry in std::fs::read_dir(root.join("tools")).expect("tools/") {
+        let name = entry.expect("a tools/ entry").file_name();
+        let name = name.to_string_lossy();
+        if name != "README.md" && !readme.contains(&format!("| `{name}")) {
+            missing.push(name.into_owned());
+        }
+    }
+    missing.sort();
+    assert!(
+        missing.is_empty(),
+        "tools without a row in tools/README.md: {missing:?}"
+    );
+}

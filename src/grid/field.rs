@@ -156,6 +156,56 @@ impl<T: Copy + Send + Sync> Field<T> {
     }
 }
 
+/// The least value of a field per tile: a bound on every trilinear sample whose eight voxels lie
+/// in a block of tiles (a sample blends its voxels with weights in [0, 1]), so that a caller can
+/// skip the samples whose outcome the bound already decides.
+pub struct TileMinima {
+    least: Vec<f32>,
+    background: f32,
+}
+
+impl TileMinima {
+    /// The least value of each of `field`'s tiles; NaN where a tile holds a NaN (no bound).
+    pub fn new(field: &Field<f32>) -> Self {
+        let least = field
+            .tiles
+            .par_iter()
+            .map(|t| {
+                let (least, nan) = t.iter().fold((f32::INFINITY, false), |(m, nan), &v| {
+                    (m.min(v), nan | v.is_nan())
+                });
+                if nan {
+                    f32::NAN
+                } else {
+                    least
+                }
+            })
+            .collect();
+        TileMinima {
+            least,
+            background: field.background,
+        }
+    }
+
+    /// The least value over slot `s`'s tile and its 26 neighbours (missing ones read the
+    /// background): every voxel of the 3×3×3 block around it is at least this. NaN when any
+    /// is NaN.
+    pub fn block(&self, topology: &Topology, s: usize) -> f32 {
+        let mut least = f32::INFINITY;
+        for &n in topology.neighbors(s) {
+            let v = match n {
+                NO_SLOT => self.background,
+                n => self.least[n as usize],
+            };
+            if v.is_nan() {
+                return f32::NAN;
+            }
+            least = least.min(v);
+        }
+        least
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -186,5 +236,23 @@ mod tests {
         assert_eq!(nb.at(8, 3, 4), 1.0);
         assert_eq!(nb.at(2, -1, 7), 2.0);
         assert_eq!(nb.at(-1, 0, 0), 0.0); // missing tile reads background
+    }
+
+    /// A tile's block bound is the least voxel over it and its neighbours, missing ones reading
+    /// the background, and no bound (NaN) once one of them holds a NaN.
+    #[test]
+    fn tile_minima_bound_the_block_and_refuse_nan() {
+        let topo = Topology::from_tiles([[0, 0, 0], [1, 0, 0], [3, 0, 0]]);
+        let mut f = Field::new(&topo, 4.0f32);
+        f.set(&topo, [9, 1, 1], 0.5);
+        f.set(&topo, [25, 0, 0], -2.0);
+        let m = TileMinima::new(&f);
+        let slot = |t: Coord| topo.slot(t).unwrap();
+        assert_eq!(m.block(&topo, slot([0, 0, 0])), 0.5);
+        assert_eq!(m.block(&topo, slot([3, 0, 0])), -2.0);
+        f.set(&topo, [3, 3, 3], f32::NAN);
+        let m = TileMinima::new(&f);
+        assert!(m.block(&topo, slot([1, 0, 0])).is_nan());
+        assert_eq!(m.block(&topo, slot([3, 0, 0])), -2.0);
     }
 }

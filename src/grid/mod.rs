@@ -28,7 +28,7 @@ pub use coord::{
 };
 pub use domain::{Boundary, Domain};
 pub use extend::{extend, BLOCKED};
-pub use field::{Field, FieldMemory};
+pub use field::{Field, FieldMemory, TileMinima};
 pub use halo::{Decode, Deep, Encode, Halo, Owners, Plain, WholeGrid};
 pub use mask::Mask;
 pub use neighborhood::{neighbor_index, Neighborhood};

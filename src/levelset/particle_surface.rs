@@ -11,8 +11,8 @@
 use crate::grid::{
     local_coord, neighbor_index, tile_origin, voxel_offset, Field, Sampler, Topology, NO_SLOT,
 };
-use crate::grid::{Domain, SubField};
-use crate::particles::{Particles, SurfaceOffset};
+use crate::grid::{Domain, SubField, TileMinima};
+use crate::particles::{Obstacles, Particles, SurfaceOffset};
 use crate::vec3::{dot, norm};
 use rayon::prelude::*;
 
@@ -271,6 +271,7 @@ fn obstacle_images(
     walls: &crate::advect::PositionClamp,
     h: f32,
 ) -> Vec<Vec<Image>> {
+    let minima = TileMinima::new(solid);
     particles
         .buckets
         .par_iter()
@@ -280,11 +281,16 @@ fn obstacle_images(
             if b.is_empty() {
                 return out;
             }
-            let sd = Sampler::new(solid, topology, s);
+            let ob = Obstacles::new(solid, &minima, topology, s);
             for &p in &b.pos {
                 // Node distances sit at cell corners: cell-centred position + ½.
                 let q = [p[0] + 0.5, p[1] + 0.5, p[2] + 0.5];
-                let d = sd.trilinear(walls.solid_nodes(q)) / h;
+                let qn = walls.solid_nodes(q);
+                // Beyond R for certain: a cell past R in the bound leaves room for rounding.
+                if ob.surely_at_least(qn, (KERNEL_RADIUS + 1.0) * h) {
+                    continue;
+                }
+                let d = ob.distance(qn) / h;
                 if !(0.0..KERNEL_RADIUS).contains(&d) {
                     continue;
                 }
@@ -294,7 +300,7 @@ fn obstacle_images(
                     hi[a] += 0.25;
                     lo[a] -= 0.25;
                     let (hi, lo) = (walls.solid_nodes(hi), walls.solid_nodes(lo));
-                    g[a] = (sd.trilinear(hi) - sd.trilinear(lo)) / (0.5 * h);
+                    g[a] = (ob.distance(hi) - ob.distance(lo)) / (0.5 * h);
                 }
                 let n = norm(g);
                 if n < 1e-3 {

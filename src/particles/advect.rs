@@ -1,44 +1,16 @@
 //! Moving particles: liquid ones along the grid velocity (second-order Runge–Kutta, as Zhu and
 //! Bridson 2005), ballistic ones along a parabola.
 
-use super::{Particles, Spray};
+use super::{Obstacles, Particles, Spray};
 use crate::advect::{trace_rk2, trace_rk2_from, PositionClamp, VelocitySampler};
 use crate::grid::Domain;
-use crate::grid::{Field, Halo, Padded, Sampler, Topology};
+use crate::grid::{Field, Halo, Padded, TileMinima, Topology};
 
 /// Particles in a bucket from which its samples read a padded copy of the velocity (the copy
 /// costs about as much as sampling this many particles the slow way).
 pub const PADDED_FROM: usize = 16;
 use crate::vec3::dot;
 use rayon::prelude::*;
-
-/// Pushes a position out of the obstacles (node distances `solid`) along their gradient.
-#[inline]
-pub(crate) fn push_out_of_solid(solid: &Sampler, walls: &PositionClamp, p: [f32; 3]) -> [f32; 3] {
-    // Node (i,j,k) sits at cell-centred position (i − ½, j − ½, k − ½).
-    let q = [p[0] + 0.5, p[1] + 0.5, p[2] + 0.5];
-    let d = solid.trilinear(walls.solid_nodes(q));
-    if d >= 0.0 {
-        return p;
-    }
-    let e = 0.25;
-    let mut g = [0.0f32; 3];
-    for a in 0..3 {
-        let mut hi = q;
-        let mut lo = q;
-        hi[a] += e;
-        lo[a] -= e;
-        let (hi, lo) = (walls.solid_nodes(hi), walls.solid_nodes(lo));
-        g[a] = (solid.trilinear(hi) - solid.trilinear(lo)) / (2.0 * e);
-    }
-    // g is in metres per cell, so −d·g/|g|² is the way out in cells, whatever the cell size.
-    let n2 = dot(g, g);
-    if n2 < 1e-20 {
-        return p;
-    }
-    let step = -d / n2;
-    [p[0] + g[0] * step, p[1] + g[1] * step, p[2] + g[2] * step]
-}
 
 /// Advects every liquid particle through `vel` over `dt` and keeps it inside the domain and out
 /// of the obstacles (`solid`: their node distances). A particle that would travel more than
@@ -60,6 +32,7 @@ pub fn advect_liquid(
 ) -> u32 {
     let clamp = PositionClamp::new(domain);
     let scale = (dt / domain.h()) as f32;
+    let minima = solid.map(TileMinima::new);
     particles
         .buckets
         .par_iter_mut()
@@ -72,7 +45,8 @@ pub fn advect_liquid(
             if b.len() >= PADDED_FROM {
                 u = u.through(pads);
             }
-            let solid = solid.map(|f| Sampler::new(f, topology, s));
+            let solid =
+                (solid.zip(minima.as_ref())).map(|(f, m)| Obstacles::new(f, m, topology, s));
             let mut most = 1;
             for p in b.pos.iter_mut() {
                 let v0 = u.at(*p);
@@ -81,13 +55,13 @@ pub fn advect_liquid(
                 most = most.max(n);
                 let sub = -scale / n as f32;
                 let mut q = trace_rk2_from(&u, &clamp, *p, v0, sub);
-                if let Some(sd) = &solid {
-                    q = clamp.apply(push_out_of_solid(sd, &clamp, q));
+                if let Some(ob) = &solid {
+                    q = clamp.apply(ob.push_out(&clamp, q));
                 }
                 for _ in 1..n {
                     q = trace_rk2(&u, &clamp, q, sub);
-                    if let Some(sd) = &solid {
-                        q = clamp.apply(push_out_of_solid(sd, &clamp, q));
+                    if let Some(ob) = &solid {
+                        q = clamp.apply(ob.push_out(&clamp, q));
                     }
                 }
                 *p = q;

@@ -7,10 +7,12 @@
 //! of the surface the outward normal part of each push is therefore removed: particles there move
 //! along the surface or inwards, never out.
 
-use super::{Bucket, Particles};
+use super::{Bucket, Obstacles, Particles};
 use crate::advect::PositionClamp;
 use crate::grid::Domain;
-use crate::grid::{central_gradient, tile_origin, Field, Halo, Padded, Sampler, Topology};
+use crate::grid::{
+    central_gradient, tile_origin, Field, Halo, Padded, Sampler, TileMinima, Topology,
+};
 use crate::vec3::{add, dot};
 use rayon::prelude::*;
 
@@ -58,6 +60,7 @@ pub fn correct_positions(
                 .count()
         })
         .sum();
+    let minima = solid.map(TileMinima::new);
     particles
         .buckets
         .par_iter_mut()
@@ -67,12 +70,12 @@ pub fn correct_positions(
             if m.is_empty() {
                 return;
             }
-            let sd = solid.map(|f| Sampler::new(f, topology, s));
+            let ob = (solid.zip(minima.as_ref())).map(|(f, m)| Obstacles::new(f, m, topology, s));
             let mut ph = Sampler::new(phi, topology, s);
             if b.len() >= super::PADDED_FROM {
                 ph = ph.through(pad);
             }
-            apply_separations(b, &m, &ph, sd.as_ref(), &clamp, h);
+            apply_separations(b, &m, &ph, ob.as_ref(), &clamp, h);
         });
     moved
 }
@@ -123,12 +126,12 @@ fn separations(buckets: &[Bucket], topology: &Topology, s: usize, r2: f32) -> Ve
 
 /// Moves the particles of bucket `b` by their pushes `m`, less what would carry a particle near
 /// the surface (φ from `ph`, within a cell `h`) outward, kept inside the walls and out of the
-/// obstacles (`sd`), with the velocity following the move through the APIC matrix.
+/// obstacles (`ob`), with the velocity following the move through the APIC matrix.
 fn apply_separations(
     b: &mut Bucket,
     m: &[[f32; 3]],
     ph: &Sampler,
-    sd: Option<&Sampler>,
+    ob: Option<&Obstacles>,
     clamp: &PositionClamp,
     h: f32,
 ) {
@@ -151,8 +154,8 @@ fn apply_separations(
             }
         }
         let mut q = clamp.apply(add(p, d));
-        if let Some(sd) = sd {
-            q = clamp.apply(super::advect::push_out_of_solid(sd, clamp, q));
+        if let Some(ob) = ob {
+            q = clamp.apply(ob.push_out(clamp, q));
         }
         let dp = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
         // u ← u + J_u Δp. J_u is the particle's APIC matrix C: the gradient of the grid

@@ -8,6 +8,7 @@
 
 mod advect;
 mod correct;
+mod obstacles;
 pub mod rng;
 mod seed;
 mod share;
@@ -15,6 +16,7 @@ mod spray;
 
 pub use advect::{advect_liquid, advect_spray, leave_through_open_faces, PADDED_FROM};
 pub use correct::correct_positions;
+pub use obstacles::Obstacles;
 pub use seed::{resample, ResampleStats, SeedBand, SeedFilter};
 pub use spray::{Spray, SprayKey};
 

@@ -6,11 +6,11 @@
 //! particle region, which are filled whole).
 
 use super::share::Spill;
-use super::{cell_of, rng, Particles};
+use super::{cell_of, rng, Obstacles, Particles};
 use crate::advect::{PositionClamp, VelocitySampler};
 use crate::grid::{
-    central_gradient, tile_of, tile_origin, voxel_coord, Field, Halo, Padded, Sampler, Topology,
-    TILE_VOXELS,
+    central_gradient, tile_of, tile_origin, voxel_coord, Field, Halo, Padded, Sampler, TileMinima,
+    Topology, TILE_VOXELS,
 };
 use crate::vec3::{dot, norm};
 use nalgebra::Matrix3;
@@ -137,6 +137,7 @@ pub fn resample(
         phi,
         vel,
         solid,
+        minima: solid.map(TileMinima::new),
         band,
         h,
         filter,
@@ -193,6 +194,8 @@ struct Resampling<'a> {
     phi: &'a Field<f32>,
     vel: &'a [Field<f32>; 3],
     solid: Option<&'a Field<f32>>,
+    /// The least of `solid` per tile.
+    minima: Option<TileMinima>,
     band: SeedBand,
     h: f32,
     filter: SeedFilter<'a>,
@@ -207,7 +210,7 @@ struct Resampling<'a> {
 struct TileSeeding<'a> {
     origin: [i32; 3],
     ph: Sampler<'a>,
-    sd: Option<Sampler<'a>>,
+    sd: Option<Obstacles<'a>>,
     u: VelocitySampler<'a>,
     row: &'a [u32; 27],
     buckets: &'a [super::Bucket],
@@ -218,10 +221,7 @@ struct TileSeeding<'a> {
 impl TileSeeding<'_> {
     /// Whether `p` lies outside the obstacles.
     fn clear_of_solid(&self, p: [f32; 3]) -> bool {
-        self.sd.as_ref().is_none_or(|sd| {
-            let q = self.walls.solid_nodes([p[0] + 0.5, p[1] + 0.5, p[2] + 0.5]);
-            sd.trilinear(q) >= 0.0
-        })
+        self.sd.as_ref().is_none_or(|ob| ob.outside(&self.walls, p))
     }
 
     /// Whether `p` lies in the band below `top` (φ) and outside the obstacles.
@@ -313,7 +313,8 @@ impl Resampling<'_> {
         let tile = TileSeeding {
             origin,
             ph,
-            sd: self.solid.map(|f| Sampler::new(f, topology, s)),
+            sd: (self.solid.zip(self.minima.as_ref()))
+                .map(|(f, m)| Obstacles::new(f, m, topology, s)),
             u: VelocitySampler::new(self.vel, topology, s),
             row: topology.neighbors(s),
             buckets,
@@ -517,7 +518,7 @@ fn apply(
 /// and the liquid ratcheted outwards (+260 % in a simulated second).
 fn snap_to_layer(
     ph: &Sampler,
-    solid: Option<&Sampler>,
+    solid: Option<&Obstacles>,
     band: &SeedBand,
     p: [f32; 3],
     origin: [i32; 3],
@@ -545,9 +546,7 @@ fn snap_to_layer(
         }
     }
     let inside = phi_at(q) < 0.0 && phi_at(q) >= -band.depth;
-    let clear = solid.is_none_or(|sd| {
-        sd.trilinear(band.walls.solid_nodes([q[0] + 0.5, q[1] + 0.5, q[2] + 0.5])) >= 0.0
-    });
+    let clear = solid.is_none_or(|ob| ob.outside(&band.walls, q));
     if inside && clear {
         q
     } else {

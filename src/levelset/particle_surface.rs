@@ -11,8 +11,8 @@
 use crate::grid::{
     local_coord, neighbor_index, tile_origin, voxel_offset, Field, Sampler, Topology, NO_SLOT,
 };
-use crate::grid::{Domain, SubField, TileMinima};
-use crate::particles::{Obstacles, Particles, SurfaceOffset};
+use crate::grid::{Domain, SubField};
+use crate::particles::{ObstacleField, Particles, SurfaceOffset};
 use crate::vec3::{dot, norm};
 use rayon::prelude::*;
 
@@ -271,7 +271,7 @@ fn obstacle_images(
     walls: &crate::advect::PositionClamp,
     h: f32,
 ) -> Vec<Vec<Image>> {
-    let minima = TileMinima::new(solid);
+    let obstacles = ObstacleField::new(solid);
     particles
         .buckets
         .par_iter()
@@ -281,7 +281,7 @@ fn obstacle_images(
             if b.is_empty() {
                 return out;
             }
-            let ob = Obstacles::new(solid, &minima, topology, s);
+            let ob = obstacles.around(topology, s);
             for &p in &b.pos {
                 // Node distances sit at cell corners: cell-centred position + ½.
                 let q = [p[0] + 0.5, p[1] + 0.5, p[2] + 0.5];

@@ -1,10 +1,10 @@
 //! Moving particles: liquid ones along the grid velocity (second-order Runge–Kutta, as Zhu and
 //! Bridson 2005), ballistic ones along a parabola.
 
-use super::{Obstacles, Particles, Spray};
+use super::{ObstacleField, Particles, Spray};
 use crate::advect::{trace_rk2, trace_rk2_from, PositionClamp, VelocitySampler};
 use crate::grid::Domain;
-use crate::grid::{Field, Halo, Padded, TileMinima, Topology};
+use crate::grid::{Field, Halo, Padded, Topology};
 
 /// Particles in a bucket from which its samples read a padded copy of the velocity (the copy
 /// costs about as much as sampling this many particles the slow way).
@@ -32,7 +32,7 @@ pub fn advect_liquid(
 ) -> u32 {
     let clamp = PositionClamp::new(domain);
     let scale = (dt / domain.h()) as f32;
-    let minima = solid.map(TileMinima::new);
+    let obstacles = solid.map(ObstacleField::new);
     particles
         .buckets
         .par_iter_mut()
@@ -45,8 +45,7 @@ pub fn advect_liquid(
             if b.len() >= PADDED_FROM {
                 u = u.through(pads);
             }
-            let solid =
-                (solid.zip(minima.as_ref())).map(|(f, m)| Obstacles::new(f, m, topology, s));
+            let solid = obstacles.as_ref().map(|o| o.around(topology, s));
             let mut most = 1;
             for p in b.pos.iter_mut() {
                 let v0 = u.at(*p);

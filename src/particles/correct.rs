@@ -7,12 +7,10 @@
 //! of the surface the outward normal part of each push is therefore removed: particles there move
 //! along the surface or inwards, never out.
 
-use super::{Bucket, Obstacles, Particles};
+use super::{Bucket, ObstacleField, Obstacles, Particles};
 use crate::advect::PositionClamp;
 use crate::grid::Domain;
-use crate::grid::{
-    central_gradient, tile_origin, Field, Halo, Padded, Sampler, TileMinima, Topology,
-};
+use crate::grid::{central_gradient, tile_origin, Field, Halo, Padded, Sampler, Topology};
 use crate::vec3::{add, dot};
 use rayon::prelude::*;
 
@@ -60,7 +58,7 @@ pub fn correct_positions(
                 .count()
         })
         .sum();
-    let minima = solid.map(TileMinima::new);
+    let obstacles = solid.map(ObstacleField::new);
     particles
         .buckets
         .par_iter_mut()
@@ -70,7 +68,7 @@ pub fn correct_positions(
             if m.is_empty() {
                 return;
             }
-            let ob = (solid.zip(minima.as_ref())).map(|(f, m)| Obstacles::new(f, m, topology, s));
+            let ob = obstacles.as_ref().map(|o| o.around(topology, s));
             let mut ph = Sampler::new(phi, topology, s);
             if b.len() >= super::PADDED_FROM {
                 ph = ph.through(pad);

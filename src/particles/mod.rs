@@ -16,7 +16,7 @@ mod spray;
 
 pub use advect::{advect_liquid, advect_spray, leave_through_open_faces, PADDED_FROM};
 pub use correct::correct_positions;
-pub use obstacles::Obstacles;
+pub use obstacles::{ObstacleField, Obstacles};
 pub use seed::{resample, ResampleStats, SeedBand, SeedFilter};
 pub use spray::{Spray, SprayKey};
 

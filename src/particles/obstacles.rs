@@ -19,24 +19,36 @@ pub struct Obstacles<'a> {
     hi: [f32; 3],
 }
 
-impl<'a> Obstacles<'a> {
-    /// The obstacles around slot `s` (`minima`: the least of `solid` per tile).
-    pub fn new(
-        solid: &'a Field<f32>,
-        minima: &TileMinima,
-        topology: &'a Topology,
-        s: usize,
-    ) -> Self {
+/// The obstacles' node distances with the least of them per tile: made once per stage, asked for
+/// the view around each tile it visits.
+pub struct ObstacleField<'a> {
+    field: &'a Field<f32>,
+    minima: TileMinima,
+}
+
+impl<'a> ObstacleField<'a> {
+    /// The obstacles of node distances `field`.
+    pub fn new(field: &'a Field<f32>) -> Self {
+        ObstacleField {
+            field,
+            minima: TileMinima::new(field),
+        }
+    }
+
+    /// The obstacles around slot `s`.
+    pub fn around(&self, topology: &'a Topology, s: usize) -> Obstacles<'a> {
         let o = tile_origin(topology.coord(s));
         Obstacles {
-            sampler: Sampler::new(solid, topology, s),
-            least: minima.block(topology, s),
+            sampler: Sampler::new(self.field, topology, s),
+            least: self.minima.block(topology, s),
             // The block spans local voxels −8..16: a sample's lower nodes at −8..=14.
             lo: o.map(|v| (v - 8) as f32),
             hi: o.map(|v| (v + 15) as f32),
         }
     }
+}
 
+impl Obstacles<'_> {
     /// Whether a sample at node-space `q` reads at least `d` by the block's bound alone (false
     /// for a non-finite `q`).
     #[inline(always)]
@@ -126,8 +138,8 @@ mod tests {
         };
         let walls = PositionClamp::new(&domain);
         let home = topology.slot([0, 0, 0]).unwrap();
-        let minima = TileMinima::new(&solid);
-        let ob = Obstacles::new(&solid, &minima, &topology, home);
+        let field = ObstacleField::new(&solid);
+        let ob = field.around(&topology, home);
         let mut answered = 0;
         for i in 0..20_000 {
             let q = [0, 1, 2].map(|a| -8.0 + 23.0 * ((i * (7 + 5 * a) % 997) as f32 / 997.0));
@@ -139,8 +151,8 @@ mod tests {
         assert!(answered > 10_000);
         // A negative distance anywhere in the block: every position is sampled.
         solid.tile_mut(topology.slot([1, 1, 1]).unwrap())[0] = -0.5;
-        let minima = TileMinima::new(&solid);
-        let ob = Obstacles::new(&solid, &minima, &topology, home);
+        let field = ObstacleField::new(&solid);
+        let ob = field.around(&topology, home);
         assert!(!ob.surely_at_least([4.0; 3], 0.0));
         assert!(ob.outside(&walls, [4.0; 3]));
         assert!(!ob.surely_at_least([f32::NAN, 4.0, 4.0], -1.0));

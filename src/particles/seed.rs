@@ -6,11 +6,11 @@
 //! particle region, which are filled whole).
 
 use super::share::Spill;
-use super::{cell_of, rng, Obstacles, Particles};
+use super::{cell_of, rng, ObstacleField, Obstacles, Particles};
 use crate::advect::{PositionClamp, VelocitySampler};
 use crate::grid::{
-    central_gradient, tile_of, tile_origin, voxel_coord, Field, Halo, Padded, Sampler, TileMinima,
-    Topology, TILE_VOXELS,
+    central_gradient, tile_of, tile_origin, voxel_coord, Field, Halo, Padded, Sampler, Topology,
+    TILE_VOXELS,
 };
 use crate::vec3::{dot, norm};
 use nalgebra::Matrix3;
@@ -136,8 +136,7 @@ pub fn resample(
         topology,
         phi,
         vel,
-        solid,
-        minima: solid.map(TileMinima::new),
+        solid: solid.map(ObstacleField::new),
         band,
         h,
         filter,
@@ -193,9 +192,7 @@ struct Resampling<'a> {
     topology: &'a Topology,
     phi: &'a Field<f32>,
     vel: &'a [Field<f32>; 3],
-    solid: Option<&'a Field<f32>>,
-    /// The least of `solid` per tile.
-    minima: Option<TileMinima>,
+    solid: Option<ObstacleField<'a>>,
     band: SeedBand,
     h: f32,
     filter: SeedFilter<'a>,
@@ -313,8 +310,7 @@ impl Resampling<'_> {
         let tile = TileSeeding {
             origin,
             ph,
-            sd: (self.solid.zip(self.minima.as_ref()))
-                .map(|(f, m)| Obstacles::new(f, m, topology, s)),
+            sd: self.solid.as_ref().map(|o| o.around(topology, s)),
             u: VelocitySampler::new(self.vel, topology, s),
             row: topology.neighbors(s),
             buckets,

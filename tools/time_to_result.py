@@ -48,8 +48,9 @@ CASES = {
 PARTICLE_PHASES = ["advect", "position_correct", "grid_transfer", "surface_reconstruct", "reseed"]
 
 
-def run(binary, scenes, case, seconds, sets):
-    scene, method, resolution = CASES[case]
+def run(binary, scenes, case, seconds, sets, spec=None):
+    """One `exnb run` of `case` (or of `spec`, a (scene, method, resolution) it names)."""
+    scene, method, resolution = spec or CASES[case]
     scene_file = os.path.join(scenes, f"{scene}.toml")
     frames = max(1, round(seconds * fps(scene_file)))
     with tempfile.TemporaryDirectory(prefix="exnb-ttr-") as out:
@@ -119,25 +120,28 @@ def run(binary, scenes, case, seconds, sets):
     }
 
 
+def scene_of(case):
+    """The scene and resolution a case runs: what its FLIP reference shares with it."""
+    scene, _, resolution = CASES[case]
+    return f"{scene}-{resolution or 'scene'}", scene, resolution
+
+
 def reference_runs(a, cases, rows):
     """Full-domain FLIP once per scene and resolution the cases name; each timed run in `rows` gets
     `kinetic_energy_vs_reference` (relative)."""
     refs = {}
     for c in cases:
-        scene, _, resolution = CASES[c]
-        key = f"{scene}-{resolution or 'scene'}"
+        key, scene, resolution = scene_of(c)
         if key in refs:
             continue
-        CASES[f"{key}-flip"] = (scene, "flip", resolution)
         r = run(a.exnb, os.path.join(ROOT, "scenes"), f"{key}-flip", a.seconds,
-                a.sets + [f"solver.cfl={a.reference_cfl}"])
+                a.sets + [f"solver.cfl={a.reference_cfl}"], spec=(scene, "flip", resolution))
         r["build"] = "reference"
         refs[key] = r
         print(f"{key}-flip reference (CFL {a.reference_cfl:g}): steps {r['steps']}  KE {r['kinetic_energy_end']:8.3f}"
               f"  vol {100 * r['volume_worst']:+.2f} %", flush=True)
     for r in rows:
-        scene, _, resolution = CASES[r["case"]]
-        ref = refs[f"{scene}-{resolution or 'scene'}"]
+        ref = refs[scene_of(r["case"])[0]]
         r["kinetic_energy_vs_reference"] = r["kinetic_energy_end"] / ref["kinetic_energy_end"] - 1.0
         print(f"{r['case']:15s} {r['build']:8s} (repeat {r['repeat']}) KE against the FLIP reference"
               f" {100 * r['kinetic_energy_vs_reference']:+.2f} %")

@@ -29,6 +29,19 @@ pub struct Domain {
 }
 
 impl Domain {
+    /// `cells` unit cells from the origin, walled on every face: the box unit tests build on.
+    #[cfg(test)]
+    pub(crate) fn walled_unit_cells(cells: [i32; 3]) -> Self {
+        Domain {
+            transform: Transform {
+                origin: [0.0; 3],
+                voxel_size: 1.0,
+            },
+            cells,
+            boundary: [[Boundary::Wall; 2]; 3],
+        }
+    }
+
     /// Cell size in metres.
     pub fn h(&self) -> f64 {
         self.transform.voxel_size

@@ -537,21 +537,13 @@ fn slab_thickness(s: f32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::grid::Boundary;
-    use crate::grid::{tile_of, Transform, TILE_DIM};
+    use crate::grid::{tile_of, TILE_DIM};
     use nalgebra::Matrix3;
 
     /// A closed 32³ box of unit cells, every tile active, a flat grid level set (nothing skipped),
     /// and particles at 8 per cell on a regular lattice filling `y` in [lo, hi) across the box.
     fn slab(lo: f32, hi: f32, offset: SurfaceOffset) -> (Topology, SubField<f32>) {
-        let domain = Domain {
-            transform: Transform {
-                origin: [0.0; 3],
-                voxel_size: 1.0,
-            },
-            cells: [32; 3],
-            boundary: [[Boundary::Wall; 2]; 3],
-        };
+        let domain = Domain::walled_unit_cells([32; 3]);
         let n = 32 / TILE_DIM;
         let topology = Topology::from_tiles(
             (0..n).flat_map(|x| (0..n).flat_map(move |y| (0..n).map(move |z| [x, y, z]))),

@@ -150,7 +150,7 @@ pub fn advect_spray(spray: &mut Spray, domain: &Domain, gravity: [f64; 3], dt: f
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::grid::{tile_origin, voxel_coord, Boundary, Transform, TILE_DIM, TILE_VOXELS};
+    use crate::grid::{tile_origin, voxel_coord, TILE_DIM, TILE_VOXELS};
     use nalgebra::Matrix3;
 
     /// A particle carried a quarter turn around the centre of a 64³ box of unit cells by a
@@ -159,14 +159,7 @@ mod tests {
     /// angle the rotation gives.
     #[test]
     fn substeps_keep_a_long_step_on_the_rotations_circle() {
-        let domain = Domain {
-            transform: Transform {
-                origin: [0.0; 3],
-                voxel_size: 1.0,
-            },
-            cells: [64; 3],
-            boundary: [[Boundary::Wall; 2]; 3],
-        };
+        let domain = Domain::walled_unit_cells([64; 3]);
         let n = 64 / TILE_DIM;
         let topology = Topology::from_tiles(
             (0..n).flat_map(|x| (0..n).flat_map(move |y| (0..n).map(move |z| [x, y, z]))),

@@ -105,7 +105,7 @@ impl Obstacles<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::grid::{Boundary, Domain, Transform};
+    use crate::grid::Domain;
 
     /// Wherever the block's bound answers, it answers as the sample does: node distances ≥ 0
     /// over a block (some exactly 0, some tiny) sample to ≥ 0 at every position whose nodes lie
@@ -128,14 +128,7 @@ mod tests {
                 };
             }
         }
-        let domain = Domain {
-            transform: Transform {
-                origin: [0.0; 3],
-                voxel_size: 1.0,
-            },
-            cells: [64; 3],
-            boundary: [[Boundary::Wall; 2]; 3],
-        };
+        let domain = Domain::walled_unit_cells([64; 3]);
         let walls = PositionClamp::new(&domain);
         let home = topology.slot([0, 0, 0]).unwrap();
         let field = ObstacleField::new(&solid);

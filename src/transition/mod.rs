@@ -442,22 +442,13 @@ pub fn rasterize(topo: &Topology, particles: &Particles, halo: &dyn Halo) -> Fie
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::grid::Boundary;
-    use crate::grid::Transform;
 
     /// A restricted blur is the full blur, bit for bit, on its target tiles: the tiles of a
     /// 32×24×16 box (walls on every side, so the clamped reads are exercised too), with one target
     /// tile in a corner and one inside, and an irregular field.
     #[test]
     fn a_restricted_blur_is_exact_on_its_targets() {
-        let domain = Domain {
-            transform: Transform {
-                origin: [0.0; 3],
-                voxel_size: 1.0,
-            },
-            cells: [32, 24, 16],
-            boundary: [[Boundary::Wall; 2]; 3],
-        };
+        let domain = Domain::walled_unit_cells([32, 24, 16]);
         let topo = Topology::from_tiles(
             (0..4).flat_map(|x| (0..3).flat_map(move |y| (0..2).map(move |z| [x, y, z]))),
         );

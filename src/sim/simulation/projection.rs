@@ -145,7 +145,11 @@ impl Simulation {
 /// The divergence (1/s) the volume controller asks of the liquid this step: proportional and
 /// integral in the relative volume error, as Kim et al. 2007 (zero when the controller is off).
 /// Its time constant is at least two steps: a step never removes more than half the error, so a
-/// step longer than the time constant does not overshoot. Errors within [`VOLUME_DEADBAND`] are
+/// step longer than the time constant does not overshoot. The integral gain kp²/4 makes the loop
+/// critically damped (the double root of s² + kp·s + ki): the largest that takes out a steady
+/// drift (a collapse's surface losing a little every step) without overshooting it, at the
+/// two-step floor too, where the discrete loop's poles (0.85 and 0.59 a step) stay real. Errors
+/// within [`VOLUME_DEADBAND`] are
 /// left alone: a still pool's reinitialisation drifts by a few parts in a million, and a
 /// controller fast enough for splashes would stir it into currents of 0.4 mm/s for nothing a
 /// render shows.
@@ -163,9 +167,56 @@ fn volume_controller(
     let error = raw.signum() * (raw.abs() - VOLUME_DEADBAND).max(0.0);
     *integral += error * dt;
     let kp = 1.0 / solver.volume_correction_time.max(2.0 * dt);
-    let ki = kp * kp / 16.0;
+    let ki = kp * kp / 4.0;
     -(kp * error + ki * *integral)
 }
 
 /// The relative volume error the controller ignores (0.01 %).
 const VOLUME_DEADBAND: f64 = 1e-4;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The loop of the controller and a liquid that drifts by `drift` (relative volume) every
+    /// step: the next error is this one plus the controller's divergence over the step plus the
+    /// drift. Returns the error after each of `steps` steps.
+    fn drifting(dt: f64, drift: f64, steps: usize) -> Vec<f64> {
+        let solver = SolverParams::default();
+        let (mut e, mut integral) = (0.0, 0.0);
+        (0..steps)
+            .map(|_| {
+                let div = volume_controller(&solver, 1.0 + e, 1.0, &mut integral, dt);
+                e += div * dt + drift;
+                e
+            })
+            .collect()
+    }
+
+    /// A steady drift is taken out, not only held: under the proportional part alone the error
+    /// would settle at drift / (kp·dt) (twice the drift per step at the two-step floor). Within
+    /// 12 steps at the floor (1/60 s steps) it is under a third of that (kp²/16 left three
+    /// quarters), within 60 steps of a fifth of the time constant under a tenth, and it never
+    /// crosses zero: no overshoot (kp²/3 overshoots with short steps).
+    #[test]
+    fn a_steady_drift_is_taken_out_without_overshoot() {
+        let tau = SolverParams::default().volume_correction_time;
+        let drift = 1e-3;
+        for (dt, steps, within) in [(1.0 / 60.0, 12, 0.33), (tau / 5.0, 60, 0.1)] {
+            let held = drift / (dt / tau.max(2.0 * dt));
+            let e = drifting(dt, drift, 200);
+            assert!(
+                e[steps] < within * held,
+                "dt {dt}: error {} after {steps} steps, the proportional part alone holds {held}",
+                e[steps]
+            );
+            let least = e.iter().copied().fold(f64::INFINITY, f64::min);
+            assert!(least > 0.0, "dt {dt}: overshoot to {least}");
+            assert!(
+                e[199] < 2.0 * VOLUME_DEADBAND,
+                "dt {dt}: settles at {}",
+                e[199]
+            );
+        }
+    }
+}

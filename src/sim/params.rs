@@ -142,7 +142,7 @@ pub struct SolverParams {
     pub volume_correction: bool,
     /// Time constant of the volume controller in seconds (its proportional gain is 1/τ, τ at
     /// least two steps, so at the default it is two steps in most scenes). 0.005 s holds the
-    /// obstacle course's splashes within 1.7 % over 2 s at CFL 5; at CFL 2, 0.025 s let them
+    /// obstacle course's splashes within 2.1 % over 2 s at CFL 5; at CFL 2, 0.025 s let them
     /// reach 2.7 %.
     pub volume_correction_time: f64,
 }

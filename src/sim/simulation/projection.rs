@@ -145,10 +145,12 @@ impl Simulation {
 /// The divergence (1/s) the volume controller asks of the liquid this step: proportional and
 /// integral in the relative volume error, as Kim et al. 2007 (zero when the controller is off).
 /// Its time constant is at least two steps: a step never removes more than half the error, so a
-/// step longer than the time constant does not overshoot. The integral gain kp²/4 makes the loop
-/// critically damped (the double root of s² + kp·s + ki): the largest that takes out a steady
-/// drift (a collapse's surface losing a little every step) without overshooting it, at the
-/// two-step floor too, where the discrete loop's poles (0.85 and 0.59 a step) stay real. Errors
+/// step longer than the time constant does not overshoot. The integral gain kp²/16 takes out a
+/// steady drift slowly (a tenth is left after 100 steps at the two-step floor) and never
+/// overshoots it. The critically damped kp²/4 takes it out in 30 steps and holds a collapse's
+/// volume closer (flip05 exnb −0.34 % against −0.47 %, the obstacle course 1.3 % against 2.0 %),
+/// but it also re-inflates what the level set loses of a film: a falling one-cell sheet then
+/// sits 3.3 cells above free fall, against 1.2 (`tests/extremes.rs`). Errors
 /// within [`VOLUME_DEADBAND`] are
 /// left alone: a still pool's reinitialisation drifts by a few parts in a million, and a
 /// controller fast enough for splashes would stir it into currents of 0.4 mm/s for nothing a
@@ -167,7 +169,7 @@ fn volume_controller(
     let error = raw.signum() * (raw.abs() - VOLUME_DEADBAND).max(0.0);
     *integral += error * dt;
     let kp = 1.0 / solver.volume_correction_time.max(2.0 * dt);
-    let ki = kp * kp / 4.0;
+    let ki = kp * kp / 16.0;
     -(kp * error + ki * *integral)
 }
 
@@ -195,16 +197,16 @@ mod tests {
 
     /// A steady drift is taken out, not only held: under the proportional part alone the error
     /// would settle at drift / (kp·dt) (twice the drift per step at the two-step floor). Within
-    /// 12 steps at the floor (1/60 s steps) it is under a third of that (kp²/16 left three
-    /// quarters), within 60 steps of a fifth of the time constant under a tenth, and it never
+    /// 100 steps at the floor (1/60 s steps) it is under a tenth of that, within 400 steps of a
+    /// fifth of the time constant under a twentieth (kp²/32 leaves 0.26 and 0.10), and it never
     /// crosses zero: no overshoot (kp²/3 overshoots with short steps).
     #[test]
     fn a_steady_drift_is_taken_out_without_overshoot() {
         let tau = SolverParams::default().volume_correction_time;
         let drift = 1e-3;
-        for (dt, steps, within) in [(1.0 / 60.0, 12, 0.33), (tau / 5.0, 60, 0.1)] {
+        for (dt, steps, within) in [(1.0 / 60.0, 100, 0.1), (tau / 5.0, 399, 0.05)] {
             let held = drift / (dt / tau.max(2.0 * dt));
-            let e = drifting(dt, drift, 200);
+            let e = drifting(dt, drift, 400);
             assert!(
                 e[steps] < within * held,
                 "dt {dt}: error {} after {steps} steps, the proportional part alone holds {held}",
@@ -212,11 +214,6 @@ mod tests {
             );
             let least = e.iter().copied().fold(f64::INFINITY, f64::min);
             assert!(least > 0.0, "dt {dt}: overshoot to {least}");
-            assert!(
-                e[199] < 2.0 * VOLUME_DEADBAND,
-                "dt {dt}: settles at {}",
-                e[199]
-            );
         }
     }
 }

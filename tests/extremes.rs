@@ -356,8 +356,8 @@ fn zero_gravity_sideways_gravity_and_liquid_on_every_wall() {
         );
         // A ball at rest with nothing acting on it stays at rest: the only motion is the volume
         // controller restoring what the first steps' surface lost (exnb's particle surface sits
-        // 2 % inside this 4.8-cell ball: 0.058 m/s in the second step with the controller's
-        // two-step floor), and it dies out (0.002 m/s by the 40th step).
+        // 2 % inside this 4.8-cell ball: 0.072 m/s at its peak with the controller's
+        // two-step floor), and it dies out (0.0048 m/s after the ten frames).
         let peak = stats.iter().map(|s| s.max_speed).fold(0.0, f64::max);
         let last = stats.last().unwrap().max_speed;
         assert!(peak < 0.08, "{method}: a resting ball moved at {peak} m/s");

@@ -147,14 +147,12 @@ impl Simulation {
 /// Its time constant is at least two steps: a step never removes more than half the error, so a
 /// step longer than the time constant does not overshoot. The integral gain kp²/16 takes out a
 /// steady drift slowly (a tenth is left after 100 steps at the two-step floor) and never
-/// overshoots it. The critically damped kp²/4 takes it out in 30 steps and holds a collapse's
-/// volume closer (flip05 exnb −0.34 % against −0.47 %, the obstacle course 1.3 % against 2.0 %),
-/// but it also re-inflates what the level set loses of a film: a falling one-cell sheet then
-/// sits 3.3 cells above free fall, against 1.2 (`tests/extremes.rs`). Errors
-/// within [`VOLUME_DEADBAND`] are
-/// left alone: a still pool's reinitialisation drifts by a few parts in a million, and a
-/// controller fast enough for splashes would stir it into currents of 0.4 mm/s for nothing a
-/// render shows.
+/// overshoots it. A faster integral holds a collapse's volume closer but re-inflates the film
+/// the level set loses of a thin sheet: with kp²/4 a falling one-cell sheet sits 3.3 cells above
+/// free fall instead of 1.2 (`tests/extremes.rs`; docs/limits.md). Errors within
+/// [`VOLUME_DEADBAND`] are left alone: a still pool's reinitialisation drifts by a few parts in a
+/// million, and a controller fast enough for splashes would stir it into currents of 0.4 mm/s
+/// for nothing a render shows.
 fn volume_controller(
     solver: &SolverParams,
     volume: f64,
